@@ -1,0 +1,1 @@
+//! The task-graph domain (paper Sec. III-A..III-C). Pure: no tonic, no sled.

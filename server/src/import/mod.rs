@@ -1,0 +1,1 @@
+//! Importers of recordings made elsewhere (the authors' .npz folders).

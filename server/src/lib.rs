@@ -1,0 +1,6 @@
+//! See & Switch server library.
+//!
+//! Modules, one per concept: `store` (event log + blobs), `graph` (the task-graph domain),
+//! `import` (the authors' recordings).
+pub mod graph;
+pub mod import;
