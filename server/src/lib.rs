@@ -2,5 +2,6 @@
 //!
 //! Modules, one per concept: `store` (event log + blobs), `graph` (the task-graph domain),
 //! `import` (the authors' recordings).
+pub mod digest;
 pub mod graph;
 pub mod import;
