@@ -5,3 +5,4 @@
 pub mod digest;
 pub mod graph;
 pub mod import;
+pub mod store;

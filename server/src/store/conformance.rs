@@ -1,0 +1,604 @@
+//! The one conformance suite every [`EventStore`] + [`BlobStore`] implementation must pass.
+//! `suite!` instantiates it for a backend; the bottom of this file runs it for each.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use proptest::prelude::*;
+
+use super::*;
+
+/// A backend under test, with whatever keeps it alive (a temp dir).
+pub(super) struct Backend<S> {
+    pub store: Arc<S>,
+    _guard: Option<tempfile::TempDir>,
+}
+
+pub(super) fn memory() -> Backend<MemoryStore> {
+    Backend {
+        store: Arc::new(MemoryStore::new(small_limits())),
+        _guard: None,
+    }
+}
+
+pub(super) fn sled() -> Backend<SledStore> {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = StoreOptions {
+        limits: small_limits(),
+        cache_bytes: 16 << 20,
+        ..StoreOptions::default()
+    };
+    Backend {
+        store: Arc::new(SledStore::open(dir.path(), opts).unwrap()),
+        _guard: Some(dir),
+    }
+}
+
+fn small_limits() -> Limits {
+    Limits {
+        max_payload_bytes: 1024,
+        max_events_per_append: 64,
+        max_blob_bytes: 4096,
+    }
+}
+
+pub(super) fn ev(id: &str, payload: &[u8]) -> NewEvent {
+    NewEvent {
+        id: id.to_string(),
+        event_type: "Test".into(),
+        schema_version: 1,
+        actor: "tester".into(),
+        correlation_id: String::new(),
+        payload: payload.to_vec(),
+        blob_refs: vec![],
+    }
+}
+
+fn ids(events: &[RecordedEvent]) -> Vec<&str> {
+    events.iter().map(|e| e.event.id.as_str()).collect()
+}
+
+pub(super) fn append_and_read<S: EventStore>(s: &S) {
+    let r = s
+        .append(
+            "task-a",
+            ExpectedVersion::NoStream,
+            vec![ev("a0", b"x"), ev("a1", b"y")],
+        )
+        .unwrap();
+    assert_eq!(
+        r,
+        AppendResult {
+            first_position: 0,
+            last_version: 1,
+            count: 2
+        }
+    );
+    let r = s
+        .append("task-b", ExpectedVersion::Any, vec![ev("b0", b"z")])
+        .unwrap();
+    assert_eq!(r.first_position, 2);
+    let r = s
+        .append("task-a", ExpectedVersion::Exact(1), vec![ev("a2", b"w")])
+        .unwrap();
+    assert_eq!((r.first_position, r.last_version), (3, 2));
+    assert_eq!(s.head(), 4);
+    let all = s.read_all(0, 100).unwrap();
+    assert_eq!(ids(&all), ["a0", "a1", "b0", "a2"]);
+    assert!(all
+        .windows(2)
+        .all(|w| w[0].recorded_at_us <= w[1].recorded_at_us));
+    assert_eq!(all[1].event.payload, b"y");
+    assert_eq!(ids(&s.read_all(1, 2).unwrap()), ["a1", "b0"]);
+    assert!(s.read_all(4, 10).unwrap().is_empty());
+    let a = s.read_stream("task-a", 0, Direction::Forward, 10).unwrap();
+    assert_eq!(ids(&a), ["a0", "a1", "a2"]);
+    assert_eq!(a.iter().map(|e| e.version).collect::<Vec<_>>(), [0, 1, 2]);
+    assert_eq!(
+        ids(&s.read_stream("task-a", 1, Direction::Forward, 1).unwrap()),
+        ["a1"]
+    );
+    assert_eq!(
+        ids(&s.read_stream("task-a", 2, Direction::Backward, 10).unwrap()),
+        ["a2", "a1", "a0"]
+    );
+    assert_eq!(
+        ids(&s.read_stream("task-a", 99, Direction::Backward, 2).unwrap()),
+        ["a2", "a1"]
+    );
+    assert!(s
+        .read_stream("task-a", 3, Direction::Forward, 10)
+        .unwrap()
+        .is_empty());
+    assert_eq!(s.stream_version("task-a").unwrap(), Some(2));
+    assert_eq!(s.stream_version("nope").unwrap(), None);
+    assert_eq!(
+        s.streams().unwrap(),
+        vec![("task-a".to_string(), 2), ("task-b".to_string(), 0)]
+    );
+}
+
+pub(super) fn optimistic_concurrency<S: EventStore>(s: &S) {
+    s.append("t", ExpectedVersion::NoStream, vec![ev("e0", b"")])
+        .unwrap();
+    match s.append("t", ExpectedVersion::NoStream, vec![ev("e1", b"")]) {
+        Err(StoreError::WrongExpectedVersion {
+            actual: Some(0), ..
+        }) => {}
+        other => panic!("expected a version conflict, got {other:?}"),
+    }
+    match s.append("t", ExpectedVersion::Exact(5), vec![ev("e1", b"")]) {
+        Err(StoreError::WrongExpectedVersion {
+            actual: Some(0),
+            expected: ExpectedVersion::Exact(5),
+            ..
+        }) => {}
+        other => panic!("expected a version conflict, got {other:?}"),
+    }
+    match s.append("u", ExpectedVersion::Exact(0), vec![ev("e1", b"")]) {
+        Err(StoreError::WrongExpectedVersion { actual: None, .. }) => {}
+        other => panic!("expected a version conflict, got {other:?}"),
+    }
+    assert_eq!(s.head(), 1, "failed appends write nothing");
+    s.append("t", ExpectedVersion::Exact(0), vec![ev("e1", b"")])
+        .unwrap();
+    assert_eq!(s.stream_version("t").unwrap(), Some(1));
+}
+
+pub(super) fn idempotent_retries<S: EventStore>(s: &S) {
+    let first = s
+        .append(
+            "t",
+            ExpectedVersion::NoStream,
+            vec![ev("i0", b"p"), ev("i1", b"q")],
+        )
+        .unwrap();
+    s.append("t", ExpectedVersion::Exact(1), vec![ev("i2", b"r")])
+        .unwrap();
+    // The same append again, at the same expected version: same answer, nothing written.
+    let again = s
+        .append(
+            "t",
+            ExpectedVersion::NoStream,
+            vec![ev("i0", b"p"), ev("i1", b"q")],
+        )
+        .unwrap();
+    assert_eq!(again, first);
+    let any = s
+        .append(
+            "t",
+            ExpectedVersion::Any,
+            vec![ev("i0", b"p"), ev("i1", b"q")],
+        )
+        .unwrap();
+    assert_eq!(any, first);
+    assert_eq!(s.head(), 3);
+    let conflicts = [
+        s.append(
+            "t",
+            ExpectedVersion::Any,
+            vec![ev("i0", b"DIFFERENT"), ev("i1", b"q")],
+        ),
+        s.append("t", ExpectedVersion::Any, vec![ev("i0", b"p")])
+            .and_then(|_| {
+                s.append(
+                    "t",
+                    ExpectedVersion::Any,
+                    vec![ev("new", b""), ev("i1", b"q")],
+                )
+            }),
+        s.append("other", ExpectedVersion::Any, vec![ev("i2", b"r")]),
+        s.append(
+            "t",
+            ExpectedVersion::Any,
+            vec![ev("i1", b"q"), ev("i0", b"p")],
+        ),
+    ];
+    for c in conflicts {
+        assert!(
+            matches!(c, Err(StoreError::IdempotencyConflict { .. })),
+            "{c:?}"
+        );
+    }
+    // A prefix of an earlier append is still that append's events: a retry of the prefix.
+    assert_eq!(
+        s.append("t", ExpectedVersion::Any, vec![ev("i0", b"p")])
+            .unwrap()
+            .first_position,
+        0
+    );
+    assert_eq!(s.head(), 3, "conflicting retries write nothing");
+    assert!(matches!(
+        s.append("t", ExpectedVersion::Exact(7), vec![ev("i2", b"r")]),
+        Err(StoreError::WrongExpectedVersion { .. })
+    ));
+}
+
+pub(super) fn bad_input<S: EventStore + BlobStore>(s: &S) {
+    s.append("t", ExpectedVersion::Any, vec![ev("ok", b"")])
+        .unwrap();
+    let big = vec![0u8; 2048];
+    let cases: Vec<(&str, Vec<NewEvent>)> = vec![
+        ("t", vec![]),
+        ("", vec![ev("x", b"")]),
+        ("bad\0name", vec![ev("x", b"")]),
+        ("t", vec![ev("", b"")]),
+        ("t", vec![ev("dup", b""), ev("dup", b"")]),
+        ("t", vec![ev("x", b""), ev("huge", &big)]),
+        ("t", (0..65).map(|i| ev(&format!("m{i}"), b"")).collect()),
+    ];
+    for (stream, events) in cases {
+        let r = s.append(stream, ExpectedVersion::Any, events);
+        assert!(
+            matches!(r, Err(StoreError::Invalid(_) | StoreError::TooLarge { .. })),
+            "{r:?}"
+        );
+    }
+    let mut with_blob = ev("refs", b"");
+    with_blob.blob_refs = vec![crate::digest::Digest::of(b"never stored")];
+    assert!(matches!(
+        s.append("t", ExpectedVersion::Any, vec![ev("y", b""), with_blob]),
+        Err(StoreError::MissingBlob { .. })
+    ));
+    assert!(matches!(
+        s.read_stream("missing", 0, Direction::Forward, 1),
+        Err(StoreError::StreamNotFound(_))
+    ));
+    assert!(matches!(
+        s.put_blob(&vec![1u8; 5000]),
+        Err(StoreError::TooLarge { .. })
+    ));
+    assert_eq!(s.head(), 1, "nothing half-written");
+    assert_eq!(s.read_all(0, 10).unwrap().len(), 1);
+}
+
+pub(super) fn blobs<S: EventStore + BlobStore>(s: &S) {
+    let d = s.put_blob(b"frame-bytes").unwrap();
+    assert_eq!(d, crate::digest::Digest::of(b"frame-bytes"));
+    assert_eq!(s.put_blob(b"frame-bytes").unwrap(), d);
+    assert!(s.has_blob(&d).unwrap());
+    assert_eq!(s.get_blob(&d).unwrap().unwrap(), b"frame-bytes");
+    let absent = crate::digest::Digest::of(b"absent");
+    assert!(!s.has_blob(&absent).unwrap());
+    assert_eq!(s.get_blob(&absent).unwrap(), None);
+    let mut e = ev("with-blob", b"");
+    e.blob_refs = vec![d];
+    s.append("t", ExpectedVersion::Any, vec![e]).unwrap();
+    assert_eq!(s.read_all(0, 1).unwrap()[0].event.blob_refs, vec![d]);
+}
+
+pub(super) fn subscriptions<S: EventStore>(s: Arc<S>) {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    for i in 0..5 {
+        s.append(
+            &format!("s{}", i % 2),
+            ExpectedVersion::Any,
+            vec![ev(&format!("c{i}"), b"")],
+        )
+        .unwrap();
+    }
+    let store: Arc<dyn EventStore> = s.clone();
+    let mut all = Subscription::new(store.clone(), SubscriptionFilter::All, 2);
+    let mut one = Subscription::new(store.clone(), SubscriptionFilter::Stream("s1".into()), 0);
+    let mut later = Subscription::new(store, SubscriptionFilter::Stream("not-yet".into()), 0);
+    let writer = {
+        let s = s.clone();
+        std::thread::spawn(move || {
+            for i in 5..300 {
+                s.append(
+                    &format!("s{}", i % 2),
+                    ExpectedVersion::Any,
+                    vec![ev(&format!("c{i}"), b"")],
+                )
+                .unwrap();
+            }
+            s.append("not-yet", ExpectedVersion::NoStream, vec![ev("late", b"")])
+                .unwrap();
+        })
+    };
+    rt.block_on(async {
+        for want in 2..300u64 {
+            let e = all.next().await.unwrap();
+            assert_eq!(
+                e.position, want,
+                "no gap, no duplicate across catch-up and live"
+            );
+        }
+        for want in 0..150u64 {
+            let e = one.next().await.unwrap();
+            assert_eq!((e.stream.as_str(), e.version), ("s1", want));
+        }
+        assert_eq!(later.next().await.unwrap().event.id, "late");
+    });
+    writer.join().unwrap();
+    assert!(
+        all.try_next().unwrap().is_some(),
+        "the late event is after position 299"
+    );
+    assert!(all.try_next().unwrap().is_none());
+}
+
+pub(super) fn concurrent_appenders<S: EventStore>(s: Arc<S>) {
+    let threads: Vec<_> = (0..8)
+        .map(|t| {
+            let s = s.clone();
+            std::thread::spawn(move || {
+                for i in 0..40 {
+                    // Half the threads share one contended stream, the rest write their own.
+                    let stream = if t % 2 == 0 {
+                        "shared".to_string()
+                    } else {
+                        format!("own-{t}")
+                    };
+                    let events = (0..1 + i % 3)
+                        .map(|k| ev(&format!("t{t}-{i}-{k}"), b""))
+                        .collect();
+                    s.append(&stream, ExpectedVersion::Any, events).unwrap();
+                }
+            })
+        })
+        .collect();
+    for t in threads {
+        t.join().unwrap();
+    }
+    check_log_invariants(&*s);
+}
+
+/// The invariants every log must keep, whatever happened to it.
+pub(super) fn check_log_invariants<S: EventStore + ?Sized>(s: &S) {
+    let all = s.read_all(0, usize::MAX).unwrap();
+    assert_eq!(all.len() as u64, s.head());
+    let mut versions: HashMap<&str, u64> = HashMap::new();
+    let mut seen_ids = std::collections::HashSet::new();
+    for (i, e) in all.iter().enumerate() {
+        assert_eq!(e.position, i as u64, "gap-free global order");
+        let v = versions.entry(&e.stream).or_default();
+        assert_eq!(e.version, *v, "contiguous stream versions");
+        *v += 1;
+        assert!(seen_ids.insert(&e.event.id), "no duplicated event");
+    }
+    for (stream, next) in versions {
+        let read = s
+            .read_stream(stream, 0, Direction::Forward, usize::MAX)
+            .unwrap();
+        assert_eq!(read.len() as u64, next);
+        assert_eq!(s.stream_version(stream).unwrap(), Some(next - 1));
+    }
+}
+
+/// One step of a random history: append to stream `stream` with an expected version picked
+/// from the model's truth or deliberately wrong, possibly retrying an earlier append.
+#[derive(Debug, Clone)]
+pub(super) enum Op {
+    Append { stream: u8, n: u8, expect: u8 },
+    Retry { which: usize },
+}
+
+pub(super) fn op() -> impl Strategy<Value = Op> {
+    prop_oneof![
+        4 => (0u8..3, 1u8..4, 0u8..4).prop_map(|(stream, n, expect)| Op::Append { stream, n, expect }),
+        1 => any::<usize>().prop_map(|which| Op::Retry { which }),
+    ]
+}
+
+/// Runs `ops` against the store and against a plain model; they must agree at every step.
+pub(super) fn model_check<S: EventStore>(s: &S, ops: &[Op]) {
+    let mut model: Vec<(String, String)> = Vec::new(); // (stream, id) in log order
+    let mut done: Vec<(String, ExpectedVersion, Vec<NewEvent>, AppendResult)> = Vec::new();
+    for (k, op) in ops.iter().enumerate() {
+        match op {
+            Op::Append { stream, n, expect } => {
+                let stream = format!("s{stream}");
+                let actual = model.iter().filter(|(st, _)| *st == stream).count() as u64;
+                let truth = actual.checked_sub(1);
+                let expected = match expect {
+                    0 => ExpectedVersion::Any,
+                    1 => truth.map_or(ExpectedVersion::NoStream, ExpectedVersion::Exact),
+                    2 => ExpectedVersion::NoStream,
+                    _ => ExpectedVersion::Exact(actual + 3),
+                };
+                let ok = match expected {
+                    ExpectedVersion::Any => true,
+                    ExpectedVersion::NoStream => truth.is_none(),
+                    ExpectedVersion::Exact(v) => truth == Some(v),
+                };
+                let events: Vec<NewEvent> = (0..*n)
+                    .map(|i| ev(&format!("op{k}-{i}"), &[k as u8]))
+                    .collect();
+                let r = s.append(&stream, expected, events.clone());
+                if ok {
+                    let r = r.unwrap();
+                    assert_eq!(r.first_position, model.len() as u64);
+                    model.extend(events.iter().map(|e| (stream.clone(), e.id.clone())));
+                    done.push((stream, expected, events, r));
+                } else {
+                    assert!(
+                        matches!(r, Err(StoreError::WrongExpectedVersion { .. })),
+                        "{r:?}"
+                    );
+                }
+            }
+            Op::Retry { which } if !done.is_empty() => {
+                let (stream, expected, events, first) = &done[which % done.len()];
+                assert_eq!(s.append(stream, *expected, events.clone()).unwrap(), *first);
+            }
+            Op::Retry { .. } => {}
+        }
+        assert_eq!(s.head(), model.len() as u64);
+    }
+    let log: Vec<(String, String)> = s
+        .read_all(0, usize::MAX)
+        .unwrap()
+        .into_iter()
+        .map(|e| (e.stream, e.event.id))
+        .collect();
+    assert_eq!(log, model);
+    check_log_invariants(s);
+}
+
+/// Random concurrent appenders and a subscriber: afterwards the log has every acknowledged
+/// event exactly once, in an order consistent with each appender's own order, and the
+/// subscriber saw exactly the log.
+pub(super) fn concurrent_model<S: EventStore>(s: Arc<S>, scripts: &[Vec<(u8, u8)>]) {
+    let store: Arc<dyn EventStore> = s.clone();
+    let mut sub = Subscription::new(store, SubscriptionFilter::All, 0);
+    let handles: Vec<_> = scripts
+        .iter()
+        .cloned()
+        .enumerate()
+        .map(|(w, script)| {
+            let s = s.clone();
+            std::thread::spawn(move || {
+                let mut acked = Vec::new();
+                for (j, (stream, n)) in script.into_iter().enumerate() {
+                    let events: Vec<NewEvent> = (0..n.max(1))
+                        .map(|i| ev(&format!("w{w}-{j}-{i}"), b""))
+                        .collect();
+                    let r = s
+                        .append(&format!("s{stream}"), ExpectedVersion::Any, events.clone())
+                        .unwrap();
+                    acked.push((r, events));
+                }
+                acked
+            })
+        })
+        .collect();
+    let acked: Vec<_> = handles.into_iter().map(|h| h.join().unwrap()).collect();
+    let log = s.read_all(0, usize::MAX).unwrap();
+    let by_id: HashMap<&str, &RecordedEvent> =
+        log.iter().map(|e| (e.event.id.as_str(), e)).collect();
+    let total: usize = acked.iter().flatten().map(|(_, evs)| evs.len()).sum();
+    assert_eq!(log.len(), total, "no lost and no extra event");
+    for per_writer in &acked {
+        let mut last = None;
+        for (r, evs) in per_writer {
+            for (i, e) in evs.iter().enumerate() {
+                let stored = by_id[e.id.as_str()];
+                assert_eq!(
+                    stored.position,
+                    r.first_position + i as u64,
+                    "an append is contiguous"
+                );
+                assert!(last < Some(stored.position), "each writer's order is kept");
+                last = Some(stored.position);
+            }
+        }
+    }
+    check_log_invariants(&*s);
+    let mut seen = Vec::new();
+    while let Some(e) = sub.try_next().unwrap() {
+        seen.push(e);
+    }
+    assert_eq!(seen, log, "the subscription sees exactly the log");
+}
+
+macro_rules! suite {
+    ($name:ident, $make:path) => {
+        mod $name {
+            use super::*;
+            #[test]
+            fn append_and_read() {
+                super::append_and_read(&*$make().store)
+            }
+            #[test]
+            fn optimistic_concurrency() {
+                super::optimistic_concurrency(&*$make().store)
+            }
+            #[test]
+            fn idempotent_retries() {
+                super::idempotent_retries(&*$make().store)
+            }
+            #[test]
+            fn bad_input() {
+                super::bad_input(&*$make().store)
+            }
+            #[test]
+            fn blobs() {
+                super::blobs(&*$make().store)
+            }
+            #[test]
+            fn subscriptions() {
+                super::subscriptions($make().store)
+            }
+            #[test]
+            fn concurrent_appenders() {
+                super::concurrent_appenders($make().store)
+            }
+            proptest! {
+                #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+                #[test]
+                fn matches_the_model(ops in proptest::collection::vec(op(), 1..40)) {
+                    super::model_check(&*$make().store, &ops)
+                }
+                #[test]
+                fn concurrent_writers_keep_invariants(
+                    scripts in proptest::collection::vec(
+                        proptest::collection::vec((0u8..3, 1u8..4), 1..15), 1..5)
+                ) {
+                    super::concurrent_model($make().store, &scripts)
+                }
+            }
+        }
+    };
+}
+
+suite!(memory_store, memory);
+suite!(sled_store, sled);
+
+#[test]
+fn sled_detects_corrupt_records_and_survives_reopen() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let s = SledStore::open(dir.path(), StoreOptions::default()).unwrap();
+        s.append(
+            "t",
+            ExpectedVersion::Any,
+            vec![ev("a", b"1"), ev("b", b"2"), ev("c", b"3")],
+        )
+        .unwrap();
+        let mut bytes = sled::encode_record(&s.read_all(1, 1).unwrap()[0]);
+        let last = bytes.len() - 1;
+        bytes[last] ^= 0xff;
+        s.overwrite_record_for_test(1, &bytes);
+        assert!(matches!(s.read_all(0, 10), Err(StoreError::Corrupt { .. })));
+        let report = verify(&s, &s, &|_| Ok(()));
+        assert_eq!(report.faults.len(), 1, "{:?}", report.faults);
+        assert!(
+            report.faults[0].contains("position 1"),
+            "{:?}",
+            report.faults
+        );
+        s.overwrite_record_for_test(1, b"\x01");
+        assert!(matches!(s.read_all(1, 1), Err(StoreError::Corrupt { .. })));
+    }
+    let s = SledStore::open(dir.path(), StoreOptions::default()).unwrap();
+    assert_eq!(s.head(), 3, "reopen finds the head");
+    assert_eq!(s.read_all(2, 1).unwrap()[0].event.id, "c");
+    s.append("t", ExpectedVersion::Exact(2), vec![ev("d", b"4")])
+        .unwrap();
+}
+
+#[test]
+fn sled_state_survives_reopen() {
+    let dir = tempfile::tempdir().unwrap();
+    let first = {
+        let s = SledStore::open(dir.path(), StoreOptions::default()).unwrap();
+        let d = s.put_blob(b"blob").unwrap();
+        let mut e = ev("x", b"1");
+        e.blob_refs = vec![d];
+        s.append("t", ExpectedVersion::NoStream, vec![e.clone()])
+            .unwrap()
+    };
+    let s = SledStore::open(dir.path(), StoreOptions::default()).unwrap();
+    let mut e = ev("x", b"1");
+    e.blob_refs = vec![crate::digest::Digest::of(b"blob")];
+    assert_eq!(
+        s.append("t", ExpectedVersion::NoStream, vec![e]).unwrap(),
+        first,
+        "ids survive reopen"
+    );
+    assert!(verify(&s, &s, &|_| Ok(())).ok());
+}

@@ -1,0 +1,568 @@
+//! The embedded, durable store on sled.
+//!
+//! Layout, all in sled's default tree so one `apply_batch` writes an append atomically:
+//!
+//! | key | value |
+//! | --- | --- |
+//! | `E` position (u64 BE) | crc32 (LE) + prost `StoredEvent` |
+//! | `S` stream NUL version (u64 BE) | position (u64 BE) |
+//! | `I` event id | position (u64 BE) |
+//!
+//! and blobs in the tree `blobs`, keyed by digest.
+//!
+//! Writes go through one writer thread that takes every append waiting in its queue, applies
+//! them one by one and then flushes once for the whole group (group commit): N concurrent
+//! appenders share one fsync instead of paying N.
+//!
+//! Invariant: an append's reply is sent only after the flush that made it durable; `durable`
+//! (and so every reader) moves only after that flush.
+//! Invariant: a blob is inserted before any event that references it is planned, and sled
+//! recovers a prefix of its single log, so a recovered event's blobs are recovered too.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+
+use prost::Message;
+use seeswitch_proto::v1::StoredEvent;
+use tokio::sync::watch;
+
+use super::append::{self, LogView, Plan};
+use super::{
+    blob, AppendResult, BlobStore, Direction, EventStore, ExpectedVersion, Limits, NewEvent,
+    RecordedEvent, StoreError,
+};
+use crate::digest::Digest;
+
+const EVENT: u8 = b'E';
+const STREAM: u8 = b'S';
+const ID: u8 = b'I';
+
+/// How a [`SledStore`] is opened.
+#[derive(Debug, Clone, Copy)]
+pub struct StoreOptions {
+    /// Size limits at append.
+    pub limits: Limits,
+    /// Most appends that share one flush.
+    pub max_group: usize,
+    /// sled's page cache, in bytes.
+    pub cache_bytes: u64,
+}
+
+impl Default for StoreOptions {
+    fn default() -> Self {
+        StoreOptions {
+            limits: Limits::default(),
+            max_group: 512,
+            cache_bytes: 512 << 20,
+        }
+    }
+}
+
+struct Request {
+    stream: String,
+    expected: ExpectedVersion,
+    events: Vec<NewEvent>,
+    reply: mpsc::SyncSender<Result<AppendResult, StoreError>>,
+}
+
+struct Shared {
+    db: sled::Db,
+    blobs: sled::Tree,
+    limits: Limits,
+    /// One past the last durable position.
+    durable: AtomicU64,
+    head: watch::Sender<u64>,
+    /// Set when a flush failed: the log may hold unflushed events, so no more writes.
+    failed: Mutex<Option<String>>,
+}
+
+/// The sled-backed event and blob store. Cheap to share behind an `Arc`.
+pub struct SledStore {
+    shared: Arc<Shared>,
+    queue: Option<mpsc::Sender<Request>>,
+    writer: Option<JoinHandle<()>>,
+}
+
+fn backend(e: sled::Error) -> StoreError {
+    match e {
+        sled::Error::Corruption { at, .. } => StoreError::Corrupt {
+            location: format!("sled log at {at:?}"),
+            reason: "checksum failure in the sled log".into(),
+        },
+        other => StoreError::Backend(other.to_string()),
+    }
+}
+
+fn be(n: u64) -> [u8; 8] {
+    n.to_be_bytes()
+}
+
+fn read_u64(bytes: &[u8], location: &str) -> Result<u64, StoreError> {
+    let arr: [u8; 8] = bytes.try_into().map_err(|_| StoreError::Corrupt {
+        location: location.to_string(),
+        reason: format!("expected 8 bytes, found {}", bytes.len()),
+    })?;
+    Ok(u64::from_be_bytes(arr))
+}
+
+fn event_key(position: u64) -> [u8; 9] {
+    let mut k = [EVENT; 9];
+    k[1..].copy_from_slice(&be(position));
+    k
+}
+
+fn stream_prefix(stream: &str) -> Vec<u8> {
+    let mut k = Vec::with_capacity(stream.len() + 10);
+    k.push(STREAM);
+    k.extend_from_slice(stream.as_bytes());
+    k.push(0);
+    k
+}
+
+fn stream_key(stream: &str, version: u64) -> Vec<u8> {
+    let mut k = stream_prefix(stream);
+    k.extend_from_slice(&be(version));
+    k
+}
+
+fn id_key(id: &str) -> Vec<u8> {
+    let mut k = Vec::with_capacity(id.len() + 1);
+    k.push(ID);
+    k.extend_from_slice(id.as_bytes());
+    k
+}
+
+/// Encodes an event as stored: checksum, then the prost envelope.
+pub(crate) fn encode_record(e: &RecordedEvent) -> Vec<u8> {
+    let stored = StoredEvent {
+        position: e.position,
+        stream: e.stream.clone(),
+        version: e.version,
+        id: e.event.id.clone(),
+        event_type: e.event.event_type.clone(),
+        schema_version: e.event.schema_version,
+        recorded_at_us: e.recorded_at_us,
+        actor: e.event.actor.clone(),
+        correlation_id: e.event.correlation_id.clone(),
+        payload: e.event.payload.clone(),
+        blob_refs: e.event.blob_refs.iter().map(|d| d.0.to_vec()).collect(),
+    };
+    let body = stored.encode_to_vec();
+    let mut out = Vec::with_capacity(body.len() + 4);
+    out.extend_from_slice(&crc32fast::hash(&body).to_le_bytes());
+    out.extend_from_slice(&body);
+    out
+}
+
+/// Decodes a stored record, checking its checksum and that it sits at `position`.
+pub(crate) fn decode_record(position: u64, bytes: &[u8]) -> Result<RecordedEvent, StoreError> {
+    let corrupt = |reason: String| StoreError::Corrupt {
+        location: format!("event position {position}"),
+        reason,
+    };
+    if bytes.len() < 4 {
+        return Err(corrupt(format!(
+            "record of {} bytes is shorter than its checksum",
+            bytes.len()
+        )));
+    }
+    let (crc, body) = bytes.split_at(4);
+    let crc = u32::from_le_bytes(crc.try_into().expect("split at 4"));
+    if crc32fast::hash(body) != crc {
+        return Err(corrupt("checksum mismatch".into()));
+    }
+    let s =
+        StoredEvent::decode(body).map_err(|e| corrupt(format!("envelope does not decode: {e}")))?;
+    if s.position != position {
+        return Err(corrupt(format!("record claims position {}", s.position)));
+    }
+    let blob_refs = s
+        .blob_refs
+        .iter()
+        .map(|b| Digest::from_slice(b))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| corrupt(format!("bad blob reference: {e}")))?;
+    Ok(RecordedEvent {
+        position: s.position,
+        stream: s.stream,
+        version: s.version,
+        recorded_at_us: s.recorded_at_us,
+        event: NewEvent {
+            id: s.id,
+            event_type: s.event_type,
+            schema_version: s.schema_version,
+            actor: s.actor,
+            correlation_id: s.correlation_id,
+            payload: s.payload,
+            blob_refs,
+        },
+    })
+}
+
+/// The writer's view: everything applied so far, flushed or not.
+struct WriterView<'a>(&'a Shared);
+
+impl LogView for WriterView<'_> {
+    fn stream_version(&self, stream: &str) -> Result<Option<u64>, StoreError> {
+        self.0.last_stream_version(stream, u64::MAX)
+    }
+    fn position_of_id(&self, id: &str) -> Result<Option<u64>, StoreError> {
+        match self.0.db.get(id_key(id)).map_err(backend)? {
+            Some(v) => Ok(Some(read_u64(&v, &format!("id index of '{id}'"))?)),
+            None => Ok(None),
+        }
+    }
+    fn event_at(&self, position: u64) -> Result<RecordedEvent, StoreError> {
+        self.0.event_at(position)
+    }
+    fn has_blob(&self, digest: &Digest) -> Result<bool, StoreError> {
+        self.0
+            .blobs
+            .contains_key(digest.as_bytes())
+            .map_err(backend)
+    }
+}
+
+impl Shared {
+    fn event_at(&self, position: u64) -> Result<RecordedEvent, StoreError> {
+        let bytes = self
+            .db
+            .get(event_key(position))
+            .map_err(backend)?
+            .ok_or_else(|| StoreError::Corrupt {
+                location: format!("event position {position}"),
+                reason: "indexed but missing".into(),
+            })?;
+        decode_record(position, &bytes)
+    }
+
+    /// The last version of `stream` whose event lies below position `below`.
+    fn last_stream_version(&self, stream: &str, below: u64) -> Result<Option<u64>, StoreError> {
+        for entry in self.db.scan_prefix(stream_prefix(stream)).rev() {
+            let (k, v) = entry.map_err(backend)?;
+            let location = format!("stream index of '{stream}'");
+            if read_u64(&v, &location)? < below {
+                return Ok(Some(read_u64(&k[k.len() - 8..], &location)?));
+            }
+        }
+        Ok(None)
+    }
+
+    fn write(&self, recorded: &[RecordedEvent]) -> Result<(), StoreError> {
+        let mut batch = sled::Batch::default();
+        for e in recorded {
+            let pos = be(e.position);
+            batch.insert(&event_key(e.position)[..], encode_record(e));
+            batch.insert(stream_key(&e.stream, e.version), &pos[..]);
+            batch.insert(id_key(&e.event.id), &pos[..]);
+        }
+        self.db.apply_batch(batch).map_err(backend)
+    }
+
+    fn check_writable(&self) -> Result<(), StoreError> {
+        match &*self.failed.lock().unwrap_or_else(|p| p.into_inner()) {
+            Some(why) => Err(StoreError::Backend(format!(
+                "an earlier flush failed ({why}); reopen the store"
+            ))),
+            None => Ok(()),
+        }
+    }
+}
+
+fn writer_loop(shared: Arc<Shared>, queue: mpsc::Receiver<Request>, max_group: usize) {
+    let mut next = shared.durable.load(Ordering::Acquire);
+    let mut last_us = match next.checked_sub(1).map(|p| shared.event_at(p)) {
+        Some(Ok(e)) => e.recorded_at_us,
+        _ => 0,
+    };
+    while let Ok(first) = queue.recv() {
+        let mut group = vec![first];
+        while group.len() < max_group {
+            match queue.try_recv() {
+                Ok(r) => group.push(r),
+                Err(_) => break,
+            }
+        }
+        let mut replies = Vec::with_capacity(group.len());
+        let mut wrote = false;
+        for req in group {
+            let result = shared.check_writable().and_then(|()| {
+                let now = append::stamp(last_us);
+                let view = WriterView(&shared);
+                match append::plan(
+                    &view,
+                    &shared.limits,
+                    &req.stream,
+                    req.expected,
+                    req.events,
+                    next,
+                    now,
+                )? {
+                    Plan::AlreadyAppended(r) => Ok(r),
+                    Plan::Write(recorded, r) => {
+                        shared.write(&recorded)?;
+                        next += r.count;
+                        last_us = now;
+                        wrote = true;
+                        Ok(r)
+                    }
+                }
+            });
+            replies.push((req.reply, result));
+        }
+        if wrote {
+            if let Err(e) = shared.db.flush() {
+                let why = e.to_string();
+                tracing::error!(error = %why, "flush failed; the store refuses further writes");
+                *shared.failed.lock().unwrap_or_else(|p| p.into_inner()) = Some(why.clone());
+                for (_, r) in &mut replies {
+                    if r.is_ok() {
+                        *r = Err(StoreError::Backend(format!("flush failed: {why}")));
+                    }
+                }
+            } else {
+                shared.durable.store(next, Ordering::Release);
+                shared.head.send_replace(next);
+            }
+        }
+        for (reply, result) in replies {
+            // The appender may have given up waiting; its events are durable regardless.
+            let _ = reply.send(result);
+        }
+    }
+}
+
+impl SledStore {
+    /// Opens (or creates) the store in directory `path`.
+    pub fn open(
+        path: impl AsRef<std::path::Path>,
+        options: StoreOptions,
+    ) -> Result<Self, StoreError> {
+        let db = sled::Config::new()
+            .path(path.as_ref())
+            .cache_capacity(options.cache_bytes)
+            .mode(sled::Mode::HighThroughput)
+            .open()
+            .map_err(backend)?;
+        let blobs = db.open_tree("blobs").map_err(backend)?;
+        let head = match db.scan_prefix([EVENT]).next_back() {
+            Some(entry) => {
+                let (k, _) = entry.map_err(backend)?;
+                read_u64(&k[1..], "last event key")? + 1
+            }
+            None => 0,
+        };
+        let shared = Arc::new(Shared {
+            db,
+            blobs,
+            limits: options.limits,
+            durable: AtomicU64::new(head),
+            head: watch::channel(head).0,
+            failed: Mutex::new(None),
+        });
+        let (queue, rx) = mpsc::channel();
+        let writer_shared = shared.clone();
+        let max_group = options.max_group.max(1);
+        let writer = std::thread::Builder::new()
+            .name("seeswitch-store-writer".into())
+            .spawn(move || writer_loop(writer_shared, rx, max_group))
+            .map_err(|e| StoreError::Backend(format!("cannot start the writer thread: {e}")))?;
+        tracing::debug!(path = %path.as_ref().display(), head, "opened sled store");
+        Ok(SledStore {
+            shared,
+            queue: Some(queue),
+            writer: Some(writer),
+        })
+    }
+
+    /// Bytes the store occupies on disk.
+    pub fn size_on_disk(&self) -> Result<u64, StoreError> {
+        self.shared.db.size_on_disk().map_err(backend)
+    }
+
+    /// Overwrites the stored record at `position` with `bytes`, bypassing every check: only for
+    /// tests that prove corruption is detected.
+    #[cfg(test)]
+    pub(crate) fn overwrite_record_for_test(&self, position: u64, bytes: &[u8]) {
+        self.shared.db.insert(event_key(position), bytes).unwrap();
+        self.shared.db.flush().unwrap();
+    }
+}
+
+impl Drop for SledStore {
+    fn drop(&mut self) {
+        // Closing the queue ends the writer after it has flushed what it took.
+        drop(self.queue.take());
+        if let Some(w) = self.writer.take() {
+            let _ = w.join();
+        }
+    }
+}
+
+impl EventStore for SledStore {
+    fn append(
+        &self,
+        stream: &str,
+        expected: ExpectedVersion,
+        events: Vec<NewEvent>,
+    ) -> Result<AppendResult, StoreError> {
+        let (reply, rx) = mpsc::sync_channel(1);
+        let req = Request {
+            stream: stream.to_string(),
+            expected,
+            events,
+            reply,
+        };
+        let closed = || StoreError::Backend("the store's writer has stopped".into());
+        self.queue
+            .as_ref()
+            .ok_or_else(closed)?
+            .send(req)
+            .map_err(|_| closed())?;
+        rx.recv().map_err(|_| closed())?
+    }
+
+    fn read_stream(
+        &self,
+        stream: &str,
+        from: u64,
+        direction: Direction,
+        max: usize,
+    ) -> Result<Vec<RecordedEvent>, StoreError> {
+        append::check_stream(stream)?;
+        let durable = self.shared.durable.load(Ordering::Acquire);
+        let last = self
+            .shared
+            .last_stream_version(stream, durable)?
+            .ok_or_else(|| StoreError::StreamNotFound(stream.to_string()))?;
+        let range: Box<dyn Iterator<Item = sled::Result<(sled::IVec, sled::IVec)>>> =
+            match direction {
+                Direction::Forward if from > last => return Ok(Vec::new()),
+                Direction::Forward => Box::new(
+                    self.shared
+                        .db
+                        .range(stream_key(stream, from)..=stream_key(stream, last)),
+                ),
+                Direction::Backward => Box::new(
+                    self.shared
+                        .db
+                        .range(stream_key(stream, 0)..=stream_key(stream, from.min(last)))
+                        .rev(),
+                ),
+            };
+        let mut out = Vec::new();
+        for entry in range.take(max) {
+            let (_, v) = entry.map_err(backend)?;
+            out.push(self.shared.event_at(read_u64(&v, "stream index")?)?);
+        }
+        Ok(out)
+    }
+
+    fn read_all(&self, from: u64, max: usize) -> Result<Vec<RecordedEvent>, StoreError> {
+        let durable = self.shared.durable.load(Ordering::Acquire);
+        let end = durable.min(from.saturating_add(max as u64));
+        if from >= end {
+            return Ok(Vec::new());
+        }
+        let mut out = Vec::with_capacity((end - from) as usize);
+        for (expected, entry) in
+            (from..end).zip(self.shared.db.range(event_key(from)..event_key(end)))
+        {
+            let (k, v) = entry.map_err(backend)?;
+            let pos = read_u64(&k[1..], "event key")?;
+            if pos != expected {
+                return Err(StoreError::Corrupt {
+                    location: format!("event position {expected}"),
+                    reason: format!("missing; the next stored position is {pos}"),
+                });
+            }
+            out.push(decode_record(pos, &v)?);
+        }
+        if out.len() as u64 != end - from {
+            return Err(StoreError::Corrupt {
+                location: format!("event position {}", from + out.len() as u64),
+                reason: "missing below the durable head".into(),
+            });
+        }
+        Ok(out)
+    }
+
+    fn stream_version(&self, stream: &str) -> Result<Option<u64>, StoreError> {
+        append::check_stream(stream)?;
+        self.shared
+            .last_stream_version(stream, self.shared.durable.load(Ordering::Acquire))
+    }
+
+    fn streams(&self) -> Result<Vec<(String, u64)>, StoreError> {
+        let durable = self.shared.durable.load(Ordering::Acquire);
+        let mut out: Vec<(String, u64)> = Vec::new();
+        for entry in self.shared.db.scan_prefix([STREAM]) {
+            let (k, v) = entry.map_err(backend)?;
+            if read_u64(&v, "stream index")? >= durable {
+                continue;
+            }
+            let name = &k[1..k.len() - 9];
+            let name = std::str::from_utf8(name).map_err(|_| StoreError::Corrupt {
+                location: "stream index".into(),
+                reason: "stream name is not UTF-8".into(),
+            })?;
+            let version = read_u64(&k[k.len() - 8..], "stream index")?;
+            match out.last_mut() {
+                Some((n, v)) if n == name => *v = version,
+                _ => out.push((name.to_string(), version)),
+            }
+        }
+        Ok(out)
+    }
+
+    fn head(&self) -> u64 {
+        self.shared.durable.load(Ordering::Acquire)
+    }
+
+    fn watch_head(&self) -> watch::Receiver<u64> {
+        self.shared.head.subscribe()
+    }
+}
+
+impl BlobStore for SledStore {
+    fn put_blob(&self, bytes: &[u8]) -> Result<Digest, StoreError> {
+        let limit = self.shared.limits.max_blob_bytes;
+        if bytes.len() > limit {
+            return Err(StoreError::TooLarge {
+                what: "a blob".into(),
+                size: bytes.len(),
+                limit,
+            });
+        }
+        let d = Digest::of(bytes);
+        // Not flushed here: the flush of the first event that references it makes it durable.
+        if !self
+            .shared
+            .blobs
+            .contains_key(d.as_bytes())
+            .map_err(backend)?
+        {
+            self.shared
+                .blobs
+                .insert(d.as_bytes(), bytes)
+                .map_err(backend)?;
+        }
+        Ok(d)
+    }
+
+    fn get_blob(&self, digest: &Digest) -> Result<Option<Vec<u8>>, StoreError> {
+        let bytes = self.shared.blobs.get(digest.as_bytes()).map_err(backend)?;
+        bytes
+            .map(|b| blob::check_blob(digest, b.to_vec()))
+            .transpose()
+    }
+
+    fn has_blob(&self, digest: &Digest) -> Result<bool, StoreError> {
+        self.shared
+            .blobs
+            .contains_key(digest.as_bytes())
+            .map_err(backend)
+    }
+}

@@ -1,0 +1,139 @@
+//! `store verify`: a full consistency check of a store, reported rather than panicking.
+
+use std::collections::{BTreeMap, HashMap, HashSet};
+
+use super::{BlobStore, EventStore, RecordedEvent};
+
+/// What `verify` found.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub struct VerifyReport {
+    /// Events read.
+    pub events: u64,
+    /// Streams seen.
+    pub streams: u64,
+    /// Distinct blobs referenced (each checked against its digest).
+    pub blobs: u64,
+    /// Events per type.
+    pub by_type: BTreeMap<String, u64>,
+    /// Every fault, in log order; empty means the store is sound.
+    pub faults: Vec<String>,
+}
+
+impl VerifyReport {
+    /// Whether no fault was found.
+    pub fn ok(&self) -> bool {
+        self.faults.is_empty()
+    }
+}
+
+const PAGE: usize = 4096;
+
+/// Checks that every event decodes (through `decode`: the codec and its upcasters), that
+/// positions and stream versions are contiguous, timestamps never decrease, the stream index
+/// agrees with the log, and every referenced blob exists with the right content.
+pub fn verify(
+    store: &dyn EventStore,
+    blobs: &dyn BlobStore,
+    decode: &dyn Fn(&RecordedEvent) -> Result<(), String>,
+) -> VerifyReport {
+    let mut report = VerifyReport::default();
+    let head = store.head();
+    let mut next_version: HashMap<String, u64> = HashMap::new();
+    let mut checked_blobs = HashSet::new();
+    let mut last_us = i64::MIN;
+    let mut pos = 0;
+    // Records that could not be read: their stream versions show up as gaps, not faults.
+    let mut unreadable = 0;
+    let mut page_size = PAGE;
+    while pos < head {
+        let page = match store.read_all(pos, page_size) {
+            Ok(p) if p.is_empty() => {
+                report.faults.push(format!(
+                    "position {pos}: below the head {head} but unreadable"
+                ));
+                break;
+            }
+            Ok(p) => p,
+            Err(_) if page_size > 1 => {
+                // Find the bad record by reading this stretch one event at a time.
+                page_size = 1;
+                continue;
+            }
+            Err(e) => {
+                // Step over the bad record and go on: one fault should not hide the others.
+                report.faults.push(format!("position {pos}: {e}"));
+                unreadable += 1;
+                pos += 1;
+                continue;
+            }
+        };
+        page_size = PAGE;
+        for e in page {
+            if e.position != pos {
+                report.faults.push(format!(
+                    "position {pos}: found event at position {}",
+                    e.position
+                ));
+            }
+            pos = e.position + 1;
+            report.events += 1;
+            *report
+                .by_type
+                .entry(e.event.event_type.clone())
+                .or_default() += 1;
+            let want = next_version.entry(e.stream.clone()).or_default();
+            let explained = e.version > *want && e.version - *want <= unreadable;
+            if e.version != *want && !explained {
+                report.faults.push(format!(
+                    "position {}: stream '{}' version {} where {} was due",
+                    e.position, e.stream, e.version, want
+                ));
+            }
+            *want = e.version + 1;
+            if e.recorded_at_us < last_us {
+                report
+                    .faults
+                    .push(format!("position {}: timestamp goes backwards", e.position));
+            }
+            last_us = e.recorded_at_us;
+            if let Err(why) = decode(&e) {
+                report.faults.push(format!(
+                    "position {}: {} (schema {}) does not decode: {why}",
+                    e.position, e.event.event_type, e.event.schema_version
+                ));
+            }
+            for d in &e.event.blob_refs {
+                if !checked_blobs.insert(*d) {
+                    continue;
+                }
+                match blobs.get_blob(d) {
+                    Ok(Some(_)) => {}
+                    Ok(None) => report
+                        .faults
+                        .push(format!("position {}: blob {d} is missing", e.position)),
+                    Err(err) => report
+                        .faults
+                        .push(format!("position {}: blob {d}: {err}", e.position)),
+                }
+            }
+        }
+    }
+    report.blobs = checked_blobs.len() as u64;
+    match store.streams() {
+        Ok(index) => {
+            report.streams = index.len() as u64;
+            let counted: BTreeMap<&String, u64> =
+                next_version.iter().map(|(s, v)| (s, v - 1)).collect();
+            let indexed: BTreeMap<&String, u64> = index.iter().map(|(s, v)| (s, *v)).collect();
+            if counted != indexed {
+                report.faults.push(format!(
+                    "the stream index ({} streams) disagrees with the log ({} streams)",
+                    indexed.len(),
+                    counted.len()
+                ));
+            }
+        }
+        Err(e) => report.faults.push(format!("stream index: {e}")),
+    }
+    report
+}
