@@ -1,1 +1,56 @@
-fn main() {}
+//! `seeswitch`: the command line of the See & Switch service.
+//!
+//! Errors are `anyhow` here, at the binary's edge; the libraries use typed `thiserror` errors.
+
+mod bench;
+mod demo;
+mod serve;
+mod store_cmd;
+
+use clap::{Parser, Subcommand};
+
+/// See & Switch: interactive robot-skill programming with vision-based branching.
+#[derive(Parser)]
+#[command(name = "seeswitch", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the gRPC server on an embedded store.
+    Serve(serve::ServeArgs),
+    /// The main job, end to end against a real server on loopback.
+    Demo(demo::DemoArgs),
+    /// Inspect and check a store.
+    #[command(subcommand)]
+    Store(store_cmd::StoreCommand),
+    /// Benchmarks; with `--json` the last line printed is one JSON object of the figures.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+}
+
+fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Serve(a) => serve::run(a),
+        Command::Demo(a) => demo::run(a),
+        Command::Store(c) => store_cmd::run(c),
+        Command::Bench(c) => bench::run(c),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
