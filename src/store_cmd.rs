@@ -1,10 +1,134 @@
-//! `seeswitch store …`.
+//! `seeswitch store …`: check a store, and the crash test's appending child.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use prost::Message;
+use rand::{Rng, SeedableRng};
+use seeswitch_migrations::task_created::TaskCreatedV2;
+use seeswitch_migrations::Schema;
+use seeswitch_server::store::{
+    verify, BlobStore, EventStore, ExpectedVersion, NewEvent, RecordedEvent, SledStore,
+    StoreOptions,
+};
 
 /// Store subcommands.
 #[derive(clap::Subcommand)]
-pub enum StoreCommand {}
+pub enum StoreCommand {
+    /// Check a store: every event decodes, positions and versions are contiguous, every
+    /// referenced blob exists. Exits non-zero on any fault.
+    Verify {
+        /// Directory of the store.
+        #[arg(long)]
+        store: PathBuf,
+    },
+    /// Append in a loop, printing `ACK <position> <event id> <blob digest>` for each durable
+    /// append: the child process the crash test kills.
+    #[command(hide = true)]
+    AppendLoop {
+        /// Directory of the store.
+        #[arg(long)]
+        store: PathBuf,
+        /// Stop after this many appends.
+        #[arg(long, default_value_t = u64::MAX)]
+        count: u64,
+    },
+}
 
 /// Runs a store subcommand.
 pub fn run(c: StoreCommand) -> anyhow::Result<()> {
-    match c {}
+    match c {
+        StoreCommand::Verify { store } => run_verify(&store),
+        StoreCommand::AppendLoop { store, count } => append_loop(&store, count),
+    }
+}
+
+/// Opens an existing store, saying what to do when it is missing or in use.
+pub fn open_existing(dir: &Path) -> anyhow::Result<SledStore> {
+    anyhow::ensure!(
+        dir.is_dir(),
+        "no store at {}: pass the directory given to `seeswitch serve --store`",
+        dir.display()
+    );
+    SledStore::open(dir, StoreOptions::default()).with_context(|| {
+        format!(
+            "opening the store in {} (if a server is running on it, stop it first)",
+            dir.display()
+        )
+    })
+}
+
+/// Decodes an event's payload at the current schema: the check `verify` applies to each event.
+pub fn decode_check(schema: &Schema, e: &RecordedEvent) -> Result<(), String> {
+    schema
+        .upcast(
+            &e.event.event_type,
+            e.event.schema_version,
+            &e.event.payload,
+        )
+        .map(|_| ())
+        .map_err(|err| err.to_string())
+}
+
+fn run_verify(dir: &Path) -> anyhow::Result<()> {
+    let store = open_existing(dir)?;
+    let schema = Schema::seeswitch();
+    let report = verify(&store, &store, &|e| decode_check(&schema, e));
+    println!("store {}", dir.display());
+    println!("  events  {}", report.events);
+    println!("  streams {}", report.streams);
+    println!(
+        "  blobs   {} (each checked against its digest)",
+        report.blobs
+    );
+    for (t, n) in &report.by_type {
+        println!("    {t:<24} {n}");
+    }
+    if report.ok() {
+        println!("OK: no faults");
+        Ok(())
+    } else {
+        for f in &report.faults {
+            println!("FAULT {f}");
+        }
+        anyhow::bail!("{} fault(s) in {}", report.faults.len(), dir.display())
+    }
+}
+
+fn append_loop(dir: &Path, count: u64) -> anyhow::Result<()> {
+    let store = SledStore::open(dir, StoreOptions::default())?;
+    let mut rng = rand::rngs::StdRng::from_entropy();
+    let run: u64 = rng.gen();
+    let mut out = std::io::stdout().lock();
+    for i in 0..count {
+        // A frame-sized blob, then an event that references it: the pair a robot writes.
+        let mut frame = vec![0u8; rng.gen_range(1024..32 * 1024)];
+        rng.fill(&mut frame[..]);
+        let digest = store.put_blob(&frame)?;
+        let id = format!("probe-{run:016x}-{i}");
+        let payload = TaskCreatedV2 {
+            name: format!("crash probe {i}"),
+            context_window: 10,
+        }
+        .encode_to_vec();
+        let event = NewEvent {
+            id: id.clone(),
+            event_type: "TaskCreated".into(),
+            schema_version: 2,
+            actor: "crash-test".into(),
+            correlation_id: format!("{run:016x}"),
+            payload,
+            blob_refs: vec![digest],
+        };
+        let r = store.append(
+            &format!("task-{id}"),
+            ExpectedVersion::NoStream,
+            vec![event],
+        )?;
+        // Printed only after append returned, i.e. after the flush: this line is the ack.
+        writeln!(out, "ACK {} {id} {digest}", r.first_position)?;
+        out.flush()?;
+    }
+    Ok(())
 }

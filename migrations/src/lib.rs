@@ -11,7 +11,7 @@
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 
-mod task_created;
+pub mod task_created;
 
 /// Why an event could not be brought to the current schema.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
@@ -124,10 +124,12 @@ impl Schema {
         let mut bytes = Cow::Borrowed(payload);
         for v in version..current {
             let key = self.current.get_key_value(event_type).map(|(k, _)| (*k, v));
-            let u = key.and_then(|k| self.upcasters.get(&k)).ok_or_else(|| MigrationError::NoPath {
-                event_type: event_type.to_string(),
-                from: v,
-            })?;
+            let u =
+                key.and_then(|k| self.upcasters.get(&k))
+                    .ok_or_else(|| MigrationError::NoPath {
+                        event_type: event_type.to_string(),
+                        from: v,
+                    })?;
             bytes = Cow::Owned(u.upcast(&bytes)?);
         }
         Ok(bytes)
@@ -148,10 +150,22 @@ mod tests {
     #[test]
     fn errors_name_the_problem() {
         let s = Schema::seeswitch();
-        assert_eq!(s.upcast("Nope", 1, b""), Err(MigrationError::UnknownType("Nope".into())));
-        assert!(matches!(s.upcast("TaskCreated", 3, b""), Err(MigrationError::FromTheFuture { .. })));
-        assert!(matches!(s.upcast("BranchAdded", 0, b""), Err(MigrationError::NoPath { .. })));
-        assert!(matches!(s.upcast("TaskCreated", 1, b"\xff\xff"), Err(MigrationError::Undecodable { .. })));
+        assert_eq!(
+            s.upcast("Nope", 1, b""),
+            Err(MigrationError::UnknownType("Nope".into()))
+        );
+        assert!(matches!(
+            s.upcast("TaskCreated", 3, b""),
+            Err(MigrationError::FromTheFuture { .. })
+        ));
+        assert!(matches!(
+            s.upcast("BranchAdded", 0, b""),
+            Err(MigrationError::NoPath { .. })
+        ));
+        assert!(matches!(
+            s.upcast("TaskCreated", 1, b"\xff\xff"),
+            Err(MigrationError::Undecodable { .. })
+        ));
     }
 
     #[test]

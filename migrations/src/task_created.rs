@@ -59,10 +59,21 @@ mod tests {
 
     #[test]
     fn v1_bytes_read_as_v2() {
-        let stored = TaskCreatedV1 { name: "peg pick".into() }.encode_to_vec();
-        let lifted = Schema::seeswitch().upcast("TaskCreated", 1, &stored).unwrap();
+        let stored = TaskCreatedV1 {
+            name: "peg pick".into(),
+        }
+        .encode_to_vec();
+        let lifted = Schema::seeswitch()
+            .upcast("TaskCreated", 1, &stored)
+            .unwrap();
         let v2 = TaskCreatedV2::decode(&*lifted).unwrap();
-        assert_eq!(v2, TaskCreatedV2 { name: "peg pick".into(), context_window: 10 });
+        assert_eq!(
+            v2,
+            TaskCreatedV2 {
+                name: "peg pick".into(),
+                context_window: 10
+            }
+        );
         // The stored bytes themselves are untouched.
         assert_eq!(TaskCreatedV1::decode(&*stored).unwrap().name, "peg pick");
     }

@@ -136,20 +136,7 @@ fn id_key(id: &str) -> Vec<u8> {
 
 /// Encodes an event as stored: checksum, then the prost envelope.
 pub(crate) fn encode_record(e: &RecordedEvent) -> Vec<u8> {
-    let stored = StoredEvent {
-        position: e.position,
-        stream: e.stream.clone(),
-        version: e.version,
-        id: e.event.id.clone(),
-        event_type: e.event.event_type.clone(),
-        schema_version: e.event.schema_version,
-        recorded_at_us: e.recorded_at_us,
-        actor: e.event.actor.clone(),
-        correlation_id: e.event.correlation_id.clone(),
-        payload: e.event.payload.clone(),
-        blob_refs: e.event.blob_refs.iter().map(|d| d.0.to_vec()).collect(),
-    };
-    let body = stored.encode_to_vec();
+    let body = StoredEvent::from(e).encode_to_vec();
     let mut out = Vec::with_capacity(body.len() + 4);
     out.extend_from_slice(&crc32fast::hash(&body).to_le_bytes());
     out.extend_from_slice(&body);
@@ -199,6 +186,24 @@ pub(crate) fn decode_record(position: u64, bytes: &[u8]) -> Result<RecordedEvent
             blob_refs,
         },
     })
+}
+
+impl From<&RecordedEvent> for StoredEvent {
+    fn from(e: &RecordedEvent) -> Self {
+        StoredEvent {
+            position: e.position,
+            stream: e.stream.clone(),
+            version: e.version,
+            id: e.event.id.clone(),
+            event_type: e.event.event_type.clone(),
+            schema_version: e.event.schema_version,
+            recorded_at_us: e.recorded_at_us,
+            actor: e.event.actor.clone(),
+            correlation_id: e.event.correlation_id.clone(),
+            payload: e.event.payload.clone(),
+            blob_refs: e.event.blob_refs.iter().map(|d| d.0.to_vec()).collect(),
+        }
+    }
 }
 
 /// The writer's view: everything applied so far, flushed or not.

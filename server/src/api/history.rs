@@ -1,0 +1,127 @@
+//! The History service: the log itself, for auditors and for replaying past sessions.
+
+use std::sync::Arc;
+
+use seeswitch_proto::v1::{
+    history_server::History, ReadAllRequest, ReadAllResponse, ReadStreamRequest, StoredEvent,
+    SubscribeRequest,
+};
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Request, Response, Status};
+
+use super::status::store_status;
+use crate::store::{Direction, EventStore, Subscription, SubscriptionFilter};
+
+/// Most events one read returns; larger asks are cut to it (page with `from_position`).
+const MAX_READ: usize = 10_000;
+/// Events buffered per subscriber before the server waits for the client to read.
+const SUBSCRIBER_BUFFER: usize = 256;
+
+/// Serves `seeswitch.v1.History` over any event store.
+pub struct HistoryService {
+    store: Arc<dyn EventStore>,
+}
+
+impl HistoryService {
+    /// A history service reading `store`.
+    pub fn new(store: Arc<dyn EventStore>) -> Self {
+        HistoryService { store }
+    }
+
+    /// Runs a blocking store read off the async executor.
+    async fn blocking<T: Send + 'static>(
+        &self,
+        f: impl FnOnce(&dyn EventStore) -> Result<T, crate::store::StoreError> + Send + 'static,
+    ) -> Result<T, Status> {
+        let store = self.store.clone();
+        tokio::task::spawn_blocking(move || f(&*store))
+            .await
+            .map_err(|e| Status::internal(format!("store task failed: {e}")))?
+            .map_err(store_status)
+    }
+}
+
+fn page_size(max: u32) -> usize {
+    if max == 0 {
+        MAX_READ
+    } else {
+        (max as usize).min(MAX_READ)
+    }
+}
+
+#[tonic::async_trait]
+impl History for HistoryService {
+    async fn read_all(
+        &self,
+        req: Request<ReadAllRequest>,
+    ) -> Result<Response<ReadAllResponse>, Status> {
+        let r = req.into_inner();
+        let (events, head) = self
+            .blocking(move |s| Ok((s.read_all(r.from_position, page_size(r.max))?, s.head())))
+            .await?;
+        Ok(Response::new(ReadAllResponse {
+            events: events.iter().map(StoredEvent::from).collect(),
+            head,
+        }))
+    }
+
+    async fn read_stream(
+        &self,
+        req: Request<ReadStreamRequest>,
+    ) -> Result<Response<ReadAllResponse>, Status> {
+        let r = req.into_inner();
+        if r.stream.is_empty() {
+            return Err(Status::invalid_argument(
+                "name the stream to read (a task id)",
+            ));
+        }
+        let direction = if r.backward {
+            Direction::Backward
+        } else {
+            Direction::Forward
+        };
+        let (events, head) = self
+            .blocking(move |s| {
+                Ok((
+                    s.read_stream(&r.stream, r.from_version, direction, page_size(r.max))?,
+                    s.head(),
+                ))
+            })
+            .await?;
+        Ok(Response::new(ReadAllResponse {
+            events: events.iter().map(StoredEvent::from).collect(),
+            head,
+        }))
+    }
+
+    type SubscribeStream = ReceiverStream<Result<StoredEvent, Status>>;
+
+    async fn subscribe(
+        &self,
+        req: Request<SubscribeRequest>,
+    ) -> Result<Response<Self::SubscribeStream>, Status> {
+        let r = req.into_inner();
+        let filter = if r.stream.is_empty() {
+            SubscriptionFilter::All
+        } else {
+            SubscriptionFilter::Stream(r.stream)
+        };
+        let mut sub = Subscription::new(self.store.clone(), filter, r.from_position);
+        // Bounded channel: a slow client makes this task wait, it does not grow a buffer.
+        let (tx, rx) = tokio::sync::mpsc::channel(SUBSCRIBER_BUFFER);
+        tokio::spawn(async move {
+            loop {
+                let item = sub
+                    .next()
+                    .await
+                    .map(|e| StoredEvent::from(&e))
+                    .map_err(store_status);
+                let failed = item.is_err();
+                if tx.send(item).await.is_err() || failed {
+                    break; // client went away, or the store failed and the client was told
+                }
+            }
+        });
+        Ok(Response::new(ReceiverStream::new(rx)))
+    }
+}

@@ -1,0 +1,102 @@
+//! Durability under kill -9: a child appends in a loop and prints each acknowledged append;
+//! we SIGKILL it at random moments, reopen the store, and every acknowledged event must be
+//! there, intact, with its blob, and `store verify` must pass.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use rand::{Rng, SeedableRng};
+use seeswitch_server::digest::Digest;
+use seeswitch_server::store::{BlobStore, EventStore, SledStore, StoreOptions};
+
+const CYCLES: usize = 20;
+
+struct Ack {
+    position: u64,
+    id: String,
+    blob: Digest,
+}
+
+/// Runs one child until killed after `after`, returning the acks it printed in full.
+fn run_and_kill(store: &std::path::Path, after: Duration) -> Vec<Ack> {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_seeswitch"))
+        .args(["store", "append-loop", "--store"])
+        .arg(store)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("spawn seeswitch");
+    let stdout = child.stdout.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut acks = Vec::new();
+        let mut r = BufReader::new(stdout);
+        let mut line = String::new();
+        while r.read_line(&mut line).unwrap_or(0) > 0 {
+            // A line cut by the kill has no newline: it was never fully acknowledged to us.
+            if let Some(l) = line.strip_suffix('\n') {
+                let f: Vec<&str> = l.split(' ').collect();
+                assert_eq!(f[0], "ACK", "unexpected child output {l:?}");
+                acks.push(Ack {
+                    position: f[1].parse().unwrap(),
+                    id: f[2].to_string(),
+                    blob: f[3].parse().unwrap(),
+                });
+            }
+            line.clear();
+        }
+        acks
+    });
+    std::thread::sleep(after);
+    child.kill().expect("SIGKILL the child");
+    child.wait().unwrap();
+    reader.join().unwrap()
+}
+
+#[test]
+fn acknowledged_appends_survive_sigkill() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(0x5eed);
+    let mut all_acks: Vec<Ack> = Vec::new();
+    for cycle in 0..CYCLES {
+        let acks = run_and_kill(dir.path(), Duration::from_millis(rng.gen_range(60..400)));
+        all_acks.extend(acks);
+        let store =
+            SledStore::open(dir.path(), StoreOptions::default()).expect("reopen after kill");
+        assert!(store.head() >= all_acks.len() as u64);
+        for ack in &all_acks {
+            let e = store.read_all(ack.position, 1).unwrap();
+            assert_eq!(
+                e.len(),
+                1,
+                "cycle {cycle}: acknowledged position {} is missing",
+                ack.position
+            );
+            assert_eq!(
+                e[0].event.id, ack.id,
+                "cycle {cycle}: wrong event at {}",
+                ack.position
+            );
+            assert_eq!(e[0].event.blob_refs, vec![ack.blob]);
+            let blob = store
+                .get_blob(&ack.blob)
+                .unwrap()
+                .expect("blob of an acknowledged event");
+            assert_eq!(Digest::of(&blob), ack.blob);
+        }
+    }
+    assert!(
+        all_acks.len() > CYCLES,
+        "the child acknowledged only {} appends",
+        all_acks.len()
+    );
+    let verify = Command::new(env!("CARGO_BIN_EXE_seeswitch"))
+        .args(["store", "verify", "--store"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&verify.stdout);
+    assert!(verify.status.success(), "store verify failed:\n{out}");
+    assert!(out.contains("OK: no faults"), "{out}");
+}
