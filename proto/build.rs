@@ -1,1 +1,24 @@
-fn main() {}
+//! Compiles every `.proto` under `proto/seeswitch/v1/` with a vendored protoc, so a fresh
+//! machine needs no system protoc.
+use std::path::PathBuf;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let protoc = protoc_bin_vendored::protoc_bin_path()?;
+    // SAFETY-free: build scripts are single-threaded; PROTOC is read by prost-build below.
+    unsafe { std::env::set_var("PROTOC", protoc) };
+    let dir = PathBuf::from("proto/seeswitch/v1");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "proto"))
+        .collect();
+    files.sort();
+    println!("cargo:rerun-if-changed={}", dir.display());
+    for f in &files {
+        println!("cargo:rerun-if-changed={}", f.display());
+    }
+    tonic_prost_build::configure()
+        .build_server(true)
+        .build_client(true)
+        .compile_protos(&files, &[PathBuf::from("proto")])?;
+    Ok(())
+}

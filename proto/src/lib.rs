@@ -1,1 +1,10 @@
-//! placeholder
+//! The public API of See & Switch (`seeswitch.v1`) and the stored event schemas.
+//!
+//! Everything here is generated from `proto/seeswitch/v1/*.proto` by `build.rs`.
+
+/// Package `seeswitch.v1`: services, request/response messages, event payloads and the
+/// stored event envelope.
+pub mod v1 {
+    #![allow(missing_docs, clippy::all, clippy::pedantic)]
+    tonic::include_proto!("seeswitch.v1");
+}

@@ -1,1 +1,31 @@
-//! The task-graph domain (paper Sec. III-A..III-C). Pure: no tonic, no sled.
+//! The task-graph domain (paper Sec. III-A..III-C). Pure: no tonic, no sled, no store.
+//!
+//! A [`TaskGraph`] is folded from [`TaskEvent`]s by [`TaskGraph::apply`], the only way it
+//! changes; [`TaskGraph::handle`] turns a [`Command`] into the events to append.
+
+mod anomaly;
+mod apply;
+mod command;
+mod decision;
+mod error;
+mod event;
+mod id;
+mod part;
+mod pose;
+mod recording;
+mod sample;
+mod task;
+mod variant;
+
+pub use anomaly::{Anomaly, AnomalyStatus};
+pub use command::{BranchIds, Command, Recovery, RecoveryDemonstration};
+pub use decision::{DecisionState, DEFAULT_WINDOW};
+pub use error::GraphError;
+pub use event::TaskEvent;
+pub use id::{AnomalyId, DsId, InvalidId, PartId, RecordingId, TaskId, MAX_ID_LEN};
+pub use part::SkillPart;
+pub use pose::{Pose, PoseError, UNIT_QUATERNION_TOLERANCE};
+pub use recording::{Modality, Recording};
+pub use sample::{validate_samples, Sample};
+pub use task::TaskGraph;
+pub use variant::{SkillVariant, TracePoint};

@@ -1,0 +1,119 @@
+//! The task graph `G = (D, Parts)` of one task, and the queries execution and training need.
+
+use std::collections::BTreeMap;
+
+use super::{
+    Anomaly, AnomalyId, DecisionState, DsId, PartId, Recording, RecordingId, SkillPart, TaskId,
+    DEFAULT_WINDOW,
+};
+
+/// The state of one task, folded from its events. Maps are ordered so that two graphs built
+/// from the same events compare equal and iterate alike.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TaskGraph {
+    /// The task (the event stream's id).
+    pub task: TaskId,
+    /// Human-readable name.
+    pub name: String,
+    /// `e`: context-window length given to every new DS.
+    pub e: u32,
+    /// Every recording: demonstrations and rollouts.
+    pub recordings: BTreeMap<RecordingId, Recording>,
+    /// Recorded rollouts and the part each was executed on.
+    pub rollouts: BTreeMap<RecordingId, PartId>,
+    /// `Parts^T`.
+    pub parts: BTreeMap<PartId, SkillPart>,
+    /// `D`.
+    pub decision_states: BTreeMap<DsId, DecisionState>,
+    /// `s_0`, once demonstrated.
+    pub root: Option<PartId>,
+    /// Every anomaly ever raised, pending or resolved (ids are never reused).
+    pub anomalies: BTreeMap<AnomalyId, Anomaly>,
+    /// Number of events applied; 0 means the task is not created yet.
+    pub version: u64,
+}
+
+impl TaskGraph {
+    /// The state of a task stream before its first event.
+    pub fn new(task: TaskId) -> Self {
+        TaskGraph {
+            task,
+            name: String::new(),
+            e: DEFAULT_WINDOW,
+            recordings: BTreeMap::new(),
+            rollouts: BTreeMap::new(),
+            parts: BTreeMap::new(),
+            decision_states: BTreeMap::new(),
+            root: None,
+            anomalies: BTreeMap::new(),
+            version: 0,
+        }
+    }
+
+    /// True once `TaskCreated` has been applied (it must be the first event).
+    pub fn is_created(&self) -> bool {
+        self.version > 0
+    }
+
+    /// The part `id`.
+    pub fn part(&self, id: &PartId) -> Option<&SkillPart> {
+        self.parts.get(id)
+    }
+
+    /// The decision state `id`.
+    pub fn decision_state(&self, id: &DsId) -> Option<&DecisionState> {
+        self.decision_states.get(id)
+    }
+
+    /// The anomaly `id`.
+    pub fn anomaly(&self, id: &AnomalyId) -> Option<&Anomaly> {
+        self.anomalies.get(id)
+    }
+
+    /// Anomalies still awaiting the user or a recovery, in id order.
+    pub fn pending_anomalies(&self) -> impl Iterator<Item = &Anomaly> {
+        self.anomalies.values().filter(|a| a.status.is_pending())
+    }
+
+    /// `M^U_d` of `ds`, in insertion order.
+    pub fn successors(&self, ds: &DsId) -> Option<&[PartId]> {
+        self.decision_states
+            .get(ds)
+            .map(|d| d.successors.as_slice())
+    }
+
+    /// The DS that `part` leads to; `None` for a part that ends the task.
+    pub fn ds_at_end_of(&self, part: &PartId) -> Option<&DecisionState> {
+        self.decision_states.values().find(|d| &d.incoming == part)
+    }
+
+    /// The DS that `part` is a successor of; `None` for the root.
+    pub fn ds_at_start_of(&self, part: &PartId) -> Option<&DecisionState> {
+        self.decision_states
+            .values()
+            .find(|d| d.successors.contains(part))
+    }
+
+    /// The DS whose classifier is active while executing `part` at task time `t`.
+    ///
+    /// A DS's window `W_d` begins at `t_d`, where its incoming part ends, so during the window
+    /// the robot is already on one of the successors and the classifier decides whether to
+    /// switch to a sibling. Hence: the DS at which `part` starts, if `t` lies in its window;
+    /// otherwise none (only the anomaly monitor runs).
+    pub fn active_ds(&self, part: &PartId, t: u32) -> Option<&DecisionState> {
+        self.ds_at_start_of(part)
+            .filter(|d| d.context_window().contains(&t))
+    }
+
+    /// The parts whose frames inside `W_d` train the classifier of `ds`: its permitted
+    /// successors, each with its demonstration and aggregated rollouts.
+    pub fn training_parts(&self, ds: &DsId) -> Option<Vec<&SkillPart>> {
+        let d = self.decision_states.get(ds)?;
+        Some(
+            d.successors
+                .iter()
+                .filter_map(|p| self.parts.get(p))
+                .collect(),
+        )
+    }
+}
