@@ -17,6 +17,9 @@ mod sample;
 mod task;
 mod variant;
 
+#[cfg(test)]
+mod testkit;
+
 pub use anomaly::{Anomaly, AnomalyStatus};
 pub use command::{BranchIds, Command, Recovery, RecoveryDemonstration};
 pub use decision::{DecisionState, DEFAULT_WINDOW};
