@@ -20,7 +20,9 @@ impl Digest {
 
     /// Parses 32 raw bytes (as carried in protobuf `bytes` fields).
     pub fn from_slice(bytes: &[u8]) -> Result<Self, DigestError> {
-        let arr: [u8; 32] = bytes.try_into().map_err(|_| DigestError::Length(bytes.len()))?;
+        let arr: [u8; 32] = bytes
+            .try_into()
+            .map_err(|_| DigestError::Length(bytes.len()))?;
         Ok(Digest(arr))
     }
 

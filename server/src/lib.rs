@@ -2,6 +2,7 @@
 //!
 //! Modules, one per concept: `store` (event log + blobs), `graph` (the task-graph domain),
 //! `import` (the authors' recordings).
+pub mod codec;
 pub mod digest;
 pub mod graph;
 pub mod import;

@@ -18,7 +18,7 @@ mod task;
 mod variant;
 
 #[cfg(test)]
-mod testkit;
+pub(crate) mod testkit;
 
 pub use anomaly::{Anomaly, AnomalyStatus};
 pub use command::{BranchIds, Command, Recovery, RecoveryDemonstration};

@@ -1,0 +1,434 @@
+//! The persisted form of domain events: `TaskEvent` <-> (type name, prost payload) of
+//! `seeswitch.v1` messages in `events.proto`. Storage adapts to the domain here, so the
+//! domain never sees protobuf.
+
+use prost::Message;
+use seeswitch_proto::v1 as pb;
+
+use crate::digest::{Digest, DigestError};
+use crate::graph::{
+    AnomalyId, DsId, InvalidId, Modality, PartId, Recording, RecordingId, TaskEvent,
+};
+
+/// Every event type this build can decode.
+pub const EVENT_TYPES: [&str; 9] = [
+    "TaskCreated",
+    "DemonstrationRecorded",
+    "RolloutRecorded",
+    "AnomalyRaised",
+    "AnomalyConfirmed",
+    "AnomalyDismissed",
+    "DecisionStateInserted",
+    "BranchAdded",
+    "RolloutAggregated",
+];
+
+/// A stored event that cannot become a [`TaskEvent`].
+#[derive(Debug, PartialEq, thiserror::Error)]
+pub enum CodecError {
+    /// The type name is not one this build knows.
+    #[error(
+        "unknown event type {0:?}; this build knows {known}: upgrade the server or add an upcaster",
+        known = EVENT_TYPES.join(", ")
+    )]
+    UnknownType(String),
+    /// The bytes are not a valid payload of the type.
+    #[error("cannot decode a {event_type} payload: {source}")]
+    Undecodable {
+        /// The event type.
+        event_type: &'static str,
+        /// What prost reported.
+        source: prost::DecodeError,
+    },
+    /// An id field holds an invalid id.
+    #[error("{event_type}: {source}")]
+    InvalidId {
+        /// The event type.
+        event_type: &'static str,
+        /// Which id and why.
+        source: InvalidId,
+    },
+    /// A required message field is absent.
+    #[error("{event_type}: field {field} is missing")]
+    Missing {
+        /// The event type.
+        event_type: &'static str,
+        /// The field.
+        field: &'static str,
+    },
+    /// A trajectory digest of the wrong length.
+    #[error("{event_type}: trajectory {source}")]
+    BadDigest {
+        /// The event type.
+        event_type: &'static str,
+        /// The problem.
+        source: DigestError,
+    },
+    /// A modality value that names no modality.
+    #[error("{event_type}: modality {value} is not kinesthetic, joystick, gesture or scripted")]
+    BadModality {
+        /// The event type.
+        event_type: &'static str,
+        /// The raw value.
+        value: i32,
+    },
+}
+
+/// The stored type name and payload bytes of `event`.
+pub fn encode(event: &TaskEvent) -> (&'static str, Vec<u8>) {
+    let bytes = match event.clone() {
+        TaskEvent::TaskCreated { name, e } => pb::TaskCreated {
+            name,
+            context_window: e,
+        }
+        .encode_to_vec(),
+        TaskEvent::DemonstrationRecorded { recording, part } => pb::DemonstrationRecorded {
+            recording: Some(recording_to_pb(recording)),
+            part: part.to_string(),
+        }
+        .encode_to_vec(),
+        TaskEvent::RolloutRecorded { recording, part } => pb::RolloutRecorded {
+            recording: Some(recording_to_pb(recording)),
+            part: part.to_string(),
+        }
+        .encode_to_vec(),
+        TaskEvent::AnomalyRaised {
+            anomaly,
+            part,
+            t,
+            score,
+            rollout,
+        } => pb::AnomalyRaised {
+            anomaly: anomaly.to_string(),
+            part: part.to_string(),
+            t,
+            score,
+            rollout: rollout.map(|r| r.to_string()),
+        }
+        .encode_to_vec(),
+        TaskEvent::AnomalyConfirmed { anomaly } => pb::AnomalyConfirmed {
+            anomaly: anomaly.to_string(),
+        }
+        .encode_to_vec(),
+        TaskEvent::AnomalyDismissed { anomaly } => pb::AnomalyDismissed {
+            anomaly: anomaly.to_string(),
+        }
+        .encode_to_vec(),
+        TaskEvent::DecisionStateInserted { ds, t, split, tail } => pb::DecisionStateInserted {
+            ds: ds.to_string(),
+            t,
+            split: split.to_string(),
+            tail: tail.to_string(),
+        }
+        .encode_to_vec(),
+        TaskEvent::BranchAdded {
+            ds,
+            part,
+            recording,
+            anomaly,
+            offset,
+        } => pb::BranchAdded {
+            ds: ds.to_string(),
+            part: part.to_string(),
+            recording: Some(recording_to_pb(recording)),
+            anomaly: anomaly.to_string(),
+            offset,
+        }
+        .encode_to_vec(),
+        TaskEvent::RolloutAggregated {
+            ds,
+            part,
+            recording,
+        } => pb::RolloutAggregated {
+            ds: ds.map(|d| d.to_string()),
+            part: part.to_string(),
+            recording: recording.to_string(),
+        }
+        .encode_to_vec(),
+    };
+    (event.type_name(), bytes)
+}
+
+/// The event stored as `event_type` with `payload`.
+pub fn decode(event_type: &str, payload: &[u8]) -> Result<TaskEvent, CodecError> {
+    let ty = EVENT_TYPES
+        .iter()
+        .copied()
+        .find(|t| *t == event_type)
+        .ok_or_else(|| CodecError::UnknownType(event_type.to_string()))?;
+    let undecodable = |source| CodecError::Undecodable {
+        event_type: ty,
+        source,
+    };
+    let part = |s: String| id(ty, PartId::new, s);
+    let anomaly = |s: String| id(ty, AnomalyId::new, s);
+    let ds = |s: String| id(ty, DsId::new, s);
+    let rec_id = |s: String| id(ty, RecordingId::new, s);
+    let event = match ty {
+        "TaskCreated" => {
+            let m = pb::TaskCreated::decode(payload).map_err(undecodable)?;
+            TaskEvent::TaskCreated {
+                name: m.name,
+                e: m.context_window,
+            }
+        }
+        "DemonstrationRecorded" => {
+            let m = pb::DemonstrationRecorded::decode(payload).map_err(undecodable)?;
+            TaskEvent::DemonstrationRecorded {
+                recording: recording_from_pb(ty, m.recording)?,
+                part: part(m.part)?,
+            }
+        }
+        "RolloutRecorded" => {
+            let m = pb::RolloutRecorded::decode(payload).map_err(undecodable)?;
+            TaskEvent::RolloutRecorded {
+                recording: recording_from_pb(ty, m.recording)?,
+                part: part(m.part)?,
+            }
+        }
+        "AnomalyRaised" => {
+            let m = pb::AnomalyRaised::decode(payload).map_err(undecodable)?;
+            TaskEvent::AnomalyRaised {
+                anomaly: anomaly(m.anomaly)?,
+                part: part(m.part)?,
+                t: m.t,
+                score: m.score,
+                rollout: m.rollout.map(rec_id).transpose()?,
+            }
+        }
+        "AnomalyConfirmed" => {
+            let m = pb::AnomalyConfirmed::decode(payload).map_err(undecodable)?;
+            TaskEvent::AnomalyConfirmed {
+                anomaly: anomaly(m.anomaly)?,
+            }
+        }
+        "AnomalyDismissed" => {
+            let m = pb::AnomalyDismissed::decode(payload).map_err(undecodable)?;
+            TaskEvent::AnomalyDismissed {
+                anomaly: anomaly(m.anomaly)?,
+            }
+        }
+        "DecisionStateInserted" => {
+            let m = pb::DecisionStateInserted::decode(payload).map_err(undecodable)?;
+            TaskEvent::DecisionStateInserted {
+                ds: ds(m.ds)?,
+                t: m.t,
+                split: part(m.split)?,
+                tail: part(m.tail)?,
+            }
+        }
+        "BranchAdded" => {
+            let m = pb::BranchAdded::decode(payload).map_err(undecodable)?;
+            TaskEvent::BranchAdded {
+                ds: ds(m.ds)?,
+                part: part(m.part)?,
+                recording: recording_from_pb(ty, m.recording)?,
+                anomaly: anomaly(m.anomaly)?,
+                offset: m.offset,
+            }
+        }
+        _ => {
+            let m = pb::RolloutAggregated::decode(payload).map_err(undecodable)?;
+            TaskEvent::RolloutAggregated {
+                ds: m.ds.map(ds).transpose()?,
+                part: part(m.part)?,
+                recording: rec_id(m.recording)?,
+            }
+        }
+    };
+    Ok(event)
+}
+
+fn id<T>(
+    event_type: &'static str,
+    new: fn(String) -> Result<T, InvalidId>,
+    value: String,
+) -> Result<T, CodecError> {
+    new(value).map_err(|source| CodecError::InvalidId { event_type, source })
+}
+
+fn recording_to_pb(r: Recording) -> pb::RecordingRef {
+    let modality = match r.modality {
+        Modality::Kinesthetic => pb::TeachingModality::Kinesthetic,
+        Modality::Joystick => pb::TeachingModality::Joystick,
+        Modality::Gesture => pb::TeachingModality::Gesture,
+        Modality::Scripted => pb::TeachingModality::Scripted,
+    };
+    pb::RecordingRef {
+        id: r.id.to_string(),
+        trajectory: r.trajectory.as_bytes().to_vec(),
+        len: r.len,
+        modality: modality as i32,
+    }
+}
+
+fn recording_from_pb(
+    event_type: &'static str,
+    m: Option<pb::RecordingRef>,
+) -> Result<Recording, CodecError> {
+    let m = m.ok_or(CodecError::Missing {
+        event_type,
+        field: "recording",
+    })?;
+    let modality = match pb::TeachingModality::try_from(m.modality) {
+        Ok(pb::TeachingModality::Kinesthetic) => Modality::Kinesthetic,
+        Ok(pb::TeachingModality::Joystick) => Modality::Joystick,
+        Ok(pb::TeachingModality::Gesture) => Modality::Gesture,
+        Ok(pb::TeachingModality::Scripted) => Modality::Scripted,
+        Ok(pb::TeachingModality::Unspecified) | Err(_) => {
+            return Err(CodecError::BadModality {
+                event_type,
+                value: m.modality,
+            })
+        }
+    };
+    Ok(Recording {
+        id: id(event_type, RecordingId::new, m.id)?,
+        trajectory: Digest::from_slice(&m.trajectory)
+            .map_err(|source| CodecError::BadDigest { event_type, source })?,
+        len: m.len,
+        modality,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::graph::testkit::*;
+
+    fn every_event() -> Vec<TaskEvent> {
+        vec![
+            TaskEvent::TaskCreated {
+                name: "peg pick".into(),
+                e: 10,
+            },
+            TaskEvent::DemonstrationRecorded {
+                recording: recording("d0", 100),
+                part: part("s0"),
+            },
+            TaskEvent::RolloutRecorded {
+                recording: Recording {
+                    modality: Modality::Scripted,
+                    ..recording("ro", 7)
+                },
+                part: part("s0"),
+            },
+            TaskEvent::AnomalyRaised {
+                anomaly: anomaly("a1"),
+                part: part("s0"),
+                t: 40,
+                score: 0.25,
+                rollout: Some(rec("ro")),
+            },
+            TaskEvent::AnomalyRaised {
+                anomaly: anomaly("a2"),
+                part: part("s0"),
+                t: 0,
+                score: -1.5,
+                rollout: None,
+            },
+            TaskEvent::AnomalyConfirmed {
+                anomaly: anomaly("a1"),
+            },
+            TaskEvent::AnomalyDismissed {
+                anomaly: anomaly("a2"),
+            },
+            TaskEvent::DecisionStateInserted {
+                ds: ds("d1"),
+                t: 40,
+                split: part("s0"),
+                tail: part("s0b"),
+            },
+            TaskEvent::BranchAdded {
+                ds: ds("d1"),
+                part: part("n1"),
+                recording: Recording {
+                    modality: Modality::Gesture,
+                    ..recording("r1", 3)
+                },
+                anomaly: anomaly("a1"),
+                offset: 40,
+            },
+            TaskEvent::RolloutAggregated {
+                ds: Some(ds("d1")),
+                part: part("s0b"),
+                recording: rec("ro"),
+            },
+            TaskEvent::RolloutAggregated {
+                ds: None,
+                part: part("s0"),
+                recording: rec("ro"),
+            },
+        ]
+    }
+
+    #[test]
+    fn every_event_round_trips() {
+        for e in every_event() {
+            let (ty, bytes) = encode(&e);
+            assert_eq!(ty, e.type_name());
+            assert_eq!(decode(ty, &bytes), Ok(e));
+        }
+    }
+
+    #[test]
+    fn task_created_payload_is_the_documented_message() {
+        let (_, bytes) = encode(&TaskEvent::TaskCreated {
+            name: "n".into(),
+            e: 12,
+        });
+        let m = pb::TaskCreated::decode(bytes.as_slice()).unwrap();
+        assert_eq!((m.name.as_str(), m.context_window), ("n", 12));
+    }
+
+    #[test]
+    fn refusals_are_typed() {
+        assert!(matches!(decode("Nope", &[]), Err(CodecError::UnknownType(t)) if t == "Nope"));
+        assert!(matches!(
+            decode("TaskCreated", &[0xff, 0xff]),
+            Err(CodecError::Undecodable { .. })
+        ));
+        let bad_id = pb::AnomalyConfirmed {
+            anomaly: String::new(),
+        }
+        .encode_to_vec();
+        assert!(matches!(
+            decode("AnomalyConfirmed", &bad_id),
+            Err(CodecError::InvalidId { .. })
+        ));
+        let missing = pb::DemonstrationRecorded {
+            recording: None,
+            part: "s0".into(),
+        }
+        .encode_to_vec();
+        assert_eq!(
+            decode("DemonstrationRecorded", &missing),
+            Err(CodecError::Missing {
+                event_type: "DemonstrationRecorded",
+                field: "recording"
+            })
+        );
+        let mut r = recording_to_pb(recording("d0", 5));
+        r.trajectory.truncate(3);
+        let short = pb::RolloutRecorded {
+            recording: Some(r.clone()),
+            part: "s0".into(),
+        }
+        .encode_to_vec();
+        assert!(matches!(
+            decode("RolloutRecorded", &short),
+            Err(CodecError::BadDigest { .. })
+        ));
+        r = recording_to_pb(recording("d0", 5));
+        r.modality = 0;
+        let unspecified = pb::RolloutRecorded {
+            recording: Some(r),
+            part: "s0".into(),
+        }
+        .encode_to_vec();
+        assert!(matches!(
+            decode("RolloutRecorded", &unspecified),
+            Err(CodecError::BadModality { value: 0, .. })
+        ));
+    }
+}
