@@ -7,6 +7,7 @@ mod anomaly;
 mod apply;
 mod command;
 mod decision;
+mod diff;
 mod error;
 mod event;
 mod id;
@@ -23,6 +24,9 @@ pub(crate) mod testkit;
 pub use anomaly::{Anomaly, AnomalyStatus};
 pub use command::{BranchIds, Command, Recovery, RecoveryDemonstration};
 pub use decision::{DecisionState, DEFAULT_WINDOW};
+pub use diff::{
+    diff, diff_events, Aggregation, Change, EventMeta, GraphDiff, RangeChange, SuccessorChange,
+};
 pub use error::GraphError;
 pub use event::TaskEvent;
 pub use id::{AnomalyId, DsId, InvalidId, PartId, RecordingId, TaskId, MAX_ID_LEN};
