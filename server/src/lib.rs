@@ -1,8 +1,10 @@
 //! See & Switch server library.
 //!
 //! Modules, one per concept: `store` (event log + blobs), `graph` (the task-graph domain),
-//! `import` (the authors' recordings).
+//! `codec` (domain events as stored payloads), `projection` (graphs by replay, time travel),
+//! `import` (the authors' recordings), `api` (gRPC services).
 pub mod api;
+pub mod codec;
 pub mod digest;
 pub mod graph;
 pub mod import;
