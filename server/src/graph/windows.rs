@@ -98,7 +98,10 @@ mod tests {
     #[test]
     fn overlapping_offsets_merge_and_far_ones_do_not() {
         // Values from the user study: probe tasks with two branches.
-        assert_eq!(cluster_offsets(&[269, 266], 10), vec![w(266, 279, &[266, 269])]);
+        assert_eq!(
+            cluster_offsets(&[269, 266], 10),
+            vec![w(266, 279, &[266, 269])]
+        );
         assert_eq!(
             cluster_offsets(&[145, 127], 10),
             vec![w(127, 137, &[127]), w(145, 155, &[145])]

@@ -1,1 +1,11 @@
 //! Importers of recordings made elsewhere (the authors' .npz folders).
+//!
+//! * [`name`]: the file-name grammar that encodes where a recording sits in a task graph;
+//! * [`npz`]: a decoder (for untrusted input) and writer of the recordings themselves;
+//! * [`study`]: grouping the names of a folder into task groups, skill parts and rollouts.
+pub mod name;
+pub mod npz;
+pub mod study;
+
+#[cfg(test)]
+mod index_tests;

@@ -202,7 +202,9 @@ pub enum NameProblem {
         found: String,
     },
     /// `_branch_` not followed by `from_<parent>_at_<offset>` or `at_<offset>`.
-    #[error("'_branch_' must be followed by 'from_<parent>_at_<offset>' or 'at_<offset>', found '{0}'")]
+    #[error(
+        "'_branch_' must be followed by 'from_<parent>_at_<offset>' or 'at_<offset>', found '{0}'"
+    )]
     BadBranch(String),
     /// Text after the last recognised suffix.
     #[error("unexpected '{0}' after the {1}")]
@@ -401,7 +403,10 @@ mod tests {
         assert_eq!(problem("jan_kin_probe.npy"), NameProblem::NotNpz);
         assert_eq!(problem("jan kin.npz"), NameProblem::BadChar(' '));
         assert_eq!(problem("jan__kin_probe.npz"), NameProblem::EmptyPart);
-        assert_eq!(problem("kin_probe.npz"), NameProblem::UnknownModality("probe".into()));
+        assert_eq!(
+            problem("kin_probe.npz"),
+            NameProblem::UnknownModality("probe".into())
+        );
         assert_eq!(problem("jan_kin.npz"), NameProblem::MissingTask);
         assert_eq!(problem("jan_kin_trial_1.npz"), NameProblem::MissingTask);
         assert!(matches!(
@@ -414,7 +419,10 @@ mod tests {
         ));
         assert!(matches!(
             problem("jan_kin_probe_branch_from_0_at_99999999999.npz"),
-            NameProblem::BadNumber { what: "<offset>", .. }
+            NameProblem::BadNumber {
+                what: "<offset>",
+                ..
+            }
         ));
         assert!(matches!(
             problem("jan_kin_probe_branch_from_0_15.npz"),

@@ -291,7 +291,11 @@ fn read_npy(name: &str, mut r: impl Read, budget: &mut Budget) -> Result<Array, 
     let len_bytes = match major {
         1 => 2,
         2 | 3 => 4,
-        _ => return Err(not_npy(format!("unknown .npy format version {major}.{minor}"))),
+        _ => {
+            return Err(not_npy(format!(
+                "unknown .npy format version {major}.{minor}"
+            )))
+        }
     };
     let mut len_buf = [0u8; 4];
     let short = || not_npy("its header is cut short".into());
@@ -595,7 +599,11 @@ impl Array {
                 .chunks_exact(4)
                 .map(|c| {
                     let b = [c[0], c[1], c[2], c[3]];
-                    f64::from(if be { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) })
+                    f64::from(if be {
+                        f32::from_be_bytes(b)
+                    } else {
+                        f32::from_le_bytes(b)
+                    })
                 })
                 .collect(),
             Kind::F8 | Kind::I8 => self
@@ -667,9 +675,8 @@ fn assemble(traj: Array, ori: Array, grip: Array, img: Array) -> Result<Recordin
             expected: "u1 (8-bit grayscale)",
         });
     }
-    let too_big = |d: u64| {
-        u32::try_from(d).map_err(|_| img.shape_error("(N, H, W) with H, W < 2^32"))
-    };
+    let too_big =
+        |d: u64| u32::try_from(d).map_err(|_| img.shape_error("(N, H, W) with H, W < 2^32"));
     let (height32, width32) = (too_big(height)?, too_big(width)?);
 
     // The sizes below were all checked against the byte budget, so they fit in usize.
@@ -836,10 +843,7 @@ pub fn encode_npz(rec: &Recording, compression: Compression) -> Result<Vec<u8>, 
             ),
         ));
     }
-    let (w, h) = rec
-        .frames
-        .first()
-        .map_or((0, 0), |f| (f.width, f.height));
+    let (w, h) = rec.frames.first().map_or((0, 0), |f| (f.width, f.height));
     let mut pixels = Vec::with_capacity(n * w as usize * h as usize);
     for (i, f) in rec.frames.iter().enumerate() {
         if (f.width, f.height) != (w, h) || f.pixels.len() as u64 != u64::from(w) * u64::from(h) {
@@ -906,10 +910,7 @@ mod tests {
         let h = npy_header("<f8", false, &[3, 5]);
         assert_eq!(h.len() % 64, 0);
         assert_eq!(h.last(), Some(&b'\n'));
-        assert_eq!(
-            parse_header("x", &h[10..], 1).unwrap().shape,
-            vec![3, 5]
-        );
+        assert_eq!(parse_header("x", &h[10..], 1).unwrap().shape, vec![3, 5]);
     }
 
     type Spec<'a> = (&'a str, &'a str, bool, &'a [u64], Vec<u8>);
@@ -943,7 +944,13 @@ mod tests {
     fn arrays() -> Vec<Spec<'static>> {
         vec![
             ("traj", "<f8", false, &[3, 2], f8(&[1., 2., 3., 4., 5., 6.])),
-            ("ori", "<f8", false, &[4, 2], f8(&[1., 1., 0., 0., 0., 0., 0., 0.])),
+            (
+                "ori",
+                "<f8",
+                false,
+                &[4, 2],
+                f8(&[1., 1., 0., 0., 0., 0., 0., 0.]),
+            ),
             ("grip", "<f8", false, &[2], f8(&[0., 1.])),
             ("img", "|u1", false, &[2, 1, 2], vec![1, 2, 3, 4]),
             ("spiral_flag", "|b1", false, &[2], vec![0, 1]),
@@ -1051,7 +1058,13 @@ mod tests {
     fn non_finite_values_are_rejected() {
         for bad in [f64::NAN, f64::INFINITY] {
             let mut a = arrays();
-            a[1] = ("ori", "<f8", false, &[4, 2], f8(&[1., 1., 0., bad, 0., 0., 0., 0.]));
+            a[1] = (
+                "ori",
+                "<f8",
+                false,
+                &[4, 2],
+                f8(&[1., 1., 0., bad, 0., 0., 0., 0.]),
+            );
             assert_eq!(
                 decode_npz(&archive(&a)).unwrap_err(),
                 NpzError::NonFinite {
@@ -1077,12 +1090,7 @@ mod tests {
     fn corrupted_payload_fails_the_crc() {
         let mut bytes = archive(&arrays());
         // Flip a byte inside traj's data (just after its 128-byte .npy header).
-        let at = bytes
-            .windows(6)
-            .position(|w| w == MAGIC)
-            .unwrap()
-            + 128
-            + 3;
+        let at = bytes.windows(6).position(|w| w == MAGIC).unwrap() + 128 + 3;
         bytes[at] ^= 0xff;
         assert!(matches!(
             decode_npz(&bytes).unwrap_err(),
@@ -1092,7 +1100,10 @@ mod tests {
 
     #[test]
     fn huge_header_shape_is_refused_before_allocating() {
-        for shape in [&[1u64 << 40, 1 << 20, 1 << 20][..], &[u64::MAX, u64::MAX, 2]] {
+        for shape in [
+            &[1u64 << 40, 1 << 20, 1 << 20][..],
+            &[u64::MAX, u64::MAX, 2],
+        ] {
             let mut a = arrays();
             a[3] = ("img", "|u1", false, shape, vec![]);
             assert!(matches!(
