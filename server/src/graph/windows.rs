@@ -29,6 +29,7 @@
 //! merged run is longer than `3·e`, which holds for every task of the user study.
 //!
 //! Arithmetic saturates at `u32::MAX`: offsets near it give windows clipped there.
+#![warn(missing_docs)]
 
 /// One DS window: the inclusive timestep range `[start, end]` and the branch offsets in it.
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -3,6 +3,7 @@
 //! * [`name`]: the file-name grammar that encodes where a recording sits in a task graph;
 //! * [`npz`]: a decoder (for untrusted input) and writer of the recordings themselves;
 //! * [`study`]: grouping the names of a folder into task groups, skill parts and rollouts.
+#![warn(missing_docs)]
 pub mod name;
 pub mod npz;
 pub mod study;

@@ -745,8 +745,9 @@ impl NpzWriter {
         self.add_raw(name, "|u1", false, shape, data)
     }
 
-    /// Adds an array given as a dtype `descr`, order, shape and raw payload bytes, which must
-    /// be as long as the shape and dtype say (for a supported dtype).
+    /// Adds an array given as a dtype `descr` (e.g. `<f4`), order, shape (at most 32
+    /// dimensions) and raw payload bytes, which must be as long as the shape and dtype say
+    /// (for a dtype this module reads; others are written as given).
     pub fn add_raw(
         &mut self,
         name: &str,
@@ -759,6 +760,12 @@ impl NpzWriter {
             array: name.to_string(),
             detail,
         };
+        if shape.len() > 32 {
+            return Err(bad(format!("{} dimensions; at most 32", shape.len())));
+        }
+        if descr.len() > 64 || !descr.bytes().all(|b| b.is_ascii_graphic() && b != b'\'') {
+            return Err(bad(format!("dtype {descr:?} is not a short numpy descr")));
+        }
         if let Ok(h) = parse_header(name, header_dict(descr, fortran_order, shape).as_bytes(), 1) {
             let needed = shape
                 .iter()
@@ -816,8 +823,8 @@ fn npy_header(descr: &str, fortran_order: bool, shape: &[u64]) -> Vec<u8> {
     let mut out = Vec::with_capacity(10 + dict.len());
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&[1, 0]);
-    // Headers of the writer's own arrays are short; numpy's v1 limit is 65535.
-    out.extend_from_slice(&(dict.len().min(usize::from(u16::MAX)) as u16).to_le_bytes());
+    // At most 32 dimensions and a short descr keep the header far below v1's 65535 bytes.
+    out.extend_from_slice(&(dict.len() as u16).to_le_bytes());
     out.extend_from_slice(dict.as_bytes());
     out
 }
