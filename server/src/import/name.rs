@@ -24,10 +24,11 @@
 //! * `_branch_from_<parent>_at_<offset>`: a recovery demonstration that starts at timestep
 //!   `<offset>` of the task's common clock (a decision state), branching from the skill part
 //!   `<parent>`. The authors' loader resolves `<parent>` by matching it against the *start
-//!   offsets* of the task's skill parts (the initial demonstration starts at 0); every one of
-//!   the 863 branch rows in the index has `<parent>` = 0, i.e. branches from the initial
-//!   demonstration, and no branch of a branch occurs, so this reading and "part index in
-//!   creation order" coincide on the data. `study` implements the offset reading.
+//!   offsets* of the task's skill parts (the initial demonstration starts at 0). All 863 rows
+//!   of the index that name a branch (demonstrations and their rollouts) have `<parent>` = 0,
+//!   i.e. branch from the initial demonstration, and no branch of a branch occurs, so this
+//!   reading and "part index in creation order" coincide on the data. `study` implements the
+//!   offset reading.
 //! * `_branch_at_<offset>` (older spelling; none in the index): the authors' older loader knew
 //!   only this form, from the time when every branch started from the initial
 //!   demonstration. It parses to `parent: None`, which `study` resolves to the initial
