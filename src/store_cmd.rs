@@ -4,13 +4,12 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use prost::Message;
 use rand::{Rng, SeedableRng};
-use seeswitch_migrations::task_created::TaskCreatedV2;
 use seeswitch_migrations::Schema;
+use seeswitch_server::codec::{self, Envelope};
+use seeswitch_server::graph::TaskEvent;
 use seeswitch_server::store::{
-    verify, BlobStore, EventStore, ExpectedVersion, NewEvent, RecordedEvent, SledStore,
-    StoreOptions,
+    verify, BlobStore, EventStore, ExpectedVersion, RecordedEvent, SledStore, StoreOptions,
 };
 
 /// Store subcommands.
@@ -59,16 +58,16 @@ pub fn open_existing(dir: &Path) -> anyhow::Result<SledStore> {
     })
 }
 
-/// Decodes an event's payload at the current schema: the check `verify` applies to each event.
+/// Decodes an event through the upcasters and the codec: the check `verify` applies to each.
 pub fn decode_check(schema: &Schema, e: &RecordedEvent) -> Result<(), String> {
-    schema
-        .upcast(
-            &e.event.event_type,
-            e.event.schema_version,
-            &e.event.payload,
-        )
-        .map(|_| ())
-        .map_err(|err| err.to_string())
+    codec::decode_stored(
+        schema,
+        &e.event.event_type,
+        e.event.schema_version,
+        &e.event.payload,
+    )
+    .map(|_| ())
+    .map_err(|err| err.to_string())
 }
 
 fn run_verify(dir: &Path) -> anyhow::Result<()> {
@@ -100,6 +99,7 @@ fn append_loop(dir: &Path, count: u64) -> anyhow::Result<()> {
     let store = SledStore::open(dir, StoreOptions::default())?;
     let mut rng = rand::rngs::StdRng::from_entropy();
     let run: u64 = rng.gen();
+    let schema = Schema::seeswitch();
     let mut out = std::io::stdout().lock();
     for i in 0..count {
         // A frame-sized blob, then an event that references it: the pair a robot writes.
@@ -107,20 +107,18 @@ fn append_loop(dir: &Path, count: u64) -> anyhow::Result<()> {
         rng.fill(&mut frame[..]);
         let digest = store.put_blob(&frame)?;
         let id = format!("probe-{run:016x}-{i}");
-        let payload = TaskCreatedV2 {
+        let created = TaskEvent::TaskCreated {
             name: format!("crash probe {i}"),
-            context_window: 10,
-        }
-        .encode_to_vec();
-        let event = NewEvent {
-            id: id.clone(),
-            event_type: "TaskCreated".into(),
-            schema_version: 2,
-            actor: "crash-test".into(),
-            correlation_id: format!("{run:016x}"),
-            payload,
+            e: 10,
+        };
+        let correlation = format!("{run:016x}");
+        let meta = Envelope {
+            id: &id,
+            actor: "crash-test",
+            correlation_id: &correlation,
             blob_refs: vec![digest],
         };
+        let event = codec::to_new_event(&schema, &created, meta)?;
         let r = store.append(
             &format!("task-{id}"),
             ExpectedVersion::NoStream,

@@ -22,23 +22,41 @@ async fn read_subscribe_and_errors_over_loopback() {
     let dir = tempfile::tempdir().unwrap();
     let store = Arc::new(SledStore::open(dir.path(), StoreOptions::default()).unwrap());
     for i in 0..5 {
-        store.append(&format!("task-{}", i % 2), ExpectedVersion::Any, vec![ev(&format!("e{i}"))]).unwrap();
+        store
+            .append(
+                &format!("task-{}", i % 2),
+                ExpectedVersion::Any,
+                vec![ev(&format!("e{i}"))],
+            )
+            .unwrap();
     }
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(seeswitch_server::api::serve(store.clone(), listener, async {
-        let _ = stopped.await;
-    }));
-    let mut client = HistoryClient::connect(format!("http://{addr}")).await.unwrap();
+    let server = tokio::spawn(seeswitch_server::api::serve(
+        store.clone(),
+        listener,
+        async {
+            let _ = stopped.await;
+        },
+    ));
+    let mut client = HistoryClient::connect(format!("http://{addr}"))
+        .await
+        .unwrap();
 
     let (events, head) = client.read_all(1, 3).await.unwrap();
     assert_eq!(head, 5);
-    assert_eq!(events.iter().map(|e| e.position).collect::<Vec<_>>(), [1, 2, 3]);
+    assert_eq!(
+        events.iter().map(|e| e.position).collect::<Vec<_>>(),
+        [1, 2, 3]
+    );
     assert_eq!(events[0].actor, "teacher:alice/kinesthetic");
 
     let back = client.read_stream("task-0", 2, true, 10).await.unwrap();
-    assert_eq!(back.iter().map(|e| e.version).collect::<Vec<_>>(), [2, 1, 0]);
+    assert_eq!(
+        back.iter().map(|e| e.version).collect::<Vec<_>>(),
+        [2, 1, 0]
+    );
 
     // Catch up from 3, then live: appends made after subscribing arrive in order, once.
     let mut sub = client.subscribe("", 3).await.unwrap();
@@ -46,7 +64,13 @@ async fn read_subscribe_and_errors_over_loopback() {
         let store = store.clone();
         tokio::task::spawn_blocking(move || {
             for i in 5..40 {
-                store.append("task-live", ExpectedVersion::Any, vec![ev(&format!("e{i}"))]).unwrap();
+                store
+                    .append(
+                        "task-live",
+                        ExpectedVersion::Any,
+                        vec![ev(&format!("e{i}"))],
+                    )
+                    .unwrap();
             }
         })
     };

@@ -23,10 +23,17 @@ impl HistoryClient {
     }
 
     /// Up to `max` events of all streams from `from`, and the log's head.
-    pub async fn read_all(&mut self, from: u64, max: u32) -> Result<(Vec<StoredEvent>, u64), ClientError> {
+    pub async fn read_all(
+        &mut self,
+        from: u64,
+        max: u32,
+    ) -> Result<(Vec<StoredEvent>, u64), ClientError> {
         let r = self
             .raw
-            .read_all(ReadAllRequest { from_position: from, max })
+            .read_all(ReadAllRequest {
+                from_position: from,
+                max,
+            })
             .await?
             .into_inner();
         Ok((r.events, r.head))

@@ -11,7 +11,7 @@
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 
-pub mod task_created;
+mod task_created;
 
 /// Why an event could not be brought to the current schema.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]

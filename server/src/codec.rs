@@ -3,12 +3,14 @@
 //! domain never sees protobuf.
 
 use prost::Message;
+use seeswitch_migrations::Schema;
 use seeswitch_proto::v1 as pb;
 
 use crate::digest::{Digest, DigestError};
 use crate::graph::{
     AnomalyId, DsId, InvalidId, Modality, PartId, Recording, RecordingId, TaskEvent,
 };
+use crate::store::NewEvent;
 
 /// Every event type this build can decode.
 pub const EVENT_TYPES: [&str; 9] = [
@@ -64,6 +66,9 @@ pub enum CodecError {
         /// The problem.
         source: DigestError,
     },
+    /// The payload's schema version cannot be lifted to the current one.
+    #[error(transparent)]
+    Migration(#[from] seeswitch_migrations::MigrationError),
     /// A modality value that names no modality.
     #[error("{event_type}: modality {value} is not kinesthetic, joystick, gesture or scripted")]
     BadModality {
@@ -147,6 +152,49 @@ pub fn encode(event: &TaskEvent) -> (&'static str, Vec<u8>) {
         .encode_to_vec(),
     };
     (event.type_name(), bytes)
+}
+
+/// A stored event: its payload lifted from `schema_version` to the current schema by the
+/// upcasters (never rewritten on disk), then decoded.
+pub fn decode_stored(
+    schema: &Schema,
+    event_type: &str,
+    schema_version: u32,
+    payload: &[u8],
+) -> Result<TaskEvent, CodecError> {
+    let current = schema.upcast(event_type, schema_version, payload)?;
+    decode(event_type, &current)
+}
+
+/// `event` as an append to the store, at the current schema version.
+pub fn to_new_event(
+    schema: &Schema,
+    event: &TaskEvent,
+    meta: Envelope<'_>,
+) -> Result<NewEvent, CodecError> {
+    let (event_type, payload) = encode(event);
+    Ok(NewEvent {
+        id: meta.id.to_string(),
+        event_type: event_type.to_string(),
+        schema_version: schema.current_version(event_type)?,
+        actor: meta.actor.to_string(),
+        correlation_id: meta.correlation_id.to_string(),
+        payload,
+        blob_refs: meta.blob_refs,
+    })
+}
+
+/// The envelope fields of an event about to be appended.
+#[derive(Debug, Clone)]
+pub struct Envelope<'a> {
+    /// Client-chosen event id (the idempotency key).
+    pub id: &'a str,
+    /// The authenticated principal.
+    pub actor: &'a str,
+    /// The command or session it belongs to.
+    pub correlation_id: &'a str,
+    /// Blobs it references (trajectories, frames); stored first.
+    pub blob_refs: Vec<Digest>,
 }
 
 /// The event stored as `event_type` with `payload`.
@@ -430,5 +478,79 @@ mod tests {
             decode("RolloutRecorded", &unspecified),
             Err(CodecError::BadModality { value: 0, .. })
         ));
+    }
+}
+
+#[cfg(test)]
+mod stored_tests {
+    use super::*;
+    use crate::store::{EventStore, ExpectedVersion, SledStore, StoreOptions};
+
+    /// The v1 wire form of `TaskCreated`, written out by hand: field 1 (name) only.
+    fn task_created_v1(name: &str) -> Vec<u8> {
+        let mut b = vec![0x0a, name.len() as u8];
+        b.extend_from_slice(name.as_bytes());
+        b
+    }
+
+    #[test]
+    fn v1_bytes_on_disk_read_as_v2() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = SledStore::open(dir.path(), StoreOptions::default()).unwrap();
+        let stored = task_created_v1("old task");
+        let event = NewEvent {
+            id: "v1".into(),
+            event_type: "TaskCreated".into(),
+            schema_version: 1,
+            actor: "migration-test".into(),
+            correlation_id: String::new(),
+            payload: stored.clone(),
+            blob_refs: vec![],
+        };
+        store
+            .append("task-old", ExpectedVersion::NoStream, vec![event])
+            .unwrap();
+        let read = &store.read_all(0, 1).unwrap()[0];
+        let schema = Schema::seeswitch();
+        let e = decode_stored(
+            &schema,
+            &read.event.event_type,
+            read.event.schema_version,
+            &read.event.payload,
+        )
+        .unwrap();
+        assert_eq!(
+            e,
+            TaskEvent::TaskCreated {
+                name: "old task".into(),
+                e: 10
+            }
+        );
+        assert_eq!(read.event.payload, stored, "the stored bytes are untouched");
+        assert_eq!(read.event.schema_version, 1);
+    }
+
+    #[test]
+    fn new_events_carry_the_current_schema_version() {
+        let schema = Schema::seeswitch();
+        let e = TaskEvent::TaskCreated {
+            name: "t".into(),
+            e: 7,
+        };
+        let meta = Envelope {
+            id: "x",
+            actor: "a",
+            correlation_id: "c",
+            blob_refs: vec![],
+        };
+        let n = to_new_event(&schema, &e, meta).unwrap();
+        assert_eq!(
+            (n.event_type.as_str(), n.schema_version),
+            ("TaskCreated", 2)
+        );
+        assert_eq!(
+            decode_stored(&schema, &n.event_type, n.schema_version, &n.payload).unwrap(),
+            e
+        );
     }
 }
