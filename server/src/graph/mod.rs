@@ -19,6 +19,8 @@ mod task;
 mod variant;
 
 #[cfg(test)]
+mod proptests;
+#[cfg(test)]
 pub(crate) mod testkit;
 
 pub use anomaly::{Anomaly, AnomalyStatus};
