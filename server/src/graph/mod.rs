@@ -17,6 +17,7 @@ mod recording;
 mod sample;
 mod task;
 mod variant;
+pub mod windows;
 
 #[cfg(test)]
 mod proptests;
