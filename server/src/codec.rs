@@ -1,6 +1,7 @@
 //! The persisted form of domain events: `TaskEvent` <-> (type name, prost payload) of
 //! `seeswitch.v1` messages in `events.proto`. Storage adapts to the domain here, so the
 //! domain never sees protobuf.
+#![warn(missing_docs)]
 
 use prost::Message;
 use seeswitch_proto::v1 as pb;

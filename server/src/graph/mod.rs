@@ -2,10 +2,12 @@
 //!
 //! A [`TaskGraph`] is folded from [`TaskEvent`]s by [`TaskGraph::apply`], the only way it
 //! changes; [`TaskGraph::handle`] turns a [`Command`] into the events to append.
+#![warn(missing_docs)]
 
 mod anomaly;
 mod apply;
 mod command;
+mod dataset;
 mod decision;
 mod diff;
 mod error;
@@ -26,6 +28,7 @@ pub(crate) mod testkit;
 
 pub use anomaly::{Anomaly, AnomalyStatus};
 pub use command::{BranchIds, Command, Recovery, RecoveryDemonstration};
+pub use dataset::{ds_window_datasets, task_ds_window_datasets, DsWindowDataset, WindowSlice};
 pub use decision::{DecisionState, DEFAULT_WINDOW};
 pub use diff::{
     diff, diff_events, Aggregation, Change, EventMeta, GraphDiff, RangeChange, SuccessorChange,
