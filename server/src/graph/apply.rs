@@ -181,7 +181,7 @@ impl TaskGraph {
                     return Err(GraphError::AnomalyState {
                         anomaly: anomaly.to_string(),
                         status: a.status.describe(),
-                        needed: "confirm it before recording its recovery",
+                        needed: "a recovery needs a confirmed, unresolved anomaly",
                     });
                 }
                 if !d.successors.contains(&a.part) {

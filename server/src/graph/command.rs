@@ -1,6 +1,9 @@
 //! Commands and the decide function: what the user or robot asks for, turned into events.
 
-use super::{AnomalyId, DsId, GraphError, PartId, Recording, RecordingId, TaskEvent, TaskGraph};
+use super::{
+    AnomalyId, AnomalyStatus, DsId, GraphError, PartId, Recording, RecordingId, TaskEvent,
+    TaskGraph,
+};
 
 /// Ids for a recovery's branch, chosen by the client so that a retry names the same objects.
 /// `ds` and `tail` are used only when a new DS is inserted; when the anomaly lies inside the
@@ -109,7 +112,21 @@ impl TaskGraph {
                 recording,
                 part,
                 recovery: Some(r),
-            } => self.branch(&r.anomaly, recording, part, r.ids)?,
+            } => {
+                // Checked first: a resolved anomaly's part and time may no longer fit the graph.
+                let status = &self
+                    .anomaly(&r.anomaly)
+                    .ok_or_else(|| GraphError::unknown(AnomalyId::KIND, &r.anomaly))?
+                    .status;
+                if *status != AnomalyStatus::Confirmed {
+                    return Err(GraphError::AnomalyState {
+                        anomaly: r.anomaly.to_string(),
+                        status: status.describe(),
+                        needed: "a recovery needs a confirmed, unresolved anomaly",
+                    });
+                }
+                self.branch(&r.anomaly, recording, part, r.ids)?
+            }
             Command::RecordRollout { recording, part } => {
                 vec![TaskEvent::RolloutRecorded { recording, part }]
             }
@@ -341,7 +358,7 @@ mod tests {
         let err = g.handle(unconfirmed).unwrap_err();
         assert_eq!(
             err.to_string(),
-            "anomaly a1 is raised; confirm it before recording its recovery"
+            "anomaly a1 is raised; a recovery needs a confirmed, unresolved anomaly"
         );
     }
 
@@ -569,6 +586,32 @@ mod tests {
         run(&mut g, raise("a3", "n1", 40)).unwrap();
         run(&mut g, confirm("a3", "n3", 5, "unused", "unused")).unwrap();
         assert_eq!(g.successors(&ds("d1")).unwrap().len(), 4);
+    }
+
+    #[test]
+    fn a_resolved_anomaly_takes_no_further_recovery() {
+        let mut g = with_root(10, 100);
+        run(&mut g, raise("a1", "s0", 40)).unwrap();
+        run(&mut g, confirm("a1", "n1", 30, "d1", "s0b")).unwrap();
+        let again = Command::RecordDemonstration {
+            recording: recording("r2", 5),
+            part: part("n2"),
+            recovery: Some(Recovery {
+                anomaly: anomaly("a1"),
+                ids: BranchIds {
+                    ds: ds("d2"),
+                    tail: part("x"),
+                },
+            }),
+        };
+        assert_eq!(
+            g.handle(again).unwrap_err().to_string(),
+            "anomaly a1 is already resolved by a branch; a recovery needs a confirmed, unresolved anomaly"
+        );
+        assert!(matches!(
+            g.handle(confirm("a1", "n2", 5, "d2", "x")),
+            Err(GraphError::AnomalyState { .. })
+        ));
     }
 
     #[test]

@@ -7,30 +7,31 @@ use super::{
     DEFAULT_WINDOW,
 };
 
-/// The state of one task, folded from its events. Maps are ordered so that two graphs built
-/// from the same events compare equal and iterate alike.
+/// The state of one task, folded from its events. Fields are read through accessors so that
+/// [`apply`](TaskGraph::apply) stays the only way to change them. Maps are ordered so that two
+/// graphs built from the same events compare equal and iterate alike.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TaskGraph {
     /// The task (the event stream's id).
-    pub task: TaskId,
+    pub(super) task: TaskId,
     /// Human-readable name.
-    pub name: String,
+    pub(super) name: String,
     /// `e`: context-window length given to every new DS.
-    pub e: u32,
+    pub(super) e: u32,
     /// Every recording: demonstrations and rollouts.
-    pub recordings: BTreeMap<RecordingId, Recording>,
+    pub(super) recordings: BTreeMap<RecordingId, Recording>,
     /// Recorded rollouts and the part each was executed on.
-    pub rollouts: BTreeMap<RecordingId, PartId>,
+    pub(super) rollouts: BTreeMap<RecordingId, PartId>,
     /// `Parts^T`.
-    pub parts: BTreeMap<PartId, SkillPart>,
+    pub(super) parts: BTreeMap<PartId, SkillPart>,
     /// `D`.
-    pub decision_states: BTreeMap<DsId, DecisionState>,
+    pub(super) decision_states: BTreeMap<DsId, DecisionState>,
     /// `s_0`, once demonstrated.
-    pub root: Option<PartId>,
+    pub(super) root: Option<PartId>,
     /// Every anomaly ever raised, pending or resolved (ids are never reused).
-    pub anomalies: BTreeMap<AnomalyId, Anomaly>,
+    pub(super) anomalies: BTreeMap<AnomalyId, Anomaly>,
     /// Number of events applied; 0 means the task is not created yet.
-    pub version: u64,
+    pub(super) version: u64,
 }
 
 impl TaskGraph {
@@ -53,6 +54,56 @@ impl TaskGraph {
     /// True once `TaskCreated` has been applied (it must be the first event).
     pub fn is_created(&self) -> bool {
         self.version > 0
+    }
+
+    /// The task (the event stream's id).
+    pub fn task(&self) -> &TaskId {
+        &self.task
+    }
+
+    /// Human-readable name; empty before creation.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// `e`: context-window length given to every new DS.
+    pub fn e(&self) -> u32 {
+        self.e
+    }
+
+    /// Number of events applied: the stream version the state corresponds to.
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+
+    /// `s_0`, once demonstrated.
+    pub fn root(&self) -> Option<&PartId> {
+        self.root.as_ref()
+    }
+
+    /// Every recording, demonstrations and rollouts, by id.
+    pub fn recordings(&self) -> &BTreeMap<RecordingId, Recording> {
+        &self.recordings
+    }
+
+    /// Recorded rollouts and the part each was executed on (under its id at the time).
+    pub fn rollouts(&self) -> &BTreeMap<RecordingId, PartId> {
+        &self.rollouts
+    }
+
+    /// `Parts^T`, by id.
+    pub fn parts(&self) -> &BTreeMap<PartId, SkillPart> {
+        &self.parts
+    }
+
+    /// `D`, by id.
+    pub fn decision_states(&self) -> &BTreeMap<DsId, DecisionState> {
+        &self.decision_states
+    }
+
+    /// Every anomaly ever raised, pending or resolved, by id.
+    pub fn anomalies(&self) -> &BTreeMap<AnomalyId, Anomaly> {
+        &self.anomalies
     }
 
     /// The part `id`.
