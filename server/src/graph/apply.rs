@@ -198,6 +198,13 @@ impl TaskGraph {
                         window: d.context_window(),
                     });
                 }
+                if offset.checked_add(recording.len).is_none() {
+                    return Err(GraphError::TaskTimeOverflow {
+                        part: part.to_string(),
+                        offset: *offset,
+                        len: recording.len,
+                    });
+                }
                 self.add_part(part, recording, *offset);
                 if let Some(d) = self.decision_states.get_mut(ds) {
                     d.successors.push(part.clone());

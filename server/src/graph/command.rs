@@ -615,6 +615,21 @@ mod tests {
     }
 
     #[test]
+    fn a_recovery_must_end_on_the_task_timeline() {
+        let mut g = with_root(10, u32::MAX);
+        run(&mut g, raise("a1", "s0", u32::MAX - 3)).unwrap();
+        assert_eq!(
+            g.handle(confirm("a1", "n1", 50, "d1", "s0b")),
+            Err(GraphError::TaskTimeOverflow {
+                part: "n1".into(),
+                offset: u32::MAX - 3,
+                len: 50
+            })
+        );
+        run(&mut g, confirm("a1", "n1", 3, "d1", "s0b")).unwrap();
+    }
+
+    #[test]
     fn a_split_at_the_start_of_the_root_is_refused() {
         let mut g = with_root(10, 100);
         run(&mut g, raise("a1", "s0", 0)).unwrap();

@@ -120,6 +120,19 @@ pub enum GraphError {
         /// `W_d`.
         window: std::ops::RangeInclusive<u32>,
     },
+    /// A part whose last task time would not fit in a `u32`.
+    #[error(
+        "part {part} at offset {offset} with {len} samples would end past task time {}",
+        u32::MAX
+    )]
+    TaskTimeOverflow {
+        /// The part.
+        part: String,
+        /// Its offset.
+        offset: u32,
+        /// Its length.
+        len: u32,
+    },
     /// A part named as a decision state's successor that is not one.
     #[error("part {part} is not a permitted successor of decision state {ds}")]
     NotASuccessor {

@@ -258,3 +258,87 @@ proptest! {
         }
     }
 }
+
+/// Events with ids drawn from small pools, so that many name existing objects.
+fn arbitrary_event() -> impl Strategy<Value = TaskEvent> {
+    let id = || 0..4usize;
+    let time = || prop_oneof![0..120u32, Just(u32::MAX), Just(u32::MAX - 3)];
+    let len = || prop_oneof![0..50u32, Just(u32::MAX)];
+    let p = |i: usize| part(["s0", "s0b", "n1", "zz"][i]);
+    let d = |i: usize| ds(["d1", "d2", "d3", "d4"][i]);
+    let a = |i: usize| anomaly(["a1", "a2", "a3", "a4"][i]);
+    let r = |i: usize| ["d0", "ro", "rn1", "new"][i];
+    prop_oneof![
+        (".{0,3}", 0..3u32).prop_map(|(name, e)| TaskEvent::TaskCreated { name, e }),
+        (id(), id(), len()).prop_map(move |(ri, pi, l)| TaskEvent::DemonstrationRecorded {
+            recording: recording(r(ri), l),
+            part: p(pi)
+        }),
+        (id(), id(), len()).prop_map(move |(ri, pi, l)| TaskEvent::RolloutRecorded {
+            recording: recording(r(ri), l),
+            part: p(pi)
+        }),
+        (id(), id(), time(), any::<f32>(), proptest::option::of(id())).prop_map(
+            move |(ai, pi, t, score, ri)| TaskEvent::AnomalyRaised {
+                anomaly: a(ai),
+                part: p(pi),
+                t,
+                score,
+                rollout: ri.map(|i| super::testkit::rec(r(i))),
+            }
+        ),
+        id().prop_map(move |ai| TaskEvent::AnomalyConfirmed { anomaly: a(ai) }),
+        id().prop_map(move |ai| TaskEvent::AnomalyDismissed { anomaly: a(ai) }),
+        (id(), time(), id(), id()).prop_map(move |(di, t, si, ti)| {
+            TaskEvent::DecisionStateInserted {
+                ds: d(di),
+                t,
+                split: p(si),
+                tail: p(ti),
+            }
+        }),
+        (id(), id(), id(), len(), id(), time()).prop_map(move |(di, pi, ri, l, ai, offset)| {
+            TaskEvent::BranchAdded {
+                ds: d(di),
+                part: p(pi),
+                recording: recording(r(ri), l),
+                anomaly: a(ai),
+                offset,
+            }
+        }),
+        (proptest::option::of(id()), id(), id()).prop_map(move |(di, pi, ri)| {
+            TaskEvent::RolloutAggregated {
+                ds: di.map(d),
+                part: p(pi),
+                recording: super::testkit::rec(r(ri)),
+            }
+        }),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 128, ..ProptestConfig::default() })]
+
+    #[test]
+    fn arbitrary_events_are_applied_or_refused_without_panic_or_change(
+        fresh in any::<bool>(),
+        events in proptest::collection::vec(arbitrary_event(), 1..30),
+    ) {
+        let mut g = TaskGraph::new(TaskId::new("t").unwrap());
+        if !fresh {
+            g = super::testkit::with_root(10, 100);
+            run(&mut g, super::testkit::raise("a1", "s0", 40)).unwrap();
+            run(&mut g, super::testkit::confirm("a1", "n1", 30, "d1", "s0b")).unwrap();
+            run(&mut g, Command::RecordRollout { recording: recording("ro", 20), part: part("s0b") }).unwrap();
+            run(&mut g, super::testkit::raise("a2", "s0b", 70)).unwrap();
+        }
+        for e in &events {
+            let before = g.clone();
+            match g.apply(e) {
+                Ok(()) => prop_assert_eq!(g.version(), before.version() + 1),
+                Err(_) => prop_assert_eq!(&g, &before),
+            }
+            let _ = g.variants();
+        }
+    }
+}
