@@ -181,7 +181,7 @@ impl TaskGraph {
                     return Err(GraphError::AnomalyState {
                         anomaly: anomaly.to_string(),
                         status: a.status.describe(),
-                        needed: "confirm it before recording its recovery",
+                        needed: "a recovery needs a confirmed, unresolved anomaly",
                     });
                 }
                 if !d.successors.contains(&a.part) {
@@ -196,6 +196,13 @@ impl TaskGraph {
                         ds: ds.to_string(),
                         offset: *offset,
                         window: d.context_window(),
+                    });
+                }
+                if offset.checked_add(recording.len).is_none() {
+                    return Err(GraphError::TaskTimeOverflow {
+                        part: part.to_string(),
+                        offset: *offset,
+                        len: recording.len,
                     });
                 }
                 self.add_part(part, recording, *offset);
