@@ -8,4 +8,6 @@ pub mod codec;
 pub mod digest;
 pub mod graph;
 pub mod import;
+pub mod projection;
 pub mod store;
+pub mod tasks;

@@ -1,0 +1,272 @@
+//! Task graphs as projections of the log: rebuilt by replaying a task's stream, as of its
+//! latest version, an earlier version, or a moment in time (time travel).
+//!
+//! Snapshots are in-memory copies of a graph every `snapshot_every` events; they are derived
+//! data (a restart rebuilds them on first use), so nothing here is ever written to the store.
+//!
+//! Invariant: a graph at version `v` is exactly the fold of the stream's first `v` events,
+//! whichever snapshot it was started from (proptested in `graph`, checked again here).
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::{Arc, Mutex};
+
+use seeswitch_migrations::Schema;
+
+use crate::codec::{self, CodecError};
+use crate::graph::{diff_events, EventMeta, GraphDiff, GraphError, TaskEvent, TaskGraph, TaskId};
+use crate::store::{Direction, EventStore, RecordedEvent, StoreError};
+
+/// Which state of a task to rebuild.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AsOf {
+    /// Everything appended so far.
+    Latest,
+    /// After the first `n` events of the task's stream (`TaskGraph::version == n`).
+    Version(u64),
+    /// After every event recorded at or before this time (µs since the Unix epoch).
+    Time(i64),
+}
+
+/// Why a graph could not be rebuilt.
+#[derive(Debug, thiserror::Error)]
+pub enum ProjectionError {
+    /// No such task stream.
+    #[error("task '{0}' does not exist: list tasks to find its id")]
+    UnknownTask(String),
+    /// A version the task has not reached.
+    #[error("task '{task}' has {latest} events; version {asked} does not exist yet")]
+    VersionAhead {
+        /// The task.
+        task: String,
+        /// The version asked for.
+        asked: u64,
+        /// The newest version.
+        latest: u64,
+    },
+    /// A time before the task was created.
+    #[error("task '{task}' did not exist yet at {at_us} µs since the epoch")]
+    BeforeCreation {
+        /// The task.
+        task: String,
+        /// The time asked for.
+        at_us: i64,
+    },
+    /// A task id that is not a valid id.
+    #[error("invalid task id: {0}")]
+    InvalidTask(String),
+    /// The store failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// A stored event does not decode.
+    #[error("event at position {position} does not decode: {source}")]
+    Codec {
+        /// Its global position.
+        position: u64,
+        /// Why.
+        source: CodecError,
+    },
+    /// A stored event the domain refuses: the log contradicts itself.
+    #[error("event at position {position} cannot be applied: {source}")]
+    Graph {
+        /// Its global position.
+        position: u64,
+        /// Why.
+        source: GraphError,
+    },
+}
+
+/// Events read per page while replaying.
+const PAGE: usize = 1024;
+
+/// Rebuilds task graphs from a store, keeping snapshots every `snapshot_every` events.
+pub struct Projection {
+    store: Arc<dyn EventStore>,
+    schema: Schema,
+    snapshot_every: u64,
+    /// Per task: version → graph at that version.
+    snapshots: Mutex<HashMap<String, BTreeMap<u64, Arc<TaskGraph>>>>,
+}
+
+impl Projection {
+    /// A projection over `store`; `snapshot_every == 0` disables snapshots (replay from the
+    /// start every time — what the benchmark compares against).
+    pub fn new(store: Arc<dyn EventStore>, snapshot_every: u64) -> Self {
+        Projection {
+            store,
+            schema: Schema::seeswitch(),
+            snapshot_every,
+            snapshots: Mutex::default(),
+        }
+    }
+
+    /// The number of events in the task's stream (its latest graph version).
+    pub fn latest_version(&self, task: &str) -> Result<u64, ProjectionError> {
+        self.store
+            .stream_version(task)?
+            .map(|v| v + 1)
+            .ok_or_else(|| ProjectionError::UnknownTask(task.to_string()))
+    }
+
+    /// The graph of `task` as of `as_of`.
+    pub fn graph(&self, task: &str, as_of: AsOf) -> Result<Arc<TaskGraph>, ProjectionError> {
+        let latest = self.latest_version(task)?;
+        let target = match as_of {
+            AsOf::Latest => latest,
+            AsOf::Version(v) if v > latest => {
+                return Err(ProjectionError::VersionAhead {
+                    task: task.to_string(),
+                    asked: v,
+                    latest,
+                })
+            }
+            AsOf::Version(v) => v,
+            AsOf::Time(at_us) => match self.version_at(task, latest, at_us)? {
+                0 => {
+                    return Err(ProjectionError::BeforeCreation {
+                        task: task.to_string(),
+                        at_us,
+                    })
+                }
+                v => v,
+            },
+        };
+        self.rebuild(task, target)
+    }
+
+    /// The changes between versions `from` and `to` of `task`, each attributed to the event
+    /// (actor, modality, time) that made it.
+    pub fn diff(&self, task: &str, from: u64, to: u64) -> Result<GraphDiff, ProjectionError> {
+        let base = self.graph(task, AsOf::Version(from))?;
+        let latest = self.latest_version(task)?;
+        if to > latest {
+            return Err(ProjectionError::VersionAhead {
+                task: task.to_string(),
+                asked: to,
+                latest,
+            });
+        }
+        let mut events = Vec::new();
+        self.for_each_event(task, from, to, |e, event| {
+            events.push((meta_of(e, &event), event));
+            Ok(())
+        })?;
+        diff_events(&base, &events).map_err(|source| ProjectionError::Graph {
+            position: u64::MAX,
+            source,
+        })
+    }
+
+    /// How many events of the stream were recorded at or before `at_us` (binary search: the
+    /// store's timestamps never decrease along the log).
+    fn version_at(&self, task: &str, latest: u64, at_us: i64) -> Result<u64, ProjectionError> {
+        let (mut lo, mut hi) = (0u64, latest);
+        while lo < hi {
+            let mid = lo + (hi - lo) / 2;
+            let e = self.store.read_stream(task, mid, Direction::Forward, 1)?;
+            match e.first() {
+                Some(e) if e.recorded_at_us <= at_us => lo = mid + 1,
+                _ => hi = mid,
+            }
+        }
+        Ok(lo)
+    }
+
+    fn rebuild(&self, task: &str, target: u64) -> Result<Arc<TaskGraph>, ProjectionError> {
+        let start = {
+            let snaps = self.snapshots.lock().unwrap_or_else(|p| p.into_inner());
+            snaps
+                .get(task)
+                .and_then(|m| m.range(..=target).next_back())
+                .map(|(_, g)| g.clone())
+        };
+        if let Some(g) = &start {
+            if g.version() == target {
+                return Ok(g.clone());
+            }
+        }
+        let mut graph = match start {
+            Some(g) => (*g).clone(),
+            None => TaskGraph::new(
+                TaskId::new(task.to_string())
+                    .map_err(|e| ProjectionError::InvalidTask(e.to_string()))?,
+            ),
+        };
+        let mut new_snapshots = Vec::new();
+        let every = self.snapshot_every;
+        self.for_each_event(task, graph.version(), target, |e, event| {
+            graph
+                .apply(&event)
+                .map_err(|source| ProjectionError::Graph {
+                    position: e.position,
+                    source,
+                })?;
+            if every > 0 && graph.version() % every == 0 {
+                new_snapshots.push(Arc::new(graph.clone()));
+            }
+            Ok(())
+        })?;
+        let graph = Arc::new(graph);
+        if every > 0 {
+            let mut snaps = self.snapshots.lock().unwrap_or_else(|p| p.into_inner());
+            let per_task = snaps.entry(task.to_string()).or_default();
+            for s in new_snapshots {
+                per_task.insert(s.version(), s);
+            }
+        }
+        Ok(graph)
+    }
+
+    /// Decodes and hands over the events of `task` with versions `from..to`, in order.
+    fn for_each_event(
+        &self,
+        task: &str,
+        from: u64,
+        to: u64,
+        mut f: impl FnMut(&RecordedEvent, TaskEvent) -> Result<(), ProjectionError>,
+    ) -> Result<(), ProjectionError> {
+        let mut next = from;
+        while next < to {
+            let page = self.store.read_stream(
+                task,
+                next,
+                Direction::Forward,
+                PAGE.min((to - next) as usize),
+            )?;
+            if page.is_empty() {
+                break;
+            }
+            for e in &page {
+                let event = codec::decode_stored(
+                    &self.schema,
+                    &e.event.event_type,
+                    e.event.schema_version,
+                    &e.event.payload,
+                )
+                .map_err(|source| ProjectionError::Codec {
+                    position: e.position,
+                    source,
+                })?;
+                f(e, event)?;
+            }
+            next += page.len() as u64;
+        }
+        Ok(())
+    }
+}
+
+/// What the domain sees of an event's envelope. The modality is the recording's, where the
+/// event carries one: who taught it, and how.
+fn meta_of(e: &RecordedEvent, event: &TaskEvent) -> EventMeta {
+    let modality = match event {
+        TaskEvent::DemonstrationRecorded { recording, .. }
+        | TaskEvent::RolloutRecorded { recording, .. }
+        | TaskEvent::BranchAdded { recording, .. } => Some(recording.modality),
+        _ => None,
+    };
+    EventMeta {
+        version: e.version,
+        actor: e.event.actor.clone(),
+        modality,
+        recorded_at_us: e.recorded_at_us,
+    }
+}

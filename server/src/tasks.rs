@@ -1,0 +1,391 @@
+//! The write side: a teaching command against a task's current graph becomes events appended
+//! at exactly the version it was decided on (optimistic concurrency), so two robots branching
+//! the same task at once cannot both win.
+//!
+//! Event ids are `<command id>/<n>`: a client that retries a command with the same id after a
+//! lost reply gets the first result back and writes nothing twice.
+
+use std::sync::Arc;
+
+use seeswitch_migrations::Schema;
+
+use crate::codec::{self, CodecError, Envelope};
+use crate::digest::Digest;
+use crate::graph::{Command, GraphError, TaskEvent, TaskGraph, TaskId};
+use crate::projection::{AsOf, Projection, ProjectionError};
+use crate::store::{EventStore, ExpectedVersion, StoreError};
+
+/// Why a command was not carried out. Nothing was appended in any case.
+#[derive(Debug, thiserror::Error)]
+pub enum TaskError {
+    /// The domain refused the command.
+    #[error(transparent)]
+    Refused(#[from] GraphError),
+    /// The client decided on a graph version that is no longer the latest.
+    #[error("task '{task}' is at version {actual}, the command was decided on version {expected}: re-read the graph and retry")]
+    Stale {
+        /// The task.
+        task: String,
+        /// The version the client named.
+        expected: u64,
+        /// The task's version now.
+        actual: u64,
+    },
+    /// A create for a task id that is taken.
+    #[error("task '{0}' already exists: pick another id, or read it")]
+    AlreadyExists(String),
+    /// The task does not exist.
+    #[error(transparent)]
+    Projection(#[from] ProjectionError),
+    /// The store refused or failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// An event could not be encoded at the current schema.
+    #[error(transparent)]
+    Codec(#[from] CodecError),
+}
+
+/// Who sends a command, and under which id.
+#[derive(Debug, Clone)]
+pub struct CommandMeta {
+    /// Client-chosen, unique per command: the idempotency key.
+    pub command_id: String,
+    /// The authenticated principal.
+    pub actor: String,
+    /// The session or request it belongs to.
+    pub correlation_id: String,
+    /// The graph version the client decided on; `None`: whatever is latest.
+    pub expected_version: Option<u64>,
+    /// Blobs the command's recordings reference (stored beforehand).
+    pub blob_refs: Vec<Digest>,
+}
+
+/// The outcome of a command.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    /// The graph after the command.
+    pub graph: Arc<TaskGraph>,
+    /// The events the command appended (or had appended, on an idempotent retry).
+    pub events: Vec<TaskEvent>,
+}
+
+/// Runs teaching commands against a store.
+pub struct Tasks {
+    store: Arc<dyn EventStore>,
+    projection: Arc<Projection>,
+    schema: Schema,
+}
+
+impl Tasks {
+    /// Commands over `store`, reading graphs through `projection`.
+    pub fn new(store: Arc<dyn EventStore>, projection: Arc<Projection>) -> Self {
+        Tasks {
+            store,
+            projection,
+            schema: Schema::seeswitch(),
+        }
+    }
+
+    /// The projection graphs are read through.
+    pub fn projection(&self) -> &Arc<Projection> {
+        &self.projection
+    }
+
+    /// Decides `command` on the task's graph and appends its events atomically.
+    pub fn execute(
+        &self,
+        task: &TaskId,
+        command: Command,
+        meta: &CommandMeta,
+    ) -> Result<Outcome, TaskError> {
+        let creating = matches!(command, Command::CreateTask { .. });
+        let (graph, expected) = if creating {
+            (TaskGraph::new(task.clone()), ExpectedVersion::NoStream)
+        } else {
+            let g = self.projection.graph(task.as_str(), AsOf::Latest)?;
+            if let Some(v) = meta.expected_version {
+                if v != g.version() {
+                    // An idempotent retry of a command that already landed is not stale.
+                    if let Some(done) = self.already_applied(task, meta)? {
+                        return Ok(done);
+                    }
+                    return Err(TaskError::Stale {
+                        task: task.to_string(),
+                        expected: v,
+                        actual: g.version(),
+                    });
+                }
+            }
+            let v = g.version();
+            ((*g).clone(), ExpectedVersion::Exact(v - 1))
+        };
+        let events = match graph.handle(command) {
+            Ok(events) => events,
+            Err(refused) => {
+                return match self.already_applied(task, meta)? {
+                    Some(done) => Ok(done),
+                    None => Err(refused.into()),
+                }
+            }
+        };
+        let mut appends = Vec::with_capacity(events.len());
+        for (i, e) in events.iter().enumerate() {
+            let id = format!("{}/{i}", meta.command_id);
+            let envelope = Envelope {
+                id: &id,
+                actor: &meta.actor,
+                correlation_id: &meta.correlation_id,
+                blob_refs: if i == 0 {
+                    meta.blob_refs.clone()
+                } else {
+                    Vec::new()
+                },
+            };
+            appends.push(codec::to_new_event(&self.schema, e, envelope)?);
+        }
+        let r = self.store.append(task.as_str(), expected, appends);
+        match r {
+            Ok(r) => {
+                let graph = self
+                    .projection
+                    .graph(task.as_str(), AsOf::Version(r.last_version + 1))?;
+                Ok(Outcome { graph, events })
+            }
+            Err(StoreError::WrongExpectedVersion { .. }) if creating => {
+                Err(TaskError::AlreadyExists(task.to_string()))
+            }
+            Err(StoreError::WrongExpectedVersion { actual, .. }) => Err(TaskError::Stale {
+                task: task.to_string(),
+                expected: graph.version(),
+                actual: actual.map_or(0, |v| v + 1),
+            }),
+            Err(e) => Err(e.into()),
+        }
+    }
+
+    /// If the command with this id is already in the task's log, its outcome.
+    fn already_applied(
+        &self,
+        task: &TaskId,
+        meta: &CommandMeta,
+    ) -> Result<Option<Outcome>, TaskError> {
+        let first_id = format!("{}/0", meta.command_id);
+        let latest = self.projection.latest_version(task.as_str())?;
+        // Commands are recent when retried: look back a bounded stretch of the stream.
+        let back = self.store.read_stream(
+            task.as_str(),
+            latest.saturating_sub(1),
+            crate::store::Direction::Backward,
+            256,
+        )?;
+        let Some(first) = back.iter().find(|e| e.event.id == first_id) else {
+            return Ok(None);
+        };
+        let mine: Vec<_> = back
+            .iter()
+            .rev()
+            .filter(|e| {
+                e.version >= first.version
+                    && e.event.id.starts_with(&format!("{}/", meta.command_id))
+            })
+            .collect();
+        let mut events = Vec::with_capacity(mine.len());
+        for e in &mine {
+            events.push(codec::decode_stored(
+                &self.schema,
+                &e.event.event_type,
+                e.event.schema_version,
+                &e.event.payload,
+            )?);
+        }
+        let last = mine.last().map_or(first.version, |e| e.version);
+        let graph = self
+            .projection
+            .graph(task.as_str(), AsOf::Version(last + 1))?;
+        Ok(Some(Outcome { graph, events }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::graph::testkit::*;
+    use crate::store::{MemoryStore, SledStore, StoreOptions};
+
+    fn meta(id: &str, expected: Option<u64>) -> CommandMeta {
+        CommandMeta {
+            command_id: id.into(),
+            actor: "teacher:alice".into(),
+            correlation_id: "session-1".into(),
+            expected_version: expected,
+            blob_refs: vec![],
+        }
+    }
+
+    /// Create, demonstrate, branch twice (a new DS, then a second successor at that DS).
+    pub(crate) fn teach(tasks: &Tasks, task: &TaskId) -> Vec<u64> {
+        let mut versions = Vec::new();
+        let cmds = vec![
+            Command::CreateTask {
+                name: "peg pick".into(),
+                e: 10,
+            },
+            Command::RecordDemonstration {
+                recording: recording("d0", 100),
+                part: part("s0"),
+                recovery: None,
+            },
+            raise("a1", "s0", 40),
+            confirm("a1", "s1", 50, "d1", "s0b"),
+            raise("a2", "s0b", 43),
+            confirm("a2", "s2", 30, "unused", "unused-tail"),
+        ];
+        for (i, c) in cmds.into_iter().enumerate() {
+            let out = tasks
+                .execute(task, c, &meta(&format!("cmd-{i}"), None))
+                .unwrap();
+            versions.push(out.graph.version());
+        }
+        versions
+    }
+
+    fn check_projection(store: Arc<dyn EventStore>) {
+        let task = TaskId::new("task-1").unwrap();
+        let tasks = Tasks::new(store.clone(), Arc::new(Projection::new(store.clone(), 2)));
+        let versions = teach(&tasks, &task);
+        let latest = *versions.last().unwrap();
+        let g = tasks.projection().graph("task-1", AsOf::Latest).unwrap();
+        assert_eq!(g.version(), latest);
+        assert_eq!(g.decision_states().len(), 1);
+        let d = g.decision_states().values().next().unwrap();
+        assert_eq!(d.successors.len(), 3, "s0b, s1 and s2 at one DS");
+
+        // Every version, from every snapshot interval, equals a plain fold of the log prefix.
+        let log: Vec<TaskEvent> = store
+            .read_stream("task-1", 0, crate::store::Direction::Forward, usize::MAX)
+            .unwrap()
+            .iter()
+            .map(|e| {
+                codec::decode_stored(
+                    &Schema::seeswitch(),
+                    &e.event.event_type,
+                    e.event.schema_version,
+                    &e.event.payload,
+                )
+                .unwrap()
+            })
+            .collect();
+        for every in [0, 1, 3, 5] {
+            let p = Projection::new(store.clone(), every);
+            // Latest first, so later asks start from its snapshots.
+            assert_eq!(*p.graph("task-1", AsOf::Latest).unwrap(), *g);
+            for v in 1..=latest {
+                let want = TaskGraph::replay(task.clone(), &log[..v as usize]).unwrap();
+                assert_eq!(
+                    *p.graph("task-1", AsOf::Version(v)).unwrap(),
+                    want,
+                    "v{v} every {every}"
+                );
+            }
+        }
+
+        // Time travel: the graph as of each event's time holds that event.
+        let p = tasks.projection();
+        for e in store
+            .read_stream("task-1", 0, crate::store::Direction::Forward, usize::MAX)
+            .unwrap()
+        {
+            assert!(
+                p.graph("task-1", AsOf::Time(e.recorded_at_us))
+                    .unwrap()
+                    .version()
+                    > e.version
+            );
+        }
+        assert!(matches!(
+            p.graph("task-1", AsOf::Time(0)),
+            Err(ProjectionError::BeforeCreation { .. })
+        ));
+        assert!(matches!(
+            p.graph("task-1", AsOf::Version(latest + 1)),
+            Err(ProjectionError::VersionAhead { .. })
+        ));
+        assert!(matches!(
+            p.graph("nope", AsOf::Latest),
+            Err(ProjectionError::UnknownTask(_))
+        ));
+
+        // Diff between the first graph with a root and the latest: who added what.
+        let d = p.diff("task-1", versions[1], latest).unwrap();
+        assert_eq!(d.decision_states_added.len(), 1);
+        assert_eq!(d.parts_added.len(), 3, "{d:?}");
+        assert!(d
+            .parts_added
+            .iter()
+            .all(|c| c.by.as_ref().unwrap().actor == "teacher:alice"));
+    }
+
+    #[test]
+    fn projection_on_memory_and_sled() {
+        check_projection(Arc::new(MemoryStore::default()));
+        let dir = tempfile::tempdir().unwrap();
+        check_projection(Arc::new(
+            SledStore::open(dir.path(), StoreOptions::default()).unwrap(),
+        ));
+    }
+
+    #[test]
+    fn stale_versions_and_retries() {
+        let store: Arc<dyn EventStore> = Arc::new(MemoryStore::default());
+        let tasks = Tasks::new(store.clone(), Arc::new(Projection::new(store.clone(), 4)));
+        let task = TaskId::new("t").unwrap();
+        let created = tasks
+            .execute(
+                &task,
+                Command::CreateTask {
+                    name: "x".into(),
+                    e: 10,
+                },
+                &meta("c0", None),
+            )
+            .unwrap();
+        assert_eq!(created.graph.version(), 1);
+        assert!(matches!(
+            tasks.execute(
+                &task,
+                Command::CreateTask {
+                    name: "x".into(),
+                    e: 10
+                },
+                &meta("c0b", None)
+            ),
+            Err(TaskError::AlreadyExists(_))
+        ));
+        let demo = || Command::RecordDemonstration {
+            recording: recording("d0", 20),
+            part: part("s0"),
+            recovery: None,
+        };
+        let first = tasks.execute(&task, demo(), &meta("c1", Some(1))).unwrap();
+        let head = store.head();
+        // The same command again (a retry after a lost reply): same outcome, nothing written.
+        let again = tasks.execute(&task, demo(), &meta("c1", Some(1))).unwrap();
+        assert_eq!(again.events, first.events);
+        assert_eq!(store.head(), head);
+        // Decided on version 1, but the task is at 2 now: stale.
+        match tasks.execute(&task, raise("a", "s0", 5), &meta("c2", Some(1))) {
+            Err(TaskError::Stale {
+                expected: 1,
+                actual: 2,
+                ..
+            }) => {}
+            other => panic!("expected Stale, got {other:?}"),
+        }
+        // A command the domain refuses appends nothing.
+        assert!(matches!(
+            tasks.execute(&task, raise("a", "nope", 5), &meta("c3", None)),
+            Err(TaskError::Refused(_))
+        ));
+        assert_eq!(store.head(), head);
+    }
+}
