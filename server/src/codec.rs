@@ -9,7 +9,7 @@ use seeswitch_proto::v1 as pb;
 
 use crate::digest::{Digest, DigestError};
 use crate::graph::{
-    AnomalyId, DsId, InvalidId, Modality, PartId, Recording, RecordingId, TaskEvent,
+    AnomalyId, DsId, InvalidId, Modality, PartId, Pose, Recording, RecordingId, Sample, TaskEvent,
 };
 use crate::store::NewEvent;
 
@@ -66,6 +66,14 @@ pub enum CodecError {
         event_type: &'static str,
         /// The problem.
         source: DigestError,
+    },
+    /// A trajectory blob whose samples are malformed.
+    #[error("trajectory sample {index}: {problem}")]
+    BadTrajectory {
+        /// Index of the sample.
+        index: usize,
+        /// What is wrong.
+        problem: String,
     },
     /// The payload's schema version cannot be lifted to the current one.
     #[error(transparent)]
@@ -153,6 +161,59 @@ pub fn encode(event: &TaskEvent) -> (&'static str, Vec<u8>) {
         .encode_to_vec(),
     };
     (event.type_name(), bytes)
+}
+
+/// The bytes of a trajectory blob: `samples` as a `seeswitch.v1.Trajectory`.
+pub fn encode_trajectory(samples: &[Sample]) -> Vec<u8> {
+    pb::Trajectory {
+        samples: samples
+            .iter()
+            .map(|s| pb::TrajectorySample {
+                t: s.t,
+                position: s.pose.position.to_vec(),
+                orientation: s.pose.orientation.to_vec(),
+                gripper: s.gripper,
+                frame: s.frame.as_bytes().to_vec(),
+            })
+            .collect(),
+    }
+    .encode_to_vec()
+}
+
+/// The samples of a trajectory blob. Shapes are checked here; values (finite, unit
+/// quaternions) by [`validate_samples`](crate::graph::validate_samples).
+pub fn decode_trajectory(bytes: &[u8]) -> Result<Vec<Sample>, CodecError> {
+    let t = pb::Trajectory::decode(bytes).map_err(|source| CodecError::Undecodable {
+        event_type: "Trajectory",
+        source,
+    })?;
+    t.samples
+        .into_iter()
+        .enumerate()
+        .map(|(index, s)| {
+            let bad = |problem: String| CodecError::BadTrajectory { index, problem };
+            let position: [f64; 3] = s
+                .position
+                .try_into()
+                .map_err(|v: Vec<f64>| bad(format!("position has {} values, not 3", v.len())))?;
+            let orientation: [f64; 4] = s.orientation.try_into().map_err(|v: Vec<f64>| {
+                bad(format!(
+                    "orientation has {} values, not 4 (w x y z)",
+                    v.len()
+                ))
+            })?;
+            let frame = Digest::from_slice(&s.frame).map_err(|e| bad(format!("frame {e}")))?;
+            Ok(Sample {
+                t: s.t,
+                pose: Pose {
+                    position,
+                    orientation,
+                },
+                gripper: s.gripper,
+                frame,
+            })
+        })
+        .collect()
 }
 
 /// A stored event: its payload lifted from `schema_version` to the current schema by the
@@ -529,6 +590,34 @@ mod stored_tests {
         );
         assert_eq!(read.event.payload, stored, "the stored bytes are untouched");
         assert_eq!(read.event.schema_version, 1);
+    }
+
+    #[test]
+    fn trajectories_round_trip_and_bad_shapes_are_named() {
+        let samples: Vec<Sample> = (0..3)
+            .map(|t| Sample {
+                t,
+                pose: Pose {
+                    position: [0.1, 0.2, t as f64],
+                    orientation: [1.0, 0.0, 0.0, 0.0],
+                },
+                gripper: 0.5,
+                frame: Digest::of(&[t as u8]),
+            })
+            .collect();
+        assert_eq!(
+            decode_trajectory(&encode_trajectory(&samples)).unwrap(),
+            samples
+        );
+        let mut bad = pb::Trajectory::decode(&*encode_trajectory(&samples)).unwrap();
+        bad.samples[1].orientation.pop();
+        match decode_trajectory(&bad.encode_to_vec()) {
+            Err(CodecError::BadTrajectory { index: 1, problem }) => {
+                assert!(problem.contains("w x y z"), "{problem}")
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(decode_trajectory(b"\xff\xff\xff").is_err());
     }
 
     #[test]
