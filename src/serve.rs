@@ -30,7 +30,7 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
             .await
             .with_context(|| format!("cannot listen on {}: is another server running there?", a.listen))?;
         tracing::info!(addr = %a.listen, store = %a.store.display(), head = store.head(), "serving");
-        seeswitch_server::api::serve(store, listener, shutdown_signal()).await?;
+        seeswitch_server::api::serve(seeswitch_server::api::AppState::new(store), listener, shutdown_signal()).await?;
         tracing::info!("stopped");
         anyhow::Ok(())
     })

@@ -34,7 +34,7 @@ async fn read_subscribe_and_errors_over_loopback() {
     let addr = listener.local_addr().unwrap();
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let server = tokio::spawn(seeswitch_server::api::serve(
-        store.clone(),
+        seeswitch_server::api::AppState::new(store.clone()),
         listener,
         async {
             let _ = stopped.await;

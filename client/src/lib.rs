@@ -1,11 +1,13 @@
 //! See & Switch client library: typed clients of the `seeswitch.v1` services.
 //!
 //! The executor (robot backends, input modalities) will live here too; for now it holds the
-//! history client auditors and replay tools use.
+//! teaching client and the history client auditors and replay tools use.
 
 pub mod history;
+pub mod teach;
 
 pub use history::HistoryClient;
+pub use teach::{GraphAt, TeachClient};
 
 /// Why a client call failed.
 #[derive(Debug, thiserror::Error)]
@@ -19,6 +21,9 @@ pub enum ClientError {
         #[source]
         source: tonic::transport::Error,
     },
+    /// A malformed argument (address, actor).
+    #[error("{0}")]
+    Invalid(String),
     /// The server answered with an error status.
     #[error("server said {}: {}", .0.code(), .0.message())]
     Status(#[from] tonic::Status),

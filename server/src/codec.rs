@@ -357,18 +357,34 @@ fn id<T>(
     new(value).map_err(|source| CodecError::InvalidId { event_type, source })
 }
 
-fn recording_to_pb(r: Recording) -> pb::RecordingRef {
-    let modality = match r.modality {
+/// The wire value of a modality.
+pub fn modality_to_pb(m: Modality) -> pb::TeachingModality {
+    match m {
         Modality::Kinesthetic => pb::TeachingModality::Kinesthetic,
         Modality::Joystick => pb::TeachingModality::Joystick,
         Modality::Gesture => pb::TeachingModality::Gesture,
         Modality::Scripted => pb::TeachingModality::Scripted,
-    };
+    }
+}
+
+/// The modality a wire value names; `None` for unspecified or unknown values.
+pub fn modality_from_pb(value: i32) -> Option<Modality> {
+    match pb::TeachingModality::try_from(value) {
+        Ok(pb::TeachingModality::Kinesthetic) => Some(Modality::Kinesthetic),
+        Ok(pb::TeachingModality::Joystick) => Some(Modality::Joystick),
+        Ok(pb::TeachingModality::Gesture) => Some(Modality::Gesture),
+        Ok(pb::TeachingModality::Scripted) => Some(Modality::Scripted),
+        Ok(pb::TeachingModality::Unspecified) | Err(_) => None,
+    }
+}
+
+/// The wire form of a recording reference.
+pub fn recording_to_pb(r: Recording) -> pb::RecordingRef {
     pb::RecordingRef {
         id: r.id.to_string(),
         trajectory: r.trajectory.as_bytes().to_vec(),
         len: r.len,
-        modality: modality as i32,
+        modality: modality_to_pb(r.modality) as i32,
     }
 }
 
@@ -380,18 +396,10 @@ fn recording_from_pb(
         event_type,
         field: "recording",
     })?;
-    let modality = match pb::TeachingModality::try_from(m.modality) {
-        Ok(pb::TeachingModality::Kinesthetic) => Modality::Kinesthetic,
-        Ok(pb::TeachingModality::Joystick) => Modality::Joystick,
-        Ok(pb::TeachingModality::Gesture) => Modality::Gesture,
-        Ok(pb::TeachingModality::Scripted) => Modality::Scripted,
-        Ok(pb::TeachingModality::Unspecified) | Err(_) => {
-            return Err(CodecError::BadModality {
-                event_type,
-                value: m.modality,
-            })
-        }
-    };
+    let modality = modality_from_pb(m.modality).ok_or(CodecError::BadModality {
+        event_type,
+        value: m.modality,
+    })?;
     Ok(Recording {
         id: id(event_type, RecordingId::new, m.id)?,
         trajectory: Digest::from_slice(&m.trajectory)

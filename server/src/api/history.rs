@@ -34,10 +34,7 @@ impl HistoryService {
         f: impl FnOnce(&dyn EventStore) -> Result<T, crate::store::StoreError> + Send + 'static,
     ) -> Result<T, Status> {
         let store = self.store.clone();
-        tokio::task::spawn_blocking(move || f(&*store))
-            .await
-            .map_err(|e| Status::internal(format!("store task failed: {e}")))?
-            .map_err(store_status)
+        super::blocking(move || f(&*store).map_err(store_status)).await
     }
 }
 

@@ -1,32 +1,88 @@
 //! gRPC services (`seeswitch.v1`): the transport adapts to the store and the domain, never the
-//! other way round. Each service is a small struct over shared state.
+//! other way round. Each service is a small struct over the shared [`AppState`].
 
+mod convert;
 mod history;
 mod status;
+mod tasks;
+mod teaching;
 
+pub use convert::{graph_to_pb, ACTOR_HEADER};
 pub use history::HistoryService;
-pub use status::store_status;
+pub use status::{graph_status, projection_status, store_status, task_status};
+pub use tasks::TasksService;
+pub use teaching::TeachingService;
 
 use std::sync::Arc;
 
-use crate::store::EventStore;
+use seeswitch_proto::v1::{
+    history_server::HistoryServer, tasks_server::TasksServer, teaching_server::TeachingServer,
+};
+use tonic::Status;
+
+use crate::projection::Projection;
+use crate::store::{BlobStore, EventStore};
+use crate::tasks::Tasks;
 
 /// Largest gRPC message accepted or sent: a demonstration chunk with its frames fits.
 pub const MAX_MESSAGE_BYTES: usize = 16 << 20;
 
+/// Snapshot interval of the server's projection, in events.
+pub const SNAPSHOT_EVERY: u64 = 256;
+
+/// What every service shares: the log, the blobs, and the command side over them.
+#[derive(Clone)]
+pub struct AppState {
+    /// The event log.
+    pub store: Arc<dyn EventStore>,
+    /// Frames and trajectories.
+    pub blobs: Arc<dyn BlobStore>,
+    /// Teaching commands and graph reads.
+    pub tasks: Arc<Tasks>,
+}
+
+impl AppState {
+    /// State over one store that holds both events and blobs.
+    pub fn new<S: EventStore + BlobStore>(store: Arc<S>) -> Self {
+        let events: Arc<dyn EventStore> = store.clone();
+        let projection = Arc::new(Projection::new(events.clone(), SNAPSHOT_EVERY));
+        AppState {
+            tasks: Arc::new(Tasks::new(events.clone(), projection)),
+            store: events,
+            blobs: store,
+        }
+    }
+}
+
+/// Runs blocking store or domain work off the async executor.
+pub(crate) async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> Result<T, Status> + Send + 'static,
+) -> Result<T, Status> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| Status::internal(format!("server task failed: {e}")))?
+}
+
 /// Serves every service on a bound listener until `shutdown` resolves; in-flight calls finish
 /// first. (The caller binds, so it can report a taken port and tests can bind port 0.)
 pub async fn serve(
-    store: Arc<dyn EventStore>,
+    state: AppState,
     listener: tokio::net::TcpListener,
     shutdown: impl std::future::Future<Output = ()> + Send,
 ) -> Result<(), tonic::transport::Error> {
-    use seeswitch_proto::v1::history_server::HistoryServer;
-    let history = HistoryServer::new(HistoryService::new(store))
-        .max_decoding_message_size(MAX_MESSAGE_BYTES)
-        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    macro_rules! limited {
+        ($server:expr) => {
+            $server
+                .max_decoding_message_size(MAX_MESSAGE_BYTES)
+                .max_encoding_message_size(MAX_MESSAGE_BYTES)
+        };
+    }
     tonic::transport::Server::builder()
-        .add_service(history)
+        .add_service(limited!(HistoryServer::new(HistoryService::new(
+            state.store.clone()
+        ))))
+        .add_service(limited!(TasksServer::new(TasksService::new(state.clone()))))
+        .add_service(limited!(TeachingServer::new(TeachingService::new(state))))
         .serve_with_incoming_shutdown(
             tokio_stream::wrappers::TcpListenerStream::new(listener),
             shutdown,

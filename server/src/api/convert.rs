@@ -1,0 +1,165 @@
+//! Domain values as wire messages, and wire values checked into domain ones.
+
+use seeswitch_proto::v1 as pb;
+use tonic::{Request, Status};
+
+use crate::codec;
+use crate::graph::{GraphDiff, TaskGraph};
+
+/// Metadata key carrying the caller's identity until authentication lands; recorded as the
+/// actor of every event a call appends.
+pub const ACTOR_HEADER: &str = "seeswitch-actor";
+
+/// The actor of a call: the `seeswitch-actor` metadata, or `anonymous`.
+pub fn actor_of<T>(req: &Request<T>) -> Result<String, Status> {
+    let Some(v) = req.metadata().get(ACTOR_HEADER) else {
+        return Ok("anonymous".into());
+    };
+    let s = v
+        .to_str()
+        .map_err(|_| Status::invalid_argument(format!("{ACTOR_HEADER} must be printable ASCII")))?;
+    if s.is_empty() || s.len() > 128 || s.chars().any(char::is_whitespace) {
+        return Err(Status::invalid_argument(format!(
+            "{ACTOR_HEADER} must be 1..=128 characters without whitespace, e.g. \"teacher:alice\""
+        )));
+    }
+    Ok(s.to_string())
+}
+
+/// Parses a domain id from a request field, naming the field when it is invalid.
+pub fn parse_id<T>(
+    field: &str,
+    value: String,
+    new: fn(String) -> Result<T, crate::graph::InvalidId>,
+) -> Result<T, Status> {
+    new(value).map_err(|e| Status::invalid_argument(format!("{field}: {e}")))
+}
+
+/// Checks a client-chosen command id (the idempotency key of a call).
+pub fn command_id(id: String) -> Result<String, Status> {
+    if id.is_empty() || id.len() > 128 || id.contains('/') {
+        return Err(Status::invalid_argument(
+            "command_id must be 1..=128 characters without '/': a fresh id per call (a UUID), reused only to retry it",
+        ));
+    }
+    Ok(id)
+}
+
+/// A graph as sent to clients.
+pub fn graph_to_pb(g: &TaskGraph) -> pb::Graph {
+    pb::Graph {
+        task: g.task().to_string(),
+        name: g.name().to_string(),
+        context_window: g.e(),
+        version: g.version(),
+        root: g.root().map(|r| r.to_string()).unwrap_or_default(),
+        parts: g
+            .parts()
+            .values()
+            .map(|p| pb::SkillPart {
+                id: p.id.to_string(),
+                recording: p.recording.to_string(),
+                start: p.start,
+                end: p.end,
+                offset: p.offset,
+                rollouts: p.rollouts.iter().map(|r| r.to_string()).collect(),
+            })
+            .collect(),
+        decision_states: g
+            .decision_states()
+            .values()
+            .map(|d| pb::DecisionState {
+                id: d.id.to_string(),
+                t: d.t,
+                window: d.window,
+                incoming: d.incoming.to_string(),
+                successors: d.successors.iter().map(|s| s.to_string()).collect(),
+            })
+            .collect(),
+        variants: g
+            .variants()
+            .into_iter()
+            .map(|v| pb::SkillVariant {
+                parts: v.parts.iter().map(|p| p.to_string()).collect(),
+            })
+            .collect(),
+        pending_anomalies: g
+            .pending_anomalies()
+            .map(|a| pb::PendingAnomaly {
+                id: a.id.to_string(),
+                part: a.part.to_string(),
+                t: a.t,
+                score: a.score,
+            })
+            .collect(),
+        recordings: g
+            .recordings()
+            .values()
+            .cloned()
+            .map(codec::recording_to_pb)
+            .collect(),
+    }
+}
+
+/// A diff as sent to clients: one line per change, with who made it.
+pub fn diff_to_pb(d: &GraphDiff) -> pb::GraphDiff {
+    fn by(c: &Option<crate::graph::EventMeta>) -> Option<pb::ChangeBy> {
+        c.as_ref().map(|m| pb::ChangeBy {
+            version: m.version,
+            actor: m.actor.clone(),
+            modality: m
+                .modality
+                .map(|x| format!("{x:?}").to_lowercase())
+                .unwrap_or_default(),
+            recorded_at_us: m.recorded_at_us,
+        })
+    }
+    let mut changes = Vec::new();
+    let mut push = |kind: &str, what: String, b: Option<pb::ChangeBy>| {
+        changes.push(pb::Change {
+            kind: kind.into(),
+            what,
+            by: b,
+        })
+    };
+    for c in &d.parts_added {
+        push("part_added", c.what.to_string(), by(&c.by));
+    }
+    for c in &d.decision_states_added {
+        push("decision_state_added", c.what.to_string(), by(&c.by));
+    }
+    for c in &d.successors_changed {
+        let list = |v: &[crate::graph::PartId]| {
+            v.iter()
+                .map(|p| p.to_string())
+                .collect::<Vec<_>>()
+                .join(",")
+        };
+        push(
+            "successors_changed",
+            format!(
+                "{}: {{{}}} -> {{{}}}",
+                c.what.ds,
+                list(&c.what.before),
+                list(&c.what.after)
+            ),
+            by(&c.by),
+        );
+    }
+    for c in &d.parts_split {
+        let w = &c.what;
+        push(
+            "part_split",
+            format!("{}: {:?} -> {:?}", w.part, w.before, w.after),
+            by(&c.by),
+        );
+    }
+    for c in &d.rollouts_aggregated {
+        push(
+            "rollout_aggregated",
+            format!("{} <- {}", c.what.part, c.what.recording),
+            by(&c.by),
+        );
+    }
+    pb::GraphDiff { changes }
+}

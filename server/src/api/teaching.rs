@@ -1,0 +1,302 @@
+//! The Teaching service: demonstrations and rollouts streamed sample by sample, anomalies
+//! raised, confirmed and dismissed.
+//!
+//! Invariant: nothing of a recording is stored until all of it has arrived and passed every
+//! check (frame format and size, poses, order); then its frames and trajectory become blobs
+//! and one command appends its events. A refused upload leaves the store as it was.
+
+use std::collections::BTreeMap;
+
+use seeswitch_proto::v1::{
+    recording_chunk::Chunk, teaching_server, AnomalyRequest, DismissAnomalyRequest, Graph,
+    RaiseAnomalyRequest, RecordingChunk, RecordingHeader,
+};
+use tonic::{Request, Response, Status, Streaming};
+
+use super::convert::{actor_of, command_id, graph_to_pb, parse_id};
+use super::status::{graph_status, store_status, task_status};
+use super::{blocking, AppState};
+use crate::codec;
+use crate::digest::Digest;
+use crate::frame::check_frame;
+use crate::graph::{
+    validate_samples, AnomalyId, BranchIds, Command, DsId, PartId, Pose, Recording, RecordingId,
+    Recovery, Sample, TaskId,
+};
+use crate::tasks::CommandMeta;
+
+/// Most samples in one recording (at 20 Hz: over an hour).
+pub const MAX_SAMPLES: usize = 100_000;
+/// Most bytes of frames in one recording.
+pub const MAX_RECORDING_BYTES: usize = 1 << 30;
+
+/// Serves `seeswitch.v1.Teaching`.
+pub struct TeachingService {
+    state: AppState,
+}
+
+impl TeachingService {
+    /// The service over `state`.
+    pub fn new(state: AppState) -> Self {
+        TeachingService { state }
+    }
+
+    /// Stores an upload's blobs and runs the command built from its recording.
+    async fn commit(
+        &self,
+        actor: String,
+        upload: Upload,
+        command: impl FnOnce(Recording, PartId) -> Result<Command, Status> + Send + 'static,
+    ) -> Result<Response<Graph>, Status> {
+        let state = self.state.clone();
+        let g = blocking(move || {
+            let h = upload.header;
+            let task = parse_id("task", h.task, TaskId::new)?;
+            let part = parse_id("part", h.part, PartId::new)?;
+            let id = parse_id("recording", h.recording, RecordingId::new)?;
+            let modality = codec::modality_from_pb(h.modality).ok_or_else(|| {
+                Status::invalid_argument(
+                    "modality: name how it was taught (kinesthetic, joystick, gesture, scripted)",
+                )
+            })?;
+            let mut refs = Vec::with_capacity(upload.frames.len() + 1);
+            for bytes in upload.frames.values() {
+                refs.push(state.blobs.put_blob(bytes).map_err(store_status)?);
+            }
+            let trajectory = state
+                .blobs
+                .put_blob(&codec::encode_trajectory(&upload.samples))
+                .map_err(store_status)?;
+            refs.insert(0, trajectory);
+            let recording = Recording {
+                id,
+                trajectory,
+                len: upload.samples.len() as u32,
+                modality,
+            };
+            let meta = CommandMeta {
+                command_id: command_id(h.command_id)?,
+                actor,
+                correlation_id: String::new(),
+                expected_version: (h.expected_version > 0).then_some(h.expected_version),
+                blob_refs: refs,
+            };
+            let cmd = command(recording, part)?;
+            state.tasks.execute(&task, cmd, &meta).map_err(task_status)
+        })
+        .await?;
+        Ok(Response::new(graph_to_pb(&g.graph)))
+    }
+}
+
+/// A recording received whole and checked, not yet stored.
+struct Upload {
+    header: RecordingHeader,
+    samples: Vec<Sample>,
+    /// Distinct frames by digest (a still robot sends the same frame many times).
+    frames: BTreeMap<Digest, Vec<u8>>,
+}
+
+async fn receive(mut stream: Streaming<RecordingChunk>) -> Result<Upload, Status> {
+    let header = match stream.message().await? {
+        Some(RecordingChunk {
+            chunk: Some(Chunk::Header(h)),
+        }) => h,
+        _ => {
+            return Err(Status::invalid_argument(
+                "a recording stream starts with its header, then its samples",
+            ))
+        }
+    };
+    let mut samples = Vec::new();
+    let mut frames = BTreeMap::new();
+    let mut bytes = 0usize;
+    let mut size = None;
+    while let Some(chunk) = stream.message().await? {
+        let s = match chunk.chunk {
+            Some(Chunk::Sample(s)) => s,
+            _ => {
+                return Err(Status::invalid_argument(
+                    "only one header per recording; the rest are samples",
+                ))
+            }
+        };
+        let index = samples.len();
+        if index >= MAX_SAMPLES {
+            return Err(Status::resource_exhausted(format!(
+                "a recording holds at most {MAX_SAMPLES} samples"
+            )));
+        }
+        let bad = |what: String| Status::invalid_argument(format!("sample {index}: {what}"));
+        let info = check_frame(&s.frame).map_err(|e| bad(e.to_string()))?;
+        match size {
+            None => size = Some((info.width, info.height)),
+            Some(wh) if wh != (info.width, info.height) => {
+                return Err(bad(format!(
+                    "frame is {}×{} but the recording's first frame is {}×{}: one camera, one size",
+                    info.width, info.height, wh.0, wh.1
+                )))
+            }
+            Some(_) => {}
+        }
+        let position: [f64; 3] = s
+            .position
+            .try_into()
+            .map_err(|v: Vec<f64>| bad(format!("position has {} values; x y z needed", v.len())))?;
+        let orientation: [f64; 4] = s.orientation.try_into().map_err(|v: Vec<f64>| {
+            bad(format!(
+                "orientation has {} values; a quaternion w x y z needed",
+                v.len()
+            ))
+        })?;
+        let frame = Digest::of(&s.frame);
+        if !frames.contains_key(&frame) {
+            bytes += s.frame.len();
+            if bytes > MAX_RECORDING_BYTES {
+                return Err(Status::resource_exhausted(format!(
+                    "the recording's frames exceed {MAX_RECORDING_BYTES} bytes: split it"
+                )));
+            }
+            frames.insert(frame, s.frame);
+        }
+        samples.push(Sample {
+            t: s.t,
+            pose: Pose {
+                position,
+                orientation,
+            },
+            gripper: s.gripper,
+            frame,
+        });
+    }
+    validate_samples(&samples).map_err(graph_status)?;
+    Ok(Upload {
+        header,
+        samples,
+        frames,
+    })
+}
+
+fn simple_meta(actor: String, command: String, expected: u64) -> Result<CommandMeta, Status> {
+    Ok(CommandMeta {
+        command_id: command_id(command)?,
+        actor,
+        correlation_id: String::new(),
+        expected_version: (expected > 0).then_some(expected),
+        blob_refs: vec![],
+    })
+}
+
+impl TeachingService {
+    async fn run(
+        &self,
+        task: String,
+        cmd: Command,
+        meta: CommandMeta,
+    ) -> Result<Response<Graph>, Status> {
+        let task = parse_id("task", task, TaskId::new)?;
+        let tasks = self.state.tasks.clone();
+        let out = blocking(move || tasks.execute(&task, cmd, &meta).map_err(task_status)).await?;
+        Ok(Response::new(graph_to_pb(&out.graph)))
+    }
+}
+
+#[tonic::async_trait]
+impl teaching_server::Teaching for TeachingService {
+    async fn record_demonstration(
+        &self,
+        req: Request<Streaming<RecordingChunk>>,
+    ) -> Result<Response<Graph>, Status> {
+        let actor = actor_of(&req)?;
+        let upload = receive(req.into_inner()).await?;
+        let (anomaly, new_ds, tail) = (
+            upload.header.anomaly.clone(),
+            upload.header.new_ds.clone(),
+            upload.header.tail.clone(),
+        );
+        self.commit(actor, upload, move |recording, part| {
+            let recovery = if anomaly.is_empty() {
+                None
+            } else {
+                Some(Recovery {
+                    anomaly: parse_id("anomaly", anomaly, AnomalyId::new)?,
+                    ids: BranchIds {
+                        ds: parse_id("new_ds", new_ds, DsId::new)?,
+                        tail: parse_id("tail", tail, PartId::new)?,
+                    },
+                })
+            };
+            Ok(Command::RecordDemonstration {
+                recording,
+                part,
+                recovery,
+            })
+        })
+        .await
+    }
+
+    async fn record_rollout(
+        &self,
+        req: Request<Streaming<RecordingChunk>>,
+    ) -> Result<Response<Graph>, Status> {
+        let actor = actor_of(&req)?;
+        let upload = receive(req.into_inner()).await?;
+        self.commit(actor, upload, |recording, part| {
+            Ok(Command::RecordRollout { recording, part })
+        })
+        .await
+    }
+
+    async fn raise_anomaly(
+        &self,
+        req: Request<RaiseAnomalyRequest>,
+    ) -> Result<Response<Graph>, Status> {
+        let actor = actor_of(&req)?;
+        let r = req.into_inner();
+        let cmd = Command::RaiseAnomaly {
+            anomaly: parse_id("anomaly", r.anomaly, AnomalyId::new)?,
+            part: parse_id("part", r.part, PartId::new)?,
+            t: r.t,
+            score: r.score,
+            rollout: if r.rollout.is_empty() {
+                None
+            } else {
+                Some(parse_id("rollout", r.rollout, RecordingId::new)?)
+            },
+        };
+        let meta = simple_meta(actor, r.command_id, r.expected_version)?;
+        self.run(r.task, cmd, meta).await
+    }
+
+    async fn confirm_anomaly(
+        &self,
+        req: Request<AnomalyRequest>,
+    ) -> Result<Response<Graph>, Status> {
+        let actor = actor_of(&req)?;
+        let r = req.into_inner();
+        let cmd = Command::ConfirmAnomaly {
+            anomaly: parse_id("anomaly", r.anomaly, AnomalyId::new)?,
+            recovery: None,
+        };
+        let meta = simple_meta(actor, r.command_id, r.expected_version)?;
+        self.run(r.task, cmd, meta).await
+    }
+
+    async fn dismiss_anomaly(
+        &self,
+        req: Request<DismissAnomalyRequest>,
+    ) -> Result<Response<Graph>, Status> {
+        let actor = actor_of(&req)?;
+        let r = req.into_inner();
+        let cmd = Command::DismissAnomaly {
+            anomaly: parse_id("anomaly", r.anomaly, AnomalyId::new)?,
+            rollout: if r.rollout.is_empty() {
+                None
+            } else {
+                Some(parse_id("rollout", r.rollout, RecordingId::new)?)
+            },
+        };
+        let meta = simple_meta(actor, r.command_id, r.expected_version)?;
+        self.run(r.task, cmd, meta).await
+    }
+}
