@@ -1,9 +1,10 @@
 //! The History service over real gRPC on loopback, on a real sled store.
 
-use std::sync::Arc;
+mod common;
 
+use common::Server;
 use seeswitch_client::{ClientError, HistoryClient};
-use seeswitch_server::store::{EventStore, ExpectedVersion, NewEvent, SledStore, StoreOptions};
+use seeswitch_server::store::{EventStore, ExpectedVersion, NewEvent};
 
 fn ev(id: &str) -> NewEvent {
     NewEvent {
@@ -19,8 +20,8 @@ fn ev(id: &str) -> NewEvent {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn read_subscribe_and_errors_over_loopback() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = Arc::new(SledStore::open(dir.path(), StoreOptions::default()).unwrap());
+    let server = Server::start().await;
+    let store = server.store.clone();
     for i in 0..5 {
         store
             .append(
@@ -30,19 +31,7 @@ async fn read_subscribe_and_errors_over_loopback() {
             )
             .unwrap();
     }
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(seeswitch_server::api::serve(
-        seeswitch_server::api::AppState::new(store.clone()),
-        listener,
-        async {
-            let _ = stopped.await;
-        },
-    ));
-    let mut client = HistoryClient::connect(format!("http://{addr}"))
-        .await
-        .unwrap();
+    let mut client = HistoryClient::connect(server.addr.clone()).await.unwrap();
 
     let (events, head) = client.read_all(1, 3).await.unwrap();
     assert_eq!(head, 5);
@@ -91,7 +80,6 @@ async fn read_subscribe_and_errors_over_loopback() {
         Err(ClientError::Status(s)) => assert_eq!(s.code(), tonic::Code::InvalidArgument),
         other => panic!("expected INVALID_ARGUMENT, got {other:?}"),
     }
-    stop.send(()).unwrap();
     drop(sub);
-    server.await.unwrap().unwrap();
+    server.stop().await;
 }
