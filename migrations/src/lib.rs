@@ -53,9 +53,9 @@ pub enum MigrationError {
 pub trait Upcaster: Send + Sync {
     /// The event type it applies to.
     fn event_type(&self) -> &'static str;
-    /// The version it reads; it writes `from_version() + 1`.
-    fn from_version(&self) -> u32;
-    /// The payload at `from_version() + 1`.
+    /// The version it reads; it writes `reads_version() + 1`.
+    fn reads_version(&self) -> u32;
+    /// The payload at `reads_version() + 1`.
     fn upcast(&self, payload: &[u8]) -> Result<Vec<u8>, MigrationError>;
 }
 
@@ -94,7 +94,7 @@ impl Schema {
     }
 
     fn register(&mut self, u: Box<dyn Upcaster>) {
-        self.upcasters.insert((u.event_type(), u.from_version()), u);
+        self.upcasters.insert((u.event_type(), u.reads_version()), u);
     }
 
     /// The version new events of `event_type` are written with.

@@ -35,7 +35,7 @@ impl Upcaster for V1ToV2 {
     fn event_type(&self) -> &'static str {
         "TaskCreated"
     }
-    fn from_version(&self) -> u32 {
+    fn reads_version(&self) -> u32 {
         1
     }
     fn upcast(&self, payload: &[u8]) -> Result<Vec<u8>, MigrationError> {

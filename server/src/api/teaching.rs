@@ -150,14 +150,14 @@ async fn receive(mut stream: Streaming<RecordingChunk>) -> Result<Upload, Status
             ))
         })?;
         let frame = Digest::of(&s.frame);
-        if !frames.contains_key(&frame) {
+        if let std::collections::btree_map::Entry::Vacant(slot) = frames.entry(frame) {
             bytes += s.frame.len();
             if bytes > MAX_RECORDING_BYTES {
                 return Err(Status::resource_exhausted(format!(
                     "the recording's frames exceed {MAX_RECORDING_BYTES} bytes: split it"
                 )));
             }
-            frames.insert(frame, s.frame);
+            slot.insert(s.frame);
         }
         samples.push(Sample {
             t: s.t,

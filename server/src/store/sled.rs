@@ -16,6 +16,11 @@
 //!
 //! Invariant: an append's reply is sent only after the flush that made it durable; `durable`
 //! (and so every reader) moves only after that flush.
+//!
+//! Why a flush is sled's flush *plus* `fdatasync` of sled's log file: on Linux sled 0.34
+//! writes its log with `sync_file_range`, which neither flushes the drive's write cache nor
+//! the file's size, so alone it survives kill -9 but not a power cut. One `fdatasync` per
+//! group commit closes that gap.
 //! Invariant: a blob is inserted before any event that references it is planned, and sled
 //! recovers a prefix of its single log, so a recovered event's blobs are recovered too.
 
@@ -69,6 +74,8 @@ struct Request {
 
 struct Shared {
     db: sled::Db,
+    /// sled's log file, kept open to `fdatasync` it after each flush.
+    log_file: std::fs::File,
     blobs: sled::Tree,
     limits: Limits,
     /// One past the last durable position.
@@ -318,7 +325,12 @@ fn writer_loop(shared: Arc<Shared>, queue: mpsc::Receiver<Request>, max_group: u
             replies.push((req.reply, result));
         }
         if wrote {
-            if let Err(e) = shared.db.flush() {
+            if let Err(e) = shared.db.flush().map_err(backend).and_then(|_| {
+                shared
+                    .log_file
+                    .sync_data()
+                    .map_err(|e| StoreError::Backend(format!("fdatasync of the log: {e}")))
+            }) {
                 let why = e.to_string();
                 tracing::error!(error = %why, "flush failed; the store refuses further writes");
                 *shared.failed.lock().unwrap_or_else(|p| p.into_inner()) = Some(why.clone());
@@ -352,6 +364,9 @@ impl SledStore {
             .open()
             .map_err(backend)?;
         let blobs = db.open_tree("blobs").map_err(backend)?;
+        // sled 0.34 keeps its whole log in the file `db` of its directory.
+        let log_file = std::fs::File::open(path.as_ref().join("db"))
+            .map_err(|e| StoreError::Backend(format!("cannot open sled's log file to sync it: {e}")))?;
         let head = match db.scan_prefix([EVENT]).next_back() {
             Some(entry) => {
                 let (k, _) = entry.map_err(backend)?;
@@ -361,6 +376,7 @@ impl SledStore {
         };
         let shared = Arc::new(Shared {
             db,
+            log_file,
             blobs,
             limits: options.limits,
             durable: AtomicU64::new(head),
