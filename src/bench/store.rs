@@ -1,4 +1,27 @@
-//! `seeswitch bench store`.
+//! `seeswitch bench store`: durable appends, read-all and blobs on the sled store, each figure
+//! measured in the same run, on the same workload, against SQLite (WAL, `synchronous=FULL`)
+//! implementing the same semantics; optionally kill -9 cycles against the sled store.
+//!
+//! The workload is written once against the small [`Backend`]/[`Conn`] pair below, so that both
+//! stores run exactly the same loops. The two backends are opened side by side and alternate
+//! figure by figure, so that drift on a shared machine hits both alike.
+
+mod crash;
+mod sqlite;
+
+use std::fmt::Write as _;
+use std::path::Path;
+use std::sync::Barrier;
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::RngCore as _;
+use seeswitch_server::digest::Digest;
+use seeswitch_server::store::{
+    AppendResult, BlobStore as _, EventStore as _, ExpectedVersion, NewEvent, RecordedEvent,
+    SledStore, StoreOptions,
+};
 
 /// Options of `bench store`.
 #[derive(clap::Args)]
@@ -6,9 +29,427 @@ pub struct StoreBenchArgs {
     /// Print the figures as one JSON object on the last line.
     #[arg(long)]
     pub json: bool,
+    /// Scale every count down about 10× (a smoke run for CI).
+    #[arg(long)]
+    pub quick: bool,
+    /// Also run this many kill -9 cycles against the sled store and count lost events.
+    #[arg(long, default_value_t = 0)]
+    pub crash_cycles: u32,
 }
 
-/// Runs the store benchmark.
-pub fn run(_args: StoreBenchArgs) -> anyhow::Result<()> {
-    anyhow::bail!("bench store: not written yet")
+/// One writer's connection to a store under test: what the workload needs, no more.
+///
+/// Errors are `anyhow` because the two backends fail in unrelated ways and the benchmark only
+/// reports them.
+trait Conn {
+    /// A durable append with optimistic concurrency (returns once the events are durable).
+    fn append(
+        &mut self,
+        stream: &str,
+        expected: ExpectedVersion,
+        events: Vec<NewEvent>,
+    ) -> anyhow::Result<AppendResult>;
+    /// Up to `max` events from global position `from`, decoded.
+    fn read_all(&mut self, from: u64, max: usize) -> anyhow::Result<Vec<RecordedEvent>>;
+    /// Stores a blob; durable no later than the next durable append (as in `BlobStore`).
+    fn put_blob(&mut self, bytes: &[u8]) -> anyhow::Result<Digest>;
+    /// A blob's bytes, checked against the digest.
+    fn get_blob(&mut self, digest: &Digest) -> anyhow::Result<Option<Vec<u8>>>;
+}
+
+/// A store under test, shared by the writer threads; each thread connects on its own.
+trait Backend: Sync {
+    /// A connection for the calling thread (SQLite: its own connection; sled: the shared store).
+    fn connect(&self) -> anyhow::Result<Box<dyn Conn + '_>>;
+}
+
+struct SledConn<'a>(&'a SledStore);
+
+impl Conn for SledConn<'_> {
+    fn append(
+        &mut self,
+        stream: &str,
+        expected: ExpectedVersion,
+        events: Vec<NewEvent>,
+    ) -> anyhow::Result<AppendResult> {
+        Ok(self.0.append(stream, expected, events)?)
+    }
+    fn read_all(&mut self, from: u64, max: usize) -> anyhow::Result<Vec<RecordedEvent>> {
+        Ok(self.0.read_all(from, max)?)
+    }
+    fn put_blob(&mut self, bytes: &[u8]) -> anyhow::Result<Digest> {
+        Ok(self.0.put_blob(bytes)?)
+    }
+    fn get_blob(&mut self, digest: &Digest) -> anyhow::Result<Option<Vec<u8>>> {
+        Ok(self.0.get_blob(digest)?)
+    }
+}
+
+impl Backend for SledStore {
+    fn connect(&self) -> anyhow::Result<Box<dyn Conn + '_>> {
+        Ok(Box::new(SledConn(self)))
+    }
+}
+
+/// Sizes of the run; `--quick` divides the counts by 10.
+struct Plan {
+    /// Appends per writer with 1 writer.
+    single_appends: usize,
+    /// Appends per writer with 16 writers.
+    multi_appends: usize,
+    blob_count: usize,
+}
+
+const PAYLOAD_BYTES: usize = 256;
+const READ_PAGE: usize = 1000;
+const BLOB_BYTES: usize = 64 << 10;
+const MULTI_WRITERS: usize = 16;
+
+impl Plan {
+    fn new(quick: bool) -> Self {
+        let div = if quick { 10 } else { 1 };
+        Plan {
+            single_appends: 3000 / div,
+            multi_appends: 400 / div,
+            // 32 MiB of 64 KiB blobs.
+            blob_count: 512 / div,
+        }
+    }
+}
+
+/// One measured quantity on both stores.
+struct Figure {
+    key: String,
+    what: String,
+    unit: &'static str,
+    sled: f64,
+    sqlite: f64,
+}
+
+impl Figure {
+    fn ratio(&self) -> f64 {
+        self.sled / self.sqlite
+    }
+}
+
+/// Outcome of the kill -9 cycles.
+struct CrashReport {
+    cycles: u32,
+    acked: u64,
+    lost: u64,
+}
+
+fn event(id: String, payload: &[u8], blob_refs: Vec<Digest>) -> NewEvent {
+    NewEvent {
+        id,
+        event_type: "BenchEvent".into(),
+        schema_version: 1,
+        actor: "bench".into(),
+        correlation_id: "bench".into(),
+        payload: payload.to_vec(),
+        blob_refs,
+    }
+}
+
+fn progress(len: u64, label: String) -> ProgressBar {
+    let bar = ProgressBar::new(len).with_message(label);
+    bar.set_style(
+        ProgressStyle::with_template("{msg:32} [{bar:30}] {pos}/{len} {per_sec} eta {eta}")
+            .expect("static template")
+            .progress_chars("=> "),
+    );
+    bar
+}
+
+/// Runs `writers` threads, each appending `appends` times `batch` events to its own stream with
+/// `Exact` version tracking; returns the wall time from a common start to the last ack.
+fn append_phase(
+    backend: &dyn Backend,
+    tag: &str,
+    writers: usize,
+    appends: usize,
+    batch: usize,
+    bar: &ProgressBar,
+) -> anyhow::Result<Duration> {
+    let start = Barrier::new(writers + 1);
+    std::thread::scope(|s| {
+        let handles: Vec<_> = (0..writers)
+            .map(|w| {
+                let start = &start;
+                s.spawn(move || -> anyhow::Result<()> {
+                    // Connect before the barrier so set-up is not timed; a failed connect
+                    // still meets the barrier so the others are not left waiting.
+                    let conn = backend.connect();
+                    let mut payload = vec![0u8; PAYLOAD_BYTES];
+                    rand::thread_rng().fill_bytes(&mut payload);
+                    start.wait();
+                    let mut conn = conn?;
+                    let stream = format!("{tag}-w{w}");
+                    let mut expected = ExpectedVersion::NoStream;
+                    for a in 0..appends {
+                        let events = (0..batch)
+                            .map(|i| event(format!("{stream}-{a}-{i}"), &payload, Vec::new()))
+                            .collect();
+                        let r = conn
+                            .append(&stream, expected, events)
+                            .with_context(|| format!("append {a} to {stream}"))?;
+                        let want = ((a + 1) * batch - 1) as u64;
+                        anyhow::ensure!(
+                            r.last_version == want,
+                            "{stream}: append {a} landed at version {}, expected {want}",
+                            r.last_version
+                        );
+                        expected = ExpectedVersion::Exact(r.last_version);
+                        bar.inc(1);
+                    }
+                    Ok(())
+                })
+            })
+            .collect();
+        start.wait();
+        let t0 = Instant::now();
+        for h in handles {
+            h.join()
+                .map_err(|_| anyhow::anyhow!("a writer thread panicked"))??;
+        }
+        Ok(t0.elapsed())
+    })
+}
+
+/// Reads the whole log in pages; returns the event count and the time taken.
+fn read_phase(backend: &dyn Backend, bar: &ProgressBar) -> anyhow::Result<(u64, Duration)> {
+    let mut conn = backend.connect()?;
+    let t0 = Instant::now();
+    let mut from = 0u64;
+    loop {
+        let page = conn.read_all(from, READ_PAGE)?;
+        if page.is_empty() {
+            break;
+        }
+        // Touch the payloads so that nothing decoded can be skipped as unused.
+        let bytes: usize = page.iter().map(|e| e.event.payload.len()).sum();
+        std::hint::black_box(bytes);
+        anyhow::ensure!(page[0].position == from, "read_all from {from} skipped ahead");
+        from += page.len() as u64;
+        bar.inc(page.len() as u64);
+    }
+    Ok((from, t0.elapsed()))
+}
+
+/// Puts `blobs` then makes them durable with one append that references them all; then reads
+/// them all back. Returns (put + durable append time, get time).
+fn blob_phase(
+    backend: &dyn Backend,
+    blobs: &[Vec<u8>],
+    bar: &ProgressBar,
+) -> anyhow::Result<(Duration, Duration)> {
+    let mut conn = backend.connect()?;
+    let t0 = Instant::now();
+    let mut digests = Vec::with_capacity(blobs.len());
+    for b in blobs {
+        digests.push(conn.put_blob(b)?);
+        bar.inc(1);
+    }
+    conn.append(
+        "blobs",
+        ExpectedVersion::NoStream,
+        vec![event("blobs-0".into(), b"", digests.clone())],
+    )?;
+    let put = t0.elapsed();
+    let t1 = Instant::now();
+    for (d, b) in digests.iter().zip(blobs) {
+        let got = conn.get_blob(d)?.context("a blob put before is missing")?;
+        anyhow::ensure!(got.len() == b.len(), "blob {d} came back with another length");
+        bar.inc(1);
+    }
+    Ok((put, t1.elapsed()))
+}
+
+/// Runs the store benchmark and prints its table (and, with `--json`, the JSON line last).
+pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
+    let plan = Plan::new(args.quick);
+    let dir = tempfile::tempdir().context("cannot create a temporary directory")?;
+    let sled = SledStore::open(dir.path().join("sled"), StoreOptions::default())
+        .context("cannot open the sled store")?;
+    let sqlite = sqlite::SqliteStore::create(&dir.path().join("sqlite.db"))?;
+    let backends: [(&str, &dyn Backend); 2] = [("sled", &sled), ("sqlite", &sqlite)];
+    let mut figures = Vec::new();
+
+    // 1. Durable appends.
+    let cases = [
+        (1, 1, plan.single_appends),
+        (1, 10, plan.single_appends),
+        (MULTI_WRITERS, 1, plan.multi_appends),
+        (MULTI_WRITERS, 10, plan.multi_appends),
+    ];
+    for (writers, batch, appends) in cases {
+        let tag = format!("{writers}w{batch}e");
+        let mut secs = [0f64; 2];
+        for (i, (name, backend)) in backends.iter().enumerate() {
+            let total = (writers * appends) as u64;
+            let bar = progress(total, format!("{name}: append {writers}w × {batch}e"));
+            let t = append_phase(*backend, &tag, writers, appends, batch, &bar)
+                .with_context(|| format!("{name}: appends {tag}"))?;
+            bar.finish_and_clear();
+            secs[i] = t.as_secs_f64();
+            tracing::info!(store = name, case = %tag, appends = total, secs = secs[i], "appended");
+        }
+        let appends_total = (writers * appends) as f64;
+        let events_total = appends_total * batch as f64;
+        let what = format!("durable appends, {writers} writer(s), {batch} event(s)/append");
+        figures.push(Figure {
+            key: format!("append_{writers}w_{batch}e"),
+            what: what.clone(),
+            unit: "appends/s",
+            sled: appends_total / secs[0],
+            sqlite: appends_total / secs[1],
+        });
+        figures.push(Figure {
+            key: format!("append_{writers}w_{batch}e_events"),
+            what,
+            unit: "events/s",
+            sled: events_total / secs[0],
+            sqlite: events_total / secs[1],
+        });
+    }
+
+    // 2. Read-all over everything written above.
+    let mut rate = [0f64; 2];
+    for (i, (name, backend)) in backends.iter().enumerate() {
+        let bar = progress(0, format!("{name}: read all"));
+        let (n, t) = read_phase(*backend, &bar).with_context(|| format!("{name}: read all"))?;
+        bar.finish_and_clear();
+        tracing::info!(store = name, events = n, secs = t.as_secs_f64(), "read all");
+        rate[i] = n as f64 / t.as_secs_f64();
+    }
+    figures.push(Figure {
+        key: "read_all".into(),
+        what: format!("read-all, pages of {READ_PAGE}"),
+        unit: "events/s",
+        sled: rate[0],
+        sqlite: rate[1],
+    });
+
+    // 3. Blobs: the same random bytes for both stores.
+    let blobs: Vec<Vec<u8>> = (0..plan.blob_count)
+        .map(|_| {
+            let mut b = vec![0u8; BLOB_BYTES];
+            rand::thread_rng().fill_bytes(&mut b);
+            b
+        })
+        .collect();
+    let mib = (plan.blob_count * BLOB_BYTES) as f64 / (1 << 20) as f64;
+    let mut put = [0f64; 2];
+    let mut get = [0f64; 2];
+    for (i, (name, backend)) in backends.iter().enumerate() {
+        let bar = progress(2 * plan.blob_count as u64, format!("{name}: blobs put/get"));
+        let (p, g) = blob_phase(*backend, &blobs, &bar).with_context(|| format!("{name}: blobs"))?;
+        bar.finish_and_clear();
+        tracing::info!(store = name, mib, put_secs = p.as_secs_f64(), get_secs = g.as_secs_f64(), "blobs");
+        put[i] = mib / p.as_secs_f64();
+        get[i] = mib / g.as_secs_f64();
+    }
+    figures.push(Figure {
+        key: "blob_put".into(),
+        what: format!(
+            "blob put, {} KiB × {}, + 1 durable append referencing them",
+            BLOB_BYTES >> 10,
+            plan.blob_count
+        ),
+        unit: "MiB/s",
+        sled: put[0],
+        sqlite: put[1],
+    });
+    figures.push(Figure {
+        key: "blob_get".into(),
+        what: format!("blob get, {} KiB, digest checked", BLOB_BYTES >> 10),
+        unit: "MiB/s",
+        sled: get[0],
+        sqlite: get[1],
+    });
+    drop(sled);
+
+    // 5. Kill -9 cycles (sled only: it is the store whose claim is tested).
+    let crash = if args.crash_cycles > 0 {
+        Some(crash::run(&dir.path().join("crash"), args.crash_cycles)?)
+    } else {
+        None
+    };
+
+    print!("{}", table(&figures, crash.as_ref()));
+    if args.json {
+        println!("{}", json(&figures, crash.as_ref()));
+    }
+    Ok(())
+}
+
+/// Renders the figures as an aligned text table, with the notes a reader needs.
+fn table(figures: &[Figure], crash: Option<&CrashReport>) -> String {
+    let mut out = String::new();
+    let w = figures.iter().map(|f| f.key.len()).max().unwrap_or(0);
+    let _ = writeln!(
+        out,
+        "{:w$}  {:>12}  {:>12}  {:>11}  {:<10}  what",
+        "figure", "sled", "sqlite", "sled/sqlite", "unit"
+    );
+    for f in figures {
+        let _ = writeln!(
+            out,
+            "{:w$}  {:>12.1}  {:>12.1}  {:>10.2}×  {:<10}  {}",
+            f.key,
+            f.sled,
+            f.sqlite,
+            f.ratio(),
+            f.unit,
+            f.what
+        );
+    }
+    if let Some(c) = crash {
+        let _ = writeln!(
+            out,
+            "crash (sled, kill -9): {} cycles, {} events acknowledged, {} lost",
+            c.cycles, c.acked, c.lost
+        );
+    }
+    let _ = writeln!(
+        out,
+        "notes: every append is durable (sled: acknowledged after the group-commit flush; \
+         SQLite: WAL, synchronous=FULL, BEGIN IMMEDIATE, one connection per writer, busy timeout).\n\
+         Blob puts are durable only with the next durable event (sled's BlobStore contract), so \
+         blob_put times the puts plus one final durable append referencing them; SQLite puts \
+         commit with synchronous=NORMAL, which the following FULL commit of that append makes \
+         durable (the WAL is one file, synced up to its end), i.e. the same guarantee."
+    );
+    out
+}
+
+fn json(figures: &[Figure], crash: Option<&CrashReport>) -> String {
+    let finite = |x: f64| if x.is_finite() { serde_json::json!(x) } else { serde_json::Value::Null };
+    let mut obj = serde_json::Map::new();
+    for f in figures {
+        obj.insert(
+            f.key.clone(),
+            serde_json::json!({
+                "sled": finite(f.sled),
+                "sqlite": finite(f.sqlite),
+                "ratio": finite(f.ratio()),
+                "unit": f.unit,
+            }),
+        );
+    }
+    if let Some(c) = crash {
+        obj.insert(
+            "crash".into(),
+            serde_json::json!({ "cycles": c.cycles, "acked": c.acked, "lost": c.lost }),
+        );
+    }
+    serde_json::Value::Object(obj).to_string()
+}
+
+/// Makes sure a store directory is fresh (a crash run reuses one across its cycles).
+fn fresh_dir(path: &Path) -> anyhow::Result<()> {
+    if path.exists() {
+        std::fs::remove_dir_all(path).with_context(|| format!("cannot clear {}", path.display()))?;
+    }
+    std::fs::create_dir_all(path).with_context(|| format!("cannot create {}", path.display()))
 }
