@@ -229,7 +229,10 @@ fn read_phase(backend: &dyn Backend, bar: &ProgressBar) -> anyhow::Result<(u64, 
         // Touch the payloads so that nothing decoded can be skipped as unused.
         let bytes: usize = page.iter().map(|e| e.event.payload.len()).sum();
         std::hint::black_box(bytes);
-        anyhow::ensure!(page[0].position == from, "read_all from {from} skipped ahead");
+        anyhow::ensure!(
+            page[0].position == from,
+            "read_all from {from} skipped ahead"
+        );
         from += page.len() as u64;
         bar.inc(page.len() as u64);
     }
@@ -259,7 +262,10 @@ fn blob_phase(
     let t1 = Instant::now();
     for (d, b) in digests.iter().zip(blobs) {
         let got = conn.get_blob(d)?.context("a blob put before is missing")?;
-        anyhow::ensure!(got.len() == b.len(), "blob {d} came back with another length");
+        anyhow::ensure!(
+            got.len() == b.len(),
+            "blob {d} came back with another length"
+        );
         bar.inc(1);
     }
     Ok((put, t1.elapsed()))
@@ -343,9 +349,16 @@ pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
     let mut get = [0f64; 2];
     for (i, (name, backend)) in backends.iter().enumerate() {
         let bar = progress(2 * plan.blob_count as u64, format!("{name}: blobs put/get"));
-        let (p, g) = blob_phase(*backend, &blobs, &bar).with_context(|| format!("{name}: blobs"))?;
+        let (p, g) =
+            blob_phase(*backend, &blobs, &bar).with_context(|| format!("{name}: blobs"))?;
         bar.finish_and_clear();
-        tracing::info!(store = name, mib, put_secs = p.as_secs_f64(), get_secs = g.as_secs_f64(), "blobs");
+        tracing::info!(
+            store = name,
+            mib,
+            put_secs = p.as_secs_f64(),
+            get_secs = g.as_secs_f64(),
+            "blobs"
+        );
         put[i] = mib / p.as_secs_f64();
         get[i] = mib / g.as_secs_f64();
     }
@@ -424,7 +437,13 @@ fn table(figures: &[Figure], crash: Option<&CrashReport>) -> String {
 }
 
 fn json(figures: &[Figure], crash: Option<&CrashReport>) -> String {
-    let finite = |x: f64| if x.is_finite() { serde_json::json!(x) } else { serde_json::Value::Null };
+    let finite = |x: f64| {
+        if x.is_finite() {
+            serde_json::json!(x)
+        } else {
+            serde_json::Value::Null
+        }
+    };
     let mut obj = serde_json::Map::new();
     for f in figures {
         obj.insert(
@@ -449,7 +468,8 @@ fn json(figures: &[Figure], crash: Option<&CrashReport>) -> String {
 /// Makes sure a store directory is fresh (a crash run reuses one across its cycles).
 fn fresh_dir(path: &Path) -> anyhow::Result<()> {
     if path.exists() {
-        std::fs::remove_dir_all(path).with_context(|| format!("cannot clear {}", path.display()))?;
+        std::fs::remove_dir_all(path)
+            .with_context(|| format!("cannot clear {}", path.display()))?;
     }
     std::fs::create_dir_all(path).with_context(|| format!("cannot create {}", path.display()))
 }

@@ -50,7 +50,7 @@ fn parse_acks(out: &[u8]) -> anyhow::Result<Vec<Ack>> {
     Ok(acks)
 }
 
-/// Whether `ack` survived in `store`; `Err` only for failures to read at all.
+/// Whether `ack` survived in `store`: at its position, with its id and its blob readable.
 fn present(store: &SledStore, ack: &Ack) -> bool {
     let Ok(events) = store.read_all(ack.position, 1) else {
         return false;
@@ -115,10 +115,8 @@ pub(super) fn run(dir: &Path, cycles: u32) -> anyhow::Result<CrashReport> {
         let store = SledStore::open(&store_dir, StoreOptions::default())
             .with_context(|| format!("cannot reopen the store after kill {cycle}"))?;
         for a in &acks {
-            if !present(&store, a) {
-                if lost.insert(a.position) {
-                    tracing::error!(cycle, position = a.position, id = %a.id, "acknowledged event lost");
-                }
+            if !present(&store, a) && lost.insert(a.position) {
+                tracing::error!(cycle, position = a.position, id = %a.id, "acknowledged event lost");
             }
         }
         // The next child needs the store's lock.
@@ -126,7 +124,12 @@ pub(super) fn run(dir: &Path, cycles: u32) -> anyhow::Result<CrashReport> {
         bar.inc(1);
     }
     bar.finish_and_clear();
-    tracing::info!(cycles, acked = acks.len(), lost = lost.len(), "kill -9 cycles");
+    tracing::info!(
+        cycles,
+        acked = acks.len(),
+        lost = lost.len(),
+        "kill -9 cycles"
+    );
     Ok(CrashReport {
         cycles,
         acked: acks.len() as u64,

@@ -55,7 +55,10 @@ impl SqliteStore {
         let conn = store.open()?;
         // WAL is a property of the file, so setting it once holds for every connection.
         let mode: String = conn.query_row("PRAGMA journal_mode=WAL", [], |r| r.get(0))?;
-        anyhow::ensure!(mode.eq_ignore_ascii_case("wal"), "SQLite refused WAL mode: {mode}");
+        anyhow::ensure!(
+            mode.eq_ignore_ascii_case("wal"),
+            "SQLite refused WAL mode: {mode}"
+        );
         conn.execute_batch(SCHEMA)
             .context("cannot create the SQLite schema")?;
         Ok(store)
@@ -126,7 +129,8 @@ impl Conn for SqliteConn {
         let actual = actual.map(|v| v as u64);
 
         // Idempotent retry: the first id already stored means the whole append must be.
-        let mut lookup = tx.prepare_cached("SELECT position, stream, version FROM events WHERE id = ?1")?;
+        let mut lookup =
+            tx.prepare_cached("SELECT position, stream, version FROM events WHERE id = ?1")?;
         let first: Option<(i64, String, i64)> = lookup
             .query_row([&events[0].id], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
             .optional()?;
@@ -136,7 +140,8 @@ impl Conn for SqliteConn {
                     .query_row([&e.id], |r| Ok((r.get(0)?, r.get(1)?)))
                     .optional()?;
                 anyhow::ensure!(
-                    at == Some((first_pos + i as i64, first_stream.clone())) && first_stream == stream,
+                    at == Some((first_pos + i as i64, first_stream.clone()))
+                        && first_stream == stream,
                     "event id '{}' was already appended elsewhere",
                     e.id
                 );
@@ -263,7 +268,10 @@ impl Conn for SqliteConn {
             .query_row([&digest.0[..]], |r| r.get(0))
             .optional()?;
         if let Some(b) = &bytes {
-            anyhow::ensure!(Digest::of(b) == *digest, "blob {digest} does not match its digest");
+            anyhow::ensure!(
+                Digest::of(b) == *digest,
+                "blob {digest} does not match its digest"
+            );
         }
         Ok(bytes)
     }
