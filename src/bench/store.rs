@@ -109,8 +109,8 @@ impl Plan {
     fn new(quick: bool) -> Self {
         let div = if quick { 10 } else { 1 };
         Plan {
-            single_appends: 3000 / div,
-            multi_appends: 400 / div,
+            single_appends: 5000 / div,
+            multi_appends: 600 / div,
             // 32 MiB of 64 KiB blobs.
             blob_count: 512 / div,
         }
@@ -288,6 +288,7 @@ pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
         (MULTI_WRITERS, 1, plan.multi_appends),
         (MULTI_WRITERS, 10, plan.multi_appends),
     ];
+    let written: u64 = cases.iter().map(|(w, b, a)| (w * b * a) as u64).sum();
     for (writers, batch, appends) in cases {
         let tag = format!("{writers}w{batch}e");
         let mut secs = [0f64; 2];
@@ -322,7 +323,7 @@ pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
     // 2. Read-all over everything written above.
     let mut rate = [0f64; 2];
     for (i, (name, backend)) in backends.iter().enumerate() {
-        let bar = progress(0, format!("{name}: read all"));
+        let bar = progress(written, format!("{name}: read all"));
         let (n, t) = read_phase(*backend, &bar).with_context(|| format!("{name}: read all"))?;
         bar.finish_and_clear();
         tracing::info!(store = name, events = n, secs = t.as_secs_f64(), "read all");
@@ -426,8 +427,10 @@ fn table(figures: &[Figure], crash: Option<&CrashReport>) -> String {
     }
     let _ = writeln!(
         out,
-        "notes: every append is durable (sled: acknowledged after the group-commit flush; \
-         SQLite: WAL, synchronous=FULL, BEGIN IMMEDIATE, one connection per writer, busy timeout).\n\
+        "notes: every append is acknowledged only after its store's sync (sled: after the \
+         group-commit flush, which on Linux sled 0.34 does with sync_file_range, not fsync: no \
+         drive-cache flush; SQLite: WAL, synchronous=FULL, i.e. fsync per commit, BEGIN \
+         IMMEDIATE, one connection per writer, busy timeout).\n\
          Blob puts are durable only with the next durable event (sled's BlobStore contract), so \
          blob_put times the puts plus one final durable append referencing them; SQLite puts \
          commit with synchronous=NORMAL, which the following FULL commit of that append makes \
