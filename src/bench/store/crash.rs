@@ -136,3 +136,23 @@ pub(super) fn run(dir: &Path, cycles: u32) -> anyhow::Result<CrashReport> {
         lost: lost.len() as u64,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_line_cut_by_the_kill_is_not_an_ack() {
+        let d = Digest::of(b"frame");
+        let out = format!("ACK 0 probe-a {d}\nnoise\nACK 1 probe-b {d}\nACK 2 pro");
+        let acks = parse_acks(out.as_bytes()).unwrap();
+        assert_eq!(acks.len(), 2);
+        assert_eq!((acks[1].position, acks[1].id.as_str()), (1, "probe-b"));
+        assert_eq!(acks[1].blob, d);
+    }
+
+    #[test]
+    fn a_malformed_complete_line_is_an_error() {
+        assert!(parse_acks(b"ACK x y z\n").is_err());
+    }
+}
