@@ -271,6 +271,27 @@ fn blob_phase(
     Ok((put, t1.elapsed()))
 }
 
+/// Raw `fdatasync`s per second of 4 KiB overwrites in `dir`: the disk's durable-write rate,
+/// measured before and after the run because on a shared machine it drifts a lot, and every
+/// append figure above is bounded by it.
+fn fdatasync_rate(dir: &Path) -> anyhow::Result<f64> {
+    use std::os::unix::fs::FileExt as _;
+    const N: u32 = 200;
+    let path = dir.join("fdatasync-probe");
+    let f = std::fs::File::create(&path)?;
+    let block = vec![0xa5u8; 4096];
+    f.write_all_at(&block, 0)?;
+    f.sync_all()?;
+    let t0 = Instant::now();
+    for _ in 0..N {
+        f.write_all_at(&block, 0)?;
+        f.sync_data()?;
+    }
+    let rate = N as f64 / t0.elapsed().as_secs_f64();
+    std::fs::remove_file(&path)?;
+    Ok(rate)
+}
+
 /// Runs the store benchmark and prints its table (and, with `--json`, the JSON line last).
 pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
     let plan = Plan::new(args.quick);
@@ -278,6 +299,7 @@ pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
     let sled = SledStore::open(dir.path().join("sled"), StoreOptions::default())
         .context("cannot open the sled store")?;
     let sqlite = sqlite::SqliteStore::create(&dir.path().join("sqlite.db"))?;
+    let disk_before = fdatasync_rate(dir.path())?;
     let backends: [(&str, &dyn Backend); 2] = [("sled", &sled), ("sqlite", &sqlite)];
     let mut figures = Vec::new();
 
@@ -390,15 +412,16 @@ pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
         None
     };
 
-    print!("{}", table(&figures, crash.as_ref()));
+    let disk = [disk_before, fdatasync_rate(dir.path())?];
+    print!("{}", table(&figures, crash.as_ref(), disk));
     if args.json {
-        println!("{}", json(&figures, crash.as_ref()));
+        println!("{}", json(&figures, crash.as_ref(), disk));
     }
     Ok(())
 }
 
 /// Renders the figures as an aligned text table, with the notes a reader needs.
-fn table(figures: &[Figure], crash: Option<&CrashReport>) -> String {
+fn table(figures: &[Figure], crash: Option<&CrashReport>, disk: [f64; 2]) -> String {
     let mut out = String::new();
     let w = figures.iter().map(|f| f.key.len()).max().unwrap_or(0);
     let _ = writeln!(
@@ -427,6 +450,11 @@ fn table(figures: &[Figure], crash: Option<&CrashReport>) -> String {
     }
     let _ = writeln!(
         out,
+        "disk: {:.0} raw fdatasync/s before the run, {:.0} after (4 KiB overwrites)",
+        disk[0], disk[1]
+    );
+    let _ = writeln!(
+        out,
         "notes: every append is acknowledged only after its store's sync (sled: after the \
          group-commit flush, which on Linux sled 0.34 does with sync_file_range, not fsync: no \
          drive-cache flush; SQLite: WAL, synchronous=FULL, i.e. fsync per commit, BEGIN \
@@ -439,7 +467,7 @@ fn table(figures: &[Figure], crash: Option<&CrashReport>) -> String {
     out
 }
 
-fn json(figures: &[Figure], crash: Option<&CrashReport>) -> String {
+fn json(figures: &[Figure], crash: Option<&CrashReport>, disk: [f64; 2]) -> String {
     let finite = |x: f64| {
         if x.is_finite() {
             serde_json::json!(x)
@@ -465,6 +493,10 @@ fn json(figures: &[Figure], crash: Option<&CrashReport>) -> String {
             serde_json::json!({ "cycles": c.cycles, "acked": c.acked, "lost": c.lost }),
         );
     }
+    obj.insert(
+        "disk_fdatasync_per_s".into(),
+        serde_json::json!({ "before": finite(disk[0]), "after": finite(disk[1]) }),
+    );
     serde_json::Value::Object(obj).to_string()
 }
 
