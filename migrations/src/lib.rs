@@ -94,7 +94,8 @@ impl Schema {
     }
 
     fn register(&mut self, u: Box<dyn Upcaster>) {
-        self.upcasters.insert((u.event_type(), u.reads_version()), u);
+        self.upcasters
+            .insert((u.event_type(), u.reads_version()), u);
     }
 
     /// The version new events of `event_type` are written with.

@@ -365,8 +365,9 @@ impl SledStore {
             .map_err(backend)?;
         let blobs = db.open_tree("blobs").map_err(backend)?;
         // sled 0.34 keeps its whole log in the file `db` of its directory.
-        let log_file = std::fs::File::open(path.as_ref().join("db"))
-            .map_err(|e| StoreError::Backend(format!("cannot open sled's log file to sync it: {e}")))?;
+        let log_file = std::fs::File::open(path.as_ref().join("db")).map_err(|e| {
+            StoreError::Backend(format!("cannot open sled's log file to sync it: {e}"))
+        })?;
         let head = match db.scan_prefix([EVENT]).next_back() {
             Some(entry) => {
                 let (k, _) = entry.map_err(backend)?;
