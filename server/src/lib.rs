@@ -9,6 +9,7 @@ pub mod digest;
 pub mod frame;
 pub mod graph;
 pub mod import;
+pub mod policy;
 pub mod projection;
 pub mod store;
 pub mod tasks;
