@@ -14,7 +14,7 @@ use crate::graph::{
 use crate::store::NewEvent;
 
 /// Every event type this build can decode.
-pub const EVENT_TYPES: [&str; 9] = [
+pub const EVENT_TYPES: [&str; 10] = [
     "TaskCreated",
     "DemonstrationRecorded",
     "RolloutRecorded",
@@ -24,6 +24,7 @@ pub const EVENT_TYPES: [&str; 9] = [
     "DecisionStateInserted",
     "BranchAdded",
     "RolloutAggregated",
+    "SwitcherRetrained",
 ];
 
 /// A stored event that cannot become a [`TaskEvent`].
@@ -157,6 +158,23 @@ pub fn encode(event: &TaskEvent) -> (&'static str, Vec<u8>) {
             ds: ds.map(|d| d.to_string()),
             part: part.to_string(),
             recording: recording.to_string(),
+        }
+        .encode_to_vec(),
+        TaskEvent::SwitcherRetrained(r) => pb::SwitcherRetrained {
+            ds: r.ds.to_string(),
+            method: r.method,
+            config: r.config,
+            seed: r.seed,
+            labels: r.examples.iter().map(|(l, _)| l.to_string()).collect(),
+            inputs: r
+                .examples
+                .iter()
+                .map(|(_, d)| d.as_bytes().to_vec())
+                .collect(),
+            backbone: r.backbone.as_bytes().to_vec(),
+            classifier: r.classifier.as_bytes().to_vec(),
+            train_accuracy: r.train_accuracy,
+            thresholds: r.thresholds,
         }
         .encode_to_vec(),
     };
@@ -337,13 +355,44 @@ pub fn decode(event_type: &str, payload: &[u8]) -> Result<TaskEvent, CodecError>
                 offset: m.offset,
             }
         }
-        _ => {
+        "RolloutAggregated" => {
             let m = pb::RolloutAggregated::decode(payload).map_err(undecodable)?;
             TaskEvent::RolloutAggregated {
                 ds: m.ds.map(ds).transpose()?,
                 part: part(m.part)?,
                 recording: rec_id(m.recording)?,
             }
+        }
+        // `ty` is one of EVENT_TYPES, so this is SwitcherRetrained.
+        _ => {
+            let m = pb::SwitcherRetrained::decode(payload).map_err(undecodable)?;
+            let digest = |b: &[u8]| {
+                Digest::from_slice(b).map_err(|source| CodecError::BadDigest {
+                    event_type: ty,
+                    source,
+                })
+            };
+            if m.labels.len() != m.inputs.len() {
+                return Err(CodecError::Missing {
+                    event_type: ty,
+                    field: "a label for every input (labels and inputs differ in length)",
+                });
+            }
+            let mut examples = Vec::with_capacity(m.inputs.len());
+            for (label, input) in m.labels.into_iter().zip(&m.inputs) {
+                examples.push((part(label)?, digest(input)?));
+            }
+            TaskEvent::SwitcherRetrained(Box::new(crate::graph::Retraining {
+                ds: ds(m.ds)?,
+                method: m.method,
+                config: m.config,
+                seed: m.seed,
+                examples,
+                backbone: digest(&m.backbone)?,
+                classifier: digest(&m.classifier)?,
+                train_accuracy: m.train_accuracy,
+                thresholds: m.thresholds,
+            }))
         }
     };
     Ok(event)
@@ -472,6 +521,20 @@ mod tests {
                 part: part("s0b"),
                 recording: rec("ro"),
             },
+            TaskEvent::SwitcherRetrained(Box::new(crate::graph::Retraining {
+                ds: ds("d1"),
+                method: "attn".into(),
+                config: "gating=hard reduce=mean attn_keep=0.2 percentile_keep=0.1".into(),
+                seed: 7,
+                examples: vec![
+                    (part("s0b"), Digest::of(b"f1")),
+                    (part("s1"), Digest::of(b"f2")),
+                ],
+                backbone: Digest::of(b"dinov2"),
+                classifier: Digest::of(b"params"),
+                train_accuracy: 1.0,
+                thresholds: vec![0.8, 0.75],
+            })),
             TaskEvent::RolloutAggregated {
                 ds: None,
                 part: part("s0"),

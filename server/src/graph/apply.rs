@@ -246,6 +246,25 @@ impl TaskGraph {
                     p.rollouts.push(recording.clone());
                 }
             }
+            TaskEvent::SwitcherRetrained(r) => {
+                let d = self
+                    .decision_states
+                    .get(&r.ds)
+                    .ok_or_else(|| GraphError::unknown(super::DsId::KIND, &r.ds))?;
+                if let Some((label, _)) = r.examples.iter().find(|(l, _)| !d.successors.contains(l))
+                {
+                    return Err(GraphError::NotASuccessor {
+                        part: label.to_string(),
+                        ds: r.ds.to_string(),
+                    });
+                }
+                if r.examples.is_empty() {
+                    return Err(GraphError::EmptyTrainingSet {
+                        ds: r.ds.to_string(),
+                    });
+                }
+                self.classifiers.insert(r.ds.clone(), (**r).clone());
+            }
         }
         self.version += 1;
         Ok(())

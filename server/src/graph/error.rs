@@ -141,6 +141,12 @@ pub enum GraphError {
         /// The decision state.
         ds: String,
     },
+    /// A classifier trained on nothing.
+    #[error("the retraining of decision state {ds} names no training examples")]
+    EmptyTrainingSet {
+        /// The decision state.
+        ds: String,
+    },
     /// Aggregating something that is not a recorded rollout.
     #[error("recording {recording} is not a recorded rollout; record it as a rollout first")]
     NotARollout {

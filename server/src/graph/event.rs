@@ -85,6 +85,8 @@ pub enum TaskEvent {
         /// The rollout.
         recording: RecordingId,
     },
+    /// A DS's classifier was retrained (after a Branch or a Refine), in the background.
+    SwitcherRetrained(Box<super::Retraining>),
 }
 
 impl TaskEvent {
@@ -100,6 +102,7 @@ impl TaskEvent {
             TaskEvent::DecisionStateInserted { .. } => "DecisionStateInserted",
             TaskEvent::BranchAdded { .. } => "BranchAdded",
             TaskEvent::RolloutAggregated { .. } => "RolloutAggregated",
+            TaskEvent::SwitcherRetrained(_) => "SwitcherRetrained",
         }
     }
 }

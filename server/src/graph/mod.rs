@@ -16,6 +16,7 @@ mod id;
 mod part;
 mod pose;
 mod recording;
+mod retraining;
 mod sample;
 mod task;
 mod variant;
@@ -39,6 +40,7 @@ pub use id::{AnomalyId, DsId, InvalidId, PartId, RecordingId, TaskId, MAX_ID_LEN
 pub use part::SkillPart;
 pub use pose::{Pose, PoseError, UNIT_QUATERNION_TOLERANCE};
 pub use recording::{Modality, Recording};
+pub use retraining::Retraining;
 pub use sample::{validate_samples, Sample};
 pub use task::TaskGraph;
 pub use variant::{SkillVariant, TracePoint};

@@ -30,6 +30,8 @@ pub struct TaskGraph {
     pub(super) root: Option<PartId>,
     /// Every anomaly ever raised, pending or resolved (ids are never reused).
     pub(super) anomalies: BTreeMap<AnomalyId, Anomaly>,
+    /// The latest classifier of each DS.
+    pub(super) classifiers: BTreeMap<DsId, super::Retraining>,
     /// Number of events applied; 0 means the task is not created yet.
     pub(super) version: u64,
 }
@@ -47,6 +49,7 @@ impl TaskGraph {
             decision_states: BTreeMap::new(),
             root: None,
             anomalies: BTreeMap::new(),
+            classifiers: BTreeMap::new(),
             version: 0,
         }
     }
@@ -131,6 +134,16 @@ impl TaskGraph {
         self.decision_states
             .get(ds)
             .map(|d| d.successors.as_slice())
+    }
+
+    /// The latest classifier trained for `ds`, as of this version.
+    pub fn classifier(&self, ds: &DsId) -> Option<&super::Retraining> {
+        self.classifiers.get(ds)
+    }
+
+    /// The latest classifier of every DS.
+    pub fn classifiers(&self) -> &BTreeMap<DsId, super::Retraining> {
+        &self.classifiers
     }
 
     /// The DS that `part` leads to; `None` for a part that ends the task.

@@ -38,8 +38,10 @@ CREATE TABLE IF NOT EXISTS blobs (
 );
 ";
 
-/// Long enough that 16 writers queueing on the write lock never time out.
-const BUSY_TIMEOUT: Duration = Duration::from_secs(30);
+/// How long a writer waits for the write lock. SQLite's busy handler is not fair: under load
+/// one writer can wait behind the others for tens of seconds, so wait long rather than fail
+/// the run; the waiting is part of the figure.
+const BUSY_TIMEOUT: Duration = Duration::from_secs(600);
 
 /// A SQLite event store file; each [`Backend::connect`] opens a fresh connection to it.
 pub struct SqliteStore {
