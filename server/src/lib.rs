@@ -9,3 +9,4 @@ pub mod digest;
 pub mod graph;
 pub mod import;
 pub mod store;
+pub mod switcher;

@@ -1,0 +1,172 @@
+//! What a Switcher is trained with: the head (`method`) and its parameters, named as in the
+//! paper (Sec. III-D, IV-C). Defaults are the reference's.
+
+use super::error::{Result, SwitcherError};
+
+/// The branch-classifier head.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Method {
+    /// Prototype of mean-pooled (L2-normalised) patch tokens.
+    Mean,
+    /// Prototype of the concatenated patch tokens.
+    Concat,
+    /// Prototype of attention-gated patch tokens (see [`AttnConfig`]).
+    Attn,
+    /// Gated-attention multiple-instance learning over the patch tokens (Ilse et al. 2018).
+    Mil,
+}
+
+impl Method {
+    /// Every head, in a fixed order.
+    pub const ALL: [Method; 4] = [Method::Mean, Method::Concat, Method::Attn, Method::Mil];
+
+    /// The paper's name of the head.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Mean => "mean",
+            Method::Concat => "concat",
+            Method::Attn => "attn",
+            Method::Mil => "mil",
+        }
+    }
+}
+
+/// How the CLS→patch attention gates patches.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Gating {
+    /// Keep the top `attn_keep` fraction of patches, averaged uniformly; discard the rest.
+    Hard,
+    /// Weight every patch by its attention (weights normalised to sum to one).
+    Soft,
+}
+
+/// How the attention heads are reduced to one weight per patch.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Reduce {
+    /// Mean over heads.
+    Mean,
+    /// Max over heads.
+    Max,
+}
+
+/// The `attn` head's parameters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AttnConfig {
+    /// Hard or soft gating.
+    pub gating: Gating,
+    /// Head reduction.
+    pub reduce: Reduce,
+    /// Fraction of patches hard gating keeps, in (0, 1] (reference default 0.2).
+    pub attn_keep: f64,
+}
+
+impl Default for AttnConfig {
+    fn default() -> Self {
+        AttnConfig {
+            gating: Gating::Hard,
+            reduce: Reduce::Mean,
+            attn_keep: 0.2,
+        }
+    }
+}
+
+/// The MIL head's parameters (paper Sec. IV-C).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MilConfig {
+    /// Hidden units of the gated attention.
+    pub hidden: usize,
+    /// Dropout on the pooled bag feature during training.
+    pub dropout: f32,
+    /// Adam learning rate.
+    pub lr: f32,
+    /// L2 weight decay, added to the gradient as in PyTorch's `Adam(weight_decay=…)`.
+    pub weight_decay: f32,
+    /// Full-batch epochs.
+    pub epochs: usize,
+    /// Global gradient-norm clip.
+    pub clip_norm: f32,
+}
+
+impl Default for MilConfig {
+    fn default() -> Self {
+        MilConfig {
+            hidden: 128,
+            dropout: 0.1,
+            lr: 7e-5,
+            weight_decay: 1e-3,
+            epochs: 1000,
+            clip_norm: 5.0,
+        }
+    }
+}
+
+/// Everything a classifier is trained with; recorded with each retraining.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SwitcherConfig {
+    /// The head.
+    pub method: Method,
+    /// The `attn` head's gating.
+    pub attn: AttnConfig,
+    /// Quantile of a class's training scores that sets its anomaly threshold, in (0, 1]
+    /// (reference default 0.1).
+    pub percentile_keep: f64,
+    /// Seed of every random choice in training (MIL initialisation and dropout).
+    pub seed: u64,
+    /// The MIL head's parameters.
+    pub mil: MilConfig,
+}
+
+impl Default for SwitcherConfig {
+    fn default() -> Self {
+        SwitcherConfig {
+            // The paper's best head (DINOv2 small attn).
+            method: Method::Attn,
+            attn: AttnConfig::default(),
+            percentile_keep: 0.1,
+            seed: 0,
+            mil: MilConfig::default(),
+        }
+    }
+}
+
+impl SwitcherConfig {
+    /// Checks every value's range, so training never meets a nonsensical parameter.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(SwitcherError::Config(m));
+        if !(self.percentile_keep > 0.0 && self.percentile_keep <= 1.0) {
+            return bad(format!(
+                "percentile_keep must be in (0, 1], got {}",
+                self.percentile_keep
+            ));
+        }
+        if !(self.attn.attn_keep > 0.0 && self.attn.attn_keep <= 1.0) {
+            return bad(format!(
+                "attn_keep must be in (0, 1], got {}",
+                self.attn.attn_keep
+            ));
+        }
+        let m = &self.mil;
+        if m.hidden == 0 || m.hidden > 4096 {
+            return bad(format!("mil.hidden must be in 1..=4096, got {}", m.hidden));
+        }
+        if !(0.0..1.0).contains(&m.dropout) {
+            return bad(format!("mil.dropout must be in [0, 1), got {}", m.dropout));
+        }
+        if !(m.lr.is_finite() && m.lr > 0.0) {
+            return bad(format!("mil.lr must be positive, got {}", m.lr));
+        }
+        if !(m.weight_decay.is_finite() && m.weight_decay >= 0.0) {
+            return bad(format!(
+                "mil.weight_decay must be >= 0, got {}",
+                m.weight_decay
+            ));
+        }
+        if !(m.clip_norm.is_finite() && m.clip_norm > 0.0) {
+            return bad(format!(
+                "mil.clip_norm must be positive, got {}",
+                m.clip_norm
+            ));
+        }
+        Ok(())
+    }
+}

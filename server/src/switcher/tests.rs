@@ -1,0 +1,310 @@
+//! The Switcher end to end on the real backbone: training every head on synthetic DS
+//! windows, determinism and serialisation, anomaly detection, the per-timestep monitor, and
+//! the embedding cache in front of the backbone. Plus head tests on constructed embeddings.
+
+use super::testutil::{constructed, embed, embedder, frame};
+use super::*;
+use crate::digest::Digest;
+
+/// `classes` scenes × timesteps `ts`, as (label, digest, embedding).
+fn window(classes: usize, ts: &[f32]) -> Vec<(String, Digest, Embedding)> {
+    let mut frames = Vec::new();
+    let mut labels = Vec::new();
+    for c in 0..classes {
+        for &t in ts {
+            frames.push(frame(c, t));
+            labels.push(format!("part-{c}"));
+        }
+    }
+    let es = embed(&frames);
+    labels
+        .into_iter()
+        .zip(&frames)
+        .zip(es)
+        .map(|((l, f), e)| (l, Digest::of(f), e))
+        .collect()
+}
+
+fn examples(w: &[(String, Digest, Embedding)]) -> Vec<Example<'_>> {
+    w.iter().map(|(l, d, e)| (l.as_str(), *d, e)).collect()
+}
+
+fn configs() -> Vec<SwitcherConfig> {
+    let mut out = Vec::new();
+    for method in [Method::Mean, Method::Concat] {
+        out.push(SwitcherConfig {
+            method,
+            ..SwitcherConfig::default()
+        });
+    }
+    for gating in [Gating::Hard, Gating::Soft] {
+        for reduce in [Reduce::Mean, Reduce::Max] {
+            out.push(SwitcherConfig {
+                method: Method::Attn,
+                attn: AttnConfig {
+                    gating,
+                    reduce,
+                    attn_keep: 0.2,
+                },
+                ..SwitcherConfig::default()
+            });
+        }
+    }
+    // MIL with a higher learning rate and fewer epochs than the paper's, so a debug-build
+    // test trains in seconds; the paper's settings are the default (checked below).
+    out.push(SwitcherConfig {
+        method: Method::Mil,
+        seed: 3,
+        mil: MilConfig {
+            hidden: 8,
+            lr: 2e-2,
+            epochs: 30,
+            ..MilConfig::default()
+        },
+        ..SwitcherConfig::default()
+    });
+    out
+}
+
+#[test]
+fn switcher_every_head_selects_the_right_branch_on_real_embeddings() {
+    let even: Vec<f32> = (0..11).map(|t| (2 * t) as f32).collect();
+    let train_set = window(3, &even);
+    let held_out = window(3, &[1.0, 7.0, 13.0, 19.0]);
+    for cfg in configs() {
+        // MIL trains on every other frame only: its backprop is slow in a debug build.
+        let ex: Vec<Example<'_>> = examples(&train_set)
+            .into_iter()
+            .enumerate()
+            .filter(|(i, _)| cfg.method != Method::Mil || i % 2 == 0)
+            .map(|(_, e)| e)
+            .collect();
+        let c = train(&cfg, &ex).unwrap();
+        let m = c.metrics();
+        let n = if cfg.method == Method::Mil {
+            vec![6, 5, 6]
+        } else {
+            vec![11, 11, 11]
+        };
+        assert_eq!(m.n_per_class, n);
+        assert_eq!(m.thresholds.len(), 3);
+        let s = Switcher::new(c.clone(), 0..=20);
+        let mut correct = 0;
+        for (label, _, e) in &held_out {
+            let d = s.decide(e, 5).unwrap();
+            assert!(d.active);
+            let (class, _) = c.classify(e).unwrap();
+            correct += usize::from(&c.labels()[class] == label);
+            if let Some(succ) = &d.successor {
+                assert_eq!(succ.index, class);
+            }
+        }
+        let accuracy = correct as f32 / held_out.len() as f32;
+        eprintln!(
+            "{:?} {:?}: train {} held-out {accuracy}",
+            cfg.method, cfg.attn, m.train_accuracy
+        );
+        // Pooling every patch (mean, concat, soft gating) lets the shared background weigh
+        // in, so those only need to beat chance (1/3) clearly, as does MIL trained for 30
+        // epochs (a debug build); hard attention gating must be right (the paper's best).
+        if cfg.method == Method::Attn && cfg.attn.gating == Gating::Hard {
+            assert_eq!((m.train_accuracy, accuracy), (1.0, 1.0), "{cfg:?}");
+        } else {
+            assert!(
+                m.train_accuracy >= 0.66 && accuracy >= 0.66,
+                "{cfg:?}: {accuracy}"
+            );
+        }
+        // Outside its window the DS has no say.
+        let d = s.decide(&held_out[0].2, 21).unwrap();
+        assert!(!d.active && d.successor.is_none() && !d.anomaly);
+    }
+    assert_eq!(MilConfig::default().epochs, 1000);
+    assert_eq!(MilConfig::default().hidden, 128);
+}
+
+#[test]
+fn switcher_training_is_deterministic_and_round_trips() {
+    let train_set = window(2, &[0.0, 2.0, 4.0, 6.0]);
+    let query = window(2, &[3.0]);
+    for cfg in configs() {
+        let ex = examples(&train_set);
+        let a = train(&cfg, &ex).unwrap();
+        // The order examples arrive in does not matter.
+        let mut reversed = ex.clone();
+        reversed.reverse();
+        let b = train(&cfg, &reversed).unwrap();
+        assert_eq!(a.digest(), b.digest(), "{cfg:?}");
+        let bytes = a.to_bytes();
+        let back = TrainedClassifier::from_bytes(&bytes).unwrap();
+        assert_eq!(back.digest(), a.digest());
+        assert_eq!(back, a);
+        for (_, _, e) in &query {
+            let (s1, s2) = (
+                Switcher::new(a.clone(), 0..=10),
+                Switcher::new(back.clone(), 0..=10),
+            );
+            assert_eq!(s1.decide(e, 3).unwrap(), s2.decide(e, 3).unwrap());
+        }
+        // Every strict prefix is refused with a typed error, never a panic.
+        for cut in [0, 7, 8, 40, bytes.len() / 2, bytes.len() - 1] {
+            assert!(matches!(
+                TrainedClassifier::from_bytes(&bytes[..cut]),
+                Err(SwitcherError::Corrupt(_))
+            ));
+        }
+        let mut longer = bytes.clone();
+        longer.push(0);
+        assert!(TrainedClassifier::from_bytes(&longer).is_err());
+    }
+    // Another seed gives another MIL head.
+    let mil = configs().pop().unwrap();
+    let a = train(&mil, &examples(&train_set)).unwrap();
+    let b = train(&SwitcherConfig { seed: 4, ..mil }, &examples(&train_set)).unwrap();
+    assert_ne!(a.digest(), b.digest());
+}
+
+#[test]
+fn switcher_anomaly_detector_passes_known_views_and_flags_a_new_scene() {
+    let even: Vec<f32> = (0..11).map(|t| (2 * t) as f32).collect();
+    let train_set = window(2, &even);
+    let cfg = SwitcherConfig::default();
+    let c = train(&cfg, &examples(&train_set)).unwrap();
+    let s = Switcher::new(c, 0..=20);
+    let held_out = window(2, &[3.0, 9.0, 15.0]);
+    let passed = held_out
+        .iter()
+        .filter(|(_, _, e)| !s.decide(e, 4).unwrap().anomaly)
+        .count();
+    assert_eq!(passed, held_out.len(), "in-distribution views flagged");
+    // Another board (background) with other objects on it.
+    let other = synth::png(&synth::render(
+        320,
+        240,
+        Some(999),
+        &synth::board_scene(41, 7, 0.0),
+    ));
+    let d = s.decide(&embed(&[other])[0], 4).unwrap();
+    assert!(d.anomaly && d.successor.is_none(), "{d:?}");
+    assert!(d.anomaly_scores.iter().all(|x| *x < d.threshold + 0.2));
+}
+
+#[test]
+fn switcher_monitor_flags_an_unexpected_scene_before_any_ds() {
+    let demo: Vec<f32> = (0..20).map(|t| t as f32).collect();
+    let demo = window(1, &demo);
+    let frames: Vec<(u64, &Embedding)> = demo
+        .iter()
+        .enumerate()
+        .map(|(t, (_, _, e))| (t as u64, e))
+        .collect();
+    let m = Monitor::new(&SwitcherConfig::default(), &frames, 3).unwrap();
+    // A rollout of the same part, between recorded timesteps.
+    let rollout = embed(&[frame(0, 8.5)]);
+    let v = m.check(&rollout[0], 8).unwrap();
+    assert!(v.active && !v.anomaly && v.references == 7, "{v:?}");
+    // The same board with other objects: unexpected.
+    let changed = embed(&[frame(1, 8.0)]);
+    let v = m.check(&changed[0], 8).unwrap();
+    assert!(v.active && v.anomaly, "{v:?}");
+    // Far past the part's end there is nothing to compare with.
+    assert!(!m.check(&rollout[0], 100).unwrap().active);
+}
+
+#[test]
+fn switcher_cache_means_retraining_never_reruns_the_backbone() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache =
+        EmbeddingCache::open(EmbeddingCache::dir_beside(&dir.path().join("store")), 64).unwrap();
+    let frames: Vec<Vec<u8>> = (0..4).map(|i| frame(i % 2, i as f32)).collect();
+    let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+    let first = cache.embed_frames(embedder(), &refs).unwrap();
+    assert_eq!(cache.stats().computed, 4);
+    let second = cache.embed_frames(embedder(), &refs).unwrap();
+    assert_eq!(
+        cache.stats().computed,
+        4,
+        "a cached frame went through the backbone again"
+    );
+    assert_eq!(cache.stats().memory_hits, 4);
+    assert_eq!(first, second);
+    // A new process (cache reopened): answered from files.
+    let reopened =
+        EmbeddingCache::open(EmbeddingCache::dir_beside(&dir.path().join("store")), 64).unwrap();
+    let third = reopened.embed_frames(embedder(), &refs).unwrap();
+    assert_eq!(reopened.stats().computed, 0);
+    assert_eq!(reopened.stats().disk_hits, 4);
+    assert_eq!(first, third);
+    let ex: Vec<Example<'_>> = third
+        .iter()
+        .zip(&frames)
+        .enumerate()
+        .map(|(i, (e, f))| {
+            (
+                if i % 2 == 0 { "a" } else { "b" },
+                Digest::of(f),
+                e.as_ref(),
+            )
+        })
+        .collect();
+    assert!(train(&SwitcherConfig::default(), &ex).is_ok());
+}
+
+#[test]
+fn switcher_heads_on_constructed_embeddings_give_known_answers() {
+    // Class "x": patches along axis 0 with attention on the first 51; class "y": along axis 1.
+    // A distractor along axis 2 fills the unattended patches of both, so only gating sees
+    // the difference cleanly.
+    let make = |axis: usize, jitter: usize| {
+        constructed(
+            move |k| if k < 51 { axis } else { 2 + (k + jitter) % 2 },
+            |_, k| if k < 51 { 0.015 } else { 0.0005 },
+        )
+    };
+    let xs: Vec<Embedding> = (0..3).map(|j| make(0, j)).collect();
+    let ys: Vec<Embedding> = (0..3).map(|j| make(1, j)).collect();
+    let mut ex: Vec<Example<'_>> = Vec::new();
+    for (i, e) in xs.iter().enumerate() {
+        ex.push(("x", Digest::of(&[0, i as u8]), e));
+    }
+    for (i, e) in ys.iter().enumerate() {
+        ex.push(("y", Digest::of(&[1, i as u8]), e));
+    }
+    for cfg in configs() {
+        let c = train(&cfg, &ex).unwrap();
+        assert_eq!(c.labels(), ["x", "y"]);
+        let (cx, _) = c.classify(&make(0, 5)).unwrap();
+        let (cy, _) = c.classify(&make(1, 5)).unwrap();
+        assert_eq!((cx, cy), (0, 1), "{cfg:?}");
+    }
+    // The attn head's prototype is exactly the attended direction.
+    let attn = train(&SwitcherConfig::default(), &ex).unwrap();
+    let (_, scores) = attn.classify(&make(0, 1)).unwrap();
+    assert!(
+        (scores[0] - 1.0).abs() < 1e-6 && scores[1].abs() < 1e-6,
+        "{scores:?}"
+    );
+    // Bad inputs are typed errors.
+    assert!(matches!(
+        train(&SwitcherConfig::default(), &[]),
+        Err(SwitcherError::TrainingData(_))
+    ));
+    assert!(matches!(
+        train(&SwitcherConfig::default(), &ex[..4]),
+        Err(SwitcherError::TrainingData(_))
+    ));
+    let bad = SwitcherConfig {
+        percentile_keep: 0.0,
+        ..SwitcherConfig::default()
+    };
+    assert!(matches!(train(&bad, &ex), Err(SwitcherError::Config(_))));
+    let short = Embedding {
+        cls: vec![0.0; 3],
+        patches: vec![],
+        attn: vec![],
+    };
+    assert!(matches!(
+        attn.classify(&short),
+        Err(SwitcherError::BadQuery(_))
+    ));
+}

@@ -1,0 +1,449 @@
+//! Deterministic training of one DS's branch classifier and anomaly detector, and the
+//! classifier's canonical bytes (its digest names it in the `SwitcherRetrained` event, so a
+//! classifier rebuilt by replay can be checked bit for bit).
+
+use super::anomaly::{AnomalyDetector, AnomalyScores};
+use super::config::{AttnConfig, Gating, Method, MilConfig, Reduce, SwitcherConfig};
+use super::error::{Result, SwitcherError};
+use super::heads::{nearest_prototype, prototype, representation};
+use super::mil::MilModel;
+use super::{Embedding, DIM};
+use crate::digest::Digest;
+
+/// One training example: its label (an opaque successor name), the digest of its frame, and
+/// the frame's embedding.
+pub type Example<'a> = (&'a str, Digest, &'a Embedding);
+
+const MAGIC: &[u8; 8] = b"SSWCLS01";
+
+/// The learned part of a head.
+#[derive(Clone, Debug, PartialEq)]
+enum Head {
+    /// One prototype per class (`mean`, `concat`, `attn`).
+    Prototypes(Vec<Vec<f32>>),
+    /// The MIL head.
+    Mil(MilModel),
+}
+
+/// What training reports.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainMetrics {
+    /// Fraction of training examples the classifier assigns to their own label.
+    pub train_accuracy: f32,
+    /// Per class (in label order), the anomaly threshold.
+    pub thresholds: Vec<f32>,
+    /// Per class, its number of training examples.
+    pub n_per_class: Vec<usize>,
+    /// The MIL head's last-epoch cross-entropy; `None` for the prototype heads.
+    pub final_loss: Option<f64>,
+}
+
+/// A trained per-DS classifier: branch selection and anomaly detection in one embedding.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainedClassifier {
+    config: SwitcherConfig,
+    labels: Vec<String>,
+    /// (class, frame digest) of every training example, in canonical order.
+    frames: Vec<(usize, Digest)>,
+    head: Head,
+    anomaly: AnomalyDetector,
+    train_accuracy: f32,
+    final_loss: Option<f64>,
+}
+
+/// Trains a classifier. Labels are sorted and examples ordered by (label, frame digest)
+/// first, so the result depends on the set of examples and the config (seed included), not
+/// on the order they were gathered in. Every class needs two examples (the anomaly
+/// threshold is a leave-one-out statistic) and there must be at least one class.
+pub fn train(config: &SwitcherConfig, examples: &[Example<'_>]) -> Result<TrainedClassifier> {
+    config.validate()?;
+    for (_, _, e) in examples {
+        e.check()?;
+    }
+    let mut labels: Vec<String> = examples.iter().map(|(l, _, _)| l.to_string()).collect();
+    labels.sort();
+    labels.dedup();
+    if labels.is_empty() {
+        return Err(SwitcherError::TrainingData("no examples".into()));
+    }
+    let class_of = |l: &str| labels.binary_search_by(|x| x.as_str().cmp(l)).unwrap_or(0);
+    let mut ordered: Vec<(usize, Digest, &Embedding)> = examples
+        .iter()
+        .map(|(l, d, e)| (class_of(l), *d, *e))
+        .collect();
+    ordered.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+
+    let reps: Vec<Vec<f32>> = ordered
+        .iter()
+        .map(|(_, _, e)| representation(config.method, &config.attn, e))
+        .collect();
+    let mut per_class: Vec<Vec<Vec<f32>>> = vec![Vec::new(); labels.len()];
+    for ((c, _, _), r) in ordered.iter().zip(&reps) {
+        per_class[*c].push(r.clone());
+    }
+    let anomaly = AnomalyDetector::fit(per_class, config.percentile_keep)?;
+
+    let (head, final_loss) = match config.method {
+        Method::Mil => {
+            let bags: Vec<&[f32]> = ordered
+                .iter()
+                .map(|(_, _, e)| e.patches.as_slice())
+                .collect();
+            let ys: Vec<usize> = ordered.iter().map(|(c, _, _)| *c).collect();
+            let (m, loss) =
+                MilModel::train(&bags, &ys, DIM, labels.len(), &config.mil, config.seed);
+            (Head::Mil(m), Some(loss))
+        }
+        _ => {
+            let protos = (0..labels.len())
+                .map(|c| {
+                    let members: Vec<&[f32]> = ordered
+                        .iter()
+                        .zip(&reps)
+                        .filter(|((k, _, _), _)| *k == c)
+                        .map(|(_, r)| r.as_slice())
+                        .collect();
+                    prototype(&members)
+                })
+                .collect();
+            (Head::Prototypes(protos), None)
+        }
+    };
+    let mut classifier = TrainedClassifier {
+        config: *config,
+        labels,
+        frames: ordered.iter().map(|(c, d, _)| (*c, *d)).collect(),
+        head,
+        anomaly,
+        train_accuracy: 0.0,
+        final_loss,
+    };
+    let correct = ordered
+        .iter()
+        .filter(|(c, _, e)| classifier.classify_unchecked(e).0 == *c)
+        .count();
+    classifier.train_accuracy = correct as f32 / ordered.len() as f32;
+    Ok(classifier)
+}
+
+impl TrainedClassifier {
+    /// The config it was trained with.
+    pub fn config(&self) -> &SwitcherConfig {
+        &self.config
+    }
+
+    /// Its classes' labels, sorted; a class index indexes this.
+    pub fn labels(&self) -> &[String] {
+        &self.labels
+    }
+
+    /// (class, frame digest) of every training example, in canonical order.
+    pub fn frames(&self) -> &[(usize, Digest)] {
+        &self.frames
+    }
+
+    /// Training metrics.
+    pub fn metrics(&self) -> TrainMetrics {
+        let mut n_per_class = vec![0; self.labels.len()];
+        for (c, _) in &self.frames {
+            n_per_class[*c] += 1;
+        }
+        TrainMetrics {
+            train_accuracy: self.train_accuracy,
+            thresholds: self.anomaly.thresholds().to_vec(),
+            n_per_class,
+            final_loss: self.final_loss,
+        }
+    }
+
+    /// The predicted class of a query and every class's score (cosine similarity to its
+    /// prototype, or the MIL probability).
+    pub fn classify(&self, query: &Embedding) -> Result<(usize, Vec<f32>)> {
+        query.check()?;
+        Ok(self.classify_unchecked(query))
+    }
+
+    fn classify_unchecked(&self, query: &Embedding) -> (usize, Vec<f32>) {
+        match &self.head {
+            Head::Prototypes(p) => nearest_prototype(
+                &representation(self.config.method, &self.config.attn, query),
+                p,
+            ),
+            Head::Mil(m) => m.classify(&query.patches),
+        }
+    }
+
+    /// The query's anomaly scores against each class.
+    pub fn anomaly(&self, query: &Embedding) -> Result<AnomalyScores> {
+        query.check()?;
+        Ok(self.anomaly.score(&representation(
+            self.config.method,
+            &self.config.attn,
+            query,
+        )))
+    }
+
+    /// BLAKE3 of [`TrainedClassifier::to_bytes`].
+    pub fn digest(&self) -> Digest {
+        Digest::of(&self.to_bytes())
+    }
+
+    /// The canonical serialisation: little-endian, fixed field order, every parameter.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut w = Vec::new();
+        w.extend_from_slice(MAGIC);
+        let c = &self.config;
+        w.push(match c.method {
+            Method::Mean => 0,
+            Method::Concat => 1,
+            Method::Attn => 2,
+            Method::Mil => 3,
+        });
+        w.push(match c.attn.gating {
+            Gating::Hard => 0,
+            Gating::Soft => 1,
+        });
+        w.push(match c.attn.reduce {
+            Reduce::Mean => 0,
+            Reduce::Max => 1,
+        });
+        put_f64(&mut w, c.attn.attn_keep);
+        put_f64(&mut w, c.percentile_keep);
+        w.extend_from_slice(&c.seed.to_le_bytes());
+        put_u32(&mut w, c.mil.hidden);
+        put_f32s(&mut w, &[c.mil.dropout, c.mil.lr, c.mil.weight_decay]);
+        put_u32(&mut w, c.mil.epochs);
+        put_f32s(&mut w, &[c.mil.clip_norm]);
+        put_u32(&mut w, self.labels.len());
+        for l in &self.labels {
+            put_u32(&mut w, l.len());
+            w.extend_from_slice(l.as_bytes());
+        }
+        put_u32(&mut w, self.frames.len());
+        for (c, d) in &self.frames {
+            put_u32(&mut w, *c);
+            w.extend_from_slice(d.as_bytes());
+        }
+        match &self.head {
+            Head::Prototypes(p) => {
+                w.push(0);
+                put_matrix(&mut w, p);
+            }
+            Head::Mil(m) => {
+                w.push(1);
+                let (din, hidden, classes) = m.sizes();
+                put_u32(&mut w, din);
+                put_u32(&mut w, hidden);
+                put_u32(&mut w, classes);
+                put_u32(&mut w, m.params().len());
+                put_f32s(&mut w, m.params());
+            }
+        }
+        for class in &self.anomaly.reps {
+            put_matrix(&mut w, class);
+        }
+        put_f32s(&mut w, &self.anomaly.thresholds);
+        put_f32s(&mut w, &[self.train_accuracy]);
+        put_f64(&mut w, self.final_loss.unwrap_or(f64::NAN));
+        w
+    }
+
+    /// Parses [`TrainedClassifier::to_bytes`]; anything else is a typed error.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
+        let mut r = Reader { buf: bytes, pos: 0 };
+        if r.take(8)? != MAGIC {
+            return Err(corrupt("bad magic"));
+        }
+        let method = match r.u8()? {
+            0 => Method::Mean,
+            1 => Method::Concat,
+            2 => Method::Attn,
+            3 => Method::Mil,
+            m => return Err(corrupt(format!("method {m}"))),
+        };
+        let gating = match r.u8()? {
+            0 => Gating::Hard,
+            1 => Gating::Soft,
+            g => return Err(corrupt(format!("gating {g}"))),
+        };
+        let reduce = match r.u8()? {
+            0 => Reduce::Mean,
+            1 => Reduce::Max,
+            g => return Err(corrupt(format!("reduce {g}"))),
+        };
+        let attn_keep = r.f64()?;
+        let percentile_keep = r.f64()?;
+        let seed = u64::from_le_bytes(r.array()?);
+        let hidden = r.u32()?;
+        let [dropout, lr, weight_decay] = [r.f32()?, r.f32()?, r.f32()?];
+        let epochs = r.u32()?;
+        let clip_norm = r.f32()?;
+        let config = SwitcherConfig {
+            method,
+            attn: AttnConfig {
+                gating,
+                reduce,
+                attn_keep,
+            },
+            percentile_keep,
+            seed,
+            mil: MilConfig {
+                hidden,
+                dropout,
+                lr,
+                weight_decay,
+                epochs,
+                clip_norm,
+            },
+        };
+        config.validate().map_err(|e| corrupt(e.to_string()))?;
+        let n_labels = r.count(4)?;
+        let mut labels = Vec::with_capacity(n_labels);
+        for _ in 0..n_labels {
+            let len = r.count(1)?;
+            let s = std::str::from_utf8(r.take(len)?).map_err(|_| corrupt("label is not UTF-8"))?;
+            labels.push(s.to_string());
+        }
+        if labels.is_empty() || labels.windows(2).any(|w| w[0] >= w[1]) {
+            return Err(corrupt("labels are not a sorted, non-empty set"));
+        }
+        let n_frames = r.count(36)?;
+        let mut frames = Vec::with_capacity(n_frames);
+        for _ in 0..n_frames {
+            let c = r.u32()?;
+            if c >= labels.len() {
+                return Err(corrupt(format!("frame of class {c}")));
+            }
+            frames.push((c, Digest(r.array()?)));
+        }
+        let head = match r.u8()? {
+            0 => {
+                let p = r.matrix()?;
+                if p.len() != labels.len() {
+                    return Err(corrupt("one prototype per class"));
+                }
+                Head::Prototypes(p)
+            }
+            1 => {
+                let (din, hidden, classes) = (r.u32()?, r.u32()?, r.u32()?);
+                let n = r.count(4)?;
+                let params = r.f32s(n)?;
+                if classes != labels.len() || din != DIM {
+                    return Err(corrupt("MIL sizes do not fit the labels"));
+                }
+                Head::Mil(
+                    MilModel::from_parts(din, hidden, classes, params)
+                        .ok_or_else(|| corrupt("MIL parameter count"))?,
+                )
+            }
+            h => return Err(corrupt(format!("head {h}"))),
+        };
+        let mut reps = Vec::with_capacity(labels.len());
+        for _ in 0..labels.len() {
+            reps.push(r.matrix()?);
+        }
+        let thresholds = r.f32s(labels.len())?;
+        let train_accuracy = r.f32()?;
+        let loss = r.f64()?;
+        if r.pos != bytes.len() {
+            return Err(corrupt("trailing bytes"));
+        }
+        Ok(TrainedClassifier {
+            config,
+            labels,
+            frames,
+            head,
+            anomaly: AnomalyDetector { reps, thresholds },
+            train_accuracy,
+            final_loss: (!loss.is_nan()).then_some(loss),
+        })
+    }
+}
+
+fn corrupt(m: impl Into<String>) -> SwitcherError {
+    SwitcherError::Corrupt(m.into())
+}
+
+fn put_u32(w: &mut Vec<u8>, v: usize) {
+    // Every count here is far below 2³²: sizes of DS datasets and embeddings.
+    w.extend_from_slice(&(v as u32).to_le_bytes());
+}
+
+fn put_f64(w: &mut Vec<u8>, v: f64) {
+    w.extend_from_slice(&v.to_le_bytes());
+}
+
+fn put_f32s(w: &mut Vec<u8>, v: &[f32]) {
+    for x in v {
+        w.extend_from_slice(&x.to_le_bytes());
+    }
+}
+
+fn put_matrix(w: &mut Vec<u8>, rows: &[Vec<f32>]) {
+    put_u32(w, rows.len());
+    put_u32(w, rows.first().map_or(0, Vec::len));
+    for r in rows {
+        put_f32s(w, r);
+    }
+}
+
+struct Reader<'a> {
+    buf: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8]> {
+        let end = self
+            .pos
+            .checked_add(n)
+            .filter(|e| *e <= self.buf.len())
+            .ok_or_else(|| corrupt("truncated"))?;
+        let s = &self.buf[self.pos..end];
+        self.pos = end;
+        Ok(s)
+    }
+    fn array<const N: usize>(&mut self) -> Result<[u8; N]> {
+        let mut a = [0u8; N];
+        a.copy_from_slice(self.take(N)?);
+        Ok(a)
+    }
+    fn u8(&mut self) -> Result<u8> {
+        Ok(self.take(1)?[0])
+    }
+    fn u32(&mut self) -> Result<usize> {
+        Ok(u32::from_le_bytes(self.array()?) as usize)
+    }
+    /// A count of items of at least `item` bytes each, refused when the rest of the buffer
+    /// cannot hold them (so a corrupt count never allocates).
+    fn count(&mut self, item: usize) -> Result<usize> {
+        let n = self.u32()?;
+        if n.saturating_mul(item) > self.buf.len() - self.pos {
+            return Err(corrupt("count larger than the data"));
+        }
+        Ok(n)
+    }
+    fn f32(&mut self) -> Result<f32> {
+        Ok(f32::from_le_bytes(self.array()?))
+    }
+    fn f64(&mut self) -> Result<f64> {
+        Ok(f64::from_le_bytes(self.array()?))
+    }
+    fn f32s(&mut self, n: usize) -> Result<Vec<f32>> {
+        let bytes = self.take(n.checked_mul(4).ok_or_else(|| corrupt("count overflow"))?)?;
+        Ok(bytes
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect())
+    }
+    fn matrix(&mut self) -> Result<Vec<Vec<f32>>> {
+        let rows = self.u32()?;
+        let cols = self.u32()?;
+        if (rows > 0 && cols == 0)
+            || rows.saturating_mul(cols).saturating_mul(4) > self.buf.len() - self.pos
+        {
+            return Err(corrupt("matrix larger than the data"));
+        }
+        (0..rows).map(|_| self.f32s(cols)).collect()
+    }
+}
