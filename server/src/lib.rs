@@ -12,4 +12,5 @@ pub mod import;
 pub mod policy;
 pub mod projection;
 pub mod store;
+pub mod switcher;
 pub mod tasks;
