@@ -11,6 +11,7 @@ pub mod graph;
 pub mod import;
 pub mod policy;
 pub mod projection;
+pub mod retrain;
 pub mod store;
 pub mod switcher;
 pub mod tasks;

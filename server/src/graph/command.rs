@@ -93,6 +93,8 @@ pub enum Command {
         /// The rollout to aggregate, if the anomaly did not name one.
         rollout: Option<RecordingId>,
     },
+    /// A DS's classifier was retrained in the background (after a Branch or a Refine).
+    RecordRetraining(Box<super::Retraining>),
 }
 
 impl TaskGraph {
@@ -130,6 +132,7 @@ impl TaskGraph {
             Command::RecordRollout { recording, part } => {
                 vec![TaskEvent::RolloutRecorded { recording, part }]
             }
+            Command::RecordRetraining(r) => vec![TaskEvent::SwitcherRetrained(r)],
             Command::RaiseAnomaly {
                 anomaly,
                 part,

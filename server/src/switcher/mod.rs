@@ -27,7 +27,7 @@ pub mod synth;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
-mod testutil;
+pub(crate) mod testutil;
 pub mod train;
 
 pub use cache::EmbeddingCache;

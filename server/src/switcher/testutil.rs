@@ -9,10 +9,17 @@ use super::{Embedder, Embedding, DIM, HEADS, PATCHES};
 /// The real backbone from ORT_DYLIB_PATH / SEESWITCH_MODEL. Fails the test (never skips it)
 /// when they are missing, with the error that says to run .ci/setup.sh.
 pub(crate) fn embedder() -> &'static Embedder {
-    static E: OnceLock<Embedder> = OnceLock::new();
+    shared_embedder()
+}
+
+/// The same backbone, shareable (the retraining tests hand it to a `Trainer`).
+pub(crate) fn shared_embedder() -> &'static std::sync::Arc<Embedder> {
+    static E: OnceLock<std::sync::Arc<Embedder>> = OnceLock::new();
     E.get_or_init(|| {
-        Embedder::from_env(2)
-            .unwrap_or_else(|e| panic!("the Switcher tests need the real backbone: {e}"))
+        std::sync::Arc::new(
+            Embedder::from_env(2)
+                .unwrap_or_else(|e| panic!("the Switcher tests need the real backbone: {e}")),
+        )
     })
 }
 

@@ -1,0 +1,331 @@
+//! Retraining the Switcher from the task graph (paper Sec. III-D), as events.
+//!
+//! The training set of a DS's classifier is the frames of its permitted successors inside its
+//! context window `W_d = {t_d..t_d+e}`: each successor's demonstration, and each rollout
+//! aggregated into it (Refine). A rollout is a whole execution on the task timeline, so its
+//! sample `i` is at task time `i`.
+//!
+//! Invariant: training is deterministic given (config, examples), so the `SwitcherRetrained`
+//! record is enough to rebuild a bit-identical classifier by replay; [`Trainer::rebuild`]
+//! checks the digest, and the trained parameters are kept as a blob named by it.
+
+use std::sync::Arc;
+
+use crate::codec::{self, CodecError};
+use crate::digest::Digest;
+use crate::graph::{DsId, PartId, Retraining, Sample, TaskGraph};
+use crate::store::{BlobStore, StoreError};
+use crate::switcher::{
+    self, Embedder, EmbeddingCache, SwitcherConfig, SwitcherError, TrainedClassifier,
+};
+
+/// Why a classifier could not be (re)built.
+#[derive(Debug, thiserror::Error)]
+pub enum RetrainError {
+    /// The DS is not in the graph.
+    #[error("decision state '{0}' is not in the graph")]
+    UnknownDs(String),
+    /// A blob the training set needs is missing.
+    #[error("blob {0} is missing from the store: the log references data the store lost")]
+    MissingBlob(Digest),
+    /// A trajectory blob that does not decode.
+    #[error(transparent)]
+    Codec(#[from] CodecError),
+    /// The store failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// The Switcher refused (too few examples, bad frames, model problems).
+    #[error(transparent)]
+    Switcher(#[from] SwitcherError),
+    /// A rebuilt classifier that differs from the one recorded: training is not reproducible.
+    #[error("rebuilding the classifier of '{ds}' gave {got}, the log recorded {recorded}")]
+    NotReproducible {
+        /// The DS.
+        ds: String,
+        /// Digest recorded in the log.
+        recorded: Digest,
+        /// Digest of the rebuilt classifier.
+        got: Digest,
+    },
+}
+
+/// Trains DS classifiers over one store's frames with one embedder.
+pub struct Trainer {
+    embedder: Arc<Embedder>,
+    cache: Arc<EmbeddingCache>,
+    blobs: Arc<dyn BlobStore>,
+    config: SwitcherConfig,
+}
+
+impl Trainer {
+    /// A trainer with the Switcher configuration `config`.
+    pub fn new(
+        embedder: Arc<Embedder>,
+        cache: Arc<EmbeddingCache>,
+        blobs: Arc<dyn BlobStore>,
+        config: SwitcherConfig,
+    ) -> Self {
+        Trainer {
+            embedder,
+            cache,
+            blobs,
+            config,
+        }
+    }
+
+    /// The embedder (shared with execution, so both see the same embedding space).
+    pub fn embedder(&self) -> &Arc<Embedder> {
+        &self.embedder
+    }
+
+    /// The embedding cache.
+    pub fn cache(&self) -> &Arc<EmbeddingCache> {
+        &self.cache
+    }
+
+    /// The Switcher configuration new classifiers are trained with.
+    pub fn config(&self) -> &SwitcherConfig {
+        &self.config
+    }
+
+    fn blob(&self, d: &Digest) -> Result<Vec<u8>, RetrainError> {
+        self.blobs.get_blob(d)?.ok_or(RetrainError::MissingBlob(*d))
+    }
+
+    /// The samples of a recording's trajectory blob.
+    pub fn trajectory(&self, digest: &Digest) -> Result<Vec<Sample>, RetrainError> {
+        Ok(codec::decode_trajectory(&self.blob(digest)?)?)
+    }
+
+    /// The training set of `ds`: (successor, frame digest) of every successor frame in `W_d`.
+    pub fn training_set(
+        &self,
+        g: &TaskGraph,
+        ds: &DsId,
+    ) -> Result<Vec<(PartId, Digest)>, RetrainError> {
+        let d = g
+            .decision_state(ds)
+            .ok_or_else(|| RetrainError::UnknownDs(ds.to_string()))?;
+        let window = d.context_window();
+        let mut out = Vec::new();
+        for p in d.successors.iter().filter_map(|id| g.part(id)) {
+            let demo = &g.recordings()[&p.recording];
+            let samples = self.trajectory(&demo.trajectory)?;
+            for t in window.clone() {
+                if let Some(i) = p.sample_at(t) {
+                    out.push((p.id.clone(), samples[i as usize].frame));
+                }
+            }
+            for r in &p.rollouts {
+                let samples = self.trajectory(&g.recordings()[r].trajectory)?;
+                for t in window.clone() {
+                    if let Some(s) = samples.get(t as usize) {
+                        out.push((p.id.clone(), s.frame));
+                    }
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// Trains on `examples` (embedding through the cache) with `config`.
+    fn train_on(
+        &self,
+        config: &SwitcherConfig,
+        examples: &[(PartId, Digest)],
+    ) -> Result<TrainedClassifier, RetrainError> {
+        let mut frames = Vec::with_capacity(examples.len());
+        for (_, d) in examples {
+            frames.push(self.blob(d)?);
+        }
+        let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+        let embedded = self.cache.embed_frames(&self.embedder, &refs)?;
+        let labelled: Vec<switcher::Example<'_>> = examples
+            .iter()
+            .zip(&embedded)
+            .map(|((label, d), e)| (label.as_str(), *d, &**e))
+            .collect();
+        Ok(switcher::train(config, &labelled)?)
+    }
+
+    /// Trains the classifier of `ds` on the graph as it is, stores its parameters as a blob,
+    /// and returns it with the record to append as `SwitcherRetrained`.
+    pub fn retrain(
+        &self,
+        g: &TaskGraph,
+        ds: &DsId,
+    ) -> Result<(TrainedClassifier, Retraining), RetrainError> {
+        let examples = self.training_set(g, ds)?;
+        let classifier = self.train_on(&self.config, &examples)?;
+        let digest = self.blobs.put_blob(&classifier.to_bytes())?;
+        let metrics = classifier.metrics();
+        let record = Retraining {
+            ds: ds.clone(),
+            method: self.config.method.name().to_string(),
+            config: format!("{:?}", self.config),
+            seed: self.config.seed,
+            examples,
+            backbone: self.embedder.model_digest(),
+            classifier: digest,
+            train_accuracy: metrics.train_accuracy,
+            thresholds: metrics.thresholds,
+        };
+        Ok((classifier, record))
+    }
+
+    /// Rebuilds the classifier a `SwitcherRetrained` record describes by training again on its
+    /// inputs with its config, and checks it is bit-identical to the one recorded.
+    pub fn rebuild(&self, r: &Retraining) -> Result<TrainedClassifier, RetrainError> {
+        let recorded = TrainedClassifier::from_bytes(&self.blob(&r.classifier)?)?;
+        let rebuilt = self.train_on(recorded.config(), &r.examples)?;
+        let got = rebuilt.digest();
+        if got != r.classifier {
+            return Err(RetrainError::NotReproducible {
+                ds: r.ds.to_string(),
+                recorded: r.classifier,
+                got,
+            });
+        }
+        Ok(rebuilt)
+    }
+
+    /// The classifier a record names, loaded from its blob (no retraining).
+    pub fn load(&self, r: &Retraining) -> Result<TrainedClassifier, RetrainError> {
+        Ok(TrainedClassifier::from_bytes(&self.blob(&r.classifier)?)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::graph::testkit::{part, rec};
+    use crate::graph::{Command, Modality, Pose, Recording, TaskId};
+    use crate::projection::{AsOf, Projection};
+    use crate::store::{EventStore, MemoryStore};
+    use crate::switcher::testutil::{frame, shared_embedder};
+    use crate::tasks::{CommandMeta, Tasks};
+
+    /// A recording of `len` samples whose frames show scene `class`, stored as blobs.
+    fn recording(store: &MemoryStore, id: &str, len: u32, class: usize) -> Recording {
+        let samples: Vec<Sample> = (0..len)
+            .map(|t| Sample {
+                t,
+                pose: Pose {
+                    position: [0.5, 0.0, 0.3],
+                    orientation: [1.0, 0.0, 0.0, 0.0],
+                },
+                gripper: 0.0,
+                frame: store.put_blob(&frame(class, t as f32)).unwrap(),
+            })
+            .collect();
+        Recording {
+            id: rec(id),
+            trajectory: store.put_blob(&codec::encode_trajectory(&samples)).unwrap(),
+            len,
+            modality: Modality::Scripted,
+        }
+    }
+
+    fn meta(id: &str) -> CommandMeta {
+        CommandMeta {
+            command_id: id.into(),
+            actor: "test".into(),
+            correlation_id: String::new(),
+            expected_version: None,
+            blob_refs: vec![],
+        }
+    }
+
+    #[test]
+    fn retraining_is_an_event_and_replay_rebuilds_the_same_classifier() {
+        let store = Arc::new(MemoryStore::default());
+        let events: Arc<dyn EventStore> = store.clone();
+        let tasks = Tasks::new(events.clone(), Arc::new(Projection::new(events, 8)));
+        let task = TaskId::new("peg").unwrap();
+        let demo = recording(&store, "d0", 40, 0);
+        let rescue = recording(&store, "r1", 25, 1);
+        for (i, c) in [
+            Command::CreateTask {
+                name: "peg pick".into(),
+                e: 10,
+            },
+            Command::RecordDemonstration {
+                recording: demo,
+                part: part("s0"),
+                recovery: None,
+            },
+            crate::graph::testkit::raise("a1", "s0", 15),
+            Command::ConfirmAnomaly {
+                anomaly: crate::graph::testkit::anomaly("a1"),
+                recovery: Some(crate::graph::RecoveryDemonstration {
+                    recording: rescue,
+                    part: part("s1"),
+                    ids: crate::graph::BranchIds {
+                        ds: crate::graph::testkit::ds("d1"),
+                        tail: part("s0b"),
+                    },
+                }),
+            },
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            tasks.execute(&task, c, &meta(&format!("c{i}"))).unwrap();
+        }
+        let g = tasks.projection().graph("peg", AsOf::Latest).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let cache = Arc::new(EmbeddingCache::open(dir.path(), 256).unwrap());
+        let blobs: Arc<dyn BlobStore> = store.clone();
+        let trainer = Trainer::new(
+            shared_embedder().clone(),
+            cache.clone(),
+            blobs,
+            SwitcherConfig::default(),
+        );
+        let ds = crate::graph::testkit::ds("d1");
+
+        let set = trainer.training_set(&g, &ds).unwrap();
+        assert_eq!(
+            set.iter().filter(|(l, _)| l.as_str() == "s0b").count(),
+            11,
+            "s0b covers all of W_d"
+        );
+        assert_eq!(
+            set.iter().filter(|(l, _)| l.as_str() == "s1").count(),
+            11,
+            "so does s1 (K = t_d)"
+        );
+
+        let (classifier, record) = trainer.retrain(&g, &ds).unwrap();
+        assert_eq!(record.classifier, classifier.digest());
+        assert_eq!(record.backbone, trainer.embedder().model_digest());
+        tasks
+            .execute(
+                &task,
+                Command::RecordRetraining(Box::new(record.clone())),
+                &meta("c-retrain"),
+            )
+            .unwrap();
+
+        // Replay: the record read back from the log rebuilds a bit-identical classifier,
+        // from cached embeddings (the backbone does not run again).
+        let replayed = tasks.projection().graph("peg", AsOf::Latest).unwrap();
+        let logged = replayed.classifier(&ds).unwrap();
+        assert_eq!(*logged, record);
+        let computed = cache.stats().computed;
+        assert_eq!(trainer.rebuild(logged).unwrap().digest(), record.classifier);
+        assert_eq!(
+            cache.stats().computed,
+            computed,
+            "retraining never re-runs the backbone"
+        );
+
+        // And it tells the branches apart on views it was not trained on.
+        let views: Vec<Vec<u8>> = vec![frame(0, 17.5), frame(1, 17.5)];
+        let refs: Vec<&[u8]> = views.iter().map(Vec::as_slice).collect();
+        let e = trainer.embedder().embed(&refs).unwrap();
+        let labels = classifier.labels().to_vec();
+        assert_eq!(labels[classifier.classify(&e[0]).unwrap().0], "s0b");
+        assert_eq!(labels[classifier.classify(&e[1]).unwrap().0], "s1");
+    }
+}
