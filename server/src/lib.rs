@@ -6,6 +6,7 @@
 pub mod api;
 pub mod codec;
 pub mod digest;
+pub mod execution;
 pub mod frame;
 pub mod graph;
 pub mod import;

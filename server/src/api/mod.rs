@@ -2,12 +2,14 @@
 //! other way round. Each service is a small struct over the shared [`AppState`].
 
 mod convert;
+mod execution;
 mod history;
 mod status;
 mod tasks;
 mod teaching;
 
 pub use convert::{graph_to_pb, ACTOR_HEADER};
+pub use execution::ExecutionService;
 pub use history::HistoryService;
 pub use status::{graph_status, projection_status, store_status, task_status};
 pub use tasks::TasksService;
@@ -16,12 +18,16 @@ pub use teaching::TeachingService;
 use std::sync::Arc;
 
 use seeswitch_proto::v1::{
-    history_server::HistoryServer, tasks_server::TasksServer, teaching_server::TeachingServer,
+    execution_server::ExecutionServer, history_server::HistoryServer, tasks_server::TasksServer,
+    teaching_server::TeachingServer,
 };
 use tonic::Status;
 
+use crate::execution::Engine;
 use crate::projection::Projection;
+use crate::retrain::Trainer;
 use crate::store::{BlobStore, EventStore};
+use crate::switcher::{Embedder, EmbeddingCache, SwitcherConfig, SwitcherError};
 use crate::tasks::Tasks;
 
 /// Largest gRPC message accepted or sent: a demonstration chunk with its frames fits.
@@ -39,6 +45,9 @@ pub struct AppState {
     pub blobs: Arc<dyn BlobStore>,
     /// Teaching commands and graph reads.
     pub tasks: Arc<Tasks>,
+    /// Execution sessions and retraining; `None` on a server without the Switcher's model
+    /// (teaching and history still work, execution answers UNAVAILABLE).
+    pub engine: Option<Arc<Engine>>,
 }
 
 impl AppState {
@@ -50,7 +59,26 @@ impl AppState {
             tasks: Arc::new(Tasks::new(events.clone(), projection)),
             store: events,
             blobs: store,
+            engine: None,
         }
+    }
+
+    /// Adds the Switcher: the embedder, its cache in `cache_dir` (derived data beside the
+    /// store), and the configuration new classifiers are trained with.
+    pub fn with_switcher(
+        mut self,
+        embedder: Arc<Embedder>,
+        cache_dir: &std::path::Path,
+        config: SwitcherConfig,
+    ) -> Result<Self, SwitcherError> {
+        let cache = Arc::new(EmbeddingCache::open(cache_dir, 4096)?);
+        let trainer = Arc::new(Trainer::new(embedder, cache, self.blobs.clone(), config));
+        self.engine = Some(Arc::new(Engine::new(
+            self.tasks.clone(),
+            trainer,
+            self.blobs.clone(),
+        )));
+        Ok(self)
     }
 }
 
@@ -82,7 +110,10 @@ pub async fn serve(
             state.store.clone()
         ))))
         .add_service(limited!(TasksServer::new(TasksService::new(state.clone()))))
-        .add_service(limited!(TeachingServer::new(TeachingService::new(state))))
+        .add_service(limited!(TeachingServer::new(TeachingService::new(
+            state.clone()
+        ))))
+        .add_service(limited!(ExecutionServer::new(ExecutionService::new(state))))
         .serve_with_incoming_shutdown(
             tokio_stream::wrappers::TcpListenerStream::new(listener),
             shutdown,

@@ -49,7 +49,7 @@ impl TeachingService {
         command: impl FnOnce(Recording, PartId) -> Result<Command, Status> + Send + 'static,
     ) -> Result<Response<Graph>, Status> {
         let state = self.state.clone();
-        let g = blocking(move || {
+        let (task, out) = blocking(move || {
             let h = upload.header;
             let task = parse_id("task", h.task, TaskId::new)?;
             let part = parse_id("part", h.part, PartId::new)?;
@@ -82,10 +82,26 @@ impl TeachingService {
                 blob_refs: refs,
             };
             let cmd = command(recording, part)?;
-            state.tasks.execute(&task, cmd, &meta).map_err(task_status)
+            let out = state
+                .tasks
+                .execute(&task, cmd, &meta)
+                .map_err(task_status)?;
+            Ok((task, out))
         })
         .await?;
-        Ok(Response::new(graph_to_pb(&g.graph)))
+        // A Branch changes a DS's successors: retrain its classifier, off the request path.
+        if let Some(engine) = &self.state.engine {
+            let dss = out
+                .events
+                .iter()
+                .filter_map(|e| match e {
+                    crate::graph::TaskEvent::BranchAdded { ds, .. } => Some(ds.clone()),
+                    _ => None,
+                })
+                .collect();
+            super::execution::schedule_retraining(engine.clone(), task, dss);
+        }
+        Ok(Response::new(graph_to_pb(&out.graph)))
     }
 }
 

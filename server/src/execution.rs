@@ -1,0 +1,543 @@
+//! Execution sessions: Algorithm 1 ([`Policy`]) driven by the Switcher, one per robot stream.
+//!
+//! Per observation: the frame is embedded; inside a DS window the DS's latest classifier picks
+//! the successor (or flags an anomaly); everywhere the per-timestep monitor compares the view
+//! with the active part's own frames near the same `t` (lowest priority), so an unexpected scene
+//! is flagged before any DS exists; with no model the answer is "continue".
+//!
+//! Invariant: a session executes one pinned graph version from start to end; a Branch or a
+//! Refine it causes lands in the log and is seen by the *next* session.
+//! Invariant: retraining runs in the background; no observation waits for it.
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use crate::digest::Digest;
+use crate::frame::{check_frame, FrameError};
+use crate::graph::{
+    AnomalyId, Command, DsId, Modality, PartId, Pose, Recording, RecordingId, Sample, TaskGraph,
+    TaskId,
+};
+use crate::policy::{Directive, Policy, PolicyConfig, PolicyError, Verdict};
+use crate::projection::{AsOf, ProjectionError};
+use crate::retrain::{RetrainError, Trainer};
+use crate::store::{BlobStore, StoreError};
+use crate::switcher::{Monitor, Switcher, SwitcherError, TrainedClassifier};
+use crate::tasks::{CommandMeta, TaskError, Tasks};
+
+/// The monitor compares a view at `t` with the part's frames in `t-k..=t+k`.
+pub const MONITOR_K: u64 = 3;
+
+/// Why a session could not start or go on.
+#[derive(Debug, thiserror::Error)]
+pub enum ExecError {
+    /// The graph cannot be executed.
+    #[error(transparent)]
+    Policy(#[from] PolicyError),
+    /// The graph could not be read.
+    #[error(transparent)]
+    Projection(#[from] ProjectionError),
+    /// A command of the session (anomaly, rollout) was refused.
+    #[error(transparent)]
+    Task(#[from] TaskError),
+    /// Trajectories or classifiers could not be loaded.
+    #[error(transparent)]
+    Retrain(#[from] RetrainError),
+    /// The Switcher failed on a frame.
+    #[error(transparent)]
+    Switcher(#[from] SwitcherError),
+    /// A frame refused at the boundary.
+    #[error("observation {seq}: {source}")]
+    Frame {
+        /// The observation.
+        seq: u64,
+        /// Why.
+        source: FrameError,
+    },
+    /// An observation out of order.
+    #[error("observation {got} arrived where {want} was due: send each once, in order")]
+    OutOfOrder {
+        /// The seq received.
+        got: u64,
+        /// The seq expected.
+        want: u64,
+    },
+    /// A pose that is not a pose.
+    #[error("observation {seq}: {source}")]
+    Pose {
+        /// The observation.
+        seq: u64,
+        /// Why.
+        source: crate::graph::PoseError,
+    },
+    /// The store failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+}
+
+/// One observation of the robot.
+#[derive(Debug, Clone)]
+pub struct Observed {
+    /// Monotonic from 0.
+    pub seq: u64,
+    /// Encoded eye-in-hand frame.
+    pub frame: Vec<u8>,
+    /// Robot pose.
+    pub pose: Pose,
+    /// Gripper state.
+    pub gripper: f64,
+}
+
+/// What the Switcher and the policy made of one observation.
+#[derive(Debug, Clone)]
+pub struct StepOutcome {
+    /// What to track next.
+    pub directive: Directive,
+    /// The verdict acted on.
+    pub verdict: Verdict,
+    /// The DS whose classifier decided, if any.
+    pub ds: Option<DsId>,
+    /// Classifier labels and scores (empty when only the monitor ran).
+    pub labels: Vec<String>,
+    /// Per label, its score.
+    pub scores: Vec<f32>,
+    /// Anomaly score of the view and its threshold (NaN when no model was active).
+    pub anomaly_score: f32,
+    /// The threshold the score was held to.
+    pub threshold: f32,
+    /// An anomaly raised by this observation.
+    pub anomaly: Option<AnomalyId>,
+    /// Time spent deciding (embedding, Switcher, policy).
+    pub latency_us: u64,
+}
+
+/// The Switcher's side of a [`StepOutcome`], gathered before the policy steps.
+struct Judgement {
+    verdict: Verdict,
+    ds: Option<DsId>,
+    labels: Vec<String>,
+    scores: Vec<f32>,
+    anomaly_score: f32,
+    threshold: f32,
+    anomaly: Option<AnomalyId>,
+}
+
+/// One execution session.
+pub struct Session {
+    task: TaskId,
+    id: String,
+    robot: String,
+    policy: Policy,
+    next_seq: u64,
+    /// One sample per task timestep reached: the rollout, on the task timeline.
+    rollout: Vec<Sample>,
+    frames: BTreeMap<Digest, Vec<u8>>,
+    /// Anomalies raised and not yet answered.
+    pending: Option<AnomalyId>,
+    /// Anomalies the user approved (Refine once the rollout is stored).
+    approved: Vec<AnomalyId>,
+    /// Parts on which the user approved the view: no further anomalies there this session.
+    quiet: Vec<PartId>,
+    paused: bool,
+    anomalies: u32,
+}
+
+impl Session {
+    /// The session id.
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+    /// The graph version executed.
+    pub fn graph_version(&self) -> u64 {
+        self.policy.graph().version()
+    }
+    /// The anomaly awaiting the user's answer.
+    pub fn pending_anomaly(&self) -> Option<&AnomalyId> {
+        self.pending.as_ref()
+    }
+    /// Whether the task is complete.
+    pub fn done(&self) -> bool {
+        self.policy.done()
+    }
+}
+
+/// Runs sessions against one store: graphs, trajectories, classifiers, the Switcher.
+pub struct Engine {
+    tasks: Arc<Tasks>,
+    trainer: Arc<Trainer>,
+    blobs: Arc<dyn BlobStore>,
+    classifiers: Mutex<HashMap<Digest, Arc<TrainedClassifier>>>,
+    monitors: Mutex<HashMap<(Digest, PartId), Arc<Monitor>>>,
+}
+
+fn cmd_meta(command_id: String, actor: &str, session: &str) -> CommandMeta {
+    CommandMeta {
+        command_id,
+        actor: actor.to_string(),
+        correlation_id: session.to_string(),
+        expected_version: None,
+        blob_refs: Vec::new(),
+    }
+}
+
+impl Engine {
+    /// An engine over the command side, the trainer, and the blobs they share.
+    pub fn new(tasks: Arc<Tasks>, trainer: Arc<Trainer>, blobs: Arc<dyn BlobStore>) -> Self {
+        Engine {
+            tasks,
+            trainer,
+            blobs,
+            classifiers: Mutex::default(),
+            monitors: Mutex::default(),
+        }
+    }
+
+    /// The trainer (its embedder and cache).
+    pub fn trainer(&self) -> &Arc<Trainer> {
+        &self.trainer
+    }
+
+    /// Opens a session on the graph of `task` as of `version` (latest if `None`).
+    pub fn open(
+        &self,
+        task: &TaskId,
+        version: Option<u64>,
+        session: &str,
+        robot: &str,
+        config: PolicyConfig,
+    ) -> Result<Session, ExecError> {
+        let as_of = version.map_or(AsOf::Latest, AsOf::Version);
+        let graph = self.tasks.projection().graph(task.as_str(), as_of)?;
+        let mut trajectories = HashMap::new();
+        for p in graph.parts().values() {
+            if !trajectories.contains_key(&p.recording) {
+                let r = &graph.recordings()[&p.recording];
+                trajectories.insert(
+                    p.recording.clone(),
+                    Arc::new(self.trainer.trajectory(&r.trajectory)?),
+                );
+            }
+        }
+        let policy = Policy::new(graph, trajectories, config)?;
+        tracing::info!(task = %task, session, robot, version = policy.graph().version(), "session opened");
+        Ok(Session {
+            task: task.clone(),
+            id: session.to_string(),
+            robot: robot.to_string(),
+            policy,
+            next_seq: 0,
+            rollout: Vec::new(),
+            frames: BTreeMap::new(),
+            pending: None,
+            approved: Vec::new(),
+            quiet: Vec::new(),
+            paused: false,
+            anomalies: 0,
+        })
+    }
+
+    fn classifier(
+        &self,
+        digest: &Digest,
+        g: &TaskGraph,
+        ds: &DsId,
+    ) -> Result<Arc<TrainedClassifier>, ExecError> {
+        if let Some(c) = self
+            .classifiers
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(digest)
+        {
+            return Ok(c.clone());
+        }
+        let record = g.classifier(ds).expect("caller checked");
+        let c = Arc::new(self.trainer.load(record)?);
+        self.classifiers
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .insert(*digest, c.clone());
+        Ok(c)
+    }
+
+    /// The monitor of `part`: its demonstration's frames (and aggregated rollouts'), each at its
+    /// task time, embedded once through the cache.
+    fn monitor(
+        &self,
+        g: &TaskGraph,
+        part: &PartId,
+        traj: &[Sample],
+    ) -> Result<Arc<Monitor>, ExecError> {
+        let p = g.part(part).expect("active part is in the graph");
+        let key = (g.recordings()[&p.recording].trajectory, part.clone());
+        if let Some(m) = self
+            .monitors
+            .lock()
+            .unwrap_or_else(|x| x.into_inner())
+            .get(&key)
+        {
+            return Ok(m.clone());
+        }
+        let started = Instant::now();
+        let mut frames = Vec::with_capacity(p.len() as usize);
+        let mut times = Vec::with_capacity(p.len() as usize);
+        for t in p.task_span() {
+            let s = &traj[p.sample_at(t).expect("t in span") as usize];
+            frames.push(
+                self.blobs
+                    .get_blob(&s.frame)?
+                    .ok_or(RetrainError::MissingBlob(s.frame))?,
+            );
+            times.push(t as u64);
+        }
+        let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+        let embedded = self
+            .trainer
+            .cache()
+            .embed_frames(self.trainer.embedder(), &refs)?;
+        let pairs: Vec<(u64, &crate::switcher::Embedding)> = times
+            .iter()
+            .copied()
+            .zip(embedded.iter().map(|e| &**e))
+            .collect();
+        let m = Arc::new(Monitor::new(self.trainer.config(), &pairs, MONITOR_K)?);
+        tracing::info!(part = %part, frames = frames.len(), ms = started.elapsed().as_millis() as u64, "monitor built");
+        self.monitors
+            .lock()
+            .unwrap_or_else(|x| x.into_inner())
+            .insert(key, m.clone());
+        Ok(m)
+    }
+
+    /// Loads what the session will need (the root part's monitor) before the robot moves, so
+    /// the first observations do not wait for it.
+    pub fn warm_up(&self, s: &Session) -> Result<(), ExecError> {
+        let g = s.policy.graph().clone();
+        let active = s.policy.active().clone();
+        let traj = self.trajectory_of(&g, &active)?;
+        self.monitor(&g, &active, &traj).map(|_| ())
+    }
+
+    fn trajectory_of(&self, g: &TaskGraph, part: &PartId) -> Result<Vec<Sample>, ExecError> {
+        let p = g.part(part).expect("part is in the graph");
+        Ok(self
+            .trainer
+            .trajectory(&g.recordings()[&p.recording].trajectory)?)
+    }
+
+    /// One step: the Switcher's verdict on the frame at `t`, then Algorithm 1.
+    pub fn observe(&self, s: &mut Session, o: Observed) -> Result<StepOutcome, ExecError> {
+        let started = Instant::now();
+        if o.seq != s.next_seq {
+            return Err(ExecError::OutOfOrder {
+                got: o.seq,
+                want: s.next_seq,
+            });
+        }
+        check_frame(&o.frame).map_err(|source| ExecError::Frame { seq: o.seq, source })?;
+        o.pose
+            .validate()
+            .map_err(|source| ExecError::Pose { seq: o.seq, source })?;
+        s.next_seq += 1;
+        let g = s.policy.graph().clone();
+        let t = s.policy.t();
+        let active = s.policy.active().clone();
+        let embedding = self.trainer.embedder().embed(&[&o.frame])?.remove(0);
+
+        let mut out = Judgement {
+            verdict: Verdict::Continue,
+            ds: None,
+            labels: Vec::new(),
+            scores: Vec::new(),
+            anomaly_score: f32::NAN,
+            threshold: f32::NAN,
+            anomaly: None,
+        };
+        let mut anomalous = false;
+        let classifier = s
+            .policy
+            .active_ds()
+            .and_then(|d| g.classifier(&d.id).map(|r| (d.clone(), r.classifier)));
+        if let Some((d, digest)) = classifier {
+            let c = self.classifier(&digest, &g, &d.id)?;
+            let window = d.context_window();
+            let decision =
+                Switcher::new((*c).clone(), *window.start() as u64..=*window.end() as u64)
+                    .decide(&embedding, t as u64)?;
+            out.ds = Some(d.id.clone());
+            out.labels = c.labels().to_vec();
+            out.scores = decision.scores.clone();
+            out.threshold = decision.threshold;
+            out.anomaly_score = decision
+                .anomaly_scores
+                .iter()
+                .copied()
+                .fold(f32::NAN, f32::max);
+            anomalous = decision.anomaly;
+            if let Some(succ) = decision.successor {
+                let p = PartId::new(succ.label).expect("labels are part ids");
+                if p != active {
+                    out.verdict = Verdict::Switch(p);
+                }
+            }
+        } else {
+            let traj = self.trajectory_of(&g, &active)?;
+            let v = self
+                .monitor(&g, &active, &traj)?
+                .check(&embedding, t as u64)?;
+            if v.active {
+                out.anomaly_score = v.score;
+                out.threshold = v.threshold;
+                anomalous = v.anomaly;
+            }
+        }
+        if anomalous && !s.quiet.contains(&active) {
+            out.verdict = Verdict::Anomaly;
+        }
+        if s.paused || s.pending.is_some() {
+            out.verdict = Verdict::Anomaly; // hold while the user decides
+        } else if out.verdict == Verdict::Anomaly {
+            s.anomalies += 1;
+            let id = AnomalyId::new(format!("{}-a{}", s.id, s.anomalies))
+                .expect("session ids are valid ids");
+            let cmd = Command::RaiseAnomaly {
+                anomaly: id.clone(),
+                part: active.clone(),
+                t,
+                score: if out.anomaly_score.is_finite() {
+                    out.anomaly_score
+                } else {
+                    0.0
+                },
+                rollout: None,
+            };
+            self.tasks.execute(
+                &s.task,
+                cmd,
+                &cmd_meta(format!("{}-raise-{}", s.id, s.anomalies), &s.robot, &s.id),
+            )?;
+            tracing::info!(session = s.id, anomaly = %id, t, part = %active, score = out.anomaly_score, threshold = out.threshold, "anomaly");
+            s.pending = Some(id.clone());
+            out.anomaly = Some(id);
+        }
+        let directive = s.policy.step(&o.pose, &out.verdict);
+        if directive.t > t || directive.done {
+            // The view at `t` was reached: it is the rollout's sample at task time `t`.
+            let frame = Digest::of(&o.frame);
+            s.frames.entry(frame).or_insert(o.frame);
+            s.rollout.push(Sample {
+                t: s.rollout.len() as u32,
+                pose: o.pose,
+                gripper: o.gripper,
+                frame,
+            });
+        }
+        Ok(StepOutcome {
+            directive,
+            verdict: out.verdict,
+            ds: out.ds,
+            labels: out.labels,
+            scores: out.scores,
+            anomaly_score: out.anomaly_score,
+            threshold: out.threshold,
+            anomaly: out.anomaly,
+            latency_us: started.elapsed().as_micros() as u64,
+        })
+    }
+
+    /// The user approved the flagged view (Refine): go on; the rollout joins the training set
+    /// when the session finishes.
+    pub fn approve(&self, s: &mut Session) {
+        if let Some(a) = s.pending.take() {
+            s.approved.push(a);
+            s.quiet.push(s.policy.active().clone());
+        }
+        s.paused = false;
+    }
+
+    /// Pause or resume (the robot holds while paused).
+    pub fn set_paused(&self, s: &mut Session, paused: bool) {
+        s.paused = paused;
+    }
+
+    /// The user flagged an anomaly the Switcher missed.
+    pub fn flag(&self, s: &mut Session) -> Result<AnomalyId, ExecError> {
+        s.anomalies += 1;
+        let id = AnomalyId::new(format!("{}-a{}", s.id, s.anomalies))
+            .expect("session ids are valid ids");
+        let cmd = Command::RaiseAnomaly {
+            anomaly: id.clone(),
+            part: s.policy.active().clone(),
+            t: s.policy.t(),
+            score: 0.0,
+            rollout: None,
+        };
+        self.tasks.execute(
+            &s.task,
+            cmd,
+            &cmd_meta(format!("{}-raise-{}", s.id, s.anomalies), &s.robot, &s.id),
+        )?;
+        s.pending = Some(id.clone());
+        Ok(id)
+    }
+
+    /// Ends the session: stores its rollout, aggregates it where the user approved (Refine),
+    /// and returns the rollout's id and the DSs whose classifiers should be retrained.
+    pub fn finish(&self, s: Session) -> Result<(Option<RecordingId>, Vec<DsId>), ExecError> {
+        if s.rollout.is_empty() {
+            return Ok((None, Vec::new()));
+        }
+        let mut refs = Vec::with_capacity(s.frames.len() + 1);
+        for bytes in s.frames.values() {
+            refs.push(self.blobs.put_blob(bytes)?);
+        }
+        let trajectory = self
+            .blobs
+            .put_blob(&crate::codec::encode_trajectory(&s.rollout))?;
+        refs.insert(0, trajectory);
+        let id = RecordingId::new(format!("{}-rollout", s.id)).expect("session ids are valid ids");
+        let recording = Recording {
+            id: id.clone(),
+            trajectory,
+            len: s.rollout.len() as u32,
+            modality: Modality::Scripted,
+        };
+        let part = s.policy.active().clone();
+        let mut meta = cmd_meta(format!("{}-rollout", s.id), &s.robot, &s.id);
+        meta.blob_refs = refs;
+        self.tasks
+            .execute(&s.task, Command::RecordRollout { recording, part }, &meta)?;
+        let mut retrain = Vec::new();
+        for (i, a) in s.approved.iter().enumerate() {
+            let out = self.tasks.execute(
+                &s.task,
+                Command::DismissAnomaly {
+                    anomaly: a.clone(),
+                    rollout: Some(id.clone()),
+                },
+                &cmd_meta(format!("{}-refine-{i}", s.id), &s.robot, &s.id),
+            )?;
+            for e in &out.events {
+                if let crate::graph::TaskEvent::RolloutAggregated { ds: Some(d), .. } = e {
+                    retrain.push(d.clone());
+                }
+            }
+        }
+        tracing::info!(session = s.id, samples = s.rollout.len(), "rollout stored");
+        Ok((Some(id), retrain))
+    }
+
+    /// Retrains `ds` on the latest graph and appends `SwitcherRetrained`. Meant for a
+    /// background task: execution never waits for it. Idempotent per graph version.
+    pub fn retrain(&self, task: &TaskId, ds: &DsId) -> Result<Digest, ExecError> {
+        let started = Instant::now();
+        let g = self.tasks.projection().graph(task.as_str(), AsOf::Latest)?;
+        let (_, record) = self.trainer.retrain(&g, ds)?;
+        let digest = record.classifier;
+        let meta = cmd_meta(format!("retrain-{ds}-v{}", g.version()), "switcher", "");
+        self.tasks
+            .execute(task, Command::RecordRetraining(Box::new(record)), &meta)?;
+        tracing::info!(task = %task, ds = %ds, classifier = %digest, ms = started.elapsed().as_millis() as u64, "switcher retrained");
+        Ok(digest)
+    }
+}
