@@ -1,11 +1,13 @@
 //! See & Switch client library: typed clients of the `seeswitch.v1` services.
 //!
-//! The executor (robot backends, input modalities) will live here too; for now it holds the
-//! teaching client and the history client auditors and replay tools use.
+//! The executor drives a [`Robot`] through an execution session; the teaching client creates
+//! tasks and streams demonstrations; the history client reads and follows the log.
 
+pub mod execute;
 pub mod history;
 pub mod teach;
 
+pub use execute::{Answer, ExecutionReport, Executor, Robot, Sensed, User};
 pub use history::HistoryClient;
 pub use teach::{GraphAt, TeachClient};
 
@@ -24,6 +26,9 @@ pub enum ClientError {
     /// A malformed argument (address, actor).
     #[error("{0}")]
     Invalid(String),
+    /// The robot failed (sensing or commanding).
+    #[error("robot: {0}")]
+    Robot(Box<dyn std::error::Error + Send + Sync>),
     /// The server answered with an error status.
     #[error("server said {}: {}", .0.code(), .0.message())]
     Status(#[from] tonic::Status),

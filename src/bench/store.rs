@@ -456,8 +456,8 @@ fn table(figures: &[Figure], crash: Option<&CrashReport>, disk: [f64; 2]) -> Str
     let _ = writeln!(
         out,
         "notes: every append is acknowledged only after its store's sync (sled: after the \
-         group-commit flush, which on Linux sled 0.34 does with sync_file_range, not fsync: no \
-         drive-cache flush; SQLite: WAL, synchronous=FULL, i.e. fsync per commit, BEGIN \
+         group-commit flush: sled's own sync_file_range plus an fdatasync of its log file, \
+         once per group; SQLite: WAL, synchronous=FULL, i.e. fsync per commit, BEGIN \
          IMMEDIATE, one connection per writer, busy timeout).\n\
          Blob puts are durable only with the next durable event (sled's BlobStore contract), so \
          blob_put times the puts plus one final durable append referencing them; SQLite puts \

@@ -18,12 +18,42 @@ pub struct Server {
 impl Server {
     /// Starts a server on a fresh store on 127.0.0.1 (port chosen by the OS).
     pub async fn start() -> Server {
+        Self::start_with(false).await
+    }
+
+    /// The same, with the Switcher (the real DINOv2 model from `.ci/setup.sh`).
+    pub async fn start_with_switcher() -> Server {
+        Self::start_with(true).await
+    }
+
+    async fn start_with(switcher: bool) -> Server {
+        // Server logs go to the test's output (shown on failure, or with --nocapture).
+        let _ = tracing_subscriber::fmt()
+            .with_env_filter(
+                tracing_subscriber::EnvFilter::try_from_default_env()
+                    .unwrap_or_else(|_| "info".into()),
+            )
+            .with_test_writer()
+            .try_init();
         let dir = tempfile::tempdir().unwrap();
-        let store = Arc::new(SledStore::open(dir.path(), StoreOptions::default()).unwrap());
+        let store =
+            Arc::new(SledStore::open(dir.path().join("store"), StoreOptions::default()).unwrap());
+        let mut state = AppState::new(store.clone());
+        if switcher {
+            let embedder = seeswitch_server::switcher::Embedder::from_env(2)
+                .unwrap_or_else(|e| panic!("this test needs the real model: {e}"));
+            state = state
+                .with_switcher(
+                    Arc::new(embedder),
+                    &dir.path().join("embeddings"),
+                    Default::default(),
+                )
+                .unwrap();
+        }
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let addr = format!("http://{}", listener.local_addr().unwrap());
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-        let task = tokio::spawn(serve(AppState::new(store.clone()), listener, async {
+        let task = tokio::spawn(serve(state, listener, async {
             let _ = stopped.await;
         }));
         Server {
