@@ -400,7 +400,7 @@ mod tests {
         let (_, g) = model.loss_and_grad(&refs, &labels, Some(&masks));
         let eps = 1e-3f32;
         let mut worst = 0f64;
-        for i in 0..model.params.len() {
+        for (i, &gi) in g.iter().enumerate() {
             let mut plus = model.clone();
             plus.params[i] += eps;
             let mut minus = model.clone();
@@ -408,10 +408,10 @@ mod tests {
             let lp = plus.loss_and_grad(&refs, &labels, Some(&masks)).0;
             let lm = minus.loss_and_grad(&refs, &labels, Some(&masks)).0;
             let numeric = (lp - lm) / (2.0 * f64::from(eps));
-            let err = (numeric - f64::from(g[i])).abs()
-                / (1e-2 + numeric.abs().max(f64::from(g[i]).abs()));
+            let err =
+                (numeric - f64::from(gi)).abs() / (1e-2 + numeric.abs().max(f64::from(gi).abs()));
             worst = worst.max(err);
-            assert!(err < 2e-2, "param {i}: analytic {} numeric {numeric}", g[i]);
+            assert!(err < 2e-2, "param {i}: analytic {gi} numeric {numeric}");
         }
         assert!(worst < 2e-2);
     }

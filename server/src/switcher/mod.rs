@@ -14,6 +14,8 @@
 //!
 //! Labels are opaque strings: the task graph decides what they name.
 
+#![warn(missing_docs)]
+
 pub mod anomaly;
 pub mod cache;
 pub mod config;

@@ -48,7 +48,11 @@ pub fn render(width: u32, height: u32, background: Option<u64>, shapes: &[Shape]
                 60 + (r.next_u64() % 80) as u8,
                 60 + (r.next_u64() % 80) as u8,
             ];
-            (base, 0.05 + r.next_f32() * 0.1, r.next_f32() * 6.28)
+            (
+                base,
+                0.05 + r.next_f32() * 0.1,
+                r.next_f32() * std::f32::consts::TAU,
+            )
         }
     };
     let noise_seed = background.unwrap_or(0);
@@ -81,7 +85,7 @@ pub fn board_scene(seed: u64, class: usize, t: f32) -> Vec<Shape> {
     let drift = t * 0.004;
     (0..3)
         .map(|_| Shape {
-            round: r.next_u64() % 2 == 0,
+            round: r.next_u64() & 1 == 0,
             cx: 0.2 + r.next_f32() * 0.6 + drift,
             cy: 0.2 + r.next_f32() * 0.4 + drift * 0.5,
             size: 0.10 + r.next_f32() * 0.08,

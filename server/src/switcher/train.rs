@@ -71,7 +71,7 @@ pub fn train(config: &SwitcherConfig, examples: &[Example<'_>]) -> Result<Traine
         .iter()
         .map(|(l, d, e)| (class_of(l), *d, *e))
         .collect();
-    ordered.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+    ordered.sort_by_key(|a| (a.0, a.1));
 
     let reps: Vec<Vec<f32>> = ordered
         .iter()
