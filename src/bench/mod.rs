@@ -2,6 +2,7 @@
 //! `--json`, ends with one line holding a JSON object of all its figures.
 
 pub mod store;
+pub mod switcher;
 
 use clap::Subcommand;
 
@@ -10,11 +11,14 @@ use clap::Subcommand;
 pub enum BenchCommand {
     /// Durable appends, reads and blobs on the sled store, against SQLite on the same workload.
     Store(store::StoreBenchArgs),
+    /// The Switcher: heads' training and inference, the backbone's forward time.
+    Switcher(switcher::SwitcherBenchArgs),
 }
 
 /// Runs one benchmark.
 pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     match cmd {
         BenchCommand::Store(a) => store::run(a),
+        BenchCommand::Switcher(a) => switcher::run(a),
     }
 }

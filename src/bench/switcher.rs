@@ -1,0 +1,283 @@
+//! `seeswitch bench switcher`: the Switcher's costs on this machine. Per head, training time
+//! on DS-window-sized datasets and inference per query from cached embeddings; the
+//! backbone's forward time per image at 1 and 2 intra-op threads (fp32, and int8 when
+//! `.ci/setup.sh` made it), set against the bare ONNX Runtime forward of the same session on
+//! a ready tensor, so the embedder's own overhead (decode, resize, normalise, copy out)
+//! shows as a ratio. Frames are synthetic scenes rendered from a seed.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use seeswitch_server::digest::Digest;
+use seeswitch_server::switcher::embed::{input_tensor, preprocess};
+use seeswitch_server::switcher::synth::{board_scene, png, render};
+use seeswitch_server::switcher::{
+    train, AttnConfig, Embedder, EmbedderConfig, EmbeddingCache, Example, Gating, Method, Reduce,
+    Switcher, SwitcherConfig,
+};
+use serde_json::{json, Map, Value};
+
+/// Options of `bench switcher`.
+#[derive(clap::Args)]
+pub struct SwitcherBenchArgs {
+    /// Print the figures as one JSON object on the last line.
+    #[arg(long)]
+    pub json: bool,
+    /// Fewer repetitions and MIL epochs. MIL trains for 100 epochs (20 with --quick), not the
+    /// paper's 1000: full-batch epochs cost the same each, so the figures give the time per
+    /// epoch and the 1000-epoch time projected from it.
+    #[arg(long)]
+    pub quick: bool,
+}
+
+/// Frames per class: a DS window of e = 10 (11 timesteps).
+const WINDOW: usize = 11;
+
+fn frame(class: usize, t: f32) -> Vec<u8> {
+    png(&render(320, 240, Some(77), &board_scene(5, class, t)))
+}
+
+fn ms(since: Instant) -> f64 {
+    since.elapsed().as_secs_f64() * 1e3
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Runs the Switcher benchmark.
+pub fn run(args: SwitcherBenchArgs) -> anyhow::Result<()> {
+    let base = EmbedderConfig::from_env(1)?;
+    let reps = if args.quick { 5 } else { 20 };
+    let mut variants = vec![("fp32", base.model.clone())];
+    let int8 = int8_sibling(&base.model);
+    if int8.is_file() {
+        variants.push(("int8", int8));
+    } else {
+        eprintln!(
+            "bench switcher: no {} (made by .ci/setup.sh); int8 skipped",
+            int8.display()
+        );
+    }
+
+    let probe = frame(0, 0.0);
+    let mut backbone = Map::new();
+    println!("backbone forward, ms per image (median of {reps}):");
+    println!(
+        "{:<6} {:>7} {:>11} {:>10} {:>12} {:>8}",
+        "model", "threads", "preprocess", "embed", "bare ORT", "ratio"
+    );
+    for (name, model) in &variants {
+        let mut per_threads = Map::new();
+        for threads in [1usize, 2] {
+            eprintln!("bench switcher: {name} backbone at {threads} thread(s)…");
+            let e = Embedder::new(EmbedderConfig {
+                model: model.clone(),
+                intra_threads: threads,
+                ..base.clone()
+            })?;
+            let input = preprocess(&probe)?;
+            let tensor = input_tensor(&input, 1)?;
+            for _ in 0..2 {
+                e.forward_only(&tensor)?;
+                e.embed(&[&probe])?;
+            }
+            let (mut pre, mut emb, mut bare) = (Vec::new(), Vec::new(), Vec::new());
+            for _ in 0..reps {
+                let t = Instant::now();
+                preprocess(&probe)?;
+                pre.push(ms(t));
+                let t = Instant::now();
+                e.embed(&[&probe])?;
+                emb.push(ms(t));
+                let t = Instant::now();
+                e.forward_only(&tensor)?;
+                bare.push(ms(t));
+            }
+            let (pre, emb, bare) = (median(pre), median(emb), median(bare));
+            println!(
+                "{name:<6} {threads:>7} {pre:>11.2} {emb:>10.2} {bare:>12.2} {:>8.3}",
+                emb / bare
+            );
+            per_threads.insert(
+                format!("threads_{threads}"),
+                json!({"preprocess_ms": pre, "embed_ms": emb, "bare_forward_ms": bare, "embed_over_bare": emb / bare}),
+            );
+        }
+        backbone.insert((*name).to_string(), Value::Object(per_threads));
+    }
+
+    // DS-window datasets, embedded once through the cache (as retraining would find them).
+    eprintln!("bench switcher: embedding the DS-window frames…");
+    let embedder = Embedder::new(EmbedderConfig {
+        intra_threads: 2,
+        ..base.clone()
+    })?;
+    let dir = tempfile::tempdir()?;
+    let cache = EmbeddingCache::open(dir.path().join("embeddings"), 256)?;
+    let classes = 3;
+    let mut frames = Vec::new();
+    for c in 0..classes {
+        for t in 0..WINDOW {
+            frames.push((c, frame(c, t as f32)));
+        }
+    }
+    let queries_bytes: Vec<Vec<u8>> = (0..classes)
+        .flat_map(|c| (0..4).map(move |i| frame(c, i as f32 * 3.0 + 0.5)))
+        .collect();
+    let refs: Vec<&[u8]> = frames.iter().map(|(_, f)| f.as_slice()).collect();
+    let embedded = cache.embed_frames(&embedder, &refs)?;
+    let qrefs: Vec<&[u8]> = queries_bytes.iter().map(Vec::as_slice).collect();
+    let queries = cache.embed_frames(&embedder, &qrefs)?;
+    let labels = ["part-a", "part-b", "part-c"];
+
+    let heads: Vec<(String, SwitcherConfig)> = {
+        let mut h = vec![
+            (
+                "mean".to_string(),
+                SwitcherConfig {
+                    method: Method::Mean,
+                    ..SwitcherConfig::default()
+                },
+            ),
+            (
+                "concat".to_string(),
+                SwitcherConfig {
+                    method: Method::Concat,
+                    ..SwitcherConfig::default()
+                },
+            ),
+        ];
+        for gating in [Gating::Hard, Gating::Soft] {
+            for reduce in [Reduce::Mean, Reduce::Max] {
+                let name = format!(
+                    "attn_{}_{}",
+                    if gating == Gating::Hard {
+                        "hard"
+                    } else {
+                        "soft"
+                    },
+                    if reduce == Reduce::Mean {
+                        "mean"
+                    } else {
+                        "max"
+                    }
+                );
+                h.push((
+                    name,
+                    SwitcherConfig {
+                        method: Method::Attn,
+                        attn: AttnConfig {
+                            gating,
+                            reduce,
+                            attn_keep: 0.2,
+                        },
+                        ..SwitcherConfig::default()
+                    },
+                ));
+            }
+        }
+        let mut mil = SwitcherConfig {
+            method: Method::Mil,
+            ..SwitcherConfig::default()
+        };
+        mil.mil.epochs = if args.quick { 20 } else { 100 };
+        h.push(("mil".to_string(), mil));
+        h
+    };
+    let mut head_figs = Map::new();
+    println!("heads ({WINDOW} frames per class; inference per query on cached embeddings):");
+    println!(
+        "{:<15} {:>7} {:>12} {:>12} {:>10}",
+        "head", "classes", "train ms", "infer ms", "held-out"
+    );
+    for (name, cfg) in &heads {
+        let mut per_classes = Map::new();
+        for n_classes in [2usize, 3] {
+            let ex: Vec<Example<'_>> = frames
+                .iter()
+                .zip(&embedded)
+                .filter(|((c, _), _)| *c < n_classes)
+                .map(|((c, f), e)| (labels[*c], Digest::of(f), e.as_ref()))
+                .collect();
+            let runs = if cfg.method == Method::Mil {
+                1
+            } else if args.quick {
+                3
+            } else {
+                10
+            };
+            eprintln!("bench switcher: training {name} on {n_classes} classes ({runs} run(s))…");
+            let mut times = Vec::new();
+            let mut trained = None;
+            for _ in 0..runs {
+                let t = Instant::now();
+                trained = Some(train(cfg, &ex)?);
+                times.push(ms(t));
+            }
+            let trained = trained.context("no training run")?;
+            let switcher = Switcher::new(trained, 0..=WINDOW as u64);
+            let qs: Vec<_> = queries
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| i / 4 < n_classes)
+                .collect();
+            let t = Instant::now();
+            let mut correct = 0;
+            let rounds = 5;
+            for _ in 0..rounds {
+                correct = 0;
+                for (i, q) in &qs {
+                    let d = switcher.decide(q, 5)?;
+                    correct += usize::from(
+                        d.successor.as_ref().map(|s| s.label.as_str()) == Some(labels[i / 4]),
+                    );
+                }
+            }
+            let infer = ms(t) / (rounds * qs.len()) as f64;
+            let train_ms = median(times);
+            let acc = correct as f64 / qs.len() as f64;
+            println!("{name:<15} {n_classes:>7} {train_ms:>12.2} {infer:>12.4} {acc:>10.2}");
+            let mut fig =
+                json!({"train_ms": train_ms, "infer_ms": infer, "held_out_accuracy": acc});
+            if cfg.method == Method::Mil {
+                fig["epochs"] = json!(cfg.mil.epochs);
+                let per_epoch = train_ms / cfg.mil.epochs as f64;
+                fig["train_ms_per_epoch"] = json!(per_epoch);
+                fig["train_ms_1000_epochs_projected"] = json!(per_epoch * 1000.0);
+                println!(
+                    "{:<15} {n_classes:>7} {:>12.0} (1000 epochs, projected from {})",
+                    "",
+                    per_epoch * 1000.0,
+                    cfg.mil.epochs
+                );
+            }
+            per_classes.insert(format!("classes_{n_classes}"), fig);
+        }
+        head_figs.insert(name.clone(), Value::Object(per_classes));
+    }
+    let stats = cache.stats();
+    if args.json {
+        let all = json!({
+            "bench": "switcher",
+            "quick": args.quick,
+            "frames_per_class": WINDOW,
+            "backbone_ms_per_image": backbone,
+            "heads": head_figs,
+            "cache": {"computed": stats.computed, "memory_hits": stats.memory_hits, "disk_hits": stats.disk_hits},
+        });
+        println!("{all}");
+    }
+    Ok(())
+}
+
+/// `…/dinov2_vits14.onnx` → `…/dinov2_vits14_int8.onnx`, where `.ci/setup.sh` puts it.
+fn int8_sibling(model: &std::path::Path) -> PathBuf {
+    let stem = model
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    model.with_file_name(format!("{stem}_int8.onnx"))
+}
