@@ -382,7 +382,14 @@ mod tests {
 
     #[test]
     fn switcher_mil_gradient_matches_finite_differences() {
-        let (din, hidden, classes) = (6, 4, 3);
+        // Widths that are and are not multiples of `dot`'s eight lanes.
+        for (din, hidden) in [(6, 4), (11, 3), (17, 5)] {
+            gradient_check(din, hidden);
+        }
+    }
+
+    fn gradient_check(din: usize, hidden: usize) {
+        let classes = 3;
         let data = bags(3, 5, din, 7);
         let refs: Vec<&[f32]> = data.iter().map(Vec::as_slice).collect();
         let labels = [0, 2, 1];
