@@ -4,6 +4,8 @@
 
 mod bench;
 mod demo;
+mod ds_windows;
+mod import_cmd;
 mod serve;
 mod store_cmd;
 
@@ -29,6 +31,11 @@ enum Command {
     /// Benchmarks; with `--json` the last line printed is one JSON object of the figures.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// Import recordings made elsewhere.
+    #[command(subcommand)]
+    Import(import_cmd::ImportCommand),
+    /// The DS-window datasets of every task.
+    DsWindows(ds_windows::DsWindowsArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -45,6 +52,8 @@ fn main() -> std::process::ExitCode {
         Command::Demo(a) => demo::run(a),
         Command::Store(c) => store_cmd::run(c),
         Command::Bench(c) => bench::run(c),
+        Command::Import(c) => import_cmd::run(c),
+        Command::DsWindows(a) => ds_windows::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -91,6 +91,12 @@ impl Tasks {
         &self.projection
     }
 
+    /// The store commands append to (for readers that need the envelopes, such as an
+    /// importer checking which of its command ids are already in a stream).
+    pub fn store(&self) -> &Arc<dyn EventStore> {
+        &self.store
+    }
+
     /// Decides `command` on the task's graph and appends its events atomically.
     pub fn execute(
         &self,

@@ -6,6 +6,7 @@
 //! before it excludes 7 of them. With `use=1` rows only there would be 29 groups and 35 windows.
 use std::collections::BTreeMap;
 
+use crate::import::index::{parse_index, IndexRow};
 use crate::import::name::{Modality, RecordingName};
 use crate::import::npz::{decode_npz, encode_npz, Compression, GrayFrame, Recording};
 use crate::import::study::{group_recordings, TaskGroup};
@@ -15,65 +16,13 @@ const INDEX: &str = concat!(
     "/../../shared/fixtures/authors-recording-index.csv"
 );
 
-struct Row {
-    filename: String,
-    used: bool,
-}
-
-/// Splits CSV text into records of fields (RFC 4180 quoting: `"…"` with `""` for a quote).
-fn csv_records(text: &str) -> Vec<Vec<String>> {
-    let mut records = Vec::new();
-    let (mut record, mut field) = (Vec::new(), String::new());
-    let (mut quoted, mut chars) = (false, text.chars().peekable());
-    while let Some(c) = chars.next() {
-        match (quoted, c) {
-            (true, '"') if chars.peek() == Some(&'"') => {
-                chars.next();
-                field.push('"');
-            }
-            (true, '"') => quoted = false,
-            (true, c) => field.push(c),
-            (false, '"') => quoted = true,
-            (false, ',') => record.push(std::mem::take(&mut field)),
-            (false, '\r') => {}
-            (false, '\n') => {
-                record.push(std::mem::take(&mut field));
-                records.push(std::mem::take(&mut record));
-            }
-            (false, c) => field.push(c),
-        }
-    }
-    if !field.is_empty() || !record.is_empty() {
-        record.push(field);
-        records.push(record);
-    }
-    records
-}
-
-fn rows() -> Vec<Row> {
+fn rows() -> Vec<IndexRow> {
     let text = std::fs::read_to_string(INDEX)
         .unwrap_or_else(|e| panic!("reading {INDEX}: {e} (shared/ must lie beside the repo)"));
-    let mut records = csv_records(&text).into_iter();
-    assert_eq!(
-        records.next().unwrap(),
-        ["filename", "use", "criterion", "discard_reason"]
-    );
-    records
-        .map(|r| {
-            assert_eq!(r.len(), 4, "{r:?}");
-            Row {
-                filename: r[0].clone(),
-                used: match r[1].as_str() {
-                    "1" => true,
-                    "0" => false,
-                    other => panic!("use '{other}' in {r:?}"),
-                },
-            }
-        })
-        .collect()
+    parse_index(&text).unwrap()
 }
 
-fn names(rows: &[Row]) -> Vec<RecordingName> {
+fn names(rows: &[IndexRow]) -> Vec<RecordingName> {
     rows.iter()
         .map(|r| RecordingName::parse(&r.filename).unwrap())
         .collect()
@@ -81,14 +30,6 @@ fn names(rows: &[Row]) -> Vec<RecordingName> {
 
 fn windows_total<T>(groups: &[TaskGroup<T>]) -> usize {
     groups.iter().map(|g| g.ds_windows(10).len()).sum()
-}
-
-#[test]
-fn csv_reader_handles_quotes() {
-    assert_eq!(
-        csv_records("a,\"b, \"\"c\"\"\",d\r\ne,f\n"),
-        vec![vec!["a", "b, \"c\"", "d"], vec!["e", "f"]]
-    );
 }
 
 #[test]
