@@ -1,6 +1,7 @@
 //! `seeswitch bench …`: benchmarks that measure, never assert. Each prints a table and, with
 //! `--json`, ends with one line holding a JSON object of all its figures.
 
+pub mod graph;
 pub mod store;
 
 use clap::Subcommand;
@@ -10,11 +11,14 @@ use clap::Subcommand;
 pub enum BenchCommand {
     /// Durable appends, reads and blobs on the sled store, against SQLite on the same workload.
     Store(store::StoreBenchArgs),
+    /// Task-graph replay from a sled log and time travel, with and without snapshots.
+    Graph(graph::GraphBenchArgs),
 }
 
 /// Runs one benchmark.
 pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     match cmd {
         BenchCommand::Store(a) => store::run(a),
+        BenchCommand::Graph(a) => graph::run(a),
     }
 }
