@@ -68,7 +68,8 @@ fn import_npz(dir: &Path, store_dir: &Path) -> anyhow::Result<()> {
     bar.finish_and_clear();
     let r = result.with_context(|| {
         format!(
-            "importing {} (nothing of the failing file's group was written)",
+            "importing {} (a bad file stops the import before anything is written; after a \
+             store failure, re-running resumes where it stopped)",
             dir.display()
         )
     })?;

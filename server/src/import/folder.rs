@@ -105,8 +105,6 @@ pub struct ImportReport {
     pub blobs_referenced: usize,
     /// Of those, the blobs that were not in the store before.
     pub blobs_stored: usize,
-    /// The tasks, in group-key order.
-    pub tasks: Vec<TaskId>,
 }
 
 /// Why a folder could not be imported; each names the file to fix where there is one.
@@ -429,7 +427,6 @@ pub fn import_folder(
         report.parts += g.parts().len();
         report.decision_states += g.decision_states().len();
         report.rollouts += g.rollouts().len();
-        report.tasks.push(plan.task.clone());
     }
     report.blobs_referenced = referenced.len();
     Ok(report)
