@@ -1,6 +1,7 @@
 //! `seeswitch bench …`: benchmarks that measure, never assert. Each prints a table and, with
 //! `--json`, ends with one line holding a JSON object of all its figures.
 
+pub mod graph;
 pub mod store;
 pub mod switcher;
 
@@ -13,6 +14,8 @@ pub enum BenchCommand {
     Store(store::StoreBenchArgs),
     /// The Switcher: heads' training and inference, the backbone's forward time.
     Switcher(switcher::SwitcherBenchArgs),
+    /// Task-graph replay from a sled log and time travel, with and without snapshots.
+    Graph(graph::GraphBenchArgs),
 }
 
 /// Runs one benchmark.
@@ -20,5 +23,6 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     match cmd {
         BenchCommand::Store(a) => store::run(a),
         BenchCommand::Switcher(a) => switcher::run(a),
+        BenchCommand::Graph(a) => graph::run(a),
     }
 }
