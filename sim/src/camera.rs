@@ -100,3 +100,56 @@ impl Cameras {
 pub fn differing_pixels(a: &RgbImage, b: &RgbImage) -> usize {
     a.pixels().zip(b.pixels()).filter(|(p, q)| p != q).count()
 }
+
+/// A contact sheet: the `tiles` side by side in rows of `per_row` (each scaled to the first
+/// tile's height by nearest neighbour), on a dark background with a 4 px gutter.
+pub fn contact_sheet(tiles: &[RgbImage], per_row: usize) -> RgbImage {
+    let h = tiles.first().map_or(1, |t| t.height());
+    let scaled: Vec<RgbImage> = tiles
+        .iter()
+        .map(|t| {
+            let w = (t.width() as u64 * h as u64 / t.height() as u64) as u32;
+            RgbImage::from_fn(w, h, |x, y| {
+                *t.get_pixel(x * t.width() / w, y * t.height() / h)
+            })
+        })
+        .collect();
+    let per_row = per_row.max(1);
+    let gutter = 4;
+    let rows: Vec<&[RgbImage]> = scaled.chunks(per_row).collect();
+    let width = rows
+        .iter()
+        .map(|r| r.iter().map(|t| t.width() + gutter).sum::<u32>())
+        .max()
+        .unwrap_or(0)
+        + gutter;
+    let height = rows.len() as u32 * (h + gutter) + gutter;
+    let mut sheet = RgbImage::from_pixel(width, height, image::Rgb([24, 24, 28]));
+    for (ri, row) in rows.iter().enumerate() {
+        let mut x0 = gutter;
+        let y0 = gutter + ri as u32 * (h + gutter);
+        for t in *row {
+            for (x, y, p) in t.enumerate_pixels() {
+                sheet.put_pixel(x0 + x, y0 + y, *p);
+            }
+            x0 += t.width() + gutter;
+        }
+    }
+    sheet
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn contact_sheet_lays_tiles_out_in_rows() {
+        let a = RgbImage::from_pixel(10, 10, image::Rgb([255, 0, 0]));
+        let b = RgbImage::from_pixel(20, 20, image::Rgb([0, 255, 0]));
+        let sheet = contact_sheet(&[a.clone(), b, a], 2);
+        assert_eq!(sheet.dimensions(), (4 + 14 + 14, 4 + 14 + 14));
+        assert_eq!(sheet.get_pixel(4, 4), &image::Rgb([255, 0, 0]));
+        assert_eq!(sheet.get_pixel(18, 4), &image::Rgb([0, 255, 0]));
+        assert_eq!(differing_pixels(&sheet, &sheet), 0);
+    }
+}

@@ -62,6 +62,9 @@ impl NoiseConfig {
     }
 }
 
+/// The inspection pose's TCP position: over the board, high enough to see all of it.
+pub const INSPECT: [f64; 3] = [0.50, 0.08, 0.38];
+
 /// Hand speed in free space (m/s) and near contact.
 const FAST: f64 = 0.25;
 const SLOW: f64 = 0.08;
@@ -129,6 +132,23 @@ impl Demonstrator {
         self.hold(sim, 0.5)?;
         self.move_to(sim, [mx, my, top + 0.20], SLOW, 0.3)?;
         self.drop_in_bowl(sim)?;
+        Ok(self.finish())
+    }
+
+    /// Look over the board: from wherever the robot is, move to [`INSPECT`] and dwell there
+    /// for 1 s, where the eye-in-hand camera sees the door and both locations (the frames a
+    /// decision state's context window holds).
+    pub fn look_over_board(&mut self, sim: &mut Sim) -> Result<Vec<SimSample>, SimError> {
+        self.begin(sim);
+        self.move_to(sim, INSPECT, FAST, 1.0)?;
+        self.hold(sim, 1.0)?;
+        Ok(self.finish())
+    }
+
+    /// Back to the home pose (the end of a variant with nothing to do).
+    pub fn return_home(&mut self, sim: &mut Sim) -> Result<Vec<SimSample>, SimError> {
+        self.begin(sim);
+        self.move_to(sim, sim.home_pose().pos, FAST, 1.0)?;
         Ok(self.finish())
     }
 

@@ -12,6 +12,7 @@
 
 pub mod camera;
 pub mod control;
+pub mod dataset;
 pub mod demonstrator;
 mod error;
 mod math;
@@ -20,8 +21,9 @@ pub mod simulator;
 pub mod task;
 pub mod variation;
 
-pub use camera::RgbImage;
+pub use camera::{contact_sheet, RgbImage};
 pub use control::{Pose, RobotState};
+pub use dataset::{generate_controlled_dataset, ControlledDatasetConfig, DatasetSummary};
 pub use demonstrator::{Demonstrator, NoiseConfig, SimSample};
 
 pub use error::SimError;
