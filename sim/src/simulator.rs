@@ -52,6 +52,7 @@ pub struct Sim {
     ids: Ids,
     config: SceneConfig,
     board: BoardState,
+    home: Pose,
     target: Pose,
     gripper_cmd: f64,
     probe_touched: bool,
@@ -133,7 +134,13 @@ impl Sim {
             id_of(&model, MjtObjBase::mjOBJ_CAMERA, "camera", "eye")?,
             id_of(&model, MjtObjBase::mjOBJ_CAMERA, "camera", "overview")?,
         )?;
-        let data = MjData::new(Box::new(model));
+        let mut data = MjData::new(Box::new(model));
+        let q = data.qpos_mut();
+        for (i, &adr) in ik.qpos_adr.iter().enumerate() {
+            q[adr] = HOME_JOINTS[i];
+        }
+        data.forward();
+        let home = ik.tcp_pose(&data);
         let mut sim = Sim {
             cameras,
             data,
@@ -141,7 +148,8 @@ impl Sim {
             ids,
             config: config.clone(),
             board: config.board,
-            target: Pose::new([0.3, 0.0, 0.5], [0.0, 1.0, 0.0, 0.0]),
+            home,
+            target: home,
             gripper_cmd: GRIPPER_MAX,
             probe_touched: false,
         };
@@ -244,13 +252,7 @@ impl Sim {
 
     /// The TCP pose at the home posture (hand pointing down): the orientation demonstrations use.
     pub fn home_pose(&self) -> Pose {
-        let mut d = MjData::new(self.data.model());
-        let q = d.qpos_mut();
-        for (i, &adr) in self.ik.qpos_adr.iter().enumerate() {
-            q[adr] = HOME_JOINTS[i];
-        }
-        d.forward();
-        self.ik.tcp_pose(&d)
+        self.home
     }
 
     /// One physics step towards the pose `target` with the gripper commanded to `gripper`
