@@ -312,10 +312,12 @@ fn world_xml(a: &Appearance) -> String {
     let top = BOARD_TOP;
     let (mx, my) = (MEASURE_POINT[0], MEASURE_POINT[1]);
     let [dx, dy, dz] = DOOR_HALF;
+    // The key light casts no shadow: on Mesa's llvmpipe a shadow pass made each 224×224 frame
+    // about 6× slower (≈14 ms without, 80–120 ms with, on this project's 2-core machines).
     // `write!` into a String cannot fail.
     let _ = write!(
         w,
-        "\n<light name=\"key\" directional=\"true\" pos=\"0.4 0 1.5\" dir=\"{d0:.4} {d1:.4} {d2:.4}\" diffuse=\"{l:.3} {l:.3} {l:.3}\" castshadow=\"true\"/>\
+        "\n<light name=\"key\" directional=\"true\" pos=\"0.4 0 1.5\" dir=\"{d0:.4} {d1:.4} {d2:.4}\" diffuse=\"{l:.3} {l:.3} {l:.3}\" castshadow=\"false\"/>\
          \n<geom name=\"floor\" type=\"plane\" pos=\"0 0 {FLOOR_Z}\" size=\"3 3 0.1\" material=\"floor_mat\"/>\
          \n<geom name=\"table\" type=\"box\" pos=\"0.35 0 -0.02\" size=\"0.55 0.6 0.02\" material=\"table_mat\"/>\
          \n<geom name=\"board\" type=\"box\" pos=\"0.50 0 {h:.4}\" size=\"0.16 0.24 {h:.4}\" rgba=\"{board}\"/>\

@@ -324,8 +324,7 @@ impl Sim {
 
     /// How many eye-in-hand pixels show `object`: the frame with the object's geom group
     /// drawn against the frame without it. (mujoco-rs's renderer keeps MuJoCo's
-    /// segmentation flag private, so visibility is measured this way; shadows the object
-    /// casts count too.)
+    /// segmentation flag private, so visibility is measured this way.)
     pub fn visible_pixels(&mut self, object: Object) -> Result<usize, SimError> {
         let group = match object {
             Object::Peg => PEG_GROUP,
