@@ -2,6 +2,7 @@
 //! `--json`, ends with one line holding a JSON object of all its figures.
 
 pub mod graph;
+pub mod sim;
 pub mod store;
 pub mod switcher;
 
@@ -16,6 +17,8 @@ pub enum BenchCommand {
     Switcher(switcher::SwitcherBenchArgs),
     /// Task-graph replay from a sled log and time travel, with and without snapshots.
     Graph(graph::GraphBenchArgs),
+    /// The MuJoCo task board: ms per eye-in-hand frame, physics steps/s, a demo episode's wall time.
+    Sim(sim::SimBenchArgs),
 }
 
 /// Runs one benchmark.
@@ -24,5 +27,6 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
         BenchCommand::Store(a) => store::run(a),
         BenchCommand::Switcher(a) => switcher::run(a),
         BenchCommand::Graph(a) => graph::run(a),
+        BenchCommand::Sim(a) => sim::run(a),
     }
 }
