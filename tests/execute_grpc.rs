@@ -159,7 +159,7 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
         r.anomaly.clone().expect("the new scene is an anomaly");
     assert_eq!(part, "s0");
     assert!(
-        t >= REVEAL && t < REVEAL + 4,
+        (REVEAL..REVEAL + 4).contains(&t),
         "flagged at t={t}, objects appear at {REVEAL}"
     );
     assert!(score < threshold, "score {score} threshold {threshold}");

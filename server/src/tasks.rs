@@ -158,7 +158,10 @@ impl Tasks {
                 Ok(Outcome { graph, events })
             }
             Err(StoreError::WrongExpectedVersion { .. }) if creating => {
-                Err(TaskError::AlreadyExists(task.to_string()))
+                match self.already_applied(task, meta)? {
+                    Some(done) => Ok(done),
+                    None => Err(TaskError::AlreadyExists(task.to_string())),
+                }
             }
             Err(StoreError::WrongExpectedVersion { actual, .. }) => Err(TaskError::Stale {
                 task: task.to_string(),
@@ -367,6 +370,21 @@ mod tests {
             ),
             Err(TaskError::AlreadyExists(_))
         ));
+        let retried = tasks
+            .execute(
+                &task,
+                Command::CreateTask {
+                    name: "x".into(),
+                    e: 10,
+                },
+                &meta("c0", None),
+            )
+            .unwrap();
+        assert_eq!(
+            retried.graph.version(),
+            1,
+            "a retried create returns the first outcome"
+        );
         let demo = || Command::RecordDemonstration {
             recording: recording("d0", 20),
             part: part("s0"),
