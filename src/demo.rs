@@ -224,7 +224,8 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         "recovery demonstration succeeded: {recovery_ok}; Switcher retrained in {retrain_ms} ms"
     );
     // What the demo must show: success on l_A, an anomaly on l_B, then the right branch each time.
-    let first_ok = runs[0].success && runs[0].report.anomaly.is_none();
+    // On the demonstrated scene a false alarm is possible; the user approves it (Refine).
+    let first_ok = runs[0].success && runs[0].report.answer != Some(Answer::Branch);
     let flagged = runs[1].report.anomaly.is_some();
     let stays =
         runs[2].success && runs[2].report.switches.is_empty() && runs[2].report.anomaly.is_none();

@@ -178,10 +178,16 @@ impl execution_server::Execution for ExecutionService {
         .await?;
 
         let (tx, rx) = tokio::sync::mpsc::channel(DIRECTIVE_BUFFER);
+        let mut closing = self.state.closing.subscribe();
         tokio::spawn(async move {
             let mut failure = None;
             loop {
-                let msg = match inbound.message().await {
+                let next = tokio::select! {
+                    next = inbound.message() => next,
+                    // The server is shutting down: store the rollout so far and end the session.
+                    _ = closing.wait_for(|c| *c) => break,
+                };
+                let msg = match next {
                     Ok(Some(m)) => m.msg,
                     Ok(None) => break,
                     Err(status) => {

@@ -20,12 +20,13 @@ const SUBSCRIBER_BUFFER: usize = 256;
 /// Serves `seeswitch.v1.History` over any event store.
 pub struct HistoryService {
     store: Arc<dyn EventStore>,
+    closing: tokio::sync::watch::Receiver<bool>,
 }
 
 impl HistoryService {
-    /// A history service reading `store`.
-    pub fn new(store: Arc<dyn EventStore>) -> Self {
-        HistoryService { store }
+    /// A history service reading `store`; its subscriptions end when `closing` turns true.
+    pub fn new(store: Arc<dyn EventStore>, closing: tokio::sync::watch::Receiver<bool>) -> Self {
+        HistoryService { store, closing }
     }
 
     /// Runs a blocking store read off the async executor.
@@ -106,13 +107,15 @@ impl History for HistoryService {
         let mut sub = Subscription::new(self.store.clone(), filter, r.from_position);
         // Bounded channel: a slow client makes this task wait, it does not grow a buffer.
         let (tx, rx) = tokio::sync::mpsc::channel(SUBSCRIBER_BUFFER);
+        let mut closing = self.closing.clone();
         tokio::spawn(async move {
             loop {
-                let item = sub
-                    .next()
-                    .await
-                    .map(|e| StoredEvent::from(&e))
-                    .map_err(store_status);
+                let next = tokio::select! {
+                    next = sub.next() => next,
+                    // The server is shutting down: end the stream rather than hold it open.
+                    _ = closing.wait_for(|c| *c) => break,
+                };
+                let item = next.map(|e| StoredEvent::from(&e)).map_err(store_status);
                 let failed = item.is_err();
                 if tx.send(item).await.is_err() || failed {
                     break; // client went away, or the store failed and the client was told

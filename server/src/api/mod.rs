@@ -48,6 +48,9 @@ pub struct AppState {
     /// Execution sessions and retraining; `None` on a server without the Switcher's model
     /// (teaching and history still work, execution answers UNAVAILABLE).
     pub engine: Option<Arc<Engine>>,
+    /// Flips to `true` when the server shuts down, so long-lived streams (subscriptions,
+    /// execution sessions) end cleanly instead of holding the shutdown open.
+    closing: tokio::sync::watch::Sender<bool>,
 }
 
 impl AppState {
@@ -60,6 +63,7 @@ impl AppState {
             store: events,
             blobs: store,
             engine: None,
+            closing: tokio::sync::watch::channel(false).0,
         }
     }
 
@@ -105,10 +109,10 @@ pub async fn serve(
                 .max_encoding_message_size(MAX_MESSAGE_BYTES)
         };
     }
+    let closing = state.closing.clone();
+    let history = HistoryService::new(state.store.clone(), closing.subscribe());
     tonic::transport::Server::builder()
-        .add_service(limited!(HistoryServer::new(HistoryService::new(
-            state.store.clone()
-        ))))
+        .add_service(limited!(HistoryServer::new(history)))
         .add_service(limited!(TasksServer::new(TasksService::new(state.clone()))))
         .add_service(limited!(TeachingServer::new(TeachingService::new(
             state.clone()
@@ -116,7 +120,10 @@ pub async fn serve(
         .add_service(limited!(ExecutionServer::new(ExecutionService::new(state))))
         .serve_with_incoming_shutdown(
             tokio_stream::wrappers::TcpListenerStream::new(listener),
-            shutdown,
+            async move {
+                shutdown.await;
+                closing.send_replace(true);
+            },
         )
         .await
 }
