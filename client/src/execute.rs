@@ -88,15 +88,7 @@ pub struct Executor {
 impl Executor {
     /// Connects to `addr` as `actor` (e.g. `robot:panda-1`).
     pub async fn connect(addr: impl Into<String>, actor: &str) -> Result<Self, ClientError> {
-        let addr = addr.into();
-        let channel = Channel::from_shared(addr.clone())
-            .map_err(|e| ClientError::Invalid(format!("address {addr:?}: {e}")))?
-            .connect()
-            .await
-            .map_err(|source| ClientError::Connect { addr, source })?;
-        let actor = actor.parse().map_err(|_| {
-            ClientError::Invalid(format!("actor {actor:?} must be printable ASCII"))
-        })?;
+        let (channel, actor) = crate::connect(addr.into(), actor).await?;
         Ok(Executor {
             client: ExecutionClient::new(channel).max_encoding_message_size(16 << 20),
             actor,

@@ -33,3 +33,25 @@ pub enum ClientError {
     #[error("server said {}: {}", .0.code(), .0.message())]
     Status(#[from] tonic::Status),
 }
+
+/// Connects to `addr` and checks `actor`, the identity every call of the client carries.
+pub(crate) async fn connect(
+    addr: String,
+    actor: &str,
+) -> Result<
+    (
+        tonic::transport::Channel,
+        tonic::metadata::MetadataValue<tonic::metadata::Ascii>,
+    ),
+    ClientError,
+> {
+    let channel = tonic::transport::Channel::from_shared(addr.clone())
+        .map_err(|e| ClientError::Invalid(format!("address {addr:?}: {e}")))?
+        .connect()
+        .await
+        .map_err(|source| ClientError::Connect { addr, source })?;
+    let actor = actor
+        .parse()
+        .map_err(|_| ClientError::Invalid(format!("actor {actor:?} must be printable ASCII")))?;
+    Ok((channel, actor))
+}

@@ -38,15 +38,7 @@ pub enum GraphAt {
 impl TeachClient {
     /// Connects to `addr` (e.g. `http://127.0.0.1:50051`) as `actor` (e.g. `teacher:alice`).
     pub async fn connect(addr: impl Into<String>, actor: &str) -> Result<Self, ClientError> {
-        let addr = addr.into();
-        let channel = Channel::from_shared(addr.clone())
-            .map_err(|e| ClientError::Invalid(format!("address {addr:?}: {e}")))?
-            .connect()
-            .await
-            .map_err(|source| ClientError::Connect { addr, source })?;
-        let actor = actor.parse().map_err(|_| {
-            ClientError::Invalid(format!("actor {actor:?} must be printable ASCII"))
-        })?;
+        let (channel, actor) = crate::connect(addr.into(), actor).await?;
         Ok(TeachClient {
             tasks: TasksClient::new(channel.clone()).max_decoding_message_size(16 << 20),
             teaching: TeachingClient::new(channel).max_encoding_message_size(16 << 20),

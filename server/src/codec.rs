@@ -181,6 +181,24 @@ pub fn encode(event: &TaskEvent) -> (&'static str, Vec<u8>) {
     (event.type_name(), bytes)
 }
 
+/// A pose from its wire form (`position` x y z, `orientation` w x y z), naming what is
+/// malformed. Values are checked later, by [`Pose::validate`].
+pub fn pose_from_wire(position: Vec<f64>, orientation: Vec<f64>) -> Result<Pose, String> {
+    let position: [f64; 3] = position
+        .try_into()
+        .map_err(|v: Vec<f64>| format!("position has {} values; x y z needed", v.len()))?;
+    let orientation: [f64; 4] = orientation.try_into().map_err(|v: Vec<f64>| {
+        format!(
+            "orientation has {} values; a quaternion w x y z needed",
+            v.len()
+        )
+    })?;
+    Ok(Pose {
+        position,
+        orientation,
+    })
+}
+
 /// The bytes of a trajectory blob: `samples` as a `seeswitch.v1.Trajectory`.
 pub fn encode_trajectory(samples: &[Sample]) -> Vec<u8> {
     pb::Trajectory {
@@ -210,23 +228,11 @@ pub fn decode_trajectory(bytes: &[u8]) -> Result<Vec<Sample>, CodecError> {
         .enumerate()
         .map(|(index, s)| {
             let bad = |problem: String| CodecError::BadTrajectory { index, problem };
-            let position: [f64; 3] = s
-                .position
-                .try_into()
-                .map_err(|v: Vec<f64>| bad(format!("position has {} values, not 3", v.len())))?;
-            let orientation: [f64; 4] = s.orientation.try_into().map_err(|v: Vec<f64>| {
-                bad(format!(
-                    "orientation has {} values, not 4 (w x y z)",
-                    v.len()
-                ))
-            })?;
+            let pose = pose_from_wire(s.position, s.orientation).map_err(bad)?;
             let frame = Digest::from_slice(&s.frame).map_err(|e| bad(format!("frame {e}")))?;
             Ok(Sample {
                 t: s.t,
-                pose: Pose {
-                    position,
-                    orientation,
-                },
+                pose,
                 gripper: s.gripper,
                 frame,
             })

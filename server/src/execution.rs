@@ -397,27 +397,13 @@ impl Engine {
         if s.paused || s.pending.is_some() {
             out.verdict = Verdict::Anomaly; // hold while the user decides
         } else if out.verdict == Verdict::Anomaly {
-            s.anomalies += 1;
-            let id = AnomalyId::new(format!("{}-a{}", s.id, s.anomalies))
-                .expect("session ids are valid ids");
-            let cmd = Command::RaiseAnomaly {
-                anomaly: id.clone(),
-                part: active.clone(),
-                t,
-                score: if out.anomaly_score.is_finite() {
-                    out.anomaly_score
-                } else {
-                    0.0
-                },
-                rollout: None,
+            let score = if out.anomaly_score.is_finite() {
+                out.anomaly_score
+            } else {
+                0.0
             };
-            self.tasks.execute(
-                &s.task,
-                cmd,
-                &cmd_meta(format!("{}-raise-{}", s.id, s.anomalies), &s.robot, &s.id),
-            )?;
+            let id = self.raise(s, score)?;
             tracing::info!(session = s.id, anomaly = %id, t, part = %active, score = out.anomaly_score, threshold = out.threshold, "anomaly");
-            s.pending = Some(id.clone());
             out.anomaly = Some(id);
         }
         let directive = s.policy.step(&o.pose, &out.verdict);
@@ -462,6 +448,11 @@ impl Engine {
 
     /// The user flagged an anomaly the Switcher missed.
     pub fn flag(&self, s: &mut Session) -> Result<AnomalyId, ExecError> {
+        self.raise(s, 0.0)
+    }
+
+    /// Raises an anomaly at the session's current part and time; it awaits the user.
+    fn raise(&self, s: &mut Session, score: f32) -> Result<AnomalyId, ExecError> {
         s.anomalies += 1;
         let id = AnomalyId::new(format!("{}-a{}", s.id, s.anomalies))
             .expect("session ids are valid ids");
@@ -469,14 +460,11 @@ impl Engine {
             anomaly: id.clone(),
             part: s.policy.active().clone(),
             t: s.policy.t(),
-            score: 0.0,
+            score,
             rollout: None,
         };
-        self.tasks.execute(
-            &s.task,
-            cmd,
-            &cmd_meta(format!("{}-raise-{}", s.id, s.anomalies), &s.robot, &s.id),
-        )?;
+        let meta = cmd_meta(format!("{}-raise-{}", s.id, s.anomalies), &s.robot, &s.id);
+        self.tasks.execute(&s.task, cmd, &meta)?;
         s.pending = Some(id.clone());
         Ok(id)
     }

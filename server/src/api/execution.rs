@@ -16,7 +16,7 @@ use tonic::{Request, Response, Status, Streaming};
 use super::convert::{actor_of, command_id, parse_id};
 use super::{blocking, AppState};
 use crate::execution::{Engine, ExecError, Observed, Session, StepOutcome};
-use crate::graph::{DsId, Pose, TaskId};
+use crate::graph::{DsId, TaskId};
 use crate::policy::{PolicyConfig, Verdict};
 
 /// Directives buffered per session before the server waits for the robot to read them.
@@ -87,25 +87,12 @@ fn directive(seq: u64, s: &Session, o: &StepOutcome) -> Directive {
 }
 
 fn observed(o: seeswitch_proto::v1::Observation) -> Result<Observed, Status> {
-    let bad = |what: String| Status::invalid_argument(format!("observation {}: {what}", o.seq));
-    let position: [f64; 3] = o
-        .position
-        .clone()
-        .try_into()
-        .map_err(|v: Vec<f64>| bad(format!("position has {} values; x y z needed", v.len())))?;
-    let orientation: [f64; 4] = o.orientation.clone().try_into().map_err(|v: Vec<f64>| {
-        bad(format!(
-            "orientation has {} values; a quaternion w x y z needed",
-            v.len()
-        ))
-    })?;
+    let pose = crate::codec::pose_from_wire(o.position, o.orientation)
+        .map_err(|what| Status::invalid_argument(format!("observation {}: {what}", o.seq)))?;
     Ok(Observed {
         seq: o.seq,
         frame: o.frame,
-        pose: Pose {
-            position,
-            orientation,
-        },
+        pose,
         gripper: o.gripper,
     })
 }

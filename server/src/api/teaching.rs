@@ -20,7 +20,7 @@ use crate::codec;
 use crate::digest::Digest;
 use crate::frame::check_frame;
 use crate::graph::{
-    validate_samples, AnomalyId, BranchIds, Command, DsId, PartId, Pose, Recording, RecordingId,
+    validate_samples, AnomalyId, BranchIds, Command, DsId, PartId, Recording, RecordingId,
     Recovery, Sample, TaskId,
 };
 use crate::tasks::CommandMeta;
@@ -155,16 +155,7 @@ async fn receive(mut stream: Streaming<RecordingChunk>) -> Result<Upload, Status
             }
             Some(_) => {}
         }
-        let position: [f64; 3] = s
-            .position
-            .try_into()
-            .map_err(|v: Vec<f64>| bad(format!("position has {} values; x y z needed", v.len())))?;
-        let orientation: [f64; 4] = s.orientation.try_into().map_err(|v: Vec<f64>| {
-            bad(format!(
-                "orientation has {} values; a quaternion w x y z needed",
-                v.len()
-            ))
-        })?;
+        let pose = codec::pose_from_wire(s.position, s.orientation).map_err(bad)?;
         let frame = Digest::of(&s.frame);
         if let std::collections::btree_map::Entry::Vacant(slot) = frames.entry(frame) {
             bytes += s.frame.len();
@@ -177,10 +168,7 @@ async fn receive(mut stream: Streaming<RecordingChunk>) -> Result<Upload, Status
         }
         samples.push(Sample {
             t: s.t,
-            pose: Pose {
-                position,
-                orientation,
-            },
+            pose,
             gripper: s.gripper,
             frame,
         });
