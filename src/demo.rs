@@ -193,8 +193,12 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     let mut ok = true;
     for r in &runs {
         let (p50, p99) = percentiles(&r.report.decision_us);
+        let answer = match r.report.answer {
+            Some(Answer::Approve) => "approved (Refine)",
+            _ => "branched",
+        };
         let anomaly = r.report.anomaly.as_ref().map(|(id, t, part, s, th)| {
-            format!("anomaly {id} at t={t} on {part}: score {s:.3} < threshold {th:.3}")
+            format!("anomaly {id} at t={t} on {part}: score {s:.3} < threshold {th:.3}, {answer}")
         });
         let switches: Vec<String> = r
             .report
@@ -203,7 +207,7 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
             .map(|(t, f, to)| format!("t={t}: {f} → {to}"))
             .collect();
         println!(
-            "{:<22} {:>6} {:>9} {:>10} {:>10}µs {:>10}µs  {}{}",
+            "{:<22} {:>6} {:>9} {:>10} {:>10}µs {:>10}µs  {} {}",
             r.name,
             r.report.steps,
             r.success,
@@ -224,13 +228,13 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         "recovery demonstration succeeded: {recovery_ok}; Switcher retrained in {retrain_ms} ms"
     );
     // What the demo must show: success on l_A, an anomaly on l_B, then the right branch each time.
-    // On the demonstrated scene a false alarm is possible; the user approves it (Refine).
-    let first_ok = runs[0].success && runs[0].report.answer != Some(Answer::Branch);
+    // The branch must be the Switcher's own choice; a false alarm the user approves (Refine)
+    // is reported in the table, it does not choose the branch.
+    let own = |r: &Run| r.report.answer != Some(Answer::Branch);
+    let first_ok = runs[0].success && own(&runs[0]);
     let flagged = runs[1].report.anomaly.is_some();
-    let stays =
-        runs[2].success && runs[2].report.switches.is_empty() && runs[2].report.anomaly.is_none();
-    let switches =
-        runs[3].success && runs[3].report.switches.len() == 1 && runs[3].report.anomaly.is_none();
+    let stays = runs[2].success && runs[2].report.switches.is_empty() && own(&runs[2]);
+    let switches = runs[3].success && runs[3].report.switches.len() == 1 && own(&runs[3]);
     for (what, good) in [
         (
             "first execution succeeds on the demonstrated scene",

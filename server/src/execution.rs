@@ -391,7 +391,14 @@ impl Engine {
                 anomalous = v.anomaly;
             }
         }
-        if anomalous && !s.quiet.contains(&active) {
+        // Raised only where the user could answer with a Branch: a DS needs an incoming part,
+        // so not at the first timestep of a part that starts the task (the root at t = 0).
+        let part = g.part(&active).expect("active part is in the graph");
+        let can_branch = t > part.offset || g.ds_at_start_of(&active).is_some();
+        // A view taken on the way to the reference is not the scene at `t`: judge it only at
+        // the reference (Algorithm 1 advances `t` there too).
+        let at_reference = s.policy.at_reference(&o.pose);
+        if anomalous && can_branch && at_reference && !s.quiet.contains(&active) {
             out.verdict = Verdict::Anomaly;
         }
         if s.paused || s.pending.is_some() {

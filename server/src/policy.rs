@@ -245,6 +245,12 @@ impl Policy {
         }
     }
 
+    /// Whether the robot at `observed` is at the current reference: only then is its view
+    /// the scene "at `t`" that the Switcher may judge.
+    pub fn at_reference(&self, observed: &Pose) -> bool {
+        self.is_near(observed, &self.reference().0)
+    }
+
     fn is_near(&self, observed: &Pose, reference: &Pose) -> bool {
         let d: f64 = observed
             .position
