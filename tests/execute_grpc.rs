@@ -233,3 +233,132 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     );
     server.stop().await;
 }
+
+/// Streams `requests` into one session and collects what comes back (directives or errors).
+async fn exchange(
+    addr: &str,
+    requests: Vec<seeswitch_proto::v1::ExecuteRequest>,
+) -> Vec<Result<Directive, tonic::Status>> {
+    let mut client =
+        seeswitch_proto::v1::execution_client::ExecutionClient::connect(addr.to_string())
+            .await
+            .unwrap();
+    let mut out = Vec::new();
+    match client.execute(tokio_stream::iter(requests)).await {
+        Ok(r) => {
+            let mut s = r.into_inner();
+            loop {
+                match s.message().await {
+                    Ok(Some(d)) => out.push(Ok(d)),
+                    Ok(None) => break,
+                    Err(e) => {
+                        out.push(Err(e));
+                        break;
+                    }
+                }
+            }
+        }
+        Err(e) => out.push(Err(e)),
+    }
+    out
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_execution_input_gets_a_clear_status_and_the_store_stays_consistent() {
+    use seeswitch_proto::v1::{execute_request::Msg, ExecuteRequest, Observation};
+    let server = Server::start_with_switcher().await;
+    let mut teacher = TeachClient::connect(server.addr.clone(), "teacher:alice")
+        .await
+        .unwrap();
+    teacher
+        .create_task("peg", "peg pick", 10, "c0")
+        .await
+        .unwrap();
+    teacher
+        .record_demonstration(header("c1", "d0", "s0"), samples(0, 0, 20))
+        .await
+        .unwrap();
+    let obs = |seq: u64, frame: Vec<u8>, x: f64| ExecuteRequest {
+        msg: Some(Msg::Observation(Observation {
+            seq,
+            frame,
+            position: vec![x, 0.0, 0.3],
+            orientation: vec![0.0, 1.0, 0.0, 0.0],
+            gripper: 0.0,
+        })),
+    };
+    let open = |session: &str, task: &str| ExecuteRequest {
+        msg: Some(Msg::Open(ExecuteOpen {
+            task: task.into(),
+            session: session.into(),
+            ..Default::default()
+        })),
+    };
+
+    // A session for a task that does not exist.
+    let r = exchange(&server.addr, vec![open("s-unknown", "no-such-task")]).await;
+    assert_eq!(
+        r[0].as_ref().unwrap_err().code(),
+        tonic::Code::NotFound,
+        "{r:?}"
+    );
+    // Observations before `open`.
+    let r = exchange(&server.addr, vec![obs(0, frame(0, 0.0), x_at(0.0))]).await;
+    assert_eq!(
+        r[0].as_ref().unwrap_err().code(),
+        tonic::Code::InvalidArgument
+    );
+    // Out of order, a frame that is not an image, a NaN pose: each ends its session with a
+    // status that names the problem (an error status ends a gRPC stream), and what the
+    // session executed before it is stored once.
+    let status = |r: &[Result<Directive, tonic::Status>]| {
+        let s = r.last().unwrap().as_ref().unwrap_err();
+        (s.code(), s.message().to_string())
+    };
+    let r = exchange(
+        &server.addr,
+        vec![
+            open("s-order", "peg"),
+            obs(0, frame(0, 0.0), x_at(0.0)),
+            obs(5, frame(0, 1.0), x_at(1.0)),
+        ],
+    )
+    .await;
+    assert_eq!(r[0].as_ref().unwrap().seq, 0, "{r:?}");
+    let (code, msg) = status(&r);
+    assert_eq!(code, tonic::Code::InvalidArgument);
+    assert!(
+        msg.contains("observation 5 arrived where 1 was due"),
+        "{msg}"
+    );
+    let r = exchange(
+        &server.addr,
+        vec![
+            open("s-frame", "peg"),
+            obs(0, b"not an image".to_vec(), x_at(0.0)),
+        ],
+    )
+    .await;
+    let (code, msg) = status(&r);
+    assert_eq!(code, tonic::Code::InvalidArgument);
+    assert!(msg.contains("PNG or JPEG"), "{msg}");
+    let mut nan = obs(0, frame(0, 0.0), x_at(0.0));
+    if let Some(Msg::Observation(o)) = &mut nan.msg {
+        o.position[1] = f64::NAN;
+    }
+    let r = exchange(&server.addr, vec![open("s-nan", "peg"), nan]).await;
+    let (code, msg) = status(&r);
+    assert_eq!(code, tonic::Code::InvalidArgument);
+    assert!(msg.contains("observation 0"), "{msg}");
+
+    let mut history = HistoryClient::connect(server.addr.clone()).await.unwrap();
+    let events = history.read_stream("peg", 0, false, 1000).await.unwrap();
+    assert_eq!(
+        events
+            .iter()
+            .filter(|e| e.event_type == "RolloutRecorded")
+            .count(),
+        1
+    );
+    server.stop().await;
+}

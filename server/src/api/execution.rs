@@ -215,10 +215,10 @@ impl execution_server::Execution for ExecutionService {
                                 }
                             }
                             Err(e) => {
-                                // The observation is refused; the session stays consistent.
-                                if tx.send(Err(exec_status(e))).await.is_err() {
-                                    break;
-                                }
+                                // An error status ends a gRPC stream: the session ends with
+                                // it, and what was executed is stored below.
+                                failure = Some(exec_status(e));
+                                break;
                             }
                         }
                     }
