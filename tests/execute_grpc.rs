@@ -110,13 +110,11 @@ fn robot(scene: usize) -> Kinematic {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
+/// A server with the Switcher, and task "peg" taught with a demonstration of `len` samples
+/// of scene 0.
+async fn taught(len: u32) -> (Server, TeachClient) {
     let server = Server::start_with_switcher().await;
     let mut teacher = TeachClient::connect(server.addr.clone(), "teacher:alice")
-        .await
-        .unwrap();
-    let mut exec = Executor::connect(server.addr.clone(), "robot:arm-1")
         .await
         .unwrap();
     teacher
@@ -124,7 +122,16 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
         .await
         .unwrap();
     teacher
-        .record_demonstration(header("c1", "d0", "s0"), samples(0, 0, 40))
+        .record_demonstration(header("c1", "d0", "s0"), samples(0, 0, len))
+        .await
+        .unwrap();
+    (server, teacher)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
+    let (server, mut teacher) = taught(40).await;
+    let mut exec = Executor::connect(server.addr.clone(), "robot:arm-1")
         .await
         .unwrap();
 
@@ -266,18 +273,7 @@ async fn exchange(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_execution_input_gets_a_clear_status_and_the_store_stays_consistent() {
     use seeswitch_proto::v1::{execute_request::Msg, ExecuteRequest, Observation};
-    let server = Server::start_with_switcher().await;
-    let mut teacher = TeachClient::connect(server.addr.clone(), "teacher:alice")
-        .await
-        .unwrap();
-    teacher
-        .create_task("peg", "peg pick", 10, "c0")
-        .await
-        .unwrap();
-    teacher
-        .record_demonstration(header("c1", "d0", "s0"), samples(0, 0, 20))
-        .await
-        .unwrap();
+    let (server, _teacher) = taught(20).await;
     let obs = |seq: u64, frame: Vec<u8>, x: f64| ExecuteRequest {
         msg: Some(Msg::Observation(Observation {
             seq,
