@@ -16,14 +16,14 @@ use std::time::Instant;
 use crate::digest::Digest;
 use crate::frame::{check_frame, FrameError};
 use crate::graph::{
-    AnomalyId, Command, DsId, Modality, PartId, Pose, Recording, RecordingId, Sample, TaskGraph,
-    TaskId,
+    AnomalyId, Command, DecisionState, DsId, Modality, PartId, Pose, Recording, RecordingId,
+    Retraining, Sample, TaskGraph, TaskId,
 };
 use crate::policy::{Directive, Policy, PolicyConfig, PolicyError, Verdict};
 use crate::projection::{AsOf, ProjectionError};
 use crate::retrain::{RetrainError, Trainer};
 use crate::store::{BlobStore, StoreError};
-use crate::switcher::{Monitor, Switcher, SwitcherError, TrainedClassifier};
+use crate::switcher::{Monitor, Switcher, SwitcherError};
 use crate::tasks::{CommandMeta, TaskError, Tasks};
 
 /// The monitor compares a view at `t` with the part's frames in `t-k..=t+k`.
@@ -167,7 +167,8 @@ pub struct Engine {
     tasks: Arc<Tasks>,
     trainer: Arc<Trainer>,
     blobs: Arc<dyn BlobStore>,
-    classifiers: Mutex<HashMap<Digest, Arc<TrainedClassifier>>>,
+    /// Per classifier digest, the DS's Switcher (classifier bound to its window).
+    switchers: Mutex<HashMap<Digest, Arc<Switcher>>>,
     monitors: Mutex<HashMap<(Digest, PartId), Arc<Monitor>>>,
 }
 
@@ -188,7 +189,7 @@ impl Engine {
             tasks,
             trainer,
             blobs,
-            classifiers: Mutex::default(),
+            switchers: Mutex::default(),
             monitors: Mutex::default(),
         }
     }
@@ -237,27 +238,27 @@ impl Engine {
         })
     }
 
-    fn classifier(
-        &self,
-        digest: &Digest,
-        g: &TaskGraph,
-        ds: &DsId,
-    ) -> Result<Arc<TrainedClassifier>, ExecError> {
-        if let Some(c) = self
-            .classifiers
+    /// The Switcher of DS `d` for its classifier `record`, loaded from its blob once.
+    fn switcher(&self, d: &DecisionState, record: &Retraining) -> Result<Arc<Switcher>, ExecError> {
+        let cached = self
+            .switchers
             .lock()
             .unwrap_or_else(|p| p.into_inner())
-            .get(digest)
-        {
-            return Ok(c.clone());
+            .get(&record.classifier)
+            .cloned();
+        if let Some(s) = cached {
+            return Ok(s);
         }
-        let record = g.classifier(ds).expect("caller checked");
-        let c = Arc::new(self.trainer.load(record)?);
-        self.classifiers
+        let window = d.context_window();
+        let s = Arc::new(Switcher::new(
+            self.trainer.load(record)?,
+            *window.start() as u64..=*window.end() as u64,
+        ));
+        self.switchers
             .lock()
             .unwrap_or_else(|p| p.into_inner())
-            .insert(*digest, c.clone());
-        Ok(c)
+            .insert(record.classifier, s.clone());
+        Ok(s)
     }
 
     /// The monitor of `part`: its demonstration's frames (and aggregated rollouts'), each at its
@@ -312,17 +313,9 @@ impl Engine {
     /// Loads what the session will need (the root part's monitor) before the robot moves, so
     /// the first observations do not wait for it.
     pub fn warm_up(&self, s: &Session) -> Result<(), ExecError> {
-        let g = s.policy.graph().clone();
-        let active = s.policy.active().clone();
-        let traj = self.trajectory_of(&g, &active)?;
-        self.monitor(&g, &active, &traj).map(|_| ())
-    }
-
-    fn trajectory_of(&self, g: &TaskGraph, part: &PartId) -> Result<Vec<Sample>, ExecError> {
-        let p = g.part(part).expect("part is in the graph");
-        Ok(self
-            .trainer
-            .trajectory(&g.recordings()[&p.recording].trajectory)?)
+        let active = s.policy.active();
+        self.monitor(s.policy.graph(), active, s.policy.trajectory(active))
+            .map(|_| ())
     }
 
     /// One step: the Switcher's verdict on the frame at `t`, then Algorithm 1.
@@ -357,15 +350,12 @@ impl Engine {
         let classifier = s
             .policy
             .active_ds()
-            .and_then(|d| g.classifier(&d.id).map(|r| (d.clone(), r.classifier)));
-        if let Some((d, digest)) = classifier {
-            let c = self.classifier(&digest, &g, &d.id)?;
-            let window = d.context_window();
-            let decision =
-                Switcher::new((*c).clone(), *window.start() as u64..=*window.end() as u64)
-                    .decide(&embedding, t as u64)?;
+            .and_then(|d| g.classifier(&d.id).map(|r| (d, r)));
+        if let Some((d, record)) = classifier {
+            let switcher = self.switcher(d, record)?;
+            let decision = switcher.decide(&embedding, t as u64)?;
             out.ds = Some(d.id.clone());
-            out.labels = c.labels().to_vec();
+            out.labels = switcher.classifier().labels().to_vec();
             out.scores = decision.scores.clone();
             out.threshold = decision.threshold;
             out.anomaly_score = decision
@@ -381,9 +371,8 @@ impl Engine {
                 }
             }
         } else {
-            let traj = self.trajectory_of(&g, &active)?;
             let v = self
-                .monitor(&g, &active, &traj)?
+                .monitor(&g, &active, s.policy.trajectory(&active))?
                 .check(&embedding, t as u64)?;
             if v.active {
                 out.anomaly_score = v.score;

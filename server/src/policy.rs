@@ -173,6 +173,12 @@ impl Policy {
         self.graph.part(id)
     }
 
+    /// The demonstration samples `part` replays (loaded once, when the session started).
+    pub fn trajectory(&self, part: &PartId) -> &[Sample] {
+        let p = self.part(part).expect("part is in the graph");
+        &self.trajectories[&p.recording]
+    }
+
     /// The reference `π_active(t)` and gripper command.
     pub fn reference(&self) -> (Pose, f64) {
         let part = self

@@ -181,6 +181,13 @@ async fn receive(mut stream: Streaming<RecordingChunk>) -> Result<Upload, Status
     })
 }
 
+/// An optional recording id: empty means none.
+fn optional_rollout(id: String) -> Result<Option<RecordingId>, Status> {
+    (!id.is_empty())
+        .then(|| parse_id("rollout", id, RecordingId::new))
+        .transpose()
+}
+
 fn simple_meta(actor: String, command: String, expected: u64) -> Result<CommandMeta, Status> {
     Ok(CommandMeta {
         command_id: command_id(command)?,
@@ -262,11 +269,7 @@ impl teaching_server::Teaching for TeachingService {
             part: parse_id("part", r.part, PartId::new)?,
             t: r.t,
             score: r.score,
-            rollout: if r.rollout.is_empty() {
-                None
-            } else {
-                Some(parse_id("rollout", r.rollout, RecordingId::new)?)
-            },
+            rollout: optional_rollout(r.rollout)?,
         };
         let meta = simple_meta(actor, r.command_id, r.expected_version)?;
         self.run(r.task, cmd, meta).await
@@ -294,11 +297,7 @@ impl teaching_server::Teaching for TeachingService {
         let r = req.into_inner();
         let cmd = Command::DismissAnomaly {
             anomaly: parse_id("anomaly", r.anomaly, AnomalyId::new)?,
-            rollout: if r.rollout.is_empty() {
-                None
-            } else {
-                Some(parse_id("rollout", r.rollout, RecordingId::new)?)
-            },
+            rollout: optional_rollout(r.rollout)?,
         };
         let meta = simple_meta(actor, r.command_id, r.expected_version)?;
         self.run(r.task, cmd, meta).await
