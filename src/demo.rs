@@ -1,21 +1,22 @@
 //! `seeswitch demo`: the main job, end to end. A server on an embedded store with the real
-//! Switcher, the simulated FR3 on the MuJoCo task board, and a scripted user:
+//! Switcher, the simulated FR3 on the MuJoCo task board, and a scripted user. For each of two
+//! lessons — *peg pick* (peg at `l_A`, then at `l_B`) and *probe measure* (door open, then
+//! closed):
 //!
-//! 1. teach *peg pick* with the peg at `l_A`, and execute it (it succeeds);
-//! 2. move the peg to `l_B`: the Switcher flags an anomaly, the user branches and demonstrates
-//!    the recovery from where the robot stands; the DS is inserted and the Switcher retrains;
-//! 3. execute with the peg at `l_A` and at `l_B`: each run picks its branch without help.
+//! 1. teach the task on the first scene, and execute it (it succeeds);
+//! 2. change the scene: the Switcher flags an anomaly, the user branches and demonstrates the
+//!    recovery from where the robot stands; the DS is inserted and the Switcher retrains;
+//! 3. execute on both scenes: each run picks its branch without help.
 //!
 //! Everything goes over gRPC on loopback, exactly as a robot and a teacher elsewhere would.
+//! Every session is then exported as MCAP (`<out>/sessions/<session>.mcap`).
 
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use seeswitch_client::{
-    Answer, ExecutionReport, Executor, HistoryClient, Robot, Sensed, TeachClient, User,
-};
+use seeswitch_client::{Answer, ExecutionReport, Executor, HistoryClient, TeachClient, User};
 use seeswitch_proto::v1::{
     AnomalyRequest, Directive, ExecuteOpen, RecordingHeader, Sample, TeachingModality,
 };
@@ -25,6 +26,8 @@ use seeswitch_server::switcher::{Embedder, SwitcherConfig};
 use seeswitch_sim::{
     BoardState, Demonstrator, NoiseConfig, SceneConfig, Sim, SimError, SimSample, Slot, Task,
 };
+
+use crate::sim_robot::{png, SimRobot};
 
 /// Options of `demo`.
 #[derive(clap::Args)]
@@ -40,60 +43,8 @@ pub struct DemoArgs {
     pub seed: u64,
 }
 
-const TASK: &str = "peg-pick";
-
-/// Encodes a simulator frame as PNG (what the robot streams).
-fn png(img: &seeswitch_sim::RgbImage) -> anyhow::Result<Vec<u8>> {
-    Ok(seeswitch_server::frame::encode_png(
-        img.width(),
-        img.height(),
-        3,
-        img.as_raw(),
-    )?)
-}
-
-/// The simulator as a robot the executor drives.
-struct SimRobot<'a> {
-    sim: &'a mut Sim,
-    frames: Vec<seeswitch_sim::RgbImage>,
-}
-
-impl Robot for SimRobot<'_> {
-    type Error = SimError;
-    fn sense(&mut self) -> Result<Sensed, SimError> {
-        let img = self.sim.render_eye()?;
-        let frame = seeswitch_server::frame::encode_png(img.width(), img.height(), 3, img.as_raw())
-            .map_err(|e| SimError::Render(e.to_string()))?;
-        if self.frames.len() < 400 {
-            self.frames.push(img);
-        }
-        let s = self.sim.state();
-        Ok(Sensed {
-            frame,
-            position: s.pose.pos,
-            orientation: s.pose.quat,
-            gripper: s.gripper,
-        })
-    }
-    fn command(
-        &mut self,
-        position: [f64; 3],
-        orientation: [f64; 4],
-        gripper: f64,
-    ) -> Result<(), SimError> {
-        self.sim.step_towards(
-            &seeswitch_sim::Pose {
-                pos: position,
-                quat: orientation,
-            },
-            gripper,
-        );
-        Ok(())
-    }
-}
-
-/// The scripted user: knows where the peg was demonstrated, so it approves an anomaly on a
-/// known scene (Refine) and branches on a new one.
+/// The scripted user: knows which scenes it has taught, so it approves an anomaly on a known
+/// scene (Refine) and branches on a new one.
 struct ScriptedUser {
     known: bool,
 }
@@ -127,24 +78,123 @@ fn samples(recorded: &[SimSample]) -> anyhow::Result<Vec<Sample>> {
         .collect()
 }
 
-fn board(peg: Slot) -> BoardState {
-    BoardState {
-        door_open: false,
-        peg: Some(peg),
-        probe: None,
+/// One lesson of the demo: a task taught on one scene, then met on another.
+struct Lesson {
+    /// Task id.
+    task: &'static str,
+    /// What the simulator checks for success.
+    goal: Task,
+    /// The scene taught first.
+    taught: (&'static str, BoardState),
+    /// The scene that calls for a recovery.
+    novel: (&'static str, BoardState),
+}
+
+impl Lesson {
+    /// The scripted demonstration of this task from wherever the robot stands.
+    fn demonstrate(&self, d: &mut Demonstrator, sim: &mut Sim) -> Result<Vec<SimSample>, SimError> {
+        match self.goal {
+            Task::PegPick => {
+                let slot = sim_peg(sim);
+                d.peg_pick(sim, slot)
+            }
+            Task::ProbeMeasure => d.probe_measure(sim, Slot::A),
+        }
     }
 }
 
-/// One run: the robot from home on `board`, executed until done (or the user branches).
+/// Where the peg stands now (the demonstrator picks it from there).
+fn sim_peg(sim: &Sim) -> Slot {
+    sim.board().peg.unwrap_or(Slot::A)
+}
+
+fn lessons() -> [Lesson; 2] {
+    let peg = |slot| BoardState {
+        door_open: false,
+        peg: Some(slot),
+        probe: None,
+    };
+    let door = |open| BoardState {
+        door_open: open,
+        peg: None,
+        probe: Some(Slot::A),
+    };
+    [
+        Lesson {
+            task: "peg-pick",
+            goal: Task::PegPick,
+            taught: ("lA", peg(Slot::A)),
+            novel: ("lB", peg(Slot::B)),
+        },
+        Lesson {
+            task: "probe-measure",
+            goal: Task::ProbeMeasure,
+            taught: ("door-open", door(true)),
+            novel: ("door-closed", door(false)),
+        },
+    ]
+}
+
+/// One run: the robot from home on a scene, executed until done (or the user branches).
 struct Run {
     name: String,
     report: ExecutionReport,
     success: bool,
 }
 
+/// What one lesson showed.
+struct Outcome {
+    lesson: &'static str,
+    runs: Vec<Run>,
+    recovery_ok: bool,
+    retrain_ms: u64,
+    frames: Vec<seeswitch_sim::RgbImage>,
+}
+
+impl Outcome {
+    /// The lesson's checks: success on the taught scene, an anomaly on the novel one, a
+    /// successful recovery, then the right branch on each scene, chosen by the Switcher
+    /// itself (a false alarm the user approves is reported, it does not choose the branch).
+    fn checks(&self) -> Vec<(String, bool)> {
+        let r = &self.runs;
+        let own = |r: &Run| r.report.answer != Some(Answer::Branch);
+        vec![
+            (
+                format!(
+                    "{}: first execution succeeds on the taught scene",
+                    self.lesson
+                ),
+                r[0].success && own(&r[0]),
+            ),
+            (
+                format!("{}: the changed scene raises an anomaly", self.lesson),
+                r[1].report.anomaly.is_some(),
+            ),
+            (
+                format!("{}: the recovery demonstration succeeds", self.lesson),
+                self.recovery_ok,
+            ),
+            (
+                format!(
+                    "{}: taught scene: stays on its branch and succeeds",
+                    self.lesson
+                ),
+                r[2].success && r[2].report.switches.is_empty() && own(&r[2]),
+            ),
+            (
+                format!(
+                    "{}: changed scene: switches to the recovery and succeeds",
+                    self.lesson
+                ),
+                r[3].success && r[3].report.switches.len() == 1 && own(&r[3]),
+            ),
+        ]
+    }
+}
+
 pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     let started = Instant::now();
-    std::fs::create_dir_all(&a.out)
+    std::fs::create_dir_all(a.out.join("sessions"))
         .with_context(|| format!("cannot create {}", a.out.display()))?;
     let store_dir = a.store.clone().unwrap_or_else(|| a.out.join("store"));
     if a.store.is_none() && store_dir.exists() {
@@ -153,9 +203,10 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     }
     let embedder = Embedder::from_env(2)
         .context("the demo needs the Switcher's model: run .ci/setup.sh first")?;
+    let lessons = lessons();
     let mut sim = Sim::new(&SceneConfig {
         seed: a.seed,
-        board: board(Slot::A),
+        board: lessons[0].taught.1,
         ..SceneConfig::default()
     })
     .context("the demo needs MuJoCo and the FR3 model: run .ci/setup.sh first")?;
@@ -166,7 +217,7 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         SwitcherConfig::default(),
     )?;
     let rt = tokio::runtime::Runtime::new()?;
-    let summary = rt.block_on(async {
+    let outcomes = rt.block_on(async {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
         let addr = format!("http://{}", listener.local_addr()?);
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
@@ -174,90 +225,105 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
             let _ = stopped.await;
         }));
         tracing::info!(%addr, store = %store_dir.display(), "server up");
-        let result = scenario(&addr, &mut sim, a.seed).await;
+        let mut outcomes = Vec::new();
+        let mut result = Ok(());
+        for (i, lesson) in lessons.iter().enumerate() {
+            match teach_and_execute(&addr, &mut sim, a.seed, lesson, i + 1).await {
+                Ok(o) => outcomes.push(o),
+                Err(e) => {
+                    result = Err(e);
+                    break;
+                }
+            }
+        }
         let _ = stop.send(());
         server.await??;
-        result
+        result.map(|()| outcomes)
     })?;
-    let (runs, recovery_ok, retrain_ms, sheet) = summary;
-    sheet.save(a.out.join("eye-in-hand.png"))?;
-    let overview = sim.render_overview()?;
-    overview.save(a.out.join("overview.png"))?;
 
-    println!("\nSee & Switch demo — task '{TASK}' (seed {})", a.seed);
+    // Every session as MCAP, straight from the store the server wrote.
+    let mut exported = Vec::new();
+    for r in outcomes.iter().flat_map(|o| &o.runs) {
+        let path = a.out.join("sessions").join(format!("{}.mcap", r.name));
+        let file = std::io::BufWriter::new(
+            std::fs::File::create(&path)
+                .with_context(|| format!("cannot create {}", path.display()))?,
+        );
+        let n = seeswitch_server::export::session_to_mcap(&*store, &*store, &r.name, file)
+            .with_context(|| format!("exporting session {} as MCAP", r.name))?;
+        tracing::info!(session = r.name, frames = n.frames, path = %path.display(), "session exported");
+        exported.push(format!("sessions/{}.mcap", r.name));
+    }
+    let frames: Vec<_> = outcomes.iter().flat_map(|o| o.frames.clone()).collect();
+    seeswitch_sim::contact_sheet(&frames, 4).save(a.out.join("eye-in-hand.png"))?;
+    sim.render_overview()?.save(a.out.join("overview.png"))?;
+
+    println!("\nSee & Switch demo (seed {})", a.seed);
     println!(
-        "{:<22} {:>6} {:>9} {:>10} {:>12} {:>12}  switches / anomaly",
+        "{:<28} {:>6} {:>8} {:>12} {:>11} {:>11}  switches / anomaly",
         "run", "steps", "success", "final part", "decide p50", "decide p99"
     );
     let mut json_runs = Vec::new();
     let mut ok = true;
-    for r in &runs {
-        let (p50, p99) = percentiles(&r.report.decision_us);
-        let answer = match r.report.answer {
-            Some(Answer::Approve) => "approved (Refine)",
-            _ => "branched",
-        };
-        let anomaly = r.report.anomaly.as_ref().map(|(id, t, part, s, th)| {
-            format!("anomaly {id} at t={t} on {part}: score {s:.3} < threshold {th:.3}, {answer}")
-        });
-        let switches: Vec<String> = r
-            .report
-            .switches
-            .iter()
-            .map(|(t, f, to)| format!("t={t}: {f} → {to}"))
-            .collect();
+    for o in &outcomes {
+        for r in &o.runs {
+            let (p50, p99) = percentiles(&r.report.decision_us);
+            let answer = match r.report.answer {
+                Some(Answer::Approve) => "approved (Refine)",
+                _ => "branched",
+            };
+            let anomaly = r.report.anomaly.as_ref().map(|(id, t, part, s, th)| {
+                format!(
+                    "anomaly {id} at t={t} on {part}: score {s:.3} < threshold {th:.3}, {answer}"
+                )
+            });
+            let switches: Vec<String> = r
+                .report
+                .switches
+                .iter()
+                .map(|(t, f, to)| format!("t={t}: {f} → {to}"))
+                .collect();
+            println!(
+                "{:<28} {:>6} {:>8} {:>12} {:>9}ms {:>9}ms  {} {}",
+                r.name,
+                r.report.steps,
+                r.success,
+                r.report.final_part,
+                p50 / 1000,
+                p99 / 1000,
+                switches.join(", "),
+                anomaly.clone().unwrap_or_default()
+            );
+            json_runs.push(serde_json::json!({
+                "task": o.lesson, "run": r.name, "steps": r.report.steps, "success": r.success,
+                "done": r.report.done, "final_part": r.report.final_part, "switches": switches,
+                "anomaly": anomaly, "decision_us_p50": p50, "decision_us_p99": p99,
+                "rollout": r.report.rollout, "graph_version": r.report.graph_version,
+                "mcap": format!("sessions/{}.mcap", r.name),
+            }));
+        }
         println!(
-            "{:<22} {:>6} {:>9} {:>10} {:>10}µs {:>10}µs  {} {}",
-            r.name,
-            r.report.steps,
-            r.success,
-            r.report.final_part,
-            p50,
-            p99,
-            switches.join(", "),
-            anomaly.clone().unwrap_or_default()
+            "{}: recovery demonstration succeeded: {}; Switcher retrained in {} ms",
+            o.lesson, o.recovery_ok, o.retrain_ms
         );
-        json_runs.push(serde_json::json!({
-            "run": r.name, "steps": r.report.steps, "success": r.success, "done": r.report.done,
-            "final_part": r.report.final_part, "switches": switches, "anomaly": anomaly,
-            "decision_us_p50": p50, "decision_us_p99": p99, "rollout": r.report.rollout,
-            "graph_version": r.report.graph_version,
-        }));
     }
-    println!(
-        "recovery demonstration succeeded: {recovery_ok}; Switcher retrained in {retrain_ms} ms"
-    );
-    // What the demo must show: success on l_A, an anomaly on l_B, then the right branch each time.
-    // The branch must be the Switcher's own choice; a false alarm the user approves (Refine)
-    // is reported in the table, it does not choose the branch.
-    let own = |r: &Run| r.report.answer != Some(Answer::Branch);
-    let first_ok = runs[0].success && own(&runs[0]);
-    let flagged = runs[1].report.anomaly.is_some();
-    let stays = runs[2].success && runs[2].report.switches.is_empty() && own(&runs[2]);
-    let switches = runs[3].success && runs[3].report.switches.len() == 1 && own(&runs[3]);
-    for (what, good) in [
-        (
-            "first execution succeeds on the demonstrated scene",
-            first_ok,
-        ),
-        ("moving the peg to l_B raises an anomaly", flagged),
-        ("the recovery demonstration succeeds", recovery_ok),
-        (
-            "peg at l_A: stays on the original branch and succeeds",
-            stays,
-        ),
-        (
-            "peg at l_B: switches to the recovery branch and succeeds",
-            switches,
-        ),
-    ] {
+    let mut json_checks = Vec::new();
+    for (what, good) in outcomes.iter().flat_map(Outcome::checks) {
         println!("  [{}] {what}", if good { "ok" } else { "FAILED" });
+        json_checks.push(serde_json::json!({"check": what, "ok": good}));
         ok &= good;
     }
+    let mut artefacts = vec![
+        "summary.json".to_string(),
+        "eye-in-hand.png".into(),
+        "overview.png".into(),
+    ];
+    artefacts.extend(exported);
     let json = serde_json::json!({
-        "task": TASK, "seed": a.seed, "runs": json_runs, "recovery_success": recovery_ok,
-        "retrain_ms": retrain_ms, "ok": ok, "elapsed_s": started.elapsed().as_secs_f64(),
-        "store": store_dir, "artefacts": ["summary.json", "eye-in-hand.png", "overview.png"],
+        "seed": a.seed, "runs": json_runs, "checks": json_checks,
+        "retrain_ms": outcomes.iter().map(|o| (o.lesson, o.retrain_ms)).collect::<std::collections::BTreeMap<_, _>>(),
+        "ok": ok, "elapsed_s": started.elapsed().as_secs_f64(),
+        "store": store_dir, "artefacts": artefacts,
     });
     std::fs::write(
         a.out.join("summary.json"),
@@ -274,29 +340,40 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-type Scenario = (Vec<Run>, bool, u64, seeswitch_sim::RgbImage);
-
-async fn scenario(addr: &str, sim: &mut Sim, seed: u64) -> anyhow::Result<Scenario> {
+/// Teaches `lesson`, meets its novel scene, teaches the recovery, and executes both scenes.
+async fn teach_and_execute(
+    addr: &str,
+    sim: &mut Sim,
+    seed: u64,
+    lesson: &Lesson,
+    n: usize,
+) -> anyhow::Result<Outcome> {
+    let task = lesson.task;
     let mut teacher = TeachClient::connect(addr, "teacher:demo-user").await?;
     let mut exec = Executor::connect(addr, "robot:fr3-sim").await?;
     let mut history = HistoryClient::connect(addr).await?;
     let mut demonstrator = Demonstrator::new(seed, NoiseConfig::default()).recording(true);
+    let (taught, novel) = (&lesson.taught, &lesson.novel);
     let mut runs = Vec::new();
+    let step = |i: usize, what: String| {
+        tracing::info!("{what}");
+        eprintln!("==> [{n}/2 {task}] {i}/5 {what}");
+    };
 
-    step("1/5 teaching peg pick with the peg at l_A");
+    step(1, format!("teaching {task} on scene {}", taught.0));
     teacher
-        .create_task(TASK, "peg pick", 10, "demo-create")
+        .create_task(task, task, 10, &format!("{task}-create"))
         .await?;
-    sim.reset(&board(Slot::A))?;
-    let demo = demonstrator.peg_pick(sim, Slot::A)?;
+    sim.reset(&taught.1)?;
+    let demo = lesson.demonstrate(&mut demonstrator, sim)?;
     anyhow::ensure!(
-        sim.task_success(Task::PegPick),
-        "the scripted demonstration did not pick the peg"
+        sim.task_success(lesson.goal),
+        "the scripted demonstration of {task} did not reach its goal"
     );
     let header = RecordingHeader {
-        task: TASK.into(),
-        command_id: "demo-teach".into(),
-        recording: "demo-lA".into(),
+        task: task.into(),
+        command_id: format!("{task}-teach"),
+        recording: format!("{task}-demo"),
         modality: TeachingModality::Scripted as i32,
         part: "s0".into(),
         ..Default::default()
@@ -305,37 +382,66 @@ async fn scenario(addr: &str, sim: &mut Sim, seed: u64) -> anyhow::Result<Scenar
         .record_demonstration(header, samples(&demo)?)
         .await?;
     tracing::info!(samples = demo.len(), "demonstration recorded");
+    let mut frames = vec![demo[demo.len() / 3].frame.clone()];
 
-    let mut sheet_frames = vec![demo[demo.len() / 3].frame.clone()];
-    step("2/5 executing with the peg at l_A");
-    let (r, frames) = execute(&mut exec, sim, Slot::A, "run-1-lA", true, demo.len()).await?;
-    sheet_frames.extend(frames.into_iter().step_by(60).take(2));
+    let exec_on = |name: &str| format!("{task}-{name}");
+    step(2, format!("executing on scene {}", taught.0));
+    let (r, f) = execute(
+        &mut exec,
+        sim,
+        lesson,
+        taught,
+        &exec_on(&format!("1-{}", taught.0)),
+        true,
+        demo.len(),
+    )
+    .await?;
+    frames.extend(f.into_iter().step_by(60).take(1));
     runs.push(r);
 
-    step("3/5 moving the peg to l_B and executing again");
-    let (r, frames) = execute(&mut exec, sim, Slot::B, "run-2-lB", false, demo.len()).await?;
-    sheet_frames.extend(frames.last().cloned());
+    step(
+        3,
+        format!("changing the scene to {} and executing again", novel.0),
+    );
+    let (r, f) = execute(
+        &mut exec,
+        sim,
+        lesson,
+        novel,
+        &exec_on(&format!("2-{}", novel.0)),
+        false,
+        demo.len(),
+    )
+    .await?;
+    frames.extend(f.last().cloned());
     let Some((anomaly, t, _, _, _)) = r.report.anomaly.clone() else {
         runs.push(r);
-        bail!("moving the peg to l_B raised no anomaly: the Switcher did not notice the change");
+        bail!(
+            "{task}: the scene {} raised no anomaly: the Switcher did not notice the change",
+            novel.0
+        );
     };
     runs.push(r);
 
-    step("4/5 the user confirms the anomaly and demonstrates the recovery from where the robot stands");
+    step(
+        4,
+        "the user confirms the anomaly and demonstrates the recovery from where the robot stands"
+            .into(),
+    );
     teacher
         .confirm_anomaly(AnomalyRequest {
-            task: TASK.into(),
-            command_id: "demo-confirm".into(),
+            task: task.into(),
+            command_id: format!("{task}-confirm"),
             anomaly: anomaly.clone(),
             expected_version: 0,
         })
         .await?;
-    let recovery = demonstrator.peg_pick(sim, Slot::B)?;
-    let recovery_ok = sim.task_success(Task::PegPick);
+    let recovery = lesson.demonstrate(&mut demonstrator, sim)?;
+    let recovery_ok = sim.task_success(lesson.goal);
     let header = RecordingHeader {
-        task: TASK.into(),
-        command_id: "demo-recovery".into(),
-        recording: "recovery-lB".into(),
+        task: task.into(),
+        command_id: format!("{task}-recovery"),
+        recording: format!("{task}-recovery-{}", novel.0),
         modality: TeachingModality::Scripted as i32,
         part: "s1".into(),
         anomaly,
@@ -348,7 +454,7 @@ async fn scenario(addr: &str, sim: &mut Sim, seed: u64) -> anyhow::Result<Scenar
         .record_demonstration(header, samples(&recovery)?)
         .await?;
     tracing::info!(t, successors = ?g.decision_states.first().map(|d| d.successors.clone()), "DS inserted");
-    let mut sub = history.subscribe(TASK, 0).await?;
+    let mut sub = history.subscribe(task, 0).await?;
     tokio::time::timeout(Duration::from_secs(600), async {
         while let Some(e) = sub.message().await? {
             if e.event_type == "SwitcherRetrained" {
@@ -361,67 +467,70 @@ async fn scenario(addr: &str, sim: &mut Sim, seed: u64) -> anyhow::Result<Scenar
     .context("the Switcher did not retrain within 10 minutes")??;
     let retrain_ms = waiting.elapsed().as_millis() as u64;
 
-    step("5/5 executing autonomously with the peg at l_A, then at l_B");
+    step(
+        5,
+        format!(
+            "executing autonomously on scene {}, then on {}",
+            taught.0, novel.0
+        ),
+    );
+    let length = demo.len() + recovery.len();
     let (r, _) = execute(
         &mut exec,
         sim,
-        Slot::A,
-        "run-3-lA",
+        lesson,
+        taught,
+        &exec_on(&format!("3-{}", taught.0)),
         true,
-        demo.len() + recovery.len(),
+        length,
     )
     .await?;
     runs.push(r);
-    let (r, frames) = execute(
+    let (r, f) = execute(
         &mut exec,
         sim,
-        Slot::B,
-        "run-4-lB",
+        lesson,
+        novel,
+        &exec_on(&format!("4-{}", novel.0)),
         true,
-        demo.len() + recovery.len(),
+        length,
     )
     .await?;
-    sheet_frames.extend(frames.into_iter().step_by(80).take(2));
+    frames.extend(f.into_iter().step_by(80).take(1));
     runs.push(r);
-    Ok((
+    Ok(Outcome {
+        lesson: task,
         runs,
         recovery_ok,
         retrain_ms,
-        seeswitch_sim::contact_sheet(&sheet_frames, 3),
-    ))
+        frames,
+    })
 }
 
-fn step(what: &str) {
-    tracing::info!("{what}");
-    eprintln!("==> {what}");
-}
-
-/// Executes from home with the peg at `slot`; `known`: whether the user has seen this scene.
+/// Executes `lesson` from home on `scene`; `known`: whether the user has taught this scene.
 async fn execute(
     exec: &mut Executor,
     sim: &mut Sim,
-    slot: Slot,
+    lesson: &Lesson,
+    scene: &(&'static str, BoardState),
     session: &str,
     known: bool,
     length: usize,
 ) -> anyhow::Result<(Run, Vec<seeswitch_sim::RgbImage>)> {
-    sim.reset(&board(slot))?;
+    sim.reset(&scene.1)?;
     let open = ExecuteOpen {
-        task: TASK.into(),
+        task: lesson.task.into(),
         robot: "fr3-sim".into(),
         session: session.into(),
         ..Default::default()
     };
-    let mut robot = SimRobot {
-        sim,
-        frames: Vec::new(),
-    };
+    let mut robot = SimRobot::new(sim, 400);
     // Tracking lags the reference a little; allow several control periods per timestep.
     let report = exec
         .run(open, &mut robot, &mut ScriptedUser { known }, length * 6)
         .await?;
     let frames = std::mem::take(&mut robot.frames);
-    let success = report.done && sim.task_success(Task::PegPick);
+    let success = report.done && sim.task_success(lesson.goal);
     tracing::info!(
         session,
         steps = report.steps,

@@ -5,8 +5,10 @@
 mod bench;
 mod demo;
 mod ds_windows;
+mod export_cmd;
 mod import_cmd;
 mod serve;
+mod sim_robot;
 mod store_cmd;
 
 use clap::{Parser, Subcommand};
@@ -36,6 +38,9 @@ enum Command {
     Import(import_cmd::ImportCommand),
     /// The DS-window datasets of every task.
     DsWindows(ds_windows::DsWindowsArgs),
+    /// Export recorded sessions (MCAP, for Foxglove).
+    #[command(subcommand)]
+    Export(export_cmd::ExportCommand),
 }
 
 fn main() -> std::process::ExitCode {
@@ -54,6 +59,7 @@ fn main() -> std::process::ExitCode {
         Command::Bench(c) => bench::run(c),
         Command::Import(c) => import_cmd::run(c),
         Command::DsWindows(a) => ds_windows::run(a),
+        Command::Export(c) => export_cmd::run(c),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

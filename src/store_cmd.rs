@@ -60,13 +60,12 @@ pub fn open_existing(dir: &Path) -> anyhow::Result<SledStore> {
 
 /// Decodes an event through the upcasters and the codec: the check `verify` applies to each.
 pub fn decode_check(schema: &Schema, e: &RecordedEvent) -> Result<(), String> {
-    codec::decode_stored(
+    codec::session::check_stored(
         schema,
         &e.event.event_type,
         e.event.schema_version,
         &e.event.payload,
     )
-    .map(|_| ())
     .map_err(|err| err.to_string())
 }
 

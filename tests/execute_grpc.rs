@@ -10,123 +10,9 @@ mod common;
 
 use std::time::Duration;
 
-use common::Server;
-use seeswitch_client::{Answer, Executor, HistoryClient, Robot, Sensed, TeachClient, User};
-use seeswitch_proto::v1::{
-    AnomalyRequest, Directive, ExecuteOpen, RecordingHeader, Sample, TeachingModality,
-};
-use seeswitch_server::switcher::synth::{board_scene, png, render};
-
-/// Objects come into view at this task time: before it every scene looks alike.
-const REVEAL: u32 = 12;
-
-fn frame(scene: usize, t: f32) -> Vec<u8> {
-    let class = if t < REVEAL as f32 { 0 } else { scene };
-    png(&render(224, 224, Some(77), &board_scene(5, class, t)))
-}
-
-fn x_at(t: f64) -> f64 {
-    0.4 + 0.002 * t
-}
-
-/// A robot that reaches every reference; it sees scene `scene` of the board.
-struct Kinematic {
-    scene: usize,
-    position: [f64; 3],
-    gripper: f64,
-}
-
-impl Robot for Kinematic {
-    type Error = std::convert::Infallible;
-    fn sense(&mut self) -> Result<Sensed, Self::Error> {
-        let t = (self.position[0] - 0.4) / 0.002;
-        Ok(Sensed {
-            frame: frame(self.scene, t as f32),
-            position: self.position,
-            orientation: [0.0, 1.0, 0.0, 0.0],
-            gripper: self.gripper,
-        })
-    }
-    fn command(
-        &mut self,
-        position: [f64; 3],
-        _q: [f64; 4],
-        gripper: f64,
-    ) -> Result<(), Self::Error> {
-        self.position = position;
-        self.gripper = gripper;
-        Ok(())
-    }
-}
-
-struct Scripted(Answer);
-
-impl User for Scripted {
-    fn on_anomaly(&mut self, _d: &Directive) -> Answer {
-        self.0
-    }
-}
-
-fn samples(scene: usize, from: u32, n: u32) -> Vec<Sample> {
-    (0..n)
-        .map(|i| {
-            let t = (from + i) as f64;
-            Sample {
-                t: i,
-                position: vec![x_at(t), 0.0, 0.3],
-                orientation: vec![0.0, 1.0, 0.0, 0.0],
-                gripper: 0.0,
-                frame: frame(scene, t as f32),
-            }
-        })
-        .collect()
-}
-
-fn header(command: &str, recording: &str, part: &str) -> RecordingHeader {
-    RecordingHeader {
-        task: "peg".into(),
-        command_id: command.into(),
-        recording: recording.into(),
-        modality: TeachingModality::Scripted as i32,
-        part: part.into(),
-        ..Default::default()
-    }
-}
-
-fn open(session: &str) -> ExecuteOpen {
-    ExecuteOpen {
-        task: "peg".into(),
-        robot: "arm-1".into(),
-        session: session.into(),
-        ..Default::default()
-    }
-}
-
-fn robot(scene: usize) -> Kinematic {
-    Kinematic {
-        scene,
-        position: [x_at(0.0), 0.0, 0.3],
-        gripper: 0.0,
-    }
-}
-
-/// A server with the Switcher, and task "peg" taught with a demonstration of `len` samples
-/// of scene 0.
-async fn taught(len: u32) -> (Server, TeachClient) {
-    let server = Server::start_with_switcher().await;
-    let mut teacher = TeachClient::connect(server.addr.clone(), "teacher:alice")
-        .await
-        .unwrap();
-    teacher
-        .create_task("peg", "peg pick", 10, "c0")
-        .await
-        .unwrap();
-    teacher
-        .record_demonstration(header("c1", "d0", "s0"), samples(0, 0, len))
-        .await
-        .unwrap();
-    (server, teacher)
-}
+use common::kinematic::*;
+use seeswitch_client::{Answer, Executor, HistoryClient};
+use seeswitch_proto::v1::{AnomalyRequest, Directive, ExecuteOpen, RecordingHeader};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
@@ -197,7 +83,7 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     // Retraining happens in the background; wait for its event.
     let mut history = HistoryClient::connect(server.addr.clone()).await.unwrap();
     let mut sub = history.subscribe("peg", 0).await.unwrap();
-    let retrained = tokio::time::timeout(Duration::from_secs(300), async {
+    let first_retrained = tokio::time::timeout(Duration::from_secs(300), async {
         while let Some(e) = sub.message().await.unwrap() {
             if e.event_type == "SwitcherRetrained" {
                 return e;
@@ -207,7 +93,7 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     })
     .await
     .expect("the Switcher retrains within 5 minutes");
-    assert_eq!(retrained.actor, "switcher");
+    assert_eq!(first_retrained.actor, "switcher");
 
     // Now each scene takes its own branch, without help.
     let a = exec
@@ -238,6 +124,70 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
         (b.switches[0].1.as_str(), b.switches[0].2.as_str()),
         ("s0b", "s1")
     );
+
+    // Refine: inside the DS window the user flags the view and then approves it. The rollout
+    // joins the training set, the Switcher retrains on more frames, and the graph's parts and
+    // decision states stay as they were.
+    use prost::Message;
+    use seeswitch_proto::v1::{
+        execute_request::Msg, ExecuteRequest, Observation, SwitcherRetrained, UserCommand,
+        UserCommandKind,
+    };
+    let before = teacher
+        .graph("peg", seeswitch_client::GraphAt::Latest)
+        .await
+        .unwrap();
+    let req = |m| ExecuteRequest { msg: Some(m) };
+    let obs = |seq: u64| {
+        req(Msg::Observation(Observation {
+            seq,
+            frame: frame(0, seq as f32),
+            position: vec![x_at(seq as f64), 0.0, 0.3],
+            orientation: vec![0.0, 1.0, 0.0, 0.0],
+            gripper: 0.0,
+        }))
+    };
+    let command = |kind: UserCommandKind| req(Msg::Command(UserCommand { kind: kind as i32 }));
+    let flag_after = t as u64 + 2;
+    let mut requests = vec![req(Msg::Open(open("run-5")))];
+    requests.extend((0..=flag_after).map(obs));
+    requests.push(command(UserCommandKind::Anomaly));
+    requests.push(command(UserCommandKind::Approve));
+    requests.extend((flag_after + 1..45).map(obs));
+    let answers = exchange(&server.addr, requests).await;
+    let last = answers.last().unwrap().as_ref().unwrap();
+    assert_eq!(last.rollout, "run-5-rollout", "{answers:?}");
+    let retrained = tokio::time::timeout(Duration::from_secs(300), async {
+        while let Some(e) = sub.message().await.unwrap() {
+            if e.event_type == "SwitcherRetrained" {
+                return e;
+            }
+        }
+        panic!("stream ended")
+    })
+    .await
+    .expect("the Switcher retrains after the Refine");
+    let inputs = |e: &seeswitch_proto::v1::StoredEvent| {
+        SwitcherRetrained::decode(&*e.payload).unwrap().inputs.len()
+    };
+    assert!(
+        inputs(&retrained) > inputs(&first_retrained),
+        "the training set grows: {} → {}",
+        inputs(&first_retrained),
+        inputs(&retrained)
+    );
+    let after = teacher
+        .graph("peg", seeswitch_client::GraphAt::Latest)
+        .await
+        .unwrap();
+    let shape = |g: &seeswitch_proto::v1::Graph| {
+        (
+            g.parts.iter().map(|p| p.id.clone()).collect::<Vec<_>>(),
+            g.decision_states.clone(),
+        )
+    };
+    assert_eq!(shape(&before), shape(&after));
+    assert!(after.version > before.version);
     server.stop().await;
 }
 

@@ -7,7 +7,7 @@ use seeswitch_proto::v1::{
 };
 use tonic::metadata::MetadataValue;
 use tonic::transport::Channel;
-use tonic::Request;
+use tonic::{Request, Status, Streaming};
 
 use crate::ClientError;
 
@@ -77,12 +77,63 @@ pub struct ExecutionReport {
     pub round_trip_us: Vec<u64>,
     /// The graph version executed.
     pub graph_version: u64,
+    /// Times the connection dropped and the session was resumed.
+    pub resumed: usize,
 }
 
 /// A connected executor acting as one robot principal.
 pub struct Executor {
     client: ExecutionClient<Channel>,
     actor: MetadataValue<tonic::metadata::Ascii>,
+    period: Option<std::time::Duration>,
+    reconnect: Reconnect,
+}
+
+/// How the executor retries after its connection drops mid-session.
+#[derive(Debug, Clone, Copy)]
+pub struct Reconnect {
+    /// Attempts per drop before giving up.
+    pub attempts: u32,
+    /// Wait before the first attempt; doubled after each failed one.
+    pub backoff: std::time::Duration,
+}
+
+impl Default for Reconnect {
+    fn default() -> Self {
+        Reconnect {
+            attempts: 8,
+            backoff: std::time::Duration::from_millis(100),
+        }
+    }
+}
+
+/// One open execution stream: what we send, what the server answers.
+struct Stream {
+    tx: tokio::sync::mpsc::Sender<ExecuteRequest>,
+    directives: Streaming<Directive>,
+}
+
+fn request(msg: Msg) -> ExecuteRequest {
+    ExecuteRequest { msg: Some(msg) }
+}
+
+/// A failure of the connection rather than an answer of the server: only the transport
+/// attaches a source error to a status (statuses the server sends carry none).
+fn dropped(status: &Status) -> bool {
+    std::error::Error::source(status).is_some()
+        || matches!(
+            status.code(),
+            tonic::Code::Unavailable | tonic::Code::Cancelled
+        )
+}
+
+/// What became of one observation sent.
+enum Reply {
+    Directive(Directive),
+    /// The server ended the stream without answering.
+    Ended,
+    /// The connection dropped.
+    Dropped(Status),
 }
 
 impl Executor {
@@ -92,28 +143,97 @@ impl Executor {
         Ok(Executor {
             client: ExecutionClient::new(channel).max_encoding_message_size(16 << 20),
             actor,
+            period: None,
+            reconnect: Reconnect::default(),
         })
     }
 
-    /// Runs one session: at most `max_steps` observations.
-    pub async fn run<R: Robot>(
-        &mut self,
-        open: ExecuteOpen,
-        robot: &mut R,
-        user: &mut dyn User,
-        max_steps: usize,
-    ) -> Result<ExecutionReport, ClientError> {
+    /// Streams observations at `hz` at most (the robot's control rate); unpaced by default.
+    pub fn rate(mut self, hz: f64) -> Self {
+        self.period = (hz > 0.0).then(|| std::time::Duration::from_secs_f64(1.0 / hz));
+        self
+    }
+
+    /// How to retry a dropped connection.
+    pub fn reconnect(mut self, policy: Reconnect) -> Self {
+        self.reconnect = policy;
+        self
+    }
+
+    /// Opens a stream with `open` as its first message.
+    async fn start(&mut self, open: ExecuteOpen) -> Result<Stream, Status> {
         let (tx, rx) = tokio::sync::mpsc::channel::<ExecuteRequest>(4);
-        let send = |msg| ExecuteRequest { msg: Some(msg) };
-        tx.send(send(Msg::Open(open))).await.map_err(|_| closed())?;
+        tx.send(request(Msg::Open(open)))
+            .await
+            .map_err(|_| Status::cancelled("request stream closed"))?;
         let mut req = Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
         req.metadata_mut()
             .insert("seeswitch-actor", self.actor.clone());
-        let mut directives = self.client.execute(req).await?.into_inner();
+        let directives = self.client.execute(req).await?.into_inner();
+        Ok(Stream { tx, directives })
+    }
+
+    /// Re-opens `session` after a drop: the server's first directive says where it stands.
+    async fn resume(&mut self, open: &ExecuteOpen) -> Result<(Stream, Directive), ClientError> {
+        let mut wait = self.reconnect.backoff;
+        let mut last = None;
+        for attempt in 1..=self.reconnect.attempts {
+            tokio::time::sleep(wait).await;
+            wait *= 2;
+            let reopen = ExecuteOpen {
+                resume: true,
+                ..open.clone()
+            };
+            let status = match self.start(reopen).await {
+                Ok(mut stream) => match stream.directives.message().await {
+                    Ok(Some(d)) if d.resumed => return Ok((stream, d)),
+                    Ok(_) => Status::internal("the server did not confirm the resume"),
+                    Err(s) => s,
+                },
+                Err(s) => s,
+            };
+            if !dropped(&status) {
+                return Err(status.into());
+            }
+            tracing::warn!(session = open.session, attempt, %status, "resuming failed; retrying");
+            last = Some(status);
+        }
+        Err(last
+            .map(ClientError::from)
+            .unwrap_or_else(|| ClientError::Invalid("no reconnect attempts configured".into())))
+    }
+
+    async fn exchange(stream: &mut Stream, obs: Observation) -> Result<Reply, ClientError> {
+        // If the request stream is gone, the answer below is the server's status or the drop.
+        let _ = stream.tx.send(request(Msg::Observation(obs))).await;
+        Ok(match stream.directives.message().await {
+            Ok(Some(d)) => Reply::Directive(d),
+            Ok(None) => Reply::Ended,
+            Err(s) if dropped(&s) => Reply::Dropped(s),
+            Err(s) => return Err(s.into()),
+        })
+    }
+
+    /// Runs one session: at most `max_steps` observations. A dropped connection is resumed
+    /// (same session, the server's next seq), so the stored rollout has every step once.
+    pub async fn run<R: Robot, U: User + ?Sized>(
+        &mut self,
+        open: ExecuteOpen,
+        robot: &mut R,
+        user: &mut U,
+        max_steps: usize,
+    ) -> Result<ExecutionReport, ClientError> {
+        let mut stream = self.start(open.clone()).await?;
         let mut report = ExecutionReport::default();
         let robot_err = |e: R::Error| ClientError::Robot(Box::new(e));
         let mut finished = false;
-        for seq in 0..max_steps as u64 {
+        let mut seq = 0u64;
+        let mut next_tick = tokio::time::Instant::now();
+        while seq < max_steps as u64 {
+            if let Some(period) = self.period {
+                tokio::time::sleep_until(next_tick).await;
+                next_tick += period;
+            }
             let s = robot.sense().map_err(robot_err)?;
             let sent = std::time::Instant::now();
             let obs = Observation {
@@ -123,12 +243,21 @@ impl Executor {
                 orientation: s.orientation.to_vec(),
                 gripper: s.gripper,
             };
-            tx.send(send(Msg::Observation(obs)))
-                .await
-                .map_err(|_| closed())?;
-            let Some(d) = directives.message().await? else {
-                break;
+            let d = match Self::exchange(&mut stream, obs).await? {
+                Reply::Directive(d) => d,
+                Reply::Ended => break,
+                Reply::Dropped(status) => {
+                    tracing::warn!(session = open.session, seq, %status, "connection dropped; resuming the session");
+                    let (resumed, d) = self.resume(&open).await?;
+                    stream = resumed;
+                    report.resumed += 1;
+                    // The server has every observation up to `next_seq`; go on from there.
+                    seq = d.next_seq;
+                    track(robot, &d).map_err(robot_err)?;
+                    continue;
+                }
             };
+            seq += 1;
             report.steps += 1;
             report.round_trip_us.push(sent.elapsed().as_micros() as u64);
             report.graph_version = d.graph_version;
@@ -152,9 +281,11 @@ impl Executor {
                     Answer::Approve => UserCommandKind::Approve,
                     Answer::Branch => UserCommandKind::Branch,
                 };
-                tx.send(send(Msg::Command(UserCommand { kind: kind as i32 })))
-                    .await
-                    .map_err(|_| closed())?;
+                // A drop here shows on the next exchange, which resumes.
+                let _ = stream
+                    .tx
+                    .send(request(Msg::Command(UserCommand { kind: kind as i32 })))
+                    .await;
                 if answer == Answer::Branch {
                     finished = true;
                     break;
@@ -165,16 +296,11 @@ impl Executor {
                 finished = true;
                 break;
             }
-            let (p, q) = (d.reference_position, d.reference_orientation);
-            if p.len() == 3 && q.len() == 4 {
-                robot
-                    .command([p[0], p[1], p[2]], [q[0], q[1], q[2], q[3]], d.gripper)
-                    .map_err(robot_err)?;
-            }
+            track(robot, &d).map_err(robot_err)?;
         }
         // Closing our side ends the session; the server answers with where the rollout went.
-        drop(tx);
-        while let Some(d) = directives.message().await? {
+        drop(stream.tx);
+        while let Some(d) = stream.directives.message().await? {
             if !d.rollout.is_empty() || d.active_part.is_empty() {
                 report.rollout = d.rollout;
                 report.done |= finished && d.done;
@@ -184,6 +310,11 @@ impl Executor {
     }
 }
 
-fn closed() -> ClientError {
-    ClientError::Invalid("the server closed the execution stream".into())
+/// Commands the robot to the directive's reference, when it carries one.
+fn track<R: Robot>(robot: &mut R, d: &Directive) -> Result<(), R::Error> {
+    let (p, q) = (&d.reference_position, &d.reference_orientation);
+    if p.len() == 3 && q.len() == 4 {
+        robot.command([p[0], p[1], p[2]], [q[0], q[1], q[2], q[3]], d.gripper)?;
+    }
+    Ok(())
 }

@@ -7,7 +7,7 @@ pub mod execute;
 pub mod history;
 pub mod teach;
 
-pub use execute::{Answer, ExecutionReport, Executor, Robot, Sensed, User};
+pub use execute::{Answer, ExecutionReport, Executor, Reconnect, Robot, Sensed, User};
 pub use history::HistoryClient;
 pub use teach::{GraphAt, TeachClient};
 

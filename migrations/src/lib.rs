@@ -78,6 +78,7 @@ pub const CURRENT: &[(&str, u32)] = &[
     ("RolloutAggregated", 1),
     ("SwitcherRetrained", 1),
     ("ExecutionStarted", 1),
+    ("ExecutionResumed", 1),
     ("SwitchDecided", 1),
     ("ExecutionFinished", 1),
 ];

@@ -13,6 +13,8 @@ use crate::graph::{
 };
 use crate::store::NewEvent;
 
+pub mod session;
+
 /// Every event type this build can decode.
 pub const EVENT_TYPES: [&str; 10] = [
     "TaskCreated",

@@ -7,6 +7,7 @@ pub mod api;
 pub mod codec;
 pub mod digest;
 pub mod execution;
+pub mod export;
 pub mod frame;
 pub mod graph;
 pub mod import;

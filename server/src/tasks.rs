@@ -69,6 +69,10 @@ pub struct Outcome {
     pub events: Vec<TaskEvent>,
 }
 
+/// How often a command without an expected version is decided again after losing an append
+/// race to another writer (many robots appending to one task at once).
+pub const RACE_RETRIES: u32 = 32;
+
 /// Runs teaching commands against a store.
 pub struct Tasks {
     store: Arc<dyn EventStore>,
@@ -98,7 +102,32 @@ impl Tasks {
     }
 
     /// Decides `command` on the task's graph and appends its events atomically.
+    ///
+    /// A command that names no `expected_version` is decided on whatever is latest: when
+    /// another writer appends between our read and our append, it is decided again on the new
+    /// graph (up to [`RACE_RETRIES`] times) instead of failing — its author never saw a
+    /// version to be stale against. One that names a version gets [`TaskError::Stale`].
     pub fn execute(
+        &self,
+        task: &TaskId,
+        command: Command,
+        meta: &CommandMeta,
+    ) -> Result<Outcome, TaskError> {
+        let mut races = 0;
+        loop {
+            match self.execute_once(task, command.clone(), meta) {
+                Err(TaskError::Stale { .. })
+                    if meta.expected_version.is_none() && races < RACE_RETRIES =>
+                {
+                    races += 1;
+                    tracing::debug!(task = %task, command = meta.command_id, races, "lost an append race; deciding again");
+                }
+                r => return r,
+            }
+        }
+    }
+
+    fn execute_once(
         &self,
         task: &TaskId,
         command: Command,
@@ -341,6 +370,47 @@ mod tests {
         check_projection(Arc::new(
             SledStore::open(dir.path(), StoreOptions::default()).unwrap(),
         ));
+    }
+
+    #[test]
+    fn writers_without_an_expected_version_never_lose_a_race() {
+        // Many robots raising anomalies on one task at once: each command is decided on
+        // whatever is latest, so a lost append race is decided again, never reported.
+        let store: Arc<dyn EventStore> = Arc::new(MemoryStore::default());
+        let tasks = Arc::new(Tasks::new(
+            store.clone(),
+            Arc::new(Projection::new(store.clone(), 4)),
+        ));
+        let task = TaskId::new("t").unwrap();
+        let create = Command::CreateTask {
+            name: "x".into(),
+            e: 10,
+        };
+        tasks.execute(&task, create, &meta("c0", None)).unwrap();
+        let demo = Command::RecordDemonstration {
+            recording: recording("d0", 50),
+            part: part("s0"),
+            recovery: None,
+        };
+        tasks.execute(&task, demo, &meta("c1", None)).unwrap();
+        let writers: Vec<_> = (0..8)
+            .map(|w| {
+                let (tasks, task) = (tasks.clone(), task.clone());
+                std::thread::spawn(move || {
+                    for i in 0..5 {
+                        let id = format!("a{w}-{i}");
+                        tasks
+                            .execute(&task, raise(&id, "s0", 5), &meta(&id, None))
+                            .unwrap();
+                    }
+                })
+            })
+            .collect();
+        for w in writers {
+            w.join().unwrap();
+        }
+        let g = tasks.projection().graph("t", AsOf::Latest).unwrap();
+        assert_eq!(g.version(), 2 + 40);
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! `seeswitch bench …`: benchmarks that measure, never assert. Each prints a table and, with
 //! `--json`, ends with one line holding a JSON object of all its figures.
 
+pub mod exec;
 pub mod graph;
 pub mod sim;
 pub mod store;
@@ -17,6 +18,9 @@ pub enum BenchCommand {
     Switcher(switcher::SwitcherBenchArgs),
     /// Task-graph replay from a sled log and time travel, with and without snapshots.
     Graph(graph::GraphBenchArgs),
+    /// N simulated robots executing at once over gRPC: decision latency against the bare
+    /// Switcher, the most robots sustained at a rate.
+    Exec(exec::ExecBenchArgs),
     /// The MuJoCo task board: ms per eye-in-hand frame, physics steps/s, a demo episode's wall time.
     Sim(sim::SimBenchArgs),
 }
@@ -28,5 +32,6 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
         BenchCommand::Switcher(a) => switcher::run(a),
         BenchCommand::Graph(a) => graph::run(a),
         BenchCommand::Sim(a) => sim::run(a),
+        BenchCommand::Exec(a) => exec::run(a),
     }
 }

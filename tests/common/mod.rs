@@ -1,6 +1,9 @@
 //! Shared by the end-to-end tests: a real server on a real sled store, on loopback.
 #![allow(dead_code)] // each test binary uses a different subset
 
+pub mod kinematic;
+pub mod proxy;
+
 use std::sync::Arc;
 
 use seeswitch_server::api::{serve, AppState};

@@ -15,7 +15,8 @@ use tonic::{Request, Response, Status, Streaming};
 
 use super::convert::{actor_of, command_id, parse_id};
 use super::{blocking, AppState};
-use crate::execution::{Engine, ExecError, Observed, Session, StepOutcome};
+use crate::execution::record::Outcome;
+use crate::execution::{Engine, ExecError, Observed, Session, StepOutcome, RESUME_GRACE};
 use crate::graph::{DsId, TaskId};
 use crate::policy::{PolicyConfig, Verdict};
 
@@ -43,7 +44,14 @@ fn exec_status(e: ExecError) -> Status {
             Status::invalid_argument(e.to_string())
         }
         ExecError::Store(s) => super::store_status(s),
-        ExecError::Retrain(_) | ExecError::Switcher(_) => Status::internal(e.to_string()),
+        ExecError::SessionExists(_) => Status::already_exists(e.to_string()),
+        ExecError::SessionFinished { .. } => Status::failed_precondition(e.to_string()),
+        ExecError::NoSuchSession(_) => Status::not_found(e.to_string()),
+        ExecError::SessionBusy(_) => Status::aborted(e.to_string()),
+        ExecError::SessionMismatch { .. } => Status::permission_denied(e.to_string()),
+        ExecError::Retrain(_) | ExecError::Switcher(_) | ExecError::Codec(_) => {
+            Status::internal(e.to_string())
+        }
     }
 }
 
@@ -83,6 +91,8 @@ fn directive(seq: u64, s: &Session, o: &StepOutcome) -> Directive {
             .map(ToString::to_string)
             .unwrap_or_default(),
         rollout: String::new(),
+        resumed: false,
+        next_seq: seq + 1,
     }
 }
 
@@ -97,10 +107,91 @@ fn observed(o: seeswitch_proto::v1::Observation) -> Result<Observed, Status> {
     })
 }
 
-/// Stores the session's rollout and starts the retraining it calls for, in the background.
-async fn finish(engine: Arc<Engine>, task: TaskId, session: Session) -> Result<String, Status> {
+/// The first directive of a resumed session: where it stands, and the seq it expects next.
+fn resumed(s: &Session) -> Directive {
+    let (part, t, pose, gripper) = s.reference();
+    Directive {
+        seq: s.next_seq(),
+        active_part: part.to_string(),
+        t,
+        reference_position: pose.position.to_vec(),
+        reference_orientation: pose.orientation.to_vec(),
+        gripper,
+        done: s.done(),
+        graph_version: s.graph_version(),
+        resumed: true,
+        next_seq: s.next_seq(),
+        ..Directive::default()
+    }
+}
+
+/// How long a resume waits for the dropped stream's side to notice the drop and park the
+/// session (HTTP/2 notices a reset connection quickly; a silent one takes a keep-alive).
+const RESUME_WAIT: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// Takes the parked session back, waiting while its old stream is still attached.
+async fn resume_session(
+    engine: &Arc<Engine>,
+    task: &TaskId,
+    session: &str,
+    robot: &str,
+) -> Result<Session, Status> {
+    let deadline = tokio::time::Instant::now() + RESUME_WAIT;
+    loop {
+        let (e, t, sid, r) = (
+            engine.clone(),
+            task.clone(),
+            session.to_string(),
+            robot.to_string(),
+        );
+        match blocking(move || Ok(e.resume(&t, &sid, &r))).await? {
+            Ok(s) => return Ok(s),
+            Err(ExecError::SessionBusy(_)) if tokio::time::Instant::now() < deadline => {
+                tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+            }
+            Err(e) => return Err(exec_status(e)),
+        }
+    }
+}
+
+/// Parks a session whose stream dropped; finishes it as abandoned if its robot does not
+/// resume within [`RESUME_GRACE`] (or the server shuts down first).
+fn park(
+    engine: Arc<Engine>,
+    task: TaskId,
+    session: Session,
+    mut closing: tokio::sync::watch::Receiver<bool>,
+) {
+    let id = session.id().to_string();
+    let generation = engine.park(session);
+    tokio::spawn(async move {
+        let outcome = tokio::select! {
+            _ = tokio::time::sleep(RESUME_GRACE) => Outcome::Abandoned,
+            _ = closing.wait_for(|c| *c) => Outcome::Shutdown,
+        };
+        let Some(session) = engine.abandon(&id, generation) else {
+            return; // resumed
+        };
+        let why = "the connection dropped and the robot did not resume";
+        if let Err(status) = finish(engine, task, session, outcome, why).await {
+            tracing::error!(session = id, %status, "storing an abandoned session failed");
+        }
+    });
+}
+
+/// Stores the session's rollout and record, and starts the retraining it calls for, in the
+/// background.
+async fn finish(
+    engine: Arc<Engine>,
+    task: TaskId,
+    session: Session,
+    outcome: Outcome,
+    reason: &str,
+) -> Result<String, Status> {
     let e = engine.clone();
-    let (rollout, retrain) = blocking(move || e.finish(session).map_err(exec_status)).await?;
+    let reason = reason.to_string();
+    let (rollout, retrain) =
+        blocking(move || e.finish(session, outcome, &reason).map_err(exec_status)).await?;
     schedule_retraining(engine, task, retrain);
     Ok(rollout.map(|r| r.to_string()).unwrap_or_default())
 }
@@ -154,33 +245,51 @@ impl execution_server::Execution for ExecutionService {
             config.epsilon = open.epsilon;
         }
         let version = (open.graph_version > 0).then_some(open.graph_version);
-        let (e, t, sid) = (engine.clone(), task.clone(), session_id.clone());
-        let mut session = blocking(move || {
-            let s = e
-                .open(&t, version, &sid, &robot, config)
-                .map_err(exec_status)?;
-            e.warm_up(&s).map_err(exec_status)?;
-            Ok(s)
-        })
-        .await?;
-
         let (tx, rx) = tokio::sync::mpsc::channel(DIRECTIVE_BUFFER);
-        let mut closing = self.state.closing.subscribe();
+        let mut session = if open.resume {
+            let s = resume_session(&engine, &task, &session_id, &robot).await?;
+            // Cannot fail: the receiver is returned below, and the buffer is empty.
+            let _ = tx.try_send(Ok(resumed(&s)));
+            s
+        } else {
+            let (e, t, sid) = (engine.clone(), task.clone(), session_id.clone());
+            blocking(move || {
+                let s = e
+                    .open(&t, version, &sid, &robot, config)
+                    .map_err(exec_status)?;
+                if let Err(err) = e.warm_up(&s) {
+                    let why = err.to_string();
+                    let _ = e.finish(s, Outcome::Failed, &why);
+                    return Err(exec_status(err));
+                }
+                Ok(s)
+            })
+            .await?
+        };
+
+        let closing_rx = self.state.closing.subscribe();
+        let mut closing = closing_rx.clone();
         tokio::spawn(async move {
             let mut failure = None;
+            let mut outcome = Outcome::Stopped;
             loop {
                 let next = tokio::select! {
                     next = inbound.message() => next,
                     // The server is shutting down: store the rollout so far and end the session.
-                    _ = closing.wait_for(|c| *c) => break,
+                    _ = closing.wait_for(|c| *c) => {
+                        outcome = Outcome::Shutdown;
+                        break;
+                    }
                 };
                 let msg = match next {
                     Ok(Some(m)) => m.msg,
                     Ok(None) => break,
-                    Err(status) => {
-                        tracing::warn!(session = session.id(), %status, "stream dropped; storing what was executed");
-                        break;
+                    Err(status) if !session.done() => {
+                        tracing::warn!(session = session.id(), %status, "stream dropped; the session waits for its robot to resume");
+                        park(engine, task, session, closing_rx);
+                        return;
                     }
+                    Err(_) => break,
                 };
                 match msg {
                     Some(Msg::Observation(o)) => {
@@ -210,7 +319,15 @@ impl execution_server::Execution for ExecutionService {
                             Ok(out) => {
                                 let d = directive(seq, &session, &out);
                                 let done = d.done;
-                                if tx.send(Ok(d)).await.is_err() || done {
+                                if done {
+                                    outcome = Outcome::Done;
+                                }
+                                if tx.send(Ok(d)).await.is_err() && !done {
+                                    // The robot stopped listening: treat it as a drop.
+                                    park(engine, task, session, closing_rx);
+                                    return;
+                                }
+                                if done {
                                     break;
                                 }
                             }
@@ -226,7 +343,10 @@ impl execution_server::Execution for ExecutionService {
                         Ok(UserCommandKind::Approve) => engine.approve(&mut session),
                         Ok(UserCommandKind::Pause) => engine.set_paused(&mut session, true),
                         Ok(UserCommandKind::Continue) => engine.set_paused(&mut session, false),
-                        Ok(UserCommandKind::Branch) => break,
+                        Ok(UserCommandKind::Branch) => {
+                            outcome = Outcome::Branched;
+                            break;
+                        }
                         Ok(UserCommandKind::Anomaly) => {
                             let e = engine.clone();
                             let r = tokio::task::spawn_blocking(move || {
@@ -256,7 +376,14 @@ impl execution_server::Execution for ExecutionService {
             }
             let done = session.done();
             let last_t = session.graph_version();
-            match finish(engine, task, session).await {
+            let reason = failure.as_ref().map(|f| f.message().to_string());
+            if reason.is_some() {
+                outcome = Outcome::Failed;
+            } else if done {
+                outcome = Outcome::Done;
+            }
+            let reason = reason.unwrap_or_default();
+            match finish(engine, task, session, outcome, &reason).await {
                 Ok(rollout) => {
                     if let Some(f) = failure {
                         let _ = tx.send(Err(f)).await;

@@ -65,6 +65,8 @@ impl tasks_server::Tasks for TasksService {
         Ok(Response::new(ListTasksResponse {
             tasks: streams
                 .into_iter()
+                // `$`-streams are the system's (session records), not tasks.
+                .filter(|(stream, _)| !stream.starts_with('$'))
                 .map(|(task, last)| TaskSummary {
                     task,
                     version: last + 1,

@@ -8,11 +8,23 @@
 //! Invariant: a session executes one pinned graph version from start to end; a Branch or a
 //! Refine it causes lands in the log and is seen by the *next* session.
 //! Invariant: retraining runs in the background; no observation waits for it.
+//! Invariant: every session has a record in its own stream ([`record::session_stream`]):
+//! `ExecutionStarted`, each `SwitchDecided`, each `ExecutionResumed`, `ExecutionFinished`. Its
+//! event ids derive from the session id, so a retried write is a no-op, never a duplicate.
+
+pub mod record;
+mod resume;
+
+pub use resume::RESUME_GRACE;
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
+use seeswitch_migrations::Schema;
+
+use crate::codec::session::{decode_stored_session, session_to_new_event};
+use crate::codec::{CodecError, Envelope};
 use crate::digest::Digest;
 use crate::frame::{check_frame, FrameError};
 use crate::graph::{
@@ -22,9 +34,10 @@ use crate::graph::{
 use crate::policy::{Directive, Policy, PolicyConfig, PolicyError, Verdict};
 use crate::projection::{AsOf, ProjectionError};
 use crate::retrain::{RetrainError, Trainer};
-use crate::store::{BlobStore, StoreError};
+use crate::store::{BlobStore, Direction, EventStore, ExpectedVersion, StoreError};
 use crate::switcher::{Monitor, Switcher, SwitcherError};
 use crate::tasks::{CommandMeta, TaskError, Tasks};
+use record::{session_stream, Outcome, SessionEvent, SessionRecord};
 
 /// The monitor compares a view at `t` with the part's frames in `t-k..=t+k`.
 pub const MONITOR_K: u64 = 3;
@@ -74,6 +87,36 @@ pub enum ExecError {
     /// The store failed.
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// A session record that does not decode.
+    #[error(transparent)]
+    Codec(#[from] CodecError),
+    /// The session id is taken.
+    #[error("session '{0}' already exists: resume it (open with resume = true) or pick a new session id")]
+    SessionExists(String),
+    /// Resuming a session that has ended.
+    #[error("session '{session}' has already finished ({outcome}): open a new session")]
+    SessionFinished {
+        /// The session.
+        session: String,
+        /// How it ended.
+        outcome: &'static str,
+    },
+    /// Resuming a session that never started.
+    #[error("no session '{0}' to resume: open it without resume")]
+    NoSuchSession(String),
+    /// Resuming a session that is still attached to a live stream.
+    #[error(
+        "session '{0}' is still attached to another stream: retry once that stream has dropped"
+    )]
+    SessionBusy(String),
+    /// Resuming another robot's session, or on another task.
+    #[error("session '{session}' {why}")]
+    SessionMismatch {
+        /// The session.
+        session: String,
+        /// What differs.
+        why: String,
+    },
 }
 
 /// One observation of the robot.
@@ -141,6 +184,12 @@ pub struct Session {
     quiet: Vec<PartId>,
     paused: bool,
     anomalies: u32,
+    /// Events in the session's record so far: the next one's stream version.
+    logged: u64,
+    /// Switches recorded (event ids `<session>/switch-<n>`).
+    switches: u32,
+    /// Times resumed (event ids `<session>/resumed-<n>`).
+    resumes: u32,
 }
 
 impl Session {
@@ -160,6 +209,49 @@ impl Session {
     pub fn done(&self) -> bool {
         self.policy.done()
     }
+    /// The seq of the observation expected next.
+    pub fn next_seq(&self) -> u64 {
+        self.next_seq
+    }
+    /// The reference to track now (part, task time, pose, gripper): what a resumed robot
+    /// tracks until its next observation is answered.
+    pub fn reference(&self) -> (PartId, u32, Pose, f64) {
+        let (pose, gripper) = self.policy.reference();
+        (self.policy.active().clone(), self.policy.t(), pose, gripper)
+    }
+}
+
+/// The record of `session` in `store`, `None` if it never started.
+pub fn read_session(
+    store: &dyn EventStore,
+    schema: &Schema,
+    session: &str,
+) -> Result<Option<SessionRecord>, ExecError> {
+    let stream = session_stream(session);
+    let mut events = Vec::new();
+    loop {
+        let page = match store.read_stream(&stream, events.len() as u64, Direction::Forward, 256) {
+            Ok(page) => page,
+            Err(StoreError::StreamNotFound(_)) => return Ok(None),
+            Err(e) => return Err(e.into()),
+        };
+        if page.is_empty() {
+            break;
+        }
+        for r in page {
+            let e = decode_stored_session(
+                schema,
+                &r.event.event_type,
+                r.event.schema_version,
+                &r.event.payload,
+            )?;
+            events.push((r.recorded_at_us.max(0) as u64, e));
+        }
+    }
+    Ok((!events.is_empty()).then(|| SessionRecord {
+        session: session.to_string(),
+        events,
+    }))
 }
 
 /// Runs sessions against one store: graphs, trajectories, classifiers, the Switcher.
@@ -170,6 +262,9 @@ pub struct Engine {
     /// Per classifier digest, the DS's Switcher (classifier bound to its window).
     switchers: Mutex<HashMap<Digest, Arc<Switcher>>>,
     monitors: Mutex<HashMap<(Digest, PartId), Arc<Monitor>>>,
+    schema: Schema,
+    /// Sessions alive on this server: attached to a stream, or parked awaiting resumption.
+    sessions: Mutex<HashMap<String, resume::Slot>>,
 }
 
 fn cmd_meta(command_id: String, actor: &str, session: &str) -> CommandMeta {
@@ -191,7 +286,40 @@ impl Engine {
             blobs,
             switchers: Mutex::default(),
             monitors: Mutex::default(),
+            schema: Schema::seeswitch(),
+            sessions: Mutex::default(),
         }
+    }
+
+    fn store(&self) -> &Arc<dyn EventStore> {
+        self.tasks.store()
+    }
+
+    /// Appends `event` to the record of `s`, as its next version.
+    fn log(&self, s: &mut Session, id: String, event: SessionEvent) -> Result<(), ExecError> {
+        let new = session_to_new_event(
+            &self.schema,
+            &event,
+            Envelope {
+                id: &id,
+                actor: &s.robot,
+                correlation_id: &s.id,
+                blob_refs: Vec::new(),
+            },
+        )?;
+        let expected = match s.logged {
+            0 => ExpectedVersion::NoStream,
+            n => ExpectedVersion::Exact(n - 1),
+        };
+        self.store()
+            .append(&session_stream(&s.id), expected, vec![new])?;
+        s.logged += 1;
+        Ok(())
+    }
+
+    /// The record of `session`, `None` if it never started.
+    pub fn session_record(&self, session: &str) -> Result<Option<SessionRecord>, ExecError> {
+        read_session(self.store().as_ref(), &self.schema, session)
     }
 
     /// The trainer (its embedder and cache).
@@ -220,9 +348,10 @@ impl Engine {
                 );
             }
         }
+        let epsilon = config.epsilon;
         let policy = Policy::new(graph, trajectories, config)?;
-        tracing::info!(task = %task, session, robot, version = policy.graph().version(), "session opened");
-        Ok(Session {
+        self.attach_new(session)?;
+        let mut s = Session {
             task: task.clone(),
             id: session.to_string(),
             robot: robot.to_string(),
@@ -235,7 +364,27 @@ impl Engine {
             quiet: Vec::new(),
             paused: false,
             anomalies: 0,
-        })
+            logged: 0,
+            switches: 0,
+            resumes: 0,
+        };
+        let started = SessionEvent::ExecutionStarted {
+            task: task.clone(),
+            robot: robot.to_string(),
+            graph_version: s.graph_version(),
+            epsilon,
+        };
+        if let Err(e) = self.log(&mut s, format!("{session}/started"), started) {
+            self.detach(session);
+            return Err(match e {
+                ExecError::Store(StoreError::WrongExpectedVersion { .. }) => {
+                    ExecError::SessionExists(session.to_string())
+                }
+                e => e,
+            });
+        }
+        tracing::info!(task = %task, session, robot, version = s.graph_version(), "session opened");
+        Ok(s)
     }
 
     /// The Switcher of DS `d` for its classifier `record`, loaded from its blob once.
@@ -403,6 +552,20 @@ impl Engine {
             out.anomaly = Some(id);
         }
         let directive = s.policy.step(&o.pose, &out.verdict);
+        if let (Some(from), Some(ds)) = (&directive.switched_from, &out.ds) {
+            s.switches += 1;
+            let id = format!("{}/switch-{}", s.id, s.switches);
+            let event = SessionEvent::SwitchDecided {
+                t,
+                from: from.clone(),
+                to: directive.active.clone(),
+                ds: ds.clone(),
+                labels: out.labels.clone(),
+                scores: out.scores.clone(),
+                seq: o.seq,
+            };
+            self.log(s, id, event)?;
+        }
         if directive.t > t || directive.done {
             // The view at `t` was reached: it is the rollout's sample at task time `t`.
             let frame = Digest::of(&o.frame);
@@ -466,8 +629,41 @@ impl Engine {
     }
 
     /// Ends the session: stores its rollout, aggregates it where the user approved (Refine),
-    /// and returns the rollout's id and the DSs whose classifiers should be retrained.
-    pub fn finish(&self, s: Session) -> Result<(Option<RecordingId>, Vec<DsId>), ExecError> {
+    /// records `ExecutionFinished`, and returns the rollout's id and the DSs whose classifiers
+    /// should be retrained.
+    pub fn finish(
+        &self,
+        mut s: Session,
+        outcome: Outcome,
+        reason: &str,
+    ) -> Result<(Option<RecordingId>, Vec<DsId>), ExecError> {
+        let stored = self.store_rollout(&s);
+        let (rollout, retrain) = match stored {
+            Ok(r) => r,
+            Err(e) => {
+                self.detach(&s.id);
+                return Err(e);
+            }
+        };
+        let finished = SessionEvent::ExecutionFinished {
+            outcome,
+            reason: reason.to_string(),
+            steps: s.next_seq,
+            t: s.policy.t(),
+            final_part: s.policy.active().clone(),
+            rollout: rollout.clone(),
+            anomalies: s.anomalies,
+        };
+        let id = format!("{}/finished", s.id);
+        let logged = self.log(&mut s, id, finished);
+        self.detach(&s.id);
+        logged?;
+        tracing::info!(session = s.id, outcome = outcome.name(), "session finished");
+        Ok((rollout, retrain))
+    }
+
+    /// Stores the rollout of `s` (if any timestep was reached) and the Refines it carries.
+    fn store_rollout(&self, s: &Session) -> Result<(Option<RecordingId>, Vec<DsId>), ExecError> {
         if s.rollout.is_empty() {
             return Ok((None, Vec::new()));
         }

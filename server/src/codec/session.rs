@@ -1,0 +1,290 @@
+//! The persisted form of a session's record: [`SessionEvent`] <-> (type name, prost payload)
+//! of the `Execution*` / `SwitchDecided` messages in `events.proto`.
+
+use prost::Message;
+use seeswitch_migrations::Schema;
+use seeswitch_proto::v1 as pb;
+
+use super::{id, CodecError, Envelope};
+use crate::execution::record::{Outcome, SessionEvent};
+use crate::graph::{DsId, PartId, RecordingId, TaskId};
+use crate::store::NewEvent;
+
+/// Every session event type this build can decode.
+pub const SESSION_EVENT_TYPES: [&str; 4] = [
+    "ExecutionStarted",
+    "ExecutionResumed",
+    "SwitchDecided",
+    "ExecutionFinished",
+];
+
+fn outcome_to_pb(o: Outcome) -> pb::ExecutionOutcome {
+    match o {
+        Outcome::Done => pb::ExecutionOutcome::Done,
+        Outcome::Branched => pb::ExecutionOutcome::Branched,
+        Outcome::Stopped => pb::ExecutionOutcome::Stopped,
+        Outcome::Abandoned => pb::ExecutionOutcome::Abandoned,
+        Outcome::Failed => pb::ExecutionOutcome::Failed,
+        Outcome::Shutdown => pb::ExecutionOutcome::Shutdown,
+    }
+}
+
+fn outcome_from_pb(v: i32) -> Option<Outcome> {
+    Some(match pb::ExecutionOutcome::try_from(v).ok()? {
+        pb::ExecutionOutcome::Done => Outcome::Done,
+        pb::ExecutionOutcome::Branched => Outcome::Branched,
+        pb::ExecutionOutcome::Stopped => Outcome::Stopped,
+        pb::ExecutionOutcome::Abandoned => Outcome::Abandoned,
+        pb::ExecutionOutcome::Failed => Outcome::Failed,
+        pb::ExecutionOutcome::Shutdown => Outcome::Shutdown,
+        pb::ExecutionOutcome::Unspecified => return None,
+    })
+}
+
+/// The stored type name and payload bytes of `event`.
+pub fn encode_session(event: &SessionEvent) -> (&'static str, Vec<u8>) {
+    let bytes = match event.clone() {
+        SessionEvent::ExecutionStarted {
+            task,
+            robot,
+            graph_version,
+            epsilon,
+        } => pb::ExecutionStarted {
+            task: task.to_string(),
+            robot,
+            graph_version,
+            epsilon,
+        }
+        .encode_to_vec(),
+        SessionEvent::ExecutionResumed { next_seq, t, part } => pb::ExecutionResumed {
+            next_seq,
+            t,
+            part: part.to_string(),
+        }
+        .encode_to_vec(),
+        SessionEvent::SwitchDecided {
+            t,
+            from,
+            to,
+            ds,
+            labels,
+            scores,
+            seq,
+        } => pb::SwitchDecided {
+            t,
+            from_part: from.to_string(),
+            to_part: to.to_string(),
+            ds: ds.to_string(),
+            labels,
+            scores,
+            seq,
+        }
+        .encode_to_vec(),
+        SessionEvent::ExecutionFinished {
+            outcome,
+            reason,
+            steps,
+            t,
+            final_part,
+            rollout,
+            anomalies,
+        } => pb::ExecutionFinished {
+            outcome: outcome_to_pb(outcome) as i32,
+            reason,
+            steps,
+            t,
+            final_part: final_part.to_string(),
+            rollout: rollout.map(|r| r.to_string()),
+            anomalies,
+        }
+        .encode_to_vec(),
+    };
+    (event.type_name(), bytes)
+}
+
+/// The session event stored as `event_type` with `payload` (already at the current schema).
+pub fn decode_session(event_type: &str, payload: &[u8]) -> Result<SessionEvent, CodecError> {
+    let ty = SESSION_EVENT_TYPES
+        .iter()
+        .copied()
+        .find(|t| *t == event_type)
+        .ok_or_else(|| CodecError::UnknownType(event_type.to_string()))?;
+    let undecodable = |source| CodecError::Undecodable {
+        event_type: ty,
+        source,
+    };
+    let part = |s: String| id(ty, PartId::new, s);
+    Ok(match ty {
+        "ExecutionStarted" => {
+            let m = pb::ExecutionStarted::decode(payload).map_err(undecodable)?;
+            SessionEvent::ExecutionStarted {
+                task: id(ty, TaskId::new, m.task)?,
+                robot: m.robot,
+                graph_version: m.graph_version,
+                epsilon: m.epsilon,
+            }
+        }
+        "ExecutionResumed" => {
+            let m = pb::ExecutionResumed::decode(payload).map_err(undecodable)?;
+            SessionEvent::ExecutionResumed {
+                next_seq: m.next_seq,
+                t: m.t,
+                part: part(m.part)?,
+            }
+        }
+        "SwitchDecided" => {
+            let m = pb::SwitchDecided::decode(payload).map_err(undecodable)?;
+            if m.labels.len() != m.scores.len() {
+                return Err(CodecError::Missing {
+                    event_type: ty,
+                    field: "a score for every label (labels and scores differ in length)",
+                });
+            }
+            SessionEvent::SwitchDecided {
+                t: m.t,
+                from: part(m.from_part)?,
+                to: part(m.to_part)?,
+                ds: id(ty, DsId::new, m.ds)?,
+                labels: m.labels,
+                scores: m.scores,
+                seq: m.seq,
+            }
+        }
+        // `ty` is one of SESSION_EVENT_TYPES, so this is ExecutionFinished.
+        _ => {
+            let m = pb::ExecutionFinished::decode(payload).map_err(undecodable)?;
+            SessionEvent::ExecutionFinished {
+                outcome: outcome_from_pb(m.outcome).ok_or(CodecError::Missing {
+                    event_type: ty,
+                    field: "outcome",
+                })?,
+                reason: m.reason,
+                steps: m.steps,
+                t: m.t,
+                final_part: part(m.final_part)?,
+                rollout: m.rollout.map(|r| id(ty, RecordingId::new, r)).transpose()?,
+                anomalies: m.anomalies,
+            }
+        }
+    })
+}
+
+/// A stored session event, lifted to the current schema by the upcasters, then decoded.
+pub fn decode_stored_session(
+    schema: &Schema,
+    event_type: &str,
+    schema_version: u32,
+    payload: &[u8],
+) -> Result<SessionEvent, CodecError> {
+    let current = schema.upcast(event_type, schema_version, payload)?;
+    decode_session(event_type, &current)
+}
+
+/// `event` as an append to the session's stream, at the current schema version.
+pub fn session_to_new_event(
+    schema: &Schema,
+    event: &SessionEvent,
+    meta: Envelope<'_>,
+) -> Result<NewEvent, CodecError> {
+    let (event_type, payload) = encode_session(event);
+    Ok(NewEvent {
+        id: meta.id.to_string(),
+        event_type: event_type.to_string(),
+        schema_version: schema.current_version(event_type)?,
+        actor: meta.actor.to_string(),
+        correlation_id: meta.correlation_id.to_string(),
+        payload,
+        blob_refs: meta.blob_refs,
+    })
+}
+
+/// Whether a stored event of any kind (task or session) decodes: what `store verify` checks.
+pub fn check_stored(
+    schema: &Schema,
+    event_type: &str,
+    schema_version: u32,
+    payload: &[u8],
+) -> Result<(), CodecError> {
+    if SESSION_EVENT_TYPES.contains(&event_type) {
+        decode_stored_session(schema, event_type, schema_version, payload).map(|_| ())
+    } else {
+        super::decode_stored(schema, event_type, schema_version, payload).map(|_| ())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn every_event() -> Vec<SessionEvent> {
+        vec![
+            SessionEvent::ExecutionStarted {
+                task: TaskId::new("peg").unwrap(),
+                robot: "robot:fr3/arm-1".into(),
+                graph_version: 7,
+                epsilon: 0.01,
+            },
+            SessionEvent::ExecutionResumed {
+                next_seq: 42,
+                t: 17,
+                part: PartId::new("s0").unwrap(),
+            },
+            SessionEvent::SwitchDecided {
+                t: 20,
+                from: PartId::new("s0b").unwrap(),
+                to: PartId::new("s1").unwrap(),
+                ds: DsId::new("ds1").unwrap(),
+                labels: vec!["s0b".into(), "s1".into()],
+                scores: vec![0.25, 0.75],
+                seq: 61,
+            },
+            SessionEvent::ExecutionFinished {
+                outcome: Outcome::Done,
+                reason: String::new(),
+                steps: 300,
+                t: 120,
+                final_part: PartId::new("s1").unwrap(),
+                rollout: Some(RecordingId::new("run-rollout").unwrap()),
+                anomalies: 1,
+            },
+        ]
+    }
+
+    #[test]
+    fn every_session_event_round_trips_and_checks() {
+        let schema = Schema::seeswitch();
+        for e in every_event() {
+            let (ty, bytes) = encode_session(&e);
+            assert_eq!(decode_session(ty, &bytes).unwrap(), e);
+            let version = schema.current_version(ty).unwrap();
+            check_stored(&schema, ty, version, &bytes).unwrap();
+        }
+    }
+
+    #[test]
+    fn malformed_session_payloads_are_named() {
+        let bad = pb::SwitchDecided {
+            labels: vec!["s0".into()],
+            ..Default::default()
+        }
+        .encode_to_vec();
+        let err = decode_session("SwitchDecided", &bad).unwrap_err();
+        assert!(err.to_string().contains("a score for every label"), "{err}");
+        let no_outcome = pb::ExecutionFinished {
+            final_part: "s0".into(),
+            ..Default::default()
+        }
+        .encode_to_vec();
+        assert!(matches!(
+            decode_session("ExecutionFinished", &no_outcome),
+            Err(CodecError::Missing {
+                field: "outcome",
+                ..
+            })
+        ));
+        assert!(matches!(
+            decode_session("ExecutionStarted", &[0xff, 0xff]),
+            Err(CodecError::Undecodable { .. })
+        ));
+    }
+}

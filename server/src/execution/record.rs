@@ -1,0 +1,152 @@
+//! The record of an execution session: what a robot did, for audit and replay.
+//!
+//! A session writes its own stream, [`session_stream`], apart from the task's: a robot
+//! executing never moves the graph's version under a teacher, and every session can be read
+//! back whole. The session's anomalies and its rollout are task events (they change what the
+//! graph knows); they carry the session id as correlation id.
+
+use crate::graph::{DsId, PartId, RecordingId, TaskId};
+
+/// Prefix of every session stream. Streams starting with `$` are the system's, never tasks.
+pub const SESSION_STREAM_PREFIX: &str = "$session-";
+
+/// The stream holding the record of session `session`.
+pub fn session_stream(session: &str) -> String {
+    format!("{SESSION_STREAM_PREFIX}{session}")
+}
+
+/// How a session ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// The task timeline reached its end.
+    Done,
+    /// The user answered an anomaly with a Branch; a recovery demonstration follows.
+    Branched,
+    /// The robot closed the stream before the end.
+    Stopped,
+    /// The connection dropped and the robot did not resume in time.
+    Abandoned,
+    /// An observation or command was refused.
+    Failed,
+    /// The server shut down.
+    Shutdown,
+}
+
+impl Outcome {
+    /// Lower-case name, as printed in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Outcome::Done => "done",
+            Outcome::Branched => "branched",
+            Outcome::Stopped => "stopped",
+            Outcome::Abandoned => "abandoned",
+            Outcome::Failed => "failed",
+            Outcome::Shutdown => "shutdown",
+        }
+    }
+}
+
+/// One fact of a session's record.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SessionEvent {
+    /// A robot opened the session.
+    ExecutionStarted {
+        /// The task executed.
+        task: TaskId,
+        /// The executing principal and robot.
+        robot: String,
+        /// The graph version executed from start to end.
+        graph_version: u64,
+        /// ε of Algorithm 1, metres.
+        epsilon: f64,
+    },
+    /// The robot resumed after a dropped connection.
+    ExecutionResumed {
+        /// The next observation expected.
+        next_seq: u64,
+        /// Task time when resuming.
+        t: u32,
+        /// Active part when resuming.
+        part: PartId,
+    },
+    /// The Switcher chose a successor.
+    SwitchDecided {
+        /// Task time of the switch.
+        t: u32,
+        /// The part left.
+        from: PartId,
+        /// The part entered.
+        to: PartId,
+        /// The DS whose classifier chose.
+        ds: DsId,
+        /// The permitted successors, in score order.
+        labels: Vec<String>,
+        /// Per label, its score.
+        scores: Vec<f32>,
+        /// The deciding observation.
+        seq: u64,
+    },
+    /// The session ended.
+    ExecutionFinished {
+        /// How.
+        outcome: Outcome,
+        /// Why, when it failed.
+        reason: String,
+        /// Observations processed.
+        steps: u64,
+        /// Task time at the end.
+        t: u32,
+        /// Active part at the end.
+        final_part: PartId,
+        /// The stored rollout, if any timestep was reached.
+        rollout: Option<RecordingId>,
+        /// Anomalies raised.
+        anomalies: u32,
+    },
+}
+
+impl SessionEvent {
+    /// The event's type name, as stored.
+    pub fn type_name(&self) -> &'static str {
+        match self {
+            SessionEvent::ExecutionStarted { .. } => "ExecutionStarted",
+            SessionEvent::ExecutionResumed { .. } => "ExecutionResumed",
+            SessionEvent::SwitchDecided { .. } => "SwitchDecided",
+            SessionEvent::ExecutionFinished { .. } => "ExecutionFinished",
+        }
+    }
+}
+
+/// A session's record read back: what replay and audit need.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionRecord {
+    /// The session id.
+    pub session: String,
+    /// Its events, in order, with their timestamps (µs since the epoch).
+    pub events: Vec<(u64, SessionEvent)>,
+}
+
+impl SessionRecord {
+    /// The task, robot, graph version and start time, from `ExecutionStarted`.
+    pub fn started(&self) -> Option<(&TaskId, &str, u64, u64)> {
+        self.events.iter().find_map(|(ts, e)| match e {
+            SessionEvent::ExecutionStarted {
+                task,
+                robot,
+                graph_version,
+                ..
+            } => Some((task, robot.as_str(), *graph_version, *ts)),
+            _ => None,
+        })
+    }
+
+    /// The outcome and rollout, once the session has ended.
+    pub fn finished(&self) -> Option<(Outcome, Option<&RecordingId>)> {
+        self.events.iter().find_map(|(_, e)| match e {
+            SessionEvent::ExecutionFinished {
+                outcome, rollout, ..
+            } => Some((*outcome, rollout.as_ref())),
+            _ => None,
+        })
+    }
+}

@@ -1,0 +1,285 @@
+//! A session as an MCAP file (the robotics log format), so it opens in Foxglove: the rollout's
+//! eye-in-hand frames (`foxglove.CompressedImage`) and poses (`foxglove.PoseInFrame`), the
+//! gripper, the session's record (start, switches, resumes, end) and its anomalies.
+//!
+//! Messages are JSON with JSON Schemas (MCAP's well-known `json` / `jsonschema` encodings);
+//! bytes are base64, as Foxglove reads them. Rollout samples are stamped on the task timeline:
+//! the session's start plus `t` control periods of [`TASK_PERIOD_NS`] (the 20 Hz of the
+//! recordings); record events keep their log timestamps.
+
+use std::collections::BTreeMap;
+use std::io::{Seek, Write};
+
+use base64::Engine as _;
+use seeswitch_migrations::Schema;
+use serde_json::json;
+
+use crate::codec::{self, CodecError};
+use crate::execution::record::SessionEvent;
+use crate::execution::{read_session, ExecError};
+use crate::graph::TaskEvent;
+use crate::store::{BlobStore, Direction, EventStore, StoreError};
+
+/// One task timestep on the exported timeline: 50 ms (20 Hz).
+pub const TASK_PERIOD_NS: u64 = 50_000_000;
+
+/// Why a session could not be exported.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    /// No such session in the store.
+    #[error("no session '{0}' in this store: `seeswitch history` lists the `$session-…` streams")]
+    NoSession(String),
+    /// The session's record or task could not be read.
+    #[error(transparent)]
+    Exec(#[from] ExecError),
+    /// The store failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// A stored event or trajectory does not decode.
+    #[error(transparent)]
+    Codec(#[from] CodecError),
+    /// A blob the rollout references is missing.
+    #[error("blob {0} of the rollout is missing from the store: run `seeswitch store verify`")]
+    MissingBlob(crate::digest::Digest),
+    /// Writing the MCAP failed.
+    #[error("writing MCAP: {0}")]
+    Mcap(#[from] mcap::McapError),
+}
+
+/// What an export wrote.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Exported {
+    /// Frames written (one per rollout sample).
+    pub frames: u64,
+    /// Messages written on all topics.
+    pub messages: u64,
+}
+
+const IMAGE_SCHEMA: &str = r#"{"title":"foxglove.CompressedImage","type":"object","properties":{
+"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
+"frame_id":{"type":"string"},"data":{"type":"string","contentEncoding":"base64"},
+"format":{"type":"string"}}}"#;
+
+const POSE_SCHEMA: &str = r#"{"title":"foxglove.PoseInFrame","type":"object","properties":{
+"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
+"frame_id":{"type":"string"},"pose":{"type":"object","properties":{
+"position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},
+"orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}"#;
+
+const GRIPPER_SCHEMA: &str = r#"{"title":"seeswitch.Gripper","type":"object","properties":{
+"t":{"type":"integer","description":"task time"},"gripper":{"type":"number"}}}"#;
+
+const EVENT_SCHEMA: &str = r#"{"title":"seeswitch.Event","type":"object","properties":{
+"type":{"type":"string"},"event":{"type":"object"}}}"#;
+
+fn stamp(ns: u64) -> serde_json::Value {
+    json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
+}
+
+/// The JSON form of a session event.
+fn session_json(e: &SessionEvent) -> serde_json::Value {
+    match e {
+        SessionEvent::ExecutionStarted {
+            task,
+            robot,
+            graph_version,
+            epsilon,
+        } => {
+            json!({"task": task.as_str(), "robot": robot, "graph_version": graph_version, "epsilon": epsilon})
+        }
+        SessionEvent::ExecutionResumed { next_seq, t, part } => {
+            json!({"next_seq": next_seq, "t": t, "part": part.as_str()})
+        }
+        SessionEvent::SwitchDecided {
+            t,
+            from,
+            to,
+            ds,
+            labels,
+            scores,
+            seq,
+        } => json!({"t": t, "from": from.as_str(), "to": to.as_str(), "ds": ds.as_str(),
+                    "labels": labels, "scores": scores, "seq": seq}),
+        SessionEvent::ExecutionFinished {
+            outcome,
+            reason,
+            steps,
+            t,
+            final_part,
+            rollout,
+            anomalies,
+        } => json!({"outcome": outcome.name(), "reason": reason, "steps": steps, "t": t,
+                    "final_part": final_part.as_str(),
+                    "rollout": rollout.as_ref().map(|r| r.as_str()), "anomalies": anomalies}),
+    }
+}
+
+/// Writes session `session` of `store` as MCAP to `out`.
+pub fn session_to_mcap<W: Write + Seek>(
+    store: &dyn EventStore,
+    blobs: &dyn BlobStore,
+    session: &str,
+    out: W,
+) -> Result<Exported, ExportError> {
+    let schema = Schema::seeswitch();
+    let record = read_session(store, &schema, session)?
+        .ok_or_else(|| ExportError::NoSession(session.to_string()))?;
+    let (task, robot, graph_version, started_us) = record
+        .started()
+        .ok_or_else(|| ExportError::NoSession(session.to_string()))?;
+    let start_ns = started_us * 1000;
+    let rollout = record.finished().and_then(|(_, r)| r.cloned());
+
+    // The session's anomalies and its rollout are task events correlated with the session.
+    let mut anomalies = Vec::new();
+    let mut trajectory = None;
+    let mut from = 0;
+    loop {
+        let page = store.read_stream(task.as_str(), from, Direction::Forward, 512)?;
+        if page.is_empty() {
+            break;
+        }
+        from += page.len() as u64;
+        for r in page {
+            if r.event.correlation_id != session {
+                continue;
+            }
+            let e = codec::decode_stored(
+                &schema,
+                &r.event.event_type,
+                r.event.schema_version,
+                &r.event.payload,
+            )?;
+            match e {
+                TaskEvent::AnomalyRaised {
+                    anomaly,
+                    part,
+                    t,
+                    score,
+                    ..
+                } => anomalies.push((
+                    r.recorded_at_us.max(0) as u64 * 1000,
+                    json!({"anomaly": anomaly.as_str(), "part": part.as_str(), "t": t, "score": score}),
+                )),
+                TaskEvent::RolloutRecorded { recording, .. }
+                    if Some(&recording.id) == rollout.as_ref() =>
+                {
+                    trajectory = Some(recording.trajectory)
+                }
+                _ => {}
+            }
+        }
+    }
+
+    let mut w = mcap::WriteOptions::new()
+        .compression(None)
+        .profile("")
+        .create(out)?;
+    let mut meta = BTreeMap::new();
+    meta.insert("session".to_string(), session.to_string());
+    meta.insert("task".to_string(), task.to_string());
+    meta.insert("robot".to_string(), robot.to_string());
+    meta.insert("graph_version".to_string(), graph_version.to_string());
+    w.write_metadata(&mcap::records::Metadata {
+        name: "seeswitch.session".into(),
+        metadata: meta,
+    })?;
+    let none = BTreeMap::new();
+    let channel = |w: &mut mcap::Writer<W>, topic: &str, name: &str, schema: &str| {
+        let id = w.add_schema(name, "jsonschema", schema.as_bytes())?;
+        w.add_channel(id, topic, "json", &none)
+    };
+    let image = channel(
+        &mut w,
+        "/eye_in_hand/image",
+        "foxglove.CompressedImage",
+        IMAGE_SCHEMA,
+    )?;
+    let pose = channel(&mut w, "/robot/pose", "foxglove.PoseInFrame", POSE_SCHEMA)?;
+    let gripper = channel(
+        &mut w,
+        "/robot/gripper",
+        "seeswitch.Gripper",
+        GRIPPER_SCHEMA,
+    )?;
+    let events = channel(
+        &mut w,
+        "/seeswitch/session",
+        "seeswitch.Event",
+        EVENT_SCHEMA,
+    )?;
+    let anomaly_ch = channel(
+        &mut w,
+        "/seeswitch/anomaly",
+        "seeswitch.Event",
+        EVENT_SCHEMA,
+    )?;
+
+    let mut n = Exported::default();
+    let mut sequence = 0u32;
+    let mut put = |w: &mut mcap::Writer<W>, channel_id, ns: u64, v: serde_json::Value| {
+        sequence += 1;
+        n.messages += 1;
+        w.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id,
+                sequence,
+                log_time: ns,
+                publish_time: ns,
+            },
+            v.to_string().as_bytes(),
+        )
+    };
+    for (us, e) in &record.events {
+        let v = json!({"type": e.type_name(), "event": session_json(e)});
+        put(&mut w, events, us * 1000, v)?;
+    }
+    for (ns, a) in anomalies {
+        put(
+            &mut w,
+            anomaly_ch,
+            ns,
+            json!({"type": "AnomalyRaised", "event": a}),
+        )?;
+    }
+    let mut frames = 0;
+    if let Some(digest) = trajectory {
+        let bytes = blobs
+            .get_blob(&digest)?
+            .ok_or(ExportError::MissingBlob(digest))?;
+        let b64 = base64::engine::general_purpose::STANDARD;
+        for s in codec::decode_trajectory(&bytes)? {
+            let ns = start_ns + s.t as u64 * TASK_PERIOD_NS;
+            let frame = blobs
+                .get_blob(&s.frame)?
+                .ok_or(ExportError::MissingBlob(s.frame))?;
+            let format = if frame.starts_with(b"\x89PNG") {
+                "png"
+            } else {
+                "jpeg"
+            };
+            put(
+                &mut w,
+                image,
+                ns,
+                json!({"timestamp": stamp(ns), "frame_id": "eye_in_hand",
+                       "data": b64.encode(&frame), "format": format}),
+            )?;
+            let [x, y, z] = s.pose.position;
+            let [qw, qx, qy, qz] = s.pose.orientation;
+            put(
+                &mut w,
+                pose,
+                ns,
+                json!({"timestamp": stamp(ns), "frame_id": "base", "pose": {
+                    "position": {"x": x, "y": y, "z": z},
+                    "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}}),
+            )?;
+            put(&mut w, gripper, ns, json!({"t": s.t, "gripper": s.gripper}))?;
+            frames += 1;
+        }
+    }
+    w.finish()?;
+    n.frames = frames;
+    Ok(n)
+}

@@ -1,0 +1,292 @@
+//! `seeswitch bench exec`: N simulated robots executing one task at once against one server
+//! over gRPC on loopback, each streaming at H Hz. Reports, per robot count, the decision
+//! latency the robots see (send → directive) and the server's own decide time, the rate each
+//! robot achieved, and — in the same run, on the frames robot 0 streamed — the bare Switcher
+//! (embed + anomaly monitor, in-process, no gRPC), so the service's overhead is a ratio.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::Context;
+use seeswitch_client::{Answer, Executor, TeachClient, User};
+use seeswitch_proto::v1::{Directive, ExecuteOpen, RecordingHeader, Sample, TeachingModality};
+use seeswitch_server::api::{serve, AppState};
+use seeswitch_server::store::{SledStore, StoreOptions};
+use seeswitch_server::switcher::{Embedder, Monitor, SwitcherConfig};
+use seeswitch_sim::{BoardState, Demonstrator, NoiseConfig, SceneConfig, Sim, Slot};
+use serde_json::json;
+
+use crate::sim_robot::{png, SimRobot};
+
+/// Options of `bench exec`.
+#[derive(clap::Args)]
+pub struct ExecBenchArgs {
+    /// Robot counts to run, one after another (each all at once).
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
+    pub robots: Vec<usize>,
+    /// Observations per second each robot streams.
+    #[arg(long, default_value_t = 10.0)]
+    pub hz: f64,
+    /// Observations per robot.
+    #[arg(long, default_value_t = 60)]
+    pub steps: usize,
+    /// Intra-op threads of the server's embedder.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Print the figures as one JSON object on the last line.
+    #[arg(long)]
+    pub json: bool,
+}
+
+const TASK: &str = "peg-pick";
+/// The monitor's half-width, as the server's (`execution::MONITOR_K`).
+const K: u64 = seeswitch_server::execution::MONITOR_K;
+
+/// Approves every anomaly, so a false alarm does not end a robot's run early.
+struct Approve;
+
+impl User for Approve {
+    fn on_anomaly(&mut self, _d: &Directive) -> Answer {
+        Answer::Approve
+    }
+}
+
+fn percentile(v: &[u64], p: f64) -> u64 {
+    if v.is_empty() {
+        return 0;
+    }
+    let mut v = v.to_vec();
+    v.sort_unstable();
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+/// What one robot measured.
+struct RobotRun {
+    steps: usize,
+    wall_s: f64,
+    round_trip_us: Vec<u64>,
+    decision_us: Vec<u64>,
+    frames: Vec<Vec<u8>>,
+}
+
+/// One robot in its own thread: its own simulator and runtime, like a separate machine.
+fn robot(
+    addr: String,
+    session: String,
+    seed: u64,
+    hz: f64,
+    steps: usize,
+) -> anyhow::Result<RobotRun> {
+    let board = BoardState {
+        door_open: false,
+        peg: Some(Slot::A),
+        probe: None,
+    };
+    let mut sim = Sim::new(&SceneConfig {
+        seed,
+        board,
+        ..SceneConfig::default()
+    })?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(async {
+        let mut exec = Executor::connect(addr, &format!("robot:{session}"))
+            .await?
+            .rate(hz);
+        let mut r = SimRobot::new(&mut sim, steps);
+        let started = Instant::now();
+        let open = ExecuteOpen {
+            task: TASK.into(),
+            robot: session.clone(),
+            session,
+            ..Default::default()
+        };
+        let report = exec.run(open, &mut r, &mut Approve, steps).await?;
+        let wall_s = started.elapsed().as_secs_f64();
+        Ok(RobotRun {
+            steps: report.steps,
+            wall_s,
+            round_trip_us: report.round_trip_us,
+            decision_us: report.decision_us,
+            frames: std::mem::take(&mut r.encoded),
+        })
+    })
+}
+
+/// Runs the benchmark.
+pub fn run(a: ExecBenchArgs) -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let embedder = Arc::new(
+        Embedder::from_env(a.threads).context("bench exec needs the model: run .ci/setup.sh")?,
+    );
+    let store = Arc::new(SledStore::open(
+        dir.path().join("store"),
+        StoreOptions::default(),
+    )?);
+    let state = AppState::new(store).with_switcher(
+        embedder.clone(),
+        &dir.path().join("embeddings"),
+        SwitcherConfig::default(),
+    )?;
+    let rt = tokio::runtime::Runtime::new()?;
+    let listener = rt.block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))?;
+    let addr = format!("http://{}", listener.local_addr()?);
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let server = rt.spawn(serve(state, listener, async {
+        let _ = stopped.await;
+    }));
+
+    // Teach the task once: a scripted peg pick in the simulator.
+    eprintln!("bench exec: teaching {TASK}…");
+    let board = BoardState {
+        door_open: false,
+        peg: Some(Slot::A),
+        probe: None,
+    };
+    let mut sim = Sim::new(&SceneConfig {
+        seed: 1,
+        board,
+        ..SceneConfig::default()
+    })?;
+    let demo = Demonstrator::new(1, NoiseConfig::default())
+        .recording(true)
+        .peg_pick(&mut sim, Slot::A)?;
+    let samples = demo
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            Ok(Sample {
+                t: i as u32,
+                position: s.pose[..3].to_vec(),
+                orientation: s.pose[3..].to_vec(),
+                gripper: s.gripper,
+                frame: png(&s.frame)?,
+            })
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let demo_frames: Vec<Vec<u8>> = samples.iter().map(|s| s.frame.clone()).collect();
+    rt.block_on(async {
+        let mut teacher = TeachClient::connect(addr.clone(), "teacher:bench").await?;
+        teacher.create_task(TASK, TASK, 10, "bench-create").await?;
+        let header = RecordingHeader {
+            task: TASK.into(),
+            command_id: "bench-teach".into(),
+            recording: "bench-demo".into(),
+            modality: TeachingModality::Scripted as i32,
+            part: "s0".into(),
+            ..Default::default()
+        };
+        teacher.record_demonstration(header, samples).await?;
+        anyhow::Ok(())
+    })?;
+
+    let mut rows = Vec::new();
+    let mut sustained = 0;
+    let mut first: Option<RobotRun> = None;
+    println!(
+        "{:>6} {:>9} {:>12} {:>12} {:>12} {:>12}",
+        "robots", "min Hz", "rtt p50 ms", "rtt p99 ms", "server p50", "server p99"
+    );
+    for &n in &a.robots {
+        eprintln!(
+            "bench exec: {n} robot(s) at {} Hz, {} steps each…",
+            a.hz, a.steps
+        );
+        let handles: Vec<_> = (0..n)
+            .map(|i| {
+                let (addr, hz, steps) = (addr.clone(), a.hz, a.steps);
+                let session = format!("bench-{n}-{i}");
+                std::thread::spawn(move || robot(addr, session, 10 + i as u64, hz, steps))
+            })
+            .collect();
+        let mut runs = Vec::new();
+        for h in handles {
+            runs.push(
+                h.join()
+                    .map_err(|_| anyhow::anyhow!("a robot thread panicked"))??,
+            );
+        }
+        let rates: Vec<f64> = runs.iter().map(|r| r.steps as f64 / r.wall_s).collect();
+        let min_hz = rates.iter().copied().fold(f64::INFINITY, f64::min);
+        let rtt: Vec<u64> = runs.iter().flat_map(|r| r.round_trip_us.clone()).collect();
+        let dec: Vec<u64> = runs.iter().flat_map(|r| r.decision_us.clone()).collect();
+        let ms = |us: u64| us as f64 / 1e3;
+        println!(
+            "{:>6} {:>9.2} {:>12.1} {:>12.1} {:>12.1} {:>12.1}",
+            n,
+            min_hz,
+            ms(percentile(&rtt, 0.5)),
+            ms(percentile(&rtt, 0.99)),
+            ms(percentile(&dec, 0.5)),
+            ms(percentile(&dec, 0.99))
+        );
+        // Sustained: every robot kept at least 90 % of the asked rate.
+        if min_hz >= 0.9 * a.hz {
+            sustained = sustained.max(n);
+        }
+        rows.push(json!({
+            "robots": n, "min_hz": min_hz, "rates_hz": rates,
+            "round_trip_us_p50": percentile(&rtt, 0.5), "round_trip_us_p99": percentile(&rtt, 0.99),
+            "server_decide_us_p50": percentile(&dec, 0.5), "server_decide_us_p99": percentile(&dec, 0.99),
+        }));
+        if first.is_none() {
+            first = runs.into_iter().next();
+        }
+    }
+    let _ = stop.send(());
+    rt.block_on(server)??;
+
+    // The bare Switcher on the frames robot 0 of the first run streamed: embed + monitor, as
+    // the server does per observation, without gRPC, tokio or the store.
+    let first = first.context("no robot ran")?;
+    eprintln!(
+        "bench exec: bare Switcher on {} frames…",
+        first.frames.len()
+    );
+    let refs: Vec<&[u8]> = demo_frames.iter().map(Vec::as_slice).collect();
+    let embedded = embedder.embed(&refs)?;
+    let pairs: Vec<(u64, &_)> = embedded
+        .iter()
+        .enumerate()
+        .map(|(t, e)| (t as u64, e))
+        .collect();
+    let monitor = Monitor::new(&SwitcherConfig::default(), &pairs, K)?;
+    let mut bare = Vec::new();
+    // The robot advances about one timestep per observation; the monitor's cost does not
+    // depend on which `t` it looks at, only on the frames near it.
+    let last_t = demo_frames.len() as u64 - 1;
+    for (i, f) in first.frames.iter().enumerate() {
+        let t = (i as u64).min(last_t);
+        let started = Instant::now();
+        let e = embedder.embed(&[f.as_slice()])?;
+        monitor.check(&e[0], t)?;
+        bare.push(started.elapsed().as_micros() as u64);
+    }
+    let (bare50, bare99) = (percentile(&bare, 0.5), percentile(&bare, 0.99));
+    let (rtt50, dec50) = (
+        percentile(&first.round_trip_us, 0.5),
+        percentile(&first.decision_us, 0.5),
+    );
+    let ratio = rtt50 as f64 / bare50.max(1) as f64;
+    println!(
+        "bare Switcher (embed + monitor) p50 {:.1} ms p99 {:.1} ms; 1-robot round trip p50 {:.1} ms \
+         → service overhead ×{ratio:.3} (server-side decide p50 {:.1} ms)",
+        bare50 as f64 / 1e3,
+        bare99 as f64 / 1e3,
+        rtt50 as f64 / 1e3,
+        dec50 as f64 / 1e3
+    );
+    println!("most robots sustained at {} Hz: {sustained}", a.hz);
+    if a.json {
+        println!(
+            "{}",
+            json!({
+                "bench": "exec", "hz": a.hz, "steps": a.steps, "embedder_threads": a.threads,
+                "runs": rows, "bare_decide_us_p50": bare50, "bare_decide_us_p99": bare99,
+                "round_trip_over_bare_p50": ratio, "robots_sustained": sustained,
+            })
+        );
+    }
+    Ok(())
+}

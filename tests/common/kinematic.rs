@@ -1,0 +1,129 @@
+//! A kinematic robot for the execution tests: it reaches every reference exactly, and its
+//! camera renders the Switcher's synthetic task-board scenes (no simulator needed).
+
+use seeswitch_client::{Answer, Robot, Sensed, TeachClient, User};
+use seeswitch_proto::v1::{Directive, ExecuteOpen, RecordingHeader, Sample, TeachingModality};
+use seeswitch_server::switcher::synth::{board_scene, png, render};
+
+use super::Server;
+
+/// Objects come into view at this task time: before it every scene looks alike.
+pub const REVEAL: u32 = 12;
+
+/// The camera's view of `scene` at task time `t`.
+pub fn frame(scene: usize, t: f32) -> Vec<u8> {
+    let class = if t < REVEAL as f32 { 0 } else { scene };
+    png(&render(224, 224, Some(77), &board_scene(5, class, t)))
+}
+
+/// The demonstrated x position at task time `t`.
+pub fn x_at(t: f64) -> f64 {
+    0.4 + 0.002 * t
+}
+
+/// A robot that reaches every reference; it sees scene `scene` of the board.
+pub struct Kinematic {
+    /// The scene the camera sees.
+    pub scene: usize,
+    /// Where the robot is.
+    pub position: [f64; 3],
+    /// Its gripper.
+    pub gripper: f64,
+}
+
+impl Robot for Kinematic {
+    type Error = std::convert::Infallible;
+    fn sense(&mut self) -> Result<Sensed, Self::Error> {
+        let t = (self.position[0] - 0.4) / 0.002;
+        Ok(Sensed {
+            frame: frame(self.scene, t as f32),
+            position: self.position,
+            orientation: [0.0, 1.0, 0.0, 0.0],
+            gripper: self.gripper,
+        })
+    }
+    fn command(
+        &mut self,
+        position: [f64; 3],
+        _q: [f64; 4],
+        gripper: f64,
+    ) -> Result<(), Self::Error> {
+        self.position = position;
+        self.gripper = gripper;
+        Ok(())
+    }
+}
+
+/// A user who gives the same answer to every anomaly.
+pub struct Scripted(pub Answer);
+
+impl User for Scripted {
+    fn on_anomaly(&mut self, _d: &Directive) -> Answer {
+        self.0
+    }
+}
+
+/// `n` demonstration samples of `scene` from task time `from`.
+pub fn samples(scene: usize, from: u32, n: u32) -> Vec<Sample> {
+    (0..n)
+        .map(|i| {
+            let t = (from + i) as f64;
+            Sample {
+                t: i,
+                position: vec![x_at(t), 0.0, 0.3],
+                orientation: vec![0.0, 1.0, 0.0, 0.0],
+                gripper: 0.0,
+                frame: frame(scene, t as f32),
+            }
+        })
+        .collect()
+}
+
+/// A header for task "peg".
+pub fn header(command: &str, recording: &str, part: &str) -> RecordingHeader {
+    RecordingHeader {
+        task: "peg".into(),
+        command_id: command.into(),
+        recording: recording.into(),
+        modality: TeachingModality::Scripted as i32,
+        part: part.into(),
+        ..Default::default()
+    }
+}
+
+/// Opens session `session` of task "peg" as robot arm-1.
+pub fn open(session: &str) -> ExecuteOpen {
+    ExecuteOpen {
+        task: "peg".into(),
+        robot: "arm-1".into(),
+        session: session.into(),
+        ..Default::default()
+    }
+}
+
+/// A kinematic robot at home, seeing `scene`.
+pub fn robot(scene: usize) -> Kinematic {
+    Kinematic {
+        scene,
+        position: [x_at(0.0), 0.0, 0.3],
+        gripper: 0.0,
+    }
+}
+
+/// A server with the Switcher, and task "peg" taught with a demonstration of `len` samples
+/// of scene 0.
+pub async fn taught(len: u32) -> (Server, TeachClient) {
+    let server = Server::start_with_switcher().await;
+    let mut teacher = TeachClient::connect(server.addr.clone(), "teacher:alice")
+        .await
+        .unwrap();
+    teacher
+        .create_task("peg", "peg pick", 10, "c0")
+        .await
+        .unwrap();
+    teacher
+        .record_demonstration(header("c1", "d0", "s0"), samples(0, 0, len))
+        .await
+        .unwrap();
+    (server, teacher)
+}

@@ -1,0 +1,320 @@
+//! Execution sessions under real-world trouble, over real gRPC on loopback with the real
+//! Switcher: a connection that drops mid-execution, and several robots executing (and two
+//! teachers branching) the same task at once.
+
+mod common;
+
+use common::kinematic::*;
+use common::proxy::Proxy;
+use prost::Message;
+use seeswitch_client::{Answer, Executor, HistoryClient, Robot, Sensed, TeachClient};
+use seeswitch_proto::v1::{self as pb, AnomalyRequest, RecordingHeader};
+use seeswitch_server::store::BlobStore;
+
+/// The kinematic robot, whose network drops when it senses for the n-th time (n in `cut_at`).
+struct Flaky<'a> {
+    inner: Kinematic,
+    proxy: &'a Proxy,
+    senses: usize,
+    cut_at: Vec<usize>,
+}
+
+impl Robot for Flaky<'_> {
+    type Error = std::convert::Infallible;
+    fn sense(&mut self) -> Result<Sensed, Self::Error> {
+        self.senses += 1;
+        if self.cut_at.contains(&self.senses) {
+            self.proxy.cut();
+        }
+        self.inner.sense()
+    }
+    fn command(&mut self, p: [f64; 3], q: [f64; 4], g: f64) -> Result<(), Self::Error> {
+        self.inner.command(p, q, g)
+    }
+}
+
+/// Every event of `stream`, in order.
+async fn events(history: &mut HistoryClient, stream: &str) -> Vec<pb::StoredEvent> {
+    history.read_stream(stream, 0, false, 10_000).await.unwrap()
+}
+
+fn types(events: &[pb::StoredEvent]) -> Vec<&str> {
+    events.iter().map(|e| e.event_type.as_str()).collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_dropped_connection_resumes_the_session_with_nothing_lost_or_twice() {
+    let (server, _teacher) = taught(30).await;
+    let proxy = Proxy::start(&server.addr).await;
+    let mut exec = Executor::connect(proxy.addr.clone(), "robot:arm-1")
+        .await
+        .unwrap();
+    let mut robot = Flaky {
+        inner: robot(0),
+        proxy: &proxy,
+        senses: 0,
+        cut_at: vec![8, 19],
+    };
+    let r = exec
+        .run(
+            open("flaky"),
+            &mut robot,
+            &mut Scripted(Answer::Approve),
+            200,
+        )
+        .await
+        .unwrap();
+    assert!(r.done, "{r:?}");
+    assert_eq!(r.resumed, 2, "{r:?}");
+    assert_eq!(r.rollout, "flaky-rollout");
+
+    let mut history = HistoryClient::connect(server.addr.clone()).await.unwrap();
+    let record = events(&mut history, "$session-flaky").await;
+    assert_eq!(
+        types(&record),
+        [
+            "ExecutionStarted",
+            "ExecutionResumed",
+            "ExecutionResumed",
+            "ExecutionFinished"
+        ]
+    );
+    let resumed: Vec<u64> = record[1..3]
+        .iter()
+        .map(|e| pb::ExecutionResumed::decode(&*e.payload).unwrap().next_seq)
+        .collect();
+    assert!(resumed[0] < resumed[1], "{resumed:?}");
+    let finished = pb::ExecutionFinished::decode(&*record[3].payload).unwrap();
+    assert_eq!(finished.outcome, pb::ExecutionOutcome::Done as i32);
+    assert_eq!(finished.rollout.as_deref(), Some("flaky-rollout"));
+
+    // The rollout is stored once, with every timestep of the 30-sample task exactly once.
+    let task = events(&mut history, "peg").await;
+    let rollouts: Vec<pb::RolloutRecorded> = task
+        .iter()
+        .filter(|e| e.event_type == "RolloutRecorded")
+        .map(|e| pb::RolloutRecorded::decode(&*e.payload).unwrap())
+        .collect();
+    assert_eq!(rollouts.len(), 1);
+    let recording = rollouts[0].recording.clone().unwrap();
+    assert_eq!(
+        (recording.id.as_str(), recording.len),
+        ("flaky-rollout", 30)
+    );
+    let digest = seeswitch_server::digest::Digest::from_slice(&recording.trajectory).unwrap();
+    let blob = server
+        .store
+        .get_blob(&digest)
+        .unwrap()
+        .expect("the rollout's trajectory is stored");
+    let ts: Vec<u32> = pb::Trajectory::decode(&*blob)
+        .unwrap()
+        .samples
+        .iter()
+        .map(|s| s.t)
+        .collect();
+    assert_eq!(ts, (0..30).collect::<Vec<u32>>());
+
+    // The session as MCAP: every rollout frame and pose once, on the task timeline.
+    let mut file = std::io::Cursor::new(Vec::new());
+    let n = seeswitch_server::export::session_to_mcap(
+        &*server.store,
+        &*server.store,
+        "flaky",
+        &mut file,
+    )
+    .unwrap();
+    assert_eq!(n.frames, 30);
+    let bytes = file.into_inner();
+    let mut per_topic = std::collections::BTreeMap::<String, Vec<u64>>::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        per_topic
+            .entry(m.channel.topic.clone())
+            .or_default()
+            .push(m.log_time);
+    }
+    assert_eq!(per_topic["/eye_in_hand/image"].len(), 30);
+    assert_eq!(per_topic["/robot/pose"].len(), 30);
+    assert_eq!(per_topic["/seeswitch/session"].len(), 4);
+    let image_times = &per_topic["/eye_in_hand/image"];
+    assert!(image_times
+        .windows(2)
+        .all(|w| w[1] - w[0] == seeswitch_server::export::TASK_PERIOD_NS));
+
+    // A finished session cannot be resumed, and its id cannot be reused.
+    let again = exec
+        .run(
+            pb::ExecuteOpen {
+                resume: true,
+                ..open("flaky")
+            },
+            &mut robot.inner,
+            &mut Scripted(Answer::Approve),
+            5,
+        )
+        .await
+        .unwrap_err();
+    assert!(again.to_string().contains("already finished"), "{again}");
+    let reused = exec
+        .run(
+            open("flaky"),
+            &mut robot.inner,
+            &mut Scripted(Answer::Approve),
+            5,
+        )
+        .await
+        .unwrap_err();
+    assert!(reused.to_string().contains("already exists"), "{reused}");
+    drop(proxy);
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn four_robots_at_once_and_two_teachers_branching_the_same_task() {
+    let (server, _teacher) = taught(30).await;
+    // Robots 0 and 1 see the demonstrated scene; 2 and 3 a new one, and their users branch.
+    let runs = (0..4).map(|i| {
+        let addr = server.addr.clone();
+        tokio::spawn(async move {
+            let mut exec = Executor::connect(addr, &format!("robot:arm-{i}"))
+                .await
+                .unwrap();
+            let scene = if i < 2 { 0 } else { 1 };
+            let answer = if i < 2 {
+                Answer::Approve
+            } else {
+                Answer::Branch
+            };
+            let open = pb::ExecuteOpen {
+                robot: format!("arm-{i}"),
+                ..open(&format!("crowd-{i}"))
+            };
+            exec.run(open, &mut robot(scene), &mut Scripted(answer), 200)
+                .await
+                .unwrap()
+        })
+    });
+    let reports = futures_join(runs.collect()).await;
+    for (i, r) in reports.iter().enumerate() {
+        assert_eq!(r.rollout, format!("crowd-{i}-rollout"), "robot {i}: {r:?}");
+        if i < 2 {
+            assert!(r.done && r.anomaly.is_none(), "robot {i}: {r:?}");
+        } else {
+            assert!(r.anomaly.is_some() && !r.done, "robot {i}: {r:?}");
+        }
+    }
+
+    // Both teachers confirm their robot's anomaly, then both record a recovery against the
+    // graph version they saw. One wins; the other is told its version is stale, re-reads the
+    // graph and retries, and its recovery joins the DS the first one inserted.
+    let teach = |i: usize| {
+        let addr = server.addr.clone();
+        let (anomaly, t, ..) = reports[i].anomaly.clone().unwrap();
+        tokio::spawn(async move {
+            let mut teacher = TeachClient::connect(addr, &format!("teacher:t{i}"))
+                .await
+                .unwrap();
+            teacher
+                .confirm_anomaly(AnomalyRequest {
+                    task: "peg".into(),
+                    command_id: format!("confirm-{i}"),
+                    anomaly: anomaly.clone(),
+                    expected_version: 0,
+                })
+                .await
+                .unwrap();
+            let mut conflicts = 0;
+            loop {
+                let seen = teacher
+                    .graph("peg", seeswitch_client::GraphAt::Latest)
+                    .await
+                    .unwrap()
+                    .version;
+                let header = RecordingHeader {
+                    expected_version: seen,
+                    anomaly: anomaly.clone(),
+                    new_ds: "d1".into(),
+                    tail: "s0b".into(),
+                    ..header(&format!("recover-{i}"), &format!("r{i}"), &format!("s{i}"))
+                };
+                match teacher
+                    .record_demonstration(header, samples(1, t, 20))
+                    .await
+                {
+                    Ok(_) => return conflicts,
+                    Err(seeswitch_client::ClientError::Status(s))
+                        if s.code() == tonic::Code::Aborted =>
+                    {
+                        assert!(s.message().contains("version"), "{}", s.message());
+                        conflicts += 1;
+                        assert!(conflicts < 10, "never got through");
+                    }
+                    Err(e) => panic!("teacher {i}: {e}"),
+                }
+            }
+        })
+    };
+    let conflicts = futures_join(vec![teach(2), teach(3)]).await;
+    tracing::info!(?conflicts, "teachers done");
+
+    let mut teacher = TeachClient::connect(server.addr.clone(), "auditor:a")
+        .await
+        .unwrap();
+    let g = teacher
+        .graph("peg", seeswitch_client::GraphAt::Latest)
+        .await
+        .unwrap();
+    assert_eq!(g.decision_states.len(), 1, "{g:?}");
+    let mut successors = g.decision_states[0].successors.clone();
+    successors.sort();
+    assert_eq!(successors, ["s0b", "s2", "s3"]);
+
+    // Every rollout stored once, every session recorded once.
+    let mut history = HistoryClient::connect(server.addr.clone()).await.unwrap();
+    let task = events(&mut history, "peg").await;
+    let mut rollouts: Vec<String> = task
+        .iter()
+        .filter(|e| e.event_type == "RolloutRecorded")
+        .map(|e| {
+            pb::RolloutRecorded::decode(&*e.payload)
+                .unwrap()
+                .recording
+                .unwrap()
+                .id
+        })
+        .collect();
+    rollouts.sort();
+    assert_eq!(
+        rollouts,
+        (0..4)
+            .map(|i| format!("crowd-{i}-rollout"))
+            .collect::<Vec<_>>()
+    );
+    for i in 0..4 {
+        let record = events(&mut history, &format!("$session-crowd-{i}")).await;
+        assert_eq!(
+            types(&record).first().copied(),
+            Some("ExecutionStarted"),
+            "robot {i}"
+        );
+        assert_eq!(
+            types(&record).last().copied(),
+            Some("ExecutionFinished"),
+            "robot {i}"
+        );
+    }
+    // The sessions' records are not tasks.
+    let tasks = teacher.list_tasks().await.unwrap();
+    assert_eq!(tasks.len(), 1, "{tasks:?}");
+    server.stop().await;
+}
+
+/// Awaits every task, in order.
+async fn futures_join<T>(tasks: Vec<tokio::task::JoinHandle<T>>) -> Vec<T> {
+    let mut out = Vec::with_capacity(tasks.len());
+    for t in tasks {
+        out.push(t.await.unwrap());
+    }
+    out
+}
