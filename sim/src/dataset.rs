@@ -188,6 +188,7 @@ fn record_variant(
     let rest = match variant_task(board) {
         Some(Task::PegPick) => demo.peg_pick(sim, board.peg.unwrap_or(Slot::A))?,
         Some(Task::ProbeMeasure) => demo.probe_measure(sim, board.probe.unwrap_or(Slot::B))?,
+        Some(Task::CableWrap) => demo.cable_wrap(sim)?,
         None => demo.return_home(sim)?,
     };
     samples.extend(rest.into_iter().map(|mut s| {
@@ -221,6 +222,7 @@ pub fn generate_controlled_dataset(
             board: *board,
             variation: config.variation.clone(),
             fr3_dir: config.fr3_dir.clone(),
+            cable: None,
         };
         let mut sim = Sim::new(&scene(0))?;
         let mut demo = Demonstrator::new(config.seed.wrapping_add(si as u64), config.noise);

@@ -12,8 +12,9 @@ use serde::{Deserialize, Serialize};
 use crate::camera::RgbImage;
 use crate::control::{Pose, GRIPPER_MAX};
 use crate::math::quat_slerp;
-use crate::scene::{Slot, BOARD_TOP, BOWL, DOOR_HALF, MEASURE_POINT};
+use crate::scene::{Slot, BOARD_TOP, BOWL, DOOR_HALF, MEASURE_POINT, PLUG_HALF, POST};
 use crate::simulator::{Sim, STEPS_PER_SAMPLE};
+use crate::task::WRAP_GOAL_TURNS;
 use crate::SimError;
 
 /// One recorded sample, as the paper's recordings hold them (Sec. III-A).
@@ -69,6 +70,31 @@ pub const INSPECT: [f64; 3] = [0.50, 0.08, 0.38];
 const FAST: f64 = 0.25;
 const SLOW: f64 = 0.08;
 
+/// TCP height while carrying the cable round the post: the hand's housing clears the post's
+/// top, and the cable, hanging from the fingers, meets the post below it.
+const WRAP_Z: f64 = BOARD_TOP + 0.06;
+/// TCP height while carrying the cable's plug to the post.
+const CARRY_Z: f64 = BOARD_TOP + 0.08;
+/// Radius of the hand's circle around the post's axis: the fingers clear the post.
+const ORBIT_RADIUS: f64 = 0.045;
+/// Hand speed along that circle (m/s).
+const ORBIT_SPEED: f64 = 0.12;
+/// Turns wrapped beyond the goal: loops settle a little when the plug is let go.
+const WRAP_MARGIN: f64 = 0.3;
+/// The hand goes round the post half a turn at a time, looking how much is wrapped after
+/// each, at most this many times.
+const MAX_HALF_TURNS: usize = 12;
+
+/// The point at `angle` (rad about +z, 0 = +x) on the circle of `radius` around the post's
+/// axis, at height `z`.
+fn around_post(angle: f64, radius: f64, z: f64) -> [f64; 3] {
+    [
+        POST[0] + radius * angle.cos(),
+        POST[1] + radius * angle.sin(),
+        z,
+    ]
+}
+
 /// A scripted teacher.
 #[derive(Debug)]
 pub struct Demonstrator {
@@ -109,7 +135,7 @@ impl Demonstrator {
         self.begin(sim);
         let top = BOARD_TOP;
         let [x, y] = slot.xy();
-        self.pick(sim, [x, y], top + 0.035)?;
+        self.pick(sim, [x, y], top + 0.035, top + 0.20)?;
         self.drop_in_bowl(sim)?;
         Ok(self.finish())
     }
@@ -123,7 +149,7 @@ impl Demonstrator {
         }
         let top = BOARD_TOP;
         let [x, y] = slot.xy();
-        self.pick(sim, [x, y], top + 0.07)?;
+        self.pick(sim, [x, y], top + 0.07, top + 0.20)?;
         let [mx, my] = MEASURE_POINT;
         self.move_to(sim, [mx, my, top + 0.20], FAST, 1.0)?;
         self.move_to(sim, [mx, my, top + 0.10], FAST, 0.3)?;
@@ -133,6 +159,77 @@ impl Demonstrator {
         self.move_to(sim, [mx, my, top + 0.20], SLOW, 0.3)?;
         self.drop_in_bowl(sim)?;
         Ok(self.finish())
+    }
+
+    /// Cable wrap: from wherever the robot and the cable are, take the cable's plug (unless
+    /// the hand holds it already), carry it round the post until [`WRAP_GOAL_TURNS`] loops and
+    /// a margin lie around it, lay it down and let go. Loops wrapped before count, and the
+    /// wrap goes on in their sense, so a recovery demonstration finishes a half-done wrap.
+    pub fn cable_wrap(&mut self, sim: &mut Sim) -> Result<Vec<SimSample>, SimError> {
+        self.begin(sim);
+        let failed = |reason: String| SimError::DemoFailed {
+            task: "cable wrap".into(),
+            reason,
+        };
+        let Some(plug) = sim.cable_end() else {
+            return Err(failed(
+                "the scene has no cable: build it with `SceneConfig::cable`".into(),
+            ));
+        };
+        let tcp = sim.state().pose.pos;
+        let near = (0..3)
+            .map(|i| (plug[i] - tcp[i]).powi(2))
+            .sum::<f64>()
+            .sqrt()
+            < 0.03;
+        if !(near && self.gripper < 0.5 * GRIPPER_MAX) {
+            // Lifted a little only: the cable lies in curves, and lifting the plug high pulls
+            // it taut. Then round the door's near edge, not over it: cable dragged against
+            // the edge wedges under the lid.
+            self.pick(sim, [plug[0], plug[1]], plug[2] + 0.005, CARRY_Z)?;
+            if plug[1] > MEASURE_POINT[1] {
+                let [mx, my] = MEASURE_POINT;
+                self.move_to(
+                    sim,
+                    [mx - DOOR_HALF[0] - 0.05, my - 0.03, CARRY_Z],
+                    FAST,
+                    1.0,
+                )?;
+            }
+        }
+        let sense = if sim.cable_turns().unwrap_or(0.0) < 0.0 {
+            -1.0
+        } else {
+            1.0
+        };
+        let here = self.cursor.pos;
+        let mut to = (here[1] - POST[1]).atan2(here[0] - POST[0]);
+        let over = around_post(to, ORBIT_RADIUS, CARRY_Z);
+        self.move_to(sim, over, FAST, 0.3)?;
+        self.move_to(sim, around_post(to, ORBIT_RADIUS, WRAP_Z), SLOW, 0.3)?;
+        for _ in 0..MAX_HALF_TURNS {
+            if sim.cable_turns().unwrap_or(0.0) * sense >= WRAP_GOAL_TURNS + WRAP_MARGIN {
+                break;
+            }
+            let from = to;
+            to += sense * std::f64::consts::PI;
+            self.orbit(sim, from, to)?;
+        }
+        // Lay the plug down outside the loops, let go, lift the hand clear.
+        let rest = BOARD_TOP + PLUG_HALF[2] + 0.01;
+        self.move_to(sim, around_post(to, ORBIT_RADIUS + 0.03, rest), SLOW, 0.3)?;
+        self.gripper = GRIPPER_MAX;
+        self.hold(sim, 0.5)?;
+        let up = around_post(to, ORBIT_RADIUS + 0.03, BOARD_TOP + 0.15);
+        self.move_to(sim, up, SLOW, 0.5)?;
+        self.hold(sim, 0.5)?;
+        match sim.cable_turns() {
+            Some(t) if t.abs() >= WRAP_GOAL_TURNS => Ok(self.finish()),
+            t => Err(failed(format!(
+                "the cable ended {:.2} turns around the post",
+                t.unwrap_or(0.0).abs()
+            ))),
+        }
     }
 
     /// Look over the board: from wherever the robot is, move to [`INSPECT`] and dwell there
@@ -167,8 +264,9 @@ impl Demonstrator {
         std::mem::take(&mut self.samples)
     }
 
-    /// Over the point `xy`, down to TCP height `z`, close on the object, lift.
-    fn pick(&mut self, sim: &mut Sim, xy: [f64; 2], z: f64) -> Result<(), SimError> {
+    /// Over the point `xy`, down to TCP height `z`, close on the object, lift to TCP height
+    /// `lift`.
+    fn pick(&mut self, sim: &mut Sim, xy: [f64; 2], z: f64, lift: f64) -> Result<(), SimError> {
         let top = BOARD_TOP;
         self.gripper = GRIPPER_MAX;
         self.move_to(sim, [xy[0], xy[1], top + 0.18], FAST, 1.0)?;
@@ -176,7 +274,7 @@ impl Demonstrator {
         self.move_to(sim, [xy[0], xy[1], z], SLOW, 0.3)?;
         self.gripper = 0.0;
         self.hold(sim, 0.7)?;
-        self.move_to(sim, [xy[0], xy[1], top + 0.20], SLOW, 0.3)
+        self.move_to(sim, [xy[0], xy[1], lift], SLOW, 0.3)
     }
 
     /// Over the bowl, lower, open, retreat; then let the object come to rest.
@@ -237,12 +335,53 @@ impl Demonstrator {
             .sum::<f64>()
             .sqrt();
         let (_, rot) = start.distance(&Pose::new(start.pos, down));
-        let pace = if self.noise.pace > 0.0 {
+        let duration = (dist / speed).max(rot / 0.8).max(0.3) * self.pace();
+        let from = start.pos;
+        self.follow(sim, duration, |s| {
+            std::array::from_fn(|i| from[i] + s * (goal[i] - from[i]))
+        })?;
+        self.cursor = Pose::new(goal, down);
+        // A short dwell, as a person pauses at a waypoint; lets the servos catch up.
+        self.hold(sim, 0.15)
+    }
+
+    /// Carries the hand round the post, hand down, from `from` to `to` (rad about +z) on a
+    /// circle of about [`ORBIT_RADIUS`] at [`WRAP_Z`], in one smooth movement.
+    fn orbit(&mut self, sim: &mut Sim, from: f64, to: f64) -> Result<(), SimError> {
+        let w = self.noise.waypoint * 0.3;
+        let radius = ORBIT_RADIUS
+            + if w > 0.0 {
+                self.rng.gen_range(-w..w)
+            } else {
+                0.0
+            };
+        let duration = ((to - from).abs() * radius / ORBIT_SPEED).max(0.3) * self.pace();
+        self.follow(sim, duration, |s| {
+            around_post(from + s * (to - from), radius, WRAP_Z)
+        })?;
+        self.cursor = Pose::new(around_post(to, radius, WRAP_Z), sim.home_pose().quat);
+        Ok(())
+    }
+
+    /// A segment's duration factor: 1 ± the pace noise.
+    fn pace(&mut self) -> f64 {
+        if self.noise.pace > 0.0 {
             1.0 + self.rng.gen_range(-self.noise.pace..self.noise.pace)
         } else {
             1.0
-        };
-        let duration = (dist / speed).max(rot / 0.8).max(0.3) * pace;
+        }
+    }
+
+    /// Steps for `duration` along `path` (position at progress 0…1, taken on a minimum-jerk
+    /// profile) plus a slow sideways tremor, turning the hand from the cursor's orientation
+    /// to pointing down on the way.
+    fn follow(
+        &mut self,
+        sim: &mut Sim,
+        duration: f64,
+        path: impl Fn(f64) -> [f64; 3],
+    ) -> Result<(), SimError> {
+        let (start, down) = (self.cursor.quat, sim.home_pose().quat);
         let (phase, freq) = (
             self.rng.gen_range(0.0..std::f64::consts::TAU),
             self.rng.gen_range(0.8..1.6),
@@ -254,16 +393,11 @@ impl Demonstrator {
             let wobble = self.noise.tremor
                 * (std::f64::consts::PI * u).sin()
                 * (std::f64::consts::TAU * freq * u * duration + phase).sin();
-            let pos = [
-                start.pos[0] + s * (goal[0] - start.pos[0]) + wobble,
-                start.pos[1] + s * (goal[1] - start.pos[1]) - wobble,
-                start.pos[2] + s * (goal[2] - start.pos[2]),
-            ];
-            self.step(sim, &Pose::new(pos, quat_slerp(start.quat, down, s)))?;
+            let p = path(s);
+            let pos = [p[0] + wobble, p[1] - wobble, p[2]];
+            self.step(sim, &Pose::new(pos, quat_slerp(start, down, s)))?;
         }
-        self.cursor = Pose::new(goal, down);
-        // A short dwell, as a person pauses at a waypoint; lets the servos catch up.
-        self.hold(sim, 0.15)
+        Ok(())
     }
 
     /// Holds the cursor (and the current gripper command) for `seconds`.

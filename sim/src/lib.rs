@@ -1,9 +1,9 @@
 //! Simulated Robothon-style task board for See & Switch (paper Sec. IV-A, V-A): a MuJoCo
 //! scene with the Menagerie FR3 arm, its gripper and an eye-in-hand camera (224×224 RGB), a
 //! board with a hinged door over a probe measurement point, a peg at `l_A`/`l_B`, a probe, a
-//! bowl and a cable post; seeded appearance variations; Cartesian control; scripted
-//! demonstrators that record 20 Hz samples like a teaching user; and the dataset of the
-//! paper's controlled experiment.
+//! bowl, a post and (in cable-wrap scenes only) a cable; seeded appearance variations;
+//! Cartesian control; scripted demonstrators that record 20 Hz samples like a teaching user;
+//! and the dataset of the paper's controlled experiment.
 //!
 //! MuJoCo is libmujoco 3.17.0 from `.ci/setup.sh`; rendering is offscreen EGL (Mesa llvmpipe
 //! on a CPU machine).
@@ -27,7 +27,7 @@ pub use dataset::{generate_controlled_dataset, ControlledDatasetConfig, DatasetS
 pub use demonstrator::{Demonstrator, NoiseConfig, SimSample};
 
 pub use error::SimError;
-pub use scene::{BoardState, SceneConfig, Slot};
+pub use scene::{BoardState, CableStart, SceneConfig, Slot};
 pub use simulator::{Object, Sim};
 pub use task::Task;
 pub use variation::VariationConfig;

@@ -25,6 +25,21 @@ pub const MEASURE_POINT: [f64; 2] = [0.56, 0.0];
 pub const BOWL: [f64; 2] = [0.28, 0.32];
 /// The post to wrap the cable around (x, y).
 pub const POST: [f64; 2] = [0.62, -0.17];
+/// Radius of the post.
+pub const POST_RADIUS: f64 = 0.01;
+/// Height of the post above the board's top.
+pub const POST_HEIGHT: f64 = 0.08;
+/// Where the cable leaves the board (x, y): its fixed end, a socket beside the post.
+pub const CABLE_SOCKET: [f64; 2] = [0.64, -0.225];
+/// Number of rigid links of the cable.
+pub const CABLE_LINKS: usize = 28;
+/// Length of one link (m): the cable is `CABLE_LINKS` × this long, plus its plug.
+pub const CABLE_LINK_LEN: f64 = 0.015;
+/// Radius of the cable.
+pub const CABLE_RADIUS: f64 = 0.004;
+/// Half sizes of the plug at the cable's free end (along the cable, across, up): what the
+/// gripper takes hold of.
+pub const PLUG_HALF: [f64; 3] = [0.012, 0.012, 0.03];
 /// Height of the board's top surface.
 pub const BOARD_TOP: f64 = 0.03;
 /// Inner radius of the bowl.
@@ -116,6 +131,36 @@ impl BoardState {
     }
 }
 
+/// How the cable lies on the board when the scene starts: the cable-wrap task's varied
+/// initial state (the paper's "initial cable-end configuration"). Both keep clear of the
+/// door, `l_A` and `l_B`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum CableStart {
+    /// Across the board in a gentle curve behind the door: the plug lies beyond `l_B`.
+    Across,
+    /// Towards the robot, then curving left between `l_A` and the door: the plug lies
+    /// between `l_B` and the door.
+    Hooked,
+}
+
+impl CableStart {
+    /// Heading of the cable from its socket (rad about +z, 0 = +x).
+    pub fn heading(self) -> f64 {
+        match self {
+            CableStart::Across => 0.75 * std::f64::consts::PI,
+            CableStart::Hooked => 0.95 * std::f64::consts::PI,
+        }
+    }
+
+    /// Bend at each joint after the first (rad about +z; negative: clockwise from above).
+    pub fn bend(self) -> f64 {
+        match self {
+            CableStart::Across => -0.04,
+            CableStart::Hooked => -0.08,
+        }
+    }
+}
+
 /// Everything that decides a scene.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SceneConfig {
@@ -128,16 +173,21 @@ pub struct SceneConfig {
     /// Folder holding `fr3.xml` and `assets/`; `None`: `$SEESWITCH_FR3_DIR`, else set-up's
     /// `.deps/fr3` in this repository.
     pub fr3_dir: Option<PathBuf>,
+    /// The cable and how it starts; `None`: no cable (its links cost physics time, so only
+    /// the cable-wrap task's scenes have one).
+    #[serde(default)]
+    pub cable: Option<CableStart>,
 }
 
 impl Default for SceneConfig {
-    /// Seed 0, the nominal board, no appearance variation, set-up's FR3 files.
+    /// Seed 0, the nominal board, no appearance variation, set-up's FR3 files, no cable.
     fn default() -> Self {
         SceneConfig {
             seed: 0,
             board: BoardState::default(),
             variation: VariationConfig::default(),
             fr3_dir: None,
+            cable: None,
         }
     }
 }
@@ -196,7 +246,7 @@ pub fn scene_xml(config: &SceneConfig) -> Result<String, SimError> {
         reason: e.to_string(),
     })?;
     let appearance = Appearance::draw(config.seed, &config.variation);
-    splice(&fr3, &dir, &appearance)
+    splice(&fr3, &dir, &appearance, config.cable.is_some())
 }
 
 /// Replaces the one occurrence of `anchor` in `xml` by `with`; an error names the anchor, so a
@@ -209,7 +259,7 @@ fn replace_once(xml: &mut String, anchor: &str, with: &str) -> Result<(), SimErr
     Ok(())
 }
 
-fn splice(fr3: &str, dir: &Path, a: &Appearance) -> Result<String, SimError> {
+fn splice(fr3: &str, dir: &Path, a: &Appearance, cable: bool) -> Result<String, SimError> {
     let mut xml = fr3.to_string();
     let meshdir = dir.join("assets");
     replace_once(
@@ -276,7 +326,11 @@ fn splice(fr3: &str, dir: &Path, a: &Appearance) -> Result<String, SimError> {
     replace_once(
         &mut xml,
         "</worldbody>",
-        &format!("{}</worldbody>", world_xml(a)),
+        &format!(
+            "{}{}</worldbody>",
+            world_xml(a),
+            if cable { cable_xml(a) } else { String::new() }
+        ),
     )?;
     Ok(xml)
 }
@@ -417,10 +471,11 @@ fn world_xml(a: &Appearance) -> String {
     w.push_str("\n</body>");
     let _ = write!(
         w,
-        "\n<geom name=\"post\" type=\"cylinder\" pos=\"{:.4} {:.4} {:.4}\" size=\"0.01 0.04\" rgba=\"0.2 0.6 0.3 1\"/>",
+        "\n<geom name=\"post\" type=\"cylinder\" pos=\"{:.4} {:.4} {:.4}\" size=\"{POST_RADIUS} {:.4}\" rgba=\"0.2 0.6 0.3 1\"/>",
         POST[0],
         POST[1],
-        top + 0.04
+        top + POST_HEIGHT / 2.0,
+        POST_HEIGHT / 2.0
     );
     for (i, dis) in a.distractors.iter().enumerate() {
         let on_board = (0.34..0.66).contains(&dis.xy[0]) && (-0.24..0.24).contains(&dis.xy[1]);
@@ -447,6 +502,57 @@ fn world_xml(a: &Appearance) -> String {
     w
 }
 
+/// Mass of one cable link (kg): a light cable, some 15 g in all.
+const CABLE_LINK_MASS: f64 = 0.001;
+
+/// The cable: a chain of capsule links on ball joints from the socket, ending in the plug,
+/// lying straight along +x until [`crate::Sim`] lays it out as its [`CableStart`] says. The
+/// links touch the world but not each other: that saves most of the contacts, and loops
+/// around the post count as wrapped without resting on one another.
+fn cable_xml(a: &Appearance) -> String {
+    let mut w = String::new();
+    let [sx, sy] = CABLE_SOCKET;
+    let z = BOARD_TOP + CABLE_RADIUS;
+    let colour = rgb(a.cable_rgb);
+    let _ = write!(
+        w,
+        "\n<geom name=\"cable_socket\" type=\"box\" pos=\"{sx:.4} {sy:.4} {:.4}\" size=\"0.012 0.012 0.008\" rgba=\"0.12 0.12 0.12 1\" contype=\"0\" conaffinity=\"0\"/>",
+        BOARD_TOP + 0.008
+    );
+    for i in 0..CABLE_LINKS {
+        let pos = if i == 0 {
+            format!("{sx:.4} {sy:.4} {z:.4}")
+        } else {
+            format!("{CABLE_LINK_LEN} 0 0")
+        };
+        // Armature and damping keep the light links stable at 500 Hz; no stiffness: a
+        // limp cable, as a user's charging cable.
+        let _ = write!(
+            w,
+            "\n<body name=\"cable{i}\" pos=\"{pos}\">\
+             \n  <joint name=\"cable{i}\" type=\"ball\" damping=\"0.00005\" armature=\"0.000001\"/>\
+             \n  <geom name=\"cable{i}\" type=\"capsule\" fromto=\"0 0 0 {CABLE_LINK_LEN} 0 0\" size=\"{CABLE_RADIUS}\" mass=\"{CABLE_LINK_MASS}\" rgba=\"{colour}\" contype=\"2\" conaffinity=\"1\" friction=\"0.6 0.005 0.0001\"/>"
+        );
+    }
+    let [hx, hy, hz] = PLUG_HALF;
+    // The plug stands upright on the last link's end, on a ball joint there: the cable pulls
+    // it through that point and cannot twist it out of the fingers. Its foot rests on the
+    // surface the cable lies on.
+    let _ = write!(
+        w,
+        "\n<body name=\"cable_plug\" pos=\"{CABLE_LINK_LEN} 0 0\">\
+         \n  <joint name=\"cable_plug\" type=\"ball\" damping=\"0.00005\" armature=\"0.000001\"/>\
+         \n  <geom name=\"cable_plug\" type=\"box\" pos=\"{hx:.4} 0 {:.4}\" size=\"{hx} {hy} {hz}\" mass=\"0.03\" rgba=\"0.1 0.1 0.1 1\" contype=\"2\" conaffinity=\"1\" friction=\"1.5 0.02 0.002\" condim=\"4\"/>\
+         \n</body>",
+        hz - CABLE_RADIUS
+    );
+    for _ in 0..CABLE_LINKS {
+        w.push_str("\n</body>");
+    }
+    w.push('\n');
+    w
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -467,6 +573,20 @@ mod tests {
         .validate()
         .is_err());
         assert!(BoardState::default().validate().is_ok());
+    }
+
+    #[test]
+    fn only_a_cable_scene_has_the_cable_and_it_changes_nothing_else() {
+        let plain = scene_xml(&SceneConfig::default()).expect("run .ci/setup.sh first");
+        assert!(!plain.contains("name=\"cable"));
+        let with = scene_xml(&SceneConfig {
+            cable: Some(CableStart::Hooked),
+            ..SceneConfig::default()
+        })
+        .unwrap();
+        let cable = cable_xml(&Appearance::nominal());
+        assert_eq!(cable.matches("type=\"ball\"").count(), CABLE_LINKS + 1);
+        assert_eq!(with.replacen(&cable, "", 1), plain);
     }
 
     #[test]

@@ -6,11 +6,12 @@ use mujoco_rs::prelude::*;
 
 use crate::camera::{differing_pixels, Cameras, RgbImage};
 use crate::control::{IkController, Pose, RobotState, GRIPPER_MAX, HOME_JOINTS};
+use crate::math::quat_axis_angle;
 use crate::scene::{
-    self, parked_xyz, BoardState, SceneConfig, Slot, BOARD_TOP, DOOR_OPEN_ANGLE, PEG_GROUP,
-    PEG_HALF, PROBE_GROUP, PROBE_HALF,
+    self, parked_xyz, BoardState, SceneConfig, Slot, BOARD_TOP, CABLE_LINKS, DOOR_OPEN_ANGLE,
+    PEG_GROUP, PEG_HALF, PROBE_GROUP, PROBE_HALF,
 };
-use crate::task::{in_bowl, Task};
+use crate::task::{in_bowl, winding_turns, Task, WRAP_GOAL_TURNS};
 use crate::SimError;
 
 /// Physics steps per recorded sample: 500 Hz physics, 20 Hz samples (the reference rate).
@@ -41,6 +42,18 @@ struct Ids {
     arm_actuators: [usize; 7],
     gripper_actuator: usize,
     finger_qpos: [usize; 2],
+    cable: Option<CableIds>,
+}
+
+/// The cable's indices, when the scene has one.
+#[derive(Debug, Clone)]
+struct CableIds {
+    links: Vec<usize>,
+    qpos: Vec<usize>,
+    dofs: Vec<usize>,
+    plug: usize,
+    plug_qpos: usize,
+    plug_dof: usize,
 }
 
 /// A simulated task board with the FR3 arm.
@@ -109,6 +122,24 @@ impl Sim {
             tcp_site: id_of(&model, MjtObjBase::mjOBJ_SITE, "site", "tcp")?,
             nv: model.ffi().nv as usize,
         };
+        let cable = match config.cable {
+            None => None,
+            Some(_) => {
+                let joints = (0..CABLE_LINKS)
+                    .map(|i| joint(&format!("cable{i}")))
+                    .collect::<Result<Vec<_>, _>>()?;
+                Some(CableIds {
+                    links: (0..CABLE_LINKS)
+                        .map(|i| body(&format!("cable{i}")))
+                        .collect::<Result<_, _>>()?,
+                    qpos: joints.iter().map(|&j| qadr(j)).collect(),
+                    dofs: joints.iter().map(|&j| dadr(j)).collect(),
+                    plug: geom("cable_plug")?,
+                    plug_qpos: qadr(joint("cable_plug")?),
+                    plug_dof: dadr(joint("cable_plug")?),
+                })
+            }
+        };
         let (peg_j, probe_j, door_j) = (
             joint("peg_free")?,
             joint("probe_free")?,
@@ -128,6 +159,7 @@ impl Sim {
             arm_actuators,
             gripper_actuator: actuator("hand")?,
             finger_qpos: [qadr(joint("finger_joint1")?), qadr(joint("finger_joint2")?)],
+            cable,
         };
         let cameras = Cameras::new(
             &model,
@@ -237,6 +269,25 @@ impl Sim {
             v[adr..adr + 6].fill(0.0);
         }
         v[ids.door_dof] = 0.0;
+        if let (Some(cable), Some(start)) = (&ids.cable, self.config.cable) {
+            // The first joint turns the whole chain to its heading, each later one bends it.
+            let q = self.data.qpos_mut();
+            for (i, &adr) in cable.qpos.iter().enumerate() {
+                let angle = if i == 0 {
+                    start.heading()
+                } else {
+                    start.bend()
+                };
+                let rot = quat_axis_angle([0.0, 0.0, 1.0], angle);
+                q[adr..adr + 4].copy_from_slice(&rot);
+            }
+            let p = cable.plug_qpos;
+            q[p..p + 4].copy_from_slice(&[1.0, 0.0, 0.0, 0.0]);
+            let v = self.data.qvel_mut();
+            for &adr in cable.dofs.iter().chain([&cable.plug_dof]) {
+                v[adr..adr + 3].fill(0.0);
+            }
+        }
         self.data.forward();
         self.board = *board;
         self.probe_touched = false;
@@ -356,9 +407,37 @@ impl Sim {
         self.probe_touched
     }
 
+    /// Where the cable's plug (its free end) is, or `None` when the scene has no cable.
+    /// Where the cable's plug (its free end) is, or `None` when the scene has no cable.
+    pub fn cable_end(&self) -> Option<[f64; 3]> {
+        self.ids
+            .cable
+            .as_ref()
+            .map(|c| self.data.geom_xpos()[c.plug])
+    }
+
+    /// The cable as a polyline: each link's joint from the socket on, then the plug; `None`
+    /// when the scene has no cable.
+    pub fn cable_points(&self) -> Option<Vec<[f64; 3]>> {
+        let c = self.ids.cable.as_ref()?;
+        let xpos = self.data.xpos();
+        let mut points: Vec<[f64; 3]> = c.links.iter().map(|&b| xpos[b]).collect();
+        points.push(self.data.geom_xpos()[c.plug]);
+        Some(points)
+    }
+
+    /// Signed turns of cable wrapped around the post (counter-clockwise from above positive;
+    /// see [`crate::task`]), or `None` when the scene has no cable.
+    pub fn cable_turns(&self) -> Option<f64> {
+        self.cable_points().map(|p| winding_turns(&p))
+    }
+
     /// The paper's task-success criterion (Sec. IV-B) on the current state.
     pub fn task_success(&self, task: Task) -> bool {
         match task {
+            Task::CableWrap => self
+                .cable_turns()
+                .is_some_and(|t| t.abs() >= WRAP_GOAL_TURNS),
             Task::PegPick => in_bowl(self.object_position(Object::Peg)),
             Task::ProbeMeasure => {
                 self.probe_touched && in_bowl(self.object_position(Object::Probe))

@@ -16,7 +16,7 @@ pub struct VariationConfig {
     pub lighting: bool,
     /// Largest offset of the eye-in-hand camera's mount, metres (rotation: 10 × this, radians).
     pub camera_jitter: f64,
-    /// Vary the table texture and the board, bowl and object colours.
+    /// Vary the table texture and the board, bowl, object and cable colours.
     pub colours: bool,
 }
 
@@ -91,6 +91,8 @@ pub struct Appearance {
     pub probe_rgb: [f64; 3],
     /// Bowl colour.
     pub bowl_rgb: [f64; 3],
+    /// Cable colour.
+    pub cable_rgb: [f64; 3],
     /// The distractors.
     pub distractors: Vec<Distractor>,
 }
@@ -139,6 +141,8 @@ impl Appearance {
             a.peg_rgb = jitter(a.peg_rgb, r);
             a.probe_rgb = jitter(a.probe_rgb, r);
             a.bowl_rgb = jitter(a.bowl_rgb, r);
+            // Drawn last: the colours above stay what they were before the cable existed.
+            a.cable_rgb = jitter(a.cable_rgb, r);
         }
         let r = &mut rng(4);
         while a.distractors.len() < config.distractors {
@@ -187,6 +191,7 @@ impl Appearance {
             peg_rgb: [0.95, 0.55, 0.10],
             probe_rgb: [0.10, 0.35, 0.85],
             bowl_rgb: [0.85, 0.85, 0.85],
+            cable_rgb: [0.55, 0.20, 0.65],
             distractors: Vec::new(),
         }
     }

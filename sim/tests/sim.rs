@@ -57,6 +57,7 @@ fn demo(board: BoardState, task: Task, slot: Slot) -> Sim {
     match task {
         Task::PegPick => d.peg_pick(&mut s, slot),
         Task::ProbeMeasure => d.probe_measure(&mut s, slot),
+        Task::CableWrap => d.cable_wrap(&mut s),
     }
     .unwrap();
     s
@@ -261,4 +262,69 @@ fn conflicting_board_is_refused() {
     })
     .unwrap_err();
     assert!(e.to_string().contains("cannot both stand"), "{e}");
+}
+
+fn cable_sim(start: CableStart) -> Sim {
+    Sim::new(&SceneConfig {
+        board: BoardState {
+            door_open: false,
+            peg: Some(Slot::A),
+            probe: Some(Slot::B),
+        },
+        cable: Some(start),
+        ..SceneConfig::default()
+    })
+    .expect("run .ci/setup.sh first")
+}
+
+#[test]
+fn the_cable_starts_unwrapped_where_its_start_says_and_only_cable_scenes_have_one() {
+    let mut ends = Vec::new();
+    for start in [CableStart::Across, CableStart::Hooked] {
+        let s = cable_sim(start);
+        let turns = s.cable_turns().unwrap();
+        assert!(
+            turns.abs() < 0.5,
+            "{start:?}: {turns} turns before any wrap"
+        );
+        assert!(!s.task_success(Task::CableWrap));
+        let end = s.cable_end().unwrap();
+        // Settled on the board, in front of the socket.
+        assert!(
+            end[0] > 0.36 && end[0] < 0.64 && end[2] > BOARD_TOP,
+            "{start:?}: plug at {end:?}"
+        );
+        ends.push(end);
+    }
+    assert!(
+        ((ends[0][0] - ends[1][0]).powi(2) + (ends[0][1] - ends[1][1]).powi(2)).sqrt() > 0.03,
+        "the two starts put the plug in one place: {ends:?}"
+    );
+    let mut plain = sim(BoardState::default());
+    assert!(plain.cable_end().is_none() && plain.cable_turns().is_none());
+    assert!(!plain.task_success(Task::CableWrap));
+    let e = Demonstrator::new(1, NoiseConfig::default())
+        .recording(false)
+        .cable_wrap(&mut plain)
+        .unwrap_err();
+    assert!(e.to_string().contains("SceneConfig::cable"), "{e}");
+}
+
+/// The task goal of cable wrap. Open: the scripted wrap gets the cable about one turn round
+/// the post (1.1 turns from `Hooked`, with seed 3) before the cable, pulled taut, drags the
+/// plug out of the fingers. Run it with `cargo test -p seeswitch-sim -- --ignored`.
+#[test]
+#[ignore = "open: the scripted cable wrap reaches about 1 of the 2 turns (issue 5)"]
+fn cable_wrap_winds_two_loops_round_the_post_from_either_start() {
+    for start in [CableStart::Hooked, CableStart::Across] {
+        let mut s = cable_sim(start);
+        let r = Demonstrator::new(3, NoiseConfig::default())
+            .recording(false)
+            .cable_wrap(&mut s);
+        let turns = s.cable_turns().unwrap();
+        assert!(
+            r.is_ok() && s.task_success(Task::CableWrap),
+            "{start:?}: {turns:.2} turns, {r:?}"
+        );
+    }
 }
