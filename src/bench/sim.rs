@@ -1,6 +1,7 @@
 //! `seeswitch bench sim`: the MuJoCo task board's costs — milliseconds per rendered 224×224
-//! eye-in-hand frame (and per overview frame), physics-and-control steps per second, and the
-//! wall time of a scripted peg-pick episode with and without recording frames.
+//! eye-in-hand frame (and per overview frame), physics-and-control steps per second (without
+//! and with the cable-wrap task's cable), and the wall time of a scripted peg-pick episode
+//! with and without recording frames.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -8,8 +9,9 @@ use std::time::Instant;
 use anyhow::Context as _;
 use indicatif::{ProgressBar, ProgressStyle};
 use seeswitch_sim::demonstrator::INSPECT;
+use seeswitch_sim::scene::CABLE_LINKS;
 use seeswitch_sim::{
-    contact_sheet, BoardState, Demonstrator, NoiseConfig, Pose, SceneConfig, Sim, Slot,
+    contact_sheet, BoardState, CableStart, Demonstrator, NoiseConfig, Pose, SceneConfig, Sim, Slot,
     VariationConfig,
 };
 
@@ -25,8 +27,8 @@ pub struct SimBenchArgs {
     /// Physics steps (500 Hz, with the Cartesian controller) for the steps-per-second figure.
     #[arg(long, default_value_t = 5000)]
     pub steps: usize,
-    /// Also write a contact sheet (a few eye-in-hand frames of the recorded episode and an
-    /// overview frame) as PNG here.
+    /// Also write a contact sheet (a few eye-in-hand frames of the recorded episode, an
+    /// overview frame, and an eye-in-hand and an overview frame of the cable scene) as PNG here.
     #[arg(long)]
     pub sheet: Option<PathBuf>,
 }
@@ -74,20 +76,17 @@ pub fn run(args: SimBenchArgs) -> anyhow::Result<()> {
     }
     let overview_ms = t.elapsed().as_secs_f64() * 1e3 / overview_frames as f64;
 
-    // Physics + control, moving between two poses so contacts and IK do real work.
-    let home = sim.home_pose();
-    let a = Pose::new([0.45, -0.15, 0.15], home.quat);
-    let c = Pose::new([0.45, 0.15, 0.25], home.quat);
-    let b = bar(args.steps as u64, "physics steps");
+    let steps_per_s = steps_per_second(&mut sim, args.steps, "physics steps");
+
+    // The same on the cable-wrap scene: the cable's links lie on the board, touching it.
+    let cable_config = SceneConfig {
+        cable: Some(CableStart::Across),
+        ..config.clone()
+    };
     let t = Instant::now();
-    for i in 0..args.steps {
-        sim.step(if (i / 500) % 2 == 0 { &a } else { &c }, 0.08);
-        if i % 500 == 0 {
-            b.set_position(i as u64);
-        }
-    }
-    let steps_per_s = args.steps as f64 / t.elapsed().as_secs_f64();
-    b.finish_and_clear();
+    let mut cable_sim = Sim::new(&cable_config).context("building the cable scene")?;
+    let cable_build_ms = t.elapsed().as_secs_f64() * 1e3;
+    let cable_steps_per_s = steps_per_second(&mut cable_sim, args.steps, "steps with cable");
 
     // A peg-pick episode, without frames (physics + control only) and recorded at 20 Hz.
     let board = BoardState {
@@ -119,7 +118,11 @@ pub fn run(args: SimBenchArgs) -> anyhow::Result<()> {
             .map(|k| samples[k * (n - 1) / 5].frame.clone())
             .collect();
         tiles.push(sim.render_overview()?);
-        contact_sheet(&tiles, 4)
+        cable_sim.reset(&cable_config.board)?;
+        cable_sim.track(&look, 0.08, 5000, 0.002);
+        tiles.push(cable_sim.render_eye()?);
+        tiles.push(cable_sim.render_overview()?);
+        contact_sheet(&tiles, 3)
             .save(path)
             .with_context(|| format!("writing {}", path.display()))?;
     }
@@ -129,6 +132,8 @@ pub fn run(args: SimBenchArgs) -> anyhow::Result<()> {
         ("eye frame 224x224 (ms)", eye_ms),
         ("overview frame 320x240 (ms)", overview_ms),
         ("physics+control steps/s", steps_per_s),
+        ("cable scene build (ms)", cable_build_ms),
+        ("  steps/s with the cable", cable_steps_per_s),
         ("peg-pick episode, simulated (s)", episode_sim_s),
         ("  wall, no frames (s)", episode_unrecorded_s),
         ("  wall, 20 Hz frames (s)", episode_recorded_s),
@@ -151,6 +156,9 @@ pub fn run(args: SimBenchArgs) -> anyhow::Result<()> {
             "overview_frame_ms": overview_ms,
             "physics_steps_per_s": steps_per_s,
             "physics_dt_s": seeswitch_sim::scene::PHYSICS_DT,
+            "cable_scene_build_ms": cable_build_ms,
+            "cable_physics_steps_per_s": cable_steps_per_s,
+            "cable_links": CABLE_LINKS,
             "episode": "peg_pick_l_a",
             "episode_sim_s": episode_sim_s,
             "episode_wall_s_no_frames": episode_unrecorded_s,
@@ -161,4 +169,23 @@ pub fn run(args: SimBenchArgs) -> anyhow::Result<()> {
         println!("{j}");
     }
     Ok(())
+}
+
+/// Physics + control steps per second on `sim`, moving between two poses so that contacts
+/// and IK do real work.
+fn steps_per_second(sim: &mut Sim, steps: usize, what: &'static str) -> f64 {
+    let home = sim.home_pose();
+    let a = Pose::new([0.45, -0.15, 0.15], home.quat);
+    let c = Pose::new([0.45, 0.15, 0.25], home.quat);
+    let b = bar(steps as u64, what);
+    let t = Instant::now();
+    for i in 0..steps {
+        sim.step(if (i / 500) % 2 == 0 { &a } else { &c }, 0.08);
+        if i % 500 == 0 {
+            b.set_position(i as u64);
+        }
+    }
+    let per_s = steps as f64 / t.elapsed().as_secs_f64();
+    b.finish_and_clear();
+    per_s
 }
