@@ -271,7 +271,7 @@ fn splice(fr3: &str, dir: &Path, a: &Appearance, cable: bool) -> Result<String, 
     replace_once(
         &mut xml,
         "<option integrator=\"implicitfast\"/>",
-        &format!("<option integrator=\"implicitfast\" timestep=\"{PHYSICS_DT}\" cone=\"elliptic\" impratio=\"10\"/>\n{}", visual_xml(a)),
+        &format!("<option integrator=\"implicitfast\" timestep=\"{PHYSICS_DT}\" cone=\"elliptic\" impratio=\"10\"{}/>\n{}", if cable { CABLE_OPTIONS } else { "" }, visual_xml(a)),
     )?;
     // The keyframe names 9 qpos values; the scene has more (door, peg, probe), so it would
     // not load. The home pose is set in code instead.
@@ -502,7 +502,12 @@ fn world_xml(a: &Appearance) -> String {
     w
 }
 
-/// Mass of one cable link (kg): a light cable, some 15 g in all.
+/// Solver options of a scene with the cable: with ~110 degrees of freedom in one chain, dense
+/// constraint Jacobians make a step about 2.5× cheaper than the sparse ones MuJoCo picks.
+/// (Scenes without a cable keep their options, so they step exactly as before.)
+const CABLE_OPTIONS: &str = " jacobian=\"dense\"";
+
+/// Mass of one cable link (kg): a light cable, under 30 g in all.
 const CABLE_LINK_MASS: f64 = 0.001;
 
 /// The cable: a chain of capsule links on ball joints from the socket, ending in the plug,
@@ -586,7 +591,10 @@ mod tests {
         .unwrap();
         let cable = cable_xml(&Appearance::nominal());
         assert_eq!(cable.matches("type=\"ball\"").count(), CABLE_LINKS + 1);
-        assert_eq!(with.replacen(&cable, "", 1), plain);
+        assert_eq!(
+            with.replacen(&cable, "", 1).replacen(CABLE_OPTIONS, "", 1),
+            plain
+        );
     }
 
     #[test]
