@@ -88,25 +88,12 @@ struct Lesson {
     taught: (&'static str, BoardState),
     /// The scene that calls for a recovery.
     novel: (&'static str, BoardState),
+    /// How the user demonstrates the task (and its recovery).
+    demonstrate: Demonstrate,
 }
 
-impl Lesson {
-    /// The scripted demonstration of this task from wherever the robot stands.
-    fn demonstrate(&self, d: &mut Demonstrator, sim: &mut Sim) -> Result<Vec<SimSample>, SimError> {
-        match self.goal {
-            Task::PegPick => {
-                let slot = sim_peg(sim);
-                d.peg_pick(sim, slot)
-            }
-            Task::ProbeMeasure => d.probe_measure(sim, Slot::A),
-        }
-    }
-}
-
-/// Where the peg stands now (the demonstrator picks it from there).
-fn sim_peg(sim: &Sim) -> Slot {
-    sim.board().peg.unwrap_or(Slot::A)
-}
+/// A scripted demonstration of a lesson's task from wherever the robot stands.
+type Demonstrate = fn(&mut Demonstrator, &mut Sim) -> Result<Vec<SimSample>, SimError>;
 
 fn lessons() -> [Lesson; 2] {
     let peg = |slot| BoardState {
@@ -125,12 +112,19 @@ fn lessons() -> [Lesson; 2] {
             goal: Task::PegPick,
             taught: ("lA", peg(Slot::A)),
             novel: ("lB", peg(Slot::B)),
+            // From wherever the peg stands now.
+            demonstrate: |d, sim| {
+                let slot = sim.board().peg.unwrap_or(Slot::A);
+                d.peg_pick(sim, slot)
+            },
         },
         Lesson {
             task: "probe-measure",
             goal: Task::ProbeMeasure,
             taught: ("door-open", door(true)),
             novel: ("door-closed", door(false)),
+            // Opens the door first when it is closed.
+            demonstrate: |d, sim| d.probe_measure(sim, Slot::A),
         },
     ]
 }
@@ -365,7 +359,7 @@ async fn teach_and_execute(
         .create_task(task, task, 10, &format!("{task}-create"))
         .await?;
     sim.reset(&taught.1)?;
-    let demo = lesson.demonstrate(&mut demonstrator, sim)?;
+    let demo = (lesson.demonstrate)(&mut demonstrator, sim)?;
     anyhow::ensure!(
         sim.task_success(lesson.goal),
         "the scripted demonstration of {task} did not reach its goal"
@@ -436,7 +430,7 @@ async fn teach_and_execute(
             expected_version: 0,
         })
         .await?;
-    let recovery = lesson.demonstrate(&mut demonstrator, sim)?;
+    let recovery = (lesson.demonstrate)(&mut demonstrator, sim)?;
     let recovery_ok = sim.task_success(lesson.goal);
     let header = RecordingHeader {
         task: task.into(),

@@ -129,7 +129,7 @@ fn dropped(status: &Status) -> bool {
 
 /// What became of one observation sent.
 enum Reply {
-    Directive(Directive),
+    Directive(Box<Directive>),
     /// The server ended the stream without answering.
     Ended,
     /// The connection dropped.
@@ -207,7 +207,7 @@ impl Executor {
         // If the request stream is gone, the answer below is the server's status or the drop.
         let _ = stream.tx.send(request(Msg::Observation(obs))).await;
         Ok(match stream.directives.message().await {
-            Ok(Some(d)) => Reply::Directive(d),
+            Ok(Some(d)) => Reply::Directive(Box::new(d)),
             Ok(None) => Reply::Ended,
             Err(s) if dropped(&s) => Reply::Dropped(s),
             Err(s) => return Err(s.into()),
@@ -244,7 +244,7 @@ impl Executor {
                 gripper: s.gripper,
             };
             let d = match Self::exchange(&mut stream, obs).await? {
-                Reply::Directive(d) => d,
+                Reply::Directive(d) => *d,
                 Reply::Ended => break,
                 Reply::Dropped(status) => {
                     tracing::warn!(session = open.session, seq, %status, "connection dropped; resuming the session");
