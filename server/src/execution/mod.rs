@@ -714,7 +714,12 @@ impl Engine {
         let g = self.tasks.projection().graph(task.as_str(), AsOf::Latest)?;
         let (_, record) = self.trainer.retrain(&g, ds)?;
         let digest = record.classifier;
-        let meta = cmd_meta(format!("retrain-{ds}-v{}", g.version()), "switcher", "");
+        // Event ids are global: the task is part of the id, as two tasks may both have a `ds1`.
+        let meta = cmd_meta(
+            format!("retrain-{task}-{ds}-v{}", g.version()),
+            "switcher",
+            "",
+        );
         self.tasks
             .execute(task, Command::RecordRetraining(Box::new(record)), &meta)?;
         tracing::info!(task = %task, ds = %ds, classifier = %digest, ms = started.elapsed().as_millis() as u64, "switcher retrained");

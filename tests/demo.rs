@@ -1,0 +1,64 @@
+//! The main job end to end: `seeswitch demo` as a user runs it — server on an embedded store,
+//! the MuJoCo arm, the real Switcher, gRPC on loopback — for both lessons (peg pick: `l_A` /
+//! `l_B`; probe measure: door open / closed). Asserts the branch taken in every run, task
+//! success, and the session MCAPs it writes.
+
+use std::process::Command;
+
+#[test]
+fn the_demo_teaches_meets_an_anomaly_branches_and_then_picks_the_right_branch() {
+    let out = tempfile::tempdir().unwrap();
+    let status = Command::new(env!("CARGO_BIN_EXE_seeswitch"))
+        .args(["demo", "--out"])
+        .arg(out.path())
+        .env("RUST_LOG", "warn")
+        .status()
+        .expect("seeswitch runs");
+    let summary: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(out.path().join("summary.json")).expect("the demo writes summary.json"),
+    )
+    .unwrap();
+    let failed: Vec<&serde_json::Value> = summary["checks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["ok"] != true)
+        .collect();
+    assert!(failed.is_empty(), "failed checks: {failed:?}");
+    assert!(status.success(), "the demo exits non-zero: {summary}");
+
+    let runs = summary["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 8, "four runs per lesson");
+    let run = |name: &str| {
+        runs.iter()
+            .find(|r| r["run"] == name)
+            .unwrap_or_else(|| panic!("no run {name}"))
+    };
+    for (task, taught, novel) in [
+        ("peg-pick", "lA", "lB"),
+        ("probe-measure", "door-open", "door-closed"),
+    ] {
+        assert_eq!(run(&format!("{task}-1-{taught}"))["success"], true);
+        assert!(!run(&format!("{task}-2-{novel}"))["anomaly"].is_null());
+        let stays = run(&format!("{task}-3-{taught}"));
+        assert_eq!(stays["success"], true);
+        assert_eq!(stays["switches"].as_array().unwrap().len(), 0, "{stays}");
+        assert_eq!(stays["final_part"], "s0b");
+        let switches = run(&format!("{task}-4-{novel}"));
+        assert_eq!(switches["success"], true);
+        assert_eq!(switches["final_part"], "s1", "{switches}");
+        assert_eq!(switches["switches"].as_array().unwrap().len(), 1);
+    }
+
+    // Every session as MCAP, with its frames.
+    for r in runs {
+        let path = out.path().join(r["mcap"].as_str().unwrap());
+        let bytes = std::fs::read(&path).unwrap();
+        let images = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .filter(|m| m.as_ref().unwrap().channel.topic == "/eye_in_hand/image")
+            .count();
+        assert!(images > 0, "{} has no frames", path.display());
+    }
+    assert!(out.path().join("eye-in-hand.png").is_file());
+}
