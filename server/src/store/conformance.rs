@@ -495,6 +495,101 @@ pub(super) fn concurrent_model<S: EventStore>(s: Arc<S>, scripts: &[Vec<(u8, u8)
     assert_eq!(seen, log, "the subscription sees exactly the log");
 }
 
+/// Reads of streams whose events lie in runs of every length in the log (alone, interleaved
+/// one by one, in long appends), forwards and backwards from every version, and the same
+/// through `visit_stream`, which must lend exactly what `read_stream` returns.
+pub(super) fn interleaved_runs<S: EventStore>(s: &S) {
+    let mut want: HashMap<&str, Vec<String>> = HashMap::new();
+    let mut n = 0;
+    // Chunk sizes per round: long runs, single events, odd lengths, so that version ranges
+    // are and are not consecutive in the log, above and below the index-read threshold.
+    for (round, sizes) in [[40, 1], [1, 1], [3, 17], [1, 50], [25, 2]]
+        .iter()
+        .enumerate()
+    {
+        for _ in 0..if round == 1 { 30 } else { 2 } {
+            for (stream, size) in ["a", "b"].into_iter().zip(sizes) {
+                let events: Vec<NewEvent> = (0..*size)
+                    .map(|_| {
+                        n += 1;
+                        ev(&format!("{stream}-{n}"), &n.to_le_bytes())
+                    })
+                    .collect();
+                want.entry(stream)
+                    .or_default()
+                    .extend(events.iter().map(|e| e.id.clone()));
+                s.append(stream, ExpectedVersion::Any, events).unwrap();
+            }
+        }
+    }
+    for (stream, all) in &want {
+        let len = all.len() as u64;
+        for from in (0..len + 2).step_by(7).chain([len - 1]) {
+            for max in [1usize, 5, 33, usize::MAX] {
+                let fwd = s
+                    .read_stream(stream, from, Direction::Forward, max)
+                    .unwrap();
+                let lo = (from as usize).min(all.len());
+                let expect: Vec<&str> = all[lo..].iter().take(max).map(String::as_str).collect();
+                assert_eq!(ids(&fwd), expect, "{stream} forward from {from} max {max}");
+                let back = s
+                    .read_stream(stream, from, Direction::Backward, max)
+                    .unwrap();
+                let hi = (from as usize + 1).min(all.len());
+                let expect: Vec<&str> = all[..hi]
+                    .iter()
+                    .rev()
+                    .take(max)
+                    .map(String::as_str)
+                    .collect();
+                assert_eq!(
+                    ids(&back),
+                    expect,
+                    "{stream} backward from {from} max {max}"
+                );
+                let to = from.saturating_add(max as u64);
+                let mut lent = Vec::new();
+                s.visit_stream(stream, from, to, &mut |e| {
+                    lent.push(RecordedEvent {
+                        position: e.position,
+                        stream: e.stream.to_string(),
+                        version: e.version,
+                        recorded_at_us: e.recorded_at_us,
+                        event: NewEvent {
+                            id: e.id.to_string(),
+                            event_type: e.event_type.to_string(),
+                            schema_version: e.schema_version,
+                            actor: e.actor.to_string(),
+                            correlation_id: e.correlation_id.to_string(),
+                            payload: e.payload.to_vec(),
+                            blob_refs: e.blob_refs.to_vec(),
+                        },
+                    });
+                    std::ops::ControlFlow::Continue(())
+                })
+                .unwrap();
+                assert_eq!(lent, fwd, "{stream} visit from {from} to {to}");
+            }
+        }
+        // A visitor that stops is not called again.
+        let mut calls = 0;
+        s.visit_stream(stream, 0, len, &mut |_| {
+            calls += 1;
+            if calls == 3 {
+                std::ops::ControlFlow::Break(())
+            } else {
+                std::ops::ControlFlow::Continue(())
+            }
+        })
+        .unwrap();
+        assert_eq!(calls, 3);
+    }
+    assert!(matches!(
+        s.visit_stream("nope", 0, 1, &mut |_| std::ops::ControlFlow::Continue(())),
+        Err(StoreError::StreamNotFound(_))
+    ));
+}
+
 macro_rules! suite {
     ($name:ident, $make:path) => {
         mod $name {
@@ -522,6 +617,10 @@ macro_rules! suite {
             #[test]
             fn subscriptions() {
                 super::subscriptions($make().store)
+            }
+            #[test]
+            fn interleaved_runs() {
+                super::interleaved_runs(&*$make().store)
             }
             #[test]
             fn concurrent_appenders() {

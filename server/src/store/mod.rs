@@ -27,6 +27,8 @@ pub use sled::{SledStore, StoreOptions};
 pub use subscription::{Subscription, SubscriptionFilter};
 pub use verify::{verify, VerifyReport};
 
+use std::ops::ControlFlow;
+
 use crate::digest::Digest;
 
 /// What the appender believes the stream's current version is (optimistic concurrency).
@@ -73,6 +75,56 @@ pub struct RecordedEvent {
     /// The event as appended.
     pub event: NewEvent,
 }
+
+/// A stored event borrowed for the length of one [`EventStore::visit_stream`] call: the
+/// fields of a [`RecordedEvent`] without a copy of them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EventView<'a> {
+    /// Global position.
+    pub position: u64,
+    /// The stream it belongs to.
+    pub stream: &'a str,
+    /// Version within the stream.
+    pub version: u64,
+    /// Microseconds since the Unix epoch.
+    pub recorded_at_us: i64,
+    /// Client-chosen id.
+    pub id: &'a str,
+    /// Event type.
+    pub event_type: &'a str,
+    /// Schema version of `payload`.
+    pub schema_version: u32,
+    /// Who wrote it.
+    pub actor: &'a str,
+    /// The command or session it belongs to.
+    pub correlation_id: &'a str,
+    /// The prost-encoded payload.
+    pub payload: &'a [u8],
+    /// Blobs it references.
+    pub blob_refs: &'a [Digest],
+}
+
+impl RecordedEvent {
+    /// This event, borrowed.
+    pub fn view(&self) -> EventView<'_> {
+        EventView {
+            position: self.position,
+            stream: &self.stream,
+            version: self.version,
+            recorded_at_us: self.recorded_at_us,
+            id: &self.event.id,
+            event_type: &self.event.event_type,
+            schema_version: self.event.schema_version,
+            actor: &self.event.actor,
+            correlation_id: &self.event.correlation_id,
+            payload: &self.event.payload,
+            blob_refs: &self.event.blob_refs,
+        }
+    }
+}
+
+/// Events [`EventStore::visit_stream`]'s default reads per page.
+const VISIT_PAGE: usize = 1024;
 
 /// Where an append landed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -195,6 +247,33 @@ pub trait EventStore: Send + Sync + 'static {
         direction: Direction,
         max: usize,
     ) -> Result<Vec<RecordedEvent>, StoreError>;
+
+    /// Hands the events of `stream` with versions `from..to` to `visit`, in order, each
+    /// borrowed from the store (a replay need not copy or keep them); stops early when `visit`
+    /// returns `Break`. Versions the stream has not reached are not visited.
+    fn visit_stream(
+        &self,
+        stream: &str,
+        from: u64,
+        to: u64,
+        visit: &mut dyn FnMut(&EventView<'_>) -> ControlFlow<()>,
+    ) -> Result<(), StoreError> {
+        let mut next = from;
+        while next < to {
+            let max = VISIT_PAGE.min(usize::try_from(to - next).unwrap_or(VISIT_PAGE));
+            let page = self.read_stream(stream, next, Direction::Forward, max)?;
+            if page.is_empty() {
+                break;
+            }
+            for e in &page {
+                if visit(&e.view()).is_break() {
+                    return Ok(());
+                }
+            }
+            next += page.len() as u64;
+        }
+        Ok(())
+    }
 
     /// Up to `max` events of all streams from global position `from`, in order.
     fn read_all(&self, from: u64, max: usize) -> Result<Vec<RecordedEvent>, StoreError>;

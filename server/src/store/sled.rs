@@ -24,6 +24,7 @@
 //! Invariant: a blob is inserted before any event that references it is planned, and sled
 //! recovers a prefix of its single log, so a recovered event's blobs are recovered too.
 
+use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
@@ -35,14 +36,19 @@ use tokio::sync::watch;
 
 use super::append::{self, LogView, Plan};
 use super::{
-    blob, AppendResult, BlobStore, Direction, EventStore, ExpectedVersion, Limits, NewEvent,
-    RecordedEvent, StoreError,
+    blob, AppendResult, BlobStore, Direction, EventStore, EventView, ExpectedVersion, Limits,
+    NewEvent, RecordedEvent, StoreError,
 };
 use crate::digest::Digest;
 
 const EVENT: u8 = b'E';
 const STREAM: u8 = b'S';
 const ID: u8 = b'I';
+/// Version ranges up to this long that are not one run of positions are read event by event
+/// through the stream index (see `Shared::read_versions`).
+const INDEXED_RUN: u64 = 16;
+/// Most events a read reserves room for before it has found them (`max` may be huge).
+const PREALLOCATE_MAX: u64 = 4096;
 
 /// How a [`SledStore`] is opened.
 #[derive(Debug, Clone, Copy)]
@@ -152,6 +158,36 @@ pub(crate) fn encode_record(e: &RecordedEvent) -> Vec<u8> {
 
 /// Decodes a stored record, checking its checksum and that it sits at `position`.
 pub(crate) fn decode_record(position: u64, bytes: &[u8]) -> Result<RecordedEvent, StoreError> {
+    let mut s = StoredEvent::default();
+    let mut blob_refs = Vec::new();
+    decode_record_into(position, bytes, &mut s, &mut blob_refs)?;
+    Ok(RecordedEvent {
+        position: s.position,
+        stream: std::mem::take(&mut s.stream),
+        version: s.version,
+        recorded_at_us: s.recorded_at_us,
+        event: NewEvent {
+            id: std::mem::take(&mut s.id),
+            event_type: std::mem::take(&mut s.event_type),
+            schema_version: s.schema_version,
+            actor: std::mem::take(&mut s.actor),
+            correlation_id: std::mem::take(&mut s.correlation_id),
+            payload: std::mem::take(&mut s.payload),
+            blob_refs,
+        },
+    })
+}
+
+/// [`decode_record`] into buffers that are reused from one record to the next: prost's
+/// `merge` into a cleared message refills its strings in the capacity they already have, so
+/// a replay that decodes record after record into the same two buffers allocates nothing
+/// once they have grown.
+fn decode_record_into(
+    position: u64,
+    bytes: &[u8],
+    s: &mut StoredEvent,
+    blob_refs: &mut Vec<Digest>,
+) -> Result<(), StoreError> {
     let corrupt = |reason: String| StoreError::Corrupt {
         location: format!("event position {position}"),
         reason,
@@ -167,32 +203,18 @@ pub(crate) fn decode_record(position: u64, bytes: &[u8]) -> Result<RecordedEvent
     if crc32fast::hash(body) != crc {
         return Err(corrupt("checksum mismatch".into()));
     }
-    let s =
-        StoredEvent::decode(body).map_err(|e| corrupt(format!("envelope does not decode: {e}")))?;
+    s.clear();
+    s.merge(body)
+        .map_err(|e| corrupt(format!("envelope does not decode: {e}")))?;
     if s.position != position {
         return Err(corrupt(format!("record claims position {}", s.position)));
     }
-    let blob_refs = s
-        .blob_refs
-        .iter()
-        .map(|b| Digest::from_slice(b))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| corrupt(format!("bad blob reference: {e}")))?;
-    Ok(RecordedEvent {
-        position: s.position,
-        stream: s.stream,
-        version: s.version,
-        recorded_at_us: s.recorded_at_us,
-        event: NewEvent {
-            id: s.id,
-            event_type: s.event_type,
-            schema_version: s.schema_version,
-            actor: s.actor,
-            correlation_id: s.correlation_id,
-            payload: s.payload,
-            blob_refs,
-        },
-    })
+    blob_refs.clear();
+    for b in &s.blob_refs {
+        blob_refs
+            .push(Digest::from_slice(b).map_err(|e| corrupt(format!("bad blob reference: {e}")))?);
+    }
+    Ok(())
 }
 
 impl From<&RecordedEvent> for StoredEvent {
@@ -237,17 +259,130 @@ impl LogView for WriterView<'_> {
     }
 }
 
+/// Takes (position, stored record) pairs during a stream read.
+type RecordSink<'a> = dyn FnMut(u64, &[u8]) -> Result<ControlFlow<()>, StoreError> + 'a;
+
 impl Shared {
-    fn event_at(&self, position: u64) -> Result<RecordedEvent, StoreError> {
-        let bytes = self
-            .db
+    fn record_at(&self, position: u64) -> Result<sled::IVec, StoreError> {
+        self.db
             .get(event_key(position))
             .map_err(backend)?
             .ok_or_else(|| StoreError::Corrupt {
                 location: format!("event position {position}"),
                 reason: "indexed but missing".into(),
+            })
+    }
+
+    fn event_at(&self, position: u64) -> Result<RecordedEvent, StoreError> {
+        decode_record(position, &self.record_at(position)?)
+    }
+
+    /// The global position of `stream`'s event at `version`, which must be indexed.
+    fn position_of(&self, stream: &str, version: u64) -> Result<u64, StoreError> {
+        let location = || format!("stream index of '{stream}' at version {version}");
+        let v = self
+            .db
+            .get(stream_key(stream, version))
+            .map_err(backend)?
+            .ok_or_else(|| StoreError::Corrupt {
+                location: location(),
+                reason: "missing below the stream's last version".into(),
             })?;
-        decode_record(position, &bytes)
+        read_u64(&v, &location())
+    }
+
+    /// Hands `sink` (position, stored record), ascending, the events of `stream` with
+    /// versions `lo.0..=hi.0`, whose positions are `lo.1` and `hi.1`; stops at a `Break`.
+    ///
+    /// Why not one index lookup per event: positions grow with versions and are distinct, so
+    /// when a version range spans exactly as many positions as versions, its events are
+    /// consecutive in the log and one scan of the `E` records reads them all (an append of N
+    /// events, or a stream with no other writer in between, is one such run). Otherwise the
+    /// range is halved, down to [`INDEXED_RUN`] versions, read through the index. A stream
+    /// that interleaves with others event by event costs about what per-event lookups did.
+    /// The layout is unchanged: stores written before this read path are read the same way.
+    fn read_versions(
+        &self,
+        stream: &str,
+        lo: (u64, u64),
+        hi: (u64, u64),
+        sink: &mut RecordSink<'_>,
+    ) -> Result<ControlFlow<()>, StoreError> {
+        let ((vlo, plo), (vhi, phi)) = (lo, hi);
+        if phi.checked_sub(plo) == Some(vhi - vlo) {
+            return self.scan_events(plo, phi, sink);
+        }
+        if vhi - vlo < INDEXED_RUN {
+            for entry in self
+                .db
+                .range(stream_key(stream, vlo)..=stream_key(stream, vhi))
+            {
+                let (_, v) = entry.map_err(backend)?;
+                let position = read_u64(&v, "stream index")?;
+                if sink(position, &self.record_at(position)?)?.is_break() {
+                    return Ok(ControlFlow::Break(()));
+                }
+            }
+            return Ok(ControlFlow::Continue(()));
+        }
+        let mid = vlo + (vhi - vlo) / 2;
+        let (pmid, pnext) = (
+            self.position_of(stream, mid)?,
+            self.position_of(stream, mid + 1)?,
+        );
+        if self
+            .read_versions(stream, lo, (mid, pmid), sink)?
+            .is_break()
+        {
+            return Ok(ControlFlow::Break(()));
+        }
+        self.read_versions(stream, (mid + 1, pnext), hi, sink)
+    }
+
+    /// Hands `sink` the records at positions `first..=last`, read in one scan; every position
+    /// must be stored.
+    fn scan_events(
+        &self,
+        first: u64,
+        last: u64,
+        sink: &mut RecordSink<'_>,
+    ) -> Result<ControlFlow<()>, StoreError> {
+        let mut expected = first;
+        for entry in self.db.range(event_key(first)..=event_key(last)) {
+            let (k, v) = entry.map_err(backend)?;
+            let pos = read_u64(&k[1..], "event key")?;
+            if pos != expected {
+                return Err(StoreError::Corrupt {
+                    location: format!("event position {expected}"),
+                    reason: format!("indexed but missing; the next stored position is {pos}"),
+                });
+            }
+            if sink(pos, &v)?.is_break() {
+                return Ok(ControlFlow::Break(()));
+            }
+            expected += 1;
+        }
+        if expected != last + 1 {
+            return Err(StoreError::Corrupt {
+                location: format!("event position {expected}"),
+                reason: "indexed but missing".into(),
+            });
+        }
+        Ok(ControlFlow::Continue(()))
+    }
+
+    /// The versions `lo..=hi` of `stream` (all below the durable head), through `sink`.
+    fn read_range(
+        &self,
+        stream: &str,
+        lo: u64,
+        hi: u64,
+        sink: &mut RecordSink<'_>,
+    ) -> Result<(), StoreError> {
+        let (plo, phi) = (self.position_of(stream, lo)?, self.position_of(stream, hi)?);
+        // Whether the sink stopped early changes nothing for the caller.
+        let _ = self.read_versions(stream, (lo, plo), (hi, phi), sink)?;
+        Ok(())
     }
 
     /// The last version of `stream` whose event lies below position `below`.
@@ -459,27 +594,61 @@ impl EventStore for SledStore {
             .shared
             .last_stream_version(stream, durable)?
             .ok_or_else(|| StoreError::StreamNotFound(stream.to_string()))?;
-        let range: Box<dyn Iterator<Item = sled::Result<(sled::IVec, sled::IVec)>>> =
-            match direction {
-                Direction::Forward if from > last => return Ok(Vec::new()),
-                Direction::Forward => Box::new(
-                    self.shared
-                        .db
-                        .range(stream_key(stream, from)..=stream_key(stream, last)),
-                ),
-                Direction::Backward => Box::new(
-                    self.shared
-                        .db
-                        .range(stream_key(stream, 0)..=stream_key(stream, from.min(last)))
-                        .rev(),
-                ),
-            };
-        let mut out = Vec::new();
-        for entry in range.take(max) {
-            let (_, v) = entry.map_err(backend)?;
-            out.push(self.shared.event_at(read_u64(&v, "stream index")?)?);
+        let (lo, hi) = match direction {
+            Direction::Forward if from > last || max == 0 => return Ok(Vec::new()),
+            Direction::Forward => (from, last.min(from.saturating_add(max as u64 - 1))),
+            Direction::Backward if max == 0 => return Ok(Vec::new()),
+            Direction::Backward => {
+                let hi = from.min(last);
+                (hi.saturating_sub(max as u64 - 1), hi)
+            }
+        };
+        let mut out = Vec::with_capacity((hi - lo + 1).min(PREALLOCATE_MAX) as usize);
+        self.shared
+            .read_range(stream, lo, hi, &mut |position, record| {
+                out.push(decode_record(position, record)?);
+                Ok(ControlFlow::Continue(()))
+            })?;
+        if direction == Direction::Backward {
+            out.reverse();
         }
         Ok(out)
+    }
+
+    fn visit_stream(
+        &self,
+        stream: &str,
+        from: u64,
+        to: u64,
+        visit: &mut dyn FnMut(&EventView<'_>) -> ControlFlow<()>,
+    ) -> Result<(), StoreError> {
+        append::check_stream(stream)?;
+        let durable = self.shared.durable.load(Ordering::Acquire);
+        let last = self
+            .shared
+            .last_stream_version(stream, durable)?
+            .ok_or_else(|| StoreError::StreamNotFound(stream.to_string()))?;
+        if from >= to || from > last {
+            return Ok(());
+        }
+        let (mut record, mut blob_refs) = (StoredEvent::default(), Vec::new());
+        self.shared
+            .read_range(stream, from, last.min(to - 1), &mut |position, bytes| {
+                decode_record_into(position, bytes, &mut record, &mut blob_refs)?;
+                Ok(visit(&EventView {
+                    position: record.position,
+                    stream: &record.stream,
+                    version: record.version,
+                    recorded_at_us: record.recorded_at_us,
+                    id: &record.id,
+                    event_type: &record.event_type,
+                    schema_version: record.schema_version,
+                    actor: &record.actor,
+                    correlation_id: &record.correlation_id,
+                    payload: &record.payload,
+                    blob_refs: &blob_refs,
+                }))
+            })
     }
 
     fn read_all(&self, from: u64, max: usize) -> Result<Vec<RecordedEvent>, StoreError> {
