@@ -8,13 +8,14 @@
 //! whichever snapshot it was started from (proptested in `graph`, checked again here).
 
 use std::collections::{BTreeMap, HashMap};
+use std::ops::ControlFlow;
 use std::sync::{Arc, Mutex};
 
 use seeswitch_migrations::Schema;
 
 use crate::codec::{self, CodecError};
 use crate::graph::{diff_events, EventMeta, GraphDiff, GraphError, TaskEvent, TaskGraph, TaskId};
-use crate::store::{Direction, EventStore, RecordedEvent, StoreError};
+use crate::store::{Direction, EventStore, EventView, StoreError};
 
 /// Which state of a task to rebuild.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -74,9 +75,6 @@ pub enum ProjectionError {
         source: GraphError,
     },
 }
-
-/// Events read per page while replaying.
-const PAGE: usize = 1024;
 
 /// Rebuilds task graphs from a store, keeping snapshots every `snapshot_every` events.
 pub struct Projection {
@@ -216,47 +214,40 @@ impl Projection {
         Ok(graph)
     }
 
-    /// Decodes and hands over the events of `task` with versions `from..to`, in order.
+    /// Decodes and hands over the events of `task` with versions `from..to`, in order. The
+    /// store lends each event (no copy of its envelope is made or kept), and only its
+    /// payload becomes a [`TaskEvent`].
     fn for_each_event(
         &self,
         task: &str,
         from: u64,
         to: u64,
-        mut f: impl FnMut(&RecordedEvent, TaskEvent) -> Result<(), ProjectionError>,
+        mut f: impl FnMut(&EventView<'_>, TaskEvent) -> Result<(), ProjectionError>,
     ) -> Result<(), ProjectionError> {
-        let mut next = from;
-        while next < to {
-            let page = self.store.read_stream(
-                task,
-                next,
-                Direction::Forward,
-                PAGE.min((to - next) as usize),
-            )?;
-            if page.is_empty() {
-                break;
+        let mut failed = None;
+        self.store.visit_stream(task, from, to, &mut |e| {
+            let step =
+                codec::decode_stored(&self.schema, e.event_type, e.schema_version, e.payload)
+                    .map_err(|source| ProjectionError::Codec {
+                        position: e.position,
+                        source,
+                    })
+                    .and_then(|event| f(e, event));
+            match step {
+                Ok(()) => ControlFlow::Continue(()),
+                Err(err) => {
+                    failed = Some(err);
+                    ControlFlow::Break(())
+                }
             }
-            for e in &page {
-                let event = codec::decode_stored(
-                    &self.schema,
-                    &e.event.event_type,
-                    e.event.schema_version,
-                    &e.event.payload,
-                )
-                .map_err(|source| ProjectionError::Codec {
-                    position: e.position,
-                    source,
-                })?;
-                f(e, event)?;
-            }
-            next += page.len() as u64;
-        }
-        Ok(())
+        })?;
+        failed.map_or(Ok(()), Err)
     }
 }
 
 /// What the domain sees of an event's envelope. The modality is the recording's, where the
 /// event carries one: who taught it, and how.
-fn meta_of(e: &RecordedEvent, event: &TaskEvent) -> EventMeta {
+fn meta_of(e: &EventView<'_>, event: &TaskEvent) -> EventMeta {
     let modality = match event {
         TaskEvent::DemonstrationRecorded { recording, .. }
         | TaskEvent::RolloutRecorded { recording, .. }
@@ -265,7 +256,7 @@ fn meta_of(e: &RecordedEvent, event: &TaskEvent) -> EventMeta {
     };
     EventMeta {
         version: e.version,
-        actor: e.event.actor.clone(),
+        actor: e.actor.to_string(),
         modality,
         recorded_at_us: e.recorded_at_us,
     }

@@ -2,6 +2,7 @@
 //! objects, and the store can recognise the retry.
 
 use std::fmt;
+use std::sync::Arc;
 
 /// Longest id accepted, in bytes: ids travel in every event and log line.
 pub const MAX_ID_LEN: usize = 128;
@@ -21,8 +22,10 @@ pub struct InvalidId {
 macro_rules! id_type {
     ($(#[$doc:meta])* $name:ident, $kind:literal) => {
         $(#[$doc])*
+        // Shared text: graphs are cloned for every projection snapshot and ids are copied
+        // into several maps by `apply`, so a clone is a reference count, not an allocation.
         #[derive(Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
-        pub struct $name(String);
+        pub struct $name(Arc<str>);
 
         impl $name {
             /// What this id names, as used in error messages.
@@ -43,7 +46,7 @@ macro_rules! id_type {
                 };
                 match reason {
                     Some(reason) => Err(InvalidId { kind: $kind, value, reason }),
-                    None => Ok(Self(value)),
+                    None => Ok(Self(Arc::from(value))),
                 }
             }
 
