@@ -10,7 +10,7 @@
 //! scores are read at index `round(percentile_keep·(n−1))`.
 
 use super::error::{Result, SwitcherError};
-use super::heads::cosine;
+use super::heads::cosines;
 
 /// Index into `n` ascending training scores that the `percentile_keep` quantile reads:
 /// `round(percentile_keep·(n−1))`, rounding halves to even as the reference's Python
@@ -36,9 +36,10 @@ pub fn percentile_keep_threshold(scores: &[f32], percentile_keep: f64) -> Option
 
 /// Maximum cosine similarity of `query` to `set` (`-1` for an empty set: nothing is near).
 pub fn max_similarity<'a>(query: &[f32], set: impl IntoIterator<Item = &'a [f32]>) -> f32 {
-    set.into_iter()
-        .map(|r| cosine(query, r))
-        .fold(-1.0, f32::max)
+    let set: Vec<&[f32]> = set.into_iter().collect();
+    let mut scores = vec![0f32; set.len()];
+    cosines(query, &set, &mut scores);
+    scores.into_iter().fold(-1.0, f32::max)
 }
 
 /// The leave-one-out training score of each representation: its maximum similarity to the

@@ -74,8 +74,7 @@ impl Switcher {
                 threshold: f32::NAN,
             });
         }
-        let (class, scores) = self.classifier.classify(query)?;
-        let a = self.classifier.anomaly(query)?;
+        let (class, scores, a) = self.classifier.assess(query)?;
         Ok(Decision {
             active: true,
             successor: (!a.anomaly).then(|| Successor {

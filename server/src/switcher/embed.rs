@@ -13,6 +13,7 @@ use ort::session::Session;
 use ort::value::{Tensor, ValueType};
 
 use super::error::{ort_err, Result, SwitcherError};
+use super::heads::all_finite;
 use super::{DIM, HEADS, INPUT_SIDE, PATCHES};
 use crate::digest::Digest;
 
@@ -48,8 +49,18 @@ impl Embedding {
         &self.patches[k * DIM..(k + 1) * DIM]
     }
 
-    /// Checks the three shapes, so a head never indexes out of bounds on a foreign value.
+    /// Checks the three shapes and that every value is finite, so a head never indexes out
+    /// of bounds on, or computes with, a foreign value.
     pub fn check(&self) -> Result<()> {
+        self.check_shapes()?;
+        if !(all_finite(&self.cls) && all_finite(&self.patches) && all_finite(&self.attn)) {
+            return Err(SwitcherError::BadQuery("a value is not finite".into()));
+        }
+        Ok(())
+    }
+
+    /// Checks the three shapes only.
+    pub fn check_shapes(&self) -> Result<()> {
         if self.cls.len() != DIM
             || self.patches.len() != PATCHES * DIM
             || self.attn.len() != HEADS * PATCHES
@@ -62,15 +73,6 @@ impl Embedding {
                 PATCHES * DIM,
                 HEADS * PATCHES
             )));
-        }
-        if !self
-            .cls
-            .iter()
-            .chain(&self.patches)
-            .chain(&self.attn)
-            .all(|v| v.is_finite())
-        {
-            return Err(SwitcherError::BadQuery("a value is not finite".into()));
         }
         Ok(())
     }

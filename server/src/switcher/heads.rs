@@ -3,6 +3,7 @@
 //! cosine similarity to the prototypes.
 
 use super::config::{AttnConfig, Gating, Method, Reduce};
+use super::error::{Result, SwitcherError};
 use super::{Embedding, DIM, HEADS, PATCHES};
 
 /// The representation the prototype heads and the anomaly detector compare.
@@ -17,6 +18,43 @@ pub fn representation(method: Method, attn: &AttnConfig, e: &Embedding) -> Vec<f
         Method::Concat => e.patches.clone(),
         Method::Attn => weighted_pool(e, &attention_weights(attn, e)),
     }
+}
+
+/// [`representation`] of a query whose values are not trusted yet: its shapes are checked,
+/// and every value the representation is made from must be finite.
+///
+/// Why `attn` does not check the whole embedding: it reads the attention and the patches it
+/// keeps (a fifth of them with hard gating), and a full check would read all 400 KB of the
+/// embedding, several times the cost of the decision itself. A non-finite kept patch makes
+/// the pooled representation non-finite, so checking that (and the attention) covers every
+/// value the decision depends on.
+pub fn checked_representation(
+    method: Method,
+    attn: &AttnConfig,
+    e: &Embedding,
+) -> Result<Vec<f32>> {
+    if method != Method::Attn {
+        e.check()?;
+        return Ok(representation(method, attn, e));
+    }
+    e.check_shapes()?;
+    if !all_finite(&e.attn) {
+        return Err(SwitcherError::BadQuery(
+            "an attention value is not finite".into(),
+        ));
+    }
+    let r = representation(method, attn, e);
+    if !all_finite(&r) {
+        return Err(SwitcherError::BadQuery(
+            "a patch token the attention keeps is not finite".into(),
+        ));
+    }
+    Ok(r)
+}
+
+/// True when no value is NaN or infinite (no early exit, so the loop vectorises).
+pub(crate) fn all_finite(v: &[f32]) -> bool {
+    v.iter().fold(true, |ok, x| ok & x.is_finite())
 }
 
 /// One weight per patch from the CLS→patch attention, summing to one.
@@ -36,11 +74,17 @@ pub fn attention_weights(cfg: &AttnConfig, e: &Embedding) -> Vec<f32> {
     match cfg.gating {
         Gating::Hard => {
             let keep = attn_keep_count(cfg.attn_keep);
-            let mut order: Vec<usize> = (0..PATCHES).collect();
-            order.sort_by(|&a, &b| w[b].total_cmp(&w[a]).then(a.cmp(&b)));
+            // (weight descending, index ascending) is a strict total order, so the `keep`
+            // patches a partial selection finds are the ones a full sort would put first:
+            // the same set in O(n) instead of O(n log n).
+            let mut order: [u8; PATCHES] = std::array::from_fn(|k| k as u8);
+            let rank = |a: &u8, b: &u8| w[*b as usize].total_cmp(&w[*a as usize]).then(a.cmp(b));
+            if keep < PATCHES {
+                order.select_nth_unstable_by(keep, rank);
+            }
             let mut out = vec![0f32; PATCHES];
             for &k in &order[..keep] {
-                out[k] = 1.0 / keep as f32;
+                out[k as usize] = 1.0 / keep as f32;
             }
             out
         }
@@ -79,17 +123,41 @@ fn weighted_pool(e: &Embedding, w: &[f32]) -> Vec<f32> {
 
 /// Cosine similarity; 0 when either vector is zero (no direction to compare).
 pub fn cosine(a: &[f32], b: &[f32]) -> f32 {
-    let (mut ab, mut aa, mut bb) = (0f64, 0f64, 0f64);
-    for (x, y) in a.iter().zip(b) {
-        let (x, y) = (f64::from(*x), f64::from(*y));
-        ab += x * y;
-        aa += x * x;
-        bb += y * y;
-    }
-    if aa == 0.0 || bb == 0.0 {
-        0.0
-    } else {
-        (ab / (aa.sqrt() * bb.sqrt())) as f32
+    let mut out = [0f32];
+    cosines(a, &[b], &mut out);
+    out[0]
+}
+
+/// `out[i] = cosine(query, set[i])`.
+///
+/// Why four at a time: each sum is an f64 chain added in element order (so a result never
+/// depends on how many vectors are compared with it: thresholds, and so classifier digests,
+/// stay what they were), and such a chain is bound by the latency of one add per element.
+/// Four vectors' chains side by side keep the adder busy, and the query's own norm is
+/// summed once per group instead of once per vector.
+pub fn cosines(query: &[f32], set: &[&[f32]], out: &mut [f32]) {
+    for (group, out) in set.chunks(4).zip(out.chunks_mut(4)) {
+        // A short last group is padded with the query; those results are dropped.
+        let g: [&[f32]; 4] = std::array::from_fn(|j| group.get(j).copied().unwrap_or(query));
+        // As `zip` would: the common length (all representations of one head are equal).
+        let m = g.iter().map(|v| v.len()).fold(query.len(), usize::min);
+        let (mut ab, mut bb, mut aa) = ([0f64; 4], [0f64; 4], 0f64);
+        for i in 0..m {
+            let x = f64::from(query[i]);
+            aa += x * x;
+            for j in 0..4 {
+                let y = f64::from(g[j][i]);
+                ab[j] += x * y;
+                bb[j] += y * y;
+            }
+        }
+        for (j, o) in out.iter_mut().enumerate() {
+            *o = if aa == 0.0 || bb[j] == 0.0 {
+                0.0
+            } else {
+                (ab[j] / (aa.sqrt() * bb[j].sqrt())) as f32
+            };
+        }
     }
 }
 
@@ -110,7 +178,9 @@ pub fn prototype(reps: &[&[f32]]) -> Vec<f32> {
 /// Cosine similarity of `query` to each prototype, and the index of the largest (the lowest
 /// index among equals).
 pub fn nearest_prototype(query: &[f32], prototypes: &[Vec<f32>]) -> (usize, Vec<f32>) {
-    let scores: Vec<f32> = prototypes.iter().map(|p| cosine(query, p)).collect();
+    let set: Vec<&[f32]> = prototypes.iter().map(Vec::as_slice).collect();
+    let mut scores = vec![0f32; set.len()];
+    cosines(query, &set, &mut scores);
     (argmax(&scores), scores)
 }
 
@@ -128,6 +198,7 @@ pub(crate) fn argmax(v: &[f32]) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::switcher::rng::SplitMix64;
     use crate::switcher::testutil::constructed;
 
     #[test]
@@ -172,6 +243,71 @@ mod tests {
         let r = representation(Method::Attn, &soft, &e);
         let expected = 51.0 * 0.9 / (51.0 * 0.9 + 205.0 * 0.01);
         assert!((r[7] - expected).abs() < 1e-5);
+    }
+
+    /// The one-vector-at-a-time cosine: f64 sums in element order.
+    fn reference_cosine(a: &[f32], b: &[f32]) -> f32 {
+        let (mut ab, mut aa, mut bb) = (0f64, 0f64, 0f64);
+        for (x, y) in a.iter().zip(b) {
+            let (x, y) = (f64::from(*x), f64::from(*y));
+            ab += x * y;
+            aa += x * x;
+            bb += y * y;
+        }
+        if aa == 0.0 || bb == 0.0 {
+            0.0
+        } else {
+            (ab / (aa.sqrt() * bb.sqrt())) as f32
+        }
+    }
+
+    #[test]
+    fn switcher_batched_cosines_equal_single_ones_bit_for_bit() {
+        let mut rng = SplitMix64::new(9);
+        let query: Vec<f32> = (0..DIM).map(|_| rng.symmetric(1.0)).collect();
+        for n in [1, 3, 4, 7, 33] {
+            let set: Vec<Vec<f32>> = (0..n)
+                .map(|_| (0..DIM).map(|_| rng.symmetric(1.0)).collect())
+                .collect();
+            let refs: Vec<&[f32]> = set.iter().map(Vec::as_slice).collect();
+            let mut out = vec![f32::NAN; n];
+            cosines(&query, &refs, &mut out);
+            for (o, v) in out.iter().zip(&set) {
+                assert_eq!(o.to_bits(), reference_cosine(&query, v).to_bits());
+            }
+        }
+        assert_eq!(
+            cosine(&[1.0, 2.0, 3.0], &[1.0, 2.0]),
+            reference_cosine(&[1.0, 2.0, 3.0], &[1.0, 2.0])
+        );
+    }
+
+    #[test]
+    fn switcher_hard_gating_keeps_what_a_full_sort_keeps() {
+        let mut rng = SplitMix64::new(4);
+        for keep in [0.2, 0.5, 1.0 / 256.0, 1.0] {
+            // Coarse values, so many weights tie and the index order decides.
+            let vals: Vec<f32> = (0..HEADS * PATCHES)
+                .map(|_| (rng.next_f32() * 8.0).floor())
+                .collect();
+            let e = constructed(|k| k % DIM, |h, k| vals[h * PATCHES + k]);
+            let cfg = AttnConfig {
+                gating: Gating::Hard,
+                reduce: Reduce::Mean,
+                attn_keep: keep,
+            };
+            let w: Vec<f32> = (0..PATCHES)
+                .map(|k| (0..HEADS).map(|h| e.attn[h * PATCHES + k]).sum::<f32>() / HEADS as f32)
+                .collect();
+            let mut order: Vec<usize> = (0..PATCHES).collect();
+            order.sort_by(|&a, &b| w[b].total_cmp(&w[a]).then(a.cmp(&b)));
+            let n = attn_keep_count(keep);
+            let mut expected = vec![0f32; PATCHES];
+            for &k in &order[..n] {
+                expected[k] = 1.0 / n as f32;
+            }
+            assert_eq!(attention_weights(&cfg, &e), expected, "attn_keep {keep}");
+        }
     }
 
     #[test]

@@ -5,7 +5,7 @@
 use super::anomaly::{AnomalyDetector, AnomalyScores};
 use super::config::{AttnConfig, Gating, Method, MilConfig, Reduce, SwitcherConfig};
 use super::error::{Result, SwitcherError};
-use super::heads::{nearest_prototype, prototype, representation};
+use super::heads::{checked_representation, nearest_prototype, prototype, representation};
 use super::mil::MilModel;
 use super::{Embedding, DIM};
 use crate::digest::Digest;
@@ -159,28 +159,38 @@ impl TrainedClassifier {
     /// The predicted class of a query and every class's score (cosine similarity to its
     /// prototype, or the MIL probability).
     pub fn classify(&self, query: &Embedding) -> Result<(usize, Vec<f32>)> {
-        query.check()?;
-        Ok(self.classify_unchecked(query))
+        let (class, scores, _) = self.assess(query)?;
+        Ok((class, scores))
     }
 
     fn classify_unchecked(&self, query: &Embedding) -> (usize, Vec<f32>) {
+        let rep = match &self.head {
+            Head::Prototypes(_) => representation(self.config.method, &self.config.attn, query),
+            Head::Mil(_) => Vec::new(),
+        };
+        self.classify_rep(query, &rep)
+    }
+
+    /// The class and scores of `query`, whose representation is `rep` (unused by MIL).
+    fn classify_rep(&self, query: &Embedding, rep: &[f32]) -> (usize, Vec<f32>) {
         match &self.head {
-            Head::Prototypes(p) => nearest_prototype(
-                &representation(self.config.method, &self.config.attn, query),
-                p,
-            ),
+            Head::Prototypes(p) => nearest_prototype(rep, p),
             Head::Mil(m) => m.classify(&query.patches),
         }
     }
 
     /// The query's anomaly scores against each class.
     pub fn anomaly(&self, query: &Embedding) -> Result<AnomalyScores> {
-        query.check()?;
-        Ok(self.anomaly.score(&representation(
-            self.config.method,
-            &self.config.attn,
-            query,
-        )))
+        Ok(self.assess(query)?.2)
+    }
+
+    /// Class, class scores and anomaly scores of a query, from one check and one
+    /// representation of it (what a decision needs; [`classify`](Self::classify) and
+    /// [`anomaly`](Self::anomaly) are its parts).
+    pub fn assess(&self, query: &Embedding) -> Result<(usize, Vec<f32>, AnomalyScores)> {
+        let rep = checked_representation(self.config.method, &self.config.attn, query)?;
+        let (class, scores) = self.classify_rep(query, &rep);
+        Ok((class, scores, self.anomaly.score(&rep)))
     }
 
     /// BLAKE3 of [`TrainedClassifier::to_bytes`].
