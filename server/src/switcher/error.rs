@@ -82,6 +82,18 @@ pub enum SwitcherError {
     /// A query whose shapes do not match the embedding the classifier was trained in.
     #[error("query embedding does not match: {0}")]
     BadQuery(String),
+    /// A quantised backbone whose decisions differ from the fp32 backbone's too often.
+    #[error("{model}: its decisions agree with fp32 on {agreement:.3} of {queries} queries, below the {min:.3} required; keep the fp32 backbone")]
+    Disagrees {
+        /// The refused model.
+        model: PathBuf,
+        /// Share of identical decisions.
+        agreement: f64,
+        /// The share required.
+        min: f64,
+        /// Queries compared.
+        queries: usize,
+    },
     /// The embedding cache directory could not be read or written.
     #[error("embedding cache {path}: {source}")]
     Cache {

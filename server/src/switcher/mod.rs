@@ -10,12 +10,15 @@
 //!   thresholds.
 //! - [`train`]: deterministic training of a [`TrainedClassifier`], its canonical bytes and
 //!   digest; [`decide`]: the per-DS [`Switcher`] and the per-timestep [`Monitor`].
+//! - [`agreement`]: whether the int8 backbone's decisions agree with fp32's, and the gate
+//!   that refuses it when they do not.
 //! - [`synth`]: deterministic synthetic scenes for tests and `bench switcher`.
 //!
 //! Labels are opaque strings: the task graph decides what they name.
 
 #![warn(missing_docs)]
 
+pub mod agreement;
 pub mod anomaly;
 pub mod cache;
 pub mod config;
