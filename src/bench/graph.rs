@@ -9,8 +9,9 @@
 //! one stream of a million such events would hold ~1000 snapshots of a graph of ~10^5
 //! recordings (tens of GB). Events are written in big batches, not one command per append.
 
+use std::ops::ControlFlow;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use anyhow::Context;
 use rand::{Rng, SeedableRng};
@@ -23,8 +24,7 @@ use seeswitch_server::graph::{
 };
 use seeswitch_server::projection::{AsOf, Projection};
 use seeswitch_server::store::{
-    BlobStore, Direction, EventStore, ExpectedVersion, NewEvent, RecordedEvent, SledStore,
-    StoreOptions,
+    BlobStore, EventStore, ExpectedVersion, NewEvent, SledStore, StoreOptions,
 };
 
 /// Options of `bench graph`.
@@ -341,7 +341,9 @@ fn write_log(
     Ok(written)
 }
 
-/// Seconds spent in each stage of a replay of every stream, each stage timed on its own.
+/// Seconds spent in each stage of a replay of every stream: the store's visit alone (read
+/// + envelope), then visit + payload decode, then the whole fold; each stage is the
+/// difference between two of those runs, since the projection never holds decoded events.
 struct Breakdown {
     read_s: f64,
     decode_s: f64,
@@ -350,41 +352,47 @@ struct Breakdown {
 
 fn replay_breakdown(store: &dyn EventStore, tasks: &[(String, u64)]) -> anyhow::Result<Breakdown> {
     let schema = Schema::seeswitch();
-    let (mut read, mut decode, mut apply) = (Duration::ZERO, Duration::ZERO, Duration::ZERO);
-    for (task, last) in tasks {
+    let stage = |decode: bool, apply: bool| -> anyhow::Result<f64> {
         let t = Instant::now();
-        let mut recorded: Vec<RecordedEvent> = Vec::with_capacity(*last as usize + 1);
-        // Pages of the projection's size.
-        while (recorded.len() as u64) <= *last {
-            let page = store.read_stream(task, recorded.len() as u64, Direction::Forward, 1024)?;
-            anyhow::ensure!(!page.is_empty(), "stream {task} ended early");
-            recorded.extend(page);
+        for (task, last) in tasks {
+            let mut g = TaskGraph::new(id(TaskId::new, task.clone()));
+            let (mut failed, mut bytes) = (None, 0usize);
+            store.visit_stream(task, 0, last + 1, &mut |e| {
+                bytes += e.payload.len();
+                if !decode {
+                    return ControlFlow::Continue(());
+                }
+                let step = codec::decode_stored(&schema, e.event_type, e.schema_version, e.payload)
+                    .map_err(anyhow::Error::from)
+                    .and_then(|ev| {
+                        if apply {
+                            g.apply(&ev).map_err(Into::into)
+                        } else {
+                            Ok(())
+                        }
+                    });
+                match step {
+                    Ok(()) => ControlFlow::Continue(()),
+                    Err(err) => {
+                        failed = Some(err);
+                        ControlFlow::Break(())
+                    }
+                }
+            })?;
+            if let Some(err) = failed {
+                return Err(err);
+            }
+            anyhow::ensure!(bytes > 0, "stream {task} is empty");
         }
-        read += t.elapsed();
-        let t = Instant::now();
-        let events: Vec<TaskEvent> = recorded
-            .iter()
-            .map(|e| {
-                codec::decode_stored(
-                    &schema,
-                    &e.event.event_type,
-                    e.event.schema_version,
-                    &e.event.payload,
-                )
-            })
-            .collect::<Result<_, _>>()?;
-        decode += t.elapsed();
-        let t = Instant::now();
-        let mut g = TaskGraph::new(id(TaskId::new, task.clone()));
-        for e in &events {
-            g.apply(e)?;
-        }
-        apply += t.elapsed();
-    }
+        Ok(t.elapsed().as_secs_f64())
+    };
+    let read = stage(false, false)?;
+    let decoded = stage(true, false)?;
+    let applied = stage(true, true)?;
     Ok(Breakdown {
-        read_s: read.as_secs_f64(),
-        decode_s: decode.as_secs_f64(),
-        apply_s: apply.as_secs_f64(),
+        read_s: read,
+        decode_s: (decoded - read).max(0.0),
+        apply_s: (applied - decoded).max(0.0),
     })
 }
 

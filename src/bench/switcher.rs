@@ -10,6 +10,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 use seeswitch_server::digest::Digest;
+use seeswitch_server::switcher::agreement::{self, AgreementSet, MIN_AGREEMENT};
 use seeswitch_server::switcher::embed::{input_tensor, preprocess};
 use seeswitch_server::switcher::synth::{board_scene, png, render};
 use seeswitch_server::switcher::{
@@ -258,6 +259,17 @@ pub fn run(args: SwitcherBenchArgs) -> anyhow::Result<()> {
         }
         head_figs.insert(name.clone(), Value::Object(per_classes));
     }
+    let int8_agreement = match variants.get(1) {
+        Some((_, model)) => Some(int8_agreement(
+            &embedder,
+            model,
+            &frames,
+            &queries_bytes,
+            &labels,
+        )?),
+        None => None,
+    };
+
     let stats = cache.stats();
     if args.json {
         let all = json!({
@@ -266,11 +278,86 @@ pub fn run(args: SwitcherBenchArgs) -> anyhow::Result<()> {
             "frames_per_class": WINDOW,
             "backbone_ms_per_image": backbone,
             "heads": head_figs,
+            "int8_agreement": int8_agreement,
             "cache": {"computed": stats.computed, "memory_hits": stats.memory_hits, "disk_hits": stats.disk_hits},
         });
         println!("{all}");
     }
     Ok(())
+}
+
+/// Agreement of every prototype head's decisions, fp32 backbone against int8, on the
+/// DS-window frames (training), the held-out views and a scene no class shows (queries);
+/// whether [`agreement::qualify`] would let int8 be used.
+fn int8_agreement(
+    fp32: &Embedder,
+    int8_model: &std::path::Path,
+    frames: &[(usize, Vec<u8>)],
+    held_out: &[Vec<u8>],
+    labels: &[&str],
+) -> anyhow::Result<Value> {
+    eprintln!("bench switcher: decisions fp32 vs int8…");
+    // A board no class was taught on: the anomaly verdicts must agree too.
+    let foreign: Vec<Vec<u8>> = (0..3)
+        .flat_map(|c| (0..4).map(move |i| (c, i as f32 * 2.5)))
+        .map(|(c, t)| png(&render(320, 240, Some(78), &board_scene(11, c, t))))
+        .collect();
+    let train: Vec<(&str, &[u8])> = frames
+        .iter()
+        .map(|(c, f)| (labels[*c], f.as_slice()))
+        .collect();
+    let queries: Vec<&[u8]> = held_out.iter().chain(&foreign).map(Vec::as_slice).collect();
+    let set = AgreementSet {
+        train: &train,
+        queries: &queries,
+        t: 5,
+    };
+    let int8 = Embedder::new(EmbedderConfig {
+        model: int8_model.to_path_buf(),
+        ..fp32.config().clone()
+    })?;
+    let mut figs = Map::new();
+    println!(
+        "int8 vs fp32 decisions ({} queries, {} of them a foreign scene):",
+        queries.len(),
+        foreign.len()
+    );
+    let heads = [
+        ("attn_hard_mean", Method::Attn, Gating::Hard),
+        ("attn_soft_mean", Method::Attn, Gating::Soft),
+        ("mean", Method::Mean, Gating::Hard),
+    ];
+    let configs: Vec<SwitcherConfig> = heads
+        .iter()
+        .map(|&(_, method, gating)| SwitcherConfig {
+            method,
+            attn: AttnConfig {
+                gating,
+                ..AttnConfig::default()
+            },
+            ..SwitcherConfig::default()
+        })
+        .collect();
+    let agreements = agreement::decision_agreement(fp32, &int8, &configs, &set)?;
+    for ((name, _, _), a) in heads.iter().zip(&agreements) {
+        let used = a.admit(int8_model, MIN_AGREEMENT).is_ok();
+        println!(
+            "  {name:<15} agree {:>3}/{:<3} ({:.3}; successor differs {}, anomaly differs {}): int8 {}",
+            a.agreeing,
+            a.queries,
+            a.rate(),
+            a.successor_differs,
+            a.anomaly_differs,
+            if used { "usable" } else { "refused" }
+        );
+        figs.insert(
+            name.to_string(),
+            json!({"queries": a.queries, "agreeing": a.agreeing, "rate": a.rate(),
+                   "successor_differs": a.successor_differs, "anomaly_differs": a.anomaly_differs,
+                   "min_agreement": MIN_AGREEMENT, "int8_used": used}),
+        );
+    }
+    Ok(Value::Object(figs))
 }
 
 /// `…/dinov2_vits14.onnx` → `…/dinov2_vits14_int8.onnx`, where `.ci/setup.sh` puts it.
