@@ -342,7 +342,7 @@ fn write_log(
 }
 
 /// Seconds spent in each stage of a replay of every stream: the store's visit alone (read
-/// + envelope), then visit + payload decode, then the whole fold; each stage is the
+/// and envelope), then visit and payload decode, then the whole fold; each stage is the
 /// difference between two of those runs, since the projection never holds decoded events.
 struct Breakdown {
     read_s: f64,

@@ -500,7 +500,7 @@ pub(super) fn concurrent_model<S: EventStore>(s: Arc<S>, scripts: &[Vec<(u8, u8)
 /// through `visit_stream`, which must lend exactly what `read_stream` returns.
 pub(super) fn interleaved_runs<S: EventStore>(s: &S) {
     let mut want: HashMap<&str, Vec<String>> = HashMap::new();
-    let mut n = 0;
+    let mut n = 0u32;
     // Chunk sizes per round: long runs, single events, odd lengths, so that version ranges
     // are and are not consecutive in the log, above and below the index-read threshold.
     for (round, sizes) in [[40, 1], [1, 1], [3, 17], [1, 50], [25, 2]]

@@ -162,7 +162,10 @@ mod tests {
     use crate::switcher::testutil::{embedder, frame};
     use crate::switcher::Method;
 
-    fn set_frames() -> (Vec<(&'static str, Vec<u8>)>, Vec<Vec<u8>>) {
+    /// Labelled encoded frames.
+    type Labelled = Vec<(&'static str, Vec<u8>)>;
+
+    fn set_frames() -> (Labelled, Vec<Vec<u8>>) {
         let labels = ["a", "b"];
         let train = (0..2)
             .flat_map(|c| (0..4).map(move |t| (labels[c], frame(c, t as f32))))
