@@ -135,18 +135,16 @@ impl MilModel {
         let l = Layout::new(din, h, c);
         let p = &self.params;
         let n = bag.len() / din;
-        // Every pre-activation of every instance first, tile by tile (same sums as `dot`).
-        let mut pre = vec![0f32; n * 2 * h];
-        dots_into(bag, &p[l.vu..l.b_vu], din, &mut pre);
         let mut av = vec![0f32; n * h];
         let mut au = vec![0f32; n * h];
         let mut a = vec![0f32; n];
         for k in 0..n {
-            let row = &pre[k * 2 * h..(k + 1) * 2 * h];
+            let x = &bag[k * din..(k + 1) * din];
             let mut ak = p[l.b_w];
             for j in 0..h {
-                let v = row[j] + p[l.b_vu + j];
-                let u = row[h + j] + p[l.b_vu + h + j];
+                let v = dot(x, &p[l.vu + j * din..l.vu + (j + 1) * din]) + p[l.b_vu + j];
+                let u =
+                    dot(x, &p[l.vu + (h + j) * din..l.vu + (h + j + 1) * din]) + p[l.b_vu + h + j];
                 let (tv, su) = (v.tanh(), sigmoid(u));
                 av[k * h + j] = tv;
                 au[k * h + j] = su;
@@ -216,8 +214,18 @@ impl MilModel {
                 dpre[k * 2 * h + h + j] = dg * tv * su * (1.0 - su);
             }
         }
-        let (rows, bias) = grad[l.vu..l.w].split_at_mut(l.b_vu - l.vu);
-        outer_accumulate(rows, bias, &dpre, bag, din);
+        for j in 0..2 * h {
+            let row = &mut grad[l.vu + j * din..l.vu + (j + 1) * din];
+            let mut db = 0f32;
+            for k in 0..n {
+                let d = dpre[k * 2 * h + j];
+                if d != 0.0 {
+                    axpy(row, d, &bag[k * din..(k + 1) * din]);
+                    db += d;
+                }
+            }
+            grad[l.b_vu + j] += db;
+        }
         loss
     }
 
@@ -281,20 +289,23 @@ impl MilModel {
         let (mut m, mut v) = (vec![0f32; len], vec![0f32; len]);
         let keep = 1.0 - cfg.dropout;
         let mut last = f64::NAN;
-        // One mask per bag, refilled every epoch (draws in bag, then feature, order).
-        let mut masks = vec![vec![0f32; din]; if cfg.dropout > 0.0 { bags.len() } else { 0 }];
         for epoch in 1..=cfg.epochs {
-            for mask in &mut masks {
-                for m in mask.iter_mut() {
-                    *m = if drop_rng.next_f32() < keep {
-                        1.0 / keep
-                    } else {
-                        0.0
-                    };
-                }
-            }
-            let masks = (cfg.dropout > 0.0).then_some(masks.as_slice());
-            let (loss, mut g) = model.loss_and_grad(bags, labels, masks);
+            let masks: Option<Vec<Vec<f32>>> = (cfg.dropout > 0.0).then(|| {
+                bags.iter()
+                    .map(|_| {
+                        (0..din)
+                            .map(|_| {
+                                if drop_rng.next_f32() < keep {
+                                    1.0 / keep
+                                } else {
+                                    0.0
+                                }
+                            })
+                            .collect()
+                    })
+                    .collect()
+            });
+            let (loss, mut g) = model.loss_and_grad(bags, labels, masks.as_deref());
             last = loss;
             let norm = g
                 .iter()
@@ -354,127 +365,6 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     s
 }
 
-/// Pairs of rows (instances × weight rows) whose dot products one tile computes together.
-const TILE_X: usize = 2;
-const TILE_W: usize = 2;
-
-/// `out[k·m + r] = dot(x_k, w_r)` for the `din`-wide rows `x_k` of `xs` and `w_r` of `ws`
-/// (`m` rows), each sum exactly as [`dot`] makes it.
-///
-/// Why tiles: a lone `dot` loads two values per multiply-add and waits on two accumulator
-/// chains; a 2×2 tile reuses each loaded chunk twice and keeps eight chains in flight, with
-/// every pair's eight lanes summed in `dot`'s order, so the parameters stay bit-identical.
-fn dots_into(xs: &[f32], ws: &[f32], din: usize, out: &mut [f32]) {
-    let (n, m) = (xs.len() / din, ws.len() / din);
-    fn row(v: &[f32], i: usize, din: usize) -> &[f32] {
-        &v[i * din..(i + 1) * din]
-    }
-    for k0 in (0..n).step_by(TILE_X) {
-        for r0 in (0..m).step_by(TILE_W) {
-            if k0 + TILE_X <= n && r0 + TILE_W <= m {
-                let x = [row(xs, k0, din), row(xs, k0 + 1, din)];
-                let w = [row(ws, r0, din), row(ws, r0 + 1, din)];
-                let t = dot_tile(x, w);
-                for (a, t) in t.iter().enumerate() {
-                    out[(k0 + a) * m + r0..(k0 + a) * m + r0 + TILE_W].copy_from_slice(t);
-                }
-            } else {
-                for k in k0..(k0 + TILE_X).min(n) {
-                    for r in r0..(r0 + TILE_W).min(m) {
-                        out[k * m + r] = dot(row(xs, k, din), row(ws, r, din));
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// [`dot`] of every pair of `x` × `w` at once (all the same length).
-fn dot_tile(x: [&[f32]; TILE_X], w: [&[f32]; TILE_W]) -> [[f32; TILE_W]; TILE_X] {
-    let mut acc = [[[0f32; 8]; TILE_W]; TILE_X];
-    let chunks = x[0]
-        .chunks_exact(8)
-        .zip(x[1].chunks_exact(8))
-        .zip(w[0].chunks_exact(8).zip(w[1].chunks_exact(8)));
-    for ((x0, x1), (w0, w1)) in chunks {
-        for i in 0..8 {
-            acc[0][0][i] += x0[i] * w0[i];
-            acc[0][1][i] += x0[i] * w1[i];
-            acc[1][0][i] += x1[i] * w0[i];
-            acc[1][1][i] += x1[i] * w1[i];
-        }
-    }
-    let full = x[0].len() / 8 * 8;
-    let mut out = [[0f32; TILE_W]; TILE_X];
-    for a in 0..TILE_X {
-        for b in 0..TILE_W {
-            let c = &acc[a][b];
-            let mut s = ((c[0] + c[1]) + (c[2] + c[3])) + ((c[4] + c[5]) + (c[6] + c[7]));
-            for (p, q) in x[a][full..].iter().zip(&w[b][full..]) {
-                s += p * q;
-            }
-            out[a][b] = s;
-        }
-    }
-    out
-}
-
-/// Rows to which [`outer_accumulate`] adds at once.
-const ROWS: usize = 4;
-
-/// For every row `j` of `grad_rows` (`din` wide): `row_j += Σ_k d[k][j]·x_k` and
-/// `grad_bias[j] += Σ_k d[k][j]`, over the instances `x_k` of `bag` in order, skipping zero
-/// `d` (`d` is `[k][rows]`).
-///
-/// Why blocked: adding one instance at a time to a row in memory loads and stores the row
-/// for every instance; here eight columns of four rows stay in registers while every
-/// instance is added, each element still summed in instance order, so the result is the
-/// same to the bit.
-fn outer_accumulate(
-    grad_rows: &mut [f32],
-    grad_bias: &mut [f32],
-    d: &[f32],
-    bag: &[f32],
-    din: usize,
-) {
-    let rows = grad_bias.len();
-    let n = bag.len() / din;
-    for (j, b) in grad_bias.iter_mut().enumerate() {
-        let mut db = 0f32;
-        for k in 0..n {
-            let v = d[k * rows + j];
-            if v != 0.0 {
-                db += v;
-            }
-        }
-        *b += db;
-    }
-    for j0 in (0..rows).step_by(ROWS) {
-        let nj = ROWS.min(rows - j0);
-        for c0 in (0..din).step_by(8) {
-            let w = 8.min(din - c0);
-            let mut acc = [[0f32; 8]; ROWS];
-            for (jj, a) in acc.iter_mut().enumerate().take(nj) {
-                a[..w].copy_from_slice(&grad_rows[(j0 + jj) * din + c0..][..w]);
-            }
-            for k in 0..n {
-                let x = &bag[k * din + c0..][..w];
-                let dk = &d[k * rows + j0..][..nj];
-                for (a, &v) in acc.iter_mut().zip(dk) {
-                    if v != 0.0 {
-                        for (a, x) in a.iter_mut().zip(x) {
-                            *a += v * x;
-                        }
-                    }
-                }
-            }
-            for (jj, a) in acc.iter().enumerate().take(nj) {
-                grad_rows[(j0 + jj) * din + c0..][..w].copy_from_slice(&a[..w]);
-            }
-        }
-    }
-}
-
 fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
     y.iter_mut().zip(x).for_each(|(y, x)| *y += a * x);
 }
@@ -488,48 +378,6 @@ mod tests {
         (0..n)
             .map(|_| (0..p * din).map(|_| r.symmetric(1.0)).collect())
             .collect()
-    }
-
-    #[test]
-    fn switcher_mil_kernels_sum_as_the_plain_loops_bit_for_bit() {
-        // Widths below, at and off the eight lanes; counts that leave partial tiles.
-        for (din, n, m) in [(6, 3, 5), (16, 4, 4), (21, 5, 7), (384, 3, 6)] {
-            let xs = bags(1, n, din, 1).remove(0);
-            let ws = bags(1, m, din, 2).remove(0);
-            let mut out = vec![f32::NAN; n * m];
-            dots_into(&xs, &ws, din, &mut out);
-            for k in 0..n {
-                for r in 0..m {
-                    let want = dot(&xs[k * din..(k + 1) * din], &ws[r * din..(r + 1) * din]);
-                    assert_eq!(out[k * m + r].to_bits(), want.to_bits(), "{din} {k} {r}");
-                }
-            }
-            // One instance-row coefficient in three is zero: those are skipped, as before.
-            let d: Vec<f32> = (0..n * m)
-                .map(|i| if i % 3 == 0 { 0.0 } else { xs[i % xs.len()] })
-                .collect();
-            let (mut rows, mut bias) = (ws.clone(), vec![0.5f32; m]);
-            outer_accumulate(&mut rows, &mut bias, &d, &xs, din);
-            let (mut want_rows, mut want_bias) = (ws.clone(), vec![0.5f32; m]);
-            for j in 0..m {
-                let mut db = 0f32;
-                for k in 0..n {
-                    let v = d[k * m + j];
-                    if v != 0.0 {
-                        axpy(
-                            &mut want_rows[j * din..(j + 1) * din],
-                            v,
-                            &xs[k * din..(k + 1) * din],
-                        );
-                        db += v;
-                    }
-                }
-                want_bias[j] += db;
-            }
-            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&rows), bits(&want_rows), "{din}");
-            assert_eq!(bits(&bias), bits(&want_bias), "{din}");
-        }
     }
 
     #[test]
