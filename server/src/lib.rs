@@ -2,8 +2,10 @@
 //!
 //! Modules, one per concept: `store` (event log + blobs), `graph` (the task-graph domain),
 //! `codec` (domain events as stored payloads), `projection` (graphs by replay, time travel),
-//! `import` (the authors' recordings), `api` (gRPC services).
+//! `import` (the authors' recordings), `api` (gRPC services), `baseline` (the keypoint-matching
+//! Switcher baseline).
 pub mod api;
+pub mod baseline;
 pub mod codec;
 pub mod digest;
 pub mod execution;

@@ -24,7 +24,7 @@ pub mod embed;
 pub mod error;
 pub mod heads;
 pub mod mil;
-mod rng;
+pub(crate) mod rng;
 pub mod synth;
 #[cfg(test)]
 mod tests;
