@@ -5,6 +5,7 @@
 mod bench;
 mod demo;
 mod ds_windows;
+mod eval;
 mod import_cmd;
 mod serve;
 mod store_cmd;
@@ -36,6 +37,9 @@ enum Command {
     Import(import_cmd::ImportCommand),
     /// The DS-window datasets of every task.
     DsWindows(ds_windows::DsWindowsArgs),
+    /// The paper's experiments: JSON, PNG plots and a table in `--out`.
+    #[command(subcommand)]
+    Eval(eval::EvalCommand),
 }
 
 fn main() -> std::process::ExitCode {
@@ -54,6 +58,7 @@ fn main() -> std::process::ExitCode {
         Command::Bench(c) => bench::run(c),
         Command::Import(c) => import_cmd::run(c),
         Command::DsWindows(a) => ds_windows::run(a),
+        Command::Eval(c) => eval::run(c),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

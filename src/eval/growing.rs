@@ -1,0 +1,493 @@
+//! `seeswitch eval growing-classes`: the paper's controlled experiment (Sec. V-A). The 8 board
+//! states (door open/closed × peg at `l_A`/absent × probe at `l_B`/absent) are put in a
+//! seeded order; for k = 2..8 the first k compete. Each state has one demonstration (the
+//! look over the board, on the nominal scene) and N test executions (the demonstration
+//! replayed on a fresh scene, optionally with distractors, lighting and camera jitter). The
+//! frames of the decision state's dwell train every head; each test frame is one decision.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::Context;
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use seeswitch_server::baseline::{KeypointClassifier, KeypointConfig};
+use seeswitch_server::digest::Digest;
+use seeswitch_server::switcher::synth::png;
+use seeswitch_server::switcher::{
+    train, AttnConfig, Embedder, Embedding, EmbeddingCache, Gating, Method, Reduce, SwitcherConfig,
+};
+use seeswitch_sim::dataset::{controlled_states, replay};
+use seeswitch_sim::{
+    contact_sheet, BoardState, Demonstrator, NoiseConfig, RgbImage, SceneConfig, Sim,
+    VariationConfig,
+};
+use serde::Serialize;
+
+use super::{bar, write_json};
+
+/// Frames of the dwell at the inspection pose (1 s at 20 Hz): the decision state's window.
+const DWELL: usize = 20;
+
+/// Options of `eval growing-classes`.
+#[derive(clap::Args, Debug)]
+pub struct GrowingArgs {
+    /// Seed of the class order, the scenes, the demonstrator and every head.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Test executions per class (the paper: 5).
+    #[arg(long, default_value_t = 5)]
+    pub executions: usize,
+    /// Output folder (created): `growing-classes.json`, `growing-classes.png`, `states.png`.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Distractor objects on the test executions' scenes.
+    #[arg(long, default_value_t = 0)]
+    pub distractors: usize,
+    /// Vary the lighting of the test executions.
+    #[arg(long)]
+    pub lighting: bool,
+    /// Camera-mount jitter of the test executions, metres (rotation 10× this, radians).
+    #[arg(long, default_value_t = 0.0)]
+    pub jitter: f64,
+    /// Frames taken from each recording's decision window, evenly spaced (2..=20).
+    #[arg(long, default_value_t = 5)]
+    pub frames: usize,
+    /// Fewest competing classes.
+    #[arg(long, default_value_t = 2)]
+    pub min_classes: usize,
+    /// Most competing classes.
+    #[arg(long, default_value_t = 8)]
+    pub max_classes: usize,
+    /// Heads to evaluate, comma separated (default: all; see `--help` of `eval`).
+    #[arg(long, value_delimiter = ',')]
+    pub heads: Vec<String>,
+    /// Epochs of the MIL head (the reference's 1000 take minutes per class count here).
+    #[arg(long, default_value_t = 1000)]
+    pub mil_epochs: usize,
+    /// Embedding cache folder (default: OUT/embeddings); share it between runs.
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
+    /// ONNX Runtime intra-op threads of the backbone.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+}
+
+/// A head under evaluation: a Switcher config, or the keypoint baseline.
+#[derive(Clone, Debug)]
+enum Head {
+    Switcher(SwitcherConfig),
+    Keypoint,
+}
+
+/// Every head by name, in table order: the Switcher's prototype heads (`attn` in its four
+/// gating × reduction variants), MIL, and the keypoint baseline.
+fn all_heads(seed: u64, mil_epochs: usize) -> Vec<(String, Head)> {
+    let cfg = |method, gating, reduce| {
+        let mut c = SwitcherConfig {
+            method,
+            attn: AttnConfig {
+                gating,
+                reduce,
+                ..AttnConfig::default()
+            },
+            seed,
+            ..SwitcherConfig::default()
+        };
+        c.mil.epochs = mil_epochs;
+        Head::Switcher(c)
+    };
+    let mut v = vec![
+        ("mean".into(), cfg(Method::Mean, Gating::Hard, Reduce::Mean)),
+        (
+            "concat".into(),
+            cfg(Method::Concat, Gating::Hard, Reduce::Mean),
+        ),
+    ];
+    for (g, gn) in [(Gating::Hard, "hard"), (Gating::Soft, "soft")] {
+        for (r, rn) in [(Reduce::Mean, "mean"), (Reduce::Max, "max")] {
+            v.push((format!("attn-{gn}-{rn}"), cfg(Method::Attn, g, r)));
+        }
+    }
+    v.push(("mil".into(), cfg(Method::Mil, Gating::Hard, Reduce::Mean)));
+    v.push(("keypoint".into(), Head::Keypoint));
+    v
+}
+
+/// The name of the label-shuffled control (the `mean` head trained on permuted labels).
+const SHUFFLED: &str = "mean-shuffled";
+
+/// One recording's decision-window frames.
+struct Frames {
+    images: Vec<RgbImage>,
+    embeddings: Vec<Arc<Embedding>>,
+    digests: Vec<Digest>,
+}
+
+/// One board state's data.
+struct State {
+    name: String,
+    demo: Frames,
+    executions: Vec<Frames>,
+}
+
+/// One class's counts.
+#[derive(Serialize, Debug, Clone)]
+struct ClassResult {
+    state: String,
+    correct_frames: usize,
+    frames: usize,
+    successful_executions: usize,
+    executions: usize,
+}
+
+/// One head at one class count.
+#[derive(Serialize, Debug, Clone)]
+struct HeadResult {
+    head: String,
+    classes: usize,
+    /// Fraction of test frames assigned their own class.
+    frame_accuracy: f64,
+    /// Fraction of test executions most of whose frames were assigned their own class.
+    execution_success: f64,
+    per_class: Vec<ClassResult>,
+    train_ms: f64,
+}
+
+#[derive(Serialize)]
+struct Report {
+    seed: u64,
+    executions: usize,
+    frames_per_window: usize,
+    mil_epochs: usize,
+    test_variation: VariationConfig,
+    /// The seeded class order: k classes are the first k.
+    order: Vec<String>,
+    results: Vec<HeadResult>,
+    embedded_frames: u64,
+    wall_s: f64,
+}
+
+/// Indices of `n` frames evenly spaced inside the dwell that ends at `len`.
+fn window_indices(len: usize, n: usize) -> Vec<usize> {
+    let start = len.saturating_sub(DWELL);
+    (0..n).map(|j| start + (j + 1) * DWELL / (n + 1)).collect()
+}
+
+/// Records every state's demonstration and test executions (frames only).
+fn record(
+    a: &GrowingArgs,
+    states: &[BoardState],
+    test_variation: &VariationConfig,
+) -> anyhow::Result<Vec<(String, Vec<RgbImage>, Vec<Vec<RgbImage>>)>> {
+    let pb = bar((states.len() * (1 + a.executions)) as u64, "recording");
+    let mut out = Vec::new();
+    for (si, board) in states.iter().enumerate() {
+        let scene = |k: usize, variation: VariationConfig| SceneConfig {
+            seed: a
+                .seed
+                .wrapping_mul(1000)
+                .wrapping_add((si * 100 + k) as u64),
+            board: *board,
+            variation,
+            fr3_dir: None,
+        };
+        let mut sim = Sim::new(&scene(0, VariationConfig::default()))
+            .with_context(|| format!("building the scene of {}", board.name()))?;
+        let mut demo = Demonstrator::new(a.seed.wrapping_add(si as u64), NoiseConfig::default());
+        let look = demo.look_over_board(&mut sim)?;
+        let idx = window_indices(look.len(), a.frames);
+        let pick = |s: &[seeswitch_sim::SimSample]| -> Vec<RgbImage> {
+            idx.iter().map(|&i| s[i].frame.clone()).collect()
+        };
+        let demo_frames = pick(&look);
+        pb.inc(1);
+        let mut execs = Vec::new();
+        for k in 1..=a.executions {
+            let mut sim = Sim::new(&scene(k, test_variation.clone()))?;
+            let run = replay(&mut sim, &look)?;
+            execs.push(pick(&run));
+            pb.inc(1);
+        }
+        out.push((board.name(), demo_frames, execs));
+    }
+    pb.finish_and_clear();
+    Ok(out)
+}
+
+/// Embeds every frame through the cache, in batches, showing progress.
+fn embed_all(
+    cache: &EmbeddingCache,
+    embedder: &Embedder,
+    images: &[&RgbImage],
+) -> anyhow::Result<(Vec<Arc<Embedding>>, Vec<Digest>)> {
+    let pb = bar(images.len() as u64, "embedding");
+    let mut embeddings = Vec::with_capacity(images.len());
+    let mut digests = Vec::with_capacity(images.len());
+    for chunk in images.chunks(8) {
+        let encoded: Vec<Vec<u8>> = chunk.iter().map(|i| png(i)).collect();
+        let refs: Vec<&[u8]> = encoded.iter().map(Vec::as_slice).collect();
+        embeddings.extend(cache.embed_frames(embedder, &refs)?);
+        digests.extend(encoded.iter().map(|e| Digest::of(e)));
+        pb.inc(chunk.len() as u64);
+    }
+    pb.finish_and_clear();
+    Ok((embeddings, digests))
+}
+
+/// Scores one head on the first `k` states of `states`.
+fn evaluate(
+    name: &str,
+    head: &Head,
+    states: &[&State],
+    shuffle_seed: Option<u64>,
+) -> anyhow::Result<HeadResult> {
+    let started = Instant::now();
+    let k = states.len();
+    // Predicts the class index (into `states`) of a test frame.
+    let predict: Box<dyn Fn(&Frames, usize) -> anyhow::Result<usize>> = match head {
+        Head::Switcher(config) => {
+            let mut labels: Vec<&str> = states
+                .iter()
+                .flat_map(|s| s.demo.images.iter().map(|_| s.name.as_str()))
+                .collect();
+            if let Some(seed) = shuffle_seed {
+                labels.shuffle(&mut rand::rngs::StdRng::seed_from_u64(seed));
+            }
+            let examples: Vec<(&str, Digest, &Embedding)> = states
+                .iter()
+                .flat_map(|s| s.demo.digests.iter().zip(&s.demo.embeddings))
+                .zip(&labels)
+                .map(|((d, e), l)| (*l, *d, e.as_ref()))
+                .collect();
+            let clf = train(config, &examples).with_context(|| format!("training {name}"))?;
+            let index: BTreeMap<String, usize> = states
+                .iter()
+                .enumerate()
+                .map(|(i, s)| (s.name.clone(), i))
+                .collect();
+            Box::new(move |f: &Frames, j: usize| {
+                let (c, _) = clf.classify(&f.embeddings[j])?;
+                Ok(index[&clf.labels()[c]])
+            })
+        }
+        Head::Keypoint => {
+            let per_class: Vec<Vec<&RgbImage>> = states
+                .iter()
+                .map(|s| s.demo.images.iter().collect())
+                .collect();
+            let clf = KeypointClassifier::train(KeypointConfig::default(), &per_class);
+            Box::new(move |f: &Frames, j: usize| Ok(clf.classify(&f.images[j]).0))
+        }
+    };
+    let mut per_class = Vec::with_capacity(k);
+    for (truth, s) in states.iter().enumerate() {
+        let mut r = ClassResult {
+            state: s.name.clone(),
+            correct_frames: 0,
+            frames: 0,
+            successful_executions: 0,
+            executions: s.executions.len(),
+        };
+        for exec in &s.executions {
+            let mut correct = 0;
+            for j in 0..exec.images.len() {
+                correct += usize::from(predict(exec, j)? == truth);
+            }
+            r.correct_frames += correct;
+            r.frames += exec.images.len();
+            r.successful_executions += usize::from(2 * correct > exec.images.len());
+        }
+        per_class.push(r);
+    }
+    let ratio = |n: usize, d: usize| if d == 0 { 0.0 } else { n as f64 / d as f64 };
+    let sum = |f: fn(&ClassResult) -> usize| per_class.iter().map(f).sum::<usize>();
+    Ok(HeadResult {
+        head: name.to_string(),
+        classes: k,
+        frame_accuracy: ratio(sum(|c| c.correct_frames), sum(|c| c.frames)),
+        execution_success: ratio(sum(|c| c.successful_executions), sum(|c| c.executions)),
+        per_class,
+        train_ms: started.elapsed().as_secs_f64() * 1e3,
+    })
+}
+
+/// Runs the experiment.
+pub fn run(a: GrowingArgs) -> anyhow::Result<()> {
+    let started = Instant::now();
+    anyhow::ensure!(
+        (2..=DWELL).contains(&a.frames),
+        "--frames must be in 2..=20 (training needs two frames per class; the window has 20)"
+    );
+    anyhow::ensure!(a.executions >= 1, "--executions must be at least 1");
+    let all_states = controlled_states();
+    anyhow::ensure!(
+        2 <= a.min_classes && a.min_classes <= a.max_classes && a.max_classes <= all_states.len(),
+        "need 2 <= --min-classes <= --max-classes <= {}",
+        all_states.len()
+    );
+    let known = all_heads(a.seed, a.mil_epochs);
+    let heads: Vec<(String, Head)> = if a.heads.is_empty() {
+        known
+    } else {
+        a.heads
+            .iter()
+            .map(|h| {
+                known.iter().find(|(n, _)| n == h).cloned().ok_or_else(|| {
+                    let names: Vec<&str> = known.iter().map(|(n, _)| n.as_str()).collect();
+                    anyhow::anyhow!("unknown head '{h}'; known: {}", names.join(", "))
+                })
+            })
+            .collect::<anyhow::Result<_>>()?
+    };
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+
+    let mut order = all_states;
+    order.shuffle(&mut rand::rngs::StdRng::seed_from_u64(a.seed));
+    let order = &order[..a.max_classes];
+    let test_variation = VariationConfig {
+        distractors: a.distractors,
+        lighting: a.lighting,
+        camera_jitter: a.jitter,
+        colours: false,
+    };
+    tracing::info!(
+        seed = a.seed,
+        ?test_variation,
+        "recording {} states",
+        order.len()
+    );
+    let recorded = record(&a, order, &test_variation)?;
+
+    let embedder = Embedder::from_env(a.threads).context("loading the DINOv2 backbone")?;
+    let cache_dir = a.cache.clone().unwrap_or_else(|| a.out.join("embeddings"));
+    let total_frames = recorded.len() * (1 + a.executions) * a.frames;
+    let cache = EmbeddingCache::open(&cache_dir, total_frames)
+        .with_context(|| format!("opening the embedding cache {}", cache_dir.display()))?;
+    let images: Vec<&RgbImage> = recorded
+        .iter()
+        .flat_map(|(_, d, e)| d.iter().chain(e.iter().flatten()))
+        .collect();
+    let (mut embeddings, mut digests) = embed_all(&cache, &embedder, &images)?;
+    let mut take = |images: Vec<RgbImage>| {
+        let n = images.len();
+        Frames {
+            embeddings: embeddings.drain(..n).collect(),
+            digests: digests.drain(..n).collect(),
+            images,
+        }
+    };
+    let mut states = Vec::new();
+    for (name, demo, execs) in recorded {
+        let demo = take(demo);
+        let executions = execs.into_iter().map(&mut take).collect();
+        states.push(State {
+            name,
+            demo,
+            executions,
+        });
+    }
+    let sheet: Vec<RgbImage> = states
+        .iter()
+        .flat_map(|s| [s.demo.images[0].clone(), s.executions[0].images[0].clone()])
+        .collect();
+    contact_sheet(&sheet, 4)
+        .save(a.out.join("states.png"))
+        .context("writing states.png")?;
+
+    let ks: Vec<usize> = (a.min_classes..=a.max_classes).collect();
+    let pb = bar((ks.len() * (heads.len() + 1)) as u64, "evaluating");
+    let mut results = Vec::new();
+    for &k in &ks {
+        let subset: Vec<&State> = states[..k].iter().collect();
+        for (name, head) in &heads {
+            pb.set_message(format!("{name} k={k}"));
+            results.push(evaluate(name, head, &subset, None)?);
+            pb.inc(1);
+        }
+        let mean = all_heads(a.seed, a.mil_epochs).swap_remove(0).1;
+        results.push(evaluate(SHUFFLED, &mean, &subset, Some(a.seed ^ k as u64))?);
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+
+    let mut names: Vec<String> = heads.iter().map(|(n, _)| n.clone()).collect();
+    names.push(SHUFFLED.into());
+    print_table(&names, &ks, &results);
+    let series: Vec<(String, Vec<(u32, f64)>)> = names
+        .iter()
+        .map(|n| {
+            let pts = results
+                .iter()
+                .filter(|r| &r.head == n)
+                .map(|r| (r.classes as u32, 100.0 * r.frame_accuracy))
+                .collect();
+            (n.clone(), pts)
+        })
+        .collect();
+    let title = format!(
+        "decision success, seed {}, {} test executions/class, distractors {}{}{}",
+        a.seed,
+        a.executions,
+        a.distractors,
+        if a.lighting { ", lighting" } else { "" },
+        if a.jitter > 0.0 { ", jitter" } else { "" }
+    );
+    super::plot::lines(
+        &a.out.join("growing-classes.png"),
+        &title,
+        "competing classes",
+        "test frames decided correctly (%)",
+        &series,
+    )?;
+    let report = Report {
+        seed: a.seed,
+        executions: a.executions,
+        frames_per_window: a.frames,
+        mil_epochs: a.mil_epochs,
+        test_variation,
+        order: order.iter().map(BoardState::name).collect(),
+        results,
+        embedded_frames: cache.stats().computed,
+        wall_s: started.elapsed().as_secs_f64(),
+    };
+    write_json(&a.out.join("growing-classes.json"), &report)?;
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+/// The paper's table: one row per head, one column per class count, % of test frames.
+fn print_table(names: &[String], ks: &[usize], results: &[HeadResult]) {
+    let mut header = format!("{:<16}", "head \\ classes");
+    for k in ks {
+        header.push_str(&format!(" {k:>6}"));
+    }
+    println!("{header}");
+    for n in names {
+        let mut row = format!("{n:<16}");
+        for k in ks {
+            let cell = results
+                .iter()
+                .find(|r| &r.head == n && r.classes == *k)
+                .map_or("-".into(), |r| format!("{:.1}", 100.0 * r.frame_accuracy));
+            row.push_str(&format!(" {cell:>6}"));
+        }
+        println!("{row}");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn window_frames_are_evenly_spaced_inside_the_dwell() {
+        assert_eq!(window_indices(100, 4), vec![84, 88, 92, 96]);
+        assert_eq!(window_indices(100, 19), (81..100).collect::<Vec<_>>());
+        let heads = all_heads(3, 10);
+        assert_eq!(heads.len(), 8);
+        assert!(heads.iter().any(|(n, _)| n == "attn-soft-max"));
+    }
+}
