@@ -133,6 +133,16 @@ struct State {
     executions: Vec<Frames>,
 }
 
+/// One state's recorded frames, before embedding.
+struct Recorded {
+    name: String,
+    demo: Vec<RgbImage>,
+    executions: Vec<Vec<RgbImage>>,
+}
+
+/// Predicts the class (an index into the competing states) of a test recording's frame.
+type Predictor = Box<dyn Fn(&Frames, usize) -> anyhow::Result<usize>>;
+
 /// One class's counts.
 #[derive(Serialize, Debug, Clone)]
 struct ClassResult {
@@ -181,7 +191,7 @@ fn record(
     a: &GrowingArgs,
     states: &[BoardState],
     test_variation: &VariationConfig,
-) -> anyhow::Result<Vec<(String, Vec<RgbImage>, Vec<Vec<RgbImage>>)>> {
+) -> anyhow::Result<Vec<Recorded>> {
     let pb = bar((states.len() * (1 + a.executions)) as u64, "recording");
     let mut out = Vec::new();
     for (si, board) in states.iter().enumerate() {
@@ -211,7 +221,11 @@ fn record(
             execs.push(pick(&run));
             pb.inc(1);
         }
-        out.push((board.name(), demo_frames, execs));
+        out.push(Recorded {
+            name: board.name(),
+            demo: demo_frames,
+            executions: execs,
+        });
     }
     pb.finish_and_clear();
     Ok(out)
@@ -246,8 +260,7 @@ fn evaluate(
 ) -> anyhow::Result<HeadResult> {
     let started = Instant::now();
     let k = states.len();
-    // Predicts the class index (into `states`) of a test frame.
-    let predict: Box<dyn Fn(&Frames, usize) -> anyhow::Result<usize>> = match head {
+    let predict: Predictor = match head {
         Head::Switcher(config) => {
             let mut labels: Vec<&str> = states
                 .iter()
@@ -368,7 +381,7 @@ pub fn run(a: GrowingArgs) -> anyhow::Result<()> {
         .with_context(|| format!("opening the embedding cache {}", cache_dir.display()))?;
     let images: Vec<&RgbImage> = recorded
         .iter()
-        .flat_map(|(_, d, e)| d.iter().chain(e.iter().flatten()))
+        .flat_map(|r| r.demo.iter().chain(r.executions.iter().flatten()))
         .collect();
     let (mut embeddings, mut digests) = embed_all(&cache, &embedder, &images)?;
     let mut take = |images: Vec<RgbImage>| {
@@ -380,11 +393,11 @@ pub fn run(a: GrowingArgs) -> anyhow::Result<()> {
         }
     };
     let mut states = Vec::new();
-    for (name, demo, execs) in recorded {
-        let demo = take(demo);
-        let executions = execs.into_iter().map(&mut take).collect();
+    for r in recorded {
+        let demo = take(r.demo);
+        let executions = r.executions.into_iter().map(&mut take).collect();
         states.push(State {
-            name,
+            name: r.name,
             demo,
             executions,
         });
