@@ -5,6 +5,7 @@
 mod bench;
 mod demo;
 mod ds_windows;
+mod eval;
 mod export_cmd;
 mod import_cmd;
 mod serve;
@@ -41,6 +42,9 @@ enum Command {
     /// Export recorded sessions (MCAP, for Foxglove).
     #[command(subcommand)]
     Export(export_cmd::ExportCommand),
+    /// The paper's experiments: JSON, PNG plots and a table in `--out`.
+    #[command(subcommand)]
+    Eval(eval::EvalCommand),
 }
 
 fn main() -> std::process::ExitCode {
@@ -60,6 +64,7 @@ fn main() -> std::process::ExitCode {
         Command::Import(c) => import_cmd::run(c),
         Command::DsWindows(a) => ds_windows::run(a),
         Command::Export(c) => export_cmd::run(c),
+        Command::Eval(c) => eval::run(c),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
