@@ -16,7 +16,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for f in &files {
         println!("cargo:rerun-if-changed={}", f.display());
     }
+    // The descriptor set feeds server reflection (`grpcurl list` needs no .proto files).
+    let descriptors = PathBuf::from(std::env::var("OUT_DIR")?).join("seeswitch_descriptor.bin");
     tonic_prost_build::configure()
+        .file_descriptor_set_path(descriptors)
         .build_server(true)
         .build_client(true)
         .compile_protos(&files, &[PathBuf::from("proto")])?;

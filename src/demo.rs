@@ -14,12 +14,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use seeswitch_client::{
-    Answer, ExecutionReport, Executor, HistoryClient, Robot, Sensed, TeachClient, User,
+    Answer, Endpoint, ExecutionReport, Executor, HistoryClient, Robot, Sensed, TeachClient, User,
 };
 use seeswitch_proto::v1::{
     AnomalyRequest, Directive, ExecuteOpen, RecordingHeader, Sample, TeachingModality,
 };
 use seeswitch_server::api::{serve, AppState};
+use seeswitch_server::principals::Role;
 use seeswitch_server::store::{SledStore, StoreOptions};
 use seeswitch_server::switcher::{Embedder, SwitcherConfig};
 use seeswitch_sim::{
@@ -165,6 +166,18 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         &store_dir.with_extension("embeddings"),
         SwitcherConfig::default(),
     )?;
+    // One principal per part the demo plays; the server records each as its events' actor.
+    let token = |name: &str, role: Role| {
+        state
+            .principals
+            .ensure(name, &[role], "local:demo")
+            .map(|t| t.token)
+    };
+    let tokens = DemoTokens {
+        teacher: token("teacher:demo-user", Role::Teacher)?,
+        robot: token("robot:fr3-sim", Role::Robot)?,
+        auditor: token("auditor:demo", Role::Auditor)?,
+    };
     let rt = tokio::runtime::Runtime::new()?;
     let summary = rt.block_on(async {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
@@ -174,7 +187,7 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
             let _ = stopped.await;
         }));
         tracing::info!(%addr, store = %store_dir.display(), "server up");
-        let result = scenario(&addr, &mut sim, a.seed).await;
+        let result = scenario(&addr, &tokens, &mut sim, a.seed).await;
         let _ = stop.send(());
         server.await??;
         result
@@ -276,10 +289,22 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
 
 type Scenario = (Vec<Run>, bool, u64, seeswitch_sim::RgbImage);
 
-async fn scenario(addr: &str, sim: &mut Sim, seed: u64) -> anyhow::Result<Scenario> {
-    let mut teacher = TeachClient::connect(addr, "teacher:demo-user").await?;
-    let mut exec = Executor::connect(addr, "robot:fr3-sim").await?;
-    let mut history = HistoryClient::connect(addr).await?;
+/// Bearer tokens of the demo's principals.
+struct DemoTokens {
+    teacher: String,
+    robot: String,
+    auditor: String,
+}
+
+async fn scenario(
+    addr: &str,
+    tokens: &DemoTokens,
+    sim: &mut Sim,
+    seed: u64,
+) -> anyhow::Result<Scenario> {
+    let mut teacher = TeachClient::connect(&Endpoint::new(addr, &tokens.teacher)).await?;
+    let mut exec = Executor::connect(&Endpoint::new(addr, &tokens.robot)).await?;
+    let mut history = HistoryClient::connect(&Endpoint::new(addr, &tokens.auditor)).await?;
     let mut demonstrator = Demonstrator::new(seed, NoiseConfig::default()).recording(true);
     let mut runs = Vec::new();
 

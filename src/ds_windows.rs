@@ -53,7 +53,12 @@ pub fn run(a: DsWindowsArgs) -> anyhow::Result<()> {
     let store: Arc<dyn EventStore> = Arc::new(open_existing(&a.store)?);
     // Each task is read once, at its latest version: snapshots would not be reused.
     let projection = Projection::new(store.clone(), 0);
-    let streams = store.streams().context("listing the store's tasks")?;
+    let streams: Vec<_> = store
+        .streams()
+        .context("listing the store's tasks")?
+        .into_iter()
+        .filter(|(s, _)| !seeswitch_server::principals::is_system_stream(s))
+        .collect();
     let mut rows = Vec::new();
     for (task, _) in &streams {
         let g = projection

@@ -3,9 +3,11 @@
 //! Errors are `anyhow` here, at the binary's edge; the libraries use typed `thiserror` errors.
 
 mod bench;
+mod cert;
 mod demo;
 mod ds_windows;
 mod import_cmd;
+mod principal_cmd;
 mod serve;
 mod store_cmd;
 
@@ -36,6 +38,12 @@ enum Command {
     Import(import_cmd::ImportCommand),
     /// The DS-window datasets of every task.
     DsWindows(ds_windows::DsWindowsArgs),
+    /// Principals, roles and tokens of a store (its server stopped): the first admin.
+    #[command(subcommand)]
+    Principal(principal_cmd::PrincipalCommandArgs),
+    /// A local CA and TLS certificates for the server and for clients.
+    #[command(subcommand)]
+    Cert(cert::CertCommand),
 }
 
 fn main() -> std::process::ExitCode {
@@ -54,6 +62,8 @@ fn main() -> std::process::ExitCode {
         Command::Bench(c) => bench::run(c),
         Command::Import(c) => import_cmd::run(c),
         Command::DsWindows(a) => ds_windows::run(a),
+        Command::Principal(c) => principal_cmd::run(c),
+        Command::Cert(c) => cert::run(c),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

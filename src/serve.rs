@@ -1,37 +1,210 @@
-//! `seeswitch serve`: the gRPC server on an embedded sled store.
+//! `seeswitch serve`: the gRPC server on an embedded sled store, with TLS, metrics and limits.
+//!
+//! Settings come from, highest first: command-line flags, `SEESWITCH_*` environment
+//! variables, the TOML file of `--config`, then defaults.
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::Context;
+use seeswitch_server::api::{AppState, CallLimits, ServeOptions, TlsFiles};
 use seeswitch_server::store::{EventStore, SledStore, StoreOptions};
 
 /// Options of `serve`.
 #[derive(clap::Args)]
 pub struct ServeArgs {
+    /// TOML file of settings (the flags and SEESWITCH_* variables override it).
+    #[arg(long, env = "SEESWITCH_CONFIG")]
+    pub config: Option<PathBuf>,
     /// Directory of the store (created if missing).
-    #[arg(long)]
-    pub store: PathBuf,
-    /// Address to listen on.
-    #[arg(long, default_value = "127.0.0.1:50051")]
-    pub listen: SocketAddr,
+    #[arg(long, env = "SEESWITCH_STORE")]
+    pub store: Option<PathBuf>,
+    /// Address to listen on [default: 127.0.0.1:50051].
+    #[arg(long, env = "SEESWITCH_LISTEN")]
+    pub listen: Option<SocketAddr>,
+    /// Address of the Prometheus metrics endpoint (`GET /metrics`); none unless set.
+    #[arg(long, env = "SEESWITCH_METRICS_LISTEN")]
+    pub metrics_listen: Option<SocketAddr>,
+    /// The server's certificate chain (PEM); with --tls-key, the server speaks only TLS.
+    #[arg(long, env = "SEESWITCH_TLS_CERT")]
+    pub tls_cert: Option<PathBuf>,
+    /// The server's private key (PEM).
+    #[arg(long, env = "SEESWITCH_TLS_KEY")]
+    pub tls_key: Option<PathBuf>,
+    /// Require client certificates signed by this CA (PEM): mutual TLS.
+    #[arg(long, env = "SEESWITCH_CLIENT_CA")]
+    pub client_ca: Option<PathBuf>,
+    /// Sustained calls per second per principal [default: 200].
+    #[arg(long, env = "SEESWITCH_REQUESTS_PER_SECOND")]
+    pub requests_per_second: Option<f64>,
+    /// Calls above the sustained rate a principal may burst [default: 400].
+    #[arg(long, env = "SEESWITCH_BURST")]
+    pub burst: Option<u32>,
+    /// Calls (streams included) one principal may have open at once [default: 64].
+    #[arg(long, env = "SEESWITCH_MAX_STREAMS")]
+    pub max_streams: Option<u32>,
+    /// Largest gRPC message in bytes [default: 16 MiB].
+    #[arg(long, env = "SEESWITCH_MAX_MESSAGE_BYTES")]
+    pub max_message_bytes: Option<usize>,
+}
+
+/// The settings file: every field optional, the same names as the flags.
+#[derive(serde::Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct FileConfig {
+    store: Option<PathBuf>,
+    listen: Option<SocketAddr>,
+    metrics_listen: Option<SocketAddr>,
+    tls: Option<FileTls>,
+    limits: Option<FileLimits>,
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileTls {
+    cert: PathBuf,
+    key: PathBuf,
+    client_ca: Option<PathBuf>,
+}
+
+#[derive(serde::Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct FileLimits {
+    requests_per_second: Option<f64>,
+    burst: Option<u32>,
+    max_streams: Option<u32>,
+    max_message_bytes: Option<usize>,
+}
+
+/// The settings after merging flags, environment and file.
+struct Settings {
+    store: PathBuf,
+    listen: SocketAddr,
+    metrics_listen: Option<SocketAddr>,
+    options: ServeOptions,
+}
+
+fn read(path: &Path, what: &str) -> anyhow::Result<Vec<u8>> {
+    std::fs::read(path).with_context(|| format!("reading the {what} {}", path.display()))
+}
+
+impl ServeArgs {
+    fn settings(self) -> anyhow::Result<Settings> {
+        let file: FileConfig = match &self.config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading the config file {}", p.display()))?;
+                toml::from_str(&text).with_context(|| format!("in {}", p.display()))?
+            }
+            None => FileConfig::default(),
+        };
+        let store = self.store.or(file.store).context(
+            "no store: give --store DIR (or SEESWITCH_STORE, or `store = ...` in the config file)",
+        )?;
+        let file_tls = file.tls;
+        let cert = self.tls_cert.or(file_tls.as_ref().map(|t| t.cert.clone()));
+        let key = self.tls_key.or(file_tls.as_ref().map(|t| t.key.clone()));
+        let client_ca = self
+            .client_ca
+            .or(file_tls.as_ref().and_then(|t| t.client_ca.clone()));
+        let tls = match (cert, key) {
+            (Some(c), Some(k)) => Some(TlsFiles {
+                cert_pem: read(&c, "TLS certificate")?,
+                key_pem: read(&k, "TLS key")?,
+                client_ca_pem: client_ca
+                    .map(|p| read(&p, "client CA certificate"))
+                    .transpose()?,
+            }),
+            (None, None) if client_ca.is_none() => None,
+            _ => anyhow::bail!(
+                "TLS needs both a certificate and a key (--tls-cert and --tls-key); a client CA needs them too"
+            ),
+        };
+        let fl = file.limits.unwrap_or_default();
+        let d = CallLimits::default();
+        let limits = CallLimits {
+            requests_per_second: self
+                .requests_per_second
+                .or(fl.requests_per_second)
+                .unwrap_or(d.requests_per_second),
+            burst: self.burst.or(fl.burst).unwrap_or(d.burst),
+            max_streams: self.max_streams.or(fl.max_streams).unwrap_or(d.max_streams),
+        };
+        Ok(Settings {
+            store,
+            listen: self
+                .listen
+                .or(file.listen)
+                .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 50051))),
+            metrics_listen: self.metrics_listen.or(file.metrics_listen),
+            options: ServeOptions {
+                tls,
+                limits,
+                max_message_bytes: self.max_message_bytes.or(fl.max_message_bytes).unwrap_or(0),
+                max_concurrent_streams: 0,
+            },
+        })
+    }
 }
 
 /// Runs the server until Ctrl-C or SIGTERM.
 pub fn run(a: ServeArgs) -> anyhow::Result<()> {
+    let s = a.settings()?;
     let store = Arc::new(
-        SledStore::open(&a.store, StoreOptions::default())
-            .with_context(|| format!("opening the store in {}", a.store.display()))?,
+        SledStore::open(&s.store, StoreOptions::default())
+            .with_context(|| format!("opening the store in {}", s.store.display()))?,
     );
+    let state = AppState::new(store.clone());
+    let sized = store.clone();
+    state
+        .metrics
+        .set_store_size(Box::new(move || sized.size_on_disk().ok()));
+    if state.principals.is_empty()? {
+        tracing::warn!(
+            store = %s.store.display(),
+            "no principals yet: every call will be refused; stop the server and run \
+             `seeswitch principal add --store {} --name admin:you --role admin`",
+            s.store.display()
+        );
+    }
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async move {
-        let listener = tokio::net::TcpListener::bind(a.listen)
+        let listener = tokio::net::TcpListener::bind(s.listen)
             .await
-            .with_context(|| format!("cannot listen on {}: is another server running there?", a.listen))?;
-        tracing::info!(addr = %a.listen, store = %a.store.display(), head = store.head(), "serving");
-        seeswitch_server::api::serve(seeswitch_server::api::AppState::new(store), listener, shutdown_signal()).await?;
-        tracing::info!("stopped");
+            .with_context(|| {
+                format!(
+                    "cannot listen on {}: is another server running there?",
+                    s.listen
+                )
+            })?;
+        let (stop_metrics, metrics_stopped) = tokio::sync::oneshot::channel::<()>();
+        if let Some(addr) = s.metrics_listen {
+            let l = tokio::net::TcpListener::bind(addr)
+                .await
+                .with_context(|| format!("cannot listen for metrics on {addr}"))?;
+            tracing::info!(%addr, "metrics at http://{addr}/metrics");
+            let events: Arc<dyn EventStore> = state.store.clone();
+            tokio::spawn(seeswitch_server::metrics::serve_metrics(
+                l,
+                state.metrics.clone(),
+                events,
+                async {
+                    let _ = metrics_stopped.await;
+                },
+            ));
+        }
+        tracing::info!(
+            addr = %s.listen,
+            tls = s.options.tls.is_some(),
+            mutual_tls = s.options.tls.as_ref().is_some_and(|t| t.client_ca_pem.is_some()),
+            store = %s.store.display(),
+            head = store.head(),
+            "serving"
+        );
+        seeswitch_server::api::serve_with(state, listener, s.options, shutdown_signal()).await?;
+        let _ = stop_metrics.send(());
+        tracing::info!("stopped: in-flight calls finished");
         anyhow::Ok(())
     })
 }

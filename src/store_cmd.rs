@@ -8,6 +8,7 @@ use rand::{Rng, SeedableRng};
 use seeswitch_migrations::Schema;
 use seeswitch_server::codec::{self, Envelope};
 use seeswitch_server::graph::TaskEvent;
+use seeswitch_server::principals;
 use seeswitch_server::store::{
     verify, BlobStore, EventStore, ExpectedVersion, RecordedEvent, SledStore, StoreOptions,
 };
@@ -58,8 +59,18 @@ pub fn open_existing(dir: &Path) -> anyhow::Result<SledStore> {
     })
 }
 
-/// Decodes an event through the upcasters and the codec: the check `verify` applies to each.
+/// Decodes an event through the upcasters and the codec of its stream (principal events in
+/// `$principals`, task events elsewhere): the check `verify` applies to each.
 pub fn decode_check(schema: &Schema, e: &RecordedEvent) -> Result<(), String> {
+    if e.stream == principals::PRINCIPALS_STREAM {
+        return principals::decode_stored(
+            schema,
+            &e.event.event_type,
+            e.event.schema_version,
+            &e.event.payload,
+        )
+        .map(|_| ());
+    }
     codec::decode_stored(
         schema,
         &e.event.event_type,

@@ -114,7 +114,7 @@ fn robot(scene: usize) -> Kinematic {
 /// of scene 0.
 async fn taught(len: u32) -> (Server, TeachClient) {
     let server = Server::start_with_switcher().await;
-    let mut teacher = TeachClient::connect(server.addr.clone(), "teacher:alice")
+    let mut teacher = TeachClient::connect(&server.teacher("alice"))
         .await
         .unwrap();
     teacher
@@ -131,9 +131,7 @@ async fn taught(len: u32) -> (Server, TeachClient) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     let (server, mut teacher) = taught(40).await;
-    let mut exec = Executor::connect(server.addr.clone(), "robot:arm-1")
-        .await
-        .unwrap();
+    let mut exec = Executor::connect(&server.robot("arm-1")).await.unwrap();
 
     // The demonstrated scene: replayed to the end, no anomaly.
     let r = exec
@@ -195,7 +193,7 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     assert_eq!(g.decision_states[0].successors, ["s0b", "s1"]);
 
     // Retraining happens in the background; wait for its event.
-    let mut history = HistoryClient::connect(server.addr.clone()).await.unwrap();
+    let mut history = HistoryClient::connect(&server.auditor()).await.unwrap();
     let mut sub = history.subscribe("peg", 0).await.unwrap();
     let retrained = tokio::time::timeout(Duration::from_secs(300), async {
         while let Some(e) = sub.message().await.unwrap() {
@@ -243,13 +241,12 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
 
 /// Streams `requests` into one session and collects what comes back (directives or errors).
 async fn exchange(
-    addr: &str,
+    robot: &seeswitch_client::Endpoint,
     requests: Vec<seeswitch_proto::v1::ExecuteRequest>,
 ) -> Vec<Result<Directive, tonic::Status>> {
-    let mut client =
-        seeswitch_proto::v1::execution_client::ExecutionClient::connect(addr.to_string())
-            .await
-            .unwrap();
+    let mut client = seeswitch_proto::v1::execution_client::ExecutionClient::new(
+        seeswitch_client::connect(robot).await.unwrap(),
+    );
     let mut out = Vec::new();
     match client.execute(tokio_stream::iter(requests)).await {
         Ok(r) => {
@@ -292,14 +289,22 @@ async fn bad_execution_input_gets_a_clear_status_and_the_store_stays_consistent(
     };
 
     // A session for a task that does not exist.
-    let r = exchange(&server.addr, vec![open("s-unknown", "no-such-task")]).await;
+    let r = exchange(
+        &server.robot("arm-2"),
+        vec![open("s-unknown", "no-such-task")],
+    )
+    .await;
     assert_eq!(
         r[0].as_ref().unwrap_err().code(),
         tonic::Code::NotFound,
         "{r:?}"
     );
     // Observations before `open`.
-    let r = exchange(&server.addr, vec![obs(0, frame(0, 0.0), x_at(0.0))]).await;
+    let r = exchange(
+        &server.robot("arm-2"),
+        vec![obs(0, frame(0, 0.0), x_at(0.0))],
+    )
+    .await;
     assert_eq!(
         r[0].as_ref().unwrap_err().code(),
         tonic::Code::InvalidArgument
@@ -312,7 +317,7 @@ async fn bad_execution_input_gets_a_clear_status_and_the_store_stays_consistent(
         (s.code(), s.message().to_string())
     };
     let r = exchange(
-        &server.addr,
+        &server.robot("arm-2"),
         vec![
             open("s-order", "peg"),
             obs(0, frame(0, 0.0), x_at(0.0)),
@@ -328,7 +333,7 @@ async fn bad_execution_input_gets_a_clear_status_and_the_store_stays_consistent(
         "{msg}"
     );
     let r = exchange(
-        &server.addr,
+        &server.robot("arm-2"),
         vec![
             open("s-frame", "peg"),
             obs(0, b"not an image".to_vec(), x_at(0.0)),
@@ -342,12 +347,12 @@ async fn bad_execution_input_gets_a_clear_status_and_the_store_stays_consistent(
     if let Some(Msg::Observation(o)) = &mut nan.msg {
         o.position[1] = f64::NAN;
     }
-    let r = exchange(&server.addr, vec![open("s-nan", "peg"), nan]).await;
+    let r = exchange(&server.robot("arm-2"), vec![open("s-nan", "peg"), nan]).await;
     let (code, msg) = status(&r);
     assert_eq!(code, tonic::Code::InvalidArgument);
     assert!(msg.contains("observation 0"), "{msg}");
 
-    let mut history = HistoryClient::connect(server.addr.clone()).await.unwrap();
+    let mut history = HistoryClient::connect(&server.auditor()).await.unwrap();
     let events = history.read_stream("peg", 0, false, 1000).await.unwrap();
     assert_eq!(
         events

@@ -22,6 +22,9 @@ fn ev(id: &str) -> NewEvent {
 async fn read_subscribe_and_errors_over_loopback() {
     let server = Server::start().await;
     let store = server.store.clone();
+    // The auditor's principal events come first: positions below are relative to them.
+    let auditor = server.auditor();
+    let base = store.head();
     for i in 0..5 {
         store
             .append(
@@ -31,13 +34,13 @@ async fn read_subscribe_and_errors_over_loopback() {
             )
             .unwrap();
     }
-    let mut client = HistoryClient::connect(server.addr.clone()).await.unwrap();
+    let mut client = HistoryClient::connect(&auditor).await.unwrap();
 
-    let (events, head) = client.read_all(1, 3).await.unwrap();
-    assert_eq!(head, 5);
+    let (events, head) = client.read_all(base + 1, 3).await.unwrap();
+    assert_eq!(head, base + 5);
     assert_eq!(
         events.iter().map(|e| e.position).collect::<Vec<_>>(),
-        [1, 2, 3]
+        [base + 1, base + 2, base + 3]
     );
     assert_eq!(events[0].actor, "teacher:alice/kinesthetic");
 
@@ -48,7 +51,7 @@ async fn read_subscribe_and_errors_over_loopback() {
     );
 
     // Catch up from 3, then live: appends made after subscribing arrive in order, once.
-    let mut sub = client.subscribe("", 3).await.unwrap();
+    let mut sub = client.subscribe("", base + 3).await.unwrap();
     let writer = {
         let store = store.clone();
         tokio::task::spawn_blocking(move || {
@@ -63,7 +66,7 @@ async fn read_subscribe_and_errors_over_loopback() {
             }
         })
     };
-    for want in 3..40u64 {
+    for want in base + 3..base + 40 {
         let e = sub.message().await.unwrap().expect("stream open");
         assert_eq!(e.position, want);
     }

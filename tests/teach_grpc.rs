@@ -85,12 +85,10 @@ fn code(r: Result<impl std::fmt::Debug, ClientError>) -> (Code, String) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn teach_branch_twice_diff_and_time_travel() {
     let server = Server::start().await;
-    let mut alice = TeachClient::connect(server.addr.clone(), "teacher:alice")
+    let mut alice = TeachClient::connect(&server.teacher("alice"))
         .await
         .unwrap();
-    let mut bob = TeachClient::connect(server.addr.clone(), "teacher:bob")
-        .await
-        .unwrap();
+    let mut bob = TeachClient::connect(&server.teacher("bob")).await.unwrap();
 
     let g = alice
         .create_task("peg", "peg pick", 0, "c-create")
@@ -202,7 +200,7 @@ async fn teach_branch_twice_diff_and_time_travel() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_input_is_refused_with_the_right_status_and_stores_nothing() {
     let server = Server::start().await;
-    let mut c = TeachClient::connect(server.addr.clone(), "teacher:carol")
+    let mut c = TeachClient::connect(&server.teacher("carol"))
         .await
         .unwrap();
     c.create_task("peg", "peg pick", 10, "c0").await.unwrap();

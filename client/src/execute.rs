@@ -5,8 +5,6 @@ use seeswitch_proto::v1::{
     execute_request::Msg, execution_client::ExecutionClient, DecisionKind, Directive, ExecuteOpen,
     ExecuteRequest, Observation, UserCommand, UserCommandKind,
 };
-use tonic::metadata::MetadataValue;
-use tonic::transport::Channel;
 use tonic::Request;
 
 use crate::ClientError;
@@ -81,17 +79,15 @@ pub struct ExecutionReport {
 
 /// A connected executor acting as one robot principal.
 pub struct Executor {
-    client: ExecutionClient<Channel>,
-    actor: MetadataValue<tonic::metadata::Ascii>,
+    client: ExecutionClient<crate::Connection>,
 }
 
 impl Executor {
-    /// Connects to `addr` as `actor` (e.g. `robot:panda-1`).
-    pub async fn connect(addr: impl Into<String>, actor: &str) -> Result<Self, ClientError> {
-        let (channel, actor) = crate::connect(addr.into(), actor).await?;
+    /// Connects to `endpoint` as its principal (e.g. `robot:panda-1`).
+    pub async fn connect(endpoint: &crate::Endpoint) -> Result<Self, ClientError> {
+        let channel = crate::connect(endpoint).await?;
         Ok(Executor {
             client: ExecutionClient::new(channel).max_encoding_message_size(16 << 20),
-            actor,
         })
     }
 
@@ -106,9 +102,7 @@ impl Executor {
         let (tx, rx) = tokio::sync::mpsc::channel::<ExecuteRequest>(4);
         let send = |msg| ExecuteRequest { msg: Some(msg) };
         tx.send(send(Msg::Open(open))).await.map_err(|_| closed())?;
-        let mut req = Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
-        req.metadata_mut()
-            .insert("seeswitch-actor", self.actor.clone());
+        let req = Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
         let mut directives = self.client.execute(req).await?.into_inner();
         let mut report = ExecutionReport::default();
         let robot_err = |e: R::Error| ClientError::Robot(Box::new(e));

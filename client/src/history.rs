@@ -1,25 +1,21 @@
 //! The History client: read and follow the log.
 
+use crate::{ClientError, Connection, Endpoint};
 use seeswitch_proto::v1::history_client::HistoryClient as Raw;
 use seeswitch_proto::v1::{ReadAllRequest, ReadStreamRequest, StoredEvent, SubscribeRequest};
-use tonic::transport::Channel;
 
-use crate::ClientError;
-
-/// A connected History client.
+/// A connected History client (the principal needs the auditor or admin role).
 #[derive(Clone)]
 pub struct HistoryClient {
-    raw: Raw<Channel>,
+    raw: Raw<Connection>,
 }
 
 impl HistoryClient {
-    /// Connects to a server, e.g. `http://127.0.0.1:50051`.
-    pub async fn connect(addr: impl Into<String>) -> Result<Self, ClientError> {
-        let addr = addr.into();
-        let raw = Raw::connect(addr.clone())
-            .await
-            .map_err(|source| ClientError::Connect { addr, source })?;
-        Ok(HistoryClient { raw })
+    /// Connects to `endpoint` as its principal.
+    pub async fn connect(endpoint: &Endpoint) -> Result<Self, ClientError> {
+        Ok(HistoryClient {
+            raw: Raw::new(crate::connect(endpoint).await?),
+        })
     }
 
     /// Up to `max` events of all streams from `from`, and the log's head.

@@ -1,7 +1,8 @@
 //! See & Switch client library: typed clients of the `seeswitch.v1` services.
 //!
 //! The executor drives a [`Robot`] through an execution session; the teaching client creates
-//! tasks and streams demonstrations; the history client reads and follows the log.
+//! tasks and streams demonstrations; the history client reads and follows the log. Each
+//! connects to an [`Endpoint`]: every call carries the principal's bearer token.
 
 pub mod execute;
 pub mod history;
@@ -10,6 +11,9 @@ pub mod teach;
 pub use execute::{Answer, ExecutionReport, Executor, Robot, Sensed, User};
 pub use history::HistoryClient;
 pub use teach::{GraphAt, TeachClient};
+
+/// The `seeswitch.v1` principals API, for admins (the raw generated client over a [`Connection`]).
+pub type PrincipalsClient = seeswitch_proto::v1::principals_client::PrincipalsClient<Connection>;
 
 /// Why a client call failed.
 #[derive(Debug, thiserror::Error)]
@@ -23,7 +27,7 @@ pub enum ClientError {
         #[source]
         source: tonic::transport::Error,
     },
-    /// A malformed argument (address, actor).
+    /// A malformed argument (address, token).
     #[error("{0}")]
     Invalid(String),
     /// The robot failed (sensing or commanding).
@@ -34,24 +38,95 @@ pub enum ClientError {
     Status(#[from] tonic::Status),
 }
 
-/// Connects to `addr` and checks `actor`, the identity every call of the client carries.
-pub(crate) async fn connect(
+/// Where a client connects and as whom: the server's address, a principal's bearer token,
+/// and TLS (required unless the server listens on plaintext loopback).
+#[derive(Clone)]
+pub struct Endpoint {
     addr: String,
-    actor: &str,
-) -> Result<
-    (
-        tonic::transport::Channel,
-        tonic::metadata::MetadataValue<tonic::metadata::Ascii>,
-    ),
-    ClientError,
-> {
-    let channel = tonic::transport::Channel::from_shared(addr.clone())
-        .map_err(|e| ClientError::Invalid(format!("address {addr:?}: {e}")))?
+    token: String,
+    tls: Option<ClientTls>,
+}
+
+/// TLS of a client: which CA signs the server's certificate, and optionally the client's own
+/// certificate for servers that require mutual TLS. All PEM-encoded.
+#[derive(Clone)]
+pub struct ClientTls {
+    /// The CA certificate the server's certificate must chain to.
+    pub ca_pem: Vec<u8>,
+    /// The name the server's certificate must carry; `None`: the address's host.
+    pub domain: Option<String>,
+    /// The client's certificate and key (mutual TLS).
+    pub identity: Option<(Vec<u8>, Vec<u8>)>,
+}
+
+impl Endpoint {
+    /// `addr` (e.g. `http://127.0.0.1:50051`, or `https://…` with [`Endpoint::with_tls`]) as
+    /// the principal whose bearer `token` this is.
+    pub fn new(addr: impl Into<String>, token: impl Into<String>) -> Self {
+        Endpoint {
+            addr: addr.into(),
+            token: token.into(),
+            tls: None,
+        }
+    }
+
+    /// The same over TLS.
+    pub fn with_tls(mut self, tls: ClientTls) -> Self {
+        self.tls = Some(tls);
+        self
+    }
+
+    /// The server's address.
+    pub fn addr(&self) -> &str {
+        &self.addr
+    }
+}
+
+/// Adds the principal's bearer token to every call of a channel.
+#[derive(Clone)]
+pub struct Credentials(tonic::metadata::MetadataValue<tonic::metadata::Ascii>);
+
+impl tonic::service::Interceptor for Credentials {
+    fn call(&mut self, mut r: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        r.metadata_mut().insert("authorization", self.0.clone());
+        Ok(r)
+    }
+}
+
+/// A channel whose calls carry the endpoint's credentials.
+pub type Connection =
+    tonic::service::interceptor::InterceptedService<tonic::transport::Channel, Credentials>;
+
+/// Connects to `endpoint`: TLS if configured, every call authenticated with its token.
+pub async fn connect(endpoint: &Endpoint) -> Result<Connection, ClientError> {
+    let addr = endpoint.addr.clone();
+    let mut e = tonic::transport::Channel::from_shared(addr.clone())
+        .map_err(|e| ClientError::Invalid(format!("address {addr:?}: {e}")))?;
+    if let Some(tls) = &endpoint.tls {
+        let mut config = tonic::transport::ClientTlsConfig::new()
+            .ca_certificate(tonic::transport::Certificate::from_pem(&tls.ca_pem));
+        if let Some(d) = &tls.domain {
+            config = config.domain_name(d.clone());
+        }
+        if let Some((cert, key)) = &tls.identity {
+            config = config.identity(tonic::transport::Identity::from_pem(cert, key));
+        }
+        e = e
+            .tls_config(config)
+            .map_err(|source| ClientError::Connect {
+                addr: addr.clone(),
+                source,
+            })?;
+    }
+    let bearer = format!("Bearer {}", endpoint.token)
+        .parse()
+        .map_err(|_| ClientError::Invalid("the token must be printable ASCII".into()))?;
+    let channel = e
         .connect()
         .await
         .map_err(|source| ClientError::Connect { addr, source })?;
-    let actor = actor
-        .parse()
-        .map_err(|_| ClientError::Invalid(format!("actor {actor:?} must be printable ASCII")))?;
-    Ok((channel, actor))
+    Ok(tonic::service::interceptor::InterceptedService::new(
+        channel,
+        Credentials(bearer),
+    ))
 }

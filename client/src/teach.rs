@@ -7,21 +7,16 @@ use seeswitch_proto::v1::{
     DismissAnomalyRequest, GetGraphRequest, Graph, GraphDiff, ListTasksRequest,
     RaiseAnomalyRequest, RecordingChunk, RecordingHeader, Sample, TaskSummary,
 };
-use tonic::metadata::MetadataValue;
-use tonic::transport::Channel;
 use tonic::Request;
 
-use crate::ClientError;
+use crate::{ClientError, Connection, Endpoint};
 
-/// Metadata key naming the caller (recorded as the actor of the events it causes).
-const ACTOR_HEADER: &str = "seeswitch-actor";
-
-/// A connected teaching client acting as one principal.
+/// A connected teaching client acting as one principal (the server records it as the actor
+/// of every event it causes).
 #[derive(Clone)]
 pub struct TeachClient {
-    tasks: TasksClient<Channel>,
-    teaching: TeachingClient<Channel>,
-    actor: MetadataValue<tonic::metadata::Ascii>,
+    tasks: TasksClient<Connection>,
+    teaching: TeachingClient<Connection>,
 }
 
 /// Which state of a graph to read.
@@ -36,20 +31,13 @@ pub enum GraphAt {
 }
 
 impl TeachClient {
-    /// Connects to `addr` (e.g. `http://127.0.0.1:50051`) as `actor` (e.g. `teacher:alice`).
-    pub async fn connect(addr: impl Into<String>, actor: &str) -> Result<Self, ClientError> {
-        let (channel, actor) = crate::connect(addr.into(), actor).await?;
+    /// Connects to `endpoint` as its principal (e.g. `teacher:alice`).
+    pub async fn connect(endpoint: &Endpoint) -> Result<Self, ClientError> {
+        let channel = crate::connect(endpoint).await?;
         Ok(TeachClient {
             tasks: TasksClient::new(channel.clone()).max_decoding_message_size(16 << 20),
             teaching: TeachingClient::new(channel).max_encoding_message_size(16 << 20),
-            actor,
         })
-    }
-
-    fn req<T>(&self, msg: T) -> Request<T> {
-        let mut r = Request::new(msg);
-        r.metadata_mut().insert(ACTOR_HEADER, self.actor.clone());
-        r
     }
 
     /// Creates a task; `context_window` 0 means the paper's default `e = 10`.
@@ -60,7 +48,7 @@ impl TeachClient {
         context_window: u32,
         command_id: &str,
     ) -> Result<Graph, ClientError> {
-        let r = self.req(CreateTaskRequest {
+        let r = Request::new(CreateTaskRequest {
             task: task.into(),
             name: name.into(),
             context_window,
@@ -73,7 +61,7 @@ impl TeachClient {
     pub async fn list_tasks(&mut self) -> Result<Vec<TaskSummary>, ClientError> {
         Ok(self
             .tasks
-            .list_tasks(self.req(ListTasksRequest {}))
+            .list_tasks(Request::new(ListTasksRequest {}))
             .await?
             .into_inner()
             .tasks)
@@ -86,7 +74,7 @@ impl TeachClient {
             GraphAt::Version(v) => Some(AsOf::Version(v)),
             GraphAt::TimeUs(t) => Some(AsOf::TimeUs(t)),
         };
-        let r = self.req(GetGraphRequest {
+        let r = Request::new(GetGraphRequest {
             task: task.into(),
             as_of,
         });
@@ -100,7 +88,7 @@ impl TeachClient {
         from_version: u64,
         to_version: u64,
     ) -> Result<GraphDiff, ClientError> {
-        let r = self.req(DiffGraphRequest {
+        let r = Request::new(DiffGraphRequest {
             task: task.into(),
             from_version,
             to_version,
@@ -114,7 +102,7 @@ impl TeachClient {
         header: RecordingHeader,
         samples: Vec<Sample>,
     ) -> Result<Graph, ClientError> {
-        let r = self.req(tokio_stream::iter(chunks(header, samples)));
+        let r = Request::new(tokio_stream::iter(chunks(header, samples)));
         Ok(self.teaching.record_demonstration(r).await?.into_inner())
     }
 
@@ -124,19 +112,19 @@ impl TeachClient {
         header: RecordingHeader,
         samples: Vec<Sample>,
     ) -> Result<Graph, ClientError> {
-        let r = self.req(tokio_stream::iter(chunks(header, samples)));
+        let r = Request::new(tokio_stream::iter(chunks(header, samples)));
         Ok(self.teaching.record_rollout(r).await?.into_inner())
     }
 
     /// Flags an anomaly.
     pub async fn raise_anomaly(&mut self, req: RaiseAnomalyRequest) -> Result<Graph, ClientError> {
-        let r = self.req(req);
+        let r = Request::new(req);
         Ok(self.teaching.raise_anomaly(r).await?.into_inner())
     }
 
     /// Confirms an anomaly (the recovery follows as a demonstration naming it).
     pub async fn confirm_anomaly(&mut self, req: AnomalyRequest) -> Result<Graph, ClientError> {
-        let r = self.req(req);
+        let r = Request::new(req);
         Ok(self.teaching.confirm_anomaly(r).await?.into_inner())
     }
 
@@ -145,7 +133,7 @@ impl TeachClient {
         &mut self,
         req: DismissAnomalyRequest,
     ) -> Result<Graph, ClientError> {
-        let r = self.req(req);
+        let r = Request::new(req);
         Ok(self.teaching.dismiss_anomaly(r).await?.into_inner())
     }
 }

@@ -80,6 +80,11 @@ pub const CURRENT: &[(&str, u32)] = &[
     ("ExecutionStarted", 1),
     ("SwitchDecided", 1),
     ("ExecutionFinished", 1),
+    ("PrincipalAdded", 1),
+    ("RoleGranted", 1),
+    ("RoleRevoked", 1),
+    ("TokenIssued", 1),
+    ("TokenRevoked", 1),
 ];
 
 impl Schema {

@@ -8,3 +8,7 @@ pub mod v1 {
     #![allow(missing_docs, clippy::all, clippy::pedantic)]
     tonic::include_proto!("seeswitch.v1");
 }
+
+/// The encoded `FileDescriptorSet` of every `seeswitch.v1` file, served by gRPC reflection.
+pub const FILE_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/seeswitch_descriptor.bin"));

@@ -2,7 +2,8 @@
 //!
 //! Modules, one per concept: `store` (event log + blobs), `graph` (the task-graph domain),
 //! `codec` (domain events as stored payloads), `projection` (graphs by replay, time travel),
-//! `import` (the authors' recordings), `api` (gRPC services).
+//! `import` (the authors' recordings), `principals` (identity and roles, as events), `metrics`,
+//! `api` (gRPC services).
 pub mod api;
 pub mod codec;
 pub mod digest;
@@ -10,7 +11,9 @@ pub mod execution;
 pub mod frame;
 pub mod graph;
 pub mod import;
+pub mod metrics;
 pub mod policy;
+pub mod principals;
 pub mod projection;
 pub mod retrain;
 pub mod store;

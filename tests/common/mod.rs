@@ -1,32 +1,42 @@
-//! Shared by the end-to-end tests: a real server on a real sled store, on loopback.
+//! Shared by the end-to-end tests: a real server on a real sled store, on loopback, with
+//! real principals and bearer tokens (and real TLS where a test asks for it).
 #![allow(dead_code)] // each test binary uses a different subset
 
 use std::sync::Arc;
 
-use seeswitch_server::api::{serve, AppState};
+use seeswitch_client::Endpoint;
+use seeswitch_server::api::{serve_with, AppState, ServeError, ServeOptions};
+use seeswitch_server::principals::{Principals, Role};
 use seeswitch_server::store::{SledStore, StoreOptions};
+
+/// Actor recorded for the principals the harness sets up.
+const HARNESS: &str = "local:test-harness";
 
 /// A running server; stops when dropped.
 pub struct Server {
     pub addr: String,
     pub store: Arc<SledStore>,
+    pub state: AppState,
+    /// TLS of the clients, when the server speaks TLS.
+    pub client_tls: Option<seeswitch_client::ClientTls>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
-    task: Option<tokio::task::JoinHandle<Result<(), tonic::transport::Error>>>,
-    _dir: tempfile::TempDir,
+    task: Option<tokio::task::JoinHandle<Result<(), ServeError>>>,
+    dir: tempfile::TempDir,
 }
 
 impl Server {
     /// Starts a server on a fresh store on 127.0.0.1 (port chosen by the OS).
     pub async fn start() -> Server {
-        Self::start_with(false).await
+        Self::start_with(false, ServeOptions::default()).await
     }
 
     /// The same, with the Switcher (the real DINOv2 model from `.ci/setup.sh`).
     pub async fn start_with_switcher() -> Server {
-        Self::start_with(true).await
+        Self::start_with(true, ServeOptions::default()).await
     }
 
-    async fn start_with(switcher: bool) -> Server {
+    /// A server listening with `options` (TLS, limits).
+    pub async fn start_with(switcher: bool, options: ServeOptions) -> Server {
         // Server logs go to the test's output (shown on failure, or with --nocapture).
         let _ = tracing_subscriber::fmt()
             .with_env_filter(
@@ -51,18 +61,67 @@ impl Server {
                 .unwrap();
         }
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let addr = format!("http://{}", listener.local_addr().unwrap());
+        let scheme = if options.tls.is_some() {
+            "https"
+        } else {
+            "http"
+        };
+        let addr = format!("{scheme}://{}", listener.local_addr().unwrap());
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-        let task = tokio::spawn(serve(state, listener, async {
+        let task = tokio::spawn(serve_with(state.clone(), listener, options, async {
             let _ = stopped.await;
         }));
         Server {
             addr,
             store,
+            state,
+            client_tls: None,
             stop: Some(stop),
             task: Some(task),
-            _dir: dir,
+            dir,
         }
+    }
+
+    /// The server's directory of principals.
+    pub fn principals(&self) -> &Arc<Principals> {
+        &self.state.principals
+    }
+
+    /// A fresh token of principal `name` (added with `roles` if it does not exist yet).
+    pub fn token(&self, name: &str, roles: &[Role]) -> String {
+        self.principals()
+            .ensure(name, roles, HARNESS)
+            .unwrap()
+            .token
+    }
+
+    /// Where a client connects as `name` holding `roles`.
+    pub fn endpoint(&self, name: &str, roles: &[Role]) -> Endpoint {
+        let e = Endpoint::new(self.addr.clone(), self.token(name, roles));
+        match &self.client_tls {
+            Some(tls) => e.with_tls(tls.clone()),
+            None => e,
+        }
+    }
+
+    /// A teacher's endpoint (`teacher:NAME`).
+    pub fn teacher(&self, name: &str) -> Endpoint {
+        self.endpoint(&format!("teacher:{name}"), &[Role::Teacher])
+    }
+
+    /// A robot's endpoint (`robot:NAME`).
+    pub fn robot(&self, name: &str) -> Endpoint {
+        self.endpoint(&format!("robot:{name}"), &[Role::Robot])
+    }
+
+    /// The auditor's endpoint.
+    pub fn auditor(&self) -> Endpoint {
+        self.endpoint("auditor:audit", &[Role::Auditor])
+    }
+
+    /// A scratch directory that lives as long as the server.
+    pub fn dir(&self) -> &std::path::Path {
+        self.dir.path()
     }
 
     /// Stops the server and waits for in-flight calls to finish.
@@ -70,4 +129,18 @@ impl Server {
         let _ = self.stop.take().unwrap().send(());
         self.task.take().unwrap().await.unwrap().unwrap();
     }
+}
+
+/// Runs the `seeswitch` binary with `args`; panics with its stderr if it fails.
+pub fn seeswitch(args: &[&str]) -> String {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_seeswitch"))
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "seeswitch {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
 }

@@ -6,24 +6,13 @@ use tonic::{Request, Status};
 use crate::codec;
 use crate::graph::{GraphDiff, TaskGraph};
 
-/// Metadata key carrying the caller's identity until authentication lands; recorded as the
-/// actor of every event a call appends.
-pub const ACTOR_HEADER: &str = "seeswitch-actor";
-
-/// The actor of a call: the `seeswitch-actor` metadata, or `anonymous`.
+/// The actor of a call: the principal the auth layer authenticated (`api::auth`). Anything
+/// the client says about itself (metadata, request fields) is ignored.
 pub fn actor_of<T>(req: &Request<T>) -> Result<String, Status> {
-    let Some(v) = req.metadata().get(ACTOR_HEADER) else {
-        return Ok("anonymous".into());
-    };
-    let s = v
-        .to_str()
-        .map_err(|_| Status::invalid_argument(format!("{ACTOR_HEADER} must be printable ASCII")))?;
-    if s.is_empty() || s.len() > 128 || s.chars().any(char::is_whitespace) {
-        return Err(Status::invalid_argument(format!(
-            "{ACTOR_HEADER} must be 1..=128 characters without whitespace, e.g. \"teacher:alice\""
-        )));
-    }
-    Ok(s.to_string())
+    req.extensions()
+        .get::<crate::principals::Principal>()
+        .map(|p| p.name.clone())
+        .ok_or_else(|| Status::unauthenticated("this call was not authenticated"))
 }
 
 /// Parses a domain id from a request field, naming the field when it is invalid.
@@ -33,6 +22,16 @@ pub fn parse_id<T>(
     new: fn(String) -> Result<T, crate::graph::InvalidId>,
 ) -> Result<T, Status> {
     new(value).map_err(|e| Status::invalid_argument(format!("{field}: {e}")))
+}
+
+/// Parses the task id of a request; system streams (`$…`, e.g. the principals) are not tasks.
+pub fn task_id(value: String) -> Result<crate::graph::TaskId, Status> {
+    if crate::principals::is_system_stream(&value) {
+        return Err(Status::invalid_argument(format!(
+            "task: {value:?} names a system stream; task ids may not start with '$'"
+        )));
+    }
+    parse_id("task", value, crate::graph::TaskId::new)
 }
 
 /// Checks a client-chosen command id (the idempotency key of a call).

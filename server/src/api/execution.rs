@@ -13,10 +13,11 @@ use seeswitch_proto::v1::{
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
-use super::convert::{actor_of, command_id, parse_id};
+use super::convert::{actor_of, command_id, task_id};
 use super::{blocking, AppState};
 use crate::execution::{Engine, ExecError, Observed, Session, StepOutcome};
 use crate::graph::{DsId, TaskId};
+use crate::metrics::Metrics;
 use crate::policy::{PolicyConfig, Verdict};
 
 /// Directives buffered per session before the server waits for the robot to read them.
@@ -98,21 +99,35 @@ fn observed(o: seeswitch_proto::v1::Observation) -> Result<Observed, Status> {
 }
 
 /// Stores the session's rollout and starts the retraining it calls for, in the background.
-async fn finish(engine: Arc<Engine>, task: TaskId, session: Session) -> Result<String, Status> {
+async fn finish(
+    engine: Arc<Engine>,
+    metrics: Arc<Metrics>,
+    task: TaskId,
+    session: Session,
+) -> Result<String, Status> {
     let e = engine.clone();
     let (rollout, retrain) = blocking(move || e.finish(session).map_err(exec_status)).await?;
-    schedule_retraining(engine, task, retrain);
+    schedule_retraining(engine, metrics, task, retrain);
     Ok(rollout.map(|r| r.to_string()).unwrap_or_default())
 }
 
 /// Retrains each DS on a blocking thread; failures are logged, never surfaced to execution.
-pub(super) fn schedule_retraining(engine: Arc<Engine>, task: TaskId, dss: Vec<DsId>) {
+pub(super) fn schedule_retraining(
+    engine: Arc<Engine>,
+    metrics: Arc<Metrics>,
+    task: TaskId,
+    dss: Vec<DsId>,
+) {
     for ds in dss {
-        let (engine, task) = (engine.clone(), task.clone());
+        let (engine, metrics, task) = (engine.clone(), metrics.clone(), task.clone());
         tokio::task::spawn_blocking(move || {
+            let started = std::time::Instant::now();
             if let Err(e) = engine.retrain(&task, &ds) {
                 tracing::error!(task = %task, ds = %ds, error = %e, "retraining failed");
             }
+            metrics
+                .retraining
+                .observe_us(started.elapsed().as_micros() as u64);
         });
     }
 }
@@ -142,7 +157,7 @@ impl execution_server::Execution for ExecutionService {
                 ))
             }
         };
-        let task = parse_id("task", open.task, TaskId::new)?;
+        let task = task_id(open.task)?;
         let session_id = command_id(open.session)?;
         let robot = if open.robot.is_empty() {
             actor
@@ -166,7 +181,10 @@ impl execution_server::Execution for ExecutionService {
 
         let (tx, rx) = tokio::sync::mpsc::channel(DIRECTIVE_BUFFER);
         let mut closing = self.state.closing.subscribe();
+        let metrics = self.state.metrics.clone();
+        let active = metrics.session();
         tokio::spawn(async move {
+            let _active = active;
             let mut failure = None;
             loop {
                 let next = tokio::select! {
@@ -208,6 +226,7 @@ impl execution_server::Execution for ExecutionService {
                         session = s;
                         match r {
                             Ok(out) => {
+                                metrics.decision_latency.observe_us(out.latency_us);
                                 let d = directive(seq, &session, &out);
                                 let done = d.done;
                                 if tx.send(Ok(d)).await.is_err() || done {
@@ -256,7 +275,7 @@ impl execution_server::Execution for ExecutionService {
             }
             let done = session.done();
             let last_t = session.graph_version();
-            match finish(engine, task, session).await {
+            match finish(engine, metrics, task, session).await {
                 Ok(rollout) => {
                     if let Some(f) = failure {
                         let _ = tx.send(Err(f)).await;

@@ -1,16 +1,20 @@
 //! gRPC services (`seeswitch.v1`): the transport adapts to the store and the domain, never the
 //! other way round. Each service is a small struct over the shared [`AppState`].
 
+pub mod auth;
 mod convert;
 mod execution;
 mod history;
+mod principals;
 mod status;
 mod tasks;
 mod teaching;
 
-pub use convert::{graph_to_pb, ACTOR_HEADER};
+pub use auth::{AuthLayer, CallLimits};
+pub use convert::graph_to_pb;
 pub use execution::ExecutionService;
 pub use history::HistoryService;
+pub use principals::{principal_status, PrincipalsService};
 pub use status::{graph_status, projection_status, store_status, task_status};
 pub use tasks::TasksService;
 pub use teaching::TeachingService;
@@ -18,12 +22,15 @@ pub use teaching::TeachingService;
 use std::sync::Arc;
 
 use seeswitch_proto::v1::{
-    execution_server::ExecutionServer, history_server::HistoryServer, tasks_server::TasksServer,
+    execution_server::ExecutionServer, history_server::HistoryServer,
+    principals_server::PrincipalsServer, tasks_server::TasksServer,
     teaching_server::TeachingServer,
 };
 use tonic::Status;
 
 use crate::execution::Engine;
+use crate::metrics::{MeteredStore, Metrics};
+use crate::principals::Principals;
 use crate::projection::Projection;
 use crate::retrain::Trainer;
 use crate::store::{BlobStore, EventStore};
@@ -48,6 +55,10 @@ pub struct AppState {
     /// Execution sessions and retraining; `None` on a server without the Switcher's model
     /// (teaching and history still work, execution answers UNAVAILABLE).
     pub engine: Option<Arc<Engine>>,
+    /// Who may call, with which roles (the `$principals` stream of the same log).
+    pub principals: Arc<Principals>,
+    /// Operational figures, scraped by Prometheus.
+    pub metrics: Arc<Metrics>,
     /// Flips to `true` when the server shuts down, so long-lived streams (subscriptions,
     /// execution sessions) end cleanly instead of holding the shutdown open.
     closing: tokio::sync::watch::Sender<bool>,
@@ -55,11 +66,16 @@ pub struct AppState {
 
 impl AppState {
     /// State over one store that holds both events and blobs.
+    /// Every append goes through a [`MeteredStore`], so the metrics count all writers.
     pub fn new<S: EventStore + BlobStore>(store: Arc<S>) -> Self {
-        let events: Arc<dyn EventStore> = store.clone();
+        let metrics = Arc::new(Metrics::default());
+        let events: Arc<dyn EventStore> =
+            Arc::new(MeteredStore::new(store.clone(), metrics.clone()));
         let projection = Arc::new(Projection::new(events.clone(), SNAPSHOT_EVERY));
         AppState {
             tasks: Arc::new(Tasks::new(events.clone(), projection)),
+            principals: Arc::new(Principals::new(events.clone())),
+            metrics,
             store: events,
             blobs: store,
             engine: None,
@@ -95,35 +111,139 @@ pub(crate) async fn blocking<T: Send + 'static>(
         .map_err(|e| Status::internal(format!("server task failed: {e}")))?
 }
 
-/// Serves every service on a bound listener until `shutdown` resolves; in-flight calls finish
-/// first. (The caller binds, so it can report a taken port and tests can bind port 0.)
+/// TLS material of the server, PEM-encoded.
+#[derive(Clone)]
+pub struct TlsFiles {
+    /// The server's certificate chain.
+    pub cert_pem: Vec<u8>,
+    /// Its private key.
+    pub key_pem: Vec<u8>,
+    /// With it, clients must present a certificate signed by this CA (mutual TLS).
+    pub client_ca_pem: Option<Vec<u8>>,
+}
+
+/// How the server listens: TLS, limits.
+#[derive(Clone, Default)]
+pub struct ServeOptions {
+    /// `None`: plaintext (loopback development only).
+    pub tls: Option<TlsFiles>,
+    /// Per-principal call limits.
+    pub limits: CallLimits,
+    /// Largest message accepted or sent; 0: [`MAX_MESSAGE_BYTES`].
+    pub max_message_bytes: usize,
+    /// Concurrent HTTP/2 streams per connection; 0: tonic's default.
+    pub max_concurrent_streams: u32,
+}
+
+/// Why the server could not start or stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// The transport (bind, TLS handshake set-up, connection handling).
+    #[error("gRPC transport: {0}")]
+    Transport(#[from] tonic::transport::Error),
+    /// The reflection service could not read the descriptors.
+    #[error("reflection: {0}")]
+    Reflection(#[from] tonic_reflection::server::Error),
+}
+
+/// Serves every service on a bound listener, plaintext with default limits, until `shutdown`
+/// resolves (see [`serve_with`]).
 pub async fn serve(
     state: AppState,
     listener: tokio::net::TcpListener,
     shutdown: impl std::future::Future<Output = ()> + Send,
-) -> Result<(), tonic::transport::Error> {
+) -> Result<(), ServeError> {
+    serve_with(state, listener, ServeOptions::default(), shutdown).await
+}
+
+/// Serves every service on a bound listener until `shutdown` resolves; in-flight calls (and
+/// the appends they make) finish first, long-lived streams are ended. Every `seeswitch.v1`
+/// call passes the [`AuthLayer`]; health and reflection are open. (The caller binds, so it
+/// can report a taken port and tests can bind port 0.)
+pub async fn serve_with(
+    state: AppState,
+    listener: tokio::net::TcpListener,
+    options: ServeOptions,
+    shutdown: impl std::future::Future<Output = ()> + Send,
+) -> Result<(), ServeError> {
+    let max = match options.max_message_bytes {
+        0 => MAX_MESSAGE_BYTES,
+        n => n,
+    };
     macro_rules! limited {
         ($server:expr) => {
             $server
-                .max_decoding_message_size(MAX_MESSAGE_BYTES)
-                .max_encoding_message_size(MAX_MESSAGE_BYTES)
+                .max_decoding_message_size(max)
+                .max_encoding_message_size(max)
         };
+    }
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health.set_serving::<TasksServer<TasksService>>().await;
+    health
+        .set_serving::<TeachingServer<TeachingService>>()
+        .await;
+    health.set_serving::<HistoryServer<HistoryService>>().await;
+    health
+        .set_serving::<PrincipalsServer<PrincipalsService>>()
+        .await;
+    if state.engine.is_some() {
+        health
+            .set_serving::<ExecutionServer<ExecutionService>>()
+            .await;
+    } else {
+        health
+            .set_not_serving::<ExecutionServer<ExecutionService>>()
+            .await;
+    }
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(seeswitch_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(tls) = &options.tls {
+        let mut config = tonic::transport::ServerTlsConfig::new().identity(
+            tonic::transport::Identity::from_pem(&tls.cert_pem, &tls.key_pem),
+        );
+        if let Some(ca) = &tls.client_ca_pem {
+            config = config.client_ca_root(tonic::transport::Certificate::from_pem(ca));
+        }
+        builder = builder.tls_config(config)?;
+    }
+    if options.max_concurrent_streams > 0 {
+        builder = builder.max_concurrent_streams(options.max_concurrent_streams);
     }
     let closing = state.closing.clone();
     let history = HistoryService::new(state.store.clone(), closing.subscribe());
-    tonic::transport::Server::builder()
+    let auth = AuthLayer::new(
+        state.principals.clone(),
+        state.metrics.clone(),
+        options.limits,
+    );
+    builder
+        .layer(auth)
+        .add_service(health_service)
+        .add_service(reflection)
         .add_service(limited!(HistoryServer::new(history)))
         .add_service(limited!(TasksServer::new(TasksService::new(state.clone()))))
         .add_service(limited!(TeachingServer::new(TeachingService::new(
             state.clone()
+        ))))
+        .add_service(limited!(PrincipalsServer::new(PrincipalsService::new(
+            state.principals.clone()
         ))))
         .add_service(limited!(ExecutionServer::new(ExecutionService::new(state))))
         .serve_with_incoming_shutdown(
             tokio_stream::wrappers::TcpListenerStream::new(listener),
             async move {
                 shutdown.await;
+                // Probes see the server going away before its connections do.
+                health
+                    .set_service_status("", tonic_health::ServingStatus::NotServing)
+                    .await;
                 closing.send_replace(true);
             },
         )
-        .await
+        .await?;
+    Ok(())
 }

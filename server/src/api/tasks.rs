@@ -6,10 +6,10 @@ use seeswitch_proto::v1::{
 };
 use tonic::{Request, Response, Status};
 
-use super::convert::{actor_of, command_id, diff_to_pb, graph_to_pb, parse_id};
+use super::convert::{actor_of, command_id, diff_to_pb, graph_to_pb, task_id};
 use super::status::{projection_status, store_status, task_status};
 use super::{blocking, AppState};
-use crate::graph::{Command, TaskId, DEFAULT_WINDOW};
+use crate::graph::{Command, DEFAULT_WINDOW};
 use crate::projection::AsOf;
 use crate::tasks::CommandMeta;
 
@@ -33,7 +33,7 @@ impl tasks_server::Tasks for TasksService {
     ) -> Result<Response<Graph>, Status> {
         let actor = actor_of(&req)?;
         let r = req.into_inner();
-        let task = parse_id("task", r.task, TaskId::new)?;
+        let task = task_id(r.task)?;
         let meta = CommandMeta {
             command_id: command_id(r.command_id)?,
             actor,
@@ -65,6 +65,7 @@ impl tasks_server::Tasks for TasksService {
         Ok(Response::new(ListTasksResponse {
             tasks: streams
                 .into_iter()
+                .filter(|(stream, _)| !crate::principals::is_system_stream(stream))
                 .map(|(task, last)| TaskSummary {
                     task,
                     version: last + 1,
@@ -75,7 +76,7 @@ impl tasks_server::Tasks for TasksService {
 
     async fn get_graph(&self, req: Request<GetGraphRequest>) -> Result<Response<Graph>, Status> {
         let r = req.into_inner();
-        let task = parse_id("task", r.task, TaskId::new)?;
+        let task = task_id(r.task)?;
         let as_of = match r.as_of {
             None => AsOf::Latest,
             Some(PbAsOf::Version(v)) => AsOf::Version(v),
@@ -97,7 +98,7 @@ impl tasks_server::Tasks for TasksService {
         req: Request<DiffGraphRequest>,
     ) -> Result<Response<GraphDiff>, Status> {
         let r = req.into_inner();
-        let task = parse_id("task", r.task, TaskId::new)?;
+        let task = task_id(r.task)?;
         if r.from_version > r.to_version {
             return Err(Status::invalid_argument(format!(
                 "from_version {} is after to_version {}: give the older version first",

@@ -13,7 +13,7 @@ use seeswitch_proto::v1::{
 };
 use tonic::{Request, Response, Status, Streaming};
 
-use super::convert::{actor_of, command_id, graph_to_pb, parse_id};
+use super::convert::{actor_of, command_id, graph_to_pb, parse_id, task_id};
 use super::status::{graph_status, store_status, task_status};
 use super::{blocking, AppState};
 use crate::codec;
@@ -21,7 +21,7 @@ use crate::digest::Digest;
 use crate::frame::check_frame;
 use crate::graph::{
     validate_samples, AnomalyId, BranchIds, Command, DsId, PartId, Recording, RecordingId,
-    Recovery, Sample, TaskId,
+    Recovery, Sample,
 };
 use crate::tasks::CommandMeta;
 
@@ -51,7 +51,7 @@ impl TeachingService {
         let state = self.state.clone();
         let (task, out) = blocking(move || {
             let h = upload.header;
-            let task = parse_id("task", h.task, TaskId::new)?;
+            let task = task_id(h.task)?;
             let part = parse_id("part", h.part, PartId::new)?;
             let id = parse_id("recording", h.recording, RecordingId::new)?;
             let modality = codec::modality_from_pb(h.modality).ok_or_else(|| {
@@ -99,7 +99,12 @@ impl TeachingService {
                     _ => None,
                 })
                 .collect();
-            super::execution::schedule_retraining(engine.clone(), task, dss);
+            super::execution::schedule_retraining(
+                engine.clone(),
+                self.state.metrics.clone(),
+                task,
+                dss,
+            );
         }
         Ok(Response::new(graph_to_pb(&out.graph)))
     }
@@ -205,7 +210,7 @@ impl TeachingService {
         cmd: Command,
         meta: CommandMeta,
     ) -> Result<Response<Graph>, Status> {
-        let task = parse_id("task", task, TaskId::new)?;
+        let task = task_id(task)?;
         let tasks = self.state.tasks.clone();
         let out = blocking(move || tasks.execute(&task, cmd, &meta).map_err(task_status)).await?;
         Ok(Response::new(graph_to_pb(&out.graph)))

@@ -1,0 +1,371 @@
+//! Authentication, authorisation and per-principal limits of every call, as one tower layer
+//! in front of all `seeswitch.v1` services.
+//!
+//! Architecture Invariant: a `seeswitch.v1` call reaches its handler only with an
+//! authenticated [`Principal`] in its extensions, holding a role [`allowed`] for its method;
+//! handlers take the actor from there ([`super::convert::actor_of`]), never from the request.
+//! Health and reflection are open (probes and `grpcurl list` carry no token).
+
+use std::collections::HashMap;
+use std::pin::Pin;
+use std::sync::{Arc, Mutex};
+use std::task::{Context, Poll};
+use std::time::{Duration, Instant};
+
+use tonic::Status;
+
+use crate::metrics::Metrics;
+use crate::principals::{AuthError, Principal, Principals, Role};
+
+/// The roles that may call `path` (`/package.Service/Method`); `None`: no role may (an unknown
+/// method is refused here, before routing, so probing names needs a valid token).
+pub fn allowed(path: &str) -> Option<&'static [Role]> {
+    use Role::*;
+    const ANY: &[Role] = &[Robot, Teacher, Auditor, Admin];
+    let (service, method) = path.strip_prefix("/seeswitch.v1.")?.split_once('/')?;
+    Some(match (service, method) {
+        ("Tasks", "CreateTask") => &[Teacher, Admin],
+        ("Tasks", "ListTasks" | "GetGraph" | "DiffGraph") => ANY,
+        ("Teaching", "RecordDemonstration" | "ConfirmAnomaly" | "DismissAnomaly") => &[Teacher],
+        ("Teaching", "RecordRollout" | "RaiseAnomaly") => &[Robot, Teacher],
+        ("Execution", "Execute") => &[Robot],
+        ("History", "ReadAll" | "ReadStream" | "Subscribe") => &[Auditor, Admin],
+        ("Principals", _) => &[Admin],
+        _ => return None,
+    })
+}
+
+/// Whether `path` needs no token: the standard health and reflection services.
+fn open(path: &str) -> bool {
+    path.starts_with("/grpc.health.v1.Health/")
+        || path.starts_with("/grpc.reflection.v1.ServerReflection/")
+        || path.starts_with("/grpc.reflection.v1alpha.ServerReflection/")
+}
+
+/// Per-principal limits on calls.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CallLimits {
+    /// Sustained calls per second per principal (token bucket); 0: unlimited.
+    pub requests_per_second: f64,
+    /// Calls a principal may make at once above the sustained rate.
+    pub burst: u32,
+    /// Calls (streams included) one principal may have open at once; 0: unlimited.
+    pub max_streams: u32,
+}
+
+impl Default for CallLimits {
+    fn default() -> Self {
+        CallLimits {
+            requests_per_second: 200.0,
+            burst: 400,
+            max_streams: 64,
+        }
+    }
+}
+
+/// What the layer keeps per principal.
+struct Usage {
+    tokens: f64,
+    refilled: Instant,
+    open: u32,
+}
+
+/// The layer's shared state.
+struct Gate {
+    principals: Arc<Principals>,
+    metrics: Arc<Metrics>,
+    limits: CallLimits,
+    usage: Mutex<HashMap<String, Usage>>,
+}
+
+/// An open call of a principal; frees its stream slot when the response ends.
+struct Slot {
+    gate: Arc<Gate>,
+    name: String,
+}
+
+impl Drop for Slot {
+    fn drop(&mut self) {
+        let mut usage = self.gate.usage.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(u) = usage.get_mut(&self.name) {
+            u.open = u.open.saturating_sub(1);
+        }
+    }
+}
+
+impl Gate {
+    /// The caller of a request with `headers` to `path`, checked against roles and limits.
+    fn admit(&self, path: &str, headers: &http::HeaderMap) -> Result<Principal, Status> {
+        let token = bearer(headers)?;
+        let principal = self.principals.authenticate(token).map_err(|e| match e {
+            AuthError::Unavailable(_) => Status::unavailable(e.to_string()),
+            _ => Status::unauthenticated(e.to_string()),
+        })?;
+        let roles = allowed(path).ok_or_else(|| {
+            Status::permission_denied(format!("{path} is not a method any role may call"))
+        })?;
+        if !roles.iter().any(|r| principal.roles.contains(r)) {
+            let need: Vec<&str> = roles.iter().map(|r| r.name()).collect();
+            let has: Vec<&str> = principal.roles.iter().map(|r| r.name()).collect();
+            return Err(Status::permission_denied(format!(
+                "{} (roles: {}) may not call {path}: it needs one of {}; ask an admin to grant it",
+                principal.name,
+                if has.is_empty() {
+                    "none".into()
+                } else {
+                    has.join(", ")
+                },
+                need.join(", ")
+            )));
+        }
+        Ok(principal)
+    }
+
+    /// Takes one call of `name` out of its bucket and one stream slot.
+    fn take(self: &Arc<Self>, name: &str) -> Result<Slot, Status> {
+        let l = self.limits;
+        let mut usage = self.usage.lock().unwrap_or_else(|p| p.into_inner());
+        let now = Instant::now();
+        let u = usage.entry(name.to_string()).or_insert(Usage {
+            tokens: f64::from(l.burst),
+            refilled: now,
+            open: 0,
+        });
+        if l.requests_per_second > 0.0 {
+            let dt = now.duration_since(u.refilled).as_secs_f64();
+            u.tokens = (u.tokens + dt * l.requests_per_second).min(f64::from(l.burst.max(1)));
+            u.refilled = now;
+            if u.tokens < 1.0 {
+                let wait = Duration::from_secs_f64((1.0 - u.tokens) / l.requests_per_second);
+                return Err(Status::resource_exhausted(format!(
+                    "{name} is over its {} calls/s: retry in {} ms",
+                    l.requests_per_second,
+                    wait.as_millis().max(1)
+                )));
+            }
+            u.tokens -= 1.0;
+        }
+        if l.max_streams > 0 && u.open >= l.max_streams {
+            return Err(Status::resource_exhausted(format!(
+                "{name} already has {} calls open (the limit): close one first",
+                u.open
+            )));
+        }
+        u.open += 1;
+        Ok(Slot {
+            gate: self.clone(),
+            name: name.to_string(),
+        })
+    }
+}
+
+/// The token of `authorization: Bearer <token>`.
+fn bearer(headers: &http::HeaderMap) -> Result<&str, Status> {
+    let v = headers.get(http::header::AUTHORIZATION).ok_or_else(|| {
+        Status::unauthenticated(
+            "no credentials: send `authorization: Bearer <token>` (an admin issues tokens with `seeswitch principal add`)",
+        )
+    })?;
+    v.to_str()
+        .ok()
+        .and_then(|s| s.strip_prefix("Bearer "))
+        .map(str::trim)
+        .filter(|t| !t.is_empty())
+        .ok_or_else(|| {
+            Status::unauthenticated("the authorization metadata must be `Bearer <token>`")
+        })
+}
+
+/// The tower layer: wraps the router so every call passes the [`Gate`].
+#[derive(Clone)]
+pub struct AuthLayer {
+    gate: Arc<Gate>,
+}
+
+impl AuthLayer {
+    /// Authenticates against `principals`, counts refusals into `metrics`, enforces `limits`.
+    pub fn new(principals: Arc<Principals>, metrics: Arc<Metrics>, limits: CallLimits) -> Self {
+        AuthLayer {
+            gate: Arc::new(Gate {
+                principals,
+                metrics,
+                limits,
+                usage: Mutex::new(HashMap::new()),
+            }),
+        }
+    }
+}
+
+impl<S> tower_layer::Layer<S> for AuthLayer {
+    type Service = Auth<S>;
+
+    fn layer(&self, inner: S) -> Auth<S> {
+        Auth {
+            inner,
+            gate: self.gate.clone(),
+        }
+    }
+}
+
+/// The service [`AuthLayer`] makes.
+#[derive(Clone)]
+pub struct Auth<S> {
+    inner: S,
+    gate: Arc<Gate>,
+}
+
+type BoxFuture<T, E> = Pin<Box<dyn std::future::Future<Output = Result<T, E>> + Send>>;
+
+impl<S, B> tower_service::Service<http::Request<B>> for Auth<S>
+where
+    S: tower_service::Service<http::Request<B>, Response = http::Response<tonic::body::Body>>
+        + Send
+        + 'static,
+    S::Future: Send + 'static,
+{
+    type Response = http::Response<tonic::body::Body>;
+    type Error = S::Error;
+    type Future = BoxFuture<Self::Response, Self::Error>;
+
+    fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, mut req: http::Request<B>) -> Self::Future {
+        let path = req.uri().path().to_string();
+        if open(&path) {
+            return Box::pin(self.inner.call(req));
+        }
+        // The directory read is an in-memory lookup unless the log moved (then one short
+        // stream read), so it runs inline rather than on a blocking thread.
+        let admitted = self
+            .gate
+            .admit(&path, req.headers())
+            .and_then(|p| self.gate.take(&p.name).map(|slot| (p, slot)));
+        let (principal, slot) = match admitted {
+            Ok(x) => x,
+            Err(status) => {
+                self.gate.metrics.refused();
+                tracing::info!(%path, code = ?status.code(), reason = status.message(), "call refused");
+                return Box::pin(async move { Ok(status.into_http()) });
+            }
+        };
+        req.extensions_mut().insert(principal);
+        let call = self.inner.call(req);
+        Box::pin(async move {
+            let response = call.await?;
+            // The slot lives as long as the response body: a stream holds it until it ends.
+            Ok(response.map(|body| tonic::body::Body::new(Held { body, _slot: slot })))
+        })
+    }
+}
+
+/// A response body that holds its call's stream slot until it is dropped.
+struct Held {
+    body: tonic::body::Body,
+    _slot: Slot,
+}
+
+impl http_body::Body for Held {
+    type Data = bytes::Bytes;
+    type Error = Status;
+
+    fn poll_frame(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+    ) -> Poll<Option<Result<http_body::Frame<Self::Data>, Self::Error>>> {
+        Pin::new(&mut self.body).poll_frame(cx)
+    }
+
+    fn is_end_stream(&self) -> bool {
+        self.body.is_end_stream()
+    }
+
+    fn size_hint(&self) -> http_body::SizeHint {
+        self.body.size_hint()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_method_of_the_api_has_roles_and_unknown_ones_have_none() {
+        for path in [
+            "/seeswitch.v1.Tasks/CreateTask",
+            "/seeswitch.v1.Tasks/ListTasks",
+            "/seeswitch.v1.Tasks/GetGraph",
+            "/seeswitch.v1.Tasks/DiffGraph",
+            "/seeswitch.v1.Teaching/RecordDemonstration",
+            "/seeswitch.v1.Teaching/RecordRollout",
+            "/seeswitch.v1.Teaching/RaiseAnomaly",
+            "/seeswitch.v1.Teaching/ConfirmAnomaly",
+            "/seeswitch.v1.Teaching/DismissAnomaly",
+            "/seeswitch.v1.Execution/Execute",
+            "/seeswitch.v1.History/ReadAll",
+            "/seeswitch.v1.History/ReadStream",
+            "/seeswitch.v1.History/Subscribe",
+            "/seeswitch.v1.Principals/AddPrincipal",
+        ] {
+            assert!(allowed(path).is_some_and(|r| !r.is_empty()), "{path}");
+        }
+        assert_eq!(allowed("/seeswitch.v1.Tasks/DropEverything"), None);
+        assert_eq!(allowed("/other.Service/Method"), None);
+        assert_eq!(
+            allowed("/seeswitch.v1.Teaching/ConfirmAnomaly"),
+            Some(&[Role::Teacher][..])
+        );
+        assert!(!allowed("/seeswitch.v1.Teaching/RecordDemonstration")
+            .unwrap()
+            .contains(&Role::Auditor));
+    }
+
+    fn gate(limits: CallLimits) -> Arc<Gate> {
+        let store = Arc::new(crate::store::MemoryStore::default());
+        Arc::new(Gate {
+            principals: Arc::new(Principals::new(store)),
+            metrics: Arc::new(Metrics::default()),
+            limits,
+            usage: Mutex::new(HashMap::new()),
+        })
+    }
+
+    #[test]
+    fn the_bucket_refuses_beyond_its_burst_and_streams_beyond_the_limit() {
+        let g = gate(CallLimits {
+            requests_per_second: 0.001,
+            burst: 3,
+            max_streams: 0,
+        });
+        let slots: Vec<_> = (0..3).map(|_| g.take("robot:a").unwrap()).collect();
+        let e = g.take("robot:a").err().unwrap();
+        assert_eq!(e.code(), tonic::Code::ResourceExhausted);
+        assert!(g.take("robot:b").is_ok(), "limits are per principal");
+        drop(slots);
+
+        let g = gate(CallLimits {
+            requests_per_second: 0.0,
+            burst: 0,
+            max_streams: 2,
+        });
+        let a = g.take("robot:a").unwrap();
+        let _b = g.take("robot:a").unwrap();
+        assert_eq!(
+            g.take("robot:a").err().unwrap().code(),
+            tonic::Code::ResourceExhausted
+        );
+        drop(a);
+        assert!(g.take("robot:a").is_ok(), "a closed call frees its slot");
+    }
+
+    #[test]
+    fn credentials_must_be_a_bearer_token() {
+        let mut h = http::HeaderMap::new();
+        assert_eq!(bearer(&h).unwrap_err().code(), tonic::Code::Unauthenticated);
+        h.insert(http::header::AUTHORIZATION, "Basic abc".parse().unwrap());
+        assert_eq!(bearer(&h).unwrap_err().code(), tonic::Code::Unauthenticated);
+        h.insert(http::header::AUTHORIZATION, "Bearer sst_1".parse().unwrap());
+        assert_eq!(bearer(&h).unwrap(), "sst_1");
+    }
+}

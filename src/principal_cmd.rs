@@ -1,0 +1,141 @@
+//! `seeswitch principal …`: manage principals directly in a store whose server is stopped —
+//! the bootstrap path for the first admin (later changes can go through the Principals API).
+
+use std::collections::BTreeSet;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::Context;
+use seeswitch_server::principals::{now_us, PrincipalCommand, Principals, Role};
+use seeswitch_server::store::{EventStore, SledStore, StoreOptions};
+
+/// Actor recorded for changes made here: whoever can open the store's files.
+const LOCAL_ACTOR: &str = "local:cli";
+
+/// `principal` subcommands.
+#[derive(clap::Subcommand)]
+pub enum PrincipalCommandArgs {
+    /// Add a principal and print its first token (shown once; only its hash is stored).
+    Add {
+        /// The store (its server must be stopped).
+        #[arg(long)]
+        store: PathBuf,
+        /// e.g. `admin:root`, `robot:fr3-1`, `teacher:alice`.
+        #[arg(long)]
+        name: String,
+        /// robot, teacher, auditor or admin (repeat the flag for several).
+        #[arg(long = "role", required = true)]
+        roles: Vec<String>,
+        /// The token stops working after this many days; omitted: never.
+        #[arg(long)]
+        expires_in_days: Option<u32>,
+    },
+    /// Issue another token for a principal.
+    Issue {
+        /// The store (its server must be stopped).
+        #[arg(long)]
+        store: PathBuf,
+        /// The principal.
+        #[arg(long)]
+        name: String,
+        /// The token stops working after this many days; omitted: never.
+        #[arg(long)]
+        expires_in_days: Option<u32>,
+    },
+    /// Revoke a token by its id (see `list`).
+    RevokeToken {
+        /// The store (its server must be stopped).
+        #[arg(long)]
+        store: PathBuf,
+        /// The token's id.
+        #[arg(long)]
+        id: String,
+    },
+    /// List principals, roles and token ids.
+    List {
+        /// The store (its server must be stopped).
+        #[arg(long)]
+        store: PathBuf,
+    },
+}
+
+fn open(dir: &std::path::Path) -> anyhow::Result<Principals> {
+    let store = SledStore::open(dir, StoreOptions::default()).with_context(|| {
+        format!(
+            "opening the store in {} (if a server is running on it, stop it or use the Principals API)",
+            dir.display()
+        )
+    })?;
+    let events: Arc<dyn EventStore> = Arc::new(store);
+    Ok(Principals::new(events))
+}
+
+fn expiry(days: Option<u32>) -> Option<i64> {
+    days.map(|d| now_us() + i64::from(d) * 86_400 * 1_000_000)
+}
+
+/// Runs a `principal` subcommand.
+pub fn run(c: PrincipalCommandArgs) -> anyhow::Result<()> {
+    let (store, cmd) = match c {
+        PrincipalCommandArgs::List { store } => {
+            for (p, tokens) in open(&store)?.list()? {
+                let roles: Vec<&str> = p.roles.iter().map(|r| r.name()).collect();
+                println!("{}  roles: {}", p.name, roles.join(","));
+                for t in tokens {
+                    let state = if t.revoked {
+                        "revoked".to_string()
+                    } else if let Some(e) = t.expires_at_us {
+                        format!("expires at {e} µs")
+                    } else {
+                        "no expiry".to_string()
+                    };
+                    println!("  token {}  {state}", t.id);
+                }
+            }
+            return Ok(());
+        }
+        PrincipalCommandArgs::Add {
+            store,
+            name,
+            roles,
+            expires_in_days,
+        } => {
+            let roles = roles
+                .iter()
+                .map(|r| Role::parse(r))
+                .collect::<Result<BTreeSet<_>, _>>()?;
+            let cmd = PrincipalCommand::Add {
+                name,
+                roles,
+                expires_at_us: expiry(expires_in_days),
+            };
+            (store, cmd)
+        }
+        PrincipalCommandArgs::Issue {
+            store,
+            name,
+            expires_in_days,
+        } => (
+            store,
+            PrincipalCommand::Issue {
+                name,
+                expires_at_us: expiry(expires_in_days),
+            },
+        ),
+        PrincipalCommandArgs::RevokeToken { store, id } => {
+            (store, PrincipalCommand::RevokeToken { id })
+        }
+    };
+    let out = open(&store)?.execute(cmd, LOCAL_ACTOR)?;
+    match out.issued {
+        Some(t) => {
+            eprintln!(
+                "token {} for {} (shown once; send it as `authorization: Bearer <token>`):",
+                t.id, t.principal
+            );
+            println!("{}", t.token);
+        }
+        None => println!("{}: done", out.principal.name),
+    }
+    Ok(())
+}
