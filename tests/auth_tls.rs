@@ -1,0 +1,291 @@
+//! Identity and roles over real TLS on loopback: certificates from `seeswitch cert`, principals
+//! and tokens as events of the server's own store, every refusal checked to store nothing.
+
+mod common;
+
+use std::time::Duration;
+
+use common::{seeswitch, Server};
+use seeswitch_client::{
+    ClientError, ClientTls, Endpoint, HistoryClient, PrincipalsClient, TeachClient,
+};
+use seeswitch_proto::v1 as pb;
+use seeswitch_server::api::{ServeOptions, TlsFiles};
+use seeswitch_server::principals::{now_us, Role};
+use seeswitch_server::store::{Direction, EventStore};
+
+/// Certificates for 127.0.0.1 and a client certificate of `robot:arm-1`, made by the CLI.
+struct Certs {
+    dir: tempfile::TempDir,
+}
+
+impl Certs {
+    fn make() -> Certs {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path().to_str().unwrap();
+        seeswitch(&["cert", "init", "--dir", d]);
+        seeswitch(&["cert", "client", "--dir", d, "--name", "robot:arm-1"]);
+        Certs { dir }
+    }
+
+    fn read(&self, name: &str) -> Vec<u8> {
+        std::fs::read(self.dir.path().join(name)).unwrap()
+    }
+
+    fn server(&self, mutual: bool) -> TlsFiles {
+        TlsFiles {
+            cert_pem: self.read("server.pem"),
+            key_pem: self.read("server-key.pem"),
+            client_ca_pem: mutual.then(|| self.read("ca.pem")),
+        }
+    }
+
+    fn client(&self, with_cert: bool) -> ClientTls {
+        ClientTls {
+            ca_pem: self.read("ca.pem"),
+            domain: None,
+            identity: with_cert.then(|| {
+                (
+                    self.read("client-robot-arm-1.pem"),
+                    self.read("client-robot-arm-1-key.pem"),
+                )
+            }),
+        }
+    }
+}
+
+async fn tls_server(certs: &Certs, mutual: bool) -> Server {
+    let options = ServeOptions {
+        tls: Some(certs.server(mutual)),
+        ..ServeOptions::default()
+    };
+    let mut server = Server::start_with(false, options).await;
+    server.client_tls = Some(certs.client(mutual));
+    server
+}
+
+fn code<T: std::fmt::Debug>(r: Result<T, ClientError>) -> (tonic::Code, String) {
+    match r {
+        Err(ClientError::Status(s)) => (s.code(), s.message().to_string()),
+        other => panic!("expected an error status, got {other:?}"),
+    }
+}
+
+fn anomaly(id: &str) -> pb::AnomalyRequest {
+    pb::AnomalyRequest {
+        task: "peg".into(),
+        anomaly: id.into(),
+        command_id: format!("confirm-{id}"),
+        expected_version: 0,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn roles_decide_and_the_actor_is_the_authenticated_principal() {
+    let certs = Certs::make();
+    let server = tls_server(&certs, false).await;
+    let mut alice = TeachClient::connect(&server.teacher("alice"))
+        .await
+        .unwrap();
+    let mut robot = TeachClient::connect(&server.robot("arm-1")).await.unwrap();
+    let mut auditor_as_teacher = TeachClient::connect(&server.auditor()).await.unwrap();
+    alice
+        .create_task("peg", "peg pick", 0, "c-create")
+        .await
+        .unwrap();
+    let head = server.store.head();
+
+    // A robot may not confirm an anomaly: refused before the domain is asked.
+    let (c, msg) = code(robot.confirm_anomaly(anomaly("a1")).await);
+    assert_eq!(c, tonic::Code::PermissionDenied, "{msg}");
+    assert!(
+        msg.contains("robot:arm-1") && msg.contains("teacher"),
+        "{msg}"
+    );
+    // A teacher's call reaches the domain (which knows no such anomaly).
+    let (c, _) = code(alice.confirm_anomaly(anomaly("a1")).await);
+    assert_eq!(c, tonic::Code::NotFound);
+    // An auditor may read but not append.
+    let (c, msg) = code(auditor_as_teacher.create_task("t2", "x", 0, "c2").await);
+    assert_eq!(c, tonic::Code::PermissionDenied, "{msg}");
+    assert_eq!(server.store.head(), head, "refused calls store nothing");
+    let mut history = HistoryClient::connect(&server.auditor()).await.unwrap();
+    let events = history.read_stream("peg", 0, false, 10).await.unwrap();
+    assert_eq!(events[0].actor, "teacher:alice");
+    // …and a teacher may not read the raw history.
+    let mut teacher_history = HistoryClient::connect(&server.teacher("alice"))
+        .await
+        .unwrap();
+    let (c, _) = code(teacher_history.read_all(0, 1).await);
+    assert_eq!(c, tonic::Code::PermissionDenied);
+
+    // A forged actor in the metadata is ignored: the event says who really called.
+    let channel = seeswitch_client::connect(&server.teacher("bob"))
+        .await
+        .unwrap();
+    let mut raw = pb::tasks_client::TasksClient::new(channel);
+    let mut req = tonic::Request::new(pb::CreateTaskRequest {
+        task: "forged".into(),
+        name: "n".into(),
+        context_window: 0,
+        command_id: "c-forged".into(),
+    });
+    req.metadata_mut()
+        .insert("seeswitch-actor", "admin:mallory".parse().unwrap());
+    raw.create_task(req).await.unwrap();
+    let events = history.read_stream("forged", 0, false, 10).await.unwrap();
+    assert_eq!(events[0].actor, "teacher:bob");
+
+    // System streams are not tasks: not listed, not creatable.
+    let tasks = alice.list_tasks().await.unwrap();
+    assert!(tasks.iter().all(|t| !t.task.starts_with('$')), "{tasks:?}");
+    let (c, _) = code(alice.create_task("$principals", "x", 0, "c-sys").await);
+    assert_eq!(c, tonic::Code::InvalidArgument);
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn missing_unknown_expired_and_revoked_tokens_are_unauthenticated() {
+    let certs = Certs::make();
+    let server = tls_server(&certs, false).await;
+    let tls = certs.client(false);
+    let as_token = |t: &str| Endpoint::new(server.addr.clone(), t).with_tls(tls.clone());
+    for token in ["", "sst_not-a-real-token"] {
+        let mut c = TeachClient::connect(&as_token(token)).await.unwrap();
+        let (c, msg) = code(c.list_tasks().await);
+        assert_eq!(c, tonic::Code::Unauthenticated, "{msg}");
+    }
+
+    let admin = server.endpoint("admin:root", &[Role::Admin]);
+    let mut admin = PrincipalsClient::new(seeswitch_client::connect(&admin).await.unwrap());
+    let soon = now_us() + 1_500_000;
+    let issued = admin
+        .add_principal(pb::AddPrincipalRequest {
+            name: "robot:short-lived".into(),
+            roles: vec![pb::Role::Robot as i32],
+            token_expires_at_us: soon,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let mut short = TeachClient::connect(&as_token(&issued.token))
+        .await
+        .unwrap();
+    short.list_tasks().await.unwrap();
+    tokio::time::sleep(Duration::from_micros(
+        (soon - now_us()).max(0) as u64 + 50_000,
+    ))
+    .await;
+    let (c, msg) = code(short.list_tasks().await);
+    assert_eq!(c, tonic::Code::Unauthenticated);
+    assert!(msg.contains("expired"), "{msg}");
+
+    let teacher = server.token("teacher:carol", &[Role::Teacher]);
+    let mut carol = TeachClient::connect(&as_token(&teacher)).await.unwrap();
+    carol.list_tasks().await.unwrap();
+    let listed = admin
+        .list_principals(pb::ListPrincipalsRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    let carol_info = listed
+        .principals
+        .iter()
+        .find(|p| p.name == "teacher:carol")
+        .unwrap();
+    admin
+        .revoke_token(pb::RevokeTokenRequest {
+            token_id: carol_info.tokens[0].token_id.clone(),
+        })
+        .await
+        .unwrap();
+    let (c, msg) = code(carol.list_tasks().await);
+    assert_eq!(c, tonic::Code::Unauthenticated);
+    assert!(msg.contains("revoked"), "{msg}");
+
+    // Role changes take effect on the next call; they are events with the admin as actor.
+    let dave = server.token("teacher:dave", &[Role::Teacher]);
+    let mut dave_c = TeachClient::connect(&as_token(&dave)).await.unwrap();
+    dave_c.create_task("d", "d", 0, "c-d1").await.unwrap();
+    admin
+        .revoke_role(pb::RoleRequest {
+            name: "teacher:dave".into(),
+            role: pb::Role::Teacher as i32,
+        })
+        .await
+        .unwrap();
+    let (c, _) = code(dave_c.create_task("d2", "d", 0, "c-d2").await);
+    assert_eq!(c, tonic::Code::PermissionDenied);
+    let last = server.store.stream_version("$principals").unwrap().unwrap();
+    let events = server
+        .store
+        .read_stream("$principals", last, Direction::Backward, 1)
+        .unwrap();
+    assert_eq!(events[0].event.event_type, "RoleRevoked");
+    assert_eq!(events[0].event.actor, "admin:root");
+
+    // Only admins manage principals.
+    let mut not_admin = PrincipalsClient::new(
+        seeswitch_client::connect(&server.teacher("erin"))
+            .await
+            .unwrap(),
+    );
+    let s = not_admin
+        .list_principals(pb::ListPrincipalsRequest {})
+        .await
+        .unwrap_err();
+    assert_eq!(s.code(), tonic::Code::PermissionDenied);
+    // Bad admin input is refused with the right code and stores nothing.
+    let head = server.store.head();
+    let s = admin
+        .add_principal(pb::AddPrincipalRequest {
+            name: "has space".into(),
+            roles: vec![pb::Role::Robot as i32],
+            token_expires_at_us: 0,
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(s.code(), tonic::Code::InvalidArgument);
+    let s = admin
+        .grant_role(pb::RoleRequest {
+            name: "robot:nobody".into(),
+            role: pb::Role::Robot as i32,
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(s.code(), tonic::Code::NotFound);
+    assert_eq!(server.store.head(), head);
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn plaintext_to_a_tls_port_fails_cleanly_and_mutual_tls_needs_a_client_certificate() {
+    let certs = Certs::make();
+    let server = tls_server(&certs, true).await;
+    let token = server.token("robot:arm-1", &[Role::Robot]);
+    let plain_addr = server.addr.replace("https://", "http://");
+
+    // Plaintext: an error within seconds, never a hang, and the server keeps serving.
+    let plain = tokio::time::timeout(Duration::from_secs(10), async {
+        let mut c = TeachClient::connect(&Endpoint::new(plain_addr, &token)).await?;
+        c.list_tasks().await
+    })
+    .await
+    .expect("plaintext to a TLS port fails rather than hangs");
+    assert!(plain.is_err(), "{plain:?}");
+
+    // TLS without the client certificate the server requires: refused.
+    let no_cert = Endpoint::new(server.addr.clone(), &token).with_tls(certs.client(false));
+    let r = tokio::time::timeout(Duration::from_secs(10), async {
+        let mut c = TeachClient::connect(&no_cert).await?;
+        c.list_tasks().await
+    })
+    .await
+    .unwrap();
+    assert!(r.is_err(), "{r:?}");
+
+    // With it, and a token: served.
+    let mut ok = TeachClient::connect(&server.robot("arm-1")).await.unwrap();
+    ok.list_tasks().await.unwrap();
+    server.stop().await;
+}
