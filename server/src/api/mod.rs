@@ -195,10 +195,14 @@ pub async fn serve_with(
             .set_not_serving::<ExecutionServer<ExecutionService>>()
             .await;
     }
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(seeswitch_proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()?;
+    // Both reflection versions: v1 is the standard, v1alpha what older tools (grpcurl < 1.9) ask.
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(seeswitch_proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection_v1 = reflection().build_v1()?;
+    let reflection_v1alpha = reflection().build_v1alpha()?;
 
     let mut builder = tonic::transport::Server::builder();
     if let Some(tls) = &options.tls {
@@ -223,7 +227,8 @@ pub async fn serve_with(
     builder
         .layer(auth)
         .add_service(health_service)
-        .add_service(reflection)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
         .add_service(limited!(HistoryServer::new(history)))
         .add_service(limited!(TasksServer::new(TasksService::new(state.clone()))))
         .add_service(limited!(TeachingServer::new(TeachingService::new(
