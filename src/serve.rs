@@ -44,6 +44,9 @@ pub struct ServeArgs {
     /// Calls (streams included) one principal may have open at once [default: 64].
     #[arg(long, env = "SEESWITCH_MAX_STREAMS")]
     pub max_streams: Option<u32>,
+    /// Directory live backups (`seeswitch store backup --server`) are written under.
+    #[arg(long, env = "SEESWITCH_BACKUP_DIR")]
+    pub backup_dir: Option<PathBuf>,
     /// Largest gRPC message in bytes [default: 16 MiB].
     #[arg(long, env = "SEESWITCH_MAX_MESSAGE_BYTES")]
     pub max_message_bytes: Option<usize>,
@@ -56,6 +59,7 @@ struct FileConfig {
     store: Option<PathBuf>,
     listen: Option<SocketAddr>,
     metrics_listen: Option<SocketAddr>,
+    backup_dir: Option<PathBuf>,
     tls: Option<FileTls>,
     limits: Option<FileLimits>,
 }
@@ -143,6 +147,7 @@ impl ServeArgs {
                 limits,
                 max_message_bytes: self.max_message_bytes.or(fl.max_message_bytes).unwrap_or(0),
                 max_concurrent_streams: 0,
+                backup_dir: self.backup_dir.or(file.backup_dir),
             },
         })
     }

@@ -9,6 +9,7 @@ use seeswitch_migrations::Schema;
 use seeswitch_server::codec::{self, Envelope};
 use seeswitch_server::graph::TaskEvent;
 use seeswitch_server::principals;
+use seeswitch_server::store::backup;
 use seeswitch_server::store::{
     verify, BlobStore, EventStore, ExpectedVersion, RecordedEvent, SledStore, StoreOptions,
 };
@@ -22,6 +23,38 @@ pub enum StoreCommand {
         /// Directory of the store.
         #[arg(long)]
         store: PathBuf,
+    },
+    /// Back up a store: offline with --store (server stopped) --to DIR, or live with --server
+    /// (the running server backs itself up under its --backup-dir as --name, while writers
+    /// go on appending).
+    Backup {
+        /// A stopped server's store.
+        #[arg(long, requires = "to", conflicts_with = "server")]
+        store: Option<PathBuf>,
+        /// Directory to write the offline backup to (must not exist or be empty).
+        #[arg(long)]
+        to: Option<PathBuf>,
+        /// A running server, e.g. https://lab-server:50051.
+        #[arg(long, requires = "name")]
+        server: Option<String>,
+        /// The backup's name under the server's backup directory.
+        #[arg(long)]
+        name: Option<String>,
+        /// An admin's bearer token.
+        #[arg(long, env = "SEESWITCH_TOKEN", hide_env_values = true)]
+        token: Option<String>,
+        /// CA certificate of the server's TLS certificate (PEM).
+        #[arg(long)]
+        ca: Option<PathBuf>,
+    },
+    /// Restore a backup into a new store directory, then verify it.
+    Restore {
+        /// The backup directory.
+        #[arg(long)]
+        from: PathBuf,
+        /// The new store's directory (must not exist or be empty).
+        #[arg(long)]
+        to: PathBuf,
     },
     /// Append in a loop, printing `ACK <position> <event id> <blob digest>` for each durable
     /// append: the child process the crash test kills.
@@ -41,7 +74,81 @@ pub fn run(c: StoreCommand) -> anyhow::Result<()> {
     match c {
         StoreCommand::Verify { store } => run_verify(&store),
         StoreCommand::AppendLoop { store, count } => append_loop(&store, count),
+        StoreCommand::Backup {
+            store: Some(store),
+            to: Some(to),
+            ..
+        } => offline_backup(&store, &to),
+        StoreCommand::Backup {
+            server: Some(server),
+            name: Some(name),
+            token,
+            ca,
+            ..
+        } => live_backup(server, name, token, ca),
+        StoreCommand::Backup { .. } => {
+            anyhow::bail!("give --store DIR --to DIR (offline) or --server ADDR --name NAME (live)")
+        }
+        StoreCommand::Restore { from, to } => restore(&from, &to),
     }
+}
+
+fn offline_backup(store: &Path, to: &Path) -> anyhow::Result<()> {
+    let s = open_existing(store)?;
+    let bar = indicatif::ProgressBar::new(s.head()).with_message("events backed up");
+    let m = backup::backup(&s, &s, to, &mut |done, _| bar.set_position(done))?;
+    bar.finish_and_clear();
+    println!(
+        "backed up {} events and {} blobs to {}",
+        m.position,
+        m.blobs,
+        to.display()
+    );
+    Ok(())
+}
+
+fn live_backup(
+    server: String,
+    name: String,
+    token: Option<String>,
+    ca: Option<PathBuf>,
+) -> anyhow::Result<()> {
+    let token = token.context("give an admin's token: --token or SEESWITCH_TOKEN")?;
+    let mut endpoint = seeswitch_client::Endpoint::new(server, token);
+    if let Some(ca) = ca {
+        let ca_pem = std::fs::read(&ca).with_context(|| format!("reading {}", ca.display()))?;
+        endpoint = endpoint.with_tls(seeswitch_client::ClientTls {
+            ca_pem,
+            domain: None,
+            identity: None,
+        });
+    }
+    let rt = tokio::runtime::Runtime::new()?;
+    let r = rt.block_on(async {
+        let channel = seeswitch_client::connect(&endpoint).await?;
+        let mut admin = seeswitch_proto::v1::admin_client::AdminClient::new(channel);
+        let r = admin
+            .backup(seeswitch_proto::v1::BackupRequest { name })
+            .await
+            .map_err(seeswitch_client::ClientError::from)?;
+        anyhow::Ok(r.into_inner())
+    })?;
+    println!(
+        "the server backed up {} events and {} blobs to {} (on its machine)",
+        r.position, r.blobs, r.path
+    );
+    Ok(())
+}
+
+fn restore(from: &Path, to: &Path) -> anyhow::Result<()> {
+    let m = backup::restore(from, to, StoreOptions::default())?;
+    println!(
+        "restored {} events and {} blobs into {}",
+        m.position,
+        m.blobs,
+        to.display()
+    );
+    run_verify(to)
 }
 
 /// Opens an existing store, saying what to do when it is missing or in use.

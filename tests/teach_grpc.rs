@@ -3,46 +3,14 @@
 
 mod common;
 
-use common::Server;
+use common::{samples, Server};
 use seeswitch_client::{ClientError, GraphAt, TeachClient};
-use seeswitch_proto::v1::{
-    AnomalyRequest, RaiseAnomalyRequest, RecordingHeader, Sample, TeachingModality,
-};
+use seeswitch_proto::v1::{AnomalyRequest, RaiseAnomalyRequest, RecordingHeader, TeachingModality};
 use seeswitch_server::store::EventStore;
 use tonic::Code;
 
-/// A small PNG frame whose content depends on `seed` (so frames differ).
-fn frame(seed: u8) -> Vec<u8> {
-    let px: Vec<u8> = (0..32 * 32)
-        .map(|i| (i as u8).wrapping_mul(seed | 1))
-        .collect();
-    seeswitch_server::frame::encode_png(32, 32, 1, &px).unwrap()
-}
-
-fn samples(n: u32, seed: u8) -> Vec<Sample> {
-    (0..n)
-        .map(|t| Sample {
-            t,
-            position: vec![0.4 + t as f64 * 1e-3, 0.0, 0.3],
-            orientation: vec![0.0, 1.0, 0.0, 0.0],
-            gripper: if t > n / 2 { 1.0 } else { 0.0 },
-            frame: frame(seed.wrapping_add((t / 10) as u8)),
-        })
-        .collect()
-}
-
 fn header(command: &str, recording: &str, part: &str) -> RecordingHeader {
-    RecordingHeader {
-        task: "peg".into(),
-        command_id: command.into(),
-        expected_version: 0,
-        recording: recording.into(),
-        modality: TeachingModality::Kinesthetic as i32,
-        part: part.into(),
-        anomaly: String::new(),
-        new_ds: String::new(),
-        tail: String::new(),
-    }
+    common::header("peg", command, recording, part)
 }
 
 fn raise(command: &str, anomaly: &str, part: &str, t: u32) -> RaiseAnomalyRequest {

@@ -9,6 +9,7 @@ pub mod codec;
 pub mod digest;
 pub mod execution;
 pub mod frame;
+pub mod fuzzing;
 pub mod graph;
 pub mod import;
 pub mod metrics;

@@ -144,3 +144,44 @@ pub fn seeswitch(args: &[&str]) -> String {
     );
     String::from_utf8(out.stdout).unwrap()
 }
+
+/// A small PNG frame whose content depends on `seed` (so frames differ).
+pub fn frame(seed: u8) -> Vec<u8> {
+    let px: Vec<u8> = (0..32 * 32)
+        .map(|i| (i as u8).wrapping_mul(seed | 1))
+        .collect();
+    seeswitch_server::frame::encode_png(32, 32, 1, &px).unwrap()
+}
+
+/// `n` samples of a slow straight motion, a new frame every 10 samples.
+pub fn samples(n: u32, seed: u8) -> Vec<seeswitch_proto::v1::Sample> {
+    (0..n)
+        .map(|t| seeswitch_proto::v1::Sample {
+            t,
+            position: vec![0.4 + t as f64 * 1e-3, 0.0, 0.3],
+            orientation: vec![0.0, 1.0, 0.0, 0.0],
+            gripper: if t > n / 2 { 1.0 } else { 0.0 },
+            frame: frame(seed.wrapping_add((t / 10) as u8)),
+        })
+        .collect()
+}
+
+/// The header of a kinesthetic recording of `part` of `task`.
+pub fn header(
+    task: &str,
+    command: &str,
+    recording: &str,
+    part: &str,
+) -> seeswitch_proto::v1::RecordingHeader {
+    seeswitch_proto::v1::RecordingHeader {
+        task: task.into(),
+        command_id: command.into(),
+        expected_version: 0,
+        recording: recording.into(),
+        modality: seeswitch_proto::v1::TeachingModality::Kinesthetic as i32,
+        part: part.into(),
+        anomaly: String::new(),
+        new_ds: String::new(),
+        tail: String::new(),
+    }
+}

@@ -30,7 +30,7 @@ pub fn allowed(path: &str) -> Option<&'static [Role]> {
         ("Teaching", "RecordRollout" | "RaiseAnomaly") => &[Robot, Teacher],
         ("Execution", "Execute") => &[Robot],
         ("History", "ReadAll" | "ReadStream" | "Subscribe") => &[Auditor, Admin],
-        ("Principals", _) => &[Admin],
+        ("Principals", _) | ("Admin", "Backup") => &[Admin],
         _ => return None,
     })
 }
@@ -307,6 +307,7 @@ mod tests {
             "/seeswitch.v1.History/ReadStream",
             "/seeswitch.v1.History/Subscribe",
             "/seeswitch.v1.Principals/AddPrincipal",
+            "/seeswitch.v1.Admin/Backup",
         ] {
             assert!(allowed(path).is_some_and(|r| !r.is_empty()), "{path}");
         }

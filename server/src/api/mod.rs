@@ -1,6 +1,7 @@
 //! gRPC services (`seeswitch.v1`): the transport adapts to the store and the domain, never the
 //! other way round. Each service is a small struct over the shared [`AppState`].
 
+mod admin;
 pub mod auth;
 mod convert;
 mod execution;
@@ -10,6 +11,7 @@ mod status;
 mod tasks;
 mod teaching;
 
+pub use admin::AdminService;
 pub use auth::{AuthLayer, CallLimits};
 pub use convert::graph_to_pb;
 pub use execution::ExecutionService;
@@ -22,7 +24,7 @@ pub use teaching::TeachingService;
 use std::sync::Arc;
 
 use seeswitch_proto::v1::{
-    execution_server::ExecutionServer, history_server::HistoryServer,
+    admin_server::AdminServer, execution_server::ExecutionServer, history_server::HistoryServer,
     principals_server::PrincipalsServer, tasks_server::TasksServer,
     teaching_server::TeachingServer,
 };
@@ -133,6 +135,8 @@ pub struct ServeOptions {
     pub max_message_bytes: usize,
     /// Concurrent HTTP/2 streams per connection; 0: tonic's default.
     pub max_concurrent_streams: u32,
+    /// Where `Admin.Backup` writes; `None`: backups refused.
+    pub backup_dir: Option<std::path::PathBuf>,
 }
 
 /// Why the server could not start or stopped with an error.
@@ -237,6 +241,10 @@ pub async fn serve_with(
         .add_service(limited!(PrincipalsServer::new(PrincipalsService::new(
             state.principals.clone()
         ))))
+        .add_service(AdminServer::new(AdminService::new(
+            state.clone(),
+            options.backup_dir.clone(),
+        )))
         .add_service(limited!(ExecutionServer::new(ExecutionService::new(state))))
         .serve_with_incoming_shutdown(
             tokio_stream::wrappers::TcpListenerStream::new(listener),

@@ -13,6 +13,7 @@
 //! read (crate `seeswitch-migrations`), not migrated in place.
 
 mod append;
+pub mod backup;
 mod blob;
 #[cfg(test)]
 mod conformance;

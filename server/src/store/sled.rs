@@ -213,6 +213,36 @@ impl From<&RecordedEvent> for StoredEvent {
     }
 }
 
+/// Writes recorded events and their index entries as one atomic batch.
+fn write_records(db: &sled::Db, recorded: &[RecordedEvent]) -> Result<(), StoreError> {
+    let mut batch = sled::Batch::default();
+    for e in recorded {
+        let pos = be(e.position);
+        batch.insert(&event_key(e.position)[..], encode_record(e));
+        batch.insert(stream_key(&e.stream, e.version), &pos[..]);
+        batch.insert(id_key(&e.event.id), &pos[..]);
+    }
+    db.apply_batch(batch).map_err(backend)
+}
+
+/// sled's database in `path` with the store's settings, its blob tree, and its log file.
+fn open_db(
+    path: &std::path::Path,
+    options: &StoreOptions,
+) -> Result<(sled::Db, sled::Tree, std::fs::File), StoreError> {
+    let db = sled::Config::new()
+        .path(path)
+        .cache_capacity(options.cache_bytes)
+        .mode(sled::Mode::HighThroughput)
+        .open()
+        .map_err(backend)?;
+    let blobs = db.open_tree("blobs").map_err(backend)?;
+    // sled 0.34 keeps its whole log in the file `db` of its directory.
+    let log_file = std::fs::File::open(path.join("db"))
+        .map_err(|e| StoreError::Backend(format!("cannot open sled's log file to sync it: {e}")))?;
+    Ok((db, blobs, log_file))
+}
+
 /// The writer's view: everything applied so far, flushed or not.
 struct WriterView<'a>(&'a Shared);
 
@@ -263,14 +293,7 @@ impl Shared {
     }
 
     fn write(&self, recorded: &[RecordedEvent]) -> Result<(), StoreError> {
-        let mut batch = sled::Batch::default();
-        for e in recorded {
-            let pos = be(e.position);
-            batch.insert(&event_key(e.position)[..], encode_record(e));
-            batch.insert(stream_key(&e.stream, e.version), &pos[..]);
-            batch.insert(id_key(&e.event.id), &pos[..]);
-        }
-        self.db.apply_batch(batch).map_err(backend)
+        write_records(&self.db, recorded)
     }
 
     fn check_writable(&self) -> Result<(), StoreError> {
@@ -357,17 +380,7 @@ impl SledStore {
         path: impl AsRef<std::path::Path>,
         options: StoreOptions,
     ) -> Result<Self, StoreError> {
-        let db = sled::Config::new()
-            .path(path.as_ref())
-            .cache_capacity(options.cache_bytes)
-            .mode(sled::Mode::HighThroughput)
-            .open()
-            .map_err(backend)?;
-        let blobs = db.open_tree("blobs").map_err(backend)?;
-        // sled 0.34 keeps its whole log in the file `db` of its directory.
-        let log_file = std::fs::File::open(path.as_ref().join("db")).map_err(|e| {
-            StoreError::Backend(format!("cannot open sled's log file to sync it: {e}"))
-        })?;
+        let (db, blobs, log_file) = open_db(path.as_ref(), &options)?;
         let head = match db.scan_prefix([EVENT]).next_back() {
             Some(entry) => {
                 let (k, _) = entry.map_err(backend)?;
@@ -397,6 +410,69 @@ impl SledStore {
             queue: Some(queue),
             writer: Some(writer),
         })
+    }
+
+    /// Fills the store in `path`, which must hold no events, with a log recorded elsewhere
+    /// (a backup): `blobs` first, then `events` exactly as they were — positions, stream
+    /// versions, timestamps, ids — checked to be gap-free from position 0, contiguous per
+    /// stream, never earlier in time, and to reference only blobs present. No writer runs
+    /// meanwhile; one flush and `fdatasync` at the end. Returns the number of events; open
+    /// the result with [`SledStore::open`].
+    pub fn restore_log(
+        path: impl AsRef<std::path::Path>,
+        options: StoreOptions,
+        blobs: impl IntoIterator<Item = Result<Vec<u8>, StoreError>>,
+        events: impl IntoIterator<Item = Result<RecordedEvent, StoreError>>,
+    ) -> Result<u64, StoreError> {
+        let (db, blob_tree, log_file) = open_db(path.as_ref(), &options)?;
+        if db.scan_prefix([EVENT]).next().is_some() {
+            return Err(StoreError::Invalid(format!(
+                "{} already holds events: restore into an empty directory",
+                path.as_ref().display()
+            )));
+        }
+        for b in blobs {
+            let b = b?;
+            blob_tree
+                .insert(Digest::of(&b).as_bytes(), b)
+                .map_err(backend)?;
+        }
+        let mut next_version: std::collections::HashMap<String, u64> = Default::default();
+        let (mut next, mut last_us) = (0u64, i64::MIN);
+        let mut batch = Vec::new();
+        for e in events {
+            let e = e?;
+            let version = next_version.entry(e.stream.clone()).or_insert(0);
+            let bad = |why: String| {
+                StoreError::Invalid(format!("event at position {}: {why}", e.position))
+            };
+            if e.position != next {
+                return Err(bad(format!("expected position {next}")));
+            }
+            if e.version != *version {
+                return Err(bad(format!("expected version {version} of '{}'", e.stream)));
+            }
+            if e.recorded_at_us < last_us {
+                return Err(bad("recorded before the event ahead of it".into()));
+            }
+            for d in &e.event.blob_refs {
+                if !blob_tree.contains_key(d.as_bytes()).map_err(backend)? {
+                    return Err(bad(format!("references blob {d}, which is missing")));
+                }
+            }
+            (next, last_us, *version) = (next + 1, e.recorded_at_us, *version + 1);
+            batch.push(e);
+            if batch.len() == 1024 {
+                write_records(&db, &batch)?;
+                batch.clear();
+            }
+        }
+        write_records(&db, &batch)?;
+        db.flush().map_err(backend)?;
+        log_file
+            .sync_data()
+            .map_err(|e| StoreError::Backend(format!("fdatasync of the log: {e}")))?;
+        Ok(next)
     }
 
     /// Bytes the store occupies on disk.

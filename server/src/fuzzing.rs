@@ -1,0 +1,261 @@
+//! Entry points of the fuzz targets (the `fuzz/` crate, cargo-fuzz): each feeds untrusted
+//! bytes through the decoders the server uses on them. Any input may be refused with an
+//! error; a panic, a hang or a runaway allocation is a finding. The stable-toolchain test
+//! below replays every file of `fuzz/corpus/<target>/` through its entry, so the corpus
+//! (seeds and past findings) is checked by `cargo test` too.
+
+use prost::Message;
+use seeswitch_migrations::{Schema, CURRENT};
+use seeswitch_proto::v1 as pb;
+
+use crate::graph::{PartId, RecordingId, Sample, TaskId};
+
+/// The fuzz targets, by name (`fuzz/fuzz_targets/<name>.rs`, `fuzz/corpus/<name>/`).
+pub const TARGETS: &[(&str, fn(&[u8]))] = &[
+    ("recording_chunk", recording_chunk),
+    ("execute_request", execute_request),
+    ("stored_event", stored_event),
+    ("npz", npz),
+    ("frame", frame),
+    ("trajectory", trajectory),
+];
+
+/// A Teaching upload message, decoded and checked into domain values as `api::teaching`
+/// does: ids, frame header, pose, sample.
+pub fn recording_chunk(bytes: &[u8]) {
+    let Ok(chunk) = pb::RecordingChunk::decode(bytes) else {
+        return;
+    };
+    match chunk.chunk {
+        Some(pb::recording_chunk::Chunk::Header(h)) => {
+            let _ = TaskId::new(h.task);
+            let _ = PartId::new(h.part);
+            let _ = RecordingId::new(h.recording);
+            let _ = crate::codec::modality_from_pb(h.modality);
+        }
+        Some(pb::recording_chunk::Chunk::Sample(s)) => {
+            if crate::frame::check_frame(&s.frame).is_err() {
+                return;
+            }
+            if let Ok(pose) = crate::codec::pose_from_wire(s.position, s.orientation) {
+                let sample = Sample {
+                    t: s.t,
+                    pose,
+                    gripper: s.gripper,
+                    frame: crate::digest::Digest::of(&s.frame),
+                };
+                let _ = crate::graph::validate_samples(&[sample]);
+            }
+        }
+        None => {}
+    }
+}
+
+/// An Execution stream message, decoded and checked as `api::execution` does.
+pub fn execute_request(bytes: &[u8]) {
+    let Ok(req) = pb::ExecuteRequest::decode(bytes) else {
+        return;
+    };
+    match req.msg {
+        Some(pb::execute_request::Msg::Open(o)) => {
+            let _ = TaskId::new(o.task);
+        }
+        Some(pb::execute_request::Msg::Observation(o)) => {
+            let _ = crate::codec::pose_from_wire(o.position, o.orientation);
+            let _ = crate::frame::check_frame(&o.frame);
+        }
+        Some(pb::execute_request::Msg::Command(c)) => {
+            let _ = pb::UserCommandKind::try_from(c.kind);
+        }
+        None => {}
+    }
+}
+
+/// A stored payload through the upcasters and the decoder of its type: the first byte picks
+/// the event type, the second the stored schema version, the rest is the payload.
+pub fn stored_event(bytes: &[u8]) {
+    let [ty, version, payload @ ..] = bytes else {
+        return;
+    };
+    let (event_type, _) = CURRENT[*ty as usize % CURRENT.len()];
+    let schema = Schema::seeswitch();
+    let version = u32::from(*version % 4);
+    if crate::principals::decode_stored(&schema, event_type, version, payload).is_err() {
+        let _ = crate::codec::decode_stored(&schema, event_type, version, payload);
+    }
+}
+
+/// An `.npz` recording of the authors' format, under a small decompression budget.
+pub fn npz(bytes: &[u8]) {
+    let _ = crate::import::npz::decode_npz_limited(bytes, 16 << 20);
+}
+
+/// A frame: the header check every upload gets, then the Switcher's full decode and resize.
+pub fn frame(bytes: &[u8]) {
+    if crate::frame::check_frame(bytes).is_ok() {
+        let _ = crate::switcher::embed::preprocess(bytes);
+    }
+}
+
+/// A trajectory blob as stored.
+pub fn trajectory(bytes: &[u8]) {
+    let _ = crate::codec::decode_trajectory(bytes);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::graph::{Pose, TaskEvent};
+
+    /// Valid inputs for each target, from the real encoders: libFuzzer mutates from these.
+    fn seeds() -> Vec<(&'static str, Vec<u8>)> {
+        let png = crate::frame::encode_png(16, 16, 1, &[7u8; 256]).unwrap();
+        let mut jpeg = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new(&mut jpeg)
+            .encode(&[90u8; 16 * 16 * 3], 16, 16, image::ExtendedColorType::Rgb8)
+            .unwrap();
+        let sample = pb::Sample {
+            t: 0,
+            position: vec![0.4, 0.0, 0.3],
+            orientation: vec![1.0, 0.0, 0.0, 0.0],
+            gripper: 0.0,
+            frame: png.clone(),
+        };
+        let chunk = |c| pb::RecordingChunk { chunk: Some(c) }.encode_to_vec();
+        let exec = |m| pb::ExecuteRequest { msg: Some(m) }.encode_to_vec();
+        let header = pb::RecordingHeader {
+            task: "peg".into(),
+            recording: "d0".into(),
+            part: "s0".into(),
+            modality: 1,
+            ..Default::default()
+        };
+        let event = |e: &TaskEvent| {
+            let (t, payload) = crate::codec::encode(e);
+            let i = CURRENT.iter().position(|(c, _)| *c == t).unwrap() as u8;
+            let v = CURRENT[i as usize].1 as u8;
+            [vec![i, v], payload].concat()
+        };
+        let traj = vec![Sample {
+            t: 0,
+            pose: Pose {
+                position: [0.4, 0.0, 0.3],
+                orientation: [1.0, 0.0, 0.0, 0.0],
+            },
+            gripper: 0.0,
+            frame: crate::digest::Digest::of(&png),
+        }];
+        let rec = crate::import::npz::Recording {
+            traj: vec![[0.4, 0.0, 0.3]; 2],
+            ori: vec![[1.0, 0.0, 0.0, 0.0]; 2],
+            grip: vec![0.0, 1.0],
+            frames: vec![
+                crate::import::npz::GrayFrame {
+                    width: 16,
+                    height: 16,
+                    pixels: vec![3; 256],
+                };
+                2
+            ],
+        };
+        vec![
+            (
+                "recording_chunk",
+                chunk(pb::recording_chunk::Chunk::Header(header)),
+            ),
+            (
+                "recording_chunk",
+                chunk(pb::recording_chunk::Chunk::Sample(sample.clone())),
+            ),
+            (
+                "execute_request",
+                exec(pb::execute_request::Msg::Open(pb::ExecuteOpen {
+                    task: "peg".into(),
+                    session: "s1".into(),
+                    ..Default::default()
+                })),
+            ),
+            (
+                "execute_request",
+                exec(pb::execute_request::Msg::Observation(pb::Observation {
+                    seq: 0,
+                    frame: png.clone(),
+                    position: sample.position.clone(),
+                    orientation: sample.orientation.clone(),
+                    gripper: 0.0,
+                })),
+            ),
+            (
+                "stored_event",
+                event(&TaskEvent::TaskCreated {
+                    name: "peg pick".into(),
+                    e: 10,
+                }),
+            ),
+            ("stored_event", {
+                let (t, payload) =
+                    crate::principals::encode(&crate::principals::PrincipalEvent::Added {
+                        name: "robot:a".into(),
+                        roles: [crate::principals::Role::Robot].into(),
+                    });
+                let i = CURRENT.iter().position(|(c, _)| *c == t).unwrap() as u8;
+                [vec![i, 1], payload].concat()
+            }),
+            (
+                "npz",
+                crate::import::npz::encode_npz(&rec, crate::import::npz::Compression::Deflated)
+                    .unwrap(),
+            ),
+            ("frame", png),
+            ("frame", jpeg),
+            ("trajectory", crate::codec::encode_trajectory(&traj)),
+        ]
+    }
+
+    /// Rewrites the seed files of `fuzz/corpus/` (run by hand when an encoder changes:
+    /// `cargo test -p seeswitch-server write_seed_corpus -- --ignored`).
+    #[test]
+    #[ignore = "writes into the source tree; run by hand"]
+    fn write_seed_corpus() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fuzz/corpus");
+        for (i, (name, bytes)) in seeds().into_iter().enumerate() {
+            let dir = root.join(name);
+            std::fs::create_dir_all(&dir).unwrap();
+            std::fs::write(dir.join(format!("seed-{i}")), bytes).unwrap();
+        }
+    }
+
+    #[test]
+    fn the_seeds_are_valid_inputs() {
+        for (name, bytes) in seeds() {
+            match name {
+                "npz" => assert!(crate::import::npz::decode_npz(&bytes).is_ok()),
+                "frame" => assert!(crate::switcher::embed::preprocess(&bytes).is_ok()),
+                "trajectory" => assert!(crate::codec::decode_trajectory(&bytes).is_ok()),
+                _ => {}
+            }
+        }
+    }
+
+    /// Replays `fuzz/corpus/<target>/*` through each entry (stable toolchain, no libFuzzer).
+    #[test]
+    fn every_corpus_file_is_handled_without_a_panic() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fuzz/corpus");
+        let mut replayed = 0;
+        for (name, entry) in TARGETS {
+            let dir = root.join(name);
+            let files = std::fs::read_dir(&dir).unwrap_or_else(|e| {
+                panic!("{}: {e} (every target has a seed corpus)", dir.display())
+            });
+            let mut n = 0;
+            for f in files {
+                let path = f.unwrap().path();
+                entry(&std::fs::read(&path).unwrap());
+                n += 1;
+            }
+            assert!(n > 0, "{} is empty", dir.display());
+            replayed += n;
+        }
+        assert!(replayed >= TARGETS.len());
+    }
+}
