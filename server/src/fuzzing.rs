@@ -10,8 +10,11 @@ use seeswitch_proto::v1 as pb;
 
 use crate::graph::{PartId, RecordingId, Sample, TaskId};
 
+/// One fuzz target's entry: takes any bytes, must return.
+pub type Entry = fn(&[u8]);
+
 /// The fuzz targets, by name (`fuzz/fuzz_targets/<name>.rs`, `fuzz/corpus/<name>/`).
-pub const TARGETS: &[(&str, fn(&[u8]))] = &[
+pub const TARGETS: &[(&str, Entry)] = &[
     ("recording_chunk", recording_chunk),
     ("execute_request", execute_request),
     ("stored_event", stored_event),
