@@ -146,7 +146,6 @@ impl ServeArgs {
                 tls,
                 limits,
                 max_message_bytes: self.max_message_bytes.or(fl.max_message_bytes).unwrap_or(0),
-                max_concurrent_streams: 0,
                 backup_dir: self.backup_dir.or(file.backup_dir),
             },
         })

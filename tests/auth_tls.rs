@@ -289,3 +289,40 @@ async fn plaintext_to_a_tls_port_fails_cleanly_and_mutual_tls_needs_a_client_cer
     ok.list_tasks().await.unwrap();
     server.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_principal_over_its_rate_or_the_message_size_is_refused_and_others_go_on() {
+    let options = ServeOptions {
+        limits: seeswitch_server::api::CallLimits {
+            requests_per_second: 0.5,
+            burst: 2,
+            max_streams: 0,
+        },
+        max_message_bytes: 4096,
+        ..ServeOptions::default()
+    };
+    let server = Server::start_with(false, options).await;
+    let mut alice = TeachClient::connect(&server.teacher("alice"))
+        .await
+        .unwrap();
+    alice.list_tasks().await.unwrap();
+    alice.list_tasks().await.unwrap();
+    let (c, msg) = code(alice.list_tasks().await);
+    assert_eq!(c, tonic::Code::ResourceExhausted, "{msg}");
+    assert!(
+        msg.contains("teacher:alice") && msg.contains("retry in"),
+        "{msg}"
+    );
+    // Limits are per principal.
+    let mut bob = TeachClient::connect(&server.teacher("bob")).await.unwrap();
+    bob.list_tasks().await.unwrap();
+    let head = server.store.head();
+    let big = "x".repeat(8192);
+    assert!(bob.create_task("t", &big, 0, "c-big").await.is_err());
+    assert_eq!(
+        server.store.head(),
+        head,
+        "an oversized message stores nothing"
+    );
+    server.stop().await;
+}

@@ -133,8 +133,6 @@ pub struct ServeOptions {
     pub limits: CallLimits,
     /// Largest message accepted or sent; 0: [`MAX_MESSAGE_BYTES`].
     pub max_message_bytes: usize,
-    /// Concurrent HTTP/2 streams per connection; 0: tonic's default.
-    pub max_concurrent_streams: u32,
     /// Where `Admin.Backup` writes; `None`: backups refused.
     pub backup_dir: Option<std::path::PathBuf>,
 }
@@ -217,9 +215,6 @@ pub async fn serve_with(
             config = config.client_ca_root(tonic::transport::Certificate::from_pem(ca));
         }
         builder = builder.tls_config(config)?;
-    }
-    if options.max_concurrent_streams > 0 {
-        builder = builder.max_concurrent_streams(options.max_concurrent_streams);
     }
     let closing = state.closing.clone();
     let history = HistoryService::new(state.store.clone(), closing.subscribe());
