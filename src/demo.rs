@@ -16,11 +16,14 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use seeswitch_client::{Answer, ExecutionReport, Executor, HistoryClient, TeachClient, User};
+use seeswitch_client::{
+    Answer, Endpoint, ExecutionReport, Executor, HistoryClient, TeachClient, User,
+};
 use seeswitch_proto::v1::{
     AnomalyRequest, Directive, ExecuteOpen, RecordingHeader, Sample, TeachingModality,
 };
 use seeswitch_server::api::{serve, AppState};
+use seeswitch_server::principals::Role;
 use seeswitch_server::store::{SledStore, StoreOptions};
 use seeswitch_server::switcher::{Embedder, SwitcherConfig};
 use seeswitch_sim::{
@@ -210,6 +213,18 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         &store_dir.with_extension("embeddings"),
         SwitcherConfig::default(),
     )?;
+    // One principal per part the demo plays; the server records each as its events' actor.
+    let token = |name: &str, role: Role| {
+        state
+            .principals
+            .ensure(name, &[role], "local:demo")
+            .map(|t| t.token)
+    };
+    let tokens = DemoTokens {
+        teacher: token("teacher:demo-user", Role::Teacher)?,
+        robot: token("robot:fr3-sim", Role::Robot)?,
+        auditor: token("auditor:demo", Role::Auditor)?,
+    };
     let rt = tokio::runtime::Runtime::new()?;
     let outcomes = rt.block_on(async {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
@@ -222,7 +237,7 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         let mut outcomes = Vec::new();
         let mut result = Ok(());
         for (i, lesson) in lessons.iter().enumerate() {
-            match teach_and_execute(&addr, &mut sim, a.seed, lesson, i + 1).await {
+            match teach_and_execute(&addr, &tokens, &mut sim, a.seed, lesson, i + 1).await {
                 Ok(o) => outcomes.push(o),
                 Err(e) => {
                     result = Err(e);
@@ -334,18 +349,26 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Bearer tokens of the demo's principals.
+struct DemoTokens {
+    teacher: String,
+    robot: String,
+    auditor: String,
+}
+
 /// Teaches `lesson`, meets its novel scene, teaches the recovery, and executes both scenes.
 async fn teach_and_execute(
     addr: &str,
+    tokens: &DemoTokens,
     sim: &mut Sim,
     seed: u64,
     lesson: &Lesson,
     n: usize,
 ) -> anyhow::Result<Outcome> {
     let task = lesson.task;
-    let mut teacher = TeachClient::connect(addr, "teacher:demo-user").await?;
-    let mut exec = Executor::connect(addr, "robot:fr3-sim").await?;
-    let mut history = HistoryClient::connect(addr).await?;
+    let mut teacher = TeachClient::connect(&Endpoint::new(addr, &tokens.teacher)).await?;
+    let mut exec = Executor::connect(&Endpoint::new(addr, &tokens.robot)).await?;
+    let mut history = HistoryClient::connect(&Endpoint::new(addr, &tokens.auditor)).await?;
     let mut demonstrator = Demonstrator::new(seed, NoiseConfig::default()).recording(true);
     let (taught, novel) = (&lesson.taught, &lesson.novel);
     let mut runs = Vec::new();

@@ -3,11 +3,13 @@
 //! Errors are `anyhow` here, at the binary's edge; the libraries use typed `thiserror` errors.
 
 mod bench;
+mod cert;
 mod demo;
 mod ds_windows;
 mod eval;
 mod export_cmd;
 mod import_cmd;
+mod principal_cmd;
 mod serve;
 mod sim_robot;
 mod store_cmd;
@@ -45,6 +47,12 @@ enum Command {
     /// The paper's experiments: JSON, PNG plots and a table in `--out`.
     #[command(subcommand)]
     Eval(eval::EvalCommand),
+    /// Principals, roles and tokens of a store (its server stopped): the first admin.
+    #[command(subcommand)]
+    Principal(principal_cmd::PrincipalCommandArgs),
+    /// A local CA and TLS certificates for the server and for clients.
+    #[command(subcommand)]
+    Cert(cert::CertCommand),
 }
 
 fn main() -> std::process::ExitCode {
@@ -65,6 +73,8 @@ fn main() -> std::process::ExitCode {
         Command::DsWindows(a) => ds_windows::run(a),
         Command::Export(c) => export_cmd::run(c),
         Command::Eval(c) => eval::run(c),
+        Command::Principal(c) => principal_cmd::run(c),
+        Command::Cert(c) => cert::run(c),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

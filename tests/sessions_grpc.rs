@@ -7,7 +7,7 @@ mod common;
 use common::kinematic::*;
 use common::proxy::Proxy;
 use prost::Message;
-use seeswitch_client::{Answer, Executor, HistoryClient, Robot, Sensed, TeachClient};
+use seeswitch_client::{Answer, Endpoint, Executor, HistoryClient, Robot, Sensed, TeachClient};
 use seeswitch_proto::v1::{self as pb, AnomalyRequest, RecordingHeader};
 use seeswitch_server::store::BlobStore;
 
@@ -46,7 +46,9 @@ fn types(events: &[pb::StoredEvent]) -> Vec<&str> {
 async fn a_dropped_connection_resumes_the_session_with_nothing_lost_or_twice() {
     let (server, _teacher) = taught(30).await;
     let proxy = Proxy::start(&server.addr).await;
-    let mut exec = Executor::connect(proxy.addr.clone(), "robot:arm-1")
+    // The robot's own token, through the proxy.
+    let token = server.token("robot:arm-1", &[seeswitch_server::principals::Role::Robot]);
+    let mut exec = Executor::connect(&Endpoint::new(proxy.addr.clone(), token))
         .await
         .unwrap();
     let mut robot = Flaky {
@@ -68,7 +70,7 @@ async fn a_dropped_connection_resumes_the_session_with_nothing_lost_or_twice() {
     assert_eq!(r.resumed, 2, "{r:?}");
     assert_eq!(r.rollout, "flaky-rollout");
 
-    let mut history = HistoryClient::connect(server.addr.clone()).await.unwrap();
+    let mut history = HistoryClient::connect(&server.auditor()).await.unwrap();
     let record = events(&mut history, "$session-flaky").await;
     assert_eq!(
         types(&record),
@@ -175,11 +177,9 @@ async fn four_robots_at_once_and_two_teachers_branching_the_same_task() {
     let (server, _teacher) = taught(30).await;
     // Robots 0 and 1 see the demonstrated scene; 2 and 3 a new one, and their users branch.
     let runs = (0..4).map(|i| {
-        let addr = server.addr.clone();
+        let robot_endpoint = server.robot(&format!("arm-{i}"));
         tokio::spawn(async move {
-            let mut exec = Executor::connect(addr, &format!("robot:arm-{i}"))
-                .await
-                .unwrap();
+            let mut exec = Executor::connect(&robot_endpoint).await.unwrap();
             let scene = if i < 2 { 0 } else { 1 };
             let answer = if i < 2 {
                 Answer::Approve
@@ -209,12 +209,10 @@ async fn four_robots_at_once_and_two_teachers_branching_the_same_task() {
     // graph version they saw. One wins; the other is told its version is stale, re-reads the
     // graph and retries, and its recovery joins the DS the first one inserted.
     let teach = |i: usize| {
-        let addr = server.addr.clone();
+        let teacher_endpoint = server.teacher(&format!("t{i}"));
         let (anomaly, t, ..) = reports[i].anomaly.clone().unwrap();
         tokio::spawn(async move {
-            let mut teacher = TeachClient::connect(addr, &format!("teacher:t{i}"))
-                .await
-                .unwrap();
+            let mut teacher = TeachClient::connect(&teacher_endpoint).await.unwrap();
             teacher
                 .confirm_anomaly(AnomalyRequest {
                     task: "peg".into(),
@@ -258,7 +256,7 @@ async fn four_robots_at_once_and_two_teachers_branching_the_same_task() {
     let conflicts = futures_join(vec![teach(2), teach(3)]).await;
     tracing::info!(?conflicts, "teachers done");
 
-    let mut teacher = TeachClient::connect(server.addr.clone(), "auditor:a")
+    let mut teacher = TeachClient::connect(&server.teacher("reader"))
         .await
         .unwrap();
     let g = teacher
@@ -271,7 +269,7 @@ async fn four_robots_at_once_and_two_teachers_branching_the_same_task() {
     assert_eq!(successors, ["s0b", "s2", "s3"]);
 
     // Every rollout stored once, every session recorded once.
-    let mut history = HistoryClient::connect(server.addr.clone()).await.unwrap();
+    let mut history = HistoryClient::connect(&server.auditor()).await.unwrap();
     let task = events(&mut history, "peg").await;
     let mut rollouts: Vec<String> = task
         .iter()

@@ -3,46 +3,14 @@
 
 mod common;
 
-use common::Server;
+use common::{samples, Server};
 use seeswitch_client::{ClientError, GraphAt, TeachClient};
-use seeswitch_proto::v1::{
-    AnomalyRequest, RaiseAnomalyRequest, RecordingHeader, Sample, TeachingModality,
-};
+use seeswitch_proto::v1::{AnomalyRequest, RaiseAnomalyRequest, RecordingHeader, TeachingModality};
 use seeswitch_server::store::EventStore;
 use tonic::Code;
 
-/// A small PNG frame whose content depends on `seed` (so frames differ).
-fn frame(seed: u8) -> Vec<u8> {
-    let px: Vec<u8> = (0..32 * 32)
-        .map(|i| (i as u8).wrapping_mul(seed | 1))
-        .collect();
-    seeswitch_server::frame::encode_png(32, 32, 1, &px).unwrap()
-}
-
-fn samples(n: u32, seed: u8) -> Vec<Sample> {
-    (0..n)
-        .map(|t| Sample {
-            t,
-            position: vec![0.4 + t as f64 * 1e-3, 0.0, 0.3],
-            orientation: vec![0.0, 1.0, 0.0, 0.0],
-            gripper: if t > n / 2 { 1.0 } else { 0.0 },
-            frame: frame(seed.wrapping_add((t / 10) as u8)),
-        })
-        .collect()
-}
-
 fn header(command: &str, recording: &str, part: &str) -> RecordingHeader {
-    RecordingHeader {
-        task: "peg".into(),
-        command_id: command.into(),
-        expected_version: 0,
-        recording: recording.into(),
-        modality: TeachingModality::Kinesthetic as i32,
-        part: part.into(),
-        anomaly: String::new(),
-        new_ds: String::new(),
-        tail: String::new(),
-    }
+    common::header("peg", command, recording, part)
 }
 
 fn raise(command: &str, anomaly: &str, part: &str, t: u32) -> RaiseAnomalyRequest {
@@ -85,12 +53,10 @@ fn code(r: Result<impl std::fmt::Debug, ClientError>) -> (Code, String) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn teach_branch_twice_diff_and_time_travel() {
     let server = Server::start().await;
-    let mut alice = TeachClient::connect(server.addr.clone(), "teacher:alice")
+    let mut alice = TeachClient::connect(&server.teacher("alice"))
         .await
         .unwrap();
-    let mut bob = TeachClient::connect(server.addr.clone(), "teacher:bob")
-        .await
-        .unwrap();
+    let mut bob = TeachClient::connect(&server.teacher("bob")).await.unwrap();
 
     let g = alice
         .create_task("peg", "peg pick", 0, "c-create")
@@ -202,7 +168,7 @@ async fn teach_branch_twice_diff_and_time_travel() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_input_is_refused_with_the_right_status_and_stores_nothing() {
     let server = Server::start().await;
-    let mut c = TeachClient::connect(server.addr.clone(), "teacher:carol")
+    let mut c = TeachClient::connect(&server.teacher("carol"))
         .await
         .unwrap();
     c.create_task("peg", "peg pick", 10, "c0").await.unwrap();

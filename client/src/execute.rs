@@ -5,8 +5,6 @@ use seeswitch_proto::v1::{
     execute_request::Msg, execution_client::ExecutionClient, DecisionKind, Directive, ExecuteOpen,
     ExecuteRequest, Observation, UserCommand, UserCommandKind,
 };
-use tonic::metadata::MetadataValue;
-use tonic::transport::Channel;
 use tonic::{Request, Status, Streaming};
 
 use crate::ClientError;
@@ -83,8 +81,7 @@ pub struct ExecutionReport {
 
 /// A connected executor acting as one robot principal.
 pub struct Executor {
-    client: ExecutionClient<Channel>,
-    actor: MetadataValue<tonic::metadata::Ascii>,
+    client: ExecutionClient<crate::Connection>,
     period: Option<std::time::Duration>,
     reconnect: Reconnect,
 }
@@ -137,12 +134,11 @@ enum Reply {
 }
 
 impl Executor {
-    /// Connects to `addr` as `actor` (e.g. `robot:panda-1`).
-    pub async fn connect(addr: impl Into<String>, actor: &str) -> Result<Self, ClientError> {
-        let (channel, actor) = crate::connect(addr.into(), actor).await?;
+    /// Connects to `endpoint` as its principal (e.g. `robot:panda-1`).
+    pub async fn connect(endpoint: &crate::Endpoint) -> Result<Self, ClientError> {
+        let channel = crate::connect(endpoint).await?;
         Ok(Executor {
             client: ExecutionClient::new(channel).max_encoding_message_size(16 << 20),
-            actor,
             period: None,
             reconnect: Reconnect::default(),
         })
@@ -166,9 +162,7 @@ impl Executor {
         tx.send(request(Msg::Open(open)))
             .await
             .map_err(|_| Status::cancelled("request stream closed"))?;
-        let mut req = Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
-        req.metadata_mut()
-            .insert("seeswitch-actor", self.actor.clone());
+        let req = Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
         let directives = self.client.execute(req).await?.into_inner();
         Ok(Stream { tx, directives })
     }

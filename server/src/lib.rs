@@ -2,8 +2,8 @@
 //!
 //! Modules, one per concept: `store` (event log + blobs), `graph` (the task-graph domain),
 //! `codec` (domain events as stored payloads), `projection` (graphs by replay, time travel),
-//! `import` (the authors' recordings), `api` (gRPC services), `baseline` (the keypoint-matching
-//! Switcher baseline).
+//! `import` (the authors' recordings), `principals` (identity and roles, as events), `metrics`,
+//! `api` (gRPC services), `baseline` (the keypoint-matching Switcher baseline).
 pub mod api;
 pub mod baseline;
 pub mod codec;
@@ -11,9 +11,12 @@ pub mod digest;
 pub mod execution;
 pub mod export;
 pub mod frame;
+pub mod fuzzing;
 pub mod graph;
 pub mod import;
+pub mod metrics;
 pub mod policy;
+pub mod principals;
 pub mod projection;
 pub mod retrain;
 pub mod store;

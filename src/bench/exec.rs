@@ -8,9 +8,10 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Context;
-use seeswitch_client::{Answer, Executor, TeachClient, User};
+use seeswitch_client::{Answer, Endpoint, Executor, TeachClient, User};
 use seeswitch_proto::v1::{Directive, ExecuteOpen, RecordingHeader, Sample, TeachingModality};
 use seeswitch_server::api::{serve, AppState};
+use seeswitch_server::principals::Role;
 use seeswitch_server::store::{SledStore, StoreOptions};
 use seeswitch_server::switcher::{Embedder, Monitor, SwitcherConfig};
 use seeswitch_sim::{BoardState, Demonstrator, NoiseConfig, SceneConfig, Sim, Slot};
@@ -71,7 +72,7 @@ struct RobotRun {
 
 /// One robot in its own thread: its own simulator and runtime, like a separate machine.
 fn robot(
-    addr: String,
+    endpoint: Endpoint,
     session: String,
     seed: u64,
     hz: f64,
@@ -91,9 +92,7 @@ fn robot(
         .enable_all()
         .build()?;
     rt.block_on(async {
-        let mut exec = Executor::connect(addr, &format!("robot:{session}"))
-            .await?
-            .rate(hz);
+        let mut exec = Executor::connect(&endpoint).await?.rate(hz);
         let mut r = SimRobot::new(&mut sim, steps);
         let started = Instant::now();
         let open = ExecuteOpen {
@@ -129,6 +128,18 @@ pub fn run(a: ExecBenchArgs) -> anyhow::Result<()> {
         &dir.path().join("embeddings"),
         SwitcherConfig::default(),
     )?;
+    // Principals: one teacher, and one robot per simulated arm (the most any run uses).
+    let token = |name: &str, role: Role| {
+        state
+            .principals
+            .ensure(name, &[role], "local:bench")
+            .map(|t| t.token)
+    };
+    let teacher_token = token("teacher:bench", Role::Teacher)?;
+    let most = a.robots.iter().copied().max().unwrap_or(1);
+    let robot_tokens = (0..most)
+        .map(|i| token(&format!("robot:bench-{i}"), Role::Robot))
+        .collect::<Result<Vec<_>, _>>()?;
     let rt = tokio::runtime::Runtime::new()?;
     let listener = rt.block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))?;
     let addr = format!("http://{}", listener.local_addr()?);
@@ -167,7 +178,8 @@ pub fn run(a: ExecBenchArgs) -> anyhow::Result<()> {
         .collect::<anyhow::Result<Vec<_>>>()?;
     let demo_frames: Vec<Vec<u8>> = samples.iter().map(|s| s.frame.clone()).collect();
     rt.block_on(async {
-        let mut teacher = TeachClient::connect(addr.clone(), "teacher:bench").await?;
+        let mut teacher =
+            TeachClient::connect(&Endpoint::new(addr.clone(), &teacher_token)).await?;
         teacher.create_task(TASK, TASK, 10, "bench-create").await?;
         let header = RecordingHeader {
             task: TASK.into(),
@@ -195,9 +207,10 @@ pub fn run(a: ExecBenchArgs) -> anyhow::Result<()> {
         );
         let handles: Vec<_> = (0..n)
             .map(|i| {
-                let (addr, hz, steps) = (addr.clone(), a.hz, a.steps);
+                let endpoint = Endpoint::new(addr.clone(), &robot_tokens[i]);
+                let (hz, steps) = (a.hz, a.steps);
                 let session = format!("bench-{n}-{i}");
-                std::thread::spawn(move || robot(addr, session, 10 + i as u64, hz, steps))
+                std::thread::spawn(move || robot(endpoint, session, 10 + i as u64, hz, steps))
             })
             .collect();
         let mut runs = Vec::new();

@@ -114,7 +114,7 @@ pub fn robot(scene: usize) -> Kinematic {
 /// of scene 0.
 pub async fn taught(len: u32) -> (Server, TeachClient) {
     let server = Server::start_with_switcher().await;
-    let mut teacher = TeachClient::connect(server.addr.clone(), "teacher:alice")
+    let mut teacher = TeachClient::connect(&server.teacher("alice"))
         .await
         .unwrap();
     teacher

@@ -13,11 +13,12 @@ use seeswitch_proto::v1::{
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
-use super::convert::{actor_of, command_id, parse_id};
+use super::convert::{actor_of, command_id, task_id};
 use super::{blocking, AppState};
 use crate::execution::record::Outcome;
 use crate::execution::{Engine, ExecError, Observed, Session, StepOutcome, RESUME_GRACE};
 use crate::graph::{DsId, TaskId};
+use crate::metrics::Metrics;
 use crate::policy::{PolicyConfig, Verdict};
 
 /// Directives buffered per session before the server waits for the robot to read them.
@@ -158,6 +159,7 @@ async fn resume_session(
 /// resume within [`RESUME_GRACE`] (or the server shuts down first).
 fn park(
     engine: Arc<Engine>,
+    metrics: Arc<Metrics>,
     task: TaskId,
     session: Session,
     mut closing: tokio::sync::watch::Receiver<bool>,
@@ -173,7 +175,7 @@ fn park(
             return; // resumed
         };
         let why = "the connection dropped and the robot did not resume";
-        if let Err(status) = finish(engine, task, session, outcome, why).await {
+        if let Err(status) = finish(engine, metrics, task, session, outcome, why).await {
             tracing::error!(session = id, %status, "storing an abandoned session failed");
         }
     });
@@ -183,6 +185,7 @@ fn park(
 /// background.
 async fn finish(
     engine: Arc<Engine>,
+    metrics: Arc<Metrics>,
     task: TaskId,
     session: Session,
     outcome: Outcome,
@@ -192,18 +195,27 @@ async fn finish(
     let reason = reason.to_string();
     let (rollout, retrain) =
         blocking(move || e.finish(session, outcome, &reason).map_err(exec_status)).await?;
-    schedule_retraining(engine, task, retrain);
+    schedule_retraining(engine, metrics, task, retrain);
     Ok(rollout.map(|r| r.to_string()).unwrap_or_default())
 }
 
 /// Retrains each DS on a blocking thread; failures are logged, never surfaced to execution.
-pub(super) fn schedule_retraining(engine: Arc<Engine>, task: TaskId, dss: Vec<DsId>) {
+pub(super) fn schedule_retraining(
+    engine: Arc<Engine>,
+    metrics: Arc<Metrics>,
+    task: TaskId,
+    dss: Vec<DsId>,
+) {
     for ds in dss {
-        let (engine, task) = (engine.clone(), task.clone());
+        let (engine, metrics, task) = (engine.clone(), metrics.clone(), task.clone());
         tokio::task::spawn_blocking(move || {
+            let started = std::time::Instant::now();
             if let Err(e) = engine.retrain(&task, &ds) {
                 tracing::error!(task = %task, ds = %ds, error = %e, "retraining failed");
             }
+            metrics
+                .retraining
+                .observe_us(started.elapsed().as_micros() as u64);
         });
     }
 }
@@ -233,7 +245,7 @@ impl execution_server::Execution for ExecutionService {
                 ))
             }
         };
-        let task = parse_id("task", open.task, TaskId::new)?;
+        let task = task_id(open.task)?;
         let session_id = command_id(open.session)?;
         let robot = if open.robot.is_empty() {
             actor
@@ -269,7 +281,10 @@ impl execution_server::Execution for ExecutionService {
 
         let closing_rx = self.state.closing.subscribe();
         let mut closing = closing_rx.clone();
+        let metrics = self.state.metrics.clone();
+        let active = metrics.session();
         tokio::spawn(async move {
+            let _active = active;
             let mut failure = None;
             let mut outcome = Outcome::Stopped;
             loop {
@@ -286,7 +301,7 @@ impl execution_server::Execution for ExecutionService {
                     Ok(None) => break,
                     Err(status) if !session.done() => {
                         tracing::warn!(session = session.id(), %status, "stream dropped; the session waits for its robot to resume");
-                        park(engine, task, session, closing_rx);
+                        park(engine, metrics, task, session, closing_rx);
                         return;
                     }
                     Err(_) => break,
@@ -317,6 +332,7 @@ impl execution_server::Execution for ExecutionService {
                         session = s;
                         match r {
                             Ok(out) => {
+                                metrics.decision_latency.observe_us(out.latency_us);
                                 let d = directive(seq, &session, &out);
                                 let done = d.done;
                                 if done {
@@ -324,7 +340,7 @@ impl execution_server::Execution for ExecutionService {
                                 }
                                 if tx.send(Ok(d)).await.is_err() && !done {
                                     // The robot stopped listening: treat it as a drop.
-                                    park(engine, task, session, closing_rx);
+                                    park(engine, metrics, task, session, closing_rx);
                                     return;
                                 }
                                 if done {
@@ -383,7 +399,7 @@ impl execution_server::Execution for ExecutionService {
                 outcome = Outcome::Done;
             }
             let reason = reason.unwrap_or_default();
-            match finish(engine, task, session, outcome, &reason).await {
+            match finish(engine, metrics, task, session, outcome, &reason).await {
                 Ok(rollout) => {
                     if let Some(f) = failure {
                         let _ = tx.send(Err(f)).await;
