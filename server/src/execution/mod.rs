@@ -513,7 +513,15 @@ impl Engine {
                 .copied()
                 .fold(f32::NAN, f32::max);
             anomalous = decision.anomaly;
-            if let Some(succ) = decision.successor {
+            // Once the user has approved a flagged view on this part (Refine), the view is
+            // known to be fine: follow the classifier's best class even where the anomaly
+            // detector, trained on few near-identical frames, still finds it unfamiliar.
+            let choice = if s.quiet.contains(&active) {
+                decision.predicted
+            } else {
+                decision.successor
+            };
+            if let Some(succ) = choice {
                 let p = PartId::new(succ.label).expect("labels are part ids");
                 if p != active {
                     out.verdict = Verdict::Switch(p);

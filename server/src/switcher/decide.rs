@@ -28,6 +28,9 @@ pub struct Decision {
     pub active: bool,
     /// The successor to switch to; `None` when inactive or when the view is an anomaly.
     pub successor: Option<Successor>,
+    /// The classifier's best class, anomaly or not (`None` when inactive): what execution
+    /// follows once the user has approved the view (Refine).
+    pub predicted: Option<Successor>,
     /// True when the view matches no class of the DS.
     pub anomaly: bool,
     /// Per class, the classifier's score (cosine similarity to the prototype, or the MIL
@@ -68,6 +71,7 @@ impl Switcher {
             return Ok(Decision {
                 active: false,
                 successor: None,
+                predicted: None,
                 anomaly: false,
                 scores: Vec::new(),
                 anomaly_scores: Vec::new(),
@@ -75,12 +79,14 @@ impl Switcher {
             });
         }
         let (class, scores, a) = self.classifier.assess(query)?;
+        let predicted = Successor {
+            index: class,
+            label: self.classifier.labels()[class].clone(),
+        };
         Ok(Decision {
             active: true,
-            successor: (!a.anomaly).then(|| Successor {
-                index: class,
-                label: self.classifier.labels()[class].clone(),
-            }),
+            successor: (!a.anomaly).then(|| predicted.clone()),
+            predicted: Some(predicted),
             anomaly: a.anomaly,
             scores,
             anomaly_scores: a.scores,

@@ -117,7 +117,7 @@ fn switcher_every_head_selects_the_right_branch_on_real_embeddings() {
         }
         // Outside its window the DS has no say.
         let d = s.decide(&held_out[0].2, 21).unwrap();
-        assert!(!d.active && d.successor.is_none() && !d.anomaly);
+        assert!(!d.active && d.successor.is_none() && d.predicted.is_none() && !d.anomaly);
     }
     assert_eq!(MilConfig::default().epochs, 1000);
     assert_eq!(MilConfig::default().hidden, 128);
@@ -186,6 +186,15 @@ fn switcher_anomaly_detector_passes_known_views_and_flags_a_new_scene() {
     ));
     let d = s.decide(&embed(&[other])[0], 4).unwrap();
     assert!(d.anomaly && d.successor.is_none(), "{d:?}");
+    // The best class is still reported, for execution after the user approves the view.
+    let best = d
+        .predicted
+        .as_ref()
+        .expect("an active window predicts a class");
+    assert_eq!(
+        d.scores[best.index],
+        d.scores.iter().copied().fold(f32::MIN, f32::max)
+    );
     assert!(d.anomaly_scores.iter().all(|x| *x < d.threshold + 0.2));
 }
 
