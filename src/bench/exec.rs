@@ -193,6 +193,18 @@ pub fn run(a: ExecBenchArgs) -> anyhow::Result<()> {
         anyhow::Ok(())
     })?;
 
+    // One short session first: the server builds the part's anomaly monitor (embedding
+    // every demonstration frame once) when the first session opens; the runs measure steady
+    // execution, not that.
+    eprintln!("bench exec: warming up (the first session builds the monitor)…");
+    robot(
+        Endpoint::new(addr.clone(), &robot_tokens[0]),
+        "bench-warm-up".into(),
+        9,
+        0.0,
+        2,
+    )?;
+
     let mut rows = Vec::new();
     let mut sustained = 0;
     let mut first: Option<RobotRun> = None;
