@@ -20,7 +20,7 @@ use seeswitch_client::{
     Answer, Endpoint, ExecutionReport, Executor, HistoryClient, TeachClient, User,
 };
 use seeswitch_proto::v1::{
-    AnomalyRequest, Directive, ExecuteOpen, RecordingHeader, Sample, TeachingModality,
+    AnomalyRequest, Directive, ExecuteOpen, RecordingHeader, TeachingModality,
 };
 use seeswitch_server::api::{serve, AppState};
 use seeswitch_server::principals::Role;
@@ -30,7 +30,7 @@ use seeswitch_sim::{
     BoardState, Demonstrator, NoiseConfig, SceneConfig, Sim, SimError, SimSample, Slot, Task,
 };
 
-use crate::sim_robot::{png, SimRobot};
+use crate::sim_robot::{samples, SimRobot};
 
 /// Options of `demo`.
 #[derive(clap::Args)]
@@ -62,23 +62,6 @@ impl User for ScriptedUser {
         tracing::info!(anomaly = d.anomaly, t = d.t, part = d.active_part, answer = ?a, "the user answers the anomaly");
         a
     }
-}
-
-fn samples(recorded: &[SimSample]) -> anyhow::Result<Vec<Sample>> {
-    recorded
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            Ok(Sample {
-                t: i as u32,
-                position: s.pose[..3].to_vec(),
-                orientation: s.pose[3..].to_vec(),
-                // The gripper as the robot reports it (the FR3's opening, m).
-                gripper: s.gripper,
-                frame: png(&s.frame)?,
-            })
-        })
-        .collect()
 }
 
 /// One lesson of the demo: a task taught on one scene, then met on another.

@@ -1,7 +1,8 @@
 //! The MuJoCo arm as a [`Robot`] the executor drives: what the demo and `bench exec` run.
 
 use seeswitch_client::{Robot, Sensed};
-use seeswitch_sim::{RgbImage, Sim, SimError};
+use seeswitch_proto::v1::Sample;
+use seeswitch_sim::{RgbImage, Sim, SimError, SimSample};
 
 /// Encodes a simulator frame as PNG (what the robot streams).
 pub fn png(img: &RgbImage) -> anyhow::Result<Vec<u8>> {
@@ -11,6 +12,24 @@ pub fn png(img: &RgbImage) -> anyhow::Result<Vec<u8>> {
         3,
         img.as_raw(),
     )?)
+}
+
+/// A scripted demonstration as the samples a teacher streams.
+pub fn samples(recorded: &[SimSample]) -> anyhow::Result<Vec<Sample>> {
+    recorded
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            Ok(Sample {
+                t: i as u32,
+                position: s.pose[..3].to_vec(),
+                orientation: s.pose[3..].to_vec(),
+                // The gripper as the robot reports it (the FR3's opening, m).
+                gripper: s.gripper,
+                frame: png(&s.frame)?,
+            })
+        })
+        .collect()
 }
 
 /// The simulated FR3: senses by rendering its eye-in-hand camera, commands by one control

@@ -250,6 +250,17 @@ pub fn decode_stored(
     schema_version: u32,
     payload: &[u8],
 ) -> Result<TaskEvent, CodecError> {
+    lifted(schema, event_type, schema_version, payload, decode)
+}
+
+/// A payload lifted to the current schema by the upcasters, then decoded by `decode`.
+pub(crate) fn lifted<T>(
+    schema: &Schema,
+    event_type: &str,
+    schema_version: u32,
+    payload: &[u8],
+    decode: fn(&str, &[u8]) -> Result<T, CodecError>,
+) -> Result<T, CodecError> {
     let current = schema.upcast(event_type, schema_version, payload)?;
     decode(event_type, &current)
 }
@@ -261,6 +272,16 @@ pub fn to_new_event(
     meta: Envelope<'_>,
 ) -> Result<NewEvent, CodecError> {
     let (event_type, payload) = encode(event);
+    enveloped(schema, event_type, payload, meta)
+}
+
+/// An encoded payload of `event_type` with its envelope, at the current schema version.
+pub(crate) fn enveloped(
+    schema: &Schema,
+    event_type: &str,
+    payload: Vec<u8>,
+    meta: Envelope<'_>,
+) -> Result<NewEvent, CodecError> {
     Ok(NewEvent {
         id: meta.id.to_string(),
         event_type: event_type.to_string(),

@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 use seeswitch_client::{Answer, Endpoint, Executor, TeachClient, User};
-use seeswitch_proto::v1::{Directive, ExecuteOpen, RecordingHeader, Sample, TeachingModality};
+use seeswitch_proto::v1::{Directive, ExecuteOpen, RecordingHeader, TeachingModality};
 use seeswitch_server::api::{serve, AppState};
 use seeswitch_server::principals::Role;
 use seeswitch_server::store::{SledStore, StoreOptions};
@@ -17,7 +17,7 @@ use seeswitch_server::switcher::{Embedder, Monitor, SwitcherConfig};
 use seeswitch_sim::{BoardState, Demonstrator, NoiseConfig, SceneConfig, Sim, Slot};
 use serde_json::json;
 
-use crate::sim_robot::{png, SimRobot};
+use crate::sim_robot::{samples, SimRobot};
 
 /// Options of `bench exec`.
 #[derive(clap::Args)]
@@ -163,19 +163,7 @@ pub fn run(a: ExecBenchArgs) -> anyhow::Result<()> {
     let demo = Demonstrator::new(1, NoiseConfig::default())
         .recording(true)
         .peg_pick(&mut sim, Slot::A)?;
-    let samples = demo
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            Ok(Sample {
-                t: i as u32,
-                position: s.pose[..3].to_vec(),
-                orientation: s.pose[3..].to_vec(),
-                gripper: s.gripper,
-                frame: png(&s.frame)?,
-            })
-        })
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let samples = samples(&demo)?;
     let demo_frames: Vec<Vec<u8>> = samples.iter().map(|s| s.frame.clone()).collect();
     rt.block_on(async {
         let mut teacher =

@@ -176,8 +176,7 @@ pub fn decode_stored_session(
     schema_version: u32,
     payload: &[u8],
 ) -> Result<SessionEvent, CodecError> {
-    let current = schema.upcast(event_type, schema_version, payload)?;
-    decode_session(event_type, &current)
+    super::lifted(schema, event_type, schema_version, payload, decode_session)
 }
 
 /// `event` as an append to the session's stream, at the current schema version.
@@ -187,15 +186,7 @@ pub fn session_to_new_event(
     meta: Envelope<'_>,
 ) -> Result<NewEvent, CodecError> {
     let (event_type, payload) = encode_session(event);
-    Ok(NewEvent {
-        id: meta.id.to_string(),
-        event_type: event_type.to_string(),
-        schema_version: schema.current_version(event_type)?,
-        actor: meta.actor.to_string(),
-        correlation_id: meta.correlation_id.to_string(),
-        payload,
-        blob_refs: meta.blob_refs,
-    })
+    super::enveloped(schema, event_type, payload, meta)
 }
 
 /// Whether a stored event of any kind (task or session) decodes: what `store verify` checks.
