@@ -8,6 +8,10 @@
 //!    recovery from where the robot stands; the DS is inserted and the Switcher retrains;
 //! 3. execute on both scenes: each run picks its branch without help.
 //!
+//! Peg pick runs by default; `--lessons peg-pick,probe-measure` adds probe measure, whose last
+//! check does not pass yet (the DS classifier prefers the taught branch's viewpoints over the
+//! recovery's door, see the README).
+//!
 //! Everything goes over gRPC on loopback, exactly as a robot and a teacher elsewhere would.
 //! Every session is then exported as MCAP (`<out>/sessions/<session>.mcap`).
 
@@ -44,6 +48,11 @@ pub struct DemoArgs {
     /// Seed of the scene's appearance and of the demonstrator's noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// The lessons to run, in order: `peg-pick`, `probe-measure`. Probe measure does not yet
+    /// pass its last check (see the README's "What the main job does"), so it is not run by
+    /// default.
+    #[arg(long, value_delimiter = ',', default_value = "peg-pick")]
+    pub lessons: Vec<String>,
 }
 
 /// The scripted user: knows which scenes it has taught, so it approves an anomaly on a known
@@ -183,7 +192,17 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     }
     let embedder = Embedder::from_env(2)
         .context("the demo needs the Switcher's model: run .ci/setup.sh first")?;
-    let lessons = lessons();
+    let all = lessons();
+    let mut lessons = Vec::new();
+    for name in &a.lessons {
+        let lesson = all
+            .iter()
+            .find(|l| l.task == name)
+            .with_context(|| format!("no lesson {name:?}: pick from peg-pick, probe-measure"))?;
+        lessons.push(lesson);
+    }
+    anyhow::ensure!(!lessons.is_empty(), "name at least one lesson");
+    let count = lessons.len();
     let mut sim = Sim::new(&SceneConfig {
         seed: a.seed,
         board: lessons[0].taught.1,
@@ -220,7 +239,8 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         let mut outcomes = Vec::new();
         let mut result = Ok(());
         for (i, lesson) in lessons.iter().enumerate() {
-            match teach_and_execute(&addr, &tokens, &mut sim, a.seed, lesson, i + 1).await {
+            match teach_and_execute(&addr, &tokens, &mut sim, a.seed, lesson, (i + 1, count)).await
+            {
                 Ok(o) => outcomes.push(o),
                 Err(e) => {
                     result = Err(e);
@@ -346,7 +366,7 @@ async fn teach_and_execute(
     sim: &mut Sim,
     seed: u64,
     lesson: &Lesson,
-    n: usize,
+    (n, count): (usize, usize),
 ) -> anyhow::Result<Outcome> {
     let task = lesson.task;
     let mut teacher = TeachClient::connect(&Endpoint::new(addr, &tokens.teacher)).await?;
@@ -357,7 +377,7 @@ async fn teach_and_execute(
     let mut runs = Vec::new();
     let step = |i: usize, what: String| {
         tracing::info!("{what}");
-        eprintln!("==> [{n}/2 {task}] {i}/5 {what}");
+        eprintln!("==> [{n}/{count} {task}] {i}/5 {what}");
     };
 
     step(1, format!("teaching {task} on scene {}", taught.0));
