@@ -200,7 +200,7 @@ pub fn run(a: ExecBenchArgs) -> anyhow::Result<()> {
         "{:>6} {:>9} {:>12} {:>12} {:>12} {:>12}",
         "robots", "min Hz", "rtt p50 ms", "rtt p99 ms", "server p50", "server p99"
     );
-    for &n in &a.robots {
+    for (row, &n) in a.robots.iter().enumerate() {
         eprintln!(
             "bench exec: {n} robot(s) at {} Hz, {} steps each…",
             a.hz, a.steps
@@ -209,7 +209,8 @@ pub fn run(a: ExecBenchArgs) -> anyhow::Result<()> {
             .map(|i| {
                 let endpoint = Endpoint::new(addr.clone(), &robot_tokens[i]);
                 let (hz, steps) = (a.hz, a.steps);
-                let session = format!("bench-{n}-{i}");
+                // Unique per row: the same robot count may be asked twice.
+                let session = format!("bench-{row}-{n}-{i}");
                 std::thread::spawn(move || robot(endpoint, session, 10 + i as u64, hz, steps))
             })
             .collect();
