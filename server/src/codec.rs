@@ -253,6 +253,18 @@ pub fn decode_stored(
     lifted(schema, event_type, schema_version, payload, decode)
 }
 
+/// `event_type` as one of `types` (with its `'static` name), or [`CodecError::UnknownType`].
+pub(crate) fn known_type(
+    types: &[&'static str],
+    event_type: &str,
+) -> Result<&'static str, CodecError> {
+    types
+        .iter()
+        .copied()
+        .find(|t| *t == event_type)
+        .ok_or_else(|| CodecError::UnknownType(event_type.to_string()))
+}
+
 /// A payload lifted to the current schema by the upcasters, then decoded by `decode`.
 pub(crate) fn lifted<T>(
     schema: &Schema,
@@ -308,11 +320,7 @@ pub struct Envelope<'a> {
 
 /// The event stored as `event_type` with `payload`.
 pub fn decode(event_type: &str, payload: &[u8]) -> Result<TaskEvent, CodecError> {
-    let ty = EVENT_TYPES
-        .iter()
-        .copied()
-        .find(|t| *t == event_type)
-        .ok_or_else(|| CodecError::UnknownType(event_type.to_string()))?;
+    let ty = known_type(&EVENT_TYPES, event_type)?;
     let undecodable = |source| CodecError::Undecodable {
         event_type: ty,
         source,

@@ -104,11 +104,7 @@ pub fn encode_session(event: &SessionEvent) -> (&'static str, Vec<u8>) {
 
 /// The session event stored as `event_type` with `payload` (already at the current schema).
 pub fn decode_session(event_type: &str, payload: &[u8]) -> Result<SessionEvent, CodecError> {
-    let ty = SESSION_EVENT_TYPES
-        .iter()
-        .copied()
-        .find(|t| *t == event_type)
-        .ok_or_else(|| CodecError::UnknownType(event_type.to_string()))?;
+    let ty = super::known_type(&SESSION_EVENT_TYPES, event_type)?;
     let undecodable = |source| CodecError::Undecodable {
         event_type: ty,
         source,

@@ -33,8 +33,11 @@ impl Engine {
 
     /// Claims `session` for a new stream; refused if it is alive here or has a record.
     pub(super) fn attach_new(&self, session: &str) -> Result<(), ExecError> {
+        // The store is read before the lock is taken: a record, once there, stays there, and
+        // two opens racing past this check still meet at the map below.
+        let recorded = self.session_record(session)?.is_some();
         let mut slots = self.slots();
-        if slots.contains_key(session) || self.session_record(session)?.is_some() {
+        if recorded || slots.contains_key(session) {
             return Err(ExecError::SessionExists(session.to_string()));
         }
         slots.insert(session.to_string(), Slot::Attached);

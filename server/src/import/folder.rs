@@ -279,15 +279,19 @@ impl GroupPlan<'_> {
     }
 
     fn files_to_write(&self) -> usize {
-        let mut before = 0;
-        let mut n = 0;
-        for item in &self.items {
-            before += item.command_ids.len();
-            if before > self.applied {
-                n += 1;
-            }
-        }
-        n
+        self.pending().count()
+    }
+
+    /// The items with commands still to apply, each with how many of its commands (from its
+    /// first) are already in the stream.
+    fn pending(&self) -> impl Iterator<Item = (&Item<'_>, usize)> {
+        let mut at = 0;
+        self.items.iter().filter_map(move |item| {
+            let ids = item.command_ids.len();
+            let skip = self.applied.saturating_sub(at).min(ids);
+            at += ids;
+            (skip < ids).then_some((item, skip))
+        })
     }
 }
 
@@ -325,14 +329,7 @@ pub fn import_folder(
     let mut done = 0;
     for plan in plans.iter().filter(|p| p.applied < p.total()) {
         let mut graph = start_graph(plan, tasks)?;
-        let mut at = 0;
-        for item in &plan.items {
-            let ids = item.command_ids.len();
-            let skip = plan.applied.saturating_sub(at).min(ids);
-            at += ids;
-            if skip == ids {
-                continue;
-            }
+        for (item, skip) in plan.pending() {
             let rec = decode(item.path)?;
             // The domain decides on ids and lengths; digests are known only once stored.
             let placeholder = Digest::of(&[]);
@@ -376,14 +373,7 @@ pub fn import_folder(
         if plan.applied < plan.total() {
             report.groups_written += 1;
             let mut graph = Arc::new(start_graph(plan, tasks)?);
-            let mut at = 0;
-            for item in &plan.items {
-                let ids = item.command_ids.len();
-                let skip = plan.applied.saturating_sub(at).min(ids);
-                at += ids;
-                if skip == ids {
-                    continue;
-                }
+            for (item, skip) in plan.pending() {
                 let rec = decode(item.path)?;
                 let (recording, refs) = store_blobs(item, &rec, blobs, &mut report)?;
                 referenced.extend(refs.iter().copied());
