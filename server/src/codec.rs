@@ -177,6 +177,7 @@ pub fn encode(event: &TaskEvent) -> (&'static str, Vec<u8>) {
             classifier: r.classifier.as_bytes().to_vec(),
             train_accuracy: r.train_accuracy,
             thresholds: r.thresholds,
+            timesteps: r.timesteps,
         }
         .encode_to_vec(),
     };
@@ -415,6 +416,12 @@ pub fn decode(event_type: &str, payload: &[u8]) -> Result<TaskEvent, CodecError>
                     field: "a label for every input (labels and inputs differ in length)",
                 });
             }
+            if !m.timesteps.is_empty() && m.timesteps.len() != m.inputs.len() {
+                return Err(CodecError::Missing {
+                    event_type: ty,
+                    field: "a timestep for every input (timesteps and inputs differ in length)",
+                });
+            }
             let mut examples = Vec::with_capacity(m.inputs.len());
             for (label, input) in m.labels.into_iter().zip(&m.inputs) {
                 examples.push((part(label)?, digest(input)?));
@@ -425,6 +432,7 @@ pub fn decode(event_type: &str, payload: &[u8]) -> Result<TaskEvent, CodecError>
                 config: m.config,
                 seed: m.seed,
                 examples,
+                timesteps: m.timesteps,
                 backbone: digest(&m.backbone)?,
                 classifier: digest(&m.classifier)?,
                 train_accuracy: m.train_accuracy,
@@ -567,6 +575,7 @@ mod tests {
                     (part("s0b"), Digest::of(b"f1")),
                     (part("s1"), Digest::of(b"f2")),
                 ],
+                timesteps: vec![40, 41],
                 backbone: Digest::of(b"dinov2"),
                 classifier: Digest::of(b"params"),
                 train_accuracy: 1.0,

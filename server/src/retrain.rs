@@ -97,12 +97,13 @@ impl Trainer {
         Ok(codec::decode_trajectory(&self.blob(digest)?)?)
     }
 
-    /// The training set of `ds`: (successor, frame digest) of every successor frame in `W_d`.
+    /// The training set of `ds`: (successor, frame digest, task time) of every successor
+    /// frame in `W_d`.
     pub fn training_set(
         &self,
         g: &TaskGraph,
         ds: &DsId,
-    ) -> Result<Vec<(PartId, Digest)>, RetrainError> {
+    ) -> Result<Vec<(PartId, Digest, u32)>, RetrainError> {
         let d = g
             .decision_state(ds)
             .ok_or_else(|| RetrainError::UnknownDs(ds.to_string()))?;
@@ -113,14 +114,14 @@ impl Trainer {
             let samples = self.trajectory(&demo.trajectory)?;
             for t in window.clone() {
                 if let Some(i) = p.sample_at(t) {
-                    out.push((p.id.clone(), samples[i as usize].frame));
+                    out.push((p.id.clone(), samples[i as usize].frame, t));
                 }
             }
             for r in &p.rollouts {
                 let samples = self.trajectory(&g.recordings()[r].trajectory)?;
                 for t in window.clone() {
                     if let Some(s) = samples.get(t as usize) {
-                        out.push((p.id.clone(), s.frame));
+                        out.push((p.id.clone(), s.frame, t));
                     }
                 }
             }
@@ -128,11 +129,13 @@ impl Trainer {
         Ok(out)
     }
 
-    /// Trains on `examples` (embedding through the cache) with `config`.
+    /// Trains on `examples` taken at `timesteps` (parallel; empty: unknown), embedding
+    /// through the cache, with `config`.
     fn train_on(
         &self,
         config: &SwitcherConfig,
         examples: &[(PartId, Digest)],
+        timesteps: &[u32],
     ) -> Result<TrainedClassifier, RetrainError> {
         let mut frames = Vec::with_capacity(examples.len());
         for (_, d) in examples {
@@ -143,7 +146,14 @@ impl Trainer {
         let labelled: Vec<switcher::Example<'_>> = examples
             .iter()
             .zip(&embedded)
-            .map(|((label, d), e)| (label.as_str(), *d, &**e))
+            .enumerate()
+            .map(|(i, ((label, d), e))| {
+                let x = switcher::Example::new(label.as_str(), *d, e);
+                match timesteps.get(i) {
+                    Some(t) => x.at(*t),
+                    None => x,
+                }
+            })
             .collect();
         Ok(switcher::train(config, &labelled)?)
     }
@@ -155,8 +165,12 @@ impl Trainer {
         g: &TaskGraph,
         ds: &DsId,
     ) -> Result<(TrainedClassifier, Retraining), RetrainError> {
-        let examples = self.training_set(g, ds)?;
-        let classifier = self.train_on(&self.config, &examples)?;
+        let (examples, timesteps): (Vec<_>, Vec<_>) = self
+            .training_set(g, ds)?
+            .into_iter()
+            .map(|(p, d, t)| ((p, d), t))
+            .unzip();
+        let classifier = self.train_on(&self.config, &examples, &timesteps)?;
         let digest = self.blobs.put_blob(&classifier.to_bytes())?;
         let metrics = classifier.metrics();
         let record = Retraining {
@@ -165,6 +179,7 @@ impl Trainer {
             config: format!("{:?}", self.config),
             seed: self.config.seed,
             examples,
+            timesteps,
             backbone: self.embedder.model_digest(),
             classifier: digest,
             train_accuracy: metrics.train_accuracy,
@@ -177,7 +192,7 @@ impl Trainer {
     /// inputs with its config, and checks it is bit-identical to the one recorded.
     pub fn rebuild(&self, r: &Retraining) -> Result<TrainedClassifier, RetrainError> {
         let recorded = TrainedClassifier::from_bytes(&self.blob(&r.classifier)?)?;
-        let rebuilt = self.train_on(recorded.config(), &r.examples)?;
+        let rebuilt = self.train_on(recorded.config(), &r.examples, &r.timesteps)?;
         let got = rebuilt.digest();
         if got != r.classifier {
             return Err(RetrainError::NotReproducible {
@@ -286,12 +301,12 @@ mod tests {
 
         let set = trainer.training_set(&g, &ds).unwrap();
         assert_eq!(
-            set.iter().filter(|(l, _)| l.as_str() == "s0b").count(),
+            set.iter().filter(|(l, _, _)| l.as_str() == "s0b").count(),
             11,
             "s0b covers all of W_d"
         );
         assert_eq!(
-            set.iter().filter(|(l, _)| l.as_str() == "s1").count(),
+            set.iter().filter(|(l, _, _)| l.as_str() == "s1").count(),
             11,
             "so does s1 (K = t_d)"
         );

@@ -201,7 +201,7 @@ pub fn run(args: SwitcherBenchArgs) -> anyhow::Result<()> {
                 .iter()
                 .zip(&embedded)
                 .filter(|((c, _), _)| *c < n_classes)
-                .map(|((c, f), e)| (labels[*c], Digest::of(f), e.as_ref()))
+                .map(|((c, f), e)| Example::new(labels[*c], Digest::of(f), e))
                 .collect();
             let runs = if cfg.method == Method::Mil {
                 1

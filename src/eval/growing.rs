@@ -17,7 +17,8 @@ use seeswitch_server::baseline::{KeypointClassifier, KeypointConfig};
 use seeswitch_server::digest::Digest;
 use seeswitch_server::switcher::synth::png;
 use seeswitch_server::switcher::{
-    train, AttnConfig, Embedder, Embedding, EmbeddingCache, Gating, Method, Reduce, SwitcherConfig,
+    train, AttnConfig, Embedder, Embedding, EmbeddingCache, Example, Gating, Method, Reduce,
+    SwitcherConfig,
 };
 use seeswitch_sim::dataset::{controlled_states, replay};
 use seeswitch_sim::{
@@ -270,11 +271,11 @@ fn evaluate(
             if let Some(seed) = shuffle_seed {
                 labels.shuffle(&mut rand::rngs::StdRng::seed_from_u64(seed));
             }
-            let examples: Vec<(&str, Digest, &Embedding)> = states
+            let examples: Vec<Example<'_>> = states
                 .iter()
                 .flat_map(|s| s.demo.digests.iter().zip(&s.demo.embeddings))
                 .zip(&labels)
-                .map(|((d, e), l)| (*l, *d, e.as_ref()))
+                .map(|((d, e), l)| Example::new(l, *d, e))
                 .collect();
             let clf = train(config, &examples).with_context(|| format!("training {name}"))?;
             let index: BTreeMap<String, usize> = states

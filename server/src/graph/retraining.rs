@@ -18,6 +18,9 @@ pub struct Retraining {
     pub seed: u64,
     /// The training set in training order: label (a permitted successor) and frame digest.
     pub examples: Vec<(PartId, Digest)>,
+    /// The task time of each example, parallel to `examples`; empty in records written
+    /// before the Switcher aligned decisions in time.
+    pub timesteps: Vec<u32>,
     /// Digest of the frozen backbone the frames were embedded with.
     pub backbone: Digest,
     /// Digest of the trained parameters.
@@ -45,6 +48,7 @@ mod tests {
                 .iter()
                 .map(|l| (part(l), Digest::of(l.as_bytes())))
                 .collect(),
+            timesteps: (0..labels.len() as u32).collect(),
             backbone: Digest::of(b"backbone"),
             classifier: Digest::of(b"params"),
             train_accuracy: 1.0,

@@ -68,7 +68,7 @@ fn decisions(
         .train
         .iter()
         .zip(&embedded)
-        .map(|((label, f), emb)| (*label, Digest::of(f), emb))
+        .map(|((label, f), emb)| Example::new(label, Digest::of(f), emb))
         .collect();
     configs
         .iter()

@@ -100,6 +100,14 @@ impl Default for MilConfig {
     }
 }
 
+/// The default half-width `k` of [`SwitcherConfig::time_align`]: the frames at `t` and
+/// its two neighbours, so a rollout a step ahead of or behind the demonstration still counts.
+pub const DEFAULT_TIME_ALIGN: u32 = 1;
+
+/// Longest accepted [`SwitcherConfig::time_align`] half-width; a longer one is the
+/// whole-window prototype (`None`) by another name.
+pub const MAX_TIME_ALIGN: u32 = 1000;
+
 /// Everything a classifier is trained with; recorded with each retraining.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SwitcherConfig {
@@ -114,6 +122,17 @@ pub struct SwitcherConfig {
     pub seed: u64,
     /// The MIL head's parameters.
     pub mil: MilConfig,
+    /// Time alignment of the prototype heads' decisions: a decision at task time `t` scores
+    /// each class by the view's nearest frame among the class's frames taken in `t−k..=t+k`
+    /// (when every class has one there, and the examples' task times are known), not by the
+    /// prototype of the whole DS window.
+    ///
+    /// Why: execution replays trajectories on one task timeline, so the frames of each
+    /// successor at `t` were taken from (nearly) the pose the robot is at now. A whole-window
+    /// prototype averages viewpoints; where successors turn away from each other inside the
+    /// window, the viewpoint then outweighs the scene difference the DS is about. `None`: the
+    /// paper's whole-window prototypes. The MIL head ignores it.
+    pub time_align: Option<u32>,
 }
 
 impl Default for SwitcherConfig {
@@ -125,6 +144,7 @@ impl Default for SwitcherConfig {
             percentile_keep: 0.1,
             seed: 0,
             mil: MilConfig::default(),
+            time_align: Some(DEFAULT_TIME_ALIGN),
         }
     }
 }
@@ -143,6 +163,11 @@ impl SwitcherConfig {
             return bad(format!(
                 "attn_keep must be in (0, 1], got {}",
                 self.attn.attn_keep
+            ));
+        }
+        if let Some(k) = self.time_align.filter(|k| *k > MAX_TIME_ALIGN) {
+            return bad(format!(
+                "time_align must be at most {MAX_TIME_ALIGN} (or off), got {k}"
             ));
         }
         let m = &self.mil;

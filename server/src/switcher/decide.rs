@@ -78,7 +78,7 @@ impl Switcher {
                 threshold: f32::NAN,
             });
         }
-        let (class, scores, a) = self.classifier.assess(query)?;
+        let (class, scores, a) = self.classifier.assess_at(query, t)?;
         let predicted = Successor {
             index: class,
             label: self.classifier.labels()[class].clone(),

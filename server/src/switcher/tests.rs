@@ -26,7 +26,9 @@ fn window(classes: usize, ts: &[f32]) -> Vec<(String, Digest, Embedding)> {
 }
 
 fn examples(w: &[(String, Digest, Embedding)]) -> Vec<Example<'_>> {
-    w.iter().map(|(l, d, e)| (l.as_str(), *d, e)).collect()
+    w.iter()
+        .map(|(l, d, e)| Example::new(l.as_str(), *d, e))
+        .collect()
 }
 
 fn configs() -> Vec<SwitcherConfig> {
@@ -248,13 +250,7 @@ fn switcher_cache_means_retraining_never_reruns_the_backbone() {
         .iter()
         .zip(&frames)
         .enumerate()
-        .map(|(i, (e, f))| {
-            (
-                if i % 2 == 0 { "a" } else { "b" },
-                Digest::of(f),
-                e.as_ref(),
-            )
-        })
+        .map(|(i, (e, f))| Example::new(if i % 2 == 0 { "a" } else { "b" }, Digest::of(f), e))
         .collect();
     assert!(train(&SwitcherConfig::default(), &ex).is_ok());
 }
@@ -274,10 +270,10 @@ fn switcher_heads_on_constructed_embeddings_give_known_answers() {
     let ys: Vec<Embedding> = (0..3).map(|j| make(1, j)).collect();
     let mut ex: Vec<Example<'_>> = Vec::new();
     for (i, e) in xs.iter().enumerate() {
-        ex.push(("x", Digest::of(&[0, i as u8]), e));
+        ex.push(Example::new("x", Digest::of(&[0, i as u8]), e));
     }
     for (i, e) in ys.iter().enumerate() {
-        ex.push(("y", Digest::of(&[1, i as u8]), e));
+        ex.push(Example::new("y", Digest::of(&[1, i as u8]), e));
     }
     for cfg in configs() {
         let c = train(&cfg, &ex).unwrap();
@@ -316,4 +312,78 @@ fn switcher_heads_on_constructed_embeddings_give_known_answers() {
         attn.classify(&short),
         Err(SwitcherError::BadQuery(_))
     ));
+}
+
+#[test]
+fn switcher_time_aligned_decision_follows_the_frames_taken_at_the_same_time() {
+    // Two successors of a DS at t = 0. Most patches show the viewpoint (axis 10 along the
+    // original branch; the recovery turns to axis 11 after its first frame), the rest the
+    // scene the DS is about (axis 0: door open, axis 1: door closed).
+    let view = |viewpoint: usize, scene: usize| {
+        constructed(move |k| if k < 200 { viewpoint } else { scene }, |_, _| 1.0)
+    };
+    let open: Vec<Embedding> = (0..=10).map(|_| view(10, 0)).collect();
+    let closed: Vec<Embedding> = (0..=10)
+        .map(|t| view(if t == 0 { 10 } else { 11 }, 1))
+        .collect();
+    let mut ex = Vec::new();
+    for (t, e) in open.iter().enumerate() {
+        ex.push(Example::new("s0b", Digest::of(&[0, t as u8]), e).at(t as u32));
+    }
+    for (t, e) in closed.iter().enumerate() {
+        ex.push(Example::new("s1", Digest::of(&[1, t as u8]), e).at(t as u32));
+    }
+    let cfg = SwitcherConfig {
+        method: Method::Mean,
+        ..SwitcherConfig::default()
+    };
+    let c = train(&cfg, &ex).unwrap();
+    assert_eq!(c.times().map(<[u32]>::len), Some(22));
+    let s = Switcher::new(c.clone(), 0..=10);
+    // The door closed, seen from the original branch's pose at the DS: the whole-window
+    // prototype of the recovery is mostly its turned viewpoint, so it loses...
+    let query = view(10, 1);
+    assert_eq!(c.labels()[c.classify(&query).unwrap().0], "s0b");
+    // ...while the recovery's own frame at t = 0 is the same view.
+    let d = s.decide(&query, 0).unwrap();
+    assert_eq!(d.predicted.unwrap().label, "s1");
+    assert!((d.scores[1] - 1.0).abs() < 1e-6, "{:?}", d.scores);
+    // The door open along the original branch stays on it at every step of the window.
+    for t in 0..=10 {
+        assert_eq!(
+            s.decide(&view(10, 0), t).unwrap().predicted.unwrap().label,
+            "s0b"
+        );
+    }
+    // Alignment off: the paper's whole-window prototypes, whatever the times.
+    let plain = train(
+        &SwitcherConfig {
+            time_align: None,
+            ..cfg
+        },
+        &ex,
+    )
+    .unwrap();
+    let d = Switcher::new(plain, 0..=10).decide(&query, 0).unwrap();
+    assert_eq!(d.predicted.unwrap().label, "s0b");
+    // Times and alignment survive serialisation; without either, the bytes are the
+    // version-1 format, so classifiers recorded before alignment still rebuild bit for bit.
+    let back = TrainedClassifier::from_bytes(&c.to_bytes()).unwrap();
+    assert_eq!((back.digest(), back.times()), (c.digest(), c.times()));
+    let untimed: Vec<Example<'_>> = ex.iter().map(|x| Example { t: None, ..*x }).collect();
+    let old = train(
+        &SwitcherConfig {
+            time_align: None,
+            ..cfg
+        },
+        &untimed,
+    )
+    .unwrap();
+    assert!(old.to_bytes().starts_with(b"SSWCLS01"));
+    assert_eq!(
+        TrainedClassifier::from_bytes(&old.to_bytes())
+            .unwrap()
+            .digest(),
+        old.digest()
+    );
 }

@@ -2,19 +2,53 @@
 //! classifier's canonical bytes (its digest names it in the `SwitcherRetrained` event, so a
 //! classifier rebuilt by replay can be checked bit for bit).
 
-use super::anomaly::{AnomalyDetector, AnomalyScores};
+use super::anomaly::{max_similarity, AnomalyDetector, AnomalyScores};
 use super::config::{AttnConfig, Gating, Method, MilConfig, Reduce, SwitcherConfig};
 use super::error::{Result, SwitcherError};
-use super::heads::{checked_representation, nearest_prototype, prototype, representation};
+use super::heads::{argmax, checked_representation, nearest_prototype, prototype, representation};
 use super::mil::MilModel;
 use super::{Embedding, DIM};
 use crate::digest::Digest;
 
-/// One training example: its label (an opaque successor name), the digest of its frame, and
-/// the frame's embedding.
-pub type Example<'a> = (&'a str, Digest, &'a Embedding);
+/// One training example.
+#[derive(Clone, Copy, Debug)]
+pub struct Example<'a> {
+    /// Its label (an opaque successor name).
+    pub label: &'a str,
+    /// The digest of its frame.
+    pub frame: Digest,
+    /// The task time the frame was taken at, when known (see
+    /// [`SwitcherConfig::time_align`]).
+    pub t: Option<u32>,
+    /// The frame's embedding.
+    pub embedding: &'a Embedding,
+}
 
+impl<'a> Example<'a> {
+    /// An example whose task time is unknown.
+    pub fn new(label: &'a str, frame: Digest, embedding: &'a Embedding) -> Self {
+        Example {
+            label,
+            frame,
+            t: None,
+            embedding,
+        }
+    }
+
+    /// The same example, taken at task time `t`.
+    pub fn at(self, t: u32) -> Self {
+        Example { t: Some(t), ..self }
+    }
+}
+
+/// The serialisation of a classifier without time alignment (kept, so classifiers recorded
+/// before it existed still rebuild bit for bit).
 const MAGIC: &[u8; 8] = b"SSWCLS01";
+/// The serialisation with time alignment: version 1, then the alignment and the examples'
+/// task times at the end.
+const MAGIC_TIMED: &[u8; 8] = b"SSWCLS02";
+/// `time_align` of `None`, as written.
+const NO_ALIGN: u32 = u32::MAX;
 
 /// The learned part of a head.
 #[derive(Clone, Debug, PartialEq)]
@@ -45,6 +79,9 @@ pub struct TrainedClassifier {
     labels: Vec<String>,
     /// (class, frame digest) of every training example, in canonical order.
     frames: Vec<(usize, Digest)>,
+    /// The task time of every training example, parallel to `frames`; `None` unless every
+    /// example's time is known.
+    times: Option<Vec<u32>>,
     head: Head,
     anomaly: AnomalyDetector,
     train_accuracy: f32,
@@ -57,21 +94,26 @@ pub struct TrainedClassifier {
 /// threshold is a leave-one-out statistic) and there must be at least one class.
 pub fn train(config: &SwitcherConfig, examples: &[Example<'_>]) -> Result<TrainedClassifier> {
     config.validate()?;
-    for (_, _, e) in examples {
-        e.check()?;
+    for x in examples {
+        x.embedding.check()?;
     }
-    let mut labels: Vec<String> = examples.iter().map(|(l, _, _)| l.to_string()).collect();
+    let mut labels: Vec<String> = examples.iter().map(|x| x.label.to_string()).collect();
     labels.sort();
     labels.dedup();
     if labels.is_empty() {
         return Err(SwitcherError::TrainingData("no examples".into()));
     }
     let class_of = |l: &str| labels.binary_search_by(|x| x.as_str().cmp(l)).unwrap_or(0);
-    let mut ordered: Vec<(usize, Digest, &Embedding)> = examples
+    let mut sorted: Vec<(usize, &Example<'_>)> =
+        examples.iter().map(|x| (class_of(x.label), x)).collect();
+    // Stable, and the time breaks ties: one frame (a robot standing still) may be taken at
+    // several times.
+    sorted.sort_by_key(|(c, x)| (*c, x.frame, x.t));
+    let times: Option<Vec<u32>> = sorted.iter().map(|(_, x)| x.t).collect();
+    let ordered: Vec<(usize, Digest, &Embedding)> = sorted
         .iter()
-        .map(|(l, d, e)| (class_of(l), *d, *e))
+        .map(|(c, x)| (*c, x.frame, x.embedding))
         .collect();
-    ordered.sort_by_key(|a| (a.0, a.1));
 
     let reps: Vec<Vec<f32>> = ordered
         .iter()
@@ -113,6 +155,7 @@ pub fn train(config: &SwitcherConfig, examples: &[Example<'_>]) -> Result<Traine
         config: *config,
         labels,
         frames: ordered.iter().map(|(c, d, _)| (*c, *d)).collect(),
+        times,
         head,
         anomaly,
         train_accuracy: 0.0,
@@ -186,11 +229,69 @@ impl TrainedClassifier {
 
     /// Class, class scores and anomaly scores of a query, from one check and one
     /// representation of it (what a decision needs; [`classify`](Self::classify) and
-    /// [`anomaly`](Self::anomaly) are its parts).
+    /// [`anomaly`](Self::anomaly) are its parts). Whole-window prototypes: the time of the
+    /// query is not known.
     pub fn assess(&self, query: &Embedding) -> Result<(usize, Vec<f32>, AnomalyScores)> {
+        self.assess_maybe_at(query, None)
+    }
+
+    /// [`assess`](Self::assess) for a query taken at task time `t`: the class scores come from
+    /// the time-aligned prototypes where [`SwitcherConfig::time_align`] allows. The anomaly
+    /// scores stay whole-window: a view is familiar if it matches the class anywhere in the
+    /// window, which is what its leave-one-out threshold measures.
+    pub fn assess_at(&self, query: &Embedding, t: u64) -> Result<(usize, Vec<f32>, AnomalyScores)> {
+        self.assess_maybe_at(query, Some(t))
+    }
+
+    fn assess_maybe_at(
+        &self,
+        query: &Embedding,
+        t: Option<u64>,
+    ) -> Result<(usize, Vec<f32>, AnomalyScores)> {
         let rep = checked_representation(self.config.method, &self.config.attn, query)?;
-        let (class, scores) = self.classify_rep(query, &rep);
+        let (class, scores) = match t.and_then(|t| self.aligned_scores(&rep, t)) {
+            Some(s) => (argmax(&s), s),
+            None => self.classify_rep(query, &rep),
+        };
         Ok((class, scores, self.anomaly.score(&rep)))
+    }
+
+    /// Per class, the maximum similarity of `rep` to its examples taken within `time_align`
+    /// of `t` (the nearest of them, as the [`Monitor`](super::Monitor) scores: a prototype
+    /// of even three neighbouring frames blurs a branch that turns away quickly). `None`
+    /// (whole-window prototypes) when alignment is off, the times are unknown, the head is
+    /// MIL, or some class has no frame near `t`: scores of different kinds would not be
+    /// comparable.
+    fn aligned_scores(&self, rep: &[f32], t: u64) -> Option<Vec<f32>> {
+        let k = u64::from(self.config.time_align?);
+        let times = self.times.as_ref()?;
+        if !matches!(self.head, Head::Prototypes(_)) {
+            return None;
+        }
+        let mut members: Vec<Vec<&[f32]>> = vec![Vec::new(); self.labels.len()];
+        // The anomaly detector keeps each class's representations in canonical order.
+        let mut index_in_class = vec![0usize; self.labels.len()];
+        for ((c, _), ft) in self.frames.iter().zip(times) {
+            let j = index_in_class[*c];
+            index_in_class[*c] += 1;
+            if u64::from(*ft).abs_diff(t) <= k {
+                members[*c].push(&self.anomaly.reps[*c][j]);
+            }
+        }
+        if members.iter().any(Vec::is_empty) {
+            return None;
+        }
+        Some(
+            members
+                .into_iter()
+                .map(|m| max_similarity(rep, m))
+                .collect(),
+        )
+    }
+
+    /// The task time of every training example, in canonical order; `None` when unknown.
+    pub fn times(&self) -> Option<&[u32]> {
+        self.times.as_deref()
     }
 
     /// BLAKE3 of [`TrainedClassifier::to_bytes`].
@@ -201,7 +302,8 @@ impl TrainedClassifier {
     /// The canonical serialisation: little-endian, fixed field order, every parameter.
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut w = Vec::new();
-        w.extend_from_slice(MAGIC);
+        let timed = self.config.time_align.is_some() || self.times.is_some();
+        w.extend_from_slice(if timed { MAGIC_TIMED } else { MAGIC });
         let c = &self.config;
         w.push(match c.method {
             Method::Mean => 0,
@@ -255,15 +357,30 @@ impl TrainedClassifier {
         put_f32s(&mut w, &self.anomaly.thresholds);
         put_f32s(&mut w, &[self.train_accuracy]);
         put_f64(&mut w, self.final_loss.unwrap_or(f64::NAN));
+        if timed {
+            let k = c.time_align.unwrap_or(NO_ALIGN);
+            w.extend_from_slice(&k.to_le_bytes());
+            match &self.times {
+                None => w.push(0),
+                Some(ts) => {
+                    w.push(1);
+                    for t in ts {
+                        w.extend_from_slice(&t.to_le_bytes());
+                    }
+                }
+            }
+        }
         w
     }
 
     /// Parses [`TrainedClassifier::to_bytes`]; anything else is a typed error.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
         let mut r = Reader { buf: bytes, pos: 0 };
-        if r.take(8)? != MAGIC {
-            return Err(corrupt("bad magic"));
-        }
+        let timed = match r.take(8)? {
+            m if m == MAGIC => false,
+            m if m == MAGIC_TIMED => true,
+            _ => return Err(corrupt("bad magic")),
+        };
         let method = match r.u8()? {
             0 => Method::Mean,
             1 => Method::Concat,
@@ -288,7 +405,7 @@ impl TrainedClassifier {
         let [dropout, lr, weight_decay] = [r.f32()?, r.f32()?, r.f32()?];
         let epochs = r.u32()?;
         let clip_norm = r.f32()?;
-        let config = SwitcherConfig {
+        let mut config = SwitcherConfig {
             method,
             attn: AttnConfig {
                 gating,
@@ -305,6 +422,7 @@ impl TrainedClassifier {
                 epochs,
                 clip_norm,
             },
+            time_align: None,
         };
         config.validate().map_err(|e| corrupt(e.to_string()))?;
         let n_labels = r.count(4)?;
@@ -355,6 +473,16 @@ impl TrainedClassifier {
         let thresholds = r.f32s(labels.len())?;
         let train_accuracy = r.f32()?;
         let loss = r.f64()?;
+        let mut times = None;
+        if timed {
+            config.time_align = Some(r.u32()? as u32).filter(|k| *k != NO_ALIGN);
+            config.validate().map_err(|e| corrupt(e.to_string()))?;
+            match r.u8()? {
+                0 => {}
+                1 => times = Some(r.words(frames.len())?.map(u32::from_le_bytes).collect()),
+                f => return Err(corrupt(format!("times flag {f}"))),
+            }
+        }
         if r.pos != bytes.len() {
             return Err(corrupt("trailing bytes"));
         }
@@ -362,6 +490,7 @@ impl TrainedClassifier {
             config,
             labels,
             frames,
+            times,
             head,
             anomaly: AnomalyDetector { reps, thresholds },
             train_accuracy,
@@ -439,12 +568,13 @@ impl<'a> Reader<'a> {
     fn f64(&mut self) -> Result<f64> {
         Ok(f64::from_le_bytes(self.array()?))
     }
-    fn f32s(&mut self, n: usize) -> Result<Vec<f32>> {
+    /// `n` little-endian 4-byte words.
+    fn words(&mut self, n: usize) -> Result<impl Iterator<Item = [u8; 4]> + 'a> {
         let bytes = self.take(n.checked_mul(4).ok_or_else(|| corrupt("count overflow"))?)?;
-        Ok(bytes
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect())
+        Ok(bytes.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]))
+    }
+    fn f32s(&mut self, n: usize) -> Result<Vec<f32>> {
+        Ok(self.words(n)?.map(f32::from_le_bytes).collect())
     }
     fn matrix(&mut self) -> Result<Vec<Vec<f32>>> {
         let rows = self.u32()?;
