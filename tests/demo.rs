@@ -1,7 +1,7 @@
 //! The main job end to end: `seeswitch demo` as a user runs it — server on an embedded store,
-//! the MuJoCo arm, the real Switcher, gRPC on loopback — for its default lesson, peg pick
-//! (`l_A`, then `l_B`). Asserts the branch taken in every run, task success, and the session
-//! MCAPs it writes.
+//! the MuJoCo arm, the real Switcher, gRPC on loopback — for both lessons, peg pick (`l_A`,
+//! then `l_B`) and probe measure (door open, then closed). Asserts the branch taken in every
+//! run, task success, and the session MCAPs it writes.
 
 use std::process::Command;
 
@@ -28,23 +28,27 @@ fn the_demo_teaches_meets_an_anomaly_branches_and_then_picks_the_right_branch() 
     assert!(status.success(), "the demo exits non-zero: {summary}");
 
     let runs = summary["runs"].as_array().unwrap();
-    assert_eq!(runs.len(), 4, "four runs per lesson");
+    assert_eq!(runs.len(), 8, "four runs per lesson, two lessons");
     let run = |name: &str| {
         runs.iter()
             .find(|r| r["run"] == name)
             .unwrap_or_else(|| panic!("no run {name}"))
     };
-    let (task, taught, novel) = ("peg-pick", "lA", "lB");
-    assert_eq!(run(&format!("{task}-1-{taught}"))["success"], true);
-    assert!(!run(&format!("{task}-2-{novel}"))["anomaly"].is_null());
-    let stays = run(&format!("{task}-3-{taught}"));
-    assert_eq!(stays["success"], true);
-    assert_eq!(stays["switches"].as_array().unwrap().len(), 0, "{stays}");
-    assert_eq!(stays["final_part"], "s0b");
-    let switches = run(&format!("{task}-4-{novel}"));
-    assert_eq!(switches["success"], true);
-    assert_eq!(switches["final_part"], "s1", "{switches}");
-    assert_eq!(switches["switches"].as_array().unwrap().len(), 1);
+    for (task, taught, novel) in [
+        ("peg-pick", "lA", "lB"),
+        ("probe-measure", "door-open", "door-closed"),
+    ] {
+        assert_eq!(run(&format!("{task}-1-{taught}"))["success"], true);
+        assert!(!run(&format!("{task}-2-{novel}"))["anomaly"].is_null());
+        let stays = run(&format!("{task}-3-{taught}"));
+        assert_eq!(stays["success"], true);
+        assert_eq!(stays["switches"].as_array().unwrap().len(), 0, "{stays}");
+        assert_eq!(stays["final_part"], "s0b");
+        let switches = run(&format!("{task}-4-{novel}"));
+        assert_eq!(switches["success"], true);
+        assert_eq!(switches["final_part"], "s1", "{switches}");
+        assert_eq!(switches["switches"].as_array().unwrap().len(), 1);
+    }
 
     // Every session as MCAP, with its frames.
     for r in runs {

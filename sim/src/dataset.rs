@@ -191,7 +191,8 @@ fn record_variant(
         Some(Task::CableWrap) => demo.cable_wrap(sim)?,
         None => demo.return_home(sim)?,
     };
-    samples.extend(rest.into_iter().map(|mut s| {
+    // The task's first sample is the look's last state again.
+    samples.extend(rest.into_iter().skip(1).map(|mut s| {
         s.t += offset;
         s
     }));

@@ -132,7 +132,7 @@ impl Demonstrator {
 
     /// Peg pick: from wherever the robot is, grasp the peg at `slot` and drop it into the bowl.
     pub fn peg_pick(&mut self, sim: &mut Sim, slot: Slot) -> Result<Vec<SimSample>, SimError> {
-        self.begin(sim);
+        self.begin(sim)?;
         let top = BOARD_TOP;
         let [x, y] = slot.xy();
         self.pick(sim, [x, y], top + 0.035, top + 0.20)?;
@@ -143,7 +143,7 @@ impl Demonstrator {
     /// Probe measure: from wherever the robot is, open the door if it is closed, pick the
     /// probe at `slot`, touch the measurement point with its tip, and place it in the bowl.
     pub fn probe_measure(&mut self, sim: &mut Sim, slot: Slot) -> Result<Vec<SimSample>, SimError> {
-        self.begin(sim);
+        self.begin(sim)?;
         if sim.door_angle() < 0.5 {
             self.open_door(sim)?;
         }
@@ -166,7 +166,7 @@ impl Demonstrator {
     /// a margin lie around it, lay it down and let go. Loops wrapped before count, and the
     /// wrap goes on in their sense, so a recovery demonstration finishes a half-done wrap.
     pub fn cable_wrap(&mut self, sim: &mut Sim) -> Result<Vec<SimSample>, SimError> {
-        self.begin(sim);
+        self.begin(sim)?;
         let failed = |reason: String| SimError::DemoFailed {
             task: "cable wrap".into(),
             reason,
@@ -236,7 +236,7 @@ impl Demonstrator {
     /// for 1 s, where the eye-in-hand camera sees the door and both locations (the frames a
     /// decision state's context window holds).
     pub fn look_over_board(&mut self, sim: &mut Sim) -> Result<Vec<SimSample>, SimError> {
-        self.begin(sim);
+        self.begin(sim)?;
         self.move_to(sim, INSPECT, FAST, 1.0)?;
         self.hold(sim, 1.0)?;
         Ok(self.finish())
@@ -244,13 +244,15 @@ impl Demonstrator {
 
     /// Back to the home pose (the end of a variant with nothing to do).
     pub fn return_home(&mut self, sim: &mut Sim) -> Result<Vec<SimSample>, SimError> {
-        self.begin(sim);
+        self.begin(sim)?;
         self.move_to(sim, sim.home_pose().pos, FAST, 1.0)?;
         Ok(self.finish())
     }
 
-    /// Starts a demonstration at the robot's current state.
-    fn begin(&mut self, sim: &Sim) {
+    /// Starts a demonstration at the robot's current state, whose view is its first sample:
+    /// a recovery taught from where the robot stands then holds, at its offset, the very
+    /// view that raised the anomaly (what the Switcher must tell apart from the old branch).
+    fn begin(&mut self, sim: &mut Sim) -> Result<(), SimError> {
         // From the measured pose, not the last command: after a recovery hand-over the two
         // may differ; the first segment turns the hand down on the way.
         self.cursor = sim.state().pose;
@@ -258,6 +260,10 @@ impl Demonstrator {
         self.samples.clear();
         self.steps = 0;
         self.t0 = sim.time();
+        if self.record {
+            self.sample(sim)?;
+        }
+        Ok(())
     }
 
     fn finish(&mut self) -> Vec<SimSample> {
@@ -414,15 +420,21 @@ impl Demonstrator {
         sim.step(target, self.gripper);
         self.steps += 1;
         if self.record && self.steps.is_multiple_of(STEPS_PER_SAMPLE) {
-            let frame = sim.render_eye()?;
-            let s = sim.state();
-            self.samples.push(SimSample {
-                t: s.time - self.t0,
-                pose: s.pose.to_array(),
-                gripper: s.gripper,
-                frame,
-            });
+            self.sample(sim)?;
         }
+        Ok(())
+    }
+
+    /// Records the robot's state and view now.
+    fn sample(&mut self, sim: &mut Sim) -> Result<(), SimError> {
+        let frame = sim.render_eye()?;
+        let s = sim.state();
+        self.samples.push(SimSample {
+            t: s.time - self.t0,
+            pose: s.pose.to_array(),
+            gripper: s.gripper,
+            frame,
+        });
         Ok(())
     }
 }
