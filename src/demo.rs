@@ -32,6 +32,7 @@ use seeswitch_server::store::{SledStore, StoreOptions};
 use seeswitch_server::switcher::{Embedder, SwitcherConfig};
 use seeswitch_sim::{
     BoardState, Demonstrator, NoiseConfig, SceneConfig, Sim, SimError, SimSample, Slot, Task,
+    VariationConfig,
 };
 
 use crate::sim_robot::{samples, SimRobot};
@@ -53,6 +54,35 @@ pub struct DemoArgs {
     /// default.
     #[arg(long, value_delimiter = ',', default_value = "peg-pick")]
     pub lessons: Vec<String>,
+    /// After each lesson, execute each of its two scenes this many more times, autonomously,
+    /// each on a freshly seeded scene varied as `--repeat-*` say (rollouts for
+    /// `eval ds-windows`). Not part of the checks.
+    #[arg(long, default_value_t = 0)]
+    pub repeat: usize,
+    /// Vary the lighting of the repeated executions' scenes.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub repeat_lighting: bool,
+    /// Camera-mount jitter of the repeated executions' scenes, metres (rotation 10× this,
+    /// radians).
+    #[arg(long, default_value_t = 0.002)]
+    pub repeat_jitter: f64,
+    /// Distractor objects on the repeated executions' scenes.
+    #[arg(long, default_value_t = 0)]
+    pub repeat_distractors: usize,
+}
+
+impl DemoArgs {
+    /// The appearance variation of the repeated executions. Without one, a repeat would
+    /// replay the same frames bit for bit (simulator and policy are deterministic), and
+    /// held-out rollouts would tell an evaluation nothing new.
+    fn repeat_variation(&self) -> VariationConfig {
+        VariationConfig {
+            distractors: self.repeat_distractors,
+            lighting: self.repeat_lighting,
+            camera_jitter: self.repeat_jitter,
+            colours: false,
+        }
+    }
 }
 
 /// The scripted user: knows which scenes it has taught, so it approves an anomaly on a known
@@ -239,7 +269,20 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         let mut outcomes = Vec::new();
         let mut result = Ok(());
         for (i, lesson) in lessons.iter().enumerate() {
-            match teach_and_execute(&addr, &tokens, &mut sim, a.seed, lesson, (i + 1, count)).await
+            let repeats = Repeats {
+                n: a.repeat,
+                variation: a.repeat_variation(),
+            };
+            match teach_and_execute(
+                &addr,
+                &tokens,
+                &mut sim,
+                a.seed,
+                lesson,
+                (i + 1, count),
+                &repeats,
+            )
+            .await
             {
                 Ok(o) => outcomes.push(o),
                 Err(e) => {
@@ -359,7 +402,14 @@ struct DemoTokens {
     auditor: String,
 }
 
-/// Teaches `lesson`, meets its novel scene, teaches the recovery, and executes both scenes.
+/// The repeated executions after a lesson: how many per scene, on scenes varied how.
+struct Repeats {
+    n: usize,
+    variation: VariationConfig,
+}
+
+/// Teaches `lesson`, meets its novel scene, teaches the recovery, and executes both scenes
+/// (then `repeats.n` more times each, on varied scenes).
 async fn teach_and_execute(
     addr: &str,
     tokens: &DemoTokens,
@@ -367,6 +417,7 @@ async fn teach_and_execute(
     seed: u64,
     lesson: &Lesson,
     (n, count): (usize, usize),
+    repeats: &Repeats,
 ) -> anyhow::Result<Outcome> {
     let task = lesson.task;
     let mut teacher = TeachClient::connect(&Endpoint::new(addr, &tokens.teacher)).await?;
@@ -518,6 +569,32 @@ async fn teach_and_execute(
     .await?;
     frames.extend(f.into_iter().step_by(80).take(1));
     runs.push(r);
+    for i in 1..=repeats.n {
+        for (k, scene) in [taught, novel].into_iter().enumerate() {
+            eprintln!(
+                "==> [{n}/{count} {task}] repeat {i}/{}: scene {}",
+                repeats.n, scene.0
+            );
+            // A fresh scene per repeat: its seed draws the variation (and only that).
+            let mut varied = Sim::new(&SceneConfig {
+                seed: seed.wrapping_mul(10_000).wrapping_add((2 * i + k) as u64),
+                board: scene.1,
+                variation: repeats.variation.clone(),
+                ..SceneConfig::default()
+            })?;
+            let (r, _) = execute(
+                &mut exec,
+                &mut varied,
+                lesson,
+                scene,
+                &exec_on(&format!("r{i}-{}", scene.0)),
+                true,
+                length,
+            )
+            .await?;
+            runs.push(r);
+        }
+    }
     Ok(Outcome {
         lesson: task,
         runs,
