@@ -102,7 +102,8 @@ pub fn run(a: DsWindowsArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn datasets(g: &TaskGraph, e: Option<u32>) -> Vec<DsWindowDataset> {
+/// The DS-window datasets of `g`, its DS timesteps clustered with `e` (default: its own).
+pub(crate) fn datasets(g: &TaskGraph, e: Option<u32>) -> Vec<DsWindowDataset> {
     let offsets: Vec<u32> = g.decision_states().values().map(|d| d.t).collect();
     ds_window_datasets(g, &cluster_offsets(&offsets, e.unwrap_or(g.e())))
 }

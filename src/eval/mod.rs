@@ -2,6 +2,7 @@
 //! numbers and PNG plots into `--out`, prints a table like the paper's, shows progress, and
 //! gives the same numbers for the same seed.
 
+pub mod ds_windows;
 pub mod growing;
 pub mod plot;
 
@@ -19,12 +20,18 @@ pub enum EvalCommand {
     /// attn-{hard,soft}-{mean,max}, mil, keypoint; a `mean` head trained on shuffled labels
     /// is the chance control.
     GrowingClasses(growing::GrowingArgs),
+    /// Sec. V-B on a store's recorded sessions: per DS-window dataset, branch selection
+    /// trained on 1 and 3 recordings per class (whole-window and time-aligned), anomaly
+    /// detection (root part in-distribution), per-DS accuracy histograms, and the estimated
+    /// autonomous success per task.
+    DsWindows(ds_windows::DsWindowsArgs),
 }
 
 /// Runs one experiment.
 pub fn run(cmd: EvalCommand) -> anyhow::Result<()> {
     match cmd {
         EvalCommand::GrowingClasses(a) => growing::run(a),
+        EvalCommand::DsWindows(a) => ds_windows::run(a),
     }
 }
 

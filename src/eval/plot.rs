@@ -116,3 +116,68 @@ pub fn lines(
     }
     save(path, buf, size)
 }
+
+/// Side-by-side histograms of per-item accuracies (fractions in 0..=1), one panel per
+/// series, in ten bins of 10 % each; the count of each bar is written above it (the layout
+/// of the paper's per-DS accuracy figure).
+pub fn histograms(path: &Path, title: &str, panels: &[(String, Vec<f64>)]) -> anyhow::Result<()> {
+    font()?;
+    let n = panels.len().max(1) as u32;
+    let size = (320 * n, 340u32);
+    let mut buf = vec![255u8; (size.0 * size.1 * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, size).into_drawing_area();
+        root.fill(&WHITE).map_err(draw_err)?;
+        let root = root.titled(title, (FONT, 18)).map_err(draw_err)?;
+        let areas = root.split_evenly((1, n as usize));
+        for (i, ((name, values), area)) in panels.iter().zip(&areas).enumerate() {
+            let mut counts = [0u32; 10];
+            for v in values {
+                // 100 % falls into the last bin, as the paper's "90–100" bar holds it.
+                counts[((v.clamp(0.0, 1.0) * 10.0) as usize).min(9)] += 1;
+            }
+            let top = counts.iter().copied().max().unwrap_or(0).max(1);
+            let mut chart = ChartBuilder::on(area)
+                .caption(format!("{name} ({} DS windows)", values.len()), (FONT, 14))
+                .margin(10)
+                .x_label_area_size(36)
+                .y_label_area_size(36)
+                .build_cartesian_2d(0f64..100f64, 0f64..f64::from(top) * 1.2)
+                .map_err(draw_err)?;
+            chart
+                .configure_mesh()
+                .disable_x_mesh()
+                .x_desc("accuracy (%)")
+                .y_desc("DS windows")
+                .x_labels(6)
+                .y_label_formatter(&|y| format!("{y:.0}"))
+                .label_style((FONT, 12))
+                .draw()
+                .map_err(draw_err)?;
+            let colour = PALETTE[i % PALETTE.len()];
+            chart
+                .draw_series(counts.iter().enumerate().map(|(b, &c)| {
+                    let x = b as f64 * 10.0;
+                    Rectangle::new([(x + 0.5, 0.0), (x + 9.5, f64::from(c))], colour.filled())
+                }))
+                .map_err(draw_err)?;
+            chart
+                .draw_series(
+                    counts
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, &c)| c > 0)
+                        .map(|(b, &c)| {
+                            Text::new(
+                                c.to_string(),
+                                (b as f64 * 10.0 + 3.0, f64::from(c) + f64::from(top) * 0.08),
+                                (FONT, 12),
+                            )
+                        }),
+                )
+                .map_err(draw_err)?;
+        }
+        root.present().map_err(draw_err)?;
+    }
+    save(path, buf, size)
+}
