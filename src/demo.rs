@@ -12,6 +12,10 @@
 //! check does not pass yet (the DS classifier prefers the taught branch's viewpoints over the
 //! recovery's door, see the README).
 //!
+//! `--repeat N` then executes each lesson's two scenes N more times, autonomously, on freshly
+//! seeded scenes with varied lighting and camera mount (rollouts for `eval ds-windows`); the
+//! checks do not look at them.
+//!
 //! Everything goes over gRPC on loopback, exactly as a robot and a teacher elsewhere would.
 //! Every session is then exported as MCAP (`<out>/sessions/<session>.mcap`).
 

@@ -713,9 +713,7 @@ pub fn run(a: DsWindowsArgs) -> anyhow::Result<()> {
 
     let pb = bar(pending.len() as u64, "datasets");
     let mut reports = Vec::new();
-    // Per task, per rollout: (whole, aligned) one-shot fractions of each window it went
-    // through, for the EAS.
-    let mut eas_terms: BTreeMap<String, BTreeMap<RecordingId, Vec<(f64, f64)>>> = BTreeMap::new();
+    let mut eas_terms = EasTerms::new();
     for (di, (gi, d)) in pending.iter().enumerate() {
         let (task, g) = &graphs[*gi];
         pb.set_message(format!("{task} [{}, {}]", d.window.start, d.window.end));
@@ -796,7 +794,7 @@ pub fn run(a: DsWindowsArgs) -> anyhow::Result<()> {
     names.push(SHUFFLED.into());
     let branch_summary = summarise_branch(&names, &a.shots, &reports);
     let anomaly_summary = summarise_anomaly(&heads, &reports);
-    let eas = eas_rows(&tasks, &sessions, &graphs, &eas_terms);
+    let eas = eas_rows(&sessions, &graphs, &eas_terms);
     print_tables(&a.shots, &branch_summary, &anomaly_summary, &eas);
 
     for (aligned, file) in [(false, "ds-windows.png"), (true, "ds-windows-aligned.png")] {
@@ -916,15 +914,18 @@ fn summarise_anomaly(
         .collect()
 }
 
+/// Per task, per rollout: the (whole-window, time-aligned) one-shot fraction of right
+/// frames in each DS window it went through: the `â_{r,d}` of the EAS.
+type EasTerms = BTreeMap<String, BTreeMap<RecordingId, Vec<(f64, f64)>>>;
+
 /// The paper's EAS equation per task, over the rollouts whose session finished.
 fn eas_rows(
-    tasks: &[String],
     sessions: &BTreeMap<RecordingId, SessionRecord>,
     graphs: &[(String, Arc<TaskGraph>)],
-    terms: &BTreeMap<String, BTreeMap<RecordingId, Vec<(f64, f64)>>>,
+    terms: &EasTerms,
 ) -> Vec<EasRow> {
     let mut out = Vec::new();
-    for (task, g) in tasks.iter().zip(graphs.iter().map(|(_, g)| g)) {
+    for (task, g) in graphs {
         let outcomes: Vec<(&RecordingId, bool)> = sessions
             .iter()
             .filter(|(r, s)| {

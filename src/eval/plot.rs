@@ -142,14 +142,18 @@ pub fn histograms(path: &Path, title: &str, panels: &[(String, Vec<f64>)]) -> an
                 .margin(10)
                 .x_label_area_size(36)
                 .y_label_area_size(36)
-                .build_cartesian_2d(0f64..100f64, 0f64..f64::from(top) * 1.2)
+                .build_cartesian_2d(0f64..100f64, 0f64..f64::from(top) * 1.25)
                 .map_err(draw_err)?;
             chart
                 .configure_mesh()
                 .disable_x_mesh()
                 .x_desc("accuracy (%)")
                 .y_desc("DS windows")
+                .light_line_style(WHITE)
                 .x_labels(6)
+                .x_label_formatter(&|x| format!("{x:.0}"))
+                // Counts are whole: one label per count up to 5, fewer above.
+                .y_labels((top as usize + 1).min(6))
                 .y_label_formatter(&|y| format!("{y:.0}"))
                 .label_style((FONT, 12))
                 .draw()
