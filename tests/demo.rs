@@ -1,7 +1,7 @@
 //! The main job end to end: `seeswitch demo` as a user runs it — server on an embedded store,
 //! the MuJoCo arm, the real Switcher, gRPC on loopback — for both lessons, peg pick (`l_A`,
 //! then `l_B`) and probe measure (door open, then closed). Asserts the branch taken in every
-//! run, task success, and the session MCAPs it writes.
+//! run, task success, and the session MCAPs it writes; then `eval ds-windows` on its store.
 
 use std::process::Command;
 
@@ -61,4 +61,58 @@ fn the_demo_teaches_meets_an_anomaly_branches_and_then_picks_the_right_branch() 
         assert!(images > 0, "{} has no frames", path.display());
     }
     assert!(out.path().join("eye-in-hand.png").is_file());
+
+    // `eval ds-windows` on the store the demo left: one DS window per lesson, its two
+    // successors each with a labelled rollout (runs 3 and 4), trained on the demonstrations.
+    let eval = out.path().join("eval");
+    let run = Command::new(env!("CARGO_BIN_EXE_seeswitch"))
+        .args(["eval", "ds-windows", "--shots", "1", "--splits", "2"])
+        .args(["--heads", "mean,attn", "--store"])
+        .arg(out.path().join("store"))
+        .arg("--out")
+        .arg(&eval)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("running seeswitch eval ds-windows");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(stdout.contains("mean-shuffled"), "{stdout}");
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(eval.join("ds-windows.json")).unwrap()).unwrap();
+    let datasets = report["datasets"].as_array().unwrap();
+    assert_eq!(datasets.len(), 2, "one DS window per lesson: {report}");
+    let fraction = |v: &serde_json::Value| (0.0..=1.0).contains(&v.as_f64().expect("a number"));
+    for d in datasets {
+        assert_eq!(d["classes"].as_array().unwrap().len(), 2, "{d}");
+        // The taught scene's branch continues the root recording.
+        assert_eq!(d["root"], "s0b", "{d}");
+        let rollouts = d["rollouts"].as_array().unwrap();
+        assert!(rollouts.iter().all(|n| n.as_u64() == Some(1)), "{d}");
+        // 2 heads + the shuffled control, at one shot.
+        let branch = d["branch"].as_array().unwrap();
+        assert_eq!(branch.len(), 3, "{d}");
+        for b in branch {
+            assert!(
+                fraction(&b["accuracy_whole"]) && fraction(&b["accuracy_aligned"]),
+                "{b}"
+            );
+        }
+        for x in d["anomaly"].as_array().unwrap() {
+            assert!(fraction(&x["accuracy"]), "{x}");
+        }
+    }
+    for eas in report["eas"].as_array().unwrap() {
+        assert!(
+            fraction(&eas["eas_whole"]) && fraction(&eas["eas_aligned"]),
+            "{eas}"
+        );
+    }
+    for png in ["ds-windows.png", "ds-windows-aligned.png"] {
+        let plot = image::open(eval.join(png)).unwrap();
+        assert_eq!((plot.width(), plot.height()), (960, 340));
+    }
 }
