@@ -1,6 +1,8 @@
 //! `seeswitch eval growing-classes` end to end at a small size: the real simulator, the real
 //! DINOv2 backbone, the real heads. With one demonstration per class, `mean` must decide far
-//! above chance; the same head trained on shuffled labels must stay near chance.
+//! above chance; the same head trained on shuffled labels must stay near chance. The
+//! baselines run too (AEGP for a few epochs only: a debug build trains it slowly), to show
+//! their rows are there.
 
 use std::process::Command;
 
@@ -36,7 +38,9 @@ fn growing_classes_small_run_is_far_above_chance_and_its_shuffled_control_is_not
             "--max-classes",
             "4",
             "--heads",
-            "mean,keypoint",
+            "mean,keypoint,aegp",
+            "--aegp-epochs",
+            "20",
             "--out",
         ])
         .arg(&out)
@@ -58,8 +62,12 @@ fn growing_classes_small_run_is_far_above_chance_and_its_shuffled_control_is_not
     assert!(accuracy(&report, "mean", 2) >= 0.9, "{report}");
     assert!(accuracy(&report, "mean", 4) >= 0.9, "{report}");
     assert!(accuracy(&report, "mean-shuffled", 4) <= 0.6, "{report}");
-    let kp = accuracy(&report, "keypoint", 4);
-    assert!((0.0..=1.0).contains(&kp));
+    for baseline in ["keypoint", "aegp"] {
+        let acc = accuracy(&report, baseline, 4);
+        assert!((0.0..=1.0).contains(&acc), "{baseline}: {acc}");
+        assert!(stdout.contains(baseline), "{stdout}");
+    }
+    assert_eq!(report["aegp_epochs"], 20);
     // 4 classes × 2 executions × 3 frames were decided per head at k = 4.
     let frames: u64 = report["results"]
         .as_array()

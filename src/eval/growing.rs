@@ -13,7 +13,7 @@ use std::time::Instant;
 use anyhow::Context;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
-use seeswitch_server::baseline::{KeypointClassifier, KeypointConfig};
+use seeswitch_server::baseline::{AegpClassifier, AegpConfig, KeypointClassifier, KeypointConfig};
 use seeswitch_server::digest::Digest;
 use seeswitch_server::switcher::synth::png;
 use seeswitch_server::switcher::{
@@ -67,6 +67,9 @@ pub struct GrowingArgs {
     /// Epochs of the MIL head (the reference's 1000 take minutes per class count here).
     #[arg(long, default_value_t = 1000)]
     pub mil_epochs: usize,
+    /// Epochs of the AEGP baseline's autoencoder.
+    #[arg(long, default_value_t = AegpConfig::default().autoencoder.epochs)]
+    pub aegp_epochs: usize,
     /// Embedding cache folder (default: OUT/embeddings); share it between runs.
     #[arg(long)]
     pub cache: Option<PathBuf>,
@@ -75,16 +78,17 @@ pub struct GrowingArgs {
     pub threads: usize,
 }
 
-/// A head under evaluation: a Switcher config, or the keypoint baseline.
+/// A head under evaluation: a Switcher config, or one of the baselines.
 #[derive(Clone, Debug)]
 enum Head {
     Switcher(SwitcherConfig),
     Keypoint,
+    Aegp(AegpConfig),
 }
 
 /// Every head by name, in table order: the Switcher's prototype heads (`attn` in its four
-/// gating × reduction variants), MIL, and the keypoint baseline.
-fn all_heads(seed: u64, mil_epochs: usize) -> Vec<(String, Head)> {
+/// gating × reduction variants), MIL, the keypoint baseline and the AEGP baseline.
+fn all_heads(seed: u64, mil_epochs: usize, aegp_epochs: usize) -> Vec<(String, Head)> {
     let cfg = |method, gating, reduce| {
         let mut c = SwitcherConfig {
             method,
@@ -113,6 +117,10 @@ fn all_heads(seed: u64, mil_epochs: usize) -> Vec<(String, Head)> {
     }
     v.push(("mil".into(), cfg(Method::Mil, Gating::Hard, Reduce::Mean)));
     v.push(("keypoint".into(), Head::Keypoint));
+    let mut aegp = AegpConfig::default();
+    aegp.autoencoder.seed = seed;
+    aegp.autoencoder.epochs = aegp_epochs;
+    v.push(("aegp".into(), Head::Aegp(aegp)));
     v
 }
 
@@ -172,6 +180,7 @@ struct Report {
     executions: usize,
     frames_per_window: usize,
     mil_epochs: usize,
+    aegp_epochs: usize,
     test_variation: VariationConfig,
     /// The seeded class order: k classes are the first k.
     order: Vec<String>,
@@ -295,6 +304,15 @@ fn evaluate(
             let clf = KeypointClassifier::train(KeypointConfig::default(), &per_class);
             Box::new(move |f: &Frames, j: usize| Ok(clf.classify(&f.images[j]).0))
         }
+        Head::Aegp(config) => {
+            let per_class: Vec<Vec<&RgbImage>> = states
+                .iter()
+                .map(|s| s.demo.images.iter().collect())
+                .collect();
+            let clf = AegpClassifier::train(*config, &per_class)
+                .with_context(|| format!("training {name}"))?;
+            Box::new(move |f: &Frames, j: usize| Ok(clf.classify(&f.images[j]).class))
+        }
     };
     let mut per_class = Vec::with_capacity(k);
     for (truth, s) in states.iter().enumerate() {
@@ -342,7 +360,7 @@ pub fn run(a: GrowingArgs) -> anyhow::Result<()> {
         "need 2 <= --min-classes <= --max-classes <= {}",
         all_states.len()
     );
-    let known = all_heads(a.seed, a.mil_epochs);
+    let known = all_heads(a.seed, a.mil_epochs, a.aegp_epochs);
     let heads: Vec<(String, Head)> = if a.heads.is_empty() {
         known
     } else {
@@ -421,7 +439,9 @@ pub fn run(a: GrowingArgs) -> anyhow::Result<()> {
             results.push(evaluate(name, head, &subset, None)?);
             pb.inc(1);
         }
-        let mean = all_heads(a.seed, a.mil_epochs).swap_remove(0).1;
+        let mean = all_heads(a.seed, a.mil_epochs, a.aegp_epochs)
+            .swap_remove(0)
+            .1;
         results.push(evaluate(SHUFFLED, &mean, &subset, Some(a.seed ^ k as u64))?);
         pb.inc(1);
     }
@@ -461,6 +481,7 @@ pub fn run(a: GrowingArgs) -> anyhow::Result<()> {
         executions: a.executions,
         frames_per_window: a.frames,
         mil_epochs: a.mil_epochs,
+        aegp_epochs: a.aegp_epochs,
         test_variation,
         order: order.iter().map(BoardState::name).collect(),
         results,
@@ -500,8 +521,8 @@ mod tests {
     fn window_frames_are_evenly_spaced_inside_the_dwell() {
         assert_eq!(window_indices(100, 4), vec![84, 88, 92, 96]);
         assert_eq!(window_indices(100, 19), (81..100).collect::<Vec<_>>());
-        let heads = all_heads(3, 10);
-        assert_eq!(heads.len(), 8);
+        let heads = all_heads(3, 10, 5);
+        assert_eq!(heads.len(), 9);
         assert!(heads.iter().any(|(n, _)| n == "attn-soft-max"));
     }
 }

@@ -14,10 +14,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 /// The experiments.
 #[derive(Subcommand)]
 pub enum EvalCommand {
-    /// Sec. V-A: decision success of every head and the keypoint baseline as the competing
+    /// Sec. V-A: decision success of every head and the two baselines as the competing
     /// decision-state classes grow from 2 to 8 (one demonstration each). Heads: mean, concat,
-    /// attn-{hard,soft}-{mean,max}, mil, keypoint; a `mean` head trained on shuffled labels
-    /// is the chance control.
+    /// attn-{hard,soft}-{mean,max}, mil, keypoint, aegp; a `mean` head trained on shuffled
+    /// labels is the chance control.
     GrowingClasses(growing::GrowingArgs),
 }
 
