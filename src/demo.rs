@@ -8,13 +8,7 @@
 //!    recovery from where the robot stands; the DS is inserted and the Switcher retrains;
 //! 3. execute on both scenes: each run picks its branch without help.
 //!
-//! Peg pick runs by default; `--lessons peg-pick,probe-measure` adds probe measure, whose last
-//! check does not pass yet (the DS classifier prefers the taught branch's viewpoints over the
-//! recovery's door, see the README).
-//!
-//! `--repeat N` then executes each lesson's two scenes N more times, autonomously, on freshly
-//! seeded scenes with varied lighting and camera mount (rollouts for `eval ds-windows`); the
-//! checks do not look at them.
+//! Both lessons run by default; `--lessons` picks some of them, in the order given.
 //!
 //! Everything goes over gRPC on loopback, exactly as a robot and a teacher elsewhere would.
 //! Every session is then exported as MCAP (`<out>/sessions/<session>.mcap`).
@@ -53,10 +47,8 @@ pub struct DemoArgs {
     /// Seed of the scene's appearance and of the demonstrator's noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// The lessons to run, in order: `peg-pick`, `probe-measure`. Probe measure does not yet
-    /// pass its last check (see the README's "What the main job does"), so it is not run by
-    /// default.
-    #[arg(long, value_delimiter = ',', default_value = "peg-pick")]
+    /// The lessons to run, in order: `peg-pick`, `probe-measure`.
+    #[arg(long, value_delimiter = ',', default_value = "peg-pick,probe-measure")]
     pub lessons: Vec<String>,
     /// After each lesson, execute each of its two scenes this many more times, autonomously,
     /// each on a freshly seeded scene varied as `--repeat-*` say (rollouts for
