@@ -410,8 +410,10 @@ impl Engine {
         Ok(s)
     }
 
-    /// The monitor of `part`: its demonstration's frames (and aggregated rollouts'), each at its
-    /// task time, embedded once through the cache.
+    /// The monitor of `part`: its demonstration's frames, each at its task time, embedded once
+    /// through the cache. Rollouts aggregated into the part (Refine) are not among them: a
+    /// near-copy of a demonstration frame would raise the leave-one-out threshold everywhere
+    /// it lands.
     fn monitor(
         &self,
         g: &TaskGraph,
