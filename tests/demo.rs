@@ -3,6 +3,8 @@
 //! then `l_B`) and probe measure (door open, then closed). Asserts the branch taken in every
 //! run, task success, and the session MCAPs it writes; then `eval ds-windows` on its store.
 
+mod common;
+
 use std::process::Command;
 
 #[test]
@@ -65,21 +67,21 @@ fn the_demo_teaches_meets_an_anomaly_branches_and_then_picks_the_right_branch() 
     // `eval ds-windows` on the store the demo left: one DS window per lesson, its two
     // successors each with a labelled rollout (runs 3 and 4), trained on the demonstrations.
     let eval = out.path().join("eval");
-    let run = Command::new(env!("CARGO_BIN_EXE_seeswitch"))
-        .args(["eval", "ds-windows", "--shots", "1", "--splits", "2"])
-        .args(["--heads", "mean,attn", "--store"])
-        .arg(out.path().join("store"))
-        .arg("--out")
-        .arg(&eval)
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("running seeswitch eval ds-windows");
-    let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(
-        run.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    let store = out.path().join("store");
+    let stdout = common::seeswitch(&[
+        "eval",
+        "ds-windows",
+        "--shots",
+        "1",
+        "--splits",
+        "2",
+        "--heads",
+        "mean,attn",
+        "--store",
+        store.to_str().unwrap(),
+        "--out",
+        eval.to_str().unwrap(),
+    ]);
     assert!(stdout.contains("mean-shuffled"), "{stdout}");
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(eval.join("ds-windows.json")).unwrap()).unwrap();

@@ -4,7 +4,7 @@
 //! baselines run too (AEGP for a few epochs only: a debug build trains it slowly), to show
 //! their rows are there. (`eval ds-windows` runs on the demo's store, in `tests/demo.rs`.)
 
-use std::process::Command;
+mod common;
 
 use serde_json::Value;
 
@@ -23,36 +23,26 @@ fn accuracy(report: &Value, head: &str, classes: u64) -> f64 {
 fn growing_classes_small_run_is_far_above_chance_and_its_shuffled_control_is_not() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("eval");
-    let run = Command::new(env!("CARGO_BIN_EXE_seeswitch"))
-        .args([
-            "eval",
-            "growing-classes",
-            "--seed",
-            "3",
-            "--executions",
-            "2",
-            "--frames",
-            "3",
-            "--min-classes",
-            "2",
-            "--max-classes",
-            "4",
-            "--heads",
-            "mean,keypoint,aegp",
-            "--aegp-epochs",
-            "20",
-            "--out",
-        ])
-        .arg(&out)
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("running seeswitch eval");
-    let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(
-        run.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    let stdout = common::seeswitch(&[
+        "eval",
+        "growing-classes",
+        "--seed",
+        "3",
+        "--executions",
+        "2",
+        "--frames",
+        "3",
+        "--min-classes",
+        "2",
+        "--max-classes",
+        "4",
+        "--heads",
+        "mean,keypoint,aegp",
+        "--aegp-epochs",
+        "20",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(stdout.contains("mean-shuffled"), "{stdout}");
 
     let report: Value =

@@ -134,18 +134,21 @@ impl Server {
     }
 }
 
-/// Runs the `seeswitch` binary with `args`; panics with its stderr if it fails.
+/// Runs the `seeswitch` binary with `args` (logging at `warn`); fails the test with its
+/// output unless it exits 0, and returns its standard output.
 pub fn seeswitch(args: &[&str]) -> String {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_seeswitch"))
         .args(args)
+        .env("RUST_LOG", "warn")
         .output()
         .unwrap();
+    let stdout = String::from_utf8(out.stdout).unwrap();
     assert!(
         out.status.success(),
-        "seeswitch {args:?} failed: {}",
+        "seeswitch {args:?} failed: {stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    String::from_utf8(out.stdout).unwrap()
+    stdout
 }
 
 /// A small PNG frame whose content depends on `seed` (so frames differ).

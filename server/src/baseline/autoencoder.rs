@@ -15,6 +15,7 @@
 //! bit-identical parameters on every run.
 
 use super::aegp::AegpError;
+use crate::switcher::mil::{axpy, dot};
 use crate::switcher::rng::SplitMix64;
 
 const ADAM_BETA1: f32 = 0.9;
@@ -84,31 +85,6 @@ struct Dense {
     outputs: usize,
     activation: Activation,
     params: Vec<f32>,
-}
-
-/// Eight partial sums, then their total: the compiler can vectorise this (a single running
-/// sum it may not reorder), and the order is still fixed.
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0f32; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for l in 0..8 {
-            acc[l] += x[l] * y[l];
-        }
-    }
-    let mut s = acc.iter().sum::<f32>();
-    for (x, y) in ra.iter().zip(rb) {
-        s += x * y;
-    }
-    s
-}
-
-/// `y += a · x`.
-fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
-    for (y, x) in y.iter_mut().zip(x) {
-        *y += a * x;
-    }
 }
 
 impl Dense {

@@ -348,8 +348,8 @@ fn softmax(x: &[f32]) -> Vec<f32> {
 }
 
 /// Dot product with eight independent accumulators (so the compiler can vectorise it) summed
-/// in a fixed order.
-fn dot(a: &[f32], b: &[f32]) -> f32 {
+/// in a fixed order (the AEGP baseline's autoencoder uses it too).
+pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0f32; 8];
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
     let (ra, rb) = (ca.remainder(), cb.remainder());
@@ -365,7 +365,8 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     s
 }
 
-fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
+/// `y += a · x`.
+pub(crate) fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
     y.iter_mut().zip(x).for_each(|(y, x)| *y += a * x);
 }
 
