@@ -82,7 +82,13 @@ pub struct GrowingArgs {
 /// A head under evaluation: a Switcher config, or one of the baselines.
 #[derive(Clone, Debug)]
 enum Head {
-    Switcher(SwitcherConfig),
+    /// A Switcher head; `aligned`: decided as execution decides, time-aligned
+    /// ([`SwitcherConfig::time_align`]) with each frame's position in the dwell window as its
+    /// time (the same for every state: every look takes the same path).
+    Switcher {
+        config: SwitcherConfig,
+        aligned: bool,
+    },
     Keypoint,
     Aegp(AegpConfig),
 }
@@ -102,7 +108,17 @@ fn all_heads(seed: u64, mil_epochs: usize, aegp_epochs: usize) -> Vec<(String, H
             ..SwitcherConfig::default()
         };
         c.mil.epochs = mil_epochs;
-        Head::Switcher(c)
+        Head::Switcher {
+            config: c,
+            aligned: false,
+        }
+    };
+    let aligned = |h: Head| match h {
+        Head::Switcher { config, .. } => Head::Switcher {
+            config,
+            aligned: true,
+        },
+        other => other,
     };
     let mut v = vec![
         ("mean".into(), cfg(Method::Mean, Gating::Hard, Reduce::Mean)),
@@ -116,6 +132,19 @@ fn all_heads(seed: u64, mil_epochs: usize, aegp_epochs: usize) -> Vec<(String, H
             v.push((format!("attn-{gn}-{rn}"), cfg(Method::Attn, g, r)));
         }
     }
+    // The time-aligned decisions of execution, beside the paper's whole-window prototypes.
+    v.push((
+        "mean@t".into(),
+        aligned(cfg(Method::Mean, Gating::Hard, Reduce::Mean)),
+    ));
+    v.push((
+        "concat@t".into(),
+        aligned(cfg(Method::Concat, Gating::Hard, Reduce::Mean)),
+    ));
+    v.push((
+        "attn-hard-mean@t".into(),
+        aligned(cfg(Method::Attn, Gating::Hard, Reduce::Mean)),
+    ));
     v.push(("mil".into(), cfg(Method::Mil, Gating::Hard, Reduce::Mean)));
     v.push(("keypoint".into(), Head::Keypoint));
     let mut aegp = AegpConfig::default();
@@ -272,7 +301,7 @@ fn evaluate(
     let started = Instant::now();
     let k = states.len();
     let predict: Predictor = match head {
-        Head::Switcher(config) => {
+        Head::Switcher { config, aligned } => {
             let mut labels: Vec<&str> = states
                 .iter()
                 .flat_map(|s| s.demo.images.iter().map(|_| s.name.as_str()))
@@ -282,9 +311,9 @@ fn evaluate(
             }
             let examples: Vec<Example<'_>> = states
                 .iter()
-                .flat_map(|s| s.demo.digests.iter().zip(&s.demo.embeddings))
+                .flat_map(|s| s.demo.digests.iter().zip(&s.demo.embeddings).enumerate())
                 .zip(&labels)
-                .map(|((d, e), l)| Example::new(l, *d, e))
+                .map(|((j, (d, e)), l)| Example::new(l, *d, e).at(j as u32))
                 .collect();
             let clf = train(config, &examples).with_context(|| format!("training {name}"))?;
             let index: BTreeMap<String, usize> = states
@@ -292,8 +321,13 @@ fn evaluate(
                 .enumerate()
                 .map(|(i, s)| (s.name.clone(), i))
                 .collect();
+            let aligned = *aligned;
             Box::new(move |f: &Frames, j: usize| {
-                let (c, _) = clf.classify(&f.embeddings[j])?;
+                let c = if aligned {
+                    clf.assess_at(&f.embeddings[j], j as u64)?.0
+                } else {
+                    clf.classify(&f.embeddings[j])?.0
+                };
                 Ok(index[&clf.labels()[c]])
             })
         }
@@ -523,7 +557,8 @@ mod tests {
         assert_eq!(window_indices(100, 4), vec![84, 88, 92, 96]);
         assert_eq!(window_indices(100, 19), (81..100).collect::<Vec<_>>());
         let heads = all_heads(3, 10, 5);
-        assert_eq!(heads.len(), 9);
+        assert_eq!(heads.len(), 12);
+        assert!(heads.iter().any(|(n, _)| n == "concat@t"));
         assert!(heads.iter().any(|(n, _)| n == "attn-soft-max"));
     }
 }

@@ -17,8 +17,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 pub enum EvalCommand {
     /// Sec. V-A: decision success of every head and the two baselines as the competing
     /// decision-state classes grow from 2 to 8 (one demonstration each). Heads: mean, concat,
-    /// attn-{hard,soft}-{mean,max}, mil, keypoint, aegp; a `mean` head trained on shuffled
-    /// labels is the chance control.
+    /// attn-{hard,soft}-{mean,max}, their time-aligned decisions as execution makes them
+    /// (mean@t, concat@t, attn-hard-mean@t), mil, keypoint, aegp; a `mean` head trained on
+    /// shuffled labels is the chance control.
     GrowingClasses(growing::GrowingArgs),
     /// Sec. V-B on a store's recorded sessions: per DS-window dataset, branch selection
     /// trained on 1 and 3 recordings per class (whole-window and time-aligned), anomaly
