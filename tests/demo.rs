@@ -113,8 +113,9 @@ fn the_demo_teaches_meets_an_anomaly_branches_and_then_picks_the_right_branch() 
             "{eas}"
         );
     }
+    // A 320-px panel per shot count (one here) and one for anomaly detection.
     for png in ["ds-windows.png", "ds-windows-aligned.png"] {
         let plot = image::open(eval.join(png)).unwrap();
-        assert_eq!((plot.width(), plot.height()), (960, 340));
+        assert_eq!((plot.width(), plot.height()), (640, 340), "{png}");
     }
 }
