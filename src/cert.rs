@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use rcgen::{
-    BasicConstraints, CertificateParams, DistinguishedName, DnType, ExtendedKeyUsagePurpose, IsCa,
-    Issuer, KeyPair, KeyUsagePurpose,
+    string::Ia5String, BasicConstraints, CertificateParams, DistinguishedName, DnType,
+    ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair, KeyUsagePurpose, SanType,
 };
 
 /// The CA's subject; a client certificate made later is signed under the same name.
@@ -29,7 +29,9 @@ pub enum CertCommand {
         days: i64,
     },
     /// Make a client certificate for mutual TLS (client-NAME.pem, client-NAME-key.pem), signed
-    /// by the CA in DIR; NAME is the principal it belongs to.
+    /// by the CA in DIR. It names principal NAME (subject alternative name URI
+    /// `seeswitch:principal:NAME`, common name NAME): a server with `--client-ca` takes it as
+    /// that principal's credential, with or without its token.
     Client {
         /// Directory holding ca.pem and ca-key.pem.
         #[arg(long)]
@@ -131,7 +133,14 @@ fn client(dir: &Path, name: &str, days: i64) -> anyhow::Result<()> {
     let ca_key = KeyPair::from_pem(&pem).context("ca-key.pem is not a private key")?;
     // The issuer is named as the CA was: the CA certificate itself need not be parsed.
     let issuer = Issuer::new(ca_params(), &ca_key);
+    seeswitch_server::principals::check_name(name)?;
+    let uri = seeswitch_server::principals::certificate_uri(name);
+    let uri = Ia5String::try_from(uri.as_str()).with_context(|| {
+        format!("{name:?}: a certificate names principals in ASCII only; pick an ASCII name")
+    })?;
     let mut p = CertificateParams::default();
+    // The URI is what the server reads; the common name is for people reading the file.
+    p.subject_alt_names = vec![SanType::URI(uri)];
     p.distinguished_name.push(DnType::CommonName, name);
     p.extended_key_usages = vec![ExtendedKeyUsagePurpose::ClientAuth];
     validity(&mut p, days)?;

@@ -51,6 +51,15 @@ pub enum PrincipalCommandArgs {
         #[arg(long)]
         id: String,
     },
+    /// Revoke a principal: none of its tokens or client certificates authenticates any more.
+    Revoke {
+        /// The store (its server must be stopped).
+        #[arg(long)]
+        store: PathBuf,
+        /// The principal.
+        #[arg(long)]
+        name: String,
+    },
     /// List principals, roles and token ids.
     List {
         /// The store (its server must be stopped).
@@ -80,7 +89,8 @@ pub fn run(c: PrincipalCommandArgs) -> anyhow::Result<()> {
         PrincipalCommandArgs::List { store } => {
             for (p, tokens) in open(&store)?.list()? {
                 let roles: Vec<&str> = p.roles.iter().map(|r| r.name()).collect();
-                println!("{}  roles: {}", p.name, roles.join(","));
+                let revoked = if p.revoked { "  (revoked)" } else { "" };
+                println!("{}  roles: {}{revoked}", p.name, roles.join(","));
                 for t in tokens {
                     let state = if t.revoked {
                         "revoked".to_string()
@@ -124,6 +134,9 @@ pub fn run(c: PrincipalCommandArgs) -> anyhow::Result<()> {
         ),
         PrincipalCommandArgs::RevokeToken { store, id } => {
             (store, PrincipalCommand::RevokeToken { id })
+        }
+        PrincipalCommandArgs::Revoke { store, name } => {
+            (store, PrincipalCommand::RevokePrincipal { name })
         }
     };
     let out = open(&store)?.execute(cmd, LOCAL_ACTOR)?;

@@ -40,12 +40,19 @@ pub enum StoreCommand {
         /// The backup's name under the server's backup directory.
         #[arg(long)]
         name: Option<String>,
-        /// An admin's bearer token.
+        /// An admin's bearer token (not needed with --client-cert).
         #[arg(long, env = "SEESWITCH_TOKEN", hide_env_values = true)]
         token: Option<String>,
         /// CA certificate of the server's TLS certificate (PEM).
         #[arg(long)]
         ca: Option<PathBuf>,
+        /// A client certificate naming an admin (`seeswitch cert client`), for a server that
+        /// requires mutual TLS; it authenticates the admin, so --token may be left out.
+        #[arg(long, requires_all = ["client_key", "ca"])]
+        client_cert: Option<PathBuf>,
+        /// The client certificate's private key.
+        #[arg(long, requires = "client_cert")]
+        client_key: Option<PathBuf>,
     },
     /// Restore a backup into a new store directory, then verify it.
     Restore {
@@ -84,8 +91,10 @@ pub fn run(c: StoreCommand) -> anyhow::Result<()> {
             name: Some(name),
             token,
             ca,
+            client_cert,
+            client_key,
             ..
-        } => live_backup(server, name, token, ca),
+        } => live_backup(server, name, token, ca, client_cert.zip(client_key)),
         StoreCommand::Backup { .. } => {
             anyhow::bail!("give --store DIR --to DIR (offline) or --server ADDR --name NAME (live)")
         }
@@ -112,17 +121,28 @@ fn live_backup(
     name: String,
     token: Option<String>,
     ca: Option<PathBuf>,
+    identity: Option<(PathBuf, PathBuf)>,
 ) -> anyhow::Result<()> {
-    let token = token.context("give an admin's token: --token or SEESWITCH_TOKEN")?;
-    let mut endpoint = seeswitch_client::Endpoint::new(server, token);
-    if let Some(ca) = ca {
-        let ca_pem = std::fs::read(&ca).with_context(|| format!("reading {}", ca.display()))?;
-        endpoint = endpoint.with_tls(seeswitch_client::ClientTls {
-            ca_pem,
+    let read = |p: &Path| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
+    let tls = match &ca {
+        Some(ca) => Some(seeswitch_client::ClientTls {
+            ca_pem: read(ca)?,
             domain: None,
-            identity: None,
-        });
-    }
+            identity: match &identity {
+                Some((cert, key)) => Some((read(cert)?, read(key)?)),
+                None => None,
+            },
+        }),
+        None => None,
+    };
+    let endpoint = match (token, tls) {
+        (Some(token), None) => seeswitch_client::Endpoint::new(server, token),
+        (Some(token), Some(tls)) => seeswitch_client::Endpoint::new(server, token).with_tls(tls),
+        (None, Some(tls)) if identity.is_some() => seeswitch_client::Endpoint::certificate(server, tls),
+        (None, _) => anyhow::bail!(
+            "give an admin's token (--token or SEESWITCH_TOKEN) or client certificate (--client-cert, --client-key)"
+        ),
+    };
     let rt = tokio::runtime::Runtime::new()?;
     let r = rt.block_on(async {
         let channel = seeswitch_client::connect(&endpoint).await?;

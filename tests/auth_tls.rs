@@ -1,5 +1,6 @@
 //! Identity and roles over real TLS on loopback: certificates from `seeswitch cert`, principals
-//! and tokens as events of the server's own store, every refusal checked to store nothing.
+//! and tokens as events of the server's own store, client certificates naming principals on
+//! mutual TLS, every refusal checked to store nothing.
 
 mod common;
 
@@ -7,14 +8,16 @@ use std::time::Duration;
 
 use common::{seeswitch, Server};
 use seeswitch_client::{
-    ClientError, ClientTls, Endpoint, HistoryClient, PrincipalsClient, TeachClient,
+    Answer, ClientError, ClientTls, Endpoint, Executor, HistoryClient, PrincipalsClient,
+    TeachClient,
 };
 use seeswitch_proto::v1 as pb;
 use seeswitch_server::api::{ServeOptions, TlsFiles};
-use seeswitch_server::principals::{now_us, Role};
+use seeswitch_server::principals::{now_us, PrincipalCommand, Role};
 use seeswitch_server::store::{Direction, EventStore};
 
-/// Certificates for 127.0.0.1 and a client certificate of `robot:arm-1`, made by the CLI.
+/// Certificates for 127.0.0.1 and client certificates of `robot:arm-1`, `teacher:alice` and
+/// `robot:ghost` (a principal no server here knows), made by the CLI.
 struct Certs {
     dir: tempfile::TempDir,
 }
@@ -24,8 +27,22 @@ impl Certs {
         let dir = tempfile::tempdir().unwrap();
         let d = dir.path().to_str().unwrap();
         seeswitch(&["cert", "init", "--dir", d]);
-        seeswitch(&["cert", "client", "--dir", d, "--name", "robot:arm-1"]);
+        for name in ["robot:arm-1", "teacher:alice", "robot:ghost"] {
+            seeswitch(&["cert", "client", "--dir", d, "--name", name]);
+        }
         Certs { dir }
+    }
+
+    /// Client TLS presenting the certificate made for principal `name`.
+    fn tls_as(&self, name: &str) -> ClientTls {
+        let file = name.replace(':', "-");
+        ClientTls {
+            identity: Some((
+                self.read(&format!("client-{file}.pem")),
+                self.read(&format!("client-{file}-key.pem")),
+            )),
+            ..self.client(false)
+        }
     }
 
     fn read(&self, name: &str) -> Vec<u8> {
@@ -41,15 +58,13 @@ impl Certs {
     }
 
     fn client(&self, with_cert: bool) -> ClientTls {
+        if with_cert {
+            return self.tls_as("robot:arm-1");
+        }
         ClientTls {
             ca_pem: self.read("ca.pem"),
             domain: None,
-            identity: with_cert.then(|| {
-                (
-                    self.read("client-robot-arm-1.pem"),
-                    self.read("client-robot-arm-1-key.pem"),
-                )
-            }),
+            identity: None,
         }
     }
 }
@@ -323,6 +338,142 @@ async fn a_principal_over_its_rate_or_the_message_size_is_refused_and_others_go_
         server.store.head(),
         head,
         "an oversized message stores nothing"
+    );
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_client_certificate_names_its_principal_and_cannot_speak_for_another() {
+    let certs = Certs::make();
+    let server = tls_server(&certs, true).await;
+    server.token("robot:arm-1", &[Role::Robot]);
+    let alice_token = server.token("teacher:alice", &[Role::Teacher]);
+    let as_cert = |name: &str| Endpoint::certificate(server.addr.clone(), certs.tls_as(name));
+
+    // A certificate alone authenticates; the event's actor is the principal it names.
+    let mut alice = TeachClient::connect(&as_cert("teacher:alice"))
+        .await
+        .unwrap();
+    alice
+        .create_task("peg", "peg pick", 0, "c-create")
+        .await
+        .unwrap();
+    let events = server
+        .store
+        .read_stream("peg", 0, Direction::Forward, 10)
+        .unwrap();
+    assert_eq!(events[0].event.actor, "teacher:alice");
+    let head = server.store.head();
+
+    // Roles apply as for a token: a robot may not confirm an anomaly.
+    let mut robot = TeachClient::connect(&as_cert("robot:arm-1")).await.unwrap();
+    let (c, msg) = code(robot.confirm_anomaly(anomaly("a1")).await);
+    assert_eq!(c, tonic::Code::PermissionDenied, "{msg}");
+    assert!(
+        msg.contains("robot:arm-1") && msg.contains("teacher"),
+        "{msg}"
+    );
+
+    // A certificate of a principal the server does not know: refused, saying what to do.
+    let mut ghost = TeachClient::connect(&as_cert("robot:ghost")).await.unwrap();
+    let (c, msg) = code(ghost.list_tasks().await);
+    assert_eq!(c, tonic::Code::Unauthenticated, "{msg}");
+    assert!(
+        msg.contains("robot:ghost") && msg.contains("seeswitch principal add"),
+        "{msg}"
+    );
+
+    // The robot's certificate with the teacher's token: one call, two principals, refused.
+    let forged =
+        Endpoint::new(server.addr.clone(), &alice_token).with_tls(certs.tls_as("robot:arm-1"));
+    let mut forged = TeachClient::connect(&forged).await.unwrap();
+    let (c, msg) = code(forged.create_task("t2", "x", 0, "c-forged").await);
+    assert_eq!(c, tonic::Code::Unauthenticated, "{msg}");
+    assert!(
+        msg.contains("robot:arm-1") && msg.contains("teacher:alice"),
+        "{msg}"
+    );
+    assert_eq!(server.store.head(), head, "refused calls store nothing");
+
+    // A certificate cannot be recalled, so the directory refuses its principal instead.
+    server
+        .principals()
+        .execute(
+            PrincipalCommand::RevokePrincipal {
+                name: "robot:arm-1".into(),
+            },
+            "admin:root",
+        )
+        .unwrap();
+    let (c, msg) = code(robot.list_tasks().await);
+    assert_eq!(c, tonic::Code::Unauthenticated, "{msg}");
+    assert!(msg.contains("revoked"), "{msg}");
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_robot_with_only_its_certificate_executes_and_its_session_is_recorded_as_it() {
+    use common::kinematic::{header, open, robot, samples, Scripted};
+    let certs = Certs::make();
+    let options = ServeOptions {
+        tls: Some(certs.server(true)),
+        ..ServeOptions::default()
+    };
+    let server = Server::start_with(true, options).await;
+    server.token("robot:arm-1", &[Role::Robot]);
+    server.token("teacher:alice", &[Role::Teacher]);
+    let as_cert = |name: &str| Endpoint::certificate(server.addr.clone(), certs.tls_as(name));
+    let mut alice = TeachClient::connect(&as_cert("teacher:alice"))
+        .await
+        .unwrap();
+    alice
+        .create_task("peg", "peg pick", 10, "c0")
+        .await
+        .unwrap();
+    alice
+        .record_demonstration(header("c1", "d0", "s0"), samples(0, 0, 20))
+        .await
+        .unwrap();
+
+    let mut exec = Executor::connect(&as_cert("robot:arm-1")).await.unwrap();
+    let r = exec
+        .run(
+            open("run-1"),
+            &mut robot(0),
+            &mut Scripted(Answer::Approve),
+            100,
+        )
+        .await
+        .unwrap();
+    assert!(r.done, "{r:?}");
+
+    let task = server
+        .store
+        .read_stream("peg", 0, Direction::Forward, 100)
+        .unwrap();
+    let actor = |event_type: &str| {
+        task.iter()
+            .find(|e| e.event.event_type == event_type)
+            .map(|e| e.event.actor.clone())
+    };
+    assert_eq!(
+        actor("DemonstrationRecorded").as_deref(),
+        Some("teacher:alice")
+    );
+    assert_eq!(
+        actor("RolloutRecorded").as_deref(),
+        Some("robot:arm-1/arm-1")
+    );
+    let record = server
+        .store
+        .read_stream("$session-run-1", 0, Direction::Forward, 1000)
+        .unwrap();
+    assert!(!record.is_empty());
+    assert!(
+        // The robot's own label for itself goes after the principal's name, never instead.
+        record.iter().all(|e| e.event.actor == "robot:arm-1/arm-1"),
+        "{:?}",
+        record.iter().map(|e| &e.event.actor).collect::<Vec<_>>()
     );
     server.stop().await;
 }

@@ -2,7 +2,8 @@
 //!
 //! The executor drives a [`Robot`] through an execution session; the teaching client creates
 //! tasks and streams demonstrations; the history client reads and follows the log. Each
-//! connects to an [`Endpoint`]: every call carries the principal's bearer token.
+//! connects to an [`Endpoint`]: every call carries the principal's bearer token, or, on a
+//! mutual-TLS server, the connection's client certificate names the principal.
 
 pub mod execute;
 pub mod history;
@@ -38,12 +39,14 @@ pub enum ClientError {
     Status(#[from] tonic::Status),
 }
 
-/// Where a client connects and as whom: the server's address, a principal's bearer token,
-/// and TLS (required unless the server listens on plaintext loopback).
+/// Where a client connects and as whom: the server's address, a principal's bearer token
+/// (or its client certificate alone), and TLS (required unless the server listens on
+/// plaintext loopback).
 #[derive(Clone)]
 pub struct Endpoint {
     addr: String,
-    token: String,
+    /// `None`: no token is sent; the client certificate names the principal.
+    token: Option<String>,
     tls: Option<ClientTls>,
 }
 
@@ -65,8 +68,18 @@ impl Endpoint {
     pub fn new(addr: impl Into<String>, token: impl Into<String>) -> Self {
         Endpoint {
             addr: addr.into(),
-            token: token.into(),
+            token: Some(token.into()),
             tls: None,
+        }
+    }
+
+    /// `addr` over mutual TLS as the principal that the client certificate of `tls` names
+    /// (`seeswitch cert client --name`): no token is sent.
+    pub fn certificate(addr: impl Into<String>, tls: ClientTls) -> Self {
+        Endpoint {
+            addr: addr.into(),
+            token: None,
+            tls: Some(tls),
         }
     }
 
@@ -82,13 +95,15 @@ impl Endpoint {
     }
 }
 
-/// Adds the principal's bearer token to every call of a channel.
+/// Adds the principal's bearer token, if it has one, to every call of a channel.
 #[derive(Clone)]
-pub struct Credentials(tonic::metadata::MetadataValue<tonic::metadata::Ascii>);
+pub struct Credentials(Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
 
 impl tonic::service::Interceptor for Credentials {
     fn call(&mut self, mut r: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
-        r.metadata_mut().insert("authorization", self.0.clone());
+        if let Some(bearer) = &self.0 {
+            r.metadata_mut().insert("authorization", bearer.clone());
+        }
         Ok(r)
     }
 }
@@ -97,7 +112,8 @@ impl tonic::service::Interceptor for Credentials {
 pub type Connection =
     tonic::service::interceptor::InterceptedService<tonic::transport::Channel, Credentials>;
 
-/// Connects to `endpoint`: TLS if configured, every call authenticated with its token.
+/// Connects to `endpoint`: TLS if configured, every call authenticated with its token (or by
+/// its client certificate alone).
 pub async fn connect(endpoint: &Endpoint) -> Result<Connection, ClientError> {
     let addr = endpoint.addr.clone();
     let mut e = tonic::transport::Channel::from_shared(addr.clone())
@@ -118,8 +134,11 @@ pub async fn connect(endpoint: &Endpoint) -> Result<Connection, ClientError> {
                 source,
             })?;
     }
-    let bearer = format!("Bearer {}", endpoint.token)
-        .parse()
+    let bearer = endpoint
+        .token
+        .as_ref()
+        .map(|t| format!("Bearer {t}").parse())
+        .transpose()
         .map_err(|_| ClientError::Invalid("the token must be printable ASCII".into()))?;
     let channel = e
         .connect()

@@ -86,6 +86,7 @@ pub const CURRENT: &[(&str, u32)] = &[
     ("RoleRevoked", 1),
     ("TokenIssued", 1),
     ("TokenRevoked", 1),
+    ("PrincipalRevoked", 1),
 ];
 
 impl Schema {

@@ -1,4 +1,5 @@
-//! Who may do what: principals (robots and people), their roles and their bearer tokens.
+//! Who may do what: principals (robots and people), their roles and their credentials —
+//! bearer tokens, and client certificates that name a principal ([`certificate_principal`]).
 //!
 //! Every change is an event in the [`PRINCIPALS_STREAM`] of the same log as the tasks, so the
 //! audit trail also says who could act, from when to when. The [`Directory`] is the fold of
@@ -31,6 +32,12 @@ const TOKEN_PREFIX: &str = "sst_";
 
 /// Longest principal name, in bytes.
 const MAX_NAME_LEN: usize = 128;
+
+/// How a client certificate names its principal: a subject-alternative-name URI of this
+/// prefix followed by the name (`seeswitch:principal:robot:fr3-1`), as `seeswitch cert
+/// client` writes it. A URI rather than the subject's common name, so that a certificate made
+/// for something else (a host, a person's e-mail) never happens to name a principal.
+pub const CERTIFICATE_URI_PREFIX: &str = "seeswitch:principal:";
 
 /// Events read per page while catching up.
 const PAGE: usize = 1024;
@@ -105,6 +112,9 @@ pub struct Principal {
     pub name: String,
     /// What it may do.
     pub roles: BTreeSet<Role>,
+    /// Revoked by an admin: no credential of it authenticates any more (so an authenticated
+    /// principal never is).
+    pub revoked: bool,
 }
 
 /// A token as the directory knows it (never the secret).
@@ -173,6 +183,12 @@ pub enum PrincipalEvent {
         /// Its public id.
         id: String,
     },
+    /// A principal refused from now on, whatever credential it presents; it stays listed,
+    /// since the log names it as an actor.
+    PrincipalRevoked {
+        /// The principal.
+        name: String,
+    },
 }
 
 /// Why a directory change or read failed.
@@ -196,6 +212,9 @@ pub enum PrincipalError {
     /// No such token.
     #[error("no token with id {0}: list the principals to see their token ids")]
     UnknownToken(String),
+    /// The principal was revoked; it takes no new tokens or roles.
+    #[error("principal {0} was revoked: add a new principal instead")]
+    Revoked(String),
     /// The change would change nothing.
     #[error("{0}")]
     NoChange(String),
@@ -237,12 +256,31 @@ pub enum AuthError {
         /// Whose.
         principal: String,
     },
+    /// The principal behind a valid credential was revoked.
+    #[error("principal {0} was revoked: an admin adds a new principal (with a new certificate or token)")]
+    PrincipalRevoked(String),
+    /// A client certificate names a principal the directory does not know.
+    #[error("the client certificate names principal {0}, which does not exist: an admin adds it (`seeswitch principal add --name {0}`), or use a certificate made for an existing one")]
+    UnknownPrincipal(String),
+    /// A client certificate that cannot be read, or names several principals.
+    #[error("client certificate: {0}")]
+    BadCertificate(String),
+    /// The client certificate and the bearer token belong to different principals.
+    #[error("the client certificate names {certificate} but the token is {token}'s: a call is made as one principal (send {certificate}'s token, or none)")]
+    Mismatch {
+        /// Whom the certificate names.
+        certificate: String,
+        /// Whom the token authenticates.
+        token: String,
+    },
     /// The directory could not be read.
     #[error("cannot read the principals: {0}")]
     Unavailable(String),
 }
 
-fn check_name(name: &str) -> Result<(), PrincipalError> {
+/// Checks that `name` may name a principal (what `seeswitch cert client` checks before
+/// writing one into a certificate).
+pub fn check_name(name: &str) -> Result<(), PrincipalError> {
     if name.is_empty()
         || name.len() > MAX_NAME_LEN
         || name
@@ -252,6 +290,39 @@ fn check_name(name: &str) -> Result<(), PrincipalError> {
         return Err(PrincipalError::InvalidName(name.to_string()));
     }
     Ok(())
+}
+
+/// The URI that names principal `name` in a client certificate.
+pub fn certificate_uri(name: &str) -> String {
+    format!("{CERTIFICATE_URI_PREFIX}{name}")
+}
+
+/// The principal a client certificate (DER) names by its [`certificate_uri`]; `Ok(None)` when
+/// it names none. Only the name is read here: the TLS handshake has already checked that the
+/// server's client CA signed the certificate, and the directory decides whether it may act.
+pub fn certificate_principal(der: &[u8]) -> Result<Option<String>, AuthError> {
+    let (_, cert) = x509_parser::parse_x509_certificate(der)
+        .map_err(|e| AuthError::BadCertificate(format!("not an X.509 certificate: {e}")))?;
+    let san = cert.subject_alternative_name().map_err(|e| {
+        AuthError::BadCertificate(format!("unreadable subject alternative names: {e}"))
+    })?;
+    let Some(san) = san else {
+        return Ok(None);
+    };
+    let mut names = san.value.general_names.iter().filter_map(|n| match n {
+        x509_parser::extensions::GeneralName::URI(u) => u.strip_prefix(CERTIFICATE_URI_PREFIX),
+        _ => None,
+    });
+    let Some(name) = names.next() else {
+        return Ok(None);
+    };
+    if names.any(|other| other != name) {
+        return Err(AuthError::BadCertificate(
+            "it names more than one principal: make one certificate per principal".into(),
+        ));
+    }
+    check_name(name).map_err(|e| AuthError::BadCertificate(e.to_string()))?;
+    Ok(Some(name.to_string()))
 }
 
 fn hash_token(token: &str) -> [u8; 32] {
@@ -320,6 +391,10 @@ pub fn encode(e: &PrincipalEvent) -> (&'static str, Vec<u8>) {
             }
             .encode_to_vec(),
         ),
+        PrincipalEvent::PrincipalRevoked { name } => (
+            "PrincipalRevoked",
+            pb::PrincipalRevoked { name: name.clone() }.encode_to_vec(),
+        ),
     }
 }
 
@@ -371,6 +446,12 @@ pub fn decode(event_type: &str, payload: &[u8]) -> Result<PrincipalEvent, String
             let m = pb::TokenRevoked::decode(payload).map_err(bad)?;
             PrincipalEvent::TokenRevoked { id: m.token_id }
         }
+        "PrincipalRevoked" => {
+            let m = pb::PrincipalRevoked::decode(payload).map_err(bad)?;
+            PrincipalEvent::PrincipalRevoked {
+                name: name(m.name)?,
+            }
+        }
         other => return Err(format!("{other} is not a principal event")),
     })
 }
@@ -410,6 +491,7 @@ impl Directory {
                     .or_insert_with(|| Principal {
                         name: name.clone(),
                         roles: roles.clone(),
+                        revoked: false,
                     });
             }
             PrincipalEvent::RoleGranted { name, role } => {
@@ -444,6 +526,11 @@ impl Directory {
                     t.revoked = true;
                 }
             }
+            PrincipalEvent::PrincipalRevoked { name } => {
+                if let Some(p) = self.principals.get_mut(name) {
+                    p.revoked = true;
+                }
+            }
         }
     }
 
@@ -466,10 +553,27 @@ impl Directory {
                 principal: info.principal.clone(),
             });
         }
-        self.principals
+        let p = self
+            .principals
             .get(&info.principal)
-            .cloned()
-            .ok_or(AuthError::Unknown)
+            .ok_or(AuthError::Unknown)?;
+        if p.revoked {
+            return Err(AuthError::PrincipalRevoked(p.name.clone()));
+        }
+        Ok(p.clone())
+    }
+
+    /// The principal a verified client certificate names `name` (the certificate is the
+    /// credential: the CA vouched for the name, the directory says whether it may act).
+    pub fn authenticate_certificate(&self, name: &str) -> Result<Principal, AuthError> {
+        let p = self
+            .principals
+            .get(name)
+            .ok_or_else(|| AuthError::UnknownPrincipal(name.to_string()))?;
+        if p.revoked {
+            return Err(AuthError::PrincipalRevoked(p.name.clone()));
+        }
+        Ok(p.clone())
     }
 
     /// The principal named `name`.
@@ -497,6 +601,15 @@ impl Directory {
         self.principals
             .get(name)
             .ok_or_else(|| PrincipalError::UnknownPrincipal(name.to_string()))
+    }
+
+    /// The principal `name`, if it exists and is not revoked (a revoked one takes no changes).
+    fn live(&self, name: &str) -> Result<&Principal, PrincipalError> {
+        let p = self.known(name)?;
+        if p.revoked {
+            return Err(PrincipalError::Revoked(name.to_string()));
+        }
+        Ok(p)
     }
 
     /// A new token for `principal`, with the event that records it.
@@ -575,6 +688,12 @@ pub enum PrincipalCommand {
         /// The role.
         role: Role,
     },
+    /// Refuse a principal for good, whichever credential it presents (tokens and client
+    /// certificates alike: a certificate cannot be recalled, so the directory refuses it).
+    RevokePrincipal {
+        /// The principal.
+        name: String,
+    },
 }
 
 /// What a command did: the principal it concerned, and the token it issued, if any.
@@ -651,6 +770,14 @@ impl Principals {
             .current()
             .map_err(|e| AuthError::Unavailable(e.to_string()))?;
         guard.0.authenticate(token, now_us())
+    }
+
+    /// The principal named `name` by a verified client certificate, if it may act now.
+    pub fn authenticate_certificate(&self, name: &str) -> Result<Principal, AuthError> {
+        let guard = self
+            .current()
+            .map_err(|e| AuthError::Unavailable(e.to_string()))?;
+        guard.0.authenticate_certificate(name)
     }
 
     /// Every principal with its tokens.
@@ -733,7 +860,7 @@ impl Principals {
                 name,
                 expires_at_us,
             } => {
-                dir.known(&name)?;
+                dir.live(&name)?;
                 let (issued, token) = dir.issue(&name, expires_at_us, now)?;
                 (name, vec![token], Some(issued))
             }
@@ -754,7 +881,7 @@ impl Principals {
                 )
             }
             PrincipalCommand::Grant { name, role } => {
-                if dir.known(&name)?.roles.contains(&role) {
+                if dir.live(&name)?.roles.contains(&role) {
                     return Err(PrincipalError::NoChange(format!(
                         "{name} already has the {role} role"
                     )));
@@ -766,7 +893,7 @@ impl Principals {
                 (name, vec![e], None)
             }
             PrincipalCommand::Revoke { name, role } => {
-                if !dir.known(&name)?.roles.contains(&role) {
+                if !dir.live(&name)?.roles.contains(&role) {
                     return Err(PrincipalError::NoChange(format!(
                         "{name} does not have the {role} role"
                     )));
@@ -775,6 +902,15 @@ impl Principals {
                     name: name.clone(),
                     role,
                 };
+                (name, vec![e], None)
+            }
+            PrincipalCommand::RevokePrincipal { name } => {
+                if dir.known(&name)?.revoked {
+                    return Err(PrincipalError::NoChange(format!(
+                        "{name} is already revoked"
+                    )));
+                }
+                let e = PrincipalEvent::PrincipalRevoked { name: name.clone() };
                 (name, vec![e], None)
             }
         };
@@ -975,6 +1111,89 @@ mod tests {
     }
 
     #[test]
+    fn a_revoked_principal_is_refused_whatever_it_presents_and_takes_no_changes() {
+        let (store, p) = principals();
+        let t = add(&p, "robot:arm-1", &[Role::Robot], None);
+        assert_eq!(
+            p.authenticate_certificate("robot:arm-1").unwrap().name,
+            "robot:arm-1"
+        );
+        let revoke = PrincipalCommand::RevokePrincipal {
+            name: "robot:arm-1".into(),
+        };
+        assert!(
+            p.execute(revoke.clone(), "admin:test")
+                .unwrap()
+                .principal
+                .revoked
+        );
+        let refused = || Err(AuthError::PrincipalRevoked("robot:arm-1".into()));
+        assert_eq!(p.authenticate(&t.token), refused());
+        assert_eq!(p.authenticate_certificate("robot:arm-1"), refused());
+        assert_eq!(
+            p.authenticate_certificate("robot:nobody"),
+            Err(AuthError::UnknownPrincipal("robot:nobody".into()))
+        );
+        let head = store.head();
+        let issue = PrincipalCommand::Issue {
+            name: "robot:arm-1".into(),
+            expires_at_us: None,
+        };
+        assert!(matches!(
+            p.execute(issue, "admin:test"),
+            Err(PrincipalError::Revoked(_))
+        ));
+        assert!(matches!(
+            p.execute(revoke, "admin:test"),
+            Err(PrincipalError::NoChange(_))
+        ));
+        assert_eq!(store.head(), head);
+        // Still listed: the log names it as an actor.
+        let other = Principals::new(store);
+        let listed = other.list().unwrap();
+        assert!(listed[0].0.revoked, "{listed:?}");
+    }
+
+    /// A certificate with these subject alternative names, signed by itself (the TLS
+    /// handshake checks signatures; the name is all that is read here).
+    fn certificate(sans: Vec<rcgen::SanType>) -> Vec<u8> {
+        let mut params = rcgen::CertificateParams::default();
+        params.subject_alt_names = sans;
+        let key = rcgen::KeyPair::generate().unwrap();
+        params.self_signed(&key).unwrap().der().to_vec()
+    }
+
+    fn uri(s: &str) -> rcgen::SanType {
+        rcgen::SanType::URI(s.try_into().unwrap())
+    }
+
+    #[test]
+    fn a_certificate_names_its_principal_by_uri_only() {
+        let named = certificate(vec![
+            rcgen::SanType::DnsName("arm-1.lab".try_into().unwrap()),
+            uri(&certificate_uri("robot:arm-1")),
+        ]);
+        assert_eq!(
+            certificate_principal(&named).unwrap().as_deref(),
+            Some("robot:arm-1")
+        );
+        assert_eq!(certificate_principal(&certificate(vec![])).unwrap(), None);
+        let other_uri = certificate(vec![uri("https://lab.example/robot:arm-1")]);
+        assert_eq!(certificate_principal(&other_uri).unwrap(), None);
+        let two = certificate(vec![
+            uri(&certificate_uri("robot:arm-1")),
+            uri(&certificate_uri("admin:root")),
+        ]);
+        assert!(matches!(
+            certificate_principal(&two),
+            Err(AuthError::BadCertificate(_))
+        ));
+        let bad_name = certificate(vec![uri(&certificate_uri("a/b"))]);
+        assert!(certificate_principal(&bad_name).is_err());
+        assert!(certificate_principal(b"not a certificate").is_err());
+    }
+
+    #[test]
     fn every_event_round_trips_through_its_payload() {
         let events = [
             PrincipalEvent::Added {
@@ -996,6 +1215,7 @@ mod tests {
                 expires_at_us: Some(5),
             },
             PrincipalEvent::TokenRevoked { id: "0011".into() },
+            PrincipalEvent::PrincipalRevoked { name: "a:b".into() },
         ];
         let schema = Schema::seeswitch();
         for e in events {

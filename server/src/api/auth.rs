@@ -1,5 +1,6 @@
 //! Authentication, authorisation and per-principal limits of every call, as one tower layer
-//! in front of all `seeswitch.v1` services.
+//! in front of all `seeswitch.v1` services. A caller authenticates with a bearer token, or
+//! with a client certificate naming its principal (mutual TLS), or both if they agree.
 //!
 //! Architecture Invariant: a `seeswitch.v1` call reaches its handler only with an
 //! authenticated [`Principal`] in its extensions, holding a role [`allowed`] for its method;
@@ -15,7 +16,7 @@ use std::time::{Duration, Instant};
 use tonic::Status;
 
 use crate::metrics::Metrics;
-use crate::principals::{AuthError, Principal, Principals, Role};
+use crate::principals::{self, AuthError, Principal, Principals, Role};
 
 /// The roles that may call `path` (`/package.Service/Method`); `None`: no role may (an unknown
 /// method is refused here, before routing, so probing names needs a valid token).
@@ -95,12 +96,39 @@ impl Drop for Slot {
 
 impl Gate {
     /// The caller of a request with `headers` to `path`, checked against roles and limits.
-    fn admit(&self, path: &str, headers: &http::HeaderMap) -> Result<Principal, Status> {
-        let token = bearer(headers)?;
-        let principal = self.principals.authenticate(token).map_err(|e| match e {
+    /// `certificate` is the principal the connection's verified client certificate names.
+    fn admit(
+        &self,
+        path: &str,
+        headers: &http::HeaderMap,
+        certificate: Option<String>,
+    ) -> Result<Principal, Status> {
+        let refused = |e: AuthError| match e {
             AuthError::Unavailable(_) => Status::unavailable(e.to_string()),
             _ => Status::unauthenticated(e.to_string()),
-        })?;
+        };
+        let principal = match (bearer(headers)?, certificate) {
+            (None, None) => return Err(Status::unauthenticated(
+                "no credentials: send `authorization: Bearer <token>` (an admin issues tokens with `seeswitch principal add`), or on a mutual-TLS server a client certificate naming a principal (`seeswitch cert client --name NAME`)",
+            )),
+            (Some(token), None) => self.principals.authenticate(token).map_err(refused)?,
+            (None, Some(name)) => self
+                .principals
+                .authenticate_certificate(&name)
+                .map_err(refused)?,
+            // The token authenticates (expiry, revocation); the certificate must agree, so
+            // a holder of one principal's certificate cannot act with another's token.
+            (Some(token), Some(name)) => {
+                let p = self.principals.authenticate(token).map_err(refused)?;
+                if p.name != name {
+                    return Err(refused(AuthError::Mismatch {
+                        certificate: name,
+                        token: p.name,
+                    }));
+                }
+                p
+            }
+        };
         let roles = allowed(path).ok_or_else(|| {
             Status::permission_denied(format!("{path} is not a method any role may call"))
         })?;
@@ -159,21 +187,35 @@ impl Gate {
     }
 }
 
-/// The token of `authorization: Bearer <token>`.
-fn bearer(headers: &http::HeaderMap) -> Result<&str, Status> {
-    let v = headers.get(http::header::AUTHORIZATION).ok_or_else(|| {
-        Status::unauthenticated(
-            "no credentials: send `authorization: Bearer <token>` (an admin issues tokens with `seeswitch principal add`)",
-        )
-    })?;
+/// The token of `authorization: Bearer <token>`; `None` without that header.
+fn bearer(headers: &http::HeaderMap) -> Result<Option<&str>, Status> {
+    let Some(v) = headers.get(http::header::AUTHORIZATION) else {
+        return Ok(None);
+    };
     v.to_str()
         .ok()
         .and_then(|s| s.strip_prefix("Bearer "))
         .map(str::trim)
         .filter(|t| !t.is_empty())
+        .map(Some)
         .ok_or_else(|| {
             Status::unauthenticated("the authorization metadata must be `Bearer <token>`")
         })
+}
+
+/// The principal named by the client certificate of the connection `extensions` came on.
+/// tonic puts the certificates there only on a TLS connection of a server with a client CA,
+/// whose handshake has verified them against that CA (without one it asks for none).
+fn certificate_principal(extensions: &http::Extensions) -> Result<Option<String>, Status> {
+    use tonic::transport::server::{TcpConnectInfo, TlsConnectInfo};
+    let certs = extensions
+        .get::<TlsConnectInfo<TcpConnectInfo>>()
+        .and_then(|i| i.peer_certs());
+    // The first certificate is the client's own; the rest is its chain.
+    let Some(leaf) = certs.as_ref().and_then(|c| c.first()) else {
+        return Ok(None);
+    };
+    principals::certificate_principal(leaf).map_err(|e| Status::unauthenticated(e.to_string()))
 }
 
 /// The tower layer: wraps the router so every call passes the [`Gate`].
@@ -238,9 +280,8 @@ where
         }
         // The directory read is an in-memory lookup unless the log moved (then one short
         // stream read), so it runs inline rather than on a blocking thread.
-        let admitted = self
-            .gate
-            .admit(&path, req.headers())
+        let admitted = certificate_principal(req.extensions())
+            .and_then(|certificate| self.gate.admit(&path, req.headers(), certificate))
             .and_then(|p| self.gate.take(&p.name).map(|slot| (p, slot)));
         let (principal, slot) = match admitted {
             Ok(x) => x,
@@ -363,10 +404,53 @@ mod tests {
     #[test]
     fn credentials_must_be_a_bearer_token() {
         let mut h = http::HeaderMap::new();
-        assert_eq!(bearer(&h).unwrap_err().code(), tonic::Code::Unauthenticated);
+        assert_eq!(bearer(&h).unwrap(), None);
         h.insert(http::header::AUTHORIZATION, "Basic abc".parse().unwrap());
         assert_eq!(bearer(&h).unwrap_err().code(), tonic::Code::Unauthenticated);
         h.insert(http::header::AUTHORIZATION, "Bearer sst_1".parse().unwrap());
-        assert_eq!(bearer(&h).unwrap(), "sst_1");
+        assert_eq!(bearer(&h).unwrap(), Some("sst_1"));
+    }
+
+    #[test]
+    fn a_call_needs_a_credential_and_a_certificate_and_token_must_agree() {
+        let g = gate(CallLimits::default());
+        let robot = g
+            .principals
+            .ensure("robot:a", &[Role::Robot], "admin:test")
+            .unwrap();
+        let teacher = g
+            .principals
+            .ensure("teacher:b", &[Role::Teacher], "admin:test")
+            .unwrap();
+        let exec = "/seeswitch.v1.Execution/Execute";
+        let none = http::HeaderMap::new();
+        let as_token = |t: &str| {
+            let mut h = http::HeaderMap::new();
+            let v = format!("Bearer {t}").parse().unwrap();
+            h.insert(http::header::AUTHORIZATION, v);
+            h
+        };
+        let code = |r: Result<Principal, Status>| r.unwrap_err().code();
+        assert_eq!(
+            code(g.admit(exec, &none, None)),
+            tonic::Code::Unauthenticated
+        );
+        let by_cert = g.admit(exec, &none, Some("robot:a".into())).unwrap();
+        assert_eq!(by_cert.name, "robot:a");
+        let both = g.admit(exec, &as_token(&robot.token), Some("robot:a".into()));
+        assert_eq!(both.unwrap().name, "robot:a");
+        let e = g
+            .admit(exec, &as_token(&teacher.token), Some("robot:a".into()))
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::Unauthenticated);
+        assert!(e.message().contains("teacher:b"), "{}", e.message());
+        // Roles apply to a certificate's principal exactly as to a token's.
+        let confirm = "/seeswitch.v1.Teaching/ConfirmAnomaly";
+        let e = g.admit(confirm, &none, Some("robot:a".into())).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::PermissionDenied);
+        let e = g
+            .admit(exec, &none, Some("robot:nobody".into()))
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::Unauthenticated);
     }
 }

@@ -1,5 +1,5 @@
-//! The Principals service: admins add principals, issue and revoke tokens, grant and revoke
-//! roles. Each change is an event of the `$principals` stream with the admin as its actor.
+//! The Principals service: admins add and revoke principals, issue and revoke tokens, grant
+//! and revoke roles. Each change is an event of the `$principals` stream with the admin as its actor.
 
 use std::sync::Arc;
 
@@ -40,7 +40,9 @@ pub fn principal_status(e: PrincipalError) -> Status {
         PrincipalError::UnknownPrincipal(_) | PrincipalError::UnknownToken(_) => {
             Status::not_found(e.to_string())
         }
-        PrincipalError::NoChange(_) => Status::failed_precondition(e.to_string()),
+        PrincipalError::NoChange(_) | PrincipalError::Revoked(_) => {
+            Status::failed_precondition(e.to_string())
+        }
         PrincipalError::Store(s) => super::store_status(s),
         PrincipalError::Corrupt { .. } => Status::data_loss(e.to_string()),
     }
@@ -70,6 +72,7 @@ fn info(principal: &Principal, tokens: &[TokenInfo]) -> pb::PrincipalInfo {
         name: principal.name.clone(),
         roles: principal.roles.iter().map(|r| r.to_pb() as i32).collect(),
         tokens: tokens_to_pb(tokens),
+        revoked: principal.revoked,
     }
 }
 
@@ -152,6 +155,18 @@ impl pb::principals_server::Principals for PrincipalsService {
             role: role(r.role)?,
         };
         let o = self.run(actor, cmd).await?;
+        Ok(Response::new(info(&o.principal, &o.tokens)))
+    }
+
+    async fn revoke_principal(
+        &self,
+        req: Request<pb::RevokePrincipalRequest>,
+    ) -> Result<Response<pb::PrincipalInfo>, Status> {
+        let actor = actor_of(&req)?;
+        let name = req.into_inner().name;
+        let o = self
+            .run(actor, PrincipalCommand::RevokePrincipal { name })
+            .await?;
         Ok(Response::new(info(&o.principal, &o.tokens)))
     }
 
