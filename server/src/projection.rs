@@ -8,14 +8,13 @@
 //! whichever snapshot it was started from (proptested in `graph`, checked again here).
 
 use std::collections::{BTreeMap, HashMap};
-use std::ops::ControlFlow;
 use std::sync::{Arc, Mutex};
 
 use seeswitch_migrations::Schema;
 
 use crate::codec::{self, CodecError};
 use crate::graph::{diff_events, EventMeta, GraphDiff, GraphError, TaskEvent, TaskGraph, TaskId};
-use crate::store::{Direction, EventStore, EventView, StoreError};
+use crate::store::{try_visit_stream, Direction, EventStore, EventView, StoreError};
 
 /// Which state of a task to rebuild.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -224,24 +223,14 @@ impl Projection {
         to: u64,
         mut f: impl FnMut(&EventView<'_>, TaskEvent) -> Result<(), ProjectionError>,
     ) -> Result<(), ProjectionError> {
-        let mut failed = None;
-        self.store.visit_stream(task, from, to, &mut |e| {
-            let step =
-                codec::decode_stored(&self.schema, e.event_type, e.schema_version, e.payload)
-                    .map_err(|source| ProjectionError::Codec {
-                        position: e.position,
-                        source,
-                    })
-                    .and_then(|event| f(e, event));
-            match step {
-                Ok(()) => ControlFlow::Continue(()),
-                Err(err) => {
-                    failed = Some(err);
-                    ControlFlow::Break(())
-                }
-            }
-        })?;
-        failed.map_or(Ok(()), Err)
+        try_visit_stream(&*self.store, task, from, to, |e| {
+            codec::decode_stored(&self.schema, e.event_type, e.schema_version, e.payload)
+                .map_err(|source| ProjectionError::Codec {
+                    position: e.position,
+                    source,
+                })
+                .and_then(|event| f(e, event))
+        })
     }
 }
 

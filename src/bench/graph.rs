@@ -9,7 +9,6 @@
 //! one stream of a million such events would hold ~1000 snapshots of a graph of ~10^5
 //! recordings (tens of GB). Events are written in big batches, not one command per append.
 
-use std::ops::ControlFlow;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -24,7 +23,7 @@ use seeswitch_server::graph::{
 };
 use seeswitch_server::projection::{AsOf, Projection};
 use seeswitch_server::store::{
-    BlobStore, EventStore, ExpectedVersion, NewEvent, SledStore, StoreOptions,
+    try_visit_stream, BlobStore, EventStore, ExpectedVersion, NewEvent, SledStore, StoreOptions,
 };
 
 /// Options of `bench graph`.
@@ -356,32 +355,18 @@ fn replay_breakdown(store: &dyn EventStore, tasks: &[(String, u64)]) -> anyhow::
         let t = Instant::now();
         for (task, last) in tasks {
             let mut g = TaskGraph::new(id(TaskId::new, task.clone()));
-            let (mut failed, mut bytes) = (None, 0usize);
-            store.visit_stream(task, 0, last + 1, &mut |e| {
+            let mut bytes = 0usize;
+            try_visit_stream(store, task, 0, last + 1, |e| {
                 bytes += e.payload.len();
                 if !decode {
-                    return ControlFlow::Continue(());
+                    return Ok(());
                 }
-                let step = codec::decode_stored(&schema, e.event_type, e.schema_version, e.payload)
-                    .map_err(anyhow::Error::from)
-                    .and_then(|ev| {
-                        if apply {
-                            g.apply(&ev).map_err(Into::into)
-                        } else {
-                            Ok(())
-                        }
-                    });
-                match step {
-                    Ok(()) => ControlFlow::Continue(()),
-                    Err(err) => {
-                        failed = Some(err);
-                        ControlFlow::Break(())
-                    }
+                let ev = codec::decode_stored(&schema, e.event_type, e.schema_version, e.payload)?;
+                if apply {
+                    g.apply(&ev)?;
                 }
+                Ok::<(), anyhow::Error>(())
             })?;
-            if let Some(err) = failed {
-                return Err(err);
-            }
             anyhow::ensure!(bytes > 0, "stream {task} is empty");
         }
         Ok(t.elapsed().as_secs_f64())

@@ -124,6 +124,26 @@ impl RecordedEvent {
     }
 }
 
+/// [`EventStore::visit_stream`] with a visitor that can fail: the first error stops the visit
+/// and is returned, as is a store error (converted into `E`).
+pub fn try_visit_stream<E: From<StoreError>>(
+    store: &dyn EventStore,
+    stream: &str,
+    from: u64,
+    to: u64,
+    mut visit: impl FnMut(&EventView<'_>) -> Result<(), E>,
+) -> Result<(), E> {
+    let mut failed = None;
+    store.visit_stream(stream, from, to, &mut |e| match visit(e) {
+        Ok(()) => ControlFlow::Continue(()),
+        Err(err) => {
+            failed = Some(err);
+            ControlFlow::Break(())
+        }
+    })?;
+    failed.map_or(Ok(()), Err)
+}
+
 /// Events [`EventStore::visit_stream`]'s default reads per page.
 const VISIT_PAGE: usize = 1024;
 

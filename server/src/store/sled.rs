@@ -369,8 +369,8 @@ impl Shared {
         self.read_versions(stream, (mid + 1, pnext), hi, sink)
     }
 
-    /// Hands `sink` the records at positions `first..=last`, read in one scan; every position
-    /// must be stored.
+    /// Hands `sink` the records at positions `first..=last` (all below the durable head), read
+    /// in one scan; every position must be stored.
     fn scan_events(
         &self,
         first: u64,
@@ -384,7 +384,7 @@ impl Shared {
             if pos != expected {
                 return Err(StoreError::Corrupt {
                     location: format!("event position {expected}"),
-                    reason: format!("indexed but missing; the next stored position is {pos}"),
+                    reason: format!("missing; the next stored position is {pos}"),
                 });
             }
             if sink(pos, &v)?.is_break() {
@@ -395,7 +395,7 @@ impl Shared {
         if expected != last + 1 {
             return Err(StoreError::Corrupt {
                 location: format!("event position {expected}"),
-                reason: "indexed but missing".into(),
+                reason: "missing below the durable head".into(),
             });
         }
         Ok(ControlFlow::Continue(()))
@@ -634,6 +634,17 @@ impl Drop for SledStore {
     }
 }
 
+impl SledStore {
+    /// The version of `stream`'s last durable event; a stream with none is not found.
+    fn durable_last_version(&self, stream: &str) -> Result<u64, StoreError> {
+        append::check_stream(stream)?;
+        let durable = self.shared.durable.load(Ordering::Acquire);
+        self.shared
+            .last_stream_version(stream, durable)?
+            .ok_or_else(|| StoreError::StreamNotFound(stream.to_string()))
+    }
+}
+
 impl EventStore for SledStore {
     fn append(
         &self,
@@ -664,12 +675,7 @@ impl EventStore for SledStore {
         direction: Direction,
         max: usize,
     ) -> Result<Vec<RecordedEvent>, StoreError> {
-        append::check_stream(stream)?;
-        let durable = self.shared.durable.load(Ordering::Acquire);
-        let last = self
-            .shared
-            .last_stream_version(stream, durable)?
-            .ok_or_else(|| StoreError::StreamNotFound(stream.to_string()))?;
+        let last = self.durable_last_version(stream)?;
         let (lo, hi) = match direction {
             Direction::Forward if from > last || max == 0 => return Ok(Vec::new()),
             Direction::Forward => (from, last.min(from.saturating_add(max as u64 - 1))),
@@ -698,12 +704,7 @@ impl EventStore for SledStore {
         to: u64,
         visit: &mut dyn FnMut(&EventView<'_>) -> ControlFlow<()>,
     ) -> Result<(), StoreError> {
-        append::check_stream(stream)?;
-        let durable = self.shared.durable.load(Ordering::Acquire);
-        let last = self
-            .shared
-            .last_stream_version(stream, durable)?
-            .ok_or_else(|| StoreError::StreamNotFound(stream.to_string()))?;
+        let last = self.durable_last_version(stream)?;
         if from >= to || from > last {
             return Ok(());
         }
@@ -734,25 +735,13 @@ impl EventStore for SledStore {
             return Ok(Vec::new());
         }
         let mut out = Vec::with_capacity((end - from) as usize);
-        for (expected, entry) in
-            (from..end).zip(self.shared.db.range(event_key(from)..event_key(end)))
-        {
-            let (k, v) = entry.map_err(backend)?;
-            let pos = read_u64(&k[1..], "event key")?;
-            if pos != expected {
-                return Err(StoreError::Corrupt {
-                    location: format!("event position {expected}"),
-                    reason: format!("missing; the next stored position is {pos}"),
-                });
-            }
-            out.push(decode_record(pos, &v)?);
-        }
-        if out.len() as u64 != end - from {
-            return Err(StoreError::Corrupt {
-                location: format!("event position {}", from + out.len() as u64),
-                reason: "missing below the durable head".into(),
-            });
-        }
+        // The sink never breaks, so the scan covers the whole range.
+        let _ = self
+            .shared
+            .scan_events(from, end - 1, &mut |position, record| {
+                out.push(decode_record(position, record)?);
+                Ok(ControlFlow::Continue(()))
+            })?;
         Ok(out)
     }
 
