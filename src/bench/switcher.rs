@@ -150,6 +150,13 @@ pub fn run(args: SwitcherBenchArgs) -> anyhow::Result<()> {
                     ..SwitcherConfig::default()
                 },
             ),
+            (
+                "contrast".to_string(),
+                SwitcherConfig {
+                    method: Method::Contrast,
+                    ..SwitcherConfig::default()
+                },
+            ),
         ];
         for gating in [Gating::Hard, Gating::Soft] {
             for reduce in [Reduce::Mean, Reduce::Max] {

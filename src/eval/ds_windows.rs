@@ -260,7 +260,10 @@ fn heads(a: &DsWindowsArgs) -> anyhow::Result<Vec<(String, SwitcherConfig)>> {
                 "concat" => Method::Concat,
                 "attn" => Method::Attn,
                 "mil" => Method::Mil,
-                _ => anyhow::bail!("unknown head '{n}'; known: mean, concat, attn (and --mil)"),
+                "contrast" => Method::Contrast,
+                _ => anyhow::bail!(
+                    "unknown head '{n}'; known: mean, concat, attn, contrast (and --mil)"
+                ),
             };
             let mut c = SwitcherConfig {
                 method,

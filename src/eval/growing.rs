@@ -127,6 +127,10 @@ fn all_heads(seed: u64, mil_epochs: usize, aegp_epochs: usize) -> Vec<(String, H
             cfg(Method::Concat, Gating::Hard, Reduce::Mean),
         ),
     ];
+    v.push((
+        "contrast".into(),
+        cfg(Method::Contrast, Gating::Hard, Reduce::Mean),
+    ));
     for (g, gn) in [(Gating::Hard, "hard"), (Gating::Soft, "soft")] {
         for (r, rn) in [(Reduce::Mean, "mean"), (Reduce::Max, "max")] {
             v.push((format!("attn-{gn}-{rn}"), cfg(Method::Attn, g, r)));
@@ -144,6 +148,10 @@ fn all_heads(seed: u64, mil_epochs: usize, aegp_epochs: usize) -> Vec<(String, H
     v.push((
         "attn-hard-mean@t".into(),
         aligned(cfg(Method::Attn, Gating::Hard, Reduce::Mean)),
+    ));
+    v.push((
+        "contrast@t".into(),
+        aligned(cfg(Method::Contrast, Gating::Hard, Reduce::Mean)),
     ));
     v.push(("mil".into(), cfg(Method::Mil, Gating::Hard, Reduce::Mean)));
     v.push(("keypoint".into(), Head::Keypoint));

@@ -14,11 +14,22 @@ pub enum Method {
     Attn,
     /// Gated-attention multiple-instance learning over the patch tokens (Ilse et al. 2018).
     Mil,
+    /// Per-place prototypes compared, for each pair of classes, where the two differ most
+    /// (see [`super::contrast`]). Not one of the paper's heads: it keeps deciding when the
+    /// scene holds objects no demonstration showed. Its anomaly detector (and the monitor)
+    /// compare `attn` representations with [`SwitcherConfig::attn`]'s gating.
+    Contrast,
 }
 
 impl Method {
     /// Every head, in a fixed order.
-    pub const ALL: [Method; 4] = [Method::Mean, Method::Concat, Method::Attn, Method::Mil];
+    pub const ALL: [Method; 5] = [
+        Method::Mean,
+        Method::Concat,
+        Method::Attn,
+        Method::Mil,
+        Method::Contrast,
+    ];
 
     /// The paper's name of the head.
     pub fn name(self) -> &'static str {
@@ -27,6 +38,7 @@ impl Method {
             Method::Concat => "concat",
             Method::Attn => "attn",
             Method::Mil => "mil",
+            Method::Contrast => "contrast",
         }
     }
 }
@@ -138,7 +150,10 @@ pub struct SwitcherConfig {
 impl Default for SwitcherConfig {
     fn default() -> Self {
         SwitcherConfig {
-            // The paper's best head (DINOv2 small attn).
+            // The paper's best head (DINOv2 small attn). Not `contrast`, which is far better
+            // with distractors on a dwell: where successors turn apart inside the window it
+            // weighs the few places the viewpoint changed, and in the demo it switched a taught
+            // scene to the recovery (README, "The paper's experiments").
             method: Method::Attn,
             attn: AttnConfig::default(),
             percentile_keep: 0.1,

@@ -11,12 +11,14 @@ use super::{Embedding, DIM, HEADS, PATCHES};
 /// `mean`: the mean of the L2-normalised patch tokens. `concat`: the patch tokens one after
 /// another (`PATCHES·DIM` values). `attn`: patches pooled by their CLS attention (see
 /// [`attention_weights`]). `mil` learns its own pooling; its anomaly detector compares `mean`
-/// representations, the unlearned embedding the MIL head starts from.
+/// representations, the unlearned embedding the MIL head starts from. `contrast` decides on
+/// the patch tokens themselves (see [`super::contrast`]); its anomaly detector and monitor
+/// compare `attn` representations, the paper's best.
 pub fn representation(method: Method, attn: &AttnConfig, e: &Embedding) -> Vec<f32> {
     match method {
         Method::Mean | Method::Mil => weighted_pool(e, &[1.0 / PATCHES as f32; PATCHES]),
         Method::Concat => e.patches.clone(),
-        Method::Attn => weighted_pool(e, &attention_weights(attn, e)),
+        Method::Attn | Method::Contrast => weighted_pool(e, &attention_weights(attn, e)),
     }
 }
 
@@ -33,7 +35,9 @@ pub fn checked_representation(
     attn: &AttnConfig,
     e: &Embedding,
 ) -> Result<Vec<f32>> {
-    if method != Method::Attn {
+    // `contrast` decides on the patch tokens at its few active places; the classifier
+    // checks its scores, which are finite only when those tokens are.
+    if !matches!(method, Method::Attn | Method::Contrast) {
         e.check()?;
         return Ok(representation(method, attn, e));
     }

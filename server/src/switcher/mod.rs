@@ -5,7 +5,8 @@
 //! - [`cache`]: embeddings keyed by (model digest, frame digest), so retraining never re-runs
 //!   the backbone.
 //! - [`heads`]: the image representations (`mean`, `concat`, `attn`) and their prototypes;
-//!   [`mil`]: the attention-based MIL head.
+//!   [`mil`]: the attention-based MIL head; [`contrast`]: per-place prototypes compared
+//!   where each pair of classes differs most.
 //! - [`anomaly`]: max-cosine-similarity novelty scores with per-class `percentile_keep`
 //!   thresholds.
 //! - [`train`]: deterministic training of a [`TrainedClassifier`], its canonical bytes and
@@ -22,6 +23,7 @@ pub mod agreement;
 pub mod anomaly;
 pub mod cache;
 pub mod config;
+pub mod contrast;
 pub mod decide;
 pub mod embed;
 pub mod error;

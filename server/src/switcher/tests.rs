@@ -33,7 +33,7 @@ fn examples(w: &[(String, Digest, Embedding)]) -> Vec<Example<'_>> {
 
 fn configs() -> Vec<SwitcherConfig> {
     let mut out = Vec::new();
-    for method in [Method::Mean, Method::Concat] {
+    for method in [Method::Mean, Method::Concat, Method::Contrast] {
         out.push(SwitcherConfig {
             method,
             ..SwitcherConfig::default()
@@ -283,10 +283,23 @@ fn switcher_heads_on_constructed_embeddings_give_known_answers() {
         assert_eq!((cx, cy), (0, 1), "{cfg:?}");
     }
     // The attn head's prototype is exactly the attended direction.
+    assert_eq!(SwitcherConfig::default().method, Method::Attn);
     let attn = train(&SwitcherConfig::default(), &ex).unwrap();
     let (_, scores) = attn.classify(&make(0, 1)).unwrap();
     assert!(
         (scores[0] - 1.0).abs() < 1e-6 && scores[1].abs() < 1e-6,
+        "{scores:?}"
+    );
+    // Contrast: the query is x wherever x and y differ, a margin of one separation for x and
+    // minus one for y.
+    let contrast_cfg = SwitcherConfig {
+        method: Method::Contrast,
+        ..SwitcherConfig::default()
+    };
+    let contrast = train(&contrast_cfg, &ex).unwrap();
+    let (_, scores) = contrast.classify(&make(0, 1)).unwrap();
+    assert!(
+        (scores[0] - 1.0).abs() < 1e-5 && (scores[1] + 1.0).abs() < 1e-5,
         "{scores:?}"
     );
     // Bad inputs are typed errors.
@@ -312,6 +325,18 @@ fn switcher_heads_on_constructed_embeddings_give_known_answers() {
         attn.classify(&short),
         Err(SwitcherError::BadQuery(_))
     ));
+    // A non-finite patch token where x and y differ (place 0) is refused by contrast, whose
+    // decision reads it; one where they agree (place 200) is not read.
+    for (place, refused) in [(0, true), (200, false)] {
+        let mut q = make(0, 1);
+        q.patches[place * DIM] = f32::NAN;
+        let r = contrast.classify(&q);
+        assert_eq!(
+            matches!(r, Err(SwitcherError::BadQuery(_))),
+            refused,
+            "place {place}: {r:?}"
+        );
+    }
 }
 
 #[test]

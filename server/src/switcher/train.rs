@@ -4,10 +4,13 @@
 
 use super::anomaly::{max_similarity, AnomalyDetector, AnomalyScores};
 use super::config::{AttnConfig, Gating, Method, MilConfig, Reduce, SwitcherConfig};
+use super::contrast::ContrastHead;
 use super::error::{Result, SwitcherError};
-use super::heads::{argmax, checked_representation, nearest_prototype, prototype, representation};
+use super::heads::{
+    all_finite, argmax, checked_representation, nearest_prototype, prototype, representation,
+};
 use super::mil::MilModel;
-use super::{Embedding, DIM};
+use super::{Embedding, DIM, PATCHES};
 use crate::digest::Digest;
 
 /// One training example.
@@ -57,6 +60,16 @@ enum Head {
     Prototypes(Vec<Vec<f32>>),
     /// The MIL head.
     Mil(MilModel),
+    /// The `contrast` head: the patch tokens of every training example (canonical order),
+    /// and the head of the whole window's per-place prototypes. The examples are kept because
+    /// a time-aligned decision contrasts the prototypes of the examples near `t`, and the
+    /// anomaly detector holds `attn` representations, not patch tokens.
+    Contrast {
+        /// Per training example, its `PATCHES·DIM` patch tokens.
+        patches: Vec<Vec<f32>>,
+        /// The head of each class's prototype over the whole window.
+        whole: ContrastHead,
+    },
 }
 
 /// What training reports.
@@ -151,6 +164,15 @@ pub fn train(config: &SwitcherConfig, examples: &[Example<'_>]) -> Result<Traine
             (Head::Prototypes(protos), None)
         }
     };
+    let head = match (config.method, head) {
+        (Method::Contrast, _) => {
+            let patches: Vec<Vec<f32>> =
+                ordered.iter().map(|(_, _, e)| e.patches.clone()).collect();
+            let classes: Vec<usize> = ordered.iter().map(|(c, _, _)| *c).collect();
+            contrast_head(patches, &classes, labels.len())
+        }
+        (_, h) => h,
+    };
     let mut classifier = TrainedClassifier {
         config: *config,
         labels,
@@ -209,16 +231,21 @@ impl TrainedClassifier {
     fn classify_unchecked(&self, query: &Embedding) -> (usize, Vec<f32>) {
         let rep = match &self.head {
             Head::Prototypes(_) => representation(self.config.method, &self.config.attn, query),
-            Head::Mil(_) => Vec::new(),
+            Head::Mil(_) | Head::Contrast { .. } => Vec::new(),
         };
         self.classify_rep(query, &rep)
     }
 
-    /// The class and scores of `query`, whose representation is `rep` (unused by MIL).
+    /// The class and scores of `query`, whose representation is `rep` (unused by MIL and
+    /// `contrast`, which read the patch tokens).
     fn classify_rep(&self, query: &Embedding, rep: &[f32]) -> (usize, Vec<f32>) {
         match &self.head {
             Head::Prototypes(p) => nearest_prototype(rep, p),
             Head::Mil(m) => m.classify(&query.patches),
+            Head::Contrast { whole, .. } => {
+                let s = whole.scores(&query.patches);
+                (argmax(&s), s)
+            }
         }
     }
 
@@ -249,32 +276,52 @@ impl TrainedClassifier {
         t: Option<u64>,
     ) -> Result<(usize, Vec<f32>, AnomalyScores)> {
         let rep = checked_representation(self.config.method, &self.config.attn, query)?;
-        let (class, scores) = match t.and_then(|t| self.aligned_scores(&rep, t)) {
+        let (class, scores) = match t.and_then(|t| self.aligned_scores(query, &rep, t)) {
             Some(s) => (argmax(&s), s),
             None => self.classify_rep(query, &rep),
         };
+        if !all_finite(&scores) {
+            return Err(SwitcherError::BadQuery(
+                "a patch token the decision reads is not finite".into(),
+            ));
+        }
         Ok((class, scores, self.anomaly.score(&rep)))
     }
 
     /// Per class, the maximum similarity of `rep` to its examples taken within `time_align`
     /// of `t` (the nearest of them, as the [`Monitor`](super::Monitor) scores: a prototype
-    /// of even three neighbouring frames blurs a branch that turns away quickly). `None`
+    /// of even three neighbouring frames blurs a branch that turns away quickly). The
+    /// `contrast` head instead contrasts the prototypes of those examples: it needs a
+    /// prototype per place, and three frames 50 ms apart see each place alike. `None`
     /// (whole-window prototypes) when alignment is off, the times are unknown, the head is
     /// MIL, or some class has no frame near `t`: scores of different kinds would not be
     /// comparable.
-    fn aligned_scores(&self, rep: &[f32], t: u64) -> Option<Vec<f32>> {
+    fn aligned_scores(&self, query: &Embedding, rep: &[f32], t: u64) -> Option<Vec<f32>> {
         let k = u64::from(self.config.time_align?);
         let times = self.times.as_ref()?;
-        if !matches!(self.head, Head::Prototypes(_)) {
+        if matches!(self.head, Head::Mil(_)) {
             return None;
         }
+        let near = |ft: &u32| u64::from(*ft).abs_diff(t) <= k;
         let mut members: Vec<Vec<&[f32]>> = vec![Vec::new(); self.labels.len()];
+        if let Head::Contrast { patches, .. } = &self.head {
+            for (((c, _), ft), p) in self.frames.iter().zip(times).zip(patches) {
+                if near(ft) {
+                    members[*c].push(p);
+                }
+            }
+            if members.iter().any(Vec::is_empty) {
+                return None;
+            }
+            let protos = members.iter().map(|m| prototype(m)).collect();
+            return Some(ContrastHead::new(protos).scores(&query.patches));
+        }
         // The anomaly detector keeps each class's representations in canonical order.
         let mut index_in_class = vec![0usize; self.labels.len()];
         for ((c, _), ft) in self.frames.iter().zip(times) {
             let j = index_in_class[*c];
             index_in_class[*c] += 1;
-            if u64::from(*ft).abs_diff(t) <= k {
+            if near(ft) {
                 members[*c].push(&self.anomaly.reps[*c][j]);
             }
         }
@@ -310,6 +357,7 @@ impl TrainedClassifier {
             Method::Concat => 1,
             Method::Attn => 2,
             Method::Mil => 3,
+            Method::Contrast => 4,
         });
         w.push(match c.attn.gating {
             Gating::Hard => 0,
@@ -350,6 +398,11 @@ impl TrainedClassifier {
                 put_u32(&mut w, m.params().len());
                 put_f32s(&mut w, m.params());
             }
+            // The prototypes and place weights are functions of the examples: not stored.
+            Head::Contrast { patches, .. } => {
+                w.push(2);
+                put_matrix(&mut w, patches);
+            }
         }
         for class in &self.anomaly.reps {
             put_matrix(&mut w, class);
@@ -386,6 +439,7 @@ impl TrainedClassifier {
             1 => Method::Concat,
             2 => Method::Attn,
             3 => Method::Mil,
+            4 => Method::Contrast,
             m => return Err(corrupt(format!("method {m}"))),
         };
         let gating = match r.u8()? {
@@ -464,8 +518,27 @@ impl TrainedClassifier {
                         .ok_or_else(|| corrupt("MIL parameter count"))?,
                 )
             }
+            2 => {
+                let p = r.matrix()?;
+                if p.len() != frames.len() || p.iter().any(|r| r.len() != PATCHES * DIM) {
+                    return Err(corrupt("one set of patch tokens per training example"));
+                }
+                let classes: Vec<usize> = frames.iter().map(|(c, _)| *c).collect();
+                contrast_head(p, &classes, labels.len())
+            }
             h => return Err(corrupt(format!("head {h}"))),
         };
+        let head_fits = match &head {
+            Head::Prototypes(_) => !matches!(method, Method::Mil | Method::Contrast),
+            Head::Mil(_) => method == Method::Mil,
+            Head::Contrast { .. } => method == Method::Contrast,
+        };
+        if !head_fits {
+            return Err(corrupt(format!(
+                "a {} classifier with another head",
+                method.name()
+            )));
+        }
         let mut reps = Vec::with_capacity(labels.len());
         for _ in 0..labels.len() {
             reps.push(r.matrix()?);
@@ -496,6 +569,26 @@ impl TrainedClassifier {
             train_accuracy,
             final_loss: (!loss.is_nan()).then_some(loss),
         })
+    }
+}
+
+/// The `contrast` head of these examples' patch tokens (`classes[i]`: example `i`'s class):
+/// each class's prototype is the mean of its examples' tokens.
+fn contrast_head(patches: Vec<Vec<f32>>, classes: &[usize], n_classes: usize) -> Head {
+    let protos = (0..n_classes)
+        .map(|c| {
+            let members: Vec<&[f32]> = patches
+                .iter()
+                .zip(classes)
+                .filter(|(_, k)| **k == c)
+                .map(|(p, _)| p.as_slice())
+                .collect();
+            prototype(&members)
+        })
+        .collect();
+    Head::Contrast {
+        whole: ContrastHead::new(protos),
+        patches,
     }
 }
 

@@ -1,0 +1,265 @@
+//! The `contrast` head: successors are told apart where their prototypes differ most.
+//!
+//! Not one of the paper's heads; added because every pooled head collapses when the test
+//! scenes carry objects the demonstrations did not (README, "The paper's experiments").
+//! DINOv2's last-layer patch tokens are contextual: a new object anywhere on the board moves
+//! the tokens of the whole board towards "a board with more objects on it", so the prototype
+//! of a successor whose scene has the probe wins over the one without it almost everywhere,
+//! except at the probe's own place. There the query still says "no probe".
+//!
+//! So each pair of successors `(a, b)` is decided at its own places: place `k` of the 16×16
+//! grid weighs `(1 − cos(P_a[k], P_b[k]))^γ` (normalised to sum to one), where `P` are the
+//! per-place prototypes (mean of the class's L2-normalised patch tokens). With
+//! [`CONTRAST_FOCUS`] `γ` = 16, a place whose prototypes are half as different as the pair's
+//! most different place weighs 2⁻¹⁶ of it: the decision rests on where the scenes really
+//! differ (the door, the peg, the probe), not on the context spread over the board. At each
+//! place the query's `cos(q[k], P_a[k]) − cos(q[k], P_b[k])` is divided by the place's
+//! separation `1 − cos(P_a[k], P_b[k])`: about +1 where the query looks like `a`, −1 where
+//! it looks like `b`, so a pair told apart by a small peg counts as much as one told apart
+//! by the whole door. The pair's margin is the weighted mean of these; a class's score is the
+//! mean of its margins against every other class, and the largest score wins. Everything
+//! is derived from the prototypes, so nothing beyond them is learned or stored.
+
+use super::{DIM, PATCHES};
+
+/// The exponent `γ` of the place weights: how sharply a pair's decision focuses on the places
+/// where its two prototypes differ most (see the module doc).
+///
+/// Why 16: 0 is `concat` (every place alike). On six growing-classes runs at 8 classes (seeds
+/// 0 and 1 with 4 distractors, seed 2 with 8, seed 3 with varied lighting, seeds 0 and 1
+/// clean), γ = 8, 16, 32, 64 decided 95.6, 97.8, 97.3, 97.0 % of the frames on average;
+/// 8 lost most where a small peg is the only difference. Seeds not among these are the
+/// README's check.
+pub const CONTRAST_FOCUS: i32 = 16;
+
+/// Per-place prototypes and the pairwise place weights derived from them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ContrastHead {
+    /// Per class, `PATCHES·DIM` values: its per-place prototype, as given.
+    prototypes: Vec<Vec<f32>>,
+    /// `norms[a·PATCHES + k]`: the length of class `a`'s prototype at place `k`.
+    norms: Vec<f64>,
+    /// `weights[(a·C + b)·PATCHES + k]`: place `k`'s factor in the contest of `a` and `b`,
+    /// its weight divided by its separation (symmetric; zero on the diagonal).
+    weights: Vec<f32>,
+    /// The places some pair gives a factor other than zero, ascending: the only places a
+    /// decision reads.
+    active: Vec<usize>,
+}
+
+impl ContrastHead {
+    /// The head of these prototypes (each `PATCHES·DIM` values, as the `concat`
+    /// representation). Deterministic, and the prototypes are kept as they are: the norms and
+    /// weights are functions of them, so a head rebuilt from its stored prototypes is the
+    /// same head.
+    pub fn new(prototypes: Vec<Vec<f32>>) -> Self {
+        let norms: Vec<f64> = prototypes.iter().flat_map(|p| place_norms(p)).collect();
+        let c = prototypes.len();
+        let mut weights = vec![0f32; c * c * PATCHES];
+        for a in 0..c {
+            for b in (a + 1)..c {
+                let w = pair_weights(
+                    (&prototypes[a], &norms[a * PATCHES..(a + 1) * PATCHES]),
+                    (&prototypes[b], &norms[b * PATCHES..(b + 1) * PATCHES]),
+                );
+                for (k, wk) in w.iter().enumerate() {
+                    weights[(a * c + b) * PATCHES + k] = *wk;
+                    weights[(b * c + a) * PATCHES + k] = *wk;
+                }
+            }
+        }
+        let active = (0..PATCHES)
+            .filter(|k| weights.chunks(PATCHES).any(|w| w[*k] != 0.0))
+            .collect();
+        ContrastHead {
+            prototypes,
+            norms,
+            weights,
+            active,
+        }
+    }
+
+    /// Every class's score for a query (`PATCHES·DIM` values, as the `concat`
+    /// representation): the mean of its pairwise margins (about +1 for a query that looks
+    /// like the class wherever it differs from the others). One class alone scores 0.
+    pub fn scores(&self, query: &[f32]) -> Vec<f32> {
+        let c = self.prototypes.len();
+        if c < 2 {
+            return vec![0.0; c];
+        }
+        // sims[a][i] = cos(q[k], P_a[k]) at the i-th active place k.
+        let sims: Vec<Vec<f64>> = (0..c)
+            .map(|a| {
+                let p = &self.prototypes[a];
+                self.active
+                    .iter()
+                    .map(|&k| {
+                        let q = &query[k * DIM..(k + 1) * DIM];
+                        let n = dot(q, q).sqrt() * self.norms[a * PATCHES + k];
+                        if n > 0.0 {
+                            dot(q, &p[k * DIM..(k + 1) * DIM]) / n
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        (0..c)
+            .map(|a| {
+                let total: f64 = (0..c)
+                    .filter(|b| *b != a)
+                    .map(|b| {
+                        let w = &self.weights[(a * c + b) * PATCHES..(a * c + b + 1) * PATCHES];
+                        self.active
+                            .iter()
+                            .enumerate()
+                            .map(|(i, &k)| f64::from(w[k]) * (sims[a][i] - sims[b][i]))
+                            .sum::<f64>()
+                    })
+                    .sum();
+                (total / (c - 1) as f64) as f32
+            })
+            .collect()
+    }
+}
+
+/// The length of each of the `PATCHES` places of `v`.
+fn place_norms(v: &[f32]) -> Vec<f64> {
+    v.chunks(DIM).map(|p| dot(p, p).sqrt()).collect()
+}
+
+/// The places' factors in the contest of two prototypes (each with its place norms): the
+/// weight `(1 − cos)^γ / Σ(1 − cos)^γ` of each place, divided by the place's separation
+/// `1 − cos`, so that a cosine difference becomes the fraction of the way from one
+/// prototype to the other. A place less than half as separated as the pair's most separated
+/// one gets zero: its weight would be below 2⁻γ of that place's, and leaving it out lets a
+/// decision read a few places instead of all 256. All zero when the prototypes point alike
+/// everywhere: nothing tells them apart. A zero place has cosine 0 with anything.
+fn pair_weights((a, an): (&[f32], &[f64]), (b, bn): (&[f32], &[f64])) -> Vec<f32> {
+    let sep: Vec<f64> = (0..PATCHES)
+        .map(|k| {
+            let n = an[k] * bn[k];
+            let cos = if n > 0.0 {
+                dot(&a[k * DIM..(k + 1) * DIM], &b[k * DIM..(k + 1) * DIM]) / n
+            } else {
+                0.0
+            };
+            (1.0 - cos).max(0.0)
+        })
+        .collect();
+    // Relative to the largest separation: a high power of a small one underflows f64.
+    let max = sep.iter().copied().fold(0.0, f64::max);
+    if max <= 0.0 {
+        return vec![0.0; PATCHES];
+    }
+    let raw: Vec<f64> = sep
+        .iter()
+        .map(|d| {
+            let r = d / max;
+            if r < 0.5 {
+                0.0
+            } else {
+                r.powi(CONTRAST_FOCUS)
+            }
+        })
+        .collect();
+    let sum: f64 = raw.iter().sum();
+    raw.iter()
+        .zip(&sep)
+        .map(|(r, d)| if *d > 0.0 { (r / sum / d) as f32 } else { 0.0 })
+        .collect()
+}
+
+/// f64 dot product in element order (deterministic).
+fn dot(a: &[f32], b: &[f32]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| f64::from(*x) * f64::from(*y))
+        .sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A representation whose place `k` is the unit vector along `dir(k)`.
+    fn rep(dir: impl Fn(usize) -> usize) -> Vec<f32> {
+        let mut v = vec![0f32; PATCHES * DIM];
+        for k in 0..PATCHES {
+            v[k * DIM + dir(k)] = 1.0;
+        }
+        v
+    }
+
+    #[test]
+    fn switcher_contrast_decides_at_the_place_where_the_prototypes_differ() {
+        // Two scenes that differ at place 40 only (axis 5 vs axis 6); the rest of the board
+        // is axis 0 in both. The query has the "b" object at place 40, but context moved
+        // the whole board (a third of its places) towards a's.
+        let a = rep(|k| if k == 40 { 5 } else { 0 });
+        let b = rep(|k| if k == 40 { 6 } else { 0 });
+        let mut query = rep(|k| if k == 40 { 6 } else { 0 });
+        // Blend a's unrelated direction 9 into 100 places; a's prototype shares it there.
+        let mut a_ctx = a.clone();
+        for k in 100..200 {
+            for v in [&mut query, &mut a_ctx] {
+                v[k * DIM] = 0.6;
+                v[k * DIM + 9] = 0.8;
+            }
+        }
+        // Whole-board cosine (concat) prefers a; the contrast head prefers b.
+        let concat = |p: &[f32]| super::super::heads::cosine(&query, p);
+        assert!(concat(&a_ctx) > concat(&b));
+        let head = ContrastHead::new(vec![a_ctx, b]);
+        let s = head.scores(&query);
+        assert!(s[1] > s[0], "{s:?}");
+        assert!(
+            (s[0] + s[1]).abs() < 1e-6,
+            "two classes' margins are opposite: {s:?}"
+        );
+    }
+
+    #[test]
+    fn switcher_contrast_weighs_the_differing_places_and_scores_in_units_of_separation() {
+        let a = rep(|k| k % 3);
+        // b differs from a at places 0..10 completely (separation 1), at 10..20 by 0.6 and at
+        // 20..30 by 0.4, under half the largest: those are left out.
+        let mut b = rep(|k| if k < 10 { 7 } else { k % 3 });
+        for (places, cos) in [(10..20, 0.4f32), (20..30, 0.6)] {
+            for k in places {
+                b[k * DIM + k % 3] = cos;
+                b[k * DIM + 8] = (1.0 - cos * cos).sqrt();
+            }
+        }
+        let head = ContrastHead::new(vec![a.clone(), b.clone(), a.clone()]);
+        // a against b: weights 1 and 0.6^γ, normalised, each divided by its separation.
+        let w01 = &head.weights[PATCHES..2 * PATCHES];
+        let small = 0.6f64.powi(CONTRAST_FOCUS);
+        let sum = 10.0 * (1.0 + small);
+        let close = |w: f32, x: f64| (f64::from(w) - x).abs() < 1e-6 * x;
+        assert!(
+            w01[..10].iter().all(|w| close(*w, 1.0 / sum)),
+            "{:?}",
+            &w01[..10]
+        );
+        assert!(w01[10..20].iter().all(|w| close(*w, small / sum / 0.6)));
+        assert!(w01[20..].iter().all(|w| *w == 0.0));
+        assert_eq!(head.active, (0..20).collect::<Vec<_>>());
+        // a against itself: nothing tells them apart.
+        assert!(head.weights[2 * PATCHES..3 * PATCHES]
+            .iter()
+            .all(|w| *w == 0.0));
+        // The query is b itself: margin 1 against a (twice: a is classes 0 and 2).
+        let s = head.scores(&b);
+        assert!((s[1] - 1.0).abs() < 1e-4, "{s:?}");
+        assert!(
+            (s[0] + 0.5).abs() < 1e-4 && (s[2] + 0.5).abs() < 1e-4,
+            "{s:?}"
+        );
+        assert_eq!(
+            ContrastHead::new(vec![rep(|_| 0)]).scores(&rep(|_| 1)),
+            vec![0.0]
+        );
+    }
+}
