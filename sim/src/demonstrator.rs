@@ -185,9 +185,10 @@ impl Demonstrator {
         if !(near && self.gripper < 0.5 * GRIPPER_MAX) {
             // Lifted a little only: the cable lies in curves, and lifting the plug high pulls
             // it taut. Then round the door's near edge, not over it: cable dragged against
-            // the edge wedges under the lid.
+            // the edge wedges under the lid. A plug beyond the door's far edge has its cable
+            // behind the door: it goes straight back along it.
             self.pick(sim, [plug[0], plug[1]], plug[2] + 0.005, CARRY_Z)?;
-            if plug[1] > MEASURE_POINT[1] {
+            if plug[1] > MEASURE_POINT[1] && plug[0] < MEASURE_POINT[0] + DOOR_HALF[0] {
                 let [mx, my] = MEASURE_POINT;
                 self.move_to(
                     sim,

@@ -136,7 +136,8 @@ impl BoardState {
 /// door, `l_A` and `l_B`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum CableStart {
-    /// Across the board in a gentle curve behind the door: the plug lies beyond `l_B`.
+    /// Straight past the post, then along the board's far edge behind the closed door in a
+    /// gentle curve: the plug lies in the far left corner, beyond `l_B`.
     Across,
     /// Towards the robot, then curving left between `l_A` and the door: the plug lies
     /// between `l_B` and the door.
@@ -146,8 +147,10 @@ pub enum CableStart {
 impl CableStart {
     /// Heading of the cable from its socket (rad about +z, 0 = +x).
     pub fn heading(self) -> f64 {
+        // Across runs behind the door, not across its lid: the lid rests 6 mm above the
+        // board on a rigid hinge, so an 8 mm cable under it is pinched and drags it along.
         match self {
-            CableStart::Across => 0.75 * std::f64::consts::PI,
+            CableStart::Across => 0.47 * std::f64::consts::PI,
             CableStart::Hooked => 0.95 * std::f64::consts::PI,
         }
     }
@@ -155,7 +158,7 @@ impl CableStart {
     /// Bend at each joint after the first (rad about +z; negative: clockwise from above).
     pub fn bend(self) -> f64 {
         match self {
-            CableStart::Across => -0.04,
+            CableStart::Across => 0.01,
             CableStart::Hooked => -0.08,
         }
     }
@@ -510,6 +513,14 @@ const CABLE_OPTIONS: &str = " jacobian=\"dense\"";
 /// Mass of one cable link (kg): a light cable, under 30 g in all.
 const CABLE_LINK_MASS: f64 = 0.001;
 
+/// Sliding friction of the cable's jacket on the board and the post (a PVC jacket on smooth
+/// surfaces). Without the links' `priority`, MuJoCo would take the larger of the two geoms'
+/// coefficients, the board's and the post's default 1: wound cable then holds by the capstan
+/// effect (tension × e^(μ·angle), 535× per turn at μ = 1), so the part still lying between
+/// the socket and the post cannot be drawn in and the wrap runs out of cable after about a
+/// turn. At 0.3 (4.4× per turn) the wind draws it in round the first loops.
+const CABLE_FRICTION: f64 = 0.3;
+
 /// The cable: a chain of capsule links on ball joints from the socket, ending in the plug,
 /// lying straight along +x until [`crate::Sim`] lays it out as its [`CableStart`] says. The
 /// links touch the world but not each other: that saves most of the contacts, and loops
@@ -531,12 +542,13 @@ fn cable_xml(a: &Appearance) -> String {
             format!("{CABLE_LINK_LEN} 0 0")
         };
         // Armature and damping keep the light links stable at 500 Hz; no stiffness: a
-        // limp cable, as a user's charging cable.
+        // limp cable, as a user's charging cable. Priority: the cable's own friction
+        // decides its contacts (see CABLE_FRICTION).
         let _ = write!(
             w,
             "\n<body name=\"cable{i}\" pos=\"{pos}\">\
              \n  <joint name=\"cable{i}\" type=\"ball\" damping=\"0.00005\" armature=\"0.000001\"/>\
-             \n  <geom name=\"cable{i}\" type=\"capsule\" fromto=\"0 0 0 {CABLE_LINK_LEN} 0 0\" size=\"{CABLE_RADIUS}\" mass=\"{CABLE_LINK_MASS}\" rgba=\"{colour}\" contype=\"2\" conaffinity=\"1\" friction=\"0.6 0.005 0.0001\"/>"
+             \n  <geom name=\"cable{i}\" type=\"capsule\" fromto=\"0 0 0 {CABLE_LINK_LEN} 0 0\" size=\"{CABLE_RADIUS}\" mass=\"{CABLE_LINK_MASS}\" rgba=\"{colour}\" contype=\"2\" conaffinity=\"1\" priority=\"1\" friction=\"{CABLE_FRICTION} 0.005 0.0001\"/>"
         );
     }
     let [hx, hy, hz] = PLUG_HALF;

@@ -2,7 +2,7 @@
 //! libmujoco and the FR3 model from `.ci/setup.sh`; without them the build or `Sim::new`
 //! fails saying so.
 
-use seeswitch_sim::scene::{BOARD_TOP, EYE_SIZE};
+use seeswitch_sim::scene::{BOARD_TOP, CABLE_RADIUS, EYE_SIZE, POST, POST_HEIGHT, POST_RADIUS};
 use seeswitch_sim::*;
 
 fn sim(board: BoardState) -> Sim {
@@ -310,11 +310,8 @@ fn the_cable_starts_unwrapped_where_its_start_says_and_only_cable_scenes_have_on
     assert!(e.to_string().contains("SceneConfig::cable"), "{e}");
 }
 
-/// The task goal of cable wrap. Open: the scripted wrap gets the cable about one turn round
-/// the post (1.1 turns from `Hooked`, with seed 3) before the cable, pulled taut, drags the
-/// plug out of the fingers. Run it with `cargo test -p seeswitch-sim -- --ignored`.
+/// The task goal of cable wrap, from both starts, with the demonstrator's default noise.
 #[test]
-#[ignore = "open: the scripted cable wrap reaches about 1 of the 2 turns (issue 5)"]
 fn cable_wrap_winds_two_loops_round_the_post_from_either_start() {
     for start in [CableStart::Hooked, CableStart::Across] {
         let mut s = cable_sim(start);
@@ -326,5 +323,15 @@ fn cable_wrap_winds_two_loops_round_the_post_from_either_start() {
             r.is_ok() && s.task_success(Task::CableWrap),
             "{start:?}: {turns:.2} turns, {r:?}"
         );
+        // The loops lie round the post, not through it: no link sinks into it by more than
+        // contact softness.
+        let inside = POST_RADIUS + CABLE_RADIUS - 0.002;
+        for p in s.cable_points().unwrap() {
+            let r = ((p[0] - POST[0]).powi(2) + (p[1] - POST[1]).powi(2)).sqrt();
+            assert!(
+                r > inside || p[2] > BOARD_TOP + POST_HEIGHT,
+                "{start:?}: cable at {p:?}, {r:.4} m from the post's axis"
+            );
+        }
     }
 }
