@@ -518,7 +518,7 @@ const CABLE_LINK_MASS: f64 = 0.001;
 /// coefficients, the board's and the post's default 1: wound cable then holds by the capstan
 /// effect (tension × e^(μ·angle), 535× per turn at μ = 1), so the part still lying between
 /// the socket and the post cannot be drawn in and the wrap runs out of cable after about a
-/// turn. At 0.3 (4.4× per turn) the wind draws it in round the first loops.
+/// turn. At 0.3 (6.6× per turn) winding still draws that cable in round the first loops.
 const CABLE_FRICTION: f64 = 0.3;
 
 /// The cable: a chain of capsule links on ball joints from the socket, ending in the plug,
