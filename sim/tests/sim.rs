@@ -319,7 +319,10 @@ fn cable_wrap_winds_two_loops_round_the_post_from_either_start() {
             .recording(false)
             .cable_wrap(&mut s);
         let turns = s.cable_turns().unwrap();
-        eprintln!("{start:?}: {turns:+.2} turns after {:.1} s simulated", s.time());
+        eprintln!(
+            "{start:?}: {turns:+.2} turns after {:.1} s simulated",
+            s.time()
+        );
         assert!(
             r.is_ok() && s.task_success(Task::CableWrap),
             "{start:?}: {turns:.2} turns, {r:?}"
