@@ -565,8 +565,9 @@ mod tests {
         assert_eq!(window_indices(100, 4), vec![84, 88, 92, 96]);
         assert_eq!(window_indices(100, 19), (81..100).collect::<Vec<_>>());
         let heads = all_heads(3, 10, 5);
-        assert_eq!(heads.len(), 12);
+        assert_eq!(heads.len(), 14);
         assert!(heads.iter().any(|(n, _)| n == "concat@t"));
+        assert!(heads.iter().any(|(n, _)| n == "contrast@t"));
         assert!(heads.iter().any(|(n, _)| n == "attn-soft-max"));
     }
 }
