@@ -12,13 +12,18 @@
 //! per-place prototypes (mean of the class's L2-normalised patch tokens). With
 //! [`CONTRAST_FOCUS`] `γ` = 16, a place whose prototypes are half as different as the pair's
 //! most different place weighs 2⁻¹⁶ of it: the decision rests on where the scenes really
-//! differ (the door, the peg, the probe), not on the context spread over the board. At each
+//! differ (the door, the peg, the probe), not on the context spread over the board; places
+//! under half that separation are left out altogether. At each
 //! place the query's `cos(q[k], P_a[k]) − cos(q[k], P_b[k])` is divided by the place's
 //! separation `1 − cos(P_a[k], P_b[k])`: about +1 where the query looks like `a`, −1 where
 //! it looks like `b`, so a pair told apart by a small peg counts as much as one told apart
 //! by the whole door. The pair's margin is the weighted mean of these; a class's score is the
 //! mean of its margins against every other class, and the largest score wins. Everything
 //! is derived from the prototypes, so nothing beyond them is learned or stored.
+//!
+//! Not the default head: where successors turn apart inside the DS window, the places their
+//! prototypes differ most are the places the viewpoint changed (see `SwitcherConfig`'s
+//! default).
 
 use super::{DIM, PATCHES};
 
@@ -27,9 +32,8 @@ use super::{DIM, PATCHES};
 ///
 /// Why 16: 0 is `concat` (every place alike). On six growing-classes runs at 8 classes (seeds
 /// 0 and 1 with 4 distractors, seed 2 with 8, seed 3 with varied lighting, seeds 0 and 1
-/// clean), γ = 8, 16, 32, 64 decided 95.6, 97.8, 97.3, 97.0 % of the frames on average;
-/// 8 lost most where a small peg is the only difference. Seeds not among these are the
-/// README's check.
+/// clean), γ = 8, 16, 32, 64 decided 95.6, 97.8, 97.3, 97.0 % of the frames on average.
+/// Seeds not among these are the README's check.
 pub const CONTRAST_FOCUS: i32 = 16;
 
 /// Per-place prototypes and the pairwise place weights derived from them.
