@@ -120,39 +120,26 @@ fn all_heads(seed: u64, mil_epochs: usize, aegp_epochs: usize) -> Vec<(String, H
         },
         other => other,
     };
-    let mut v = vec![
-        ("mean".into(), cfg(Method::Mean, Gating::Hard, Reduce::Mean)),
-        (
-            "concat".into(),
-            cfg(Method::Concat, Gating::Hard, Reduce::Mean),
-        ),
+    let plain = |m| cfg(m, Gating::Hard, Reduce::Mean);
+    let mut v: Vec<(String, Head)> = vec![
+        ("mean".into(), plain(Method::Mean)),
+        ("concat".into(), plain(Method::Concat)),
+        ("contrast".into(), plain(Method::Contrast)),
     ];
-    v.push((
-        "contrast".into(),
-        cfg(Method::Contrast, Gating::Hard, Reduce::Mean),
-    ));
     for (g, gn) in [(Gating::Hard, "hard"), (Gating::Soft, "soft")] {
         for (r, rn) in [(Reduce::Mean, "mean"), (Reduce::Max, "max")] {
             v.push((format!("attn-{gn}-{rn}"), cfg(Method::Attn, g, r)));
         }
     }
     // The time-aligned decisions of execution, beside the paper's whole-window prototypes.
-    v.push((
-        "mean@t".into(),
-        aligned(cfg(Method::Mean, Gating::Hard, Reduce::Mean)),
-    ));
-    v.push((
-        "concat@t".into(),
-        aligned(cfg(Method::Concat, Gating::Hard, Reduce::Mean)),
-    ));
-    v.push((
-        "attn-hard-mean@t".into(),
-        aligned(cfg(Method::Attn, Gating::Hard, Reduce::Mean)),
-    ));
-    v.push((
-        "contrast@t".into(),
-        aligned(cfg(Method::Contrast, Gating::Hard, Reduce::Mean)),
-    ));
+    for (name, m) in [
+        ("mean@t", Method::Mean),
+        ("concat@t", Method::Concat),
+        ("attn-hard-mean@t", Method::Attn),
+        ("contrast@t", Method::Contrast),
+    ] {
+        v.push((name.into(), aligned(plain(m))));
+    }
     v.push(("mil".into(), cfg(Method::Mil, Gating::Hard, Reduce::Mean)));
     v.push(("keypoint".into(), Head::Keypoint));
     let mut aegp = AegpConfig::default();

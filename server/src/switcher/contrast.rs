@@ -91,17 +91,23 @@ impl ContrastHead {
         if c < 2 {
             return vec![0.0; c];
         }
+        let qn: Vec<f64> = self
+            .active
+            .iter()
+            .map(|&k| dot(place(query, k), place(query, k)).sqrt())
+            .collect();
         // sims[a][i] = cos(q[k], P_a[k]) at the i-th active place k.
         let sims: Vec<Vec<f64>> = (0..c)
             .map(|a| {
                 let p = &self.prototypes[a];
                 self.active
                     .iter()
-                    .map(|&k| {
-                        let q = &query[k * DIM..(k + 1) * DIM];
-                        let n = dot(q, q).sqrt() * self.norms[a * PATCHES + k];
+                    .zip(&qn)
+                    .map(|(&k, qn)| {
+                        let q = place(query, k);
+                        let n = qn * self.norms[a * PATCHES + k];
                         if n > 0.0 {
-                            dot(q, &p[k * DIM..(k + 1) * DIM]) / n
+                            dot(q, place(p, k)) / n
                         } else {
                             0.0
                         }
@@ -145,7 +151,7 @@ fn pair_weights((a, an): (&[f32], &[f64]), (b, bn): (&[f32], &[f64])) -> Vec<f32
         .map(|k| {
             let n = an[k] * bn[k];
             let cos = if n > 0.0 {
-                dot(&a[k * DIM..(k + 1) * DIM], &b[k * DIM..(k + 1) * DIM]) / n
+                dot(place(a, k), place(b, k)) / n
             } else {
                 0.0
             };
@@ -173,6 +179,11 @@ fn pair_weights((a, an): (&[f32], &[f64]), (b, bn): (&[f32], &[f64])) -> Vec<f32
         .zip(&sep)
         .map(|(r, d)| if *d > 0.0 { (r / sum / d) as f32 } else { 0.0 })
         .collect()
+}
+
+/// Place `k`'s `DIM` values of a `PATCHES·DIM` representation.
+fn place(v: &[f32], k: usize) -> &[f32] {
+    &v[k * DIM..(k + 1) * DIM]
 }
 
 /// f64 dot product in element order (deterministic).

@@ -138,40 +138,25 @@ pub fn train(config: &SwitcherConfig, examples: &[Example<'_>]) -> Result<Traine
     }
     let anomaly = AnomalyDetector::fit(per_class, config.percentile_keep)?;
 
+    let classes: Vec<usize> = ordered.iter().map(|(c, _, _)| *c).collect();
     let (head, final_loss) = match config.method {
         Method::Mil => {
             let bags: Vec<&[f32]> = ordered
                 .iter()
                 .map(|(_, _, e)| e.patches.as_slice())
                 .collect();
-            let ys: Vec<usize> = ordered.iter().map(|(c, _, _)| *c).collect();
             let (m, loss) =
-                MilModel::train(&bags, &ys, DIM, labels.len(), &config.mil, config.seed);
+                MilModel::train(&bags, &classes, DIM, labels.len(), &config.mil, config.seed);
             (Head::Mil(m), Some(loss))
         }
-        _ => {
-            let protos = (0..labels.len())
-                .map(|c| {
-                    let members: Vec<&[f32]> = ordered
-                        .iter()
-                        .zip(&reps)
-                        .filter(|((k, _, _), _)| *k == c)
-                        .map(|(_, r)| r.as_slice())
-                        .collect();
-                    prototype(&members)
-                })
-                .collect();
-            (Head::Prototypes(protos), None)
+        Method::Contrast => {
+            let patches = ordered.iter().map(|(_, _, e)| e.patches.clone()).collect();
+            (contrast_head(patches, &classes, labels.len()), None)
         }
-    };
-    let head = match (config.method, head) {
-        (Method::Contrast, _) => {
-            let patches: Vec<Vec<f32>> =
-                ordered.iter().map(|(_, _, e)| e.patches.clone()).collect();
-            let classes: Vec<usize> = ordered.iter().map(|(c, _, _)| *c).collect();
-            contrast_head(patches, &classes, labels.len())
-        }
-        (_, h) => h,
+        Method::Mean | Method::Concat | Method::Attn => (
+            Head::Prototypes(class_prototypes(&reps, &classes, labels.len())),
+            None,
+        ),
     };
     let mut classifier = TrainedClassifier {
         config: *config,
@@ -575,21 +560,26 @@ impl TrainedClassifier {
 /// The `contrast` head of these examples' patch tokens (`classes[i]`: example `i`'s class):
 /// each class's prototype is the mean of its examples' tokens.
 fn contrast_head(patches: Vec<Vec<f32>>, classes: &[usize], n_classes: usize) -> Head {
-    let protos = (0..n_classes)
+    Head::Contrast {
+        whole: ContrastHead::new(class_prototypes(&patches, classes, n_classes)),
+        patches,
+    }
+}
+
+/// Per class, the [`prototype`] of its rows (`classes[i]`: row `i`'s class), summed in row
+/// order.
+fn class_prototypes(rows: &[Vec<f32>], classes: &[usize], n_classes: usize) -> Vec<Vec<f32>> {
+    (0..n_classes)
         .map(|c| {
-            let members: Vec<&[f32]> = patches
+            let members: Vec<&[f32]> = rows
                 .iter()
                 .zip(classes)
                 .filter(|(_, k)| **k == c)
-                .map(|(p, _)| p.as_slice())
+                .map(|(r, _)| r.as_slice())
                 .collect();
             prototype(&members)
         })
-        .collect();
-    Head::Contrast {
-        whole: ContrastHead::new(protos),
-        patches,
-    }
+        .collect()
 }
 
 fn corrupt(m: impl Into<String>) -> SwitcherError {
