@@ -412,3 +412,45 @@ fn switcher_time_aligned_decision_follows_the_frames_taken_at_the_same_time() {
         old.digest()
     );
 }
+
+#[test]
+fn switcher_training_refuses_a_non_finite_value_the_classifier_is_made_from() {
+    // Two classes, three examples each; the attention picks places 0..51, which hard gating
+    // keeps (attn_keep 0.2 of 256 is 51).
+    let attention = |_: usize, k: usize| if k < 51 { 1.0 } else { 0.0 };
+    let mut es: Vec<Embedding> = (0..6)
+        .map(|i| constructed(|k| if k < 51 { i / 3 } else { 2 + i % 3 }, attention))
+        .collect();
+    let train_on = |es: &[Embedding], method| {
+        let ex: Vec<Example<'_>> = es
+            .iter()
+            .enumerate()
+            .map(|(i, e)| Example::new(["a", "b"][i / 3], Digest::of(&[i as u8]), e))
+            .collect();
+        let cfg = SwitcherConfig {
+            method,
+            ..SwitcherConfig::default()
+        };
+        train(&cfg, &ex)
+    };
+    assert!(train_on(&es, Method::Attn).is_ok());
+    // A NaN in a patch hard gating drops: `attn` never reads it, `contrast` keeps every token.
+    es[4].patches[200 * DIM] = f32::NAN;
+    assert!(train_on(&es, Method::Attn).is_ok());
+    assert!(matches!(
+        train_on(&es, Method::Contrast),
+        Err(SwitcherError::BadQuery(_))
+    ));
+    // A NaN in a kept patch or in the attention is refused by `attn` too.
+    for poison in [
+        |e: &mut Embedding| e.patches[3 * DIM] = f32::NAN,
+        |e: &mut Embedding| e.attn[7] = f32::NAN,
+    ] {
+        let mut bad = es.clone();
+        poison(&mut bad[1]);
+        assert!(matches!(
+            train_on(&bad, Method::Attn),
+            Err(SwitcherError::BadQuery(_))
+        ));
+    }
+}

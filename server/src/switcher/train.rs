@@ -6,9 +6,7 @@ use super::anomaly::{max_similarity, AnomalyDetector, AnomalyScores};
 use super::config::{AttnConfig, Gating, Method, MilConfig, Reduce, SwitcherConfig};
 use super::contrast::ContrastHead;
 use super::error::{Result, SwitcherError};
-use super::heads::{
-    all_finite, argmax, checked_representation, nearest_prototype, prototype, representation,
-};
+use super::heads::{all_finite, argmax, checked_representation, nearest_prototype, prototype};
 use super::mil::MilModel;
 use super::{Embedding, DIM, PATCHES};
 use crate::digest::Digest;
@@ -107,9 +105,6 @@ pub struct TrainedClassifier {
 /// threshold is a leave-one-out statistic) and there must be at least one class.
 pub fn train(config: &SwitcherConfig, examples: &[Example<'_>]) -> Result<TrainedClassifier> {
     config.validate()?;
-    for x in examples {
-        x.embedding.check()?;
-    }
     let mut labels: Vec<String> = examples.iter().map(|x| x.label.to_string()).collect();
     labels.sort();
     labels.dedup();
@@ -128,10 +123,19 @@ pub fn train(config: &SwitcherConfig, examples: &[Example<'_>]) -> Result<Traine
         .map(|(c, x)| (*c, x.frame, x.embedding))
         .collect();
 
+    // Each example is checked as a query is: every value the classifier is made from must be
+    // finite. For `attn` that is the attention and the patches it keeps, so training no
+    // longer reads all 400 KB of every example (it was most of the training time);
+    // `contrast` keeps every patch token, so its examples are checked whole.
     let reps: Vec<Vec<f32>> = ordered
         .iter()
-        .map(|(_, _, e)| representation(config.method, &config.attn, e))
-        .collect();
+        .map(|(_, _, e)| {
+            if config.method == Method::Contrast {
+                e.check()?;
+            }
+            checked_representation(config.method, &config.attn, e)
+        })
+        .collect::<Result<_>>()?;
     let mut per_class: Vec<Vec<Vec<f32>>> = vec![Vec::new(); labels.len()];
     for ((c, _, _), r) in ordered.iter().zip(&reps) {
         per_class[*c].push(r.clone());
@@ -170,7 +174,8 @@ pub fn train(config: &SwitcherConfig, examples: &[Example<'_>]) -> Result<Traine
     };
     let correct = ordered
         .iter()
-        .filter(|(c, _, e)| classifier.classify_unchecked(e).0 == *c)
+        .zip(&reps)
+        .filter(|((c, _, e), rep)| classifier.classify_rep(e, rep).0 == *c)
         .count();
     classifier.train_accuracy = correct as f32 / ordered.len() as f32;
     Ok(classifier)
@@ -211,14 +216,6 @@ impl TrainedClassifier {
     pub fn classify(&self, query: &Embedding) -> Result<(usize, Vec<f32>)> {
         let (class, scores, _) = self.assess(query)?;
         Ok((class, scores))
-    }
-
-    fn classify_unchecked(&self, query: &Embedding) -> (usize, Vec<f32>) {
-        let rep = match &self.head {
-            Head::Prototypes(_) => representation(self.config.method, &self.config.attn, query),
-            Head::Mil(_) | Head::Contrast { .. } => Vec::new(),
-        };
-        self.classify_rep(query, &rep)
     }
 
     /// The class and scores of `query`, whose representation is `rep` (unused by MIL and
