@@ -2,6 +2,7 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use anyhow::Context;
 use rand::{Rng, SeedableRng};
@@ -9,6 +10,7 @@ use seeswitch_migrations::Schema;
 use seeswitch_server::codec::{self, Envelope};
 use seeswitch_server::graph::TaskEvent;
 use seeswitch_server::principals;
+use seeswitch_server::projection::Projection;
 use seeswitch_server::store::backup;
 use seeswitch_server::store::{
     verify, BlobStore, EventStore, ExpectedVersion, RecordedEvent, SledStore, StoreOptions,
@@ -208,9 +210,13 @@ pub fn decode_check(schema: &Schema, e: &RecordedEvent) -> Result<(), String> {
 }
 
 fn run_verify(dir: &Path) -> anyhow::Result<()> {
-    let store = open_existing(dir)?;
+    let store = Arc::new(open_existing(dir)?);
     let schema = Schema::seeswitch();
-    let report = verify(&store, &store, &|e| decode_check(&schema, e));
+    let report = verify(&*store, &*store, &|e| decode_check(&schema, e));
+    // Decoding each event alone does not show that the domain accepts them in order: fold
+    // every task too, on every core (no snapshots are kept).
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let folded = Projection::new(store.clone(), 0).rebuild_all(threads, &|_| {});
     println!("store {}", dir.display());
     println!("  events  {}", report.events);
     println!("  streams {}", report.streams);
@@ -221,15 +227,24 @@ fn run_verify(dir: &Path) -> anyhow::Result<()> {
     for (t, n) in &report.by_type {
         println!("    {t:<24} {n}");
     }
-    if report.ok() {
-        println!("OK: no faults");
-        Ok(())
-    } else {
-        for f in &report.faults {
-            println!("FAULT {f}");
+    let mut faults = report.faults.len();
+    match &folded {
+        Ok((tasks, events)) => {
+            println!("  tasks   {tasks} (each rebuilt by replay, {events} events)")
         }
-        anyhow::bail!("{} fault(s) in {}", report.faults.len(), dir.display())
+        Err(_) => faults += 1,
     }
+    if faults == 0 {
+        println!("OK: no faults");
+        return Ok(());
+    }
+    for f in &report.faults {
+        println!("FAULT {f}");
+    }
+    if let Err(e) = &folded {
+        println!("FAULT a task graph does not rebuild: {e}");
+    }
+    anyhow::bail!("{faults} fault(s) in {}", dir.display())
 }
 
 fn append_loop(dir: &Path, count: u64) -> anyhow::Result<()> {

@@ -128,6 +128,11 @@ fn importing_the_study_index_gives_72_graphs_and_86_ds_window_datasets() {
 
     let verified = seeswitch(&["store", "verify", "--store"], &[store.path()]);
     assert!(verified.status.success(), "{}", text(&verified.stdout));
+    assert!(
+        text(&verified.stdout).contains("(each rebuilt by replay"),
+        "verify folds every imported task: {}",
+        text(&verified.stdout)
+    );
 
     // A second import of the same folder writes nothing, and says so.
     let head = |p: &Path| SledStore::open(p, StoreOptions::default()).unwrap().head();

@@ -8,6 +8,7 @@
 //! whichever snapshot it was started from (proptested in `graph`, checked again here).
 
 use std::collections::{BTreeMap, HashMap};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
 use seeswitch_migrations::Schema;
@@ -128,6 +129,58 @@ impl Projection {
             },
         };
         self.rebuild(task, target)
+    }
+
+    /// Rebuilds the latest graph of every task stream in the store by replay, on `threads`
+    /// threads at once (at least one), and returns (tasks, events) replayed. A projection
+    /// with snapshots keeps them, so the graphs are warm for the requests that follow.
+    ///
+    /// Why threads: each task is its own stream and its own fold, so tasks replay
+    /// independently; the largest are handed out first, so one long stream is not left to a
+    /// single thread at the end. `progress` is called with each finished task's event count.
+    pub fn rebuild_all(
+        &self,
+        threads: usize,
+        progress: &(dyn Fn(u64) + Sync),
+    ) -> Result<(usize, u64), ProjectionError> {
+        let mut tasks: Vec<(String, u64)> = self
+            .store
+            .streams()?
+            .into_iter()
+            .filter(|(s, _)| !crate::principals::is_system_stream(s))
+            .map(|(s, last)| (s, last + 1))
+            .collect();
+        tasks.sort_by(|a, b| b.1.cmp(&a.1).then_with(|| a.0.cmp(&b.0)));
+        let next = AtomicUsize::new(0);
+        let failed = Mutex::new(None);
+        let worker = || loop {
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            let Some((task, version)) = tasks.get(i) else {
+                return;
+            };
+            match self.rebuild(task, *version) {
+                Ok(_) => progress(*version),
+                Err(e) => {
+                    failed
+                        .lock()
+                        .unwrap_or_else(|p| p.into_inner())
+                        .get_or_insert(e);
+                    // Stop the others at their next task: the first error is the answer.
+                    next.store(tasks.len(), Ordering::Relaxed);
+                    return;
+                }
+            }
+        };
+        std::thread::scope(|s| {
+            for _ in 1..threads.max(1) {
+                s.spawn(worker);
+            }
+            worker();
+        });
+        match failed.into_inner().unwrap_or_else(|p| p.into_inner()) {
+            Some(e) => Err(e),
+            None => Ok((tasks.len(), tasks.iter().map(|(_, v)| v).sum())),
+        }
     }
 
     /// The changes between versions `from` and `to` of `task`, each attributed to the event

@@ -248,7 +248,7 @@ impl Tasks {
 mod tests {
     use super::*;
     use crate::graph::testkit::*;
-    use crate::store::{MemoryStore, SledStore, StoreOptions};
+    use crate::store::{ExpectedVersion, MemoryStore, NewEvent, SledStore, StoreOptions};
 
     fn meta(id: &str, expected: Option<u64>) -> CommandMeta {
         CommandMeta {
@@ -361,6 +361,50 @@ mod tests {
             .parts_added
             .iter()
             .all(|c| c.by.as_ref().unwrap().actor == "teacher:alice"));
+
+        // Every task at once, on one thread or three: the graphs a plain ask gives, system
+        // streams left out; a task whose log does not decode is reported, not skipped.
+        let create = Command::CreateTask {
+            name: "second".into(),
+            e: 10,
+        };
+        let task2 = TaskId::new("task-2").unwrap();
+        tasks.execute(&task2, create, &meta("t2", None)).unwrap();
+        let event = |event_type: &str| NewEvent {
+            id: format!("{event_type}-0"),
+            event_type: event_type.into(),
+            schema_version: 1,
+            actor: "admin:root".into(),
+            correlation_id: String::new(),
+            payload: vec![0xff],
+            blob_refs: vec![],
+        };
+        store
+            .append("$system", ExpectedVersion::Any, vec![event("Whatever")])
+            .unwrap();
+        for threads in [1, 3] {
+            let p = Projection::new(store.clone(), 3);
+            let seen = std::sync::atomic::AtomicU64::new(0);
+            let (n, events) = p
+                .rebuild_all(threads, &|v| {
+                    seen.fetch_add(v, std::sync::atomic::Ordering::Relaxed);
+                })
+                .unwrap();
+            assert_eq!((n, events), (2, latest + 1));
+            assert_eq!(seen.into_inner(), events);
+            assert_eq!(*p.graph("task-1", AsOf::Latest).unwrap(), *g);
+        }
+        store
+            .append(
+                "task-3",
+                ExpectedVersion::NoStream,
+                vec![event("NoSuchEvent")],
+            )
+            .unwrap();
+        assert!(matches!(
+            Projection::new(store.clone(), 0).rebuild_all(2, &|_| {}),
+            Err(ProjectionError::Codec { .. })
+        ));
     }
 
     #[test]

@@ -78,15 +78,28 @@ pub fn run(a: GraphBenchArgs) -> anyhow::Result<()> {
         written as f64 / write_s
     );
 
-    // Replay: the whole of every stream, through the projection (read + decode + apply).
+    // Replay: the whole of every stream, through the projection (read + decode + apply), on
+    // one thread and then on every core (tasks are independent folds).
     let plain = Projection::new(events.clone(), 0);
-    let t = Instant::now();
-    for (task, _) in &tasks {
-        plain.graph(task, AsOf::Latest)?;
-    }
-    let replay_s = t.elapsed().as_secs_f64();
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let replay = |threads: usize| -> anyhow::Result<f64> {
+        let t = Instant::now();
+        let (_, replayed) = plain.rebuild_all(threads, &|_| {})?;
+        let s = t.elapsed().as_secs_f64();
+        anyhow::ensure!(
+            replayed == written,
+            "replayed {replayed} of {written} events"
+        );
+        eprintln!(
+            "replay on {threads} thread(s): {:.0} events/s ({s:.2} s)",
+            written as f64 / s
+        );
+        Ok(s)
+    };
+    let replay_s = replay(1)?;
     let replay_rate = written as f64 / replay_s;
-    eprintln!("replay: {replay_rate:.0} events/s ({replay_s:.2} s)");
+    let parallel_s = replay(threads)?;
+    let parallel_rate = written as f64 / parallel_s;
     let split = replay_breakdown(&*events, &tasks)?;
     eprintln!(
         "  of which: sled read + envelope {:.2} s, payload decode {:.2} s, apply {:.2} s",
@@ -118,7 +131,8 @@ pub fn run(a: GraphBenchArgs) -> anyhow::Result<()> {
         "  write (batches of {BATCH})       {:>12.0} events/s",
         written as f64 / write_s
     );
-    println!("  replay (goal ≥ 1 000 000/s)      {replay_rate:>12.0} events/s");
+    println!("  replay, 1 thread                 {replay_rate:>12.0} events/s");
+    println!("  replay, {threads} threads (goal ≥ 1 000 000/s) {parallel_rate:>7.0} events/s");
     println!(
         "    sled read + envelope {:.3} s, payload decode {:.3} s, apply {:.3} s",
         split.read_s, split.decode_s, split.apply_s
@@ -146,6 +160,9 @@ pub fn run(a: GraphBenchArgs) -> anyhow::Result<()> {
             "write_events_per_s": written as f64 / write_s,
             "replay_s": replay_s,
             "replay_events_per_s": replay_rate,
+            "replay_threads": threads,
+            "replay_parallel_s": parallel_s,
+            "replay_parallel_events_per_s": parallel_rate,
             "replay_read_s": split.read_s,
             "replay_decode_s": split.decode_s,
             "replay_apply_s": split.apply_s,

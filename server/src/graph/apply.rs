@@ -83,6 +83,7 @@ impl TaskGraph {
                         });
                     }
                 }
+                self.pending.insert(anomaly.clone());
                 self.anomalies.insert(
                     anomaly.clone(),
                     Anomaly {
@@ -110,6 +111,7 @@ impl TaskGraph {
                     "only a pending anomaly can be dismissed",
                 )?;
                 a.status = AnomalyStatus::Dismissed;
+                self.pending.remove(anomaly);
             }
             TaskEvent::DecisionStateInserted { ds, t, split, tail } => {
                 if self.decision_states.contains_key(ds) {
@@ -140,9 +142,11 @@ impl TaskGraph {
                     }
                 }
                 // A pending anomaly at or after the cut was observed where the tail now is.
-                for a in self.anomalies.values_mut() {
-                    if a.status.is_pending() && &a.part == split && a.t >= *t {
-                        a.part = tail.clone();
+                for id in &self.pending {
+                    if let Some(a) = self.anomalies.get_mut(id) {
+                        if &a.part == split && a.t >= *t {
+                            a.part = tail.clone();
+                        }
                     }
                 }
                 if let Some(first) = self.parts.get_mut(split) {
@@ -212,6 +216,7 @@ impl TaskGraph {
                 if let Some(a) = self.anomalies.get_mut(anomaly) {
                     a.status = AnomalyStatus::Branched { part: part.clone() };
                 }
+                self.pending.remove(anomaly);
             }
             TaskEvent::RolloutAggregated {
                 ds,

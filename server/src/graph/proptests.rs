@@ -151,6 +151,17 @@ fn check_invariants(g: &TaskGraph) -> Result<(), TestCaseError> {
             prop_assert!(d.context_window().contains(&s.offset));
         }
     }
+    let pending: std::collections::BTreeSet<_> = g
+        .anomalies
+        .values()
+        .filter(|a| a.status.is_pending())
+        .map(|a| a.id.clone())
+        .collect();
+    prop_assert_eq!(
+        &pending,
+        &g.pending,
+        "the pending index is the pending anomalies"
+    );
     for p in g.parts.values() {
         let starts = g
             .decision_states

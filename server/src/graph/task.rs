@@ -1,6 +1,6 @@
 //! The task graph `G = (D, Parts)` of one task, and the queries execution and training need.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 use super::{
     Anomaly, AnomalyId, DecisionState, DsId, PartId, Recording, RecordingId, SkillPart, TaskId,
@@ -30,6 +30,9 @@ pub struct TaskGraph {
     pub(super) root: Option<PartId>,
     /// Every anomaly ever raised, pending or resolved (ids are never reused).
     pub(super) anomalies: BTreeMap<AnomalyId, Anomaly>,
+    /// The ids of the pending ones: an index of `anomalies`, so a split visits only those
+    /// and not every anomaly ever raised.
+    pub(super) pending: BTreeSet<AnomalyId>,
     /// The latest classifier of each DS.
     pub(super) classifiers: BTreeMap<DsId, super::Retraining>,
     /// Number of events applied; 0 means the task is not created yet.
@@ -49,6 +52,7 @@ impl TaskGraph {
             decision_states: BTreeMap::new(),
             root: None,
             anomalies: BTreeMap::new(),
+            pending: BTreeSet::new(),
             classifiers: BTreeMap::new(),
             version: 0,
         }
@@ -126,7 +130,7 @@ impl TaskGraph {
 
     /// Anomalies still awaiting the user or a recovery, in id order.
     pub fn pending_anomalies(&self) -> impl Iterator<Item = &Anomaly> {
-        self.anomalies.values().filter(|a| a.status.is_pending())
+        self.pending.iter().filter_map(|id| self.anomalies.get(id))
     }
 
     /// `M^U_d` of `ds`, in insertion order.
