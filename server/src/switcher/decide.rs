@@ -8,7 +8,7 @@ use std::ops::RangeInclusive;
 use super::anomaly::{leave_one_out_scores, max_similarity, percentile_keep_threshold};
 use super::config::SwitcherConfig;
 use super::error::Result;
-use super::heads::representation;
+use super::heads::checked_representation;
 use super::train::TrainedClassifier;
 use super::Embedding;
 
@@ -125,9 +125,9 @@ impl Monitor {
     pub fn new(config: &SwitcherConfig, frames: &[(u64, &Embedding)], k: u64) -> Result<Self> {
         config.validate()?;
         let mut out = Vec::with_capacity(frames.len());
+        // Checked as a query is: what the representation is made from must be finite.
         for (t, e) in frames {
-            e.check()?;
-            out.push((*t, representation(config.method, &config.attn, e)));
+            out.push((*t, checked_representation(config.method, &config.attn, e)?));
         }
         // Stable, so frames at one timestep keep their given order (fixes the float sums).
         out.sort_by_key(|(t, _)| *t);
@@ -140,7 +140,7 @@ impl Monitor {
 
     /// The verdict for the view `query` at timestep `t`.
     pub fn check(&self, query: &Embedding, t: u64) -> Result<MonitorVerdict> {
-        query.check()?;
+        let q = checked_representation(self.config.method, &self.config.attn, query)?;
         let lo = t.saturating_sub(self.k);
         let hi = t.saturating_add(self.k);
         let near: Vec<&[f32]> = self
@@ -158,7 +158,6 @@ impl Monitor {
                 references: near.len(),
             });
         }
-        let q = representation(self.config.method, &self.config.attn, query);
         let score = max_similarity(&q, near.iter().copied());
         let threshold =
             percentile_keep_threshold(&leave_one_out_scores(&near), self.config.percentile_keep)
