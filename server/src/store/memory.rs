@@ -93,7 +93,16 @@ impl EventStore for MemoryStore {
                 }
                 let head = inner.events.len() as u64;
                 drop(inner);
-                self.head.send_replace(head);
+                // Appends that race publish their heads in any order once the lock is
+                // dropped; keeping the largest makes the head only move forwards, so it
+                // always ends at the log's length.
+                self.head.send_if_modified(|h| {
+                    let newer = head > *h;
+                    if newer {
+                        *h = head;
+                    }
+                    newer
+                });
                 Ok(result)
             }
         }
