@@ -1,5 +1,5 @@
 //! What a Switcher is trained with: the head (`method`) and its parameters, named as in the
-//! paper (Sec. III-D, IV-C). Defaults are the reference's.
+//! paper (Sec. III-D, IV-C). Defaults are the reference's, except the head (`contrast`).
 
 use super::error::{Result, SwitcherError};
 
@@ -15,9 +15,11 @@ pub enum Method {
     /// Gated-attention multiple-instance learning over the patch tokens (Ilse et al. 2018).
     Mil,
     /// Per-place prototypes compared, for each pair of classes, where the two differ most
-    /// (see [`super::contrast`]). Not one of the paper's heads: it keeps deciding when the
-    /// scene holds objects no demonstration showed. Its anomaly detector (and the monitor)
-    /// compare `attn` representations with [`SwitcherConfig::attn`]'s gating.
+    /// (see [`super::contrast`]); a pair whose examples stray at those places as far as the
+    /// classes differ there is decided on `attn` representations. Not one of the paper's
+    /// heads: it keeps deciding when the scene holds objects no demonstration showed. Its
+    /// anomaly detector (and the monitor) compare `attn` representations with
+    /// [`SwitcherConfig::attn`]'s gating.
     Contrast,
 }
 
@@ -150,11 +152,11 @@ pub struct SwitcherConfig {
 impl Default for SwitcherConfig {
     fn default() -> Self {
         SwitcherConfig {
-            // The paper's best head (DINOv2 small attn). Not `contrast`, which is far better
-            // with distractors on a dwell: where successors turn apart inside the window it
-            // weighs the few places the viewpoint changed, and in the demo it switched a taught
-            // scene to the recovery (README, "The paper's experiments").
-            method: Method::Attn,
+            // `contrast`, not the paper's best head (DINOv2 small attn): with distractors on a
+            // dwell it decides 90–100 % of the frames where `attn` decides 34–65 %, and where
+            // successors turn apart inside the window it decides those pairs on `attn`'s
+            // representation, so the demo passes with it (README, "The paper's experiments").
+            method: Method::Contrast,
             attn: AttnConfig::default(),
             percentile_keep: 0.1,
             seed: 0,

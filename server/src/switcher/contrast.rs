@@ -19,12 +19,23 @@
 //! it looks like `b`, so a pair told apart by a small peg counts as much as one told apart
 //! by the whole door. The pair's margin is the weighted mean of these; a class's score is the
 //! mean of its margins against every other class, and the largest score wins. Everything
-//! is derived from the prototypes, so nothing beyond them is learned or stored.
+//! is derived from the training examples, so nothing beyond them is learned or stored.
 //!
-//! Not the default head: where successors turn apart inside the DS window, the places their
-//! prototypes differ most are the places the viewpoint changed (see `SwitcherConfig`'s
-//! default).
+//! Where successors turn apart inside the DS window, the places their (time-aligned)
+//! prototypes differ most can be the places the viewpoint is changing: a robot a step behind
+//! its demonstration differs from it at just those places, and there looks like the other
+//! successor (in the demo, the taught scene switched to the recovery). That shows in the
+//! training examples themselves: at those places a class's own examples (frames a step
+//! apart) stray from its prototype about as far as the other class's prototype is. So for
+//! each pair the weighted mean, over its deciding places, of the farther class's own spread
+//! (`1 − cos` of its farthest example to its prototype) is compared with the weighted mean
+//! separation; at [`MAX_OWN_SPREAD`] of it or more, the places cannot be trusted and the pair
+//! is decided on the `attn` representation instead: `cos(q̄, Ā_a) − cos(q̄, Ā_b)`, divided by
+//! `1 − cos(Ā_a, Ā_b)` to the same units, where `Ā` are the classes' `attn` prototypes. On
+//! a dwell the examples stand still and the ratio stays small (under 0.2 in every pair of the
+//! growing-classes runs); at the demo's failing decision it was 0.93.
 
+use super::heads::{cosine, prototype};
 use super::{DIM, PATCHES};
 
 /// The exponent `γ` of the place weights: how sharply a pair's decision focuses on the places
@@ -36,11 +47,22 @@ use super::{DIM, PATCHES};
 /// Seeds not among these are the README's check.
 pub const CONTRAST_FOCUS: i32 = 16;
 
+/// How far, relative to the pair's separation, the classes' own examples may stray from
+/// their prototypes at the places that decide the pair before the pair is decided on the
+/// `attn` representation instead (see the module doc). A half: an example of one class that
+/// is halfway to the other at those places.
+pub const MAX_OWN_SPREAD: f64 = 0.5;
+
 /// Per-place prototypes and the pairwise place weights derived from them.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ContrastHead {
-    /// Per class, `PATCHES·DIM` values: its per-place prototype, as given.
+    /// Per class, `PATCHES·DIM` values: the mean of its examples' patch tokens.
     prototypes: Vec<Vec<f32>>,
+    /// Per class, the prototype of its `attn` representations, as given.
+    pooled: Vec<Vec<f32>>,
+    /// `pooled_factors[a·C + b]`: for a pair decided on the `attn` representation, one over
+    /// the separation `1 − cos` of its two pooled prototypes; zero for a contrasted pair.
+    pooled_factors: Vec<f32>,
     /// `norms[a·PATCHES + k]`: the length of class `a`'s prototype at place `k`.
     norms: Vec<f64>,
     /// `weights[(a·C + b)·PATCHES + k]`: place `k`'s factor in the contest of `a` and `b`,
@@ -52,20 +74,51 @@ pub struct ContrastHead {
 }
 
 impl ContrastHead {
-    /// The head of these prototypes (each `PATCHES·DIM` values, as the `concat`
-    /// representation). Deterministic, and the prototypes are kept as they are: the norms and
-    /// weights are functions of them, so a head rebuilt from its stored prototypes is the
-    /// same head.
-    pub fn new(prototypes: Vec<Vec<f32>>) -> Self {
+    /// The head of these classes' examples (per class, each example's `PATCHES·DIM` patch
+    /// tokens, as the `concat` representation) and of the classes' `attn` prototypes
+    /// (`pooled`, one per class), which decide the pairs the patch tokens cannot be trusted
+    /// with. Deterministic: the prototypes are the means of the examples in the given order,
+    /// so a head rebuilt from its stored examples is the same head.
+    pub fn new(examples: &[Vec<&[f32]>], pooled: Vec<Vec<f32>>) -> Self {
+        let prototypes: Vec<Vec<f32>> = examples.iter().map(|m| prototype(m)).collect();
         let norms: Vec<f64> = prototypes.iter().flat_map(|p| place_norms(p)).collect();
         let c = prototypes.len();
+        let of = |a: usize| {
+            (
+                prototypes[a].as_slice(),
+                &norms[a * PATCHES..(a + 1) * PATCHES],
+            )
+        };
+        // own[a][k]: how far class a's farthest example is from its prototype at place k.
+        let own: Vec<Vec<f64>> = (0..c)
+            .map(|a| {
+                examples[a].iter().fold(vec![0f64; PATCHES], |far, e| {
+                    let sep = separations((e, &place_norms(e)), of(a));
+                    far.iter().zip(&sep).map(|(f, s)| f.max(*s)).collect()
+                })
+            })
+            .collect();
         let mut weights = vec![0f32; c * c * PATCHES];
+        let mut pooled_factors = vec![0f32; c * c];
         for a in 0..c {
             for b in (a + 1)..c {
-                let w = pair_weights(
-                    (&prototypes[a], &norms[a * PATCHES..(a + 1) * PATCHES]),
-                    (&prototypes[b], &norms[b * PATCHES..(b + 1) * PATCHES]),
-                );
+                let sep = separations(of(a), of(b));
+                let w = pair_weights(&sep);
+                // The weighted means, over the deciding places, of the pair's separation and
+                // of its classes' own spread (a factor times its separation is the weight).
+                let (mut between, mut spread) = (0.0, 0.0);
+                for k in 0..PATCHES {
+                    let weight = f64::from(w[k]) * sep[k];
+                    between += weight * sep[k];
+                    spread += weight * own[a][k].max(own[b][k]);
+                }
+                if between > 0.0 && spread >= MAX_OWN_SPREAD * between {
+                    let sep = 1.0 - f64::from(cosine(&pooled[a], &pooled[b]));
+                    let f = if sep > 0.0 { (1.0 / sep) as f32 } else { 0.0 };
+                    pooled_factors[a * c + b] = f;
+                    pooled_factors[b * c + a] = f;
+                    continue;
+                }
                 for (k, wk) in w.iter().enumerate() {
                     weights[(a * c + b) * PATCHES + k] = *wk;
                     weights[(b * c + a) * PATCHES + k] = *wk;
@@ -77,6 +130,8 @@ impl ContrastHead {
             .collect();
         ContrastHead {
             prototypes,
+            pooled,
+            pooled_factors,
             norms,
             weights,
             active,
@@ -84,9 +139,10 @@ impl ContrastHead {
     }
 
     /// Every class's score for a query (`PATCHES·DIM` values, as the `concat`
-    /// representation): the mean of its pairwise margins (about +1 for a query that looks
-    /// like the class wherever it differs from the others). One class alone scores 0.
-    pub fn scores(&self, query: &[f32]) -> Vec<f32> {
+    /// representation; `pooled`: its `attn` representation): the mean of its pairwise margins
+    /// (about +1 for a query that looks like the class wherever it differs from the others).
+    /// One class alone scores 0.
+    pub fn scores(&self, query: &[f32], pooled: &[f32]) -> Vec<f32> {
         let c = self.prototypes.len();
         if c < 2 {
             return vec![0.0; c];
@@ -115,17 +171,30 @@ impl ContrastHead {
                     .collect()
             })
             .collect();
+        // Only the pairs decided on the pooled representation read it.
+        let pooled_sims: Vec<f64> = if self.pooled_factors.iter().any(|f| *f != 0.0) {
+            self.pooled
+                .iter()
+                .map(|p| f64::from(cosine(pooled, p)))
+                .collect()
+        } else {
+            vec![0.0; c]
+        };
         (0..c)
             .map(|a| {
                 let total: f64 = (0..c)
                     .filter(|b| *b != a)
                     .map(|b| {
                         let w = &self.weights[(a * c + b) * PATCHES..(a * c + b + 1) * PATCHES];
-                        self.active
+                        let placed: f64 = self
+                            .active
                             .iter()
                             .enumerate()
                             .map(|(i, &k)| f64::from(w[k]) * (sims[a][i] - sims[b][i]))
-                            .sum::<f64>()
+                            .sum();
+                        placed
+                            + f64::from(self.pooled_factors[a * c + b])
+                                * (pooled_sims[a] - pooled_sims[b])
                     })
                     .sum();
                 (total / (c - 1) as f64) as f32
@@ -139,15 +208,10 @@ fn place_norms(v: &[f32]) -> Vec<f64> {
     v.chunks(DIM).map(|p| dot(p, p).sqrt()).collect()
 }
 
-/// The places' factors in the contest of two prototypes (each with its place norms): the
-/// weight `(1 − cos)^γ / Σ(1 − cos)^γ` of each place, divided by the place's separation
-/// `1 − cos`, so that a cosine difference becomes the fraction of the way from one
-/// prototype to the other. A place less than half as separated as the pair's most separated
-/// one gets zero: its weight would be below 2⁻γ of that place's, and leaving it out lets a
-/// decision read a few places instead of all 256. All zero when the prototypes point alike
-/// everywhere: nothing tells them apart. A zero place has cosine 0 with anything.
-fn pair_weights((a, an): (&[f32], &[f64]), (b, bn): (&[f32], &[f64])) -> Vec<f32> {
-    let sep: Vec<f64> = (0..PATCHES)
+/// Each place's separation `1 − cos` of two representations (each with its place norms;
+/// a zero place has cosine 0 with anything).
+fn separations((a, an): (&[f32], &[f64]), (b, bn): (&[f32], &[f64])) -> Vec<f64> {
+    (0..PATCHES)
         .map(|k| {
             let n = an[k] * bn[k];
             let cos = if n > 0.0 {
@@ -157,7 +221,17 @@ fn pair_weights((a, an): (&[f32], &[f64]), (b, bn): (&[f32], &[f64])) -> Vec<f32
             };
             (1.0 - cos).max(0.0)
         })
-        .collect();
+        .collect()
+}
+
+/// The places' factors in the contest of two prototypes whose places are `sep` apart: the
+/// weight `(1 − cos)^γ / Σ(1 − cos)^γ` of each place, divided by the place's separation
+/// `1 − cos`, so that a cosine difference becomes the fraction of the way from one
+/// prototype to the other. A place less than half as separated as the pair's most separated
+/// one gets zero: its weight would be below 2⁻γ of that place's, and leaving it out lets a
+/// decision read a few places instead of all 256. All zero when the prototypes point alike
+/// everywhere: nothing tells them apart.
+fn pair_weights(sep: &[f64]) -> Vec<f32> {
     // Relative to the largest separation: a high power of a small one underflows f64.
     let max = sep.iter().copied().fold(0.0, f64::max);
     if max <= 0.0 {
@@ -176,7 +250,7 @@ fn pair_weights((a, an): (&[f32], &[f64]), (b, bn): (&[f32], &[f64])) -> Vec<f32
         .collect();
     let sum: f64 = raw.iter().sum();
     raw.iter()
-        .zip(&sep)
+        .zip(sep)
         .map(|(r, d)| if *d > 0.0 { (r / sum / d) as f32 } else { 0.0 })
         .collect()
 }
@@ -207,6 +281,13 @@ mod tests {
         v
     }
 
+    /// A pooled representation: the unit vector along `i` of `DIM`.
+    fn axis(i: usize) -> Vec<f32> {
+        let mut v = vec![0f32; DIM];
+        v[i] = 1.0;
+        v
+    }
+
     #[test]
     fn switcher_contrast_decides_at_the_place_where_the_prototypes_differ() {
         // Two scenes that differ at place 40 only (axis 5 vs axis 6); the rest of the board
@@ -226,8 +307,10 @@ mod tests {
         // Whole-board cosine (concat) prefers a; the contrast head prefers b.
         let concat = |p: &[f32]| super::super::heads::cosine(&query, p);
         assert!(concat(&a_ctx) > concat(&b));
-        let head = ContrastHead::new(vec![a_ctx, b]);
-        let s = head.scores(&query);
+        // The pooled representation says "a": a contrasted pair does not read it.
+        let head = ContrastHead::new(&[vec![&a_ctx], vec![&b]], vec![axis(0), axis(1)]);
+        assert_eq!(head.pooled_factors, vec![0.0; 4]);
+        let s = head.scores(&query, &axis(0));
         assert!(s[1] > s[0], "{s:?}");
         assert!(
             (s[0] + s[1]).abs() < 1e-6,
@@ -247,7 +330,10 @@ mod tests {
                 b[k * DIM + 8] = (1.0 - cos * cos).sqrt();
             }
         }
-        let head = ContrastHead::new(vec![a.clone(), b.clone(), a.clone()]);
+        let head = ContrastHead::new(
+            &[vec![&a], vec![&b], vec![&a]],
+            vec![axis(0), axis(1), axis(0)],
+        );
         // a against b: weights 1 and 0.6^γ, normalised, each divided by its separation.
         let w01 = &head.weights[PATCHES..2 * PATCHES];
         let small = 0.6f64.powi(CONTRAST_FOCUS);
@@ -266,15 +352,73 @@ mod tests {
             .iter()
             .all(|w| *w == 0.0));
         // The query is b itself: margin 1 against a (twice: a is classes 0 and 2).
-        let s = head.scores(&b);
+        let s = head.scores(&b, &axis(0));
         assert!((s[1] - 1.0).abs() < 1e-4, "{s:?}");
         assert!(
             (s[0] + 0.5).abs() < 1e-4 && (s[2] + 0.5).abs() < 1e-4,
             "{s:?}"
         );
         assert_eq!(
-            ContrastHead::new(vec![rep(|_| 0)]).scores(&rep(|_| 1)),
+            ContrastHead::new(&[vec![&rep(|_| 0)]], vec![axis(0)]).scores(&rep(|_| 1), &axis(1)),
             vec![0.0]
         );
+    }
+
+    /// Two classes that differ at places 0..4 only: there `a`'s two examples point along
+    /// `first` and `second` (in the plane of axes 1 and 2, normalised), and `b`'s one example
+    /// along `e1 + e2 + 0.5·e3`; everywhere else all are axis 0.
+    fn pair(first: [f32; 2], second: [f32; 2]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let at = |v: [f32; 3]| {
+            let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+            let mut r = rep(|_| 0);
+            for k in 0..4 {
+                r[k * DIM] = 0.0;
+                for (i, x) in v.iter().enumerate() {
+                    r[k * DIM + 1 + i] = x / n;
+                }
+            }
+            r
+        };
+        (
+            at([first[0], first[1], 0.0]),
+            at([second[0], second[1], 0.0]),
+            at([1.0, 1.0, 0.5]),
+        )
+    }
+
+    #[test]
+    fn switcher_contrast_contrasts_a_dwell_and_decides_diverging_views_on_the_pooled_representation(
+    ) {
+        // The pooled prototypes: cos 0.6 apart.
+        let (pa, mut pb) = (axis(0), axis(0));
+        pb[0] = 0.6;
+        pb[1] = 0.8;
+        // A dwell: a's two frames are alike, so its prototype holds at the deciding places.
+        let (a0, a1, b) = pair([1.0, 1.0], [1.0, 1.0]);
+        let dwell = ContrastHead::new(&[vec![&a0, &a1], vec![&b]], vec![pa.clone(), pb.clone()]);
+        assert_eq!(dwell.active, vec![0, 1, 2, 3]);
+        assert_eq!(dwell.pooled_factors, vec![0.0; 4]);
+        // The query has b's tokens: the places decide, whatever the pooled query says.
+        let s = dwell.scores(&b, &pa);
+        assert!((s[1] - 1.0).abs() < 1e-5, "{s:?}");
+        // Diverging views: a's two frames (a step apart) show the deciding places along e1
+        // and along e2. Each is farther from a's prototype, e1 + e2 (1 − cos 45° = 0.29),
+        // than b is (0.06): a robot a step off its demonstration looks like b there. The
+        // pair is decided on the pooled representation.
+        let (a0, a1, b) = pair([1.0, 0.0], [0.0, 1.0]);
+        let diverging =
+            ContrastHead::new(&[vec![&a0, &a1], vec![&b]], vec![pa.clone(), pb.clone()]);
+        assert!(diverging.active.is_empty(), "{:?}", diverging.active);
+        let f = 1.0 / (1.0 - 0.6);
+        assert!((diverging.pooled_factors[1] - f).abs() < 1e-5);
+        assert_eq!(diverging.pooled_factors[0], 0.0);
+        // In units of the pooled separation: ±1 for a query pooled like a class.
+        let s = diverging.scores(&b, &pa);
+        assert!(
+            (s[0] - 1.0).abs() < 1e-5 && (s[1] + 1.0).abs() < 1e-5,
+            "{s:?}"
+        );
+        let s = diverging.scores(&a0, &pb);
+        assert!((s[1] - 1.0).abs() < 1e-5, "{s:?}");
     }
 }

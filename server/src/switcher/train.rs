@@ -151,7 +151,7 @@ pub fn train(config: &SwitcherConfig, examples: &[Example<'_>]) -> Result<Traine
         }
         Method::Contrast => {
             let patches = ordered.iter().map(|(_, _, e)| e.patches.clone()).collect();
-            (contrast_head(patches, &classes, labels.len()), None)
+            (contrast_head(patches, &reps, &classes, labels.len()), None)
         }
         Method::Mean | Method::Concat | Method::Attn => (
             Head::Prototypes(class_prototypes(&reps, &classes, labels.len())),
@@ -215,20 +215,22 @@ impl TrainedClassifier {
 
     fn classify_unchecked(&self, query: &Embedding) -> (usize, Vec<f32>) {
         let rep = match &self.head {
-            Head::Prototypes(_) => representation(self.config.method, &self.config.attn, query),
-            Head::Mil(_) | Head::Contrast { .. } => Vec::new(),
+            Head::Prototypes(_) | Head::Contrast { .. } => {
+                representation(self.config.method, &self.config.attn, query)
+            }
+            Head::Mil(_) => Vec::new(),
         };
         self.classify_rep(query, &rep)
     }
 
-    /// The class and scores of `query`, whose representation is `rep` (unused by MIL and
-    /// `contrast`, which read the patch tokens).
+    /// The class and scores of `query`, whose representation is `rep` (unused by MIL, which
+    /// reads the patch tokens; `contrast` reads both).
     fn classify_rep(&self, query: &Embedding, rep: &[f32]) -> (usize, Vec<f32>) {
         match &self.head {
             Head::Prototypes(p) => nearest_prototype(rep, p),
             Head::Mil(m) => m.classify(&query.patches),
             Head::Contrast { whole, .. } => {
-                let s = whole.scores(&query.patches);
+                let s = whole.scores(&query.patches, rep);
                 (argmax(&s), s)
             }
         }
@@ -276,11 +278,11 @@ impl TrainedClassifier {
     /// Per class, the maximum similarity of `rep` to its examples taken within `time_align`
     /// of `t` (the nearest of them, as the [`Monitor`](super::Monitor) scores: a prototype
     /// of even three neighbouring frames blurs a branch that turns away quickly). The
-    /// `contrast` head instead contrasts the prototypes of those examples: it needs a
-    /// prototype per place, and three frames 50 ms apart see each place alike. `None`
-    /// (whole-window prototypes) when alignment is off, the times are unknown, the head is
-    /// MIL, or some class has no frame near `t`: scores of different kinds would not be
-    /// comparable.
+    /// `contrast` head instead contrasts the prototypes of those examples (patch tokens and
+    /// `attn` representations): it needs a prototype per place, and three frames 50 ms apart
+    /// see each place alike. `None` (whole-window prototypes) when alignment is off, the
+    /// times are unknown, the head is MIL, or some class has no frame near `t`: scores of
+    /// different kinds would not be comparable.
     fn aligned_scores(&self, query: &Embedding, rep: &[f32], t: u64) -> Option<Vec<f32>> {
         let k = u64::from(self.config.time_align?);
         let times = self.times.as_ref()?;
@@ -288,30 +290,29 @@ impl TrainedClassifier {
             return None;
         }
         let near = |ft: &u32| u64::from(*ft).abs_diff(t) <= k;
-        let mut members: Vec<Vec<&[f32]>> = vec![Vec::new(); self.labels.len()];
-        if let Head::Contrast { patches, .. } = &self.head {
-            for (((c, _), ft), p) in self.frames.iter().zip(times).zip(patches) {
-                if near(ft) {
-                    members[*c].push(p);
-                }
-            }
-            if members.iter().any(Vec::is_empty) {
-                return None;
-            }
-            let protos = members.iter().map(|m| prototype(m)).collect();
-            return Some(ContrastHead::new(protos).scores(&query.patches));
-        }
         // The anomaly detector keeps each class's representations in canonical order.
+        let mut members: Vec<Vec<&[f32]>> = vec![Vec::new(); self.labels.len()];
         let mut index_in_class = vec![0usize; self.labels.len()];
-        for ((c, _), ft) in self.frames.iter().zip(times) {
+        let mut near_examples = Vec::new();
+        for (i, ((c, _), ft)) in self.frames.iter().zip(times).enumerate() {
             let j = index_in_class[*c];
             index_in_class[*c] += 1;
             if near(ft) {
                 members[*c].push(&self.anomaly.reps[*c][j]);
+                near_examples.push(i);
             }
         }
         if members.iter().any(Vec::is_empty) {
             return None;
+        }
+        if let Head::Contrast { patches, .. } = &self.head {
+            let mut near_patches: Vec<Vec<&[f32]>> = vec![Vec::new(); self.labels.len()];
+            for i in near_examples {
+                near_patches[self.frames[i].0].push(&patches[i]);
+            }
+            let pooled = members.iter().map(|m| prototype(m)).collect();
+            let head = ContrastHead::new(&near_patches, pooled);
+            return Some(head.scores(&query.patches, rep));
         }
         Some(
             members
@@ -483,13 +484,18 @@ impl TrainedClassifier {
             }
             frames.push((c, Digest(r.array()?)));
         }
-        let head = match r.u8()? {
+        /// The head as stored: `contrast`'s needs the representations stored after it.
+        enum Stored {
+            Head(Head),
+            Contrast(Vec<Vec<f32>>),
+        }
+        let stored = match r.u8()? {
             0 => {
                 let p = r.matrix()?;
                 if p.len() != labels.len() {
                     return Err(corrupt("one prototype per class"));
                 }
-                Head::Prototypes(p)
+                Stored::Head(Head::Prototypes(p))
             }
             1 => {
                 let (din, hidden, classes) = (r.u32()?, r.u32()?, r.u32()?);
@@ -498,25 +504,25 @@ impl TrainedClassifier {
                 if classes != labels.len() || din != DIM {
                     return Err(corrupt("MIL sizes do not fit the labels"));
                 }
-                Head::Mil(
+                Stored::Head(Head::Mil(
                     MilModel::from_parts(din, hidden, classes, params)
                         .ok_or_else(|| corrupt("MIL parameter count"))?,
-                )
+                ))
             }
             2 => {
                 let p = r.matrix()?;
                 if p.len() != frames.len() || p.iter().any(|r| r.len() != PATCHES * DIM) {
                     return Err(corrupt("one set of patch tokens per training example"));
                 }
-                let classes: Vec<usize> = frames.iter().map(|(c, _)| *c).collect();
-                contrast_head(p, &classes, labels.len())
+                // Built once the anomaly detector's `attn` representations are read.
+                Stored::Contrast(p)
             }
             h => return Err(corrupt(format!("head {h}"))),
         };
-        let head_fits = match &head {
-            Head::Prototypes(_) => !matches!(method, Method::Mil | Method::Contrast),
-            Head::Mil(_) => method == Method::Mil,
-            Head::Contrast { .. } => method == Method::Contrast,
+        let head_fits = match &stored {
+            Stored::Head(Head::Prototypes(_)) => !matches!(method, Method::Mil | Method::Contrast),
+            Stored::Head(Head::Mil(_)) => method == Method::Mil,
+            Stored::Head(Head::Contrast { .. }) | Stored::Contrast(_) => method == Method::Contrast,
         };
         if !head_fits {
             return Err(corrupt(format!(
@@ -525,9 +531,23 @@ impl TrainedClassifier {
             )));
         }
         let mut reps = Vec::with_capacity(labels.len());
-        for _ in 0..labels.len() {
-            reps.push(r.matrix()?);
+        for c in 0..labels.len() {
+            let class = r.matrix()?;
+            // A time-aligned decision finds an example's representation by its place in its
+            // class.
+            if class.len() != frames.iter().filter(|(k, _)| *k == c).count() {
+                return Err(corrupt("one representation per training example"));
+            }
+            reps.push(class);
         }
+        let head = match stored {
+            Stored::Head(h) => h,
+            Stored::Contrast(p) => {
+                let classes: Vec<usize> = frames.iter().map(|(c, _)| *c).collect();
+                let pooled: Vec<Vec<f32>> = reps.iter().flatten().cloned().collect();
+                contrast_head(p, &pooled, &classes, labels.len())
+            }
+        };
         let thresholds = r.f32s(labels.len())?;
         let train_accuracy = r.f32()?;
         let loss = r.f64()?;
@@ -557,13 +577,21 @@ impl TrainedClassifier {
     }
 }
 
-/// The `contrast` head of these examples' patch tokens (`classes[i]`: example `i`'s class):
-/// each class's prototype is the mean of its examples' tokens.
-fn contrast_head(patches: Vec<Vec<f32>>, classes: &[usize], n_classes: usize) -> Head {
-    Head::Contrast {
-        whole: ContrastHead::new(class_prototypes(&patches, classes, n_classes)),
-        patches,
+/// The `contrast` head of these examples' patch tokens and `attn` representations (`reps`;
+/// `classes[i]`: example `i`'s class): each class's prototypes are the means of its
+/// examples' tokens and representations.
+fn contrast_head(
+    patches: Vec<Vec<f32>>,
+    reps: &[Vec<f32>],
+    classes: &[usize],
+    n_classes: usize,
+) -> Head {
+    let mut examples: Vec<Vec<&[f32]>> = vec![Vec::new(); n_classes];
+    for (p, c) in patches.iter().zip(classes) {
+        examples[*c].push(p);
     }
+    let whole = ContrastHead::new(&examples, class_prototypes(reps, classes, n_classes));
+    Head::Contrast { whole, patches }
 }
 
 /// Per class, the [`prototype`] of its rows (`classes[i]`: row `i`'s class), summed in row
