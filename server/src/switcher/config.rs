@@ -152,11 +152,12 @@ pub struct SwitcherConfig {
 impl Default for SwitcherConfig {
     fn default() -> Self {
         SwitcherConfig {
-            // `contrast`, not the paper's best head (DINOv2 small attn): with distractors on a
-            // dwell it decides 90–100 % of the frames where `attn` decides 34–65 %, and where
-            // successors turn apart inside the window it decides those pairs on `attn`'s
-            // representation, so the demo passes with it (README, "The paper's experiments").
-            method: Method::Contrast,
+            // The paper's best head (DINOv2 small attn). `contrast` decides far better with
+            // distractors and passes the demo, but with it as the default an end-to-end test
+            // (`tests/sessions_grpc.rs`, four robots) hung twice in sled's final flush when
+            // the store was dropped after a background retraining (12 Dec 2026, cause not
+            // found yet; its classifier blobs are ~250× larger), so it stays opt-in.
+            method: Method::Attn,
             attn: AttnConfig::default(),
             percentile_keep: 0.1,
             seed: 0,
