@@ -2,7 +2,9 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use rand::{Rng, SeedableRng};
@@ -10,7 +12,7 @@ use seeswitch_migrations::Schema;
 use seeswitch_server::codec::{self, Envelope};
 use seeswitch_server::graph::TaskEvent;
 use seeswitch_server::principals;
-use seeswitch_server::projection::Projection;
+use seeswitch_server::projection::{every_core, Projection};
 use seeswitch_server::store::backup;
 use seeswitch_server::store::{
     verify, BlobStore, EventStore, ExpectedVersion, RecordedEvent, SledStore, StoreOptions,
@@ -214,9 +216,18 @@ fn run_verify(dir: &Path) -> anyhow::Result<()> {
     let schema = Schema::seeswitch();
     let report = verify(&*store, &*store, &|e| decode_check(&schema, e));
     // Decoding each event alone does not show that the domain accepts them in order: fold
-    // every task too, on every core (no snapshots are kept).
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let folded = Projection::new(store.clone(), 0).rebuild_all(threads, &|_| {});
+    // every task too, on every core (no snapshots are kept), with a log line every few
+    // seconds on a large store.
+    let (done, last_line) = (AtomicU64::new(0), Mutex::new(Instant::now()));
+    let progress = |events: u64| {
+        let done = done.fetch_add(events, Ordering::Relaxed) + events;
+        let mut last = last_line.lock().unwrap_or_else(|p| p.into_inner());
+        if last.elapsed() >= Duration::from_secs(5) {
+            *last = Instant::now();
+            tracing::info!(done, of = report.events, "folding every task graph");
+        }
+    };
+    let folded = Projection::new(store.clone(), 0).rebuild_all(every_core(), &progress);
     println!("store {}", dir.display());
     println!("  events  {}", report.events);
     println!("  streams {}", report.streams);
@@ -255,7 +266,14 @@ fn append_loop(dir: &Path, count: u64) -> anyhow::Result<()> {
     let mut out = std::io::stdout().lock();
     for i in 0..count {
         // A frame-sized blob, then an event that references it: the pair a robot writes.
-        let mut frame = vec![0u8; rng.gen_range(1024..32 * 1024)];
+        // Every 16th is a classifier-sized blob instead, which the store keeps as a file.
+        let len = if i % 16 == 15 {
+            let large = StoreOptions::default().large_blob_bytes;
+            rng.gen_range(large + 1..2 * large)
+        } else {
+            rng.gen_range(1024..32 * 1024)
+        };
+        let mut frame = vec![0u8; len];
         rng.fill(&mut frame[..]);
         let digest = store.put_blob(&frame)?;
         let id = format!("probe-{run:016x}-{i}");

@@ -76,6 +76,11 @@ pub enum ProjectionError {
     },
 }
 
+/// The threads [`Projection::rebuild_all`] needs to use every core (1 where unknown).
+pub fn every_core() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
 /// Rebuilds task graphs from a store, keeping snapshots every `snapshot_every` events.
 pub struct Projection {
     store: Arc<dyn EventStore>,

@@ -21,7 +21,7 @@ use seeswitch_server::graph::{
     AnomalyId, BranchIds, Command, DsId, Modality, PartId, Recording, RecordingId,
     RecoveryDemonstration, TaskEvent, TaskGraph, TaskId,
 };
-use seeswitch_server::projection::{AsOf, Projection};
+use seeswitch_server::projection::{every_core, AsOf, Projection};
 use seeswitch_server::store::{
     try_visit_stream, BlobStore, EventStore, ExpectedVersion, NewEvent, SledStore, StoreOptions,
 };
@@ -38,8 +38,8 @@ pub struct GraphBenchArgs {
     /// Events per task stream.
     #[arg(long, default_value_t = 10_000)]
     pub stream_events: u64,
-    /// Snapshot interval of the snapshotting projection.
-    #[arg(long, default_value_t = 1000)]
+    /// Snapshot interval of the snapshotting projection (default: the server's).
+    #[arg(long, default_value_t = seeswitch_server::api::SNAPSHOT_EVERY)]
     pub snapshot_every: u64,
     /// Random versions timed with snapshots (a tenth of them, at least 10, without).
     #[arg(long, default_value_t = 200)]
@@ -81,7 +81,7 @@ pub fn run(a: GraphBenchArgs) -> anyhow::Result<()> {
     // Replay: the whole of every stream, through the projection (read + decode + apply), on
     // one thread and then on every core (tasks are independent folds).
     let plain = Projection::new(events.clone(), 0);
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = every_core();
     let replay = |threads: usize| -> anyhow::Result<f64> {
         let t = Instant::now();
         let (_, replayed) = plain.rebuild_all(threads, &|_| {})?;

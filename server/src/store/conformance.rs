@@ -22,10 +22,20 @@ pub(super) fn memory() -> Backend<MemoryStore> {
 }
 
 pub(super) fn sled() -> Backend<SledStore> {
+    sled_with(StoreOptions::default().large_blob_bytes)
+}
+
+/// The sled store with every blob but the empty one a file beside its log.
+pub(super) fn sled_blob_files() -> Backend<SledStore> {
+    sled_with(0)
+}
+
+fn sled_with(large_blob_bytes: usize) -> Backend<SledStore> {
     let dir = tempfile::tempdir().unwrap();
     let opts = StoreOptions {
         limits: small_limits(),
         cache_bytes: 16 << 20,
+        large_blob_bytes,
         ..StoreOptions::default()
     };
     Backend {
@@ -646,6 +656,7 @@ macro_rules! suite {
 
 suite!(memory_store, memory);
 suite!(sled_store, sled);
+suite!(sled_store_blob_files, sled_blob_files);
 
 #[test]
 fn sled_detects_corrupt_records_and_survives_reopen() {

@@ -15,6 +15,7 @@
 mod append;
 pub mod backup;
 mod blob;
+mod blob_files;
 #[cfg(test)]
 mod conformance;
 mod memory;

@@ -8,7 +8,8 @@
 //! | `S` stream NUL version (u64 BE) | position (u64 BE) |
 //! | `I` event id | position (u64 BE) |
 //!
-//! and blobs in the tree `blobs`, keyed by digest.
+//! and blobs in the tree `blobs`, keyed by digest; blobs over
+//! [`StoreOptions::large_blob_bytes`] are files instead (`blob_files`, which says why).
 //!
 //! Writes go through one writer thread that takes every append waiting in its queue, applies
 //! them one by one and then flushes once for the whole group (group commit): N concurrent
@@ -22,7 +23,8 @@
 //! the file's size, so alone it survives kill -9 but not a power cut. One `fdatasync` per
 //! group commit closes that gap.
 //! Invariant: a blob is inserted before any event that references it is planned, and sled
-//! recovers a prefix of its single log, so a recovered event's blobs are recovered too.
+//! recovers a prefix of its single log, so a recovered event's blobs are recovered too (a
+//! large blob's file is on disk before `put_blob` returns).
 
 use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -35,6 +37,7 @@ use seeswitch_proto::v1::StoredEvent;
 use tokio::sync::watch;
 
 use super::append::{self, LogView, Plan};
+use super::blob_files::BlobFiles;
 use super::{
     blob, AppendResult, BlobStore, Direction, EventStore, EventView, ExpectedVersion, Limits,
     NewEvent, RecordedEvent, StoreError,
@@ -59,6 +62,8 @@ pub struct StoreOptions {
     pub max_group: usize,
     /// sled's page cache, in bytes.
     pub cache_bytes: u64,
+    /// Blobs longer than this are kept as files beside sled's log, not in it.
+    pub large_blob_bytes: usize,
 }
 
 impl Default for StoreOptions {
@@ -67,6 +72,8 @@ impl Default for StoreOptions {
             limits: Limits::default(),
             max_group: 512,
             cache_bytes: 512 << 20,
+            // Frames and `attn` classifiers stay well under it; `contrast` classifiers do not.
+            large_blob_bytes: 1 << 20,
         }
     }
 }
@@ -82,7 +89,7 @@ struct Shared {
     db: sled::Db,
     /// sled's log file, kept open to `fdatasync` it after each flush.
     log_file: std::fs::File,
-    blobs: sled::Tree,
+    blobs: Blobs,
     limits: Limits,
     /// One past the last durable position.
     durable: AtomicU64,
@@ -247,18 +254,53 @@ fn write_records(db: &sled::Db, recorded: &[RecordedEvent]) -> Result<(), StoreE
     db.apply_batch(batch).map_err(backend)
 }
 
-/// sled's database in `path` with the store's settings, its blob tree, and its log file.
+/// Where a store's blobs are: small ones in a sled tree, large ones in files.
+struct Blobs {
+    tree: sled::Tree,
+    files: BlobFiles,
+    large_bytes: usize,
+}
+
+impl Blobs {
+    /// Stores `bytes` (not flushed: see the module's invariant) and returns their digest.
+    fn put(&self, bytes: &[u8]) -> Result<Digest, StoreError> {
+        let d = Digest::of(bytes);
+        if bytes.len() > self.large_bytes {
+            self.files.put(&d, bytes)?;
+        } else if !self.tree.contains_key(d.as_bytes()).map_err(backend)? {
+            self.tree.insert(d.as_bytes(), bytes).map_err(backend)?;
+        }
+        Ok(d)
+    }
+
+    fn get(&self, digest: &Digest) -> Result<Option<Vec<u8>>, StoreError> {
+        match self.tree.get(digest.as_bytes()).map_err(backend)? {
+            Some(b) => blob::check_blob(digest, b.to_vec()).map(Some),
+            None => self.files.get(digest),
+        }
+    }
+
+    fn has(&self, digest: &Digest) -> Result<bool, StoreError> {
+        Ok(self.tree.contains_key(digest.as_bytes()).map_err(backend)? || self.files.has(digest))
+    }
+}
+
+/// sled's database in `path` with the store's settings, its blobs, and its log file.
 fn open_db(
     path: &std::path::Path,
     options: &StoreOptions,
-) -> Result<(sled::Db, sled::Tree, std::fs::File), StoreError> {
+) -> Result<(sled::Db, Blobs, std::fs::File), StoreError> {
     let db = sled::Config::new()
         .path(path)
         .cache_capacity(options.cache_bytes)
         .mode(sled::Mode::HighThroughput)
         .open()
         .map_err(backend)?;
-    let blobs = db.open_tree("blobs").map_err(backend)?;
+    let blobs = Blobs {
+        tree: db.open_tree("blobs").map_err(backend)?,
+        files: BlobFiles::open(path.join("large-blobs"))?,
+        large_bytes: options.large_blob_bytes,
+    };
     // sled 0.34 keeps its whole log in the file `db` of its directory.
     let log_file = std::fs::File::open(path.join("db"))
         .map_err(|e| StoreError::Backend(format!("cannot open sled's log file to sync it: {e}")))?;
@@ -282,10 +324,7 @@ impl LogView for WriterView<'_> {
         self.0.event_at(position)
     }
     fn has_blob(&self, digest: &Digest) -> Result<bool, StoreError> {
-        self.0
-            .blobs
-            .contains_key(digest.as_bytes())
-            .map_err(backend)
+        self.0.blobs.has(digest)
     }
 }
 
@@ -559,7 +598,7 @@ impl SledStore {
         blobs: impl IntoIterator<Item = Result<Vec<u8>, StoreError>>,
         events: impl IntoIterator<Item = Result<RecordedEvent, StoreError>>,
     ) -> Result<u64, StoreError> {
-        let (db, blob_tree, log_file) = open_db(path.as_ref(), &options)?;
+        let (db, blob_area, log_file) = open_db(path.as_ref(), &options)?;
         if db.scan_prefix([EVENT]).next().is_some() {
             return Err(StoreError::Invalid(format!(
                 "{} already holds events: restore into an empty directory",
@@ -567,10 +606,7 @@ impl SledStore {
             )));
         }
         for b in blobs {
-            let b = b?;
-            blob_tree
-                .insert(Digest::of(&b).as_bytes(), b)
-                .map_err(backend)?;
+            blob_area.put(&b?)?;
         }
         let mut next_version: std::collections::HashMap<String, u64> = Default::default();
         let (mut next, mut last_us) = (0u64, i64::MIN);
@@ -591,7 +627,7 @@ impl SledStore {
                 return Err(bad("recorded before the event ahead of it".into()));
             }
             for d in &e.event.blob_refs {
-                if !blob_tree.contains_key(d.as_bytes()).map_err(backend)? {
+                if !blob_area.has(d)? {
                     return Err(bad(format!("references blob {d}, which is missing")));
                 }
             }
@@ -792,33 +828,15 @@ impl BlobStore for SledStore {
                 limit,
             });
         }
-        let d = Digest::of(bytes);
         // Not flushed here: the flush of the first event that references it makes it durable.
-        if !self
-            .shared
-            .blobs
-            .contains_key(d.as_bytes())
-            .map_err(backend)?
-        {
-            self.shared
-                .blobs
-                .insert(d.as_bytes(), bytes)
-                .map_err(backend)?;
-        }
-        Ok(d)
+        self.shared.blobs.put(bytes)
     }
 
     fn get_blob(&self, digest: &Digest) -> Result<Option<Vec<u8>>, StoreError> {
-        let bytes = self.shared.blobs.get(digest.as_bytes()).map_err(backend)?;
-        bytes
-            .map(|b| blob::check_blob(digest, b.to_vec()))
-            .transpose()
+        self.shared.blobs.get(digest)
     }
 
     fn has_blob(&self, digest: &Digest) -> Result<bool, StoreError> {
-        self.shared
-            .blobs
-            .contains_key(digest.as_bytes())
-            .map_err(backend)
+        self.shared.blobs.has(digest)
     }
 }

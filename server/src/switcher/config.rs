@@ -152,12 +152,11 @@ pub struct SwitcherConfig {
 impl Default for SwitcherConfig {
     fn default() -> Self {
         SwitcherConfig {
-            // The paper's best head (DINOv2 small attn). `contrast` decides far better with
-            // distractors and passes the demo, but with it as the default an end-to-end test
-            // (`tests/sessions_grpc.rs`, four robots) hung twice in sled's final flush when
-            // the store was dropped after a background retraining (12 Dec 2026, cause not
-            // found yet; its classifier blobs are ~250× larger), so it stays opt-in.
-            method: Method::Attn,
+            // Not the paper's best head (DINOv2 small attn): `contrast` decides far better
+            // when the scene holds objects the demonstrations did not, and passes the demo
+            // (README, "The paper's experiments"). Its classifiers hold every training frame's
+            // patch tokens (~10 MB a DS), which the store keeps as files (`blob_files`).
+            method: Method::Contrast,
             attn: AttnConfig::default(),
             percentile_keep: 0.1,
             seed: 0,

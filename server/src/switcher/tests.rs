@@ -293,13 +293,10 @@ fn switcher_heads_on_constructed_embeddings_give_known_answers() {
         (scores[0] - 1.0).abs() < 1e-6 && scores[1].abs() < 1e-6,
         "{scores:?}"
     );
-    // Contrast: the query is x wherever x and y differ, a margin of one separation for x and
-    // minus one for y.
-    let contrast_cfg = SwitcherConfig {
-        method: Method::Contrast,
-        ..SwitcherConfig::default()
-    };
-    let contrast = train(&contrast_cfg, &ex).unwrap();
+    // Contrast, the default: the query is x wherever x and y differ, a margin of one
+    // separation for x and minus one for y.
+    assert_eq!(SwitcherConfig::default().method, Method::Contrast);
+    let contrast = train(&SwitcherConfig::default(), &ex).unwrap();
     let (_, scores) = contrast.classify(&make(0, 1)).unwrap();
     assert!(
         (scores[0] - 1.0).abs() < 1e-5 && (scores[1] + 1.0).abs() < 1e-5,
