@@ -389,7 +389,7 @@ pub(super) enum Op {
 
 pub(super) fn op() -> impl Strategy<Value = Op> {
     prop_oneof![
-        4 => (0u8..3, 1u8..4, 0u8..4).prop_map(|(stream, n, expect)| Op::Append { stream, n, expect }),
+        4 => (0u8..4, 1u8..4, 0u8..4).prop_map(|(stream, n, expect)| Op::Append { stream, n, expect }),
         1 => any::<usize>().prop_map(|which| Op::Retry { which }),
     ]
 }
@@ -401,7 +401,8 @@ pub(super) fn model_check<S: EventStore>(s: &S, ops: &[Op]) {
     for (k, op) in ops.iter().enumerate() {
         match op {
             Op::Append { stream, n, expect } => {
-                let stream = format!("s{stream}");
+                // Names that extend one another, to try the index's stream boundaries.
+                let stream = ["s", "s0", "s\u{1}", "t"][*stream as usize].to_string();
                 let actual = model.iter().filter(|(st, _)| *st == stream).count() as u64;
                 let truth = actual.checked_sub(1);
                 let expected = match expect {
@@ -446,6 +447,12 @@ pub(super) fn model_check<S: EventStore>(s: &S, ops: &[Op]) {
         .map(|e| (e.stream, e.event.id))
         .collect();
     assert_eq!(log, model);
+    let mut count: std::collections::BTreeMap<String, u64> = Default::default();
+    for (stream, _) in &model {
+        *count.entry(stream.clone()).or_default() += 1;
+    }
+    let last: Vec<(String, u64)> = count.into_iter().map(|(s, n)| (s, n - 1)).collect();
+    assert_eq!(s.streams().unwrap(), last);
     check_log_invariants(s);
 }
 

@@ -788,23 +788,31 @@ impl EventStore for SledStore {
     }
 
     fn streams(&self) -> Result<Vec<(String, u64)>, StoreError> {
+        // One seek per stream, not a scan of every index entry: after a stream's keys
+        // (`S` name NUL version) come the next stream's, at or after `S` name 0x01, as names
+        // hold no NUL. A million-event log of 100 streams is 100 seeks.
         let durable = self.shared.durable.load(Ordering::Acquire);
         let mut out: Vec<(String, u64)> = Vec::new();
-        for entry in self.shared.db.scan_prefix([STREAM]) {
-            let (k, v) = entry.map_err(backend)?;
-            if read_u64(&v, "stream index")? >= durable {
-                continue;
+        let mut from = vec![STREAM];
+        while let Some(entry) = self.shared.db.range(from.as_slice()..).next() {
+            let (k, _) = entry.map_err(backend)?;
+            if k.first() != Some(&STREAM) {
+                break;
             }
-            let name = &k[1..k.len() - 9];
-            let name = std::str::from_utf8(name).map_err(|_| StoreError::Corrupt {
-                location: "stream index".into(),
-                reason: "stream name is not UTF-8".into(),
-            })?;
-            let version = read_u64(&k[k.len() - 8..], "stream index")?;
-            match out.last_mut() {
-                Some((n, v)) if n == name => *v = version,
-                _ => out.push((name.to_string(), version)),
+            let name = k
+                .len()
+                .checked_sub(9)
+                .filter(|end| *end >= 1 && k[*end] == 0)
+                .and_then(|end| std::str::from_utf8(&k[1..end]).ok())
+                .ok_or_else(|| StoreError::Corrupt {
+                    location: "stream index".into(),
+                    reason: "a key is not a UTF-8 stream name, NUL and version".into(),
+                })?;
+            if let Some(version) = self.shared.last_stream_version(name, durable)? {
+                out.push((name.to_string(), version));
             }
+            from = stream_prefix(name);
+            *from.last_mut().expect("a prefix ends in NUL") = 1;
         }
         Ok(out)
     }
