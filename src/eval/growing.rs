@@ -184,6 +184,10 @@ struct ClassResult {
     frames: usize,
     successful_executions: usize,
     executions: usize,
+    /// How many of its test frames were given each competing class, in the order of the
+    /// head's classes (this class's entry is `correct_frames`): its row of the confusion
+    /// matrix, to see which classes it is mistaken for.
+    predicted: Vec<usize>,
 }
 
 /// One head at one class count.
@@ -352,11 +356,16 @@ fn evaluate(
             frames: 0,
             successful_executions: 0,
             executions: s.executions.len(),
+            predicted: vec![0; k],
         };
         for exec in &s.executions {
             let mut correct = 0;
             for j in 0..exec.images.len() {
-                correct += usize::from(predict(exec, j)? == truth);
+                let class = predict(exec, j)?;
+                correct += usize::from(class == truth);
+                *r.predicted
+                    .get_mut(class)
+                    .context("a head answered a class it was not trained on")? += 1;
             }
             r.correct_frames += correct;
             r.frames += exec.images.len();

@@ -79,6 +79,16 @@ impl BlobFiles {
     pub(super) fn has(&self, digest: &Digest) -> bool {
         self.path(digest).exists()
     }
+
+    /// Bytes the folder's files occupy.
+    pub(super) fn bytes(&self) -> Result<u64, StoreError> {
+        let mut total = 0;
+        for entry in std::fs::read_dir(&self.dir).map_err(io(&self.dir))? {
+            let meta = entry.and_then(|e| e.metadata()).map_err(io(&self.dir))?;
+            total += meta.len();
+        }
+        Ok(total)
+    }
 }
 
 fn io(path: &Path) -> impl Fn(std::io::Error) -> StoreError + '_ {
@@ -107,6 +117,7 @@ mod tests {
             .map(|e| e.unwrap().file_name())
             .collect();
         assert_eq!(names, vec![std::ffi::OsString::from(d.to_hex())]);
+        assert_eq!(files.bytes().unwrap(), 3000);
         // A file whose bytes changed on disk is reported, not returned.
         std::fs::write(files.path(&d), b"bit rot").unwrap();
         assert!(matches!(files.get(&d), Err(StoreError::Corrupt { .. })));

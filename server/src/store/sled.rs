@@ -646,9 +646,9 @@ impl SledStore {
         Ok(next)
     }
 
-    /// Bytes the store occupies on disk.
+    /// Bytes the store occupies on disk: sled's files and the large blobs beside them.
     pub fn size_on_disk(&self) -> Result<u64, StoreError> {
-        self.shared.db.size_on_disk().map_err(backend)
+        Ok(self.shared.db.size_on_disk().map_err(backend)? + self.shared.blobs.files.bytes()?)
     }
 
     /// Overwrites the stored record at `position` with `bytes`, bypassing every check: only for
