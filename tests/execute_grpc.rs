@@ -186,7 +186,33 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     };
     assert_eq!(shape(&before), shape(&after));
     assert!(after.version > before.version);
+
+    // One more Refine, and the server stops at once: a stopping server waits for the
+    // retraining it started, so its classifier is in the log when `stop` returns (without
+    // `Background::drain` in `serve_with`, this count is one short).
+    let retrainings = |store: &seeswitch_server::store::SledStore| {
+        use seeswitch_server::store::{Direction, EventStore};
+        let all = store
+            .read_stream("peg", 0, Direction::Forward, usize::MAX)
+            .unwrap();
+        all.iter()
+            .filter(|e| e.event.event_type == "SwitcherRetrained")
+            .count()
+    };
+    let store = server.store.clone();
+    let before_run = retrainings(&store);
+    let mut requests = vec![req(Msg::Open(open("run-6")))];
+    requests.extend((0..=flag_after).map(obs));
+    requests.push(command(UserCommandKind::Anomaly));
+    requests.push(command(UserCommandKind::Approve));
+    requests.extend((flag_after + 1..45).map(obs));
+    let answers = exchange(&server.robot("arm-1"), requests).await;
+    assert_eq!(
+        answers.last().unwrap().as_ref().unwrap().rollout,
+        "run-6-rollout"
+    );
     server.stop().await;
+    assert_eq!(retrainings(&store), before_run + 1);
 }
 
 /// Streams `requests` into one session and collects what comes back (directives or errors).

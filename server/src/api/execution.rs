@@ -14,7 +14,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
 use super::convert::{actor_of, command_id, task_id};
-use super::{blocking, AppState};
+use super::{blocking, AppState, Background};
 use crate::execution::record::Outcome;
 use crate::execution::{Engine, ExecError, Observed, Session, StepOutcome, RESUME_GRACE};
 use crate::graph::{DsId, TaskId};
@@ -160,13 +160,14 @@ async fn resume_session(
 fn park(
     engine: Arc<Engine>,
     metrics: Arc<Metrics>,
+    background: Background,
     task: TaskId,
     session: Session,
     mut closing: tokio::sync::watch::Receiver<bool>,
 ) {
     let id = session.id().to_string();
     let generation = engine.park(session);
-    tokio::spawn(async move {
+    background.clone().spawn(async move {
         let outcome = tokio::select! {
             _ = tokio::time::sleep(RESUME_GRACE) => Outcome::Abandoned,
             _ = closing.wait_for(|c| *c) => Outcome::Shutdown,
@@ -175,7 +176,8 @@ fn park(
             return; // resumed
         };
         let why = "the connection dropped and the robot did not resume";
-        if let Err(status) = finish(engine, metrics, task, session, outcome, why).await {
+        if let Err(status) = finish(engine, metrics, &background, task, session, outcome, why).await
+        {
             tracing::error!(session = id, %status, "storing an abandoned session failed");
         }
     });
@@ -186,6 +188,7 @@ fn park(
 async fn finish(
     engine: Arc<Engine>,
     metrics: Arc<Metrics>,
+    background: &Background,
     task: TaskId,
     session: Session,
     outcome: Outcome,
@@ -195,7 +198,7 @@ async fn finish(
     let reason = reason.to_string();
     let (rollout, retrain) =
         blocking(move || e.finish(session, outcome, &reason).map_err(exec_status)).await?;
-    schedule_retraining(engine, metrics, task, retrain);
+    schedule_retraining(engine, metrics, background, task, retrain);
     Ok(rollout.map(|r| r.to_string()).unwrap_or_default())
 }
 
@@ -203,12 +206,13 @@ async fn finish(
 pub(super) fn schedule_retraining(
     engine: Arc<Engine>,
     metrics: Arc<Metrics>,
+    background: &Background,
     task: TaskId,
     dss: Vec<DsId>,
 ) {
     for ds in dss {
         let (engine, metrics, task) = (engine.clone(), metrics.clone(), task.clone());
-        tokio::task::spawn_blocking(move || {
+        background.spawn_blocking(move || {
             let started = std::time::Instant::now();
             if let Err(e) = engine.retrain(&task, &ds) {
                 tracing::error!(task = %task, ds = %ds, error = %e, "retraining failed");
@@ -282,8 +286,9 @@ impl execution_server::Execution for ExecutionService {
         let closing_rx = self.state.closing.subscribe();
         let mut closing = closing_rx.clone();
         let metrics = self.state.metrics.clone();
+        let background = self.state.background.clone();
         let active = metrics.session();
-        tokio::spawn(async move {
+        self.state.background.spawn(async move {
             let _active = active;
             let mut failure = None;
             let mut outcome = Outcome::Stopped;
@@ -301,7 +306,7 @@ impl execution_server::Execution for ExecutionService {
                     Ok(None) => break,
                     Err(status) if !session.done() => {
                         tracing::warn!(session = session.id(), %status, "stream dropped; the session waits for its robot to resume");
-                        park(engine, metrics, task, session, closing_rx);
+                        park(engine, metrics, background, task, session, closing_rx);
                         return;
                     }
                     Err(_) => break,
@@ -340,7 +345,7 @@ impl execution_server::Execution for ExecutionService {
                                 }
                                 if tx.send(Ok(d)).await.is_err() && !done {
                                     // The robot stopped listening: treat it as a drop.
-                                    park(engine, metrics, task, session, closing_rx);
+                                    park(engine, metrics, background, task, session, closing_rx);
                                     return;
                                 }
                                 if done {
@@ -399,7 +404,7 @@ impl execution_server::Execution for ExecutionService {
                 outcome = Outcome::Done;
             }
             let reason = reason.unwrap_or_default();
-            match finish(engine, metrics, task, session, outcome, &reason).await {
+            match finish(engine, metrics, &background, task, session, outcome, &reason).await {
                 Ok(rollout) => {
                     if let Some(f) = failure {
                         let _ = tx.send(Err(f)).await;

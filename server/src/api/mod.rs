@@ -3,6 +3,7 @@
 
 mod admin;
 pub mod auth;
+mod background;
 mod convert;
 mod execution;
 mod history;
@@ -13,6 +14,7 @@ mod teaching;
 
 pub use admin::AdminService;
 pub use auth::{AuthLayer, CallLimits};
+pub use background::Background;
 pub use convert::graph_to_pb;
 pub use execution::ExecutionService;
 pub use history::HistoryService;
@@ -64,6 +66,8 @@ pub struct AppState {
     /// Flips to `true` when the server shuts down, so long-lived streams (subscriptions,
     /// execution sessions) end cleanly instead of holding the shutdown open.
     closing: tokio::sync::watch::Sender<bool>,
+    /// What requests started and did not await; drained when the server stops.
+    background: Background,
 }
 
 impl AppState {
@@ -82,6 +86,7 @@ impl AppState {
             blobs: store,
             engine: None,
             closing: tokio::sync::watch::channel(false).0,
+            background: Background::default(),
         }
     }
 
@@ -159,7 +164,8 @@ pub async fn serve(
 }
 
 /// Serves every service on a bound listener until `shutdown` resolves; in-flight calls (and
-/// the appends they make) finish first, long-lived streams are ended. Every `seeswitch.v1`
+/// the appends they make) finish first, long-lived streams are ended, and the background
+/// work (sessions storing their rollouts, retraining) is waited for. Every `seeswitch.v1`
 /// call passes the [`AuthLayer`]; health and reflection are open. (The caller binds, so it
 /// can report a taken port and tests can bind port 0.)
 pub async fn serve_with(
@@ -217,6 +223,7 @@ pub async fn serve_with(
         builder = builder.tls_config(config)?;
     }
     let closing = state.closing.clone();
+    let background = state.background.clone();
     let history = HistoryService::new(state.store.clone(), closing.subscribe());
     let auth = AuthLayer::new(
         state.principals.clone(),
@@ -253,5 +260,6 @@ pub async fn serve_with(
             },
         )
         .await?;
+    background.drain().await;
     Ok(())
 }

@@ -102,6 +102,7 @@ impl TeachingService {
             super::execution::schedule_retraining(
                 engine.clone(),
                 self.state.metrics.clone(),
+                &self.state.background,
                 task,
                 dss,
             );
