@@ -147,12 +147,16 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     };
     let command = |kind: UserCommandKind| req(Msg::Command(UserCommand { kind: kind as i32 }));
     let flag_after = t as u64 + 2;
-    let mut requests = vec![req(Msg::Open(open("run-5")))];
-    requests.extend((0..=flag_after).map(obs));
-    requests.push(command(UserCommandKind::Anomaly));
-    requests.push(command(UserCommandKind::Approve));
-    requests.extend((flag_after + 1..45).map(obs));
-    let answers = exchange(&server.robot("arm-1"), requests).await;
+    // A session that flags the view inside the window and then approves it.
+    let refine = |session: &str| {
+        let mut requests = vec![req(Msg::Open(open(session)))];
+        requests.extend((0..=flag_after).map(obs));
+        requests.push(command(UserCommandKind::Anomaly));
+        requests.push(command(UserCommandKind::Approve));
+        requests.extend((flag_after + 1..45).map(obs));
+        requests
+    };
+    let answers = exchange(&server.robot("arm-1"), refine("run-5")).await;
     let last = answers.last().unwrap().as_ref().unwrap();
     assert_eq!(last.rollout, "run-5-rollout", "{answers:?}");
     let retrained = tokio::time::timeout(Duration::from_secs(300), async {
@@ -201,12 +205,7 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     };
     let store = server.store.clone();
     let before_run = retrainings(&store);
-    let mut requests = vec![req(Msg::Open(open("run-6")))];
-    requests.extend((0..=flag_after).map(obs));
-    requests.push(command(UserCommandKind::Anomaly));
-    requests.push(command(UserCommandKind::Approve));
-    requests.extend((flag_after + 1..45).map(obs));
-    let answers = exchange(&server.robot("arm-1"), requests).await;
+    let answers = exchange(&server.robot("arm-1"), refine("run-6")).await;
     assert_eq!(
         answers.last().unwrap().as_ref().unwrap().rollout,
         "run-6-rollout"
