@@ -14,7 +14,7 @@ mod teaching;
 
 pub use admin::AdminService;
 pub use auth::{AuthLayer, CallLimits};
-pub use background::Background;
+use background::Background;
 pub use convert::graph_to_pb;
 pub use execution::ExecutionService;
 pub use history::HistoryService;
