@@ -7,7 +7,8 @@
 //! and rollouts on the successors, most refined into training data (raise + dismiss). Streams
 //! are kept to thousands of events because projection snapshots are whole in-memory graphs:
 //! one stream of a million such events would hold ~1000 snapshots of a graph of ~10^5
-//! recordings (tens of GB). Events are written in big batches, not one command per append.
+//! recordings (tens of GB). Events are written in big batches (`--append-events`), not one
+//! command per append; the store packs them alike either way (`--pack-events`).
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -47,9 +48,16 @@ pub struct GraphBenchArgs {
     /// A small run (50 000 events, 50 versions) to check the benchmark itself.
     #[arg(long)]
     pub quick: bool,
+    /// Events per append while writing the log (at most 10 000). A live server's appends
+    /// carry 1–4; each append waits for its own flush, so small ones write slowly.
+    #[arg(long, default_value_t = BATCH)]
+    pub append_events: usize,
+    /// Versions of a stream per replay pack of the store (0: no packs; default: the store's).
+    #[arg(long, default_value_t = StoreOptions::default().pack_events)]
+    pub pack_events: u64,
 }
 
-/// Largest append the store takes.
+/// Largest append the store takes, and the benchmark's default.
 const BATCH: usize = 10_000;
 
 /// Runs the graph benchmark.
@@ -63,14 +71,22 @@ pub fn run(a: GraphBenchArgs) -> anyhow::Result<()> {
         a.stream_events >= 2 && total >= a.stream_events,
         "--events must be at least --stream-events, which must be at least 2"
     );
+    anyhow::ensure!(
+        (1..=BATCH).contains(&a.append_events),
+        "--append-events must be in 1..={BATCH}"
+    );
     let dir = tempfile::tempdir().context("creating a temporary store directory")?;
-    let store = Arc::new(SledStore::open(dir.path(), StoreOptions::default())?);
+    let options = StoreOptions {
+        pack_events: a.pack_events,
+        ..StoreOptions::default()
+    };
+    let store = Arc::new(SledStore::open(dir.path(), options)?);
     let events: Arc<dyn EventStore> = store.clone();
 
     let session = teaching_session(a.stream_events as usize)?;
     let streams = total.div_ceil(a.stream_events) as usize;
     let t = Instant::now();
-    let written = write_log(&store, &session, streams, total)?;
+    let written = write_log(&store, &session, streams, total, a.append_events)?;
     let write_s = t.elapsed().as_secs_f64();
     let tasks: Vec<(String, u64)> = events.streams()?;
     eprintln!(
@@ -128,7 +144,9 @@ pub fn run(a: GraphBenchArgs) -> anyhow::Result<()> {
         a.stream_events
     );
     println!(
-        "  write (batches of {BATCH})       {:>12.0} events/s",
+        "  write (appends of {:<5}, packs of {:<3}) {:>7.0} events/s",
+        a.append_events,
+        a.pack_events,
         written as f64 / write_s
     );
     println!("  replay, 1 thread                 {replay_rate:>12.0} events/s");
@@ -156,6 +174,8 @@ pub fn run(a: GraphBenchArgs) -> anyhow::Result<()> {
             "events": written,
             "streams": streams,
             "stream_events": a.stream_events,
+            "append_events": a.append_events,
+            "pack_events": a.pack_events,
             "write_s": write_s,
             "write_events_per_s": written as f64 / write_s,
             "replay_s": replay_s,
@@ -305,12 +325,13 @@ fn teaching_session(n: usize) -> anyhow::Result<Vec<TaskEvent>> {
 }
 
 /// Appends the session to `streams` task streams (the last one cut so the log holds `total`
-/// events) in batches of [`BATCH`]; returns the number of events written.
+/// events) in appends of `append_events`; returns the number of events written.
 fn write_log(
     store: &SledStore,
     session: &[TaskEvent],
     streams: usize,
     total: u64,
+    append_events: usize,
 ) -> anyhow::Result<u64> {
     let schema = Schema::seeswitch();
     let blob = store.put_blob(b"trajectory")?;
@@ -340,12 +361,12 @@ fn write_log(
         let task = format!("bench-{s:05}");
         let n = (total - written).min(templates.len() as u64) as usize;
         let mut version: Option<u64> = None;
-        for (b, chunk) in templates[..n].chunks(BATCH).enumerate() {
+        for (b, chunk) in templates[..n].chunks(append_events).enumerate() {
             let batch: Vec<NewEvent> = chunk
                 .iter()
                 .enumerate()
                 .map(|(i, e)| NewEvent {
-                    id: format!("{task}/{}", b * BATCH + i),
+                    id: format!("{task}/{}", b * append_events + i),
                     ..e.clone()
                 })
                 .collect();

@@ -22,21 +22,32 @@ pub(super) fn memory() -> Backend<MemoryStore> {
 }
 
 pub(super) fn sled() -> Backend<SledStore> {
-    sled_with(StoreOptions::default().large_blob_bytes)
+    sled_with(StoreOptions::default())
 }
 
 /// The sled store with every blob but the empty one a file beside its log.
 pub(super) fn sled_blob_files() -> Backend<SledStore> {
-    sled_with(0)
+    sled_with(StoreOptions {
+        large_blob_bytes: 0,
+        ..StoreOptions::default()
+    })
 }
 
-fn sled_with(large_blob_bytes: usize) -> Backend<SledStore> {
+/// The sled store with a pack every 3 versions of a stream, so that most stream reads in the
+/// suite go through packs, starting and ending inside them.
+pub(super) fn sled_packed() -> Backend<SledStore> {
+    sled_with(StoreOptions {
+        pack_events: 3,
+        ..StoreOptions::default()
+    })
+}
+
+fn sled_with(options: StoreOptions) -> Backend<SledStore> {
     let dir = tempfile::tempdir().unwrap();
     let opts = StoreOptions {
         limits: small_limits(),
         cache_bytes: 16 << 20,
-        large_blob_bytes,
-        ..StoreOptions::default()
+        ..options
     };
     Backend {
         store: Arc::new(SledStore::open(dir.path(), opts).unwrap()),
@@ -664,6 +675,122 @@ macro_rules! suite {
 suite!(memory_store, memory);
 suite!(sled_store, sled);
 suite!(sled_store_blob_files, sled_blob_files);
+suite!(sled_store_packed, sled_packed);
+
+/// Every version range of `stream`, read both ways, is its events of the log in order.
+fn assert_stream_reads_match_the_log(s: &SledStore, stream: &str) {
+    let log: Vec<RecordedEvent> = s
+        .read_all(0, usize::MAX)
+        .unwrap()
+        .into_iter()
+        .filter(|e| e.stream == stream)
+        .collect();
+    for lo in 0..log.len() {
+        for hi in lo..log.len() {
+            let n = hi - lo + 1;
+            let read = s
+                .read_stream(stream, lo as u64, Direction::Forward, n)
+                .unwrap();
+            assert_eq!(read, log[lo..=hi], "read_stream {lo}..={hi}");
+            let mut visited = Vec::new();
+            s.visit_stream(stream, lo as u64, hi as u64 + 1, &mut |e| {
+                visited.push(e.position);
+                std::ops::ControlFlow::Continue(())
+            })
+            .unwrap();
+            let want: Vec<u64> = log[lo..=hi].iter().map(|e| e.position).collect();
+            assert_eq!(visited, want, "visit_stream {lo}..={hi}");
+        }
+    }
+}
+
+/// That `verify` finds exactly one fault in `s`, and that it names `what`.
+fn assert_one_fault(s: &SledStore, what: &str) {
+    let report = verify(s, s, &|_| Ok(()));
+    assert_eq!(report.faults.len(), 1, "{:?}", report.faults);
+    assert!(report.faults[0].contains(what), "{:?}", report.faults);
+}
+
+#[test]
+fn sled_reads_a_stream_written_partly_before_packs() {
+    let dir = tempfile::tempdir().unwrap();
+    let with_packs = |pack_events| StoreOptions {
+        pack_events,
+        ..StoreOptions::default()
+    };
+    let mut n = 0;
+    let mut append = |s: &SledStore, stream: &str, k: usize| {
+        let events = (0..k)
+            .map(|_| {
+                n += 1;
+                ev(&format!("e{n}"), b"x")
+            })
+            .collect();
+        s.append(stream, ExpectedVersion::Any, events).unwrap();
+    };
+    {
+        let s = SledStore::open(dir.path(), with_packs(0)).unwrap();
+        for k in [1, 3, 2, 5] {
+            append(&s, "t", k);
+            append(&s, "u", 1);
+        }
+    }
+    let s = SledStore::open(dir.path(), with_packs(4)).unwrap();
+    for k in [2, 1, 6, 3] {
+        append(&s, "t", k);
+        append(&s, "u", 2);
+    }
+    // "t": versions 0..7 have no pack (due while packs were off), 8..19 are in packs (the
+    // first completed from records written before), 20..22 are the unpacked tail; "u": 0..3
+    // without, 4..11 in packs.
+    assert_stream_reads_match_the_log(&s, "t");
+    assert_stream_reads_match_the_log(&s, "u");
+    assert!(verify(&s, &s, &|_| Ok(())).ok());
+}
+
+#[test]
+fn sled_verify_finds_a_pack_that_differs_from_the_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = SledStore::open(
+        dir.path(),
+        StoreOptions {
+            pack_events: 4,
+            ..StoreOptions::default()
+        },
+    )
+    .unwrap();
+    let events = (0..8).map(|i| ev(&format!("e{i}"), b"x")).collect();
+    s.append("t", ExpectedVersion::NoStream, events).unwrap();
+    assert!(verify(&s, &s, &|_| Ok(())).ok());
+    // A flipped byte in the pack's last record: its checksum fails.
+    s.overwrite_pack_for_test("t", 4, |mut pack| {
+        let last = pack.len() - 1;
+        pack[last] ^= 0xff;
+        pack
+    });
+    assert!(matches!(
+        s.read_stream("t", 5, Direction::Forward, 10),
+        Err(StoreError::Corrupt { .. })
+    ));
+    assert_one_fault(&s, "stream 't'");
+    // The pack of versions 0..3 holding 4..7: records of the stream, at the wrong versions.
+    let second = s.pack_for_test("t", 4);
+    s.overwrite_pack_for_test("t", 0, |_| second);
+    assert!(matches!(
+        s.read_stream("t", 0, Direction::Forward, 1),
+        Err(StoreError::Corrupt { .. })
+    ));
+    // A pack cut short, inside a header and inside a record.
+    for cut in [5, 20] {
+        s.overwrite_pack_for_test("t", 0, |_| s.pack_for_test("t", 4)[..cut].to_vec());
+        assert!(matches!(
+            s.read_stream("t", 0, Direction::Forward, 8),
+            Err(StoreError::Corrupt { .. })
+        ));
+    }
+    // The log itself is intact.
+    assert_eq!(s.read_all(0, 10).unwrap().len(), 8);
+}
 
 #[test]
 fn sled_detects_corrupt_records_and_survives_reopen() {
@@ -681,13 +808,7 @@ fn sled_detects_corrupt_records_and_survives_reopen() {
         bytes[last] ^= 0xff;
         s.overwrite_record_for_test(1, &bytes);
         assert!(matches!(s.read_all(0, 10), Err(StoreError::Corrupt { .. })));
-        let report = verify(&s, &s, &|_| Ok(()));
-        assert_eq!(report.faults.len(), 1, "{:?}", report.faults);
-        assert!(
-            report.faults[0].contains("position 1"),
-            "{:?}",
-            report.faults
-        );
+        assert_one_fault(&s, "position 1");
         s.overwrite_record_for_test(1, b"\x01");
         assert!(matches!(s.read_all(1, 1), Err(StoreError::Corrupt { .. })));
     }
@@ -696,6 +817,22 @@ fn sled_detects_corrupt_records_and_survives_reopen() {
     assert_eq!(s.read_all(2, 1).unwrap()[0].event.id, "c");
     s.append("t", ExpectedVersion::Exact(2), vec![ev("d", b"4")])
         .unwrap();
+}
+
+#[test]
+fn sled_open_waits_for_a_lock_being_released_and_names_one_still_held() {
+    let dir = tempfile::tempdir().unwrap();
+    let first = SledStore::open(dir.path(), StoreOptions::default()).unwrap();
+    match SledStore::open(dir.path(), StoreOptions::default()) {
+        Err(StoreError::Backend(why)) => assert!(why.contains("open in another process"), "{why}"),
+        other => panic!("a second open of a held store: {:?}", other.map(|_| ())),
+    }
+    let closer = std::thread::spawn(move || {
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        drop(first);
+    });
+    SledStore::open(dir.path(), StoreOptions::default()).expect("opens once the lock is released");
+    closer.join().unwrap();
 }
 
 #[test]

@@ -80,7 +80,7 @@ pub struct RecordedEvent {
 
 /// A stored event borrowed for the length of one [`EventStore::visit_stream`] call: the
 /// fields of a [`RecordedEvent`] without a copy of them.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct EventView<'a> {
     /// Global position.
     pub position: u64,

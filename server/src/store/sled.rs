@@ -7,6 +7,19 @@
 //! | `E` position (u64 BE) | crc32 (LE) + prost `StoredEvent` |
 //! | `S` stream NUL version (u64 BE) | position (u64 BE) |
 //! | `I` event id | position (u64 BE) |
+//! | `P` stream NUL first version (u64 BE) | a pack: the records of versions first.. (see below) |
+//!
+//! Packs exist for replay. sled 0.34 splits a leaf at 16 entries, so a scan leaves a leaf
+//! every 8–16 records, and each move re-descends the tree and clones the next leaf: with one
+//! entry per event, reading the log costs as much as folding it. So every
+//! [`StoreOptions::pack_events`] versions of a stream, the append that writes the last of
+//! them also writes one `P` entry holding all of their records (position, length, record),
+//! and a stream read takes the packs it finds and reads only the rest through the index.
+//! Invariant: a pack holds byte for byte the `E` records of its versions, and it is written in
+//! the same batch as its last event, so it exists exactly when that event does (a crash keeps
+//! both or neither). It is derived data, like the indexes: `E` stays the log, and a store
+//! without packs (written before them, or with packs off) reads the same. `store verify`
+//! compares every stream read with the log.
 //!
 //! and blobs in the tree `blobs`, keyed by digest; blobs over
 //! [`StoreOptions::large_blob_bytes`] are files instead (`blob_files`, which says why).
@@ -47,11 +60,14 @@ use crate::digest::Digest;
 const EVENT: u8 = b'E';
 const STREAM: u8 = b'S';
 const ID: u8 = b'I';
+const PACK: u8 = b'P';
 /// Version ranges up to this long that are not one run of positions are read event by event
 /// through the stream index (see `Shared::read_versions`).
 const INDEXED_RUN: u64 = 16;
 /// Most events a read reserves room for before it has found them (`max` may be huge).
 const PREALLOCATE_MAX: u64 = 4096;
+/// How long an open waits for sled's lock of a just-closed store to be released.
+const LOCK_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
 
 /// How a [`SledStore`] is opened.
 #[derive(Debug, Clone, Copy)]
@@ -64,6 +80,8 @@ pub struct StoreOptions {
     pub cache_bytes: u64,
     /// Blobs longer than this are kept as files beside sled's log, not in it.
     pub large_blob_bytes: usize,
+    /// Versions of a stream per pack (see the module doc); 0 writes no packs.
+    pub pack_events: u64,
 }
 
 impl Default for StoreOptions {
@@ -74,6 +92,9 @@ impl Default for StoreOptions {
             cache_bytes: 512 << 20,
             // Frames and `attn` classifiers stay well under it; `contrast` classifiers do not.
             large_blob_bytes: 1 << 20,
+            // 64 records of ~250 bytes: one sled entry well under the size sled writes
+            // outside its log buffers (128 KiB), and a replay reads one entry per 64 events.
+            pack_events: 64,
         }
     }
 }
@@ -91,6 +112,7 @@ struct Shared {
     log_file: std::fs::File,
     blobs: Blobs,
     limits: Limits,
+    pack_events: u64,
     /// One past the last durable position.
     durable: AtomicU64,
     head: watch::Sender<u64>,
@@ -133,17 +155,28 @@ fn event_key(position: u64) -> [u8; 9] {
     k
 }
 
-fn stream_prefix(stream: &str) -> Vec<u8> {
+/// `tag` stream NUL: where a stream's keys of one kind (index or packs) begin.
+fn prefixed(tag: u8, stream: &str) -> Vec<u8> {
     let mut k = Vec::with_capacity(stream.len() + 10);
-    k.push(STREAM);
+    k.push(tag);
     k.extend_from_slice(stream.as_bytes());
     k.push(0);
     k
 }
 
+fn stream_prefix(stream: &str) -> Vec<u8> {
+    prefixed(STREAM, stream)
+}
+
 fn stream_key(stream: &str, version: u64) -> Vec<u8> {
     let mut k = stream_prefix(stream);
     k.extend_from_slice(&be(version));
+    k
+}
+
+fn pack_key(stream: &str, first_version: u64) -> Vec<u8> {
+    let mut k = prefixed(PACK, stream);
+    k.extend_from_slice(&be(first_version));
     k
 }
 
@@ -242,16 +275,116 @@ impl From<&RecordedEvent> for StoredEvent {
     }
 }
 
-/// Writes recorded events and their index entries as one atomic batch.
-fn write_records(db: &sled::Db, recorded: &[RecordedEvent]) -> Result<(), StoreError> {
+/// Writes recorded events, their index entries and the packs they complete (every
+/// `pack_events` versions of a stream) as one atomic batch. The earlier versions of a
+/// completed pack come from this batch or, when written before it, from `db`.
+fn write_records(
+    db: &sled::Db,
+    recorded: &[RecordedEvent],
+    pack_events: u64,
+) -> Result<(), StoreError> {
     let mut batch = sled::Batch::default();
-    for e in recorded {
+    let encoded: Vec<Vec<u8>> = recorded.iter().map(encode_record).collect();
+    for (e, record) in recorded.iter().zip(&encoded) {
         let pos = be(e.position);
-        batch.insert(&event_key(e.position)[..], encode_record(e));
+        batch.insert(&event_key(e.position)[..], record.as_slice());
         batch.insert(stream_key(&e.stream, e.version), &pos[..]);
         batch.insert(id_key(&e.event.id), &pos[..]);
     }
+    if pack_events > 0 {
+        let in_batch: std::collections::HashMap<(&str, u64), usize> = recorded
+            .iter()
+            .enumerate()
+            .map(|(i, e)| ((e.stream.as_str(), e.version), i))
+            .collect();
+        for e in recorded
+            .iter()
+            .filter(|e| (e.version + 1) % pack_events == 0)
+        {
+            let mut pack = Vec::new();
+            let mut push = |position: u64, record: &[u8]| {
+                pack.extend_from_slice(&be(position));
+                pack.extend_from_slice(&(record.len() as u32).to_le_bytes());
+                pack.extend_from_slice(record);
+            };
+            for version in e.version + 1 - pack_events..=e.version {
+                match in_batch.get(&(e.stream.as_str(), version)) {
+                    Some(&i) => push(recorded[i].position, &encoded[i]),
+                    None => {
+                        let position = position_of(db, &e.stream, version)?;
+                        push(position, &record_at(db, position)?);
+                    }
+                }
+            }
+            batch.insert(pack_key(&e.stream, e.version + 1 - pack_events), pack);
+        }
+    }
     db.apply_batch(batch).map_err(backend)
+}
+
+/// The stored record at `position`, which must exist.
+fn record_at(db: &sled::Db, position: u64) -> Result<sled::IVec, StoreError> {
+    db.get(event_key(position))
+        .map_err(backend)?
+        .ok_or_else(|| StoreError::Corrupt {
+            location: format!("event position {position}"),
+            reason: "indexed but missing".into(),
+        })
+}
+
+/// The global position of `stream`'s event at `version`, which must be indexed.
+fn position_of(db: &sled::Db, stream: &str, version: u64) -> Result<u64, StoreError> {
+    let location = || format!("stream index of '{stream}' at version {version}");
+    let v = db
+        .get(stream_key(stream, version))
+        .map_err(backend)?
+        .ok_or_else(|| StoreError::Corrupt {
+            location: location(),
+            reason: "missing below the stream's last version".into(),
+        })?;
+    read_u64(&v, &location())
+}
+
+/// That the record a stream read found at `position` is `stream`'s event at `version`: the
+/// index or a pack pointed there, and a record names its own stream and version.
+fn check_member(
+    stream: &str,
+    version: u64,
+    found_stream: &str,
+    found_version: u64,
+    position: u64,
+) -> Result<(), StoreError> {
+    if found_stream == stream && found_version == version {
+        return Ok(());
+    }
+    Err(StoreError::Corrupt {
+        location: format!("event position {position}"),
+        reason: format!(
+            "read as version {version} of '{stream}' but recorded as version {found_version} of '{found_stream}'"
+        ),
+    })
+}
+
+/// One pack's records: (position, record) in version order, or why the pack is malformed.
+fn pack_records(pack: &[u8]) -> impl Iterator<Item = Result<(u64, &[u8]), String>> {
+    let mut rest = pack;
+    std::iter::from_fn(move || {
+        if rest.is_empty() {
+            return None;
+        }
+        let Some((head, tail)) = rest.split_at_checked(12) else {
+            rest = &[];
+            return Some(Err("a pack ends inside an entry's header".to_string()));
+        };
+        let position = u64::from_be_bytes(head[..8].try_into().expect("8 bytes"));
+        let len = u32::from_le_bytes(head[8..].try_into().expect("4 bytes")) as usize;
+        let Some((record, tail)) = tail.split_at_checked(len) else {
+            rest = &[];
+            return Some(Err("a pack ends inside a record".to_string()));
+        };
+        rest = tail;
+        Some(Ok((position, record)))
+    })
 }
 
 /// Where a store's blobs are: small ones in a sled tree, large ones in files.
@@ -290,12 +423,35 @@ fn open_db(
     path: &std::path::Path,
     options: &StoreOptions,
 ) -> Result<(sled::Db, Blobs, std::fs::File), StoreError> {
-    let db = sled::Config::new()
+    let config = sled::Config::new()
         .path(path)
         .cache_capacity(options.cache_bytes)
-        .mode(sled::Mode::HighThroughput)
-        .open()
-        .map_err(backend)?;
+        .mode(sled::Mode::HighThroughput);
+    // sled 0.34 releases its file lock only when its flusher thread has exited, which can be
+    // a moment after the last handle is dropped (sled issues 1234, 1289): a store reopened
+    // at once (a restart, a test) would fail. A lock still held after LOCK_WAIT is another
+    // process's.
+    let started = std::time::Instant::now();
+    let db = loop {
+        match config.open() {
+            Err(sled::Error::Io(e))
+                if e.to_string().contains("could not acquire lock")
+                    && started.elapsed() < LOCK_WAIT =>
+            {
+                tracing::debug!(path = %path.display(), "sled's lock is still held; retrying");
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            Err(sled::Error::Io(e)) if e.to_string().contains("could not acquire lock") => {
+                return Err(StoreError::Backend(format!(
+                    "the store in {} is open in another process (its lock was held for {} s): \
+                     stop that process or use another --store",
+                    path.display(),
+                    LOCK_WAIT.as_secs()
+                )))
+            }
+            other => break other.map_err(backend)?,
+        }
+    };
     let blobs = Blobs {
         tree: db.open_tree("blobs").map_err(backend)?,
         files: BlobFiles::open(path.join("large-blobs"))?,
@@ -332,32 +488,8 @@ impl LogView for WriterView<'_> {
 type RecordSink<'a> = dyn FnMut(u64, &[u8]) -> Result<ControlFlow<()>, StoreError> + 'a;
 
 impl Shared {
-    fn record_at(&self, position: u64) -> Result<sled::IVec, StoreError> {
-        self.db
-            .get(event_key(position))
-            .map_err(backend)?
-            .ok_or_else(|| StoreError::Corrupt {
-                location: format!("event position {position}"),
-                reason: "indexed but missing".into(),
-            })
-    }
-
     fn event_at(&self, position: u64) -> Result<RecordedEvent, StoreError> {
-        decode_record(position, &self.record_at(position)?)
-    }
-
-    /// The global position of `stream`'s event at `version`, which must be indexed.
-    fn position_of(&self, stream: &str, version: u64) -> Result<u64, StoreError> {
-        let location = || format!("stream index of '{stream}' at version {version}");
-        let v = self
-            .db
-            .get(stream_key(stream, version))
-            .map_err(backend)?
-            .ok_or_else(|| StoreError::Corrupt {
-                location: location(),
-                reason: "missing below the stream's last version".into(),
-            })?;
-        read_u64(&v, &location())
+        decode_record(position, &record_at(&self.db, position)?)
     }
 
     /// Hands `sink` (position, stored record), ascending, the events of `stream` with
@@ -388,7 +520,7 @@ impl Shared {
             {
                 let (_, v) = entry.map_err(backend)?;
                 let position = read_u64(&v, "stream index")?;
-                if sink(position, &self.record_at(position)?)?.is_break() {
+                if sink(position, &record_at(&self.db, position)?)?.is_break() {
                     return Ok(ControlFlow::Break(()));
                 }
             }
@@ -396,8 +528,8 @@ impl Shared {
         }
         let mid = vlo + (vhi - vlo) / 2;
         let (pmid, pnext) = (
-            self.position_of(stream, mid)?,
-            self.position_of(stream, mid + 1)?,
+            position_of(&self.db, stream, mid)?,
+            position_of(&self.db, stream, mid + 1)?,
         );
         if self
             .read_versions(stream, lo, (mid, pmid), sink)?
@@ -440,7 +572,8 @@ impl Shared {
         Ok(ControlFlow::Continue(()))
     }
 
-    /// The versions `lo..=hi` of `stream` (all below the durable head), through `sink`.
+    /// The versions `lo..=hi` of `stream` (all below the durable head), through `sink`: from
+    /// the packs that hold them, the others through the index.
     fn read_range(
         &self,
         stream: &str,
@@ -448,10 +581,65 @@ impl Shared {
         hi: u64,
         sink: &mut RecordSink<'_>,
     ) -> Result<(), StoreError> {
-        let (plo, phi) = (self.position_of(stream, lo)?, self.position_of(stream, hi)?);
-        // Whether the sink stopped early changes nothing for the caller.
-        let _ = self.read_versions(stream, (lo, plo), (hi, phi), sink)?;
+        let prefix = prefixed(PACK, stream);
+        // The pack that holds `lo` starts at or before it.
+        let start = match self
+            .db
+            .range(prefix.as_slice()..=pack_key(stream, lo).as_slice())
+            .next_back()
+        {
+            Some(entry) => entry.map_err(backend)?.0.to_vec(),
+            None => pack_key(stream, lo),
+        };
+        let mut next = lo;
+        for entry in self
+            .db
+            .range(start.as_slice()..=pack_key(stream, hi).as_slice())
+        {
+            let (key, pack) = entry.map_err(backend)?;
+            let location = format!("pack of '{stream}'");
+            let first = read_u64(&key[prefix.len()..], &location)?;
+            if first > next && self.read_indexed(stream, next, first - 1, sink)?.is_break() {
+                return Ok(());
+            }
+            next = next.max(first);
+            for (version, record) in (first..).zip(pack_records(&pack)) {
+                if next > hi {
+                    return Ok(());
+                }
+                let (position, record) = record.map_err(|reason| StoreError::Corrupt {
+                    location: format!("{location} at version {first}"),
+                    reason,
+                })?;
+                if version < next {
+                    continue;
+                }
+                if sink(position, record)?.is_break() {
+                    return Ok(());
+                }
+                next += 1;
+            }
+        }
+        if next <= hi {
+            // Whether the sink stopped early changes nothing for the caller.
+            let _ = self.read_indexed(stream, next, hi, sink)?;
+        }
         Ok(())
+    }
+
+    /// The versions `lo..=hi` of `stream` through the stream index.
+    fn read_indexed(
+        &self,
+        stream: &str,
+        lo: u64,
+        hi: u64,
+        sink: &mut RecordSink<'_>,
+    ) -> Result<ControlFlow<()>, StoreError> {
+        let (plo, phi) = (
+            position_of(&self.db, stream, lo)?,
+            position_of(&self.db, stream, hi)?,
+        );
+        self.read_versions(stream, (lo, plo), (hi, phi), sink)
     }
 
     /// The last version of `stream` whose event lies below position `below`.
@@ -467,7 +655,7 @@ impl Shared {
     }
 
     fn write(&self, recorded: &[RecordedEvent]) -> Result<(), StoreError> {
-        write_records(&self.db, recorded)
+        write_records(&self.db, recorded, self.pack_events)
     }
 
     fn check_writable(&self) -> Result<(), StoreError> {
@@ -567,6 +755,7 @@ impl SledStore {
             log_file,
             blobs,
             limits: options.limits,
+            pack_events: options.pack_events,
             durable: AtomicU64::new(head),
             head: watch::channel(head).0,
             failed: Mutex::new(None),
@@ -634,11 +823,11 @@ impl SledStore {
             (next, last_us, *version) = (next + 1, e.recorded_at_us, *version + 1);
             batch.push(e);
             if batch.len() == 1024 {
-                write_records(&db, &batch)?;
+                write_records(&db, &batch, options.pack_events)?;
                 batch.clear();
             }
         }
-        write_records(&db, &batch)?;
+        write_records(&db, &batch, options.pack_events)?;
         db.flush().map_err(backend)?;
         log_file
             .sync_data()
@@ -657,6 +846,36 @@ impl SledStore {
     pub(crate) fn overwrite_record_for_test(&self, position: u64, bytes: &[u8]) {
         self.shared.db.insert(event_key(position), bytes).unwrap();
         self.shared.db.flush().unwrap();
+    }
+}
+
+#[cfg(test)]
+impl SledStore {
+    /// Replaces the pack of `stream` that starts at `first` with `f` of it, bypassing every
+    /// check: only for tests that prove a bad pack is detected.
+    pub(crate) fn overwrite_pack_for_test(
+        &self,
+        stream: &str,
+        first: u64,
+        f: impl FnOnce(Vec<u8>) -> Vec<u8>,
+    ) {
+        let pack = self.pack_for_test(stream, first);
+        self.shared
+            .db
+            .insert(pack_key(stream, first), f(pack))
+            .unwrap();
+        self.shared.db.flush().unwrap();
+    }
+
+    /// The pack of `stream` that starts at `first`, which must exist.
+    pub(crate) fn pack_for_test(&self, stream: &str, first: u64) -> Vec<u8> {
+        let key = pack_key(stream, first);
+        self.shared
+            .db
+            .get(key)
+            .unwrap()
+            .expect("the pack exists")
+            .to_vec()
     }
 }
 
@@ -721,10 +940,19 @@ impl EventStore for SledStore {
                 (hi.saturating_sub(max as u64 - 1), hi)
             }
         };
-        let mut out = Vec::with_capacity((hi - lo + 1).min(PREALLOCATE_MAX) as usize);
+        let mut out: Vec<RecordedEvent> =
+            Vec::with_capacity((hi - lo + 1).min(PREALLOCATE_MAX) as usize);
         self.shared
             .read_range(stream, lo, hi, &mut |position, record| {
-                out.push(decode_record(position, record)?);
+                let e = decode_record(position, record)?;
+                check_member(
+                    stream,
+                    lo + out.len() as u64,
+                    &e.stream,
+                    e.version,
+                    position,
+                )?;
+                out.push(e);
                 Ok(ControlFlow::Continue(()))
             })?;
         if direction == Direction::Backward {
@@ -745,9 +973,12 @@ impl EventStore for SledStore {
             return Ok(());
         }
         let (mut record, mut blob_refs) = (StoredEvent::default(), Vec::new());
+        let mut version = from;
         self.shared
             .read_range(stream, from, last.min(to - 1), &mut |position, bytes| {
                 decode_record_into(position, bytes, &mut record, &mut blob_refs)?;
+                check_member(stream, version, &record.stream, record.version, position)?;
+                version += 1;
                 Ok(visit(&EventView {
                     position: record.position,
                     stream: &record.stream,

@@ -1,8 +1,10 @@
 //! `store verify`: a full consistency check of a store, reported rather than panicking.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
+use std::hash::{DefaultHasher, Hash, Hasher};
+use std::ops::ControlFlow;
 
-use super::{BlobStore, EventStore, RecordedEvent};
+use super::{BlobStore, EventStore, EventView, RecordedEvent};
 
 /// What `verify` found.
 #[derive(Debug, Default, Clone, PartialEq, Eq)]
@@ -30,7 +32,9 @@ const PAGE: usize = 4096;
 
 /// Checks that every event decodes (through `decode`: the codec and its upcasters), that
 /// positions and stream versions are contiguous, timestamps never decrease, the stream index
-/// agrees with the log, and every referenced blob exists with the right content.
+/// agrees with the log, reading each stream gives exactly its events of the log (a store may
+/// read streams from other copies of its records: sled's packs), and every referenced blob
+/// exists with the right content.
 pub fn verify(
     store: &dyn EventStore,
     blobs: &dyn BlobStore,
@@ -39,6 +43,10 @@ pub fn verify(
     let mut report = VerifyReport::default();
     let head = store.head();
     let mut next_version: HashMap<String, u64> = HashMap::new();
+    // Per stream, the fingerprint of each event read from the log, in version order.
+    let mut fingerprints: HashMap<String, Vec<u64>> = HashMap::new();
+    // Streams with versions missing from the log (faults already): their reads are not compared.
+    let mut gapped: HashSet<String> = HashSet::new();
     let mut checked_blobs = HashSet::new();
     let mut last_us = i64::MIN;
     let mut pos = 0;
@@ -83,6 +91,9 @@ pub fn verify(
                 .or_default() += 1;
             let want = next_version.entry(e.stream.clone()).or_default();
             let explained = e.version > *want && e.version - *want <= unreadable;
+            if e.version != *want {
+                gapped.insert(e.stream.clone());
+            }
             if e.version != *want && !explained {
                 report.faults.push(format!(
                     "position {}: stream '{}' version {} where {} was due",
@@ -90,6 +101,10 @@ pub fn verify(
                 ));
             }
             *want = e.version + 1;
+            fingerprints
+                .entry(e.stream.clone())
+                .or_default()
+                .push(fingerprint(&e.view()));
             if e.recorded_at_us < last_us {
                 report
                     .faults
@@ -119,6 +134,13 @@ pub fn verify(
         }
     }
     report.blobs = checked_blobs.len() as u64;
+    let mut streams: Vec<_> = fingerprints.into_iter().collect();
+    streams.sort();
+    for (stream, want) in streams.iter().filter(|(s, _)| !gapped.contains(s)) {
+        if let Some(fault) = stream_read_fault(store, stream, want) {
+            report.faults.push(fault);
+        }
+    }
     match store.streams() {
         Ok(index) => {
             report.streams = index.len() as u64;
@@ -136,4 +158,37 @@ pub fn verify(
         Err(e) => report.faults.push(format!("stream index: {e}")),
     }
     report
+}
+
+/// A hash of every field of an event: equal for the same event read two ways.
+fn fingerprint(e: &EventView<'_>) -> u64 {
+    let mut h = DefaultHasher::new();
+    e.hash(&mut h);
+    h.finish()
+}
+
+/// Why reading `stream` does not give the events the log holds for it (`want`: their
+/// fingerprints in version order, from version 0), if it does not.
+fn stream_read_fault(store: &dyn EventStore, stream: &str, want: &[u64]) -> Option<String> {
+    let mut i = 0usize;
+    let mut differs = None;
+    let read = store.visit_stream(stream, 0, u64::MAX, &mut |e| {
+        if want.get(i) != Some(&fingerprint(e)) {
+            differs = Some(e.version);
+            return ControlFlow::Break(());
+        }
+        i += 1;
+        ControlFlow::Continue(())
+    });
+    match (read, differs) {
+        (Err(e), _) => Some(format!("stream '{stream}': reading it fails: {e}")),
+        (Ok(()), Some(v)) => Some(format!(
+            "stream '{stream}': reading it gives another event at version {v} than the log"
+        )),
+        (Ok(()), None) if i != want.len() => Some(format!(
+            "stream '{stream}': reading it gives {i} events, the log holds {}",
+            want.len()
+        )),
+        (Ok(()), None) => None,
+    }
 }
