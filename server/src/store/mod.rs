@@ -184,7 +184,11 @@ impl Default for Limits {
         Limits {
             max_payload_bytes: 4 << 20,
             max_events_per_append: 10_000,
-            max_blob_bytes: 64 << 20,
+            // Client bytes are capped before they get here (a frame at 8 MiB, a recording
+            // at 100 000 samples); the largest blobs are the server's own `contrast`
+            // classifiers, 384 KiB per training frame (every frame's patch tokens): 1 GiB
+            // is a DS window trained on ~2 700 frames, where 64 MiB stopped retraining at ~170.
+            max_blob_bytes: 1 << 30,
         }
     }
 }

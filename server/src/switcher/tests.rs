@@ -454,3 +454,28 @@ fn switcher_training_refuses_a_non_finite_value_the_classifier_is_made_from() {
         ));
     }
 }
+
+#[test]
+fn switcher_contrast_classifier_of_a_long_taught_window_is_stored() {
+    // 200 training frames (the windows of seven recordings): every frame's patch tokens are
+    // in the classifier, over the 64 MiB a blob was once allowed, which stopped retraining.
+    let embeddings: Vec<Embedding> = (0..200)
+        .map(|i| constructed(|k| (k + i) % DIM, |_, k| (k % 7) as f32))
+        .collect();
+    let labels = ["s0b", "s1"];
+    let ex: Vec<Example<'_>> = embeddings
+        .iter()
+        .enumerate()
+        .map(|(i, e)| Example::new(labels[i % 2], Digest::of(&i.to_le_bytes()), e))
+        .collect();
+    let c = train(&SwitcherConfig::default(), &ex).unwrap();
+    let bytes = c.to_bytes();
+    assert!(bytes.len() > 64 << 20, "{} bytes", bytes.len());
+    let dir = tempfile::tempdir().unwrap();
+    let store =
+        crate::store::SledStore::open(dir.path(), crate::store::StoreOptions::default()).unwrap();
+    use crate::store::BlobStore;
+    let digest = store.put_blob(&bytes).unwrap();
+    let back = TrainedClassifier::from_bytes(&store.get_blob(&digest).unwrap().unwrap()).unwrap();
+    assert_eq!(back.digest(), c.digest());
+}
