@@ -10,7 +10,8 @@ use anyhow::Context;
 use rand::{Rng, SeedableRng};
 use seeswitch_migrations::Schema;
 use seeswitch_server::codec::{self, Envelope};
-use seeswitch_server::graph::TaskEvent;
+use seeswitch_server::digest::Digest;
+use seeswitch_server::graph::{Modality, PartId, Recording, RecordingId, TaskEvent};
 use seeswitch_server::principals;
 use seeswitch_server::projection::{every_core, Projection};
 use seeswitch_server::store::backup;
@@ -67,8 +68,8 @@ pub enum StoreCommand {
         #[arg(long)]
         to: PathBuf,
     },
-    /// Append in a loop, printing `ACK <position> <event id> <blob digest>` for each durable
-    /// append: the child process the crash test kills.
+    /// Append in a loop to one task stream, printing `ACK <position> <event id> <blob
+    /// digest>` for each durable append: the child process the crash test kills.
     #[command(hide = true)]
     AppendLoop {
         /// Directory of the store.
@@ -258,11 +259,53 @@ fn run_verify(dir: &Path) -> anyhow::Result<()> {
     anyhow::bail!("{faults} fault(s) in {}", dir.display())
 }
 
+/// The task stream of `append-loop`, continued run after run: it grows past many multiples
+/// of the store's pack size, so packs are written, and cut, by SIGKILL too.
+const CRASH_STREAM: &str = "task-crash-probe";
+
+/// A one-sample recording whose trajectory is the blob `trajectory`.
+fn probe_recording(id: &str, trajectory: Digest) -> anyhow::Result<Recording> {
+    Ok(Recording {
+        id: RecordingId::new(id)?,
+        trajectory,
+        len: 1,
+        modality: Modality::Scripted,
+    })
+}
+
 fn append_loop(dir: &Path, count: u64) -> anyhow::Result<()> {
     let store = SledStore::open(dir, StoreOptions::default())?;
     let mut rng = rand::rngs::StdRng::from_entropy();
     let run: u64 = rng.gen();
     let schema = Schema::seeswitch();
+    let correlation = format!("{run:016x}");
+    let part = PartId::new("s0")?;
+    if store.stream_version(CRASH_STREAM)?.is_none() {
+        // The task and its root part, once: every later event is a rollout on that part.
+        let digest = store.put_blob(b"crash probe demonstration")?;
+        let events = [
+            TaskEvent::TaskCreated {
+                name: "crash probe".into(),
+                e: 10,
+            },
+            TaskEvent::DemonstrationRecorded {
+                recording: probe_recording("demonstration", digest)?,
+                part: part.clone(),
+            },
+        ];
+        let mut new = Vec::new();
+        for (k, e) in events.iter().enumerate() {
+            let id = format!("create-{run:016x}-{k}");
+            let meta = Envelope {
+                id: &id,
+                actor: "crash-test",
+                correlation_id: &correlation,
+                blob_refs: vec![digest],
+            };
+            new.push(codec::to_new_event(&schema, e, meta)?);
+        }
+        store.append(CRASH_STREAM, ExpectedVersion::NoStream, new)?;
+    }
     let mut out = std::io::stdout().lock();
     for i in 0..count {
         // A frame-sized blob, then an event that references it: the pair a robot writes.
@@ -277,23 +320,18 @@ fn append_loop(dir: &Path, count: u64) -> anyhow::Result<()> {
         rng.fill(&mut frame[..]);
         let digest = store.put_blob(&frame)?;
         let id = format!("probe-{run:016x}-{i}");
-        let created = TaskEvent::TaskCreated {
-            name: format!("crash probe {i}"),
-            e: 10,
+        let rollout = TaskEvent::RolloutRecorded {
+            recording: probe_recording(&id, digest)?,
+            part: part.clone(),
         };
-        let correlation = format!("{run:016x}");
         let meta = Envelope {
             id: &id,
             actor: "crash-test",
             correlation_id: &correlation,
             blob_refs: vec![digest],
         };
-        let event = codec::to_new_event(&schema, &created, meta)?;
-        let r = store.append(
-            &format!("task-{id}"),
-            ExpectedVersion::NoStream,
-            vec![event],
-        )?;
+        let event = codec::to_new_event(&schema, &rollout, meta)?;
+        let r = store.append(CRASH_STREAM, ExpectedVersion::Any, vec![event])?;
         // Printed only after append returned, i.e. after the flush: this line is the ack.
         writeln!(out, "ACK {} {id} {digest}", r.first_position)?;
         out.flush()?;

@@ -1,6 +1,7 @@
 //! Durability under kill -9: a child appends in a loop and prints each acknowledged append;
 //! we SIGKILL it at random moments, reopen the store, and every acknowledged event must be
-//! there, intact, with its blob, and `store verify` must pass.
+//! there, intact, with its blob, and `store verify` must pass. The child appends to one task
+//! stream, run after run, so the store's replay packs are written (and cut) under SIGKILL too.
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
@@ -8,7 +9,7 @@ use std::time::Duration;
 
 use rand::{Rng, SeedableRng};
 use seeswitch_server::digest::Digest;
-use seeswitch_server::store::{BlobStore, EventStore, SledStore, StoreOptions};
+use seeswitch_server::store::{verify, BlobStore, EventStore, SledStore, StoreOptions};
 
 const CYCLES: usize = 20;
 
@@ -85,12 +86,26 @@ fn acknowledged_appends_survive_sigkill() {
                 .expect("blob of an acknowledged event");
             assert_eq!(Digest::of(&blob), ack.blob);
         }
+        // Stream reads (through packs) agree with the log after every kill.
+        let report = verify(&store, &store, &|_| Ok(()));
+        assert!(report.ok(), "cycle {cycle}: {:?}", report.faults);
     }
     assert!(
         all_acks.len() > CYCLES,
         "the child acknowledged only {} appends",
         all_acks.len()
     );
+    let store = SledStore::open(dir.path(), StoreOptions::default()).unwrap();
+    let longest = store.streams().unwrap().iter().map(|(_, v)| v + 1).max();
+    assert!(
+        longest >= Some(StoreOptions::default().pack_events),
+        "the stream holds {longest:?} events: no pack was written"
+    );
+    eprintln!(
+        "{} acknowledged appends over {CYCLES} kills; the stream holds {longest:?} events",
+        all_acks.len()
+    );
+    drop(store);
     let verify = Command::new(env!("CARGO_BIN_EXE_seeswitch"))
         .args(["store", "verify", "--store"])
         .arg(dir.path())
