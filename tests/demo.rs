@@ -99,7 +99,14 @@ fn the_demo_teaches_meets_an_anomaly_branches_and_then_picks_the_right_branch() 
         assert_eq!(branch.len(), 3, "{d}");
         for b in branch {
             assert!(
-                fraction(&b["accuracy_whole"]) && fraction(&b["accuracy_aligned"]),
+                [
+                    "accuracy_whole",
+                    "accuracy_aligned",
+                    "balanced_whole",
+                    "balanced_aligned"
+                ]
+                .iter()
+                .all(|k| fraction(&b[*k])),
                 "{b}"
             );
         }

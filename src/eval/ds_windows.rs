@@ -138,6 +138,20 @@ impl Counts {
     }
 }
 
+/// Balanced accuracy, (whole-window, time-aligned), of per-class counts: the mean of each
+/// tested class's fraction right (classes without test frames left out).
+fn balanced(by_class: &[Counts]) -> (f64, f64) {
+    let tested: Vec<&Counts> = by_class.iter().filter(|c| c.frames > 0).collect();
+    let share = |f: fn(&Counts) -> usize| {
+        tested
+            .iter()
+            .map(|c| f(c) as f64 / c.frames as f64)
+            .sum::<f64>()
+            / tested.len().max(1) as f64
+    };
+    (share(|c| c.whole), share(|c| c.aligned))
+}
+
 /// One head's branch selection on one dataset at one shot count.
 #[derive(Serialize, Clone)]
 struct BranchResult {
@@ -152,6 +166,12 @@ struct BranchResult {
     accuracy_whole: f64,
     /// The same, time-aligned (`assess_at`).
     accuracy_aligned: f64,
+    /// The mean over classes of each class's `accuracy_whole`: a rollout's label is the
+    /// successor it executed, so classes are rarely balanced, and a head that always answers
+    /// the larger class scores its share on `accuracy_whole` but 1 / classes here.
+    balanced_whole: f64,
+    /// The same, time-aligned.
+    balanced_aligned: f64,
     /// Training accuracy (whole-window), mean over splits.
     train_accuracy: f64,
 }
@@ -201,6 +221,9 @@ struct BranchSummary {
     datasets: usize,
     mean_whole: f64,
     mean_aligned: f64,
+    /// The means of the datasets' `balanced_whole` and `balanced_aligned`.
+    mean_balanced_whole: f64,
+    mean_balanced_aligned: f64,
 }
 
 /// Mean per-DS anomaly-detection figures of one head.
@@ -559,6 +582,7 @@ fn branch(
     }
     let splits = if shots == 1 { 1 } else { a.splits.max(1) };
     let (mut whole, mut aligned, mut train_acc, mut frames) = (0.0, 0.0, 0.0, 0);
+    let (mut balanced_whole, mut balanced_aligned) = (0.0, 0.0);
     let mut per_rollout = Vec::new();
     for s in 0..splits {
         let mut rng = rand::rngs::StdRng::seed_from_u64(split_seed(a.seed, di, shots, s));
@@ -591,13 +615,18 @@ fn branch(
         };
         train_acc += f64::from(clf.metrics().train_accuracy);
         let mut total = Counts::default();
+        let mut by_class = vec![Counts::default(); data.classes.len()];
         for r in test {
             let c = decide(&clf, data, r)?;
             total.add(c);
+            by_class[r.class].add(c);
             per_rollout.push((r.id.clone(), c));
         }
         whole += total.whole as f64 / total.frames as f64;
         aligned += total.aligned as f64 / total.frames as f64;
+        let (b_whole, b_aligned) = balanced(&by_class);
+        balanced_whole += b_whole;
+        balanced_aligned += b_aligned;
         frames += total.frames;
     }
     let n = splits as f64;
@@ -609,6 +638,8 @@ fn branch(
             test_frames: frames,
             accuracy_whole: whole / n,
             accuracy_aligned: aligned / n,
+            balanced_whole: balanced_whole / n,
+            balanced_aligned: balanced_aligned / n,
             train_accuracy: train_acc / n,
         },
         per_rollout,
@@ -887,6 +918,8 @@ fn summarise_branch(
                 datasets: rs.len(),
                 mean_whole: mean(rs.iter().map(|b| b.accuracy_whole)).unwrap_or(0.0),
                 mean_aligned: mean(rs.iter().map(|b| b.accuracy_aligned)).unwrap_or(0.0),
+                mean_balanced_whole: mean(rs.iter().map(|b| b.balanced_whole)).unwrap_or(0.0),
+                mean_balanced_aligned: mean(rs.iter().map(|b| b.balanced_aligned)).unwrap_or(0.0),
             });
         }
     }
@@ -966,6 +999,9 @@ fn eas_rows(
 
 /// The paper's figures as tables: mean per-DS branch-selection accuracy per head and shot
 /// count (whole-window / time-aligned), anomaly detection per head, EAS per task.
+/// Picks a summary's (whole-window, time-aligned) figures for one printed table.
+type Figures = fn(&BranchSummary) -> (f64, f64);
+
 fn print_tables(
     shots: &[usize],
     branch: &[BranchSummary],
@@ -977,24 +1013,34 @@ fn print_tables(
     for s in shots {
         header.push_str(&format!(" {:>22}", format!("{s}/class whole|aligned")));
     }
-    println!("branch selection, mean per-DS accuracy (%)\n{header}  DSs");
-    let mut names: Vec<&str> = branch.iter().map(|b| b.head.as_str()).collect();
-    names.dedup();
-    for n in names {
-        let mut row = format!("{n:<14}");
-        let mut count = Vec::new();
-        for s in shots {
-            let cell =
-                branch
-                    .iter()
-                    .find(|b| b.head == n && b.shots == *s)
-                    .map_or("-".into(), |b| {
-                        count.push(b.datasets.to_string());
-                        format!("{} | {}", pct(b.mean_whole), pct(b.mean_aligned))
-                    });
-            row.push_str(&format!(" {cell:>22}"));
+    let tables: [(&str, Figures); 2] = [
+        ("accuracy", |b| (b.mean_whole, b.mean_aligned)),
+        ("balanced accuracy (mean over classes)", |b| {
+            (b.mean_balanced_whole, b.mean_balanced_aligned)
+        }),
+    ];
+    for (title, figures) in tables {
+        println!("branch selection, mean per-DS {title} (%)\n{header}  DSs");
+        let mut names: Vec<&str> = branch.iter().map(|b| b.head.as_str()).collect();
+        names.dedup();
+        for n in names {
+            let mut row = format!("{n:<14}");
+            let mut count = Vec::new();
+            for s in shots {
+                let cell =
+                    branch
+                        .iter()
+                        .find(|b| b.head == n && b.shots == *s)
+                        .map_or("-".into(), |b| {
+                            count.push(b.datasets.to_string());
+                            let (whole, aligned) = figures(b);
+                            format!("{} | {}", pct(whole), pct(aligned))
+                        });
+                row.push_str(&format!(" {cell:>22}"));
+            }
+            println!("{row}  {}", count.join("/"));
         }
-        println!("{row}  {}", count.join("/"));
+        println!();
     }
     println!("\nanomaly detection (root part in-distribution), mean per DS (%)");
     println!(
@@ -1034,6 +1080,18 @@ fn print_tables(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn balanced_accuracy_gives_each_class_the_same_weight() {
+        let counts = |whole, aligned, frames| Counts {
+            whole,
+            aligned,
+            frames,
+        };
+        // Always the larger class: 10 of 12 frames right, half of the classes.
+        let by_class = [counts(10, 10, 10), counts(0, 1, 2), counts(0, 0, 0)];
+        assert_eq!(balanced(&by_class), (0.5, 0.75));
+    }
 
     #[test]
     fn split_seeds_differ_by_dataset_shots_and_split() {
