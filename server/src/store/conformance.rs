@@ -749,6 +749,30 @@ fn sled_reads_a_stream_written_partly_before_packs() {
 }
 
 #[test]
+fn sled_writes_no_pack_over_the_size_limit_and_reads_its_versions_all_the_same() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = SledStore::open(
+        dir.path(),
+        StoreOptions {
+            pack_events: 4,
+            ..StoreOptions::default()
+        },
+    )
+    .unwrap();
+    let small = (0..4).map(|i| ev(&format!("s{i}"), b"x")).collect();
+    s.append("t", ExpectedVersion::NoStream, small).unwrap();
+    // Four 40 KiB payloads: 160 KiB of records, over the largest pack.
+    let big = (0..4)
+        .map(|i| ev(&format!("b{i}"), &vec![7u8; 40 << 10]))
+        .collect();
+    s.append("t", ExpectedVersion::Exact(3), big).unwrap();
+    assert!(s.pack_for_test("t", 0).is_some());
+    assert!(s.pack_for_test("t", 4).is_none());
+    assert_stream_reads_match_the_log(&s, "t");
+    assert!(verify(&s, &s, &|_| Ok(())).ok());
+}
+
+#[test]
 fn sled_verify_finds_a_pack_that_differs_from_the_log() {
     let dir = tempfile::tempdir().unwrap();
     let s = SledStore::open(
@@ -774,7 +798,7 @@ fn sled_verify_finds_a_pack_that_differs_from_the_log() {
     ));
     assert_one_fault(&s, "stream 't'");
     // The pack of versions 0..3 holding 4..7: records of the stream, at the wrong versions.
-    let second = s.pack_for_test("t", 4);
+    let second = s.pack_for_test("t", 4).unwrap();
     s.overwrite_pack_for_test("t", 0, |_| second);
     assert!(matches!(
         s.read_stream("t", 0, Direction::Forward, 1),
@@ -782,7 +806,7 @@ fn sled_verify_finds_a_pack_that_differs_from_the_log() {
     ));
     // A pack cut short, inside a header and inside a record.
     for cut in [5, 20] {
-        s.overwrite_pack_for_test("t", 0, |_| s.pack_for_test("t", 4)[..cut].to_vec());
+        s.overwrite_pack_for_test("t", 0, |_| s.pack_for_test("t", 4).unwrap()[..cut].to_vec());
         assert!(matches!(
             s.read_stream("t", 0, Direction::Forward, 8),
             Err(StoreError::Corrupt { .. })

@@ -16,8 +16,8 @@
 //! them also writes one `P` entry holding all of their records (position, length, record),
 //! and a stream read takes the packs it finds and reads only the rest through the index.
 //! Invariant: a pack holds byte for byte the `E` records of its versions, and it is written in
-//! the same batch as its last event, so it exists exactly when that event does (a crash keeps
-//! both or neither). It is derived data, like the indexes: `E` stays the log, and a store
+//! the same batch as its last event (or not at all, past `MAX_PACK_BYTES`), so it never exists
+//! without that event (a crash keeps both or neither). It is derived data, like the indexes: `E` stays the log, and a store
 //! without packs (written before them, or with packs off) reads the same. `store verify`
 //! compares every stream read with the log.
 //!
@@ -66,6 +66,10 @@ const PACK: u8 = b'P';
 const INDEXED_RUN: u64 = 16;
 /// Most events a read reserves room for before it has found them (`max` may be huge).
 const PREALLOCATE_MAX: u64 = 4096;
+/// Largest pack written: sled 0.34 writes a value over 128 KiB outside its log buffers, and
+/// such values were behind its hang on close (`blob_files`). A group of records larger than
+/// this (a few big payloads) gets no pack, and its versions are read through the index.
+const MAX_PACK_BYTES: usize = 96 << 10;
 /// How long an open waits for sled's lock of a just-closed store to be released.
 const LOCK_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
 
@@ -316,7 +320,9 @@ fn write_records(
                     }
                 }
             }
-            batch.insert(pack_key(&e.stream, e.version + 1 - pack_events), pack);
+            if pack.len() <= MAX_PACK_BYTES {
+                batch.insert(pack_key(&e.stream, e.version + 1 - pack_events), pack);
+            }
         }
     }
     db.apply_batch(batch).map_err(backend)
@@ -859,7 +865,7 @@ impl SledStore {
         first: u64,
         f: impl FnOnce(Vec<u8>) -> Vec<u8>,
     ) {
-        let pack = self.pack_for_test(stream, first);
+        let pack = self.pack_for_test(stream, first).expect("the pack exists");
         self.shared
             .db
             .insert(pack_key(stream, first), f(pack))
@@ -867,15 +873,10 @@ impl SledStore {
         self.shared.db.flush().unwrap();
     }
 
-    /// The pack of `stream` that starts at `first`, which must exist.
-    pub(crate) fn pack_for_test(&self, stream: &str, first: u64) -> Vec<u8> {
+    /// The pack of `stream` that starts at `first`, if there is one.
+    pub(crate) fn pack_for_test(&self, stream: &str, first: u64) -> Option<Vec<u8>> {
         let key = pack_key(stream, first);
-        self.shared
-            .db
-            .get(key)
-            .unwrap()
-            .expect("the pack exists")
-            .to_vec()
+        self.shared.db.get(key).unwrap().map(|p| p.to_vec())
     }
 }
 
