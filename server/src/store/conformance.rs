@@ -748,17 +748,21 @@ fn sled_reads_a_stream_written_partly_before_packs() {
     assert!(verify(&s, &s, &|_| Ok(())).ok());
 }
 
+/// A sled store in a new temporary directory (returned with it) with a pack every 4
+/// versions and the default limits.
+fn sled_packed_by_four() -> (tempfile::TempDir, SledStore) {
+    let dir = tempfile::tempdir().unwrap();
+    let options = StoreOptions {
+        pack_events: 4,
+        ..StoreOptions::default()
+    };
+    let store = SledStore::open(dir.path(), options).unwrap();
+    (dir, store)
+}
+
 #[test]
 fn sled_writes_no_pack_over_the_size_limit_and_reads_its_versions_all_the_same() {
-    let dir = tempfile::tempdir().unwrap();
-    let s = SledStore::open(
-        dir.path(),
-        StoreOptions {
-            pack_events: 4,
-            ..StoreOptions::default()
-        },
-    )
-    .unwrap();
+    let (_dir, s) = sled_packed_by_four();
     let small = (0..4).map(|i| ev(&format!("s{i}"), b"x")).collect();
     s.append("t", ExpectedVersion::NoStream, small).unwrap();
     // Four 40 KiB payloads: 160 KiB of records, over the largest pack.
@@ -774,15 +778,7 @@ fn sled_writes_no_pack_over_the_size_limit_and_reads_its_versions_all_the_same()
 
 #[test]
 fn sled_verify_finds_a_pack_that_differs_from_the_log() {
-    let dir = tempfile::tempdir().unwrap();
-    let s = SledStore::open(
-        dir.path(),
-        StoreOptions {
-            pack_events: 4,
-            ..StoreOptions::default()
-        },
-    )
-    .unwrap();
+    let (_dir, s) = sled_packed_by_four();
     let events = (0..8).map(|i| ev(&format!("e{i}"), b"x")).collect();
     s.append("t", ExpectedVersion::NoStream, events).unwrap();
     assert!(verify(&s, &s, &|_| Ok(())).ok());
