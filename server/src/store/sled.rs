@@ -295,16 +295,17 @@ fn write_records(
         batch.insert(stream_key(&e.stream, e.version), &pos[..]);
         batch.insert(id_key(&e.event.id), &pos[..]);
     }
-    if pack_events > 0 {
+    let completing: Vec<&RecordedEvent> = recorded
+        .iter()
+        .filter(|e| pack_events > 0 && (e.version + 1) % pack_events == 0)
+        .collect();
+    if !completing.is_empty() {
         let in_batch: std::collections::HashMap<(&str, u64), usize> = recorded
             .iter()
             .enumerate()
             .map(|(i, e)| ((e.stream.as_str(), e.version), i))
             .collect();
-        for e in recorded
-            .iter()
-            .filter(|e| (e.version + 1) % pack_events == 0)
-        {
+        for e in completing {
             let mut pack = Vec::new();
             let mut push = |position: u64, record: &[u8]| {
                 pack.extend_from_slice(&be(position));
@@ -438,16 +439,14 @@ fn open_db(
     // at once (a restart, a test) would fail. A lock still held after LOCK_WAIT is another
     // process's.
     let started = std::time::Instant::now();
+    let lock_held = |e: &sled::Error| matches!(e, sled::Error::Io(e) if e.to_string().contains("could not acquire lock"));
     let db = loop {
         match config.open() {
-            Err(sled::Error::Io(e))
-                if e.to_string().contains("could not acquire lock")
-                    && started.elapsed() < LOCK_WAIT =>
-            {
+            Err(e) if lock_held(&e) && started.elapsed() < LOCK_WAIT => {
                 tracing::debug!(path = %path.display(), "sled's lock is still held; retrying");
                 std::thread::sleep(std::time::Duration::from_millis(20));
             }
-            Err(sled::Error::Io(e)) if e.to_string().contains("could not acquire lock") => {
+            Err(e) if lock_held(&e) => {
                 return Err(StoreError::Backend(format!(
                     "the store in {} is open in another process (its lock was held for {} s): \
                      stop that process or use another --store",
@@ -598,12 +597,12 @@ impl Shared {
             None => pack_key(stream, lo),
         };
         let mut next = lo;
+        let location = format!("pack of '{stream}'");
         for entry in self
             .db
             .range(start.as_slice()..=pack_key(stream, hi).as_slice())
         {
             let (key, pack) = entry.map_err(backend)?;
-            let location = format!("pack of '{stream}'");
             let first = read_u64(&key[prefix.len()..], &location)?;
             if first > next && self.read_indexed(stream, next, first - 1, sink)?.is_break() {
                 return Ok(());

@@ -101,10 +101,13 @@ pub fn verify(
                 ));
             }
             *want = e.version + 1;
-            fingerprints
-                .entry(e.stream.clone())
-                .or_default()
-                .push(fingerprint(&e.view()));
+            // The stream's name is copied once, not per event.
+            match fingerprints.get_mut(&e.stream) {
+                Some(f) => f.push(fingerprint(&e.view())),
+                None => {
+                    fingerprints.insert(e.stream.clone(), vec![fingerprint(&e.view())]);
+                }
+            }
             if e.recorded_at_us < last_us {
                 report
                     .faults
@@ -135,7 +138,7 @@ pub fn verify(
     }
     report.blobs = checked_blobs.len() as u64;
     let mut streams: Vec<_> = fingerprints.into_iter().collect();
-    streams.sort();
+    streams.sort_by(|a, b| a.0.cmp(&b.0));
     for (stream, want) in streams.iter().filter(|(s, _)| !gapped.contains(s)) {
         if let Some(fault) = stream_read_fault(store, stream, want) {
             report.faults.push(fault);
