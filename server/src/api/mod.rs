@@ -98,7 +98,8 @@ impl AppState {
         cache_dir: &std::path::Path,
         config: SwitcherConfig,
     ) -> Result<Self, SwitcherError> {
-        let cache = Arc::new(EmbeddingCache::open(cache_dir, 4096)?);
+        // 2048 embeddings of about 790 KiB: at most about 1.6 GB in memory.
+        let cache = Arc::new(EmbeddingCache::open(cache_dir, 2048)?);
         let trainer = Arc::new(Trainer::new(embedder, cache, self.blobs.clone(), config));
         self.engine = Some(Arc::new(Engine::new(
             self.tasks.clone(),

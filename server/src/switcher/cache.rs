@@ -15,8 +15,10 @@ use super::error::{Result, SwitcherError};
 use super::{DIM, HEADS, PATCHES};
 use crate::digest::Digest;
 
-const MAGIC: &[u8; 8] = b"SSWEMB01";
-const FLOATS: usize = DIM + PATCHES * DIM + HEADS * PATCHES;
+/// Version 2 adds the `local` tokens; a version-1 file (no `local`) is a miss and is
+/// rewritten, like any file this cannot read.
+const MAGIC: &[u8; 8] = b"SSWEMB02";
+const FLOATS: usize = DIM + 2 * PATCHES * DIM + HEADS * PATCHES;
 const FILE_LEN: usize = MAGIC.len() + 4 * FLOATS + 32;
 /// Frames embedded per backbone call on a miss: one batch amortises the session call
 /// without holding many decoded frames at once.
@@ -63,7 +65,7 @@ impl EmbeddingCache {
     }
 
     /// Opens (creating) a cache in `dir` that keeps up to `capacity` embeddings in memory
-    /// (each about 400 KiB).
+    /// (each about 790 KiB: two sets of patch tokens).
     pub fn open(dir: impl Into<PathBuf>, capacity: usize) -> Result<Self> {
         let dir = dir.into();
         std::fs::create_dir_all(&dir).map_err(|source| SwitcherError::Cache {
@@ -216,7 +218,13 @@ impl EmbeddingCache {
 fn encode(e: &Embedding) -> Vec<u8> {
     let mut b = Vec::with_capacity(FILE_LEN);
     b.extend_from_slice(MAGIC);
-    for x in e.cls.iter().chain(&e.patches).chain(&e.attn) {
+    for x in e
+        .cls
+        .iter()
+        .chain(&e.patches)
+        .chain(&e.attn)
+        .chain(&e.local)
+    {
         b.extend_from_slice(&x.to_le_bytes());
     }
     let sum = *blake3::hash(&b).as_bytes();
@@ -240,6 +248,7 @@ fn decode(b: &[u8]) -> Option<Embedding> {
         cls: take(DIM),
         patches: take(PATCHES * DIM),
         attn: take(HEADS * PATCHES),
+        local: take(PATCHES * DIM),
     })
 }
 
@@ -252,6 +261,7 @@ mod tests {
             cls: vec![v; DIM],
             patches: vec![v; PATCHES * DIM],
             attn: vec![v; HEADS * PATCHES],
+            local: vec![-v; PATCHES * DIM],
         }
     }
 
@@ -287,7 +297,8 @@ mod tests {
                 Embedding {
                     cls: vec![],
                     patches: vec![],
-                    attn: vec![]
+                    attn: vec![],
+                    local: vec![]
                 }
             )
             .is_err());

@@ -21,6 +21,17 @@
 //! mean of its margins against every other class, and the largest score wins. Everything
 //! is derived from the training examples, so nothing beyond them is learned or stored.
 //!
+//! The places are compared on the tokens of block [`LOCAL_LAYER`](super::embed::LOCAL_LAYER)
+//! (4 of 0..11, [`Embedding::local`](super::Embedding::local)), not the last layer's. Even
+//! at the places that decide, the last layer's tokens lean towards the scene's context: with
+//! four distractors far from `l_B` the tokens at `l_B` said "probe there" on a scene without
+//! the probe (growing classes, seed 7, where `contrast` on the last layer decided 89.5 % of
+//! the frames at 8 classes). An earlier block's token says more about its own patch and less
+//! about the image, and a small turn of the camera moves it less. Block 4 was chosen among
+//! blocks 2, 4, 6, 8, 10 and the last on seeds 1–3 (README, "The `contrast` head"); its
+//! `attn` fallback, the anomaly detector and the monitor stay on the last layer. Classifiers
+//! recorded on the last layer's tokens keep them (`train`'s `TokenLayer`).
+//!
 //! Where successors turn apart inside the DS window, the places their (time-aligned)
 //! prototypes differ most can be the places the viewpoint is changing: a robot a step behind
 //! its demonstration differs from it at just those places, and there looks like the other
@@ -44,7 +55,8 @@ use super::{DIM, PATCHES};
 /// Why 16: 0 is `concat` (every place alike). On six growing-classes runs at 8 classes (seeds
 /// 0 and 1 with 4 distractors, seed 2 with 8, seed 3 with varied lighting, seeds 0 and 1
 /// clean), γ = 8, 16, 32, 64 decided 95.6, 97.8, 97.3, 97.0 % of the frames on average.
-/// Seeds not among these are the README's check.
+/// Seeds not among these are the README's check. That was on the last layer's tokens; it
+/// was not chosen again for block 4's.
 pub const CONTRAST_FOCUS: i32 = 16;
 
 /// How far, relative to the pair's separation, the classes' own examples may stray from
@@ -162,10 +174,12 @@ impl ContrastHead {
                     .map(|(&k, qn)| {
                         let q = place(query, k);
                         let n = qn * self.norms[a * PATCHES + k];
-                        if n > 0.0 {
-                            dot(q, place(p, k)) / n
-                        } else {
+                        // A zero token has no direction; a non-finite one must stay
+                        // non-finite, so the classifier's check of the scores refuses it.
+                        if n == 0.0 {
                             0.0
+                        } else {
+                            dot(q, place(p, k)) / n
                         }
                     })
                     .collect()

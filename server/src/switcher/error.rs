@@ -40,7 +40,7 @@ pub enum SwitcherError {
         message: String,
     },
     /// The model does not have the interface the Switcher reads.
-    #[error("the model {path} is not the cut DINOv2 ViT-S/14 backbone ({why}); expected input [B,3,224,224] and exactly the outputs cls [B,384], patches [B,256,384], attn [B,6,256]: re-run .ci/setup.sh")]
+    #[error("the model {path} is not the cut DINOv2 ViT-S/14 backbone ({why}); expected input [B,3,224,224] and exactly the outputs cls [B,384], patches [B,256,384], attn [B,6,256], local [B,256,384] (a cut made before the local output was added has only the first three): re-run .ci/setup.sh")]
     WrongModel {
         /// The model file.
         path: PathBuf,

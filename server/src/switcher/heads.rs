@@ -26,7 +26,7 @@ pub fn representation(method: Method, attn: &AttnConfig, e: &Embedding) -> Vec<f
 /// and every value the representation is made from must be finite.
 ///
 /// Why `attn` does not check the whole embedding: it reads the attention and the patches it
-/// keeps (a fifth of them with hard gating), and a full check would read all 400 KB of the
+/// keeps (a fifth of them with hard gating), and a full check would read all 790 KB of the
 /// embedding, several times the cost of the decision itself. A non-finite kept patch makes
 /// the pooled representation non-finite, so checking that (and the attention) covers every
 /// value the decision depends on.

@@ -320,16 +320,17 @@ fn switcher_heads_on_constructed_embeddings_give_known_answers() {
         cls: vec![0.0; 3],
         patches: vec![],
         attn: vec![],
+        local: vec![],
     };
     assert!(matches!(
         attn.classify(&short),
         Err(SwitcherError::BadQuery(_))
     ));
-    // A non-finite patch token where x and y differ (place 0) is refused by contrast, whose
-    // decision reads it; one where they agree (place 200) is not read.
+    // A non-finite `local` token where x and y differ (place 0) is refused by contrast,
+    // whose decision reads it; one where they agree (place 200) is not read.
     for (place, refused) in [(0, true), (200, false)] {
         let mut q = make(0, 1);
-        q.patches[place * DIM] = f32::NAN;
+        q.local[place * DIM] = f32::NAN;
         let r = contrast.classify(&q);
         assert_eq!(
             matches!(r, Err(SwitcherError::BadQuery(_))),

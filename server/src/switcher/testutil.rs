@@ -35,8 +35,8 @@ pub(crate) fn embed(frames: &[Vec<u8>]) -> Vec<Embedding> {
     embedder().embed(&refs).unwrap()
 }
 
-/// An embedding whose patch `k` is the unit vector along `dir(k)` and whose attention is
-/// `att(head, patch)`.
+/// An embedding whose patch `k` is the unit vector along `dir(k)`, in the last layer's
+/// tokens and in the `local` ones alike, and whose attention is `att(head, patch)`.
 pub(crate) fn constructed(
     dir: impl Fn(usize) -> usize,
     att: impl Fn(usize, usize) -> f32,
@@ -53,6 +53,7 @@ pub(crate) fn constructed(
     }
     Embedding {
         cls: vec![0.0; DIM],
+        local: patches.clone(),
         patches,
         attn,
     }

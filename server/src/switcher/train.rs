@@ -63,11 +63,35 @@ enum Head {
     /// a time-aligned decision contrasts the prototypes of the examples near `t`, and the
     /// anomaly detector holds `attn` representations, not patch tokens.
     Contrast {
-        /// Per training example, its `PATCHES·DIM` patch tokens.
-        patches: Vec<Vec<f32>>,
+        /// Which of an embedding's patch tokens the head compares.
+        layer: TokenLayer,
+        /// Per training example, its `PATCHES·DIM` patch tokens of that layer.
+        tokens: Vec<Vec<f32>>,
         /// The head of each class's prototype over the whole window.
         whole: ContrastHead,
     },
+}
+
+/// Which patch tokens a `contrast` head compares. Training always takes
+/// [`TokenLayer::Local`]; a classifier recorded before the backbone had a `local` output
+/// keeps deciding on the last layer's tokens, as it did when it was recorded, so replaying
+/// a past version gives the decisions that version gave.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum TokenLayer {
+    /// The last layer's ([`Embedding::patches`]; stored head byte 2).
+    Last,
+    /// Block [`LOCAL_LAYER`](super::embed::LOCAL_LAYER)'s ([`Embedding::local`]; head byte 3).
+    Local,
+}
+
+impl TokenLayer {
+    /// The tokens of `e` this layer names.
+    fn of(self, e: &Embedding) -> &[f32] {
+        match self {
+            TokenLayer::Last => &e.patches,
+            TokenLayer::Local => &e.local,
+        }
+    }
 }
 
 /// What training reports.
@@ -125,7 +149,7 @@ pub fn train(config: &SwitcherConfig, examples: &[Example<'_>]) -> Result<Traine
 
     // Each example is checked as a query is: every value the classifier is made from must be
     // finite. For `attn` that is the attention and the patches it keeps, so training no
-    // longer reads all 400 KB of every example (it was most of the training time);
+    // longer reads all 790 KB of every example (it was most of the training time);
     // `contrast` keeps every patch token, so its examples are checked whole.
     let reps: Vec<Vec<f32>> = ordered
         .iter()
@@ -154,8 +178,15 @@ pub fn train(config: &SwitcherConfig, examples: &[Example<'_>]) -> Result<Traine
             (Head::Mil(m), Some(loss))
         }
         Method::Contrast => {
-            let patches = ordered.iter().map(|(_, _, e)| e.patches.clone()).collect();
-            (contrast_head(patches, &reps, &classes, labels.len()), None)
+            let layer = TokenLayer::Local;
+            let tokens = ordered
+                .iter()
+                .map(|(_, _, e)| layer.of(e).to_vec())
+                .collect();
+            (
+                contrast_head(layer, tokens, &reps, &classes, labels.len()),
+                None,
+            )
         }
         Method::Mean | Method::Concat | Method::Attn => (
             Head::Prototypes(class_prototypes(&reps, &classes, labels.len())),
@@ -224,8 +255,8 @@ impl TrainedClassifier {
         match &self.head {
             Head::Prototypes(p) => nearest_prototype(rep, p),
             Head::Mil(m) => m.classify(&query.patches),
-            Head::Contrast { whole, .. } => {
-                let s = whole.scores(&query.patches, rep);
+            Head::Contrast { layer, whole, .. } => {
+                let s = whole.scores(layer.of(query), rep);
                 (argmax(&s), s)
             }
         }
@@ -300,14 +331,14 @@ impl TrainedClassifier {
         if members.iter().any(Vec::is_empty) {
             return None;
         }
-        if let Head::Contrast { patches, .. } = &self.head {
-            let mut near_patches: Vec<Vec<&[f32]>> = vec![Vec::new(); self.labels.len()];
+        if let Head::Contrast { layer, tokens, .. } = &self.head {
+            let mut near_tokens: Vec<Vec<&[f32]>> = vec![Vec::new(); self.labels.len()];
             for i in near_examples {
-                near_patches[self.frames[i].0].push(&patches[i]);
+                near_tokens[self.frames[i].0].push(&tokens[i]);
             }
             let pooled = members.iter().map(|m| prototype(m)).collect();
-            let head = ContrastHead::new(&near_patches, pooled);
-            return Some(head.scores(&query.patches, rep));
+            let head = ContrastHead::new(&near_tokens, pooled);
+            return Some(head.scores(layer.of(query), rep));
         }
         Some(
             members
@@ -380,9 +411,12 @@ impl TrainedClassifier {
                 put_f32s(&mut w, m.params());
             }
             // The prototypes and place weights are functions of the examples: not stored.
-            Head::Contrast { patches, .. } => {
-                w.push(2);
-                put_matrix(&mut w, patches);
+            Head::Contrast { layer, tokens, .. } => {
+                w.push(match layer {
+                    TokenLayer::Last => 2,
+                    TokenLayer::Local => 3,
+                });
+                put_matrix(&mut w, tokens);
             }
         }
         for class in &self.anomaly.reps {
@@ -482,7 +516,7 @@ impl TrainedClassifier {
         /// The head as stored: `contrast`'s needs the representations stored after it.
         enum Stored {
             Head(Head),
-            Contrast(Vec<Vec<f32>>),
+            Contrast(TokenLayer, Vec<Vec<f32>>),
         }
         let stored = match r.u8()? {
             0 => {
@@ -504,20 +538,27 @@ impl TrainedClassifier {
                         .ok_or_else(|| corrupt("MIL parameter count"))?,
                 ))
             }
-            2 => {
+            h @ (2 | 3) => {
                 let p = r.matrix()?;
                 if p.len() != frames.len() || p.iter().any(|r| r.len() != PATCHES * DIM) {
                     return Err(corrupt("one set of patch tokens per training example"));
                 }
+                let layer = if h == 2 {
+                    TokenLayer::Last
+                } else {
+                    TokenLayer::Local
+                };
                 // Built once the anomaly detector's `attn` representations are read.
-                Stored::Contrast(p)
+                Stored::Contrast(layer, p)
             }
             h => return Err(corrupt(format!("head {h}"))),
         };
         let head_fits = match &stored {
             Stored::Head(Head::Prototypes(_)) => !matches!(method, Method::Mil | Method::Contrast),
             Stored::Head(Head::Mil(_)) => method == Method::Mil,
-            Stored::Head(Head::Contrast { .. }) | Stored::Contrast(_) => method == Method::Contrast,
+            Stored::Head(Head::Contrast { .. }) | Stored::Contrast(..) => {
+                method == Method::Contrast
+            }
         };
         if !head_fits {
             return Err(corrupt(format!(
@@ -537,10 +578,10 @@ impl TrainedClassifier {
         }
         let head = match stored {
             Stored::Head(h) => h,
-            Stored::Contrast(p) => {
+            Stored::Contrast(layer, p) => {
                 let classes: Vec<usize> = frames.iter().map(|(c, _)| *c).collect();
                 let pooled: Vec<Vec<f32>> = reps.iter().flatten().cloned().collect();
-                contrast_head(p, &pooled, &classes, labels.len())
+                contrast_head(layer, p, &pooled, &classes, labels.len())
             }
         };
         let thresholds = r.f32s(labels.len())?;
@@ -572,21 +613,26 @@ impl TrainedClassifier {
     }
 }
 
-/// The `contrast` head of these examples' patch tokens and `attn` representations (`reps`;
-/// `classes[i]`: example `i`'s class): each class's prototypes are the means of its
-/// examples' tokens and representations.
+/// The `contrast` head of these examples' patch tokens of `layer` and `attn`
+/// representations (`reps`; `classes[i]`: example `i`'s class): each class's prototypes are
+/// the means of its examples' tokens and representations.
 fn contrast_head(
-    patches: Vec<Vec<f32>>,
+    layer: TokenLayer,
+    tokens: Vec<Vec<f32>>,
     reps: &[Vec<f32>],
     classes: &[usize],
     n_classes: usize,
 ) -> Head {
     let mut examples: Vec<Vec<&[f32]>> = vec![Vec::new(); n_classes];
-    for (p, c) in patches.iter().zip(classes) {
+    for (p, c) in tokens.iter().zip(classes) {
         examples[*c].push(p);
     }
     let whole = ContrastHead::new(&examples, class_prototypes(reps, classes, n_classes));
-    Head::Contrast { whole, patches }
+    Head::Contrast {
+        layer,
+        tokens,
+        whole,
+    }
 }
 
 /// Per class, the [`prototype`] of its rows (`classes[i]`: row `i`'s class), summed in row
@@ -691,5 +737,64 @@ impl<'a> Reader<'a> {
             return Err(corrupt("matrix larger than the data"));
         }
         (0..rows).map(|_| self.f32s(cols)).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::switcher::testutil::constructed;
+
+    /// Class "a" and "b" differ at places 0..8: along axis 0 / 1 in the last layer's tokens
+    /// and along axis 2 / 3 in the `local` ones. A query that is "a" in its `local` tokens and
+    /// "b" in its last layer's tells which tokens a head compares.
+    fn scene(last: usize, local: usize) -> Embedding {
+        let mut e = constructed(|k| if k < 8 { last } else { 10 + k % 5 }, |_, _| 1.0);
+        e.local = constructed(|k| if k < 8 { local } else { 10 + k % 5 }, |_, _| 1.0).local;
+        e
+    }
+
+    #[test]
+    fn switcher_contrast_trains_on_local_tokens_and_a_recorded_last_layer_head_keeps_its_own() {
+        let examples: Vec<Embedding> = (0..4).map(|i| scene(i / 2, 2 + i / 2)).collect();
+        let ex: Vec<Example<'_>> = examples
+            .iter()
+            .enumerate()
+            .map(|(i, e)| Example::new(["a", "b"][i / 2], Digest::of(&[i as u8]), e))
+            .collect();
+        let local = train(&SwitcherConfig::default(), &ex).unwrap();
+        assert!(matches!(
+            local.head,
+            Head::Contrast {
+                layer: TokenLayer::Local,
+                ..
+            }
+        ));
+        let query = scene(1, 2);
+        assert_eq!(local.classify(&query).unwrap().0, 0);
+        // Stored as head byte 3, read back the same.
+        let back = TrainedClassifier::from_bytes(&local.to_bytes()).unwrap();
+        assert_eq!(back, local);
+
+        // A classifier recorded before `local` existed: head byte 2, the last layer's tokens.
+        let mut recorded = local.clone();
+        if let Head::Contrast { layer, tokens, .. } = &recorded.head {
+            assert_eq!(*layer, TokenLayer::Local);
+            let last: Vec<Vec<f32>> = examples.iter().map(|e| e.patches.clone()).collect();
+            assert_ne!(*tokens, last);
+            let classes: Vec<usize> = recorded.frames.iter().map(|(c, _)| *c).collect();
+            let reps: Vec<Vec<f32>> = recorded.anomaly.reps.iter().flatten().cloned().collect();
+            recorded.head = contrast_head(TokenLayer::Last, last, &reps, &classes, 2);
+        }
+        let bytes = recorded.to_bytes();
+        let back = TrainedClassifier::from_bytes(&bytes).unwrap();
+        assert_eq!(back, recorded);
+        assert_eq!(back.digest(), Digest::of(&bytes));
+        // It decides on the last layer's tokens, as when it was recorded.
+        assert_eq!(back.classify(&query).unwrap().0, 1);
+        // Both layers' time-aligned decisions read the same tokens as the whole window's.
+        let timed: Vec<Example<'_>> = ex.iter().map(|x| x.at(0)).collect();
+        let aligned = train(&SwitcherConfig::default(), &timed).unwrap();
+        assert_eq!(aligned.assess_at(&query, 0).unwrap().0, 0);
     }
 }
