@@ -47,6 +47,17 @@ pub enum RetrainError {
         /// Digest of the rebuilt classifier.
         got: Digest,
     },
+    /// The record's frames were embedded by another backbone than this server's, so training
+    /// again cannot give the recorded classifier (which still loads and decides as recorded).
+    #[error("the classifier of '{ds}' was trained on backbone {recorded}, this server runs {current}: it cannot be rebuilt here, only loaded")]
+    OtherBackbone {
+        /// The DS.
+        ds: String,
+        /// Backbone digest recorded in the log.
+        recorded: Digest,
+        /// This server's backbone digest.
+        current: Digest,
+    },
 }
 
 /// Trains DS classifiers over one store's frames with one embedder.
@@ -191,6 +202,14 @@ impl Trainer {
     /// Rebuilds the classifier a `SwitcherRetrained` record describes by training again on its
     /// inputs with its config, and checks it is bit-identical to the one recorded.
     pub fn rebuild(&self, r: &Retraining) -> Result<TrainedClassifier, RetrainError> {
+        let current = self.embedder.model_digest();
+        if r.backbone != current {
+            return Err(RetrainError::OtherBackbone {
+                ds: r.ds.to_string(),
+                recorded: r.backbone,
+                current,
+            });
+        }
         let recorded = TrainedClassifier::from_bytes(&self.blob(&r.classifier)?)?;
         let rebuilt = self.train_on(recorded.config(), &r.examples, &r.timesteps)?;
         let got = rebuilt.digest();
@@ -334,6 +353,17 @@ mod tests {
             computed,
             "retraining never re-runs the backbone"
         );
+        // A record of another backbone (an older cut) is refused by name, not retrained into
+        // a classifier that differs.
+        let older = Retraining {
+            backbone: Digest::of(b"an older cut"),
+            ..logged.clone()
+        };
+        assert!(matches!(
+            trainer.rebuild(&older),
+            Err(RetrainError::OtherBackbone { current, .. }) if current == record.backbone
+        ));
+        assert!(trainer.load(&older).is_ok());
 
         // And it tells the branches apart on views it was not trained on.
         let views: Vec<Vec<u8>> = vec![frame(0, 17.5), frame(1, 17.5)];
