@@ -35,13 +35,19 @@ pub fn checked_representation(
     attn: &AttnConfig,
     e: &Embedding,
 ) -> Result<Vec<f32>> {
-    // `contrast` decides on the patch tokens at its few active places; the classifier
-    // checks its scores, which are finite only when those tokens are.
+    e.check_shapes()?;
+    // `mean`, `concat` and MIL are made from the last layer's patch tokens alone: checking
+    // the `local` tokens too would double what a query check reads.
     if !matches!(method, Method::Attn | Method::Contrast) {
-        e.check()?;
+        if !all_finite(&e.patches) {
+            return Err(SwitcherError::BadQuery(
+                "a patch token is not finite".into(),
+            ));
+        }
         return Ok(representation(method, attn, e));
     }
-    e.check_shapes()?;
+    // `contrast` decides on the `local` tokens at its few active places; the classifier
+    // checks its scores, which are finite only when those tokens are.
     if !all_finite(&e.attn) {
         return Err(SwitcherError::BadQuery(
             "an attention value is not finite".into(),

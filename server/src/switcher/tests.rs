@@ -326,6 +326,21 @@ fn switcher_heads_on_constructed_embeddings_give_known_answers() {
         attn.classify(&short),
         Err(SwitcherError::BadQuery(_))
     ));
+    // `mean` reads the last layer's tokens only: a non-finite one is refused, a non-finite
+    // `local` token is not read.
+    let mean = train(
+        &SwitcherConfig {
+            method: Method::Mean,
+            ..SwitcherConfig::default()
+        },
+        &ex,
+    )
+    .unwrap();
+    let mut q = make(0, 1);
+    q.local[0] = f32::NAN;
+    assert_eq!(mean.classify(&q).unwrap().0, 0);
+    q.patches[0] = f32::NAN;
+    assert!(matches!(mean.classify(&q), Err(SwitcherError::BadQuery(_))));
     // A non-finite `local` token where x and y differ (place 0) is refused by contrast,
     // whose decision reads it; one where they agree (place 200) is not read.
     for (place, refused) in [(0, true), (200, false)] {
