@@ -33,8 +33,8 @@ pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 /// Values of one preprocessed image (3×224×224, channel-major).
 pub const INPUT_LEN: usize = 3 * INPUT_SIDE * INPUT_SIDE;
 /// The block (of 0..11) whose patch tokens are [`Embedding::local`]; `LOCAL_LAYER` in
-/// `.ci/setup.d/cut_backbone.py`, which cuts that output, must say the same. Why block 8:
-/// the module doc of [`contrast`](super::contrast).
+/// `.ci/setup.d/cut_backbone.py`, which cuts that output and records it in the model's
+/// metadata, must say the same. Why this block: the module doc of [`contrast`](super::contrast).
 pub const LOCAL_LAYER: usize = 4;
 /// The model's metadata key that names the block of its `local` output.
 pub const LOCAL_LAYER_KEY: &str = "seeswitch.local_layer";
@@ -463,12 +463,11 @@ mod tests {
                 (e.cls.len(), e.patches.len(), e.attn.len(), e.local.len()),
                 (DIM, PATCHES * DIM, HEADS * PATCHES, PATCHES * DIM)
             );
-            for k in 0..PATCHES {
-                let n: f32 = e.patch(k).iter().map(|x| x * x).sum::<f32>().sqrt();
-                assert!((n - 1.0).abs() < 1e-4, "patch {k} norm {n}");
-                let l = &e.local[k * DIM..(k + 1) * DIM];
-                let n: f32 = l.iter().map(|x| x * x).sum::<f32>().sqrt();
-                assert!((n - 1.0).abs() < 1e-4, "local token {k} norm {n}");
+            for (name, tokens) in [("patch", &e.patches), ("local token", &e.local)] {
+                for (k, t) in tokens.chunks_exact(DIM).enumerate() {
+                    let n: f32 = t.iter().map(|x| x * x).sum::<f32>().sqrt();
+                    assert!((n - 1.0).abs() < 1e-4, "{name} {k} norm {n}");
+                }
             }
             // Block 4's tokens are not the last layer's.
             assert!(cosine(&e.local, &e.patches) < 0.99);

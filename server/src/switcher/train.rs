@@ -85,6 +85,21 @@ enum TokenLayer {
 }
 
 impl TokenLayer {
+    /// The head byte a `contrast` classifier of this layer is stored with.
+    fn head_byte(self) -> u8 {
+        match self {
+            TokenLayer::Last => 2,
+            TokenLayer::Local => 3,
+        }
+    }
+
+    /// The layer a stored head byte names; `None` for a head that is not `contrast`.
+    fn of_head_byte(byte: u8) -> Option<Self> {
+        [TokenLayer::Last, TokenLayer::Local]
+            .into_iter()
+            .find(|l| l.head_byte() == byte)
+    }
+
     /// The tokens of `e` this layer names.
     fn of(self, e: &Embedding) -> &[f32] {
         match self {
@@ -412,10 +427,7 @@ impl TrainedClassifier {
             }
             // The prototypes and place weights are functions of the examples: not stored.
             Head::Contrast { layer, tokens, .. } => {
-                w.push(match layer {
-                    TokenLayer::Last => 2,
-                    TokenLayer::Local => 3,
-                });
+                w.push(layer.head_byte());
                 put_matrix(&mut w, tokens);
             }
         }
@@ -538,20 +550,16 @@ impl TrainedClassifier {
                         .ok_or_else(|| corrupt("MIL parameter count"))?,
                 ))
             }
-            h @ (2 | 3) => {
+            h => {
+                let layer =
+                    TokenLayer::of_head_byte(h).ok_or_else(|| corrupt(format!("head {h}")))?;
                 let p = r.matrix()?;
                 if p.len() != frames.len() || p.iter().any(|r| r.len() != PATCHES * DIM) {
                     return Err(corrupt("one set of patch tokens per training example"));
                 }
-                let layer = if h == 2 {
-                    TokenLayer::Last
-                } else {
-                    TokenLayer::Local
-                };
                 // Built once the anomaly detector's `attn` representations are read.
                 Stored::Contrast(layer, p)
             }
-            h => return Err(corrupt(format!("head {h}"))),
         };
         let head_fits = match &stored {
             Stored::Head(Head::Prototypes(_)) => !matches!(method, Method::Mil | Method::Contrast),
