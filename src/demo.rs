@@ -27,7 +27,7 @@ use seeswitch_proto::v1::{
 use seeswitch_server::api::{serve, AppState};
 use seeswitch_server::principals::Role;
 use seeswitch_server::store::{SledStore, StoreOptions};
-use seeswitch_server::switcher::{Embedder, SwitcherConfig};
+use seeswitch_server::switcher::SwitcherConfig;
 use seeswitch_sim::{
     BoardState, Demonstrator, NoiseConfig, SceneConfig, Sim, SimError, SimSample, Slot, Task,
     VariationConfig,
@@ -216,7 +216,8 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         std::fs::remove_dir_all(&store_dir)
             .with_context(|| format!("cannot empty {}", store_dir.display()))?;
     }
-    let embedder = Embedder::from_env(2)
+    let embedder = crate::switcher_files::SwitcherFiles::from_env()
+        .load(2)
         .context("the demo needs the Switcher's model: run .ci/setup.sh first")?;
     let all = lessons();
     let mut lessons = Vec::new();

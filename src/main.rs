@@ -5,6 +5,7 @@
 mod bench;
 mod cert;
 mod demo;
+mod doctor;
 mod ds_windows;
 mod eval;
 mod export_cmd;
@@ -13,6 +14,7 @@ mod principal_cmd;
 mod serve;
 mod sim_robot;
 mod store_cmd;
+mod switcher_files;
 
 use clap::{Parser, Subcommand};
 
@@ -53,6 +55,9 @@ enum Command {
     /// A local CA and TLS certificates for the server and for clients.
     #[command(subcommand)]
     Cert(cert::CertCommand),
+    /// What this binary finds of the files it needs (ONNX Runtime, the model, MuJoCo's FR3),
+    /// and whether the Switcher loads.
+    Doctor,
 }
 
 fn main() -> std::process::ExitCode {
@@ -75,6 +80,7 @@ fn main() -> std::process::ExitCode {
         Command::Eval(c) => eval::run(c),
         Command::Principal(c) => principal_cmd::run(c),
         Command::Cert(c) => cert::run(c),
+        Command::Doctor => doctor::run(),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

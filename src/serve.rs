@@ -10,6 +10,9 @@ use std::sync::Arc;
 use anyhow::Context;
 use seeswitch_server::api::{AppState, CallLimits, ServeOptions, TlsFiles};
 use seeswitch_server::store::{EventStore, SledStore, StoreOptions};
+use seeswitch_server::switcher::SwitcherConfig;
+
+use crate::switcher_files::{default_threads, Named, SwitcherFiles};
 
 /// Options of `serve`.
 #[derive(clap::Args)]
@@ -50,6 +53,25 @@ pub struct ServeArgs {
     /// Largest gRPC message in bytes [default: 16 MiB].
     #[arg(long, env = "SEESWITCH_MAX_MESSAGE_BYTES")]
     pub max_message_bytes: Option<usize>,
+    /// The ONNX Runtime library [default: $ORT_DYLIB_PATH, else the config's, else this
+    /// build's `.deps/`].
+    #[arg(long)]
+    pub ort_library: Option<PathBuf>,
+    /// The Switcher's backbone (`dinov2_vits14.onnx`) [default: $SEESWITCH_MODEL, else the
+    /// config's, else this build's `.deps/`].
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Threads of one DINOv2 forward pass [default: the machine's cores].
+    #[arg(long, env = "SEESWITCH_SWITCHER_THREADS")]
+    pub switcher_threads: Option<usize>,
+    /// Where embeddings are cached (derived data) [default: the store's folder name +
+    /// `.embeddings`].
+    #[arg(long, env = "SEESWITCH_EMBEDDING_CACHE")]
+    pub embedding_cache: Option<PathBuf>,
+    /// Serve teaching and history only, without loading the Switcher: `Execution` answers
+    /// UNAVAILABLE and health reports it NOT_SERVING.
+    #[arg(long)]
+    pub no_execution: bool,
 }
 
 /// The settings file: every field optional, the same names as the flags.
@@ -62,6 +84,19 @@ struct FileConfig {
     backup_dir: Option<PathBuf>,
     tls: Option<FileTls>,
     limits: Option<FileLimits>,
+    switcher: Option<FileSwitcher>,
+}
+
+/// `[switcher]`: the files, threads and cache of execution.
+#[derive(serde::Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct FileSwitcher {
+    #[serde(flatten)]
+    files: Named,
+    threads: Option<usize>,
+    embedding_cache: Option<PathBuf>,
+    /// `false`: the same as `--no-execution`.
+    execution: Option<bool>,
 }
 
 #[derive(serde::Deserialize)]
@@ -87,6 +122,15 @@ struct Settings {
     listen: SocketAddr,
     metrics_listen: Option<SocketAddr>,
     options: ServeOptions,
+    /// `None`: no execution (`--no-execution`).
+    switcher: Option<SwitcherSettings>,
+}
+
+/// How execution's Switcher is loaded.
+struct SwitcherSettings {
+    files: SwitcherFiles,
+    threads: usize,
+    embedding_cache: PathBuf,
 }
 
 fn read(path: &Path, what: &str) -> anyhow::Result<Vec<u8>> {
@@ -125,6 +169,19 @@ impl ServeArgs {
                 "TLS needs both a certificate and a key (--tls-cert and --tls-key); a client CA needs them too"
             ),
         };
+        let switcher = switcher_settings(
+            &store,
+            Named {
+                ort_library: self.ort_library,
+                model: self.model,
+            },
+            (
+                self.switcher_threads,
+                self.embedding_cache,
+                self.no_execution,
+            ),
+            file.switcher.unwrap_or_default(),
+        );
         let fl = file.limits.unwrap_or_default();
         let d = CallLimits::default();
         let limits = CallLimits {
@@ -148,8 +205,61 @@ impl ServeArgs {
                 max_message_bytes: self.max_message_bytes.or(fl.max_message_bytes).unwrap_or(0),
                 backup_dir: self.backup_dir.or(file.backup_dir),
             },
+            switcher,
         })
     }
+}
+
+/// Flags (threads, cache, `--no-execution`) over the file's `[switcher]`.
+fn switcher_settings(
+    store: &Path,
+    flags: Named,
+    (threads, cache, no_execution): (Option<usize>, Option<PathBuf>, bool),
+    file: FileSwitcher,
+) -> Option<SwitcherSettings> {
+    if no_execution || file.execution == Some(false) {
+        return None;
+    }
+    Some(SwitcherSettings {
+        files: SwitcherFiles::resolve(flags, file.files),
+        threads: threads.or(file.threads).unwrap_or_else(default_threads),
+        embedding_cache: cache
+            .or(file.embedding_cache)
+            .unwrap_or_else(|| store.with_extension("embeddings")),
+    })
+}
+
+/// The state over the store, with the Switcher unless execution is off. Loads the model
+/// before the server binds, so a missing or wrong one stops it at start-up.
+fn app_state(
+    store: Arc<SledStore>,
+    switcher: Option<&SwitcherSettings>,
+) -> anyhow::Result<AppState> {
+    let state = AppState::new(store);
+    let Some(s) = switcher else {
+        tracing::warn!("started with --no-execution: Execution answers UNAVAILABLE");
+        return Ok(state);
+    };
+    let embedder = s.files.load(s.threads)?;
+    tracing::info!(
+        library = %s.files.library,
+        model = %s.files.model,
+        threads = s.threads,
+        cache = %s.embedding_cache.display(),
+        "Switcher loaded"
+    );
+    state
+        .with_switcher(
+            Arc::new(embedder),
+            &s.embedding_cache,
+            SwitcherConfig::default(),
+        )
+        .with_context(|| {
+            format!(
+                "opening the embedding cache in {}",
+                s.embedding_cache.display()
+            )
+        })
 }
 
 /// Runs the server until Ctrl-C or SIGTERM.
@@ -159,7 +269,7 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
         SledStore::open(&s.store, StoreOptions::default())
             .with_context(|| format!("opening the store in {}", s.store.display()))?,
     );
-    let state = AppState::new(store.clone());
+    let state = app_state(store.clone(), s.switcher.as_ref())?;
     let sized = store.clone();
     state
         .metrics
@@ -204,6 +314,7 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
             mutual_tls = s.options.tls.as_ref().is_some_and(|t| t.client_ca_pem.is_some()),
             store = %s.store.display(),
             head = store.head(),
+            execution = state.engine.is_some(),
             "serving"
         );
         seeswitch_server::api::serve_with(state, listener, s.options, shutdown_signal()).await?;

@@ -3,62 +3,21 @@
 //! grpcurl lists the services through reflection and calls health; the Prometheus endpoint is
 //! scraped and parsed; SIGTERM stops it cleanly and the store verifies.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::io::{Read, Write};
-use std::net::{TcpListener, TcpStream};
+use std::net::TcpStream;
+
+use common::process::{bin, free_port, run_ok, Running};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output};
-use std::time::{Duration, Instant};
-
-fn bin() -> &'static str {
-    env!("CARGO_BIN_EXE_seeswitch")
-}
-
-fn run_ok(cmd: &mut Command) -> String {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{cmd:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
-}
+use std::process::{Command, Output};
 
 /// grpcurl as `.ci/setup.sh` installs it (`.deps/bin/grpcurl`).
 fn grpcurl() -> PathBuf {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(".deps/bin/grpcurl");
     assert!(p.exists(), "{} is missing: run .ci/setup.sh", p.display());
     p
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-/// Kills the server if the test fails half-way.
-struct Running(Child);
-
-impl Drop for Running {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn wait_listening(port: u16, child: &mut Child) {
-    let t = Instant::now();
-    while TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(
-            child.try_wait().unwrap().is_none(),
-            "the server exited before listening"
-        );
-        assert!(t.elapsed() < Duration::from_secs(60), "server not up");
-        std::thread::sleep(Duration::from_millis(50));
-    }
 }
 
 /// `GET /metrics`, parsed into sample name (with labels) → value; panics on a malformed line.
@@ -134,8 +93,8 @@ fn serve_from_config_with_tls_reflection_health_metrics_and_a_clean_stop() {
             .spawn()
             .unwrap(),
     );
-    wait_listening(port, &mut server.0);
-    wait_listening(metrics_port, &mut server.0);
+    server.wait_listening(port);
+    server.wait_listening(metrics_port);
     let target = format!("127.0.0.1:{port}");
     let ca = certs.join("ca.pem");
     let ca = ca.to_str().unwrap();
@@ -208,19 +167,7 @@ fn serve_from_config_with_tls_reflection_health_metrics_and_a_clean_stop() {
     );
 
     // SIGTERM: in-flight calls finish, the process exits 0, the store is sound.
-    let pid = server.0.id().to_string();
-    run_ok(Command::new("kill").args(["-TERM", &pid]));
-    let t = Instant::now();
-    let status = loop {
-        if let Some(s) = server.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(
-            t.elapsed() < Duration::from_secs(30),
-            "no exit after SIGTERM"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let status = server.terminate();
     assert!(status.success(), "{status:?}");
     let verify =
         run_ok(Command::new(bin()).args(["store", "verify", "--store", store.to_str().unwrap()]));

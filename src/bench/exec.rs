@@ -13,7 +13,7 @@ use seeswitch_proto::v1::{Directive, ExecuteOpen, RecordingHeader, TeachingModal
 use seeswitch_server::api::{serve, AppState};
 use seeswitch_server::principals::Role;
 use seeswitch_server::store::{SledStore, StoreOptions};
-use seeswitch_server::switcher::{Embedder, Monitor, SwitcherConfig};
+use seeswitch_server::switcher::{Monitor, SwitcherConfig};
 use seeswitch_sim::{BoardState, Demonstrator, NoiseConfig, SceneConfig, Sim, Slot};
 use serde_json::json;
 
@@ -117,7 +117,9 @@ fn robot(
 pub fn run(a: ExecBenchArgs) -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     let embedder = Arc::new(
-        Embedder::from_env(a.threads).context("bench exec needs the model: run .ci/setup.sh")?,
+        crate::switcher_files::SwitcherFiles::from_env()
+            .load(a.threads)
+            .context("bench exec needs the model: run .ci/setup.sh")?,
     );
     let store = Arc::new(SledStore::open(
         dir.path().join("store"),

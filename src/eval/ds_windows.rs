@@ -40,7 +40,7 @@ use seeswitch_server::projection::{AsOf, Projection};
 use seeswitch_server::retrain::Trainer;
 use seeswitch_server::store::{BlobStore, EventStore};
 use seeswitch_server::switcher::{
-    train, Embedder, Embedding, EmbeddingCache, Example, Method, SwitcherConfig, TrainedClassifier,
+    train, Embedding, EmbeddingCache, Example, Method, SwitcherConfig, TrainedClassifier,
 };
 use serde::Serialize;
 
@@ -702,7 +702,11 @@ pub fn run(a: DsWindowsArgs) -> anyhow::Result<()> {
     let heads = heads(&a)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let store = Arc::new(open_existing(&a.store)?);
-    let embedder = Arc::new(Embedder::from_env(a.threads).context("loading the DINOv2 backbone")?);
+    let embedder = Arc::new(
+        crate::switcher_files::SwitcherFiles::from_env()
+            .load(a.threads)
+            .context("loading the DINOv2 backbone")?,
+    );
     let cache_dir = a
         .cache
         .clone()

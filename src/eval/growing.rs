@@ -432,7 +432,9 @@ pub fn run(a: GrowingArgs) -> anyhow::Result<()> {
     );
     let recorded = record(&a, order, &test_variation)?;
 
-    let embedder = Embedder::from_env(a.threads).context("loading the DINOv2 backbone")?;
+    let embedder = crate::switcher_files::SwitcherFiles::from_env()
+        .load(a.threads)
+        .context("loading the DINOv2 backbone")?;
     let cache_dir = a.cache.clone().unwrap_or_else(|| a.out.join("embeddings"));
     let total_frames = recorded.len() * (1 + a.executions) * a.frames;
     let cache = EmbeddingCache::open(&cache_dir, total_frames)

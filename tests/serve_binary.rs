@@ -1,0 +1,127 @@
+//! The deployable server: `seeswitch serve` started as its own process — outside cargo's
+//! environment, so it finds ONNX Runtime, the model and libmujoco from what the build baked
+//! in — over TLS with bearer tokens made by `seeswitch principal add`; a teacher and a robot
+//! reach it only over gRPC, and the robot executes a taught task with the real Switcher.
+
+mod common;
+
+use std::process::Command;
+
+use common::kinematic::{header, open, robot, samples, Scripted};
+use common::process::{add_principal, bin, certificates, free_port, run_ok, Running};
+use seeswitch_client::{Answer, ClientTls, Endpoint, Executor, TeachClient};
+
+/// The variables cargo sets for its tests that a deployed binary would not have.
+const CARGO_ONLY: [&str; 4] = [
+    "ORT_DYLIB_PATH",
+    "SEESWITCH_MODEL",
+    "LD_LIBRARY_PATH",
+    "MUJOCO_DYNAMIC_LINK_DIR",
+];
+
+fn outside_cargo(cmd: &mut Command) -> &mut Command {
+    for var in CARGO_ONLY {
+        cmd.env_remove(var);
+    }
+    cmd
+}
+
+#[test]
+fn doctor_finds_every_file_outside_cargo() {
+    let report = run_ok(outside_cargo(Command::new(bin()).arg("doctor")));
+    for what in [
+        "ONNX Runtime",
+        "backbone model",
+        "Switcher embeds",
+        "FR3 model",
+    ] {
+        let line = report
+            .lines()
+            .find(|l| l.contains(what))
+            .unwrap_or_else(|| {
+                panic!("doctor does not report {what}:\n{report}");
+            });
+        assert!(line.starts_with("ok"), "{line}");
+    }
+    assert!(report.contains("the default of this build"), "{report}");
+}
+
+#[test]
+fn serve_refuses_to_start_without_its_model_and_names_the_path() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("no-such-model.onnx");
+    let out = outside_cargo(Command::new(bin()).args(["serve", "--store"]))
+        .arg(dir.path().join("store"))
+        .args(["--listen", &format!("127.0.0.1:{}", free_port())])
+        .env("SEESWITCH_MODEL", &missing)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains(missing.to_str().unwrap()), "{stderr}");
+    assert!(stderr.contains("$SEESWITCH_MODEL"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_robot_executes_a_taught_task_through_the_served_binary_over_tls() {
+    let dir = tempfile::tempdir().unwrap();
+    let (certs, store) = (dir.path().join("certs"), dir.path().join("store"));
+    certificates(&certs);
+    let teacher = add_principal(&store, "teacher:alice", &["teacher"]);
+    let robot_token = add_principal(&store, "robot:fr3", &["robot"]);
+    let port = free_port();
+    let mut server = Running(
+        outside_cargo(Command::new(bin()).args(["serve", "--store"]))
+            .arg(&store)
+            .args(["--listen", &format!("127.0.0.1:{port}"), "--tls-cert"])
+            .arg(certs.join("server.pem"))
+            .arg("--tls-key")
+            .arg(certs.join("server-key.pem"))
+            .spawn()
+            .unwrap(),
+    );
+    server.wait_listening(port);
+    let tls = ClientTls {
+        ca_pem: std::fs::read(certs.join("ca.pem")).unwrap(),
+        domain: Some("localhost".into()),
+        identity: None,
+    };
+    let at = |token: &str| {
+        Endpoint::new(format!("https://127.0.0.1:{port}"), token).with_tls(tls.clone())
+    };
+
+    let mut teach = TeachClient::connect(&at(&teacher)).await.unwrap();
+    teach
+        .create_task("peg", "peg pick", 10, "c0")
+        .await
+        .unwrap();
+    teach
+        .record_demonstration(header("c1", "d0", "s0"), samples(0, 0, 40))
+        .await
+        .unwrap();
+    let mut exec = Executor::connect(&at(&robot_token)).await.unwrap();
+    let r = exec
+        .run(
+            open("run-1"),
+            &mut robot(0),
+            &mut Scripted(Answer::Approve),
+            200,
+        )
+        .await
+        .unwrap();
+    assert!(r.done, "{r:?}");
+    assert!(r.anomaly.is_none(), "{r:?}");
+    assert_eq!(r.steps, 40, "{r:?}");
+    assert_eq!(r.rollout, "run-1-rollout");
+    assert!(r.decision_us.iter().all(|&us| us > 0), "{r:?}");
+
+    assert!(server.terminate().success());
+    let verify = run_ok(
+        Command::new(bin())
+            .args(["store", "verify", "--store"])
+            .arg(&store),
+    );
+    assert!(verify.contains("OK: no faults"), "{verify}");
+    assert!(verify.contains("ExecutionFinished"), "{verify}");
+}
