@@ -10,8 +10,11 @@
 //!
 //! Both lessons run by default; `--lessons` picks some of them, in the order given.
 //!
-//! Everything goes over gRPC on loopback, exactly as a robot and a teacher elsewhere would.
-//! Every session is then exported as MCAP (`<out>/sessions/<session>.mcap`).
+//! The server is the deployable one: `seeswitch serve` started as a child process on a
+//! loopback port, reached only over gRPC by a robot principal and a teacher principal of
+//! their own (and an auditor that waits for retraining). The robot holds on an anomaly until
+//! the scripted teacher answers it through Teaching. Every session is then exported as MCAP
+//! (`<out>/sessions/<session>.mcap`) from the store the server wrote.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -19,15 +22,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use seeswitch_client::{
-    Answer, Endpoint, ExecutionReport, Executor, HistoryClient, TeachClient, User,
+    Answer, Endpoint, ExecutionReport, Executor, HistoryClient, Supervisor, TeachClient,
 };
-use seeswitch_proto::v1::{
-    AnomalyRequest, Directive, ExecuteOpen, RecordingHeader, TeachingModality,
-};
-use seeswitch_server::api::{serve, AppState};
-use seeswitch_server::principals::Role;
+use seeswitch_proto::v1::{AnomalyRequest, ExecuteOpen, RecordingHeader, TeachingModality};
+use seeswitch_server::principals::{Principals, Role};
 use seeswitch_server::store::{SledStore, StoreOptions};
-use seeswitch_server::switcher::SwitcherConfig;
 use seeswitch_sim::{
     BoardState, Demonstrator, NoiseConfig, SceneConfig, Sim, SimError, SimSample, Slot, Task,
     VariationConfig,
@@ -81,22 +80,25 @@ impl DemoArgs {
     }
 }
 
-/// The scripted user: knows which scenes it has taught, so it approves an anomaly on a known
-/// scene (Refine) and branches on a new one.
-struct ScriptedUser {
-    known: bool,
-}
+/// What the scripted teacher answers in each session: it knows which scenes it has taught,
+/// so it approves an anomaly on a known scene (Refine) and branches on a new one.
+type Plan = Arc<std::sync::Mutex<std::collections::HashMap<String, Answer>>>;
 
-impl User for ScriptedUser {
-    fn on_anomaly(&mut self, d: &Directive) -> Answer {
-        let a = if self.known {
-            Answer::Approve
-        } else {
-            Answer::Branch
-        };
-        tracing::info!(anomaly = d.anomaly, t = d.t, part = d.active_part, answer = ?a, "the user answers the anomaly");
-        a
-    }
+/// The scripted teacher, a client of its own with the teacher's token: it answers every
+/// anomaly of `task` through Teaching as `plan` says for its session.
+async fn scripted_teacher(
+    teacher: &Endpoint,
+    task: &str,
+    plan: &Plan,
+) -> anyhow::Result<Supervisor> {
+    let plan = plan.clone();
+    let decide = move |w: &seeswitch_proto::v1::WaitingAnomaly| {
+        let plan = plan.lock().unwrap_or_else(|p| p.into_inner());
+        plan.get(&w.session).copied().unwrap_or(Answer::Approve)
+    };
+    Supervisor::start(teacher, task, decide)
+        .await
+        .context("the scripted teacher could not watch for anomalies")
 }
 
 /// One lesson of the demo: a task taught on one scene, then met on another.
@@ -216,9 +218,6 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         std::fs::remove_dir_all(&store_dir)
             .with_context(|| format!("cannot empty {}", store_dir.display()))?;
     }
-    let embedder = crate::switcher_files::SwitcherFiles::from_env()
-        .load(2)
-        .context("the demo needs the Switcher's model: run .ci/setup.sh first")?;
     let all = lessons();
     let mut lessons = Vec::new();
     for name in &a.lessons {
@@ -236,32 +235,11 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         ..SceneConfig::default()
     })
     .context("the demo needs MuJoCo and the FR3 model: run .ci/setup.sh first")?;
-    let store = Arc::new(SledStore::open(&store_dir, StoreOptions::default())?);
-    let state = AppState::new(store.clone()).with_switcher(
-        Arc::new(embedder),
-        &store_dir.with_extension("embeddings"),
-        SwitcherConfig::default(),
-    )?;
-    // One principal per part the demo plays; the server records each as its events' actor.
-    let token = |name: &str, role: Role| {
-        state
-            .principals
-            .ensure(name, &[role], "local:demo")
-            .map(|t| t.token)
-    };
-    let tokens = DemoTokens {
-        teacher: token("teacher:demo-user", Role::Teacher)?,
-        robot: token("robot:fr3-sim", Role::Robot)?,
-        auditor: token("auditor:demo", Role::Auditor)?,
-    };
+    let tokens = demo_principals(&store_dir)?;
+    let server = crate::child_server::ChildServer::start(&store_dir)?;
+    let addr = server.addr().to_string();
     let rt = tokio::runtime::Runtime::new()?;
     let outcomes = rt.block_on(async {
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
-        let addr = format!("http://{}", listener.local_addr()?);
-        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-        let server = tokio::spawn(serve(state, listener, async {
-            let _ = stopped.await;
-        }));
         tracing::info!(%addr, store = %store_dir.display(), "server up");
         let mut outcomes = Vec::new();
         let mut result = Ok(());
@@ -288,10 +266,11 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
                 }
             }
         }
-        let _ = stop.send(());
-        server.await??;
         result.map(|()| outcomes)
-    })?;
+    });
+    server.stop()?;
+    let outcomes = outcomes?;
+    let store = Arc::new(SledStore::open(&store_dir, StoreOptions::default())?);
 
     // Every session as MCAP, straight from the store the server wrote.
     let mut exported = Vec::new();
@@ -321,8 +300,10 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         for r in &o.runs {
             let (p50, p99) = percentiles(&r.report.decision_us);
             let answer = match r.report.answer {
-                Some(Answer::Approve) => "approved (Refine)",
-                _ => "branched",
+                Some(Answer::Approve) => format!("approved (Refine) by {}", r.report.answered_by),
+                Some(Answer::Dismiss) => format!("dismissed by {}", r.report.answered_by),
+                Some(Answer::Branch) => format!("branched by {}", r.report.answered_by),
+                None => "unanswered".into(),
             };
             let anomaly = r.report.anomaly.as_ref().map(|(id, t, part, s, th)| {
                 format!(
@@ -399,6 +380,26 @@ struct DemoTokens {
     auditor: String,
 }
 
+/// One principal per part the demo plays, added to the store before its server starts; the
+/// server records each as its events' actor.
+fn demo_principals(store_dir: &std::path::Path) -> anyhow::Result<DemoTokens> {
+    let store = Arc::new(
+        SledStore::open(store_dir, StoreOptions::default())
+            .with_context(|| format!("opening the store in {}", store_dir.display()))?,
+    );
+    let principals = Principals::new(store);
+    let token = |name: &str, role: Role| {
+        principals
+            .ensure(name, &[role], "local:demo")
+            .map(|t| t.token)
+    };
+    Ok(DemoTokens {
+        teacher: token("teacher:demo-user", Role::Teacher)?,
+        robot: token("robot:fr3-sim", Role::Robot)?,
+        auditor: token("auditor:demo", Role::Auditor)?,
+    })
+}
+
 /// The repeated executions after a lesson: how many per scene, on scenes varied how.
 struct Repeats {
     n: usize,
@@ -417,8 +418,15 @@ async fn teach_and_execute(
     repeats: &Repeats,
 ) -> anyhow::Result<Outcome> {
     let task = lesson.task;
-    let mut teacher = TeachClient::connect(&Endpoint::new(addr, &tokens.teacher)).await?;
+    let teacher_at = Endpoint::new(addr, &tokens.teacher);
+    let mut teacher = TeachClient::connect(&teacher_at).await?;
+    let plan = Plan::default();
+    let supervisor = scripted_teacher(&teacher_at, task, &plan).await?;
     let mut exec = Executor::connect(&Endpoint::new(addr, &tokens.robot)).await?;
+    let mut exec = Exec {
+        exec: &mut exec,
+        plan: &plan,
+    };
     let mut history = HistoryClient::connect(&Endpoint::new(addr, &tokens.auditor)).await?;
     let mut demonstrator = Demonstrator::new(seed, NoiseConfig::default()).recording(true);
     let (taught, novel) = (&lesson.taught, &lesson.novel);
@@ -592,6 +600,9 @@ async fn teach_and_execute(
             runs.push(r);
         }
     }
+    for a in supervisor.stop().await? {
+        tracing::info!(session = a.anomaly.session, anomaly = a.anomaly.anomaly, answer = ?a.answer, "answered");
+    }
     Ok(Outcome {
         lesson: task,
         runs,
@@ -601,9 +612,15 @@ async fn teach_and_execute(
     })
 }
 
-/// Executes `lesson` from home on `scene`; `known`: whether the user has taught this scene.
+/// The robot's executor, and what the scripted teacher will answer in each of its sessions.
+struct Exec<'a> {
+    exec: &'a mut Executor,
+    plan: &'a Plan,
+}
+
+/// Executes `lesson` from home on `scene`; `known`: whether the teacher has taught this scene.
 async fn execute(
-    exec: &mut Executor,
+    exec: &mut Exec<'_>,
     sim: &mut Sim,
     lesson: &Lesson,
     scene: &(&'static str, BoardState),
@@ -620,9 +637,16 @@ async fn execute(
     };
     let mut robot = SimRobot::new(sim, 400);
     // Tracking lags the reference a little; allow several control periods per timestep.
-    let report = exec
-        .run(open, &mut robot, &mut ScriptedUser { known }, length * 6)
-        .await?;
+    let answer = if known {
+        Answer::Approve
+    } else {
+        Answer::Branch
+    };
+    exec.plan
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .insert(session.to_string(), answer);
+    let report = exec.exec.run(open, &mut robot, length * 6).await?;
     let frames = std::mem::take(&mut robot.frames);
     let success = report.done && sim.task_success(lesson.goal);
     tracing::info!(

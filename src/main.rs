@@ -4,6 +4,7 @@
 
 mod bench;
 mod cert;
+mod child_server;
 mod demo;
 mod doctor;
 mod ds_windows;

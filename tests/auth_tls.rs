@@ -8,8 +8,7 @@ use std::time::Duration;
 
 use common::{seeswitch, Server};
 use seeswitch_client::{
-    Answer, ClientError, ClientTls, Endpoint, Executor, HistoryClient, PrincipalsClient,
-    TeachClient,
+    ClientError, ClientTls, Endpoint, HistoryClient, PrincipalsClient, TeachClient,
 };
 use seeswitch_proto::v1 as pb;
 use seeswitch_server::api::{ServeOptions, TlsFiles};
@@ -413,7 +412,7 @@ async fn a_client_certificate_names_its_principal_and_cannot_speak_for_another()
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_robot_with_only_its_certificate_executes_and_its_session_is_recorded_as_it() {
-    use common::kinematic::{header, open, robot, samples, Scripted};
+    use common::kinematic::{header, open, robot, samples};
     let certs = Certs::make();
     let options = ServeOptions {
         tls: Some(certs.server(true)),
@@ -435,16 +434,8 @@ async fn a_robot_with_only_its_certificate_executes_and_its_session_is_recorded_
         .await
         .unwrap();
 
-    let mut exec = Executor::connect(&as_cert("robot:arm-1")).await.unwrap();
-    let r = exec
-        .run(
-            open("run-1"),
-            &mut robot(0),
-            &mut Scripted(Answer::Approve),
-            100,
-        )
-        .await
-        .unwrap();
+    let mut exec = common::kinematic::executor(&as_cert("robot:arm-1")).await;
+    let r = exec.run(open("run-1"), &mut robot(0), 100).await.unwrap();
     assert!(r.done, "{r:?}");
 
     let task = server
@@ -475,5 +466,80 @@ async fn a_robot_with_only_its_certificate_executes_and_its_session_is_recorded_
         "{:?}",
         record.iter().map(|e| &e.event.actor).collect::<Vec<_>>()
     );
+    server.stop().await;
+}
+
+/// Revoking a principal ends its open streams: an auditor's subscription stops before it
+/// delivers another event (its own revocation included), and a robot's execution stream
+/// gets no directive after the revocation.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn revocation_ends_the_open_streams_of_the_revoked() {
+    use common::kinematic::{frame, open, taught, x_at};
+    use pb::{execute_request::Msg, ExecuteRequest, Observation};
+    let (server, _teacher) = taught(20).await;
+    let revoke = |name: &str| {
+        server
+            .principals()
+            .execute(
+                PrincipalCommand::RevokePrincipal { name: name.into() },
+                "admin:root",
+            )
+            .unwrap();
+    };
+
+    let mut history = HistoryClient::connect(&server.auditor()).await.unwrap();
+    let mut sub = history.subscribe("", 0).await.unwrap();
+    sub.message().await.unwrap().expect("the log's first event");
+    revoke("auditor:audit");
+    let ended = tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            match sub.message().await {
+                Ok(Some(e)) => assert_ne!(
+                    e.event_type, "PrincipalRevoked",
+                    "a revoked auditor was sent its own revocation"
+                ),
+                Ok(None) => panic!("the subscription ended without a status"),
+                Err(status) => return status,
+            }
+        }
+    })
+    .await
+    .expect("a revoked auditor's subscription ends");
+    assert_eq!(ended.code(), tonic::Code::Unauthenticated, "{ended:?}");
+    assert!(ended.message().contains("revoked"), "{ended:?}");
+
+    let mut client = pb::execution_client::ExecutionClient::new(
+        seeswitch_client::connect(&server.robot("arm-1"))
+            .await
+            .unwrap(),
+    );
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    tx.send(ExecuteRequest {
+        msg: Some(Msg::Open(open("revoked-robot"))),
+    })
+    .await
+    .unwrap();
+    let mut directives = client
+        .execute(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .unwrap()
+        .into_inner();
+    let observe = |seq: u64| ExecuteRequest {
+        msg: Some(Msg::Observation(Observation {
+            seq,
+            frame: frame(0, seq as f32),
+            position: vec![x_at(seq as f64), 0.0, 0.3],
+            orientation: vec![0.0, 1.0, 0.0, 0.0],
+            gripper: 0.0,
+        })),
+    };
+    tx.send(observe(0)).await.unwrap();
+    assert!(directives.message().await.unwrap().is_some());
+    revoke("robot:arm-1");
+    for seq in 1..4 {
+        let _ = tx.send(observe(seq)).await;
+    }
+    let refused = directives.message().await.unwrap_err();
+    assert_eq!(refused.code(), tonic::Code::Unauthenticated, "{refused:?}");
     server.stop().await;
 }

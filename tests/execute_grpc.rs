@@ -11,24 +11,17 @@ mod common;
 use std::time::Duration;
 
 use common::kinematic::*;
-use seeswitch_client::{Answer, Executor, HistoryClient};
+use seeswitch_client::{Answer, HistoryClient};
 use seeswitch_proto::v1::{AnomalyRequest, Directive, ExecuteOpen, RecordingHeader};
+use seeswitch_server::principals::Role;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     let (server, mut teacher) = taught(40).await;
-    let mut exec = Executor::connect(&server.robot("arm-1")).await.unwrap();
+    let mut exec = executor(&server.robot("arm-1")).await;
 
     // The demonstrated scene: replayed to the end, no anomaly.
-    let r = exec
-        .run(
-            open("run-1"),
-            &mut robot(0),
-            &mut Scripted(Answer::Approve),
-            200,
-        )
-        .await
-        .unwrap();
+    let r = exec.run(open("run-1"), &mut robot(0), 200).await.unwrap();
     assert!(r.done, "{r:?}");
     assert!(r.anomaly.is_none(), "{r:?}");
     assert_eq!(
@@ -36,16 +29,10 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
         ("s0", "run-1-rollout")
     );
 
-    // Another scene: the monitor flags it once the objects come into view; the user branches.
-    let r = exec
-        .run(
-            open("run-2"),
-            &mut robot(1),
-            &mut Scripted(Answer::Branch),
-            200,
-        )
-        .await
-        .unwrap();
+    // Another scene: the monitor flags it once the objects come into view; the robot holds
+    // until a teacher, through Teaching, answers: Branch.
+    let teacher_bob = answering(&server, Answer::Branch).await;
+    let r = exec.run(open("run-2"), &mut robot(1), 200).await.unwrap();
     let (anomaly, t, part, score, threshold) =
         r.anomaly.clone().expect("the new scene is an anomaly");
     assert_eq!(part, "s0");
@@ -55,6 +42,12 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     );
     assert!(score < threshold, "score {score} threshold {threshold}");
     assert!(!r.done);
+    assert_eq!(r.answer, Some(Answer::Branch), "{r:?}");
+    assert_eq!(r.answered_by, "teacher:bob");
+    let answered = teacher_bob.stop().await.unwrap();
+    assert_eq!(answered.len(), 1, "{answered:?}");
+    assert_eq!(answered[0].anomaly.anomaly, anomaly);
+    assert_eq!(answered[0].anomaly.robot, "robot:arm-1/arm-1");
 
     // The recovery, demonstrated from where the robot stands.
     teacher
@@ -94,27 +87,11 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     assert_eq!(first_retrained.actor, "switcher");
 
     // Now each scene takes its own branch, without help.
-    let a = exec
-        .run(
-            open("run-3"),
-            &mut robot(0),
-            &mut Scripted(Answer::Branch),
-            200,
-        )
-        .await
-        .unwrap();
+    let a = exec.run(open("run-3"), &mut robot(0), 200).await.unwrap();
     assert!(a.done && a.anomaly.is_none(), "{a:?}");
     assert_eq!(a.final_part, "s0b");
     assert!(a.switches.is_empty(), "{a:?}");
-    let b = exec
-        .run(
-            open("run-4"),
-            &mut robot(1),
-            &mut Scripted(Answer::Branch),
-            200,
-        )
-        .await
-        .unwrap();
+    let b = exec.run(open("run-4"), &mut robot(1), 200).await.unwrap();
     assert!(b.done && b.anomaly.is_none(), "{b:?}");
     assert_eq!(b.final_part, "s1");
     assert_eq!(b.switches.len(), 1, "{b:?}");
@@ -123,7 +100,8 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
         ("s0b", "s1")
     );
 
-    // Refine: inside the DS window the user flags the view and then approves it. The rollout
+    // Refine: inside the DS window a teach pendant (a principal that is robot and teacher at
+    // once) flags the view and then approves it in its own stream. The rollout
     // joins the training set, the Switcher retrains on more frames, and the graph's parts and
     // decision states stay as they were.
     use prost::Message;
@@ -156,7 +134,8 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
         requests.extend((flag_after + 1..45).map(obs));
         requests
     };
-    let answers = exchange(&server.robot("arm-1"), refine("run-5")).await;
+    let pendant = server.endpoint("robot:pendant", &[Role::Robot, Role::Teacher]);
+    let answers = exchange(&pendant, refine("run-5")).await;
     let last = answers.last().unwrap().as_ref().unwrap();
     assert_eq!(last.rollout, "run-5-rollout", "{answers:?}");
     let retrained = tokio::time::timeout(Duration::from_secs(300), async {
@@ -205,7 +184,7 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     };
     let store = server.store.clone();
     let before_run = retrainings(&store);
-    let answers = exchange(&server.robot("arm-1"), refine("run-6")).await;
+    let answers = exchange(&pendant, refine("run-6")).await;
     assert_eq!(
         answers.last().unwrap().as_ref().unwrap().rollout,
         "run-6-rollout"
@@ -336,5 +315,100 @@ async fn bad_execution_input_gets_a_clear_status_and_the_store_stays_consistent(
             .count(),
         1
     );
+    server.stop().await;
+}
+
+/// Answers are a teacher's act: a robot's APPROVE inside its own stream is refused and stores
+/// nothing, its credential cannot call Teaching.AnswerAnomaly, and a teacher's answer through
+/// Teaching reaches the waiting robot and is recorded as the teacher's.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn only_a_teacher_answers_an_anomaly_and_the_answer_reaches_the_robot() {
+    use seeswitch_proto::v1::{
+        execute_request::Msg, ExecuteRequest, Observation, UserCommand, UserCommandKind,
+    };
+    use seeswitch_server::store::{Direction, EventStore};
+    let (server, _teacher) = taught(40).await;
+    let req = |m| ExecuteRequest { msg: Some(m) };
+    let mut requests = vec![req(Msg::Open(open("robot-approves")))];
+    requests.extend((0..REVEAL as u64 + 6).map(|seq| {
+        req(Msg::Observation(Observation {
+            seq,
+            frame: frame(1, seq as f32),
+            position: vec![x_at(seq as f64), 0.0, 0.3],
+            orientation: vec![0.0, 1.0, 0.0, 0.0],
+            gripper: 0.0,
+        }))
+    }));
+    requests.push(req(Msg::Command(UserCommand {
+        kind: UserCommandKind::Approve as i32,
+    })));
+    let got = exchange(&server.robot("arm-1"), requests).await;
+    assert!(
+        got.iter()
+            .any(|d| d.as_ref().is_ok_and(|d| !d.anomaly.is_empty())),
+        "the new scene raises an anomaly: {got:?}"
+    );
+    let refused = got.last().unwrap().as_ref().unwrap_err();
+    assert_eq!(refused.code(), tonic::Code::PermissionDenied, "{refused:?}");
+    assert!(refused.message().contains("AnswerAnomaly"), "{refused:?}");
+    let events = |store: &seeswitch_server::store::SledStore| {
+        store
+            .read_stream("peg", 0, Direction::Forward, usize::MAX)
+            .unwrap()
+            .into_iter()
+            .map(|e| (e.event.event_type, e.event.actor))
+            .collect::<Vec<_>>()
+    };
+    let stored = events(&server.store);
+    assert!(
+        !stored
+            .iter()
+            .any(|(t, _)| t == "AnomalyDismissed" || t == "RolloutAggregated"),
+        "a robot's answer stored {stored:?}"
+    );
+
+    // The robot's credential cannot answer through Teaching either.
+    let mut as_robot = seeswitch_client::TeachClient::connect(&server.robot("arm-1"))
+        .await
+        .unwrap();
+    let denied = as_robot
+        .answer_anomaly(
+            "peg",
+            "robot-approves-a1",
+            seeswitch_proto::v1::AnswerKind::Approve,
+        )
+        .await
+        .unwrap_err();
+    assert!(
+        denied.to_string().contains("PermissionDenied")
+            || denied.to_string().contains("permission"),
+        "{denied}"
+    );
+
+    // A teacher answers through Teaching: the held robot goes on, and the Refine is hers.
+    let bob = answering(&server, Answer::Approve).await;
+    let r = executor(&server.robot("arm-1"))
+        .await
+        .run(open("teacher-approves"), &mut robot(1), 200)
+        .await
+        .unwrap();
+    let answered = bob.stop().await.unwrap();
+    assert!(r.anomaly.is_some(), "{r:?}");
+    assert_eq!(
+        (r.answer, r.answered_by.as_str()),
+        (Some(Answer::Approve), "teacher:bob")
+    );
+    assert!(r.done, "approved, the robot finishes the task: {r:?}");
+    assert_eq!(answered.len(), 1, "{answered:?}");
+    let stored = events(&server.store);
+    let by = |kind: &str| {
+        stored
+            .iter()
+            .filter(|(t, _)| t == kind)
+            .map(|(_, a)| a.as_str())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(by("AnomalyDismissed"), ["teacher:bob"], "{stored:?}");
+    assert_eq!(by("RolloutAggregated"), ["teacher:bob"], "{stored:?}");
     server.stop().await;
 }

@@ -7,9 +7,9 @@ mod common;
 
 use std::process::Command;
 
-use common::kinematic::{header, open, robot, samples, Scripted};
+use common::kinematic::{header, open, robot, samples};
 use common::process::{add_principal, bin, certificates, free_port, run_ok, Running};
-use seeswitch_client::{Answer, ClientTls, Endpoint, Executor, TeachClient};
+use seeswitch_client::{Answer, ClientTls, Endpoint, Executor, Supervisor, TeachClient};
 
 /// The variables cargo sets for its tests that a deployed binary would not have.
 const CARGO_ONLY: [&str; 4] = [
@@ -100,21 +100,31 @@ async fn a_robot_executes_a_taught_task_through_the_served_binary_over_tls() {
         .record_demonstration(header("c1", "d0", "s0"), samples(0, 0, 40))
         .await
         .unwrap();
-    let mut exec = Executor::connect(&at(&robot_token)).await.unwrap();
-    let r = exec
-        .run(
-            open("run-1"),
-            &mut robot(0),
-            &mut Scripted(Answer::Approve),
-            200,
-        )
+    let mut exec = Executor::connect(&at(&robot_token))
         .await
-        .unwrap();
+        .unwrap()
+        .answer_timeout(std::time::Duration::from_secs(60));
+    let r = exec.run(open("run-1"), &mut robot(0), 200).await.unwrap();
     assert!(r.done, "{r:?}");
     assert!(r.anomaly.is_none(), "{r:?}");
     assert_eq!(r.steps, 40, "{r:?}");
     assert_eq!(r.rollout, "run-1-rollout");
     assert!(r.decision_us.iter().all(|&us| us > 0), "{r:?}");
+
+    // A scene it was not taught: the robot holds on the anomaly until the teacher, a client
+    // of her own, answers it through Teaching.
+    let supervisor = Supervisor::start(&at(&teacher), "peg", |_: &_| Answer::Branch)
+        .await
+        .unwrap();
+    let r = exec.run(open("run-2"), &mut robot(1), 200).await.unwrap();
+    let answered = supervisor.stop().await.unwrap();
+    assert!(r.anomaly.is_some(), "{r:?}");
+    assert_eq!(
+        (r.answer, r.answered_by.as_str()),
+        (Some(Answer::Branch), "teacher:alice")
+    );
+    assert_eq!(answered.len(), 1, "{answered:?}");
+    assert_eq!(answered[0].anomaly.robot, "robot:fr3/arm-1");
 
     assert!(server.terminate().success());
     let verify = run_ok(

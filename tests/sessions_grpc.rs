@@ -7,7 +7,7 @@ mod common;
 use common::kinematic::*;
 use common::proxy::Proxy;
 use prost::Message;
-use seeswitch_client::{Answer, Endpoint, Executor, HistoryClient, Robot, Sensed, TeachClient};
+use seeswitch_client::{Answer, Endpoint, HistoryClient, Robot, Sensed, Supervisor, TeachClient};
 use seeswitch_proto::v1::{self as pb, AnomalyRequest, RecordingHeader};
 use seeswitch_server::store::BlobStore;
 
@@ -48,24 +48,14 @@ async fn a_dropped_connection_resumes_the_session_with_nothing_lost_or_twice() {
     let proxy = Proxy::start(&server.addr).await;
     // The robot's own token, through the proxy.
     let token = server.token("robot:arm-1", &[seeswitch_server::principals::Role::Robot]);
-    let mut exec = Executor::connect(&Endpoint::new(proxy.addr.clone(), token))
-        .await
-        .unwrap();
+    let mut exec = executor(&Endpoint::new(proxy.addr.clone(), token)).await;
     let mut robot = Flaky {
         inner: robot(0),
         proxy: &proxy,
         senses: 0,
         cut_at: vec![8, 19],
     };
-    let r = exec
-        .run(
-            open("flaky"),
-            &mut robot,
-            &mut Scripted(Answer::Approve),
-            200,
-        )
-        .await
-        .unwrap();
+    let r = exec.run(open("flaky"), &mut robot, 200).await.unwrap();
     assert!(r.done, "{r:?}");
     assert_eq!(r.resumed, 2, "{r:?}");
     assert_eq!(r.rollout, "flaky-rollout");
@@ -152,19 +142,13 @@ async fn a_dropped_connection_resumes_the_session_with_nothing_lost_or_twice() {
                 ..open("flaky")
             },
             &mut robot.inner,
-            &mut Scripted(Answer::Approve),
             5,
         )
         .await
         .unwrap_err();
     assert!(again.to_string().contains("already finished"), "{again}");
     let reused = exec
-        .run(
-            open("flaky"),
-            &mut robot.inner,
-            &mut Scripted(Answer::Approve),
-            5,
-        )
+        .run(open("flaky"), &mut robot.inner, 5)
         .await
         .unwrap_err();
     assert!(reused.to_string().contains("already exists"), "{reused}");
@@ -175,27 +159,30 @@ async fn a_dropped_connection_resumes_the_session_with_nothing_lost_or_twice() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn four_robots_at_once_and_two_teachers_branching_the_same_task() {
     let (server, _teacher) = taught(30).await;
-    // Robots 0 and 1 see the demonstrated scene; 2 and 3 a new one, and their users branch.
+    // Robots 0 and 1 see the demonstrated scene; 2 and 3 a new one, and a teacher watching
+    // every robot answers their anomalies with Branch through Teaching.
+    let branch_new_scenes = |w: &pb::WaitingAnomaly| match w.session.as_str() {
+        "crowd-0" | "crowd-1" => Answer::Approve,
+        _ => Answer::Branch,
+    };
+    let supervisor = Supervisor::start(&server.teacher("watcher"), "peg", branch_new_scenes)
+        .await
+        .unwrap();
     let runs = (0..4).map(|i| {
         let robot_endpoint = server.robot(&format!("arm-{i}"));
         tokio::spawn(async move {
-            let mut exec = Executor::connect(&robot_endpoint).await.unwrap();
+            let mut exec = executor(&robot_endpoint).await;
             let scene = if i < 2 { 0 } else { 1 };
-            let answer = if i < 2 {
-                Answer::Approve
-            } else {
-                Answer::Branch
-            };
             let open = pb::ExecuteOpen {
                 robot: format!("arm-{i}"),
                 ..open(&format!("crowd-{i}"))
             };
-            exec.run(open, &mut robot(scene), &mut Scripted(answer), 200)
-                .await
-                .unwrap()
+            exec.run(open, &mut robot(scene), 200).await.unwrap()
         })
     });
     let reports = futures_join(runs.collect()).await;
+    let answered = supervisor.stop().await.unwrap();
+    assert_eq!(answered.len(), 2, "{answered:?}");
     for (i, r) in reports.iter().enumerate() {
         assert_eq!(r.rollout, format!("crowd-{i}-rollout"), "robot {i}: {r:?}");
         if i < 2 {

@@ -1,9 +1,11 @@
 //! The executor: drives a [`Robot`] through an Execution session. It streams what the robot
-//! senses, tracks the references the server sends back, and puts anomalies to a [`User`].
+//! senses and tracks the references the server sends back. On an anomaly it holds the robot
+//! until a teacher's answer reaches the stream (a teacher answers through Teaching, e.g. with
+//! [`crate::Supervisor`]; a robot's credential cannot).
 
 use seeswitch_proto::v1::{
-    execute_request::Msg, execution_client::ExecutionClient, DecisionKind, Directive, ExecuteOpen,
-    ExecuteRequest, Observation, UserCommand, UserCommandKind,
+    execute_request::Msg, execution_client::ExecutionClient, AnswerKind, DecisionKind, Directive,
+    ExecuteOpen, ExecuteRequest, Observation,
 };
 use tonic::{Request, Status, Streaming};
 
@@ -37,19 +39,27 @@ pub trait Robot {
     ) -> Result<(), Self::Error>;
 }
 
-/// How the user answers an anomaly (paper Sec. III-C, "Anomaly event").
+/// How a teacher answers an anomaly (paper Sec. III-C, "Anomaly event").
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Answer {
     /// Refine: the view is fine; go on, and let the rollout grow the training set.
     Approve,
-    /// Branch: stop here; the user will demonstrate a recovery.
+    /// Branch: stop here; the teacher will demonstrate a recovery.
     Branch,
+    /// A false alarm: go on; nothing joins the training set.
+    Dismiss,
 }
 
-/// The person (or script) supervising execution, through any input modality.
-pub trait User {
-    /// Called once per anomaly the server raises.
-    fn on_anomaly(&mut self, directive: &Directive) -> Answer;
+impl Answer {
+    /// The answer a directive carries, if it carries one.
+    pub fn of(d: &Directive) -> Option<Answer> {
+        match AnswerKind::try_from(d.answer) {
+            Ok(AnswerKind::Approve) => Some(Answer::Approve),
+            Ok(AnswerKind::Branch) => Some(Answer::Branch),
+            Ok(AnswerKind::Dismiss) => Some(Answer::Dismiss),
+            _ => None,
+        }
+    }
 }
 
 /// What happened in one session.
@@ -61,8 +71,10 @@ pub struct ExecutionReport {
     pub switches: Vec<(u32, String, String)>,
     /// The anomaly raised, if any: (anomaly id, task time, part, score, threshold).
     pub anomaly: Option<(String, u32, String, f32, f32)>,
-    /// The user's answer to it.
+    /// The teacher's answer to it, and who gave it.
     pub answer: Option<Answer>,
+    /// The teacher principal who answered.
+    pub answered_by: String,
     /// The part active at the end.
     pub final_part: String,
     /// Whether the task was completed.
@@ -84,6 +96,8 @@ pub struct Executor {
     client: ExecutionClient<crate::Connection>,
     period: Option<std::time::Duration>,
     reconnect: Reconnect,
+    /// How long to hold for a teacher's answer; `None`: as long as it takes.
+    answer_timeout: Option<std::time::Duration>,
 }
 
 /// How the executor retries after its connection drops mid-session.
@@ -124,6 +138,14 @@ fn dropped(status: &Status) -> bool {
         )
 }
 
+/// How the wait for a teacher's answer ended.
+enum Waited {
+    /// The answer, in its directive.
+    Answer(Box<Directive>),
+    /// The server ended the stream without one.
+    Ended,
+}
+
 /// What became of one observation sent.
 enum Reply {
     Directive(Box<Directive>),
@@ -141,12 +163,20 @@ impl Executor {
             client: ExecutionClient::new(channel).max_encoding_message_size(16 << 20),
             period: None,
             reconnect: Reconnect::default(),
+            answer_timeout: None,
         })
     }
 
     /// Streams observations at `hz` at most (the robot's control rate); unpaced by default.
     pub fn rate(mut self, hz: f64) -> Self {
         self.period = (hz > 0.0).then(|| std::time::Duration::from_secs_f64(1.0 / hz));
+        self
+    }
+
+    /// Gives up on a teacher's answer after `wait` ([`ClientError::NoAnswer`]); by default
+    /// the robot holds as long as it takes.
+    pub fn answer_timeout(mut self, wait: std::time::Duration) -> Self {
+        self.answer_timeout = Some(wait);
         self
     }
 
@@ -208,13 +238,65 @@ impl Executor {
         })
     }
 
+    /// Holds while the session waits on a teacher and records the answer in `report`: the
+    /// answer's directive to track next, or `None` when the session ends (Branch, or the
+    /// server ended it).
+    async fn await_answer(
+        &mut self,
+        stream: &mut Stream,
+        open: &ExecuteOpen,
+        report: &mut ExecutionReport,
+    ) -> Result<Option<Directive>, ClientError> {
+        let d = match self.wait(stream, open, report).await? {
+            Waited::Answer(d) => *d,
+            Waited::Ended => return Ok(None),
+        };
+        let answer = Answer::of(&d).expect("wait returns answers");
+        report.answer = Some(answer);
+        report.answered_by = d.answered_by.clone();
+        Ok((answer != Answer::Branch).then_some(d))
+    }
+
+    /// Reads directives until one carries a teacher's answer, resuming the session if the
+    /// connection drops meanwhile.
+    async fn wait(
+        &mut self,
+        stream: &mut Stream,
+        open: &ExecuteOpen,
+        report: &mut ExecutionReport,
+    ) -> Result<Waited, ClientError> {
+        let started = tokio::time::Instant::now();
+        loop {
+            let next = stream.directives.message();
+            let next = match self.answer_timeout {
+                None => next.await,
+                Some(wait) => match tokio::time::timeout_at(started + wait, next).await {
+                    Ok(next) => next,
+                    Err(_) => return Err(ClientError::NoAnswer { waited: wait }),
+                },
+            };
+            match next {
+                Ok(Some(d)) if Answer::of(&d).is_some() => return Ok(Waited::Answer(Box::new(d))),
+                Ok(Some(_)) => continue,
+                Ok(None) => return Ok(Waited::Ended),
+                Err(s) if dropped(&s) => {
+                    tracing::warn!(session = open.session, status = %s, "connection dropped while waiting on a teacher; resuming");
+                    let (resumed, _) = self.resume(open).await?;
+                    *stream = resumed;
+                    report.resumed += 1;
+                }
+                Err(s) => return Err(s.into()),
+            }
+        }
+    }
+
     /// Runs one session: at most `max_steps` observations. A dropped connection is resumed
-    /// (same session, the server's next seq), so the stored rollout has every step once.
-    pub async fn run<R: Robot, U: User + ?Sized>(
+    /// (same session, the server's next seq), so the stored rollout has every step once. An
+    /// anomaly holds the robot until a teacher answers it.
+    pub async fn run<R: Robot>(
         &mut self,
         open: ExecuteOpen,
         robot: &mut R,
-        user: &mut U,
         max_steps: usize,
     ) -> Result<ExecutionReport, ClientError> {
         let mut stream = self.start(open.clone()).await?;
@@ -246,6 +328,17 @@ impl Executor {
                     stream = resumed;
                     report.resumed += 1;
                     // The server has every observation up to `next_seq`; go on from there.
+                    let mut d = d;
+                    if !d.anomaly.is_empty() {
+                        // It still waits on a teacher.
+                        match self.await_answer(&mut stream, &open, &mut report).await? {
+                            Some(answered) => d = answered,
+                            None => {
+                                finished = report.answer == Some(Answer::Branch);
+                                break;
+                            }
+                        }
+                    }
                     seq = d.next_seq;
                     track(robot, &d).map_err(robot_err)?;
                     continue;
@@ -269,20 +362,16 @@ impl Executor {
                     decision.anomaly_score,
                     decision.threshold,
                 ));
-                let answer = user.on_anomaly(&d);
-                report.answer = Some(answer);
-                let kind = match answer {
-                    Answer::Approve => UserCommandKind::Approve,
-                    Answer::Branch => UserCommandKind::Branch,
-                };
-                // A drop here shows on the next exchange, which resumes.
-                let _ = stream
-                    .tx
-                    .send(request(Msg::Command(UserCommand { kind: kind as i32 })))
-                    .await;
-                if answer == Answer::Branch {
-                    finished = true;
-                    break;
+                match self.await_answer(&mut stream, &open, &mut report).await? {
+                    Some(d) => {
+                        seq = d.next_seq;
+                        track(robot, &d).map_err(robot_err)?;
+                        continue;
+                    }
+                    None => {
+                        finished = report.answer == Some(Answer::Branch);
+                        break;
+                    }
                 }
             }
             if d.done {

@@ -7,10 +7,12 @@
 
 pub mod execute;
 pub mod history;
+pub mod supervise;
 pub mod teach;
 
-pub use execute::{Answer, ExecutionReport, Executor, Reconnect, Robot, Sensed, User};
+pub use execute::{Answer, ExecutionReport, Executor, Reconnect, Robot, Sensed};
 pub use history::HistoryClient;
+pub use supervise::{Answered, Supervisor, User};
 pub use teach::{GraphAt, TeachClient};
 
 /// The `seeswitch.v1` principals API, for admins (the raw generated client over a [`Connection`]).
@@ -34,6 +36,12 @@ pub enum ClientError {
     /// The robot failed (sensing or commanding).
     #[error("robot: {0}")]
     Robot(Box<dyn std::error::Error + Send + Sync>),
+    /// No teacher answered an anomaly within the executor's answer timeout.
+    #[error("no teacher answered the anomaly within {waited:?}: answer it through Teaching.AnswerAnomaly (or the console), or run a supervisor")]
+    NoAnswer {
+        /// How long the robot held.
+        waited: std::time::Duration,
+    },
     /// The server answered with an error status.
     #[error("server said {}: {}", .0.code(), .0.message())]
     Status(#[from] tonic::Status),

@@ -3,9 +3,10 @@
 
 use seeswitch_proto::v1::{
     get_graph_request::AsOf, recording_chunk::Chunk, tasks_client::TasksClient,
-    teaching_client::TeachingClient, AnomalyRequest, CreateTaskRequest, DiffGraphRequest,
-    DismissAnomalyRequest, GetGraphRequest, Graph, GraphDiff, ListTasksRequest,
-    RaiseAnomalyRequest, RecordingChunk, RecordingHeader, Sample, TaskSummary,
+    teaching_client::TeachingClient, AnomalyRequest, AnswerAnomalyRequest, AnswerAnomalyResponse,
+    AnswerKind, CreateTaskRequest, DiffGraphRequest, DismissAnomalyRequest, GetGraphRequest, Graph,
+    GraphDiff, ListTasksRequest, RaiseAnomalyRequest, RecordingChunk, RecordingHeader, Sample,
+    TaskSummary, WaitingAnomaly, WatchAnomaliesRequest,
 };
 use tonic::Request;
 
@@ -135,6 +136,31 @@ impl TeachClient {
     ) -> Result<Graph, ClientError> {
         let r = Request::new(req);
         Ok(self.teaching.dismiss_anomaly(r).await?.into_inner())
+    }
+
+    /// Answers an anomaly a robot's session waits on; the answer reaches the robot's stream.
+    pub async fn answer_anomaly(
+        &mut self,
+        task: &str,
+        anomaly: &str,
+        kind: AnswerKind,
+    ) -> Result<AnswerAnomalyResponse, ClientError> {
+        let r = Request::new(AnswerAnomalyRequest {
+            task: task.into(),
+            anomaly: anomaly.into(),
+            kind: kind as i32,
+        });
+        Ok(self.teaching.answer_anomaly(r).await?.into_inner())
+    }
+
+    /// The anomalies sessions wait on (of `task`; empty: every task): those waiting now,
+    /// then each as it is raised.
+    pub async fn watch_anomalies(
+        &mut self,
+        task: &str,
+    ) -> Result<tonic::Streaming<WaitingAnomaly>, ClientError> {
+        let r = Request::new(WatchAnomaliesRequest { task: task.into() });
+        Ok(self.teaching.watch_anomalies(r).await?.into_inner())
     }
 }
 

@@ -8,8 +8,8 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Context;
-use seeswitch_client::{Answer, Endpoint, Executor, TeachClient, User};
-use seeswitch_proto::v1::{Directive, ExecuteOpen, RecordingHeader, TeachingModality};
+use seeswitch_client::{Answer, Endpoint, Executor, Supervisor, TeachClient};
+use seeswitch_proto::v1::{ExecuteOpen, RecordingHeader, TeachingModality};
 use seeswitch_server::api::{serve, AppState};
 use seeswitch_server::principals::Role;
 use seeswitch_server::store::{SledStore, StoreOptions};
@@ -42,15 +42,6 @@ pub struct ExecBenchArgs {
 const TASK: &str = "peg-pick";
 /// The monitor's half-width, as the server's (`execution::MONITOR_K`).
 const K: u64 = seeswitch_server::execution::MONITOR_K;
-
-/// Approves every anomaly, so a false alarm does not end a robot's run early.
-struct Approve;
-
-impl User for Approve {
-    fn on_anomaly(&mut self, _d: &Directive) -> Answer {
-        Answer::Approve
-    }
-}
 
 fn percentile(v: &[u64], p: f64) -> u64 {
     if v.is_empty() {
@@ -101,7 +92,7 @@ fn robot(
             session,
             ..Default::default()
         };
-        let report = exec.run(open, &mut r, &mut Approve, steps).await?;
+        let report = exec.run(open, &mut r, steps).await?;
         let wall_s = started.elapsed().as_secs_f64();
         Ok(RobotRun {
             steps: report.steps,
@@ -167,9 +158,14 @@ pub fn run(a: ExecBenchArgs) -> anyhow::Result<()> {
         .peg_pick(&mut sim, Slot::A)?;
     let samples = samples(&demo)?;
     let demo_frames: Vec<Vec<u8>> = samples.iter().map(|s| s.frame.clone()).collect();
+    let teacher_at = Endpoint::new(addr.clone(), &teacher_token);
+    // The teacher approves every anomaly through Teaching, so a false alarm does not end a
+    // robot's run early (the robot holds until the answer comes).
+    let supervisor = rt.block_on(Supervisor::start(&teacher_at, TASK, |_: &_| {
+        Answer::Approve
+    }))?;
     rt.block_on(async {
-        let mut teacher =
-            TeachClient::connect(&Endpoint::new(addr.clone(), &teacher_token)).await?;
+        let mut teacher = TeachClient::connect(&teacher_at).await?;
         teacher.create_task(TASK, TASK, 10, "bench-create").await?;
         let header = RecordingHeader {
             task: TASK.into(),
@@ -250,6 +246,7 @@ pub fn run(a: ExecBenchArgs) -> anyhow::Result<()> {
             first = runs.into_iter().next();
         }
     }
+    rt.block_on(supervisor.stop())?;
     let _ = stop.send(());
     rt.block_on(server)??;
 

@@ -1,8 +1,8 @@
 //! A kinematic robot for the execution tests: it reaches every reference exactly, and its
 //! camera renders the Switcher's synthetic task-board scenes (no simulator needed).
 
-use seeswitch_client::{Answer, Robot, Sensed, TeachClient, User};
-use seeswitch_proto::v1::{Directive, ExecuteOpen, RecordingHeader, Sample, TeachingModality};
+use seeswitch_client::{Answer, Endpoint, Executor, Robot, Sensed, Supervisor, TeachClient};
+use seeswitch_proto::v1::{ExecuteOpen, RecordingHeader, Sample, TeachingModality};
 use seeswitch_server::switcher::synth::{board_scene, png, render};
 
 use super::Server;
@@ -54,13 +54,19 @@ impl Robot for Kinematic {
     }
 }
 
-/// A user who gives the same answer to every anomaly.
-pub struct Scripted(pub Answer);
+/// A robot's executor that holds at most a minute for a teacher (a test never hangs).
+pub async fn executor(endpoint: &Endpoint) -> Executor {
+    Executor::connect(endpoint)
+        .await
+        .unwrap()
+        .answer_timeout(std::time::Duration::from_secs(60))
+}
 
-impl User for Scripted {
-    fn on_anomaly(&mut self, _d: &Directive) -> Answer {
-        self.0
-    }
+/// Teacher `bob`, answering every anomaly of every task with `answer` through Teaching.
+pub async fn answering(server: &Server, answer: Answer) -> Supervisor {
+    Supervisor::start(&server.teacher("bob"), "", move |_: &_| answer)
+        .await
+        .unwrap()
 }
 
 /// `n` demonstration samples of `scene` from task time `from`.

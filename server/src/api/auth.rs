@@ -13,6 +13,7 @@ use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 
+use seeswitch_proto::v1::UserCommandKind;
 use tonic::Status;
 
 use crate::metrics::Metrics;
@@ -27,13 +28,50 @@ pub fn allowed(path: &str) -> Option<&'static [Role]> {
     Some(match (service, method) {
         ("Tasks", "CreateTask") => &[Teacher, Admin],
         ("Tasks", "ListTasks" | "GetGraph" | "DiffGraph") => ANY,
-        ("Teaching", "RecordDemonstration" | "ConfirmAnomaly" | "DismissAnomaly") => &[Teacher],
+        (
+            "Teaching",
+            "RecordDemonstration"
+            | "ConfirmAnomaly"
+            | "DismissAnomaly"
+            | "AnswerAnomaly"
+            | "WatchAnomalies",
+        ) => &[Teacher],
         ("Teaching", "RecordRollout" | "RaiseAnomaly") => &[Robot, Teacher],
         ("Execution", "Execute") => &[Robot],
         ("History", "ReadAll" | "ReadStream" | "Subscribe") => &[Auditor, Admin],
         ("Principals", _) | ("Admin", "Backup") => &[Admin],
         _ => return None,
     })
+}
+
+/// The roles that may send `command` inside an `Execution.Execute` stream: a robot raises,
+/// pauses and continues; answering an anomaly (Refine, Branch) is a teacher's act.
+pub fn allowed_in_stream(command: UserCommandKind) -> &'static [Role] {
+    use Role::*;
+    match command {
+        UserCommandKind::Anomaly | UserCommandKind::Pause | UserCommandKind::Continue => &[Robot],
+        UserCommandKind::Approve | UserCommandKind::Branch => &[Teacher],
+        UserCommandKind::Unspecified => &[],
+    }
+}
+
+/// Refuses `command` unless `principal` holds one of the roles it needs.
+pub fn authorize_in_stream(principal: &Principal, command: UserCommandKind) -> Result<(), Status> {
+    let needs = allowed_in_stream(command);
+    if needs.iter().any(|r| principal.roles.contains(r)) {
+        return Ok(());
+    }
+    Err(Status::permission_denied(format!(
+        "{} may not send {} inside an execution stream (it needs the role {}): a robot raises \
+         anomalies, and a teacher answers them through Teaching.AnswerAnomaly",
+        principal.name,
+        command.as_str_name(),
+        needs
+            .iter()
+            .map(|r| r.name())
+            .collect::<Vec<_>>()
+            .join(" or "),
+    )))
 }
 
 /// Whether `path` needs no token: the standard health and reflection services.
@@ -94,7 +132,58 @@ impl Drop for Slot {
     }
 }
 
+/// What a call authenticated with: kept for the call's life, so an open stream is checked
+/// again (a revoked principal's or token's streams end).
+#[derive(Clone)]
+struct Credential {
+    token: Option<String>,
+    certificate: Option<String>,
+}
+
+impl std::fmt::Debug for Credential {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // Never the secret.
+        f.debug_struct("Credential")
+            .field("token", &self.token.as_ref().map(|_| "…"))
+            .field("certificate", &self.certificate)
+            .finish()
+    }
+}
+
+/// How often an open call's credential is checked again.
+const RECHECK_EVERY: Duration = Duration::from_secs(1);
+
 impl Gate {
+    /// The principal `credential` authenticates now.
+    fn authenticate(&self, credential: &Credential) -> Result<Principal, Status> {
+        let refused = |e: AuthError| match e {
+            AuthError::Unavailable(_) => Status::unavailable(e.to_string()),
+            _ => Status::unauthenticated(e.to_string()),
+        };
+        Ok(match (&credential.token, &credential.certificate) {
+            (None, None) => return Err(Status::unauthenticated(
+                "no credentials: send `authorization: Bearer <token>` (an admin issues tokens with `seeswitch principal add`), or on a mutual-TLS server a client certificate naming a principal (`seeswitch cert client --name NAME`)",
+            )),
+            (Some(token), None) => self.principals.authenticate(token).map_err(refused)?,
+            (None, Some(name)) => self
+                .principals
+                .authenticate_certificate(name)
+                .map_err(refused)?,
+            // The token authenticates (expiry, revocation); the certificate must agree, so
+            // a holder of one principal's certificate cannot act with another's token.
+            (Some(token), Some(name)) => {
+                let p = self.principals.authenticate(token).map_err(refused)?;
+                if &p.name != name {
+                    return Err(refused(AuthError::Mismatch {
+                        certificate: name.clone(),
+                        token: p.name,
+                    }));
+                }
+                p
+            }
+        })
+    }
+
     /// The caller of a request with `headers` to `path`, checked against roles and limits.
     /// `certificate` is the principal the connection's verified client certificate names.
     fn admit(
@@ -102,33 +191,12 @@ impl Gate {
         path: &str,
         headers: &http::HeaderMap,
         certificate: Option<String>,
-    ) -> Result<Principal, Status> {
-        let refused = |e: AuthError| match e {
-            AuthError::Unavailable(_) => Status::unavailable(e.to_string()),
-            _ => Status::unauthenticated(e.to_string()),
+    ) -> Result<(Principal, Credential), Status> {
+        let credential = Credential {
+            token: bearer(headers)?.map(str::to_string),
+            certificate,
         };
-        let principal = match (bearer(headers)?, certificate) {
-            (None, None) => return Err(Status::unauthenticated(
-                "no credentials: send `authorization: Bearer <token>` (an admin issues tokens with `seeswitch principal add`), or on a mutual-TLS server a client certificate naming a principal (`seeswitch cert client --name NAME`)",
-            )),
-            (Some(token), None) => self.principals.authenticate(token).map_err(refused)?,
-            (None, Some(name)) => self
-                .principals
-                .authenticate_certificate(&name)
-                .map_err(refused)?,
-            // The token authenticates (expiry, revocation); the certificate must agree, so
-            // a holder of one principal's certificate cannot act with another's token.
-            (Some(token), Some(name)) => {
-                let p = self.principals.authenticate(token).map_err(refused)?;
-                if p.name != name {
-                    return Err(refused(AuthError::Mismatch {
-                        certificate: name,
-                        token: p.name,
-                    }));
-                }
-                p
-            }
-        };
+        let principal = self.authenticate(&credential)?;
         let roles = allowed(path).ok_or_else(|| {
             Status::permission_denied(format!("{path} is not a method any role may call"))
         })?;
@@ -146,7 +214,7 @@ impl Gate {
                 need.join(", ")
             )));
         }
-        Ok(principal)
+        Ok((principal, credential))
     }
 
     /// Takes one call of `name` out of its bucket and one stream slot.
@@ -282,8 +350,8 @@ where
         // stream read), so it runs inline rather than on a blocking thread.
         let admitted = certificate_principal(req.extensions())
             .and_then(|certificate| self.gate.admit(&path, req.headers(), certificate))
-            .and_then(|p| self.gate.take(&p.name).map(|slot| (p, slot)));
-        let (principal, slot) = match admitted {
+            .and_then(|(p, c)| self.gate.take(&p.name).map(|slot| (p, c, slot)));
+        let (principal, credential, slot) = match admitted {
             Ok(x) => x,
             Err(status) => {
                 self.gate.metrics.refused();
@@ -293,18 +361,72 @@ where
         };
         req.extensions_mut().insert(principal);
         let call = self.inner.call(req);
+        let gate = self.gate.clone();
         Box::pin(async move {
             let response = call.await?;
             // The slot lives as long as the response body: a stream holds it until it ends.
-            Ok(response.map(|body| tonic::body::Body::new(Held { body, _slot: slot })))
+            let recheck = tokio::time::interval_at(
+                tokio::time::Instant::now() + RECHECK_EVERY,
+                RECHECK_EVERY,
+            );
+            Ok(response.map(|body| {
+                tonic::body::Body::new(Held {
+                    body,
+                    slot,
+                    gate,
+                    credential,
+                    recheck,
+                    cut: false,
+                })
+            }))
         })
     }
 }
 
-/// A response body that holds its call's stream slot until it is dropped.
+/// A response body that holds its call's stream slot until it is dropped, and ends the call
+/// with UNAUTHENTICATED once its credential no longer authenticates (a principal or token
+/// revoked, a token expired): a revoked principal's open streams end within
+/// [`RECHECK_EVERY`].
 struct Held {
     body: tonic::body::Body,
-    _slot: Slot,
+    slot: Slot,
+    gate: Arc<Gate>,
+    credential: Credential,
+    recheck: tokio::time::Interval,
+    cut: bool,
+}
+
+impl Held {
+    /// The trailers that end the call, if its credential stopped authenticating.
+    fn revoked(&mut self) -> Option<http::HeaderMap> {
+        let status = self.gate.authenticate(&self.credential).err()?;
+        if status.code() != tonic::Code::Unauthenticated {
+            return None; // the directory could not be read: not a revocation
+        }
+        tracing::info!(
+            principal = self.slot.name,
+            reason = status.message(),
+            "credential no longer authenticates: ending its open call"
+        );
+        let status = Status::unauthenticated(format!(
+            "this call's credential no longer authenticates: {}",
+            status.message()
+        ));
+        let mut trailers = http::HeaderMap::new();
+        // Only fails for a message that cannot be a header value; ours are plain text.
+        let _ = status.add_header(&mut trailers);
+        self.cut = true;
+        Some(trailers)
+    }
+
+    /// Whether a recheck is due (registers the timer's wake-up when it is not).
+    fn due(&mut self, cx: &mut Context<'_>) -> bool {
+        let mut due = false;
+        while self.recheck.poll_tick(cx).is_ready() {
+            due = true;
+        }
+        due
+    }
 }
 
 impl http_body::Body for Held {
@@ -315,11 +437,27 @@ impl http_body::Body for Held {
         mut self: Pin<&mut Self>,
         cx: &mut Context<'_>,
     ) -> Poll<Option<Result<http_body::Frame<Self::Data>, Self::Error>>> {
-        Pin::new(&mut self.body).poll_frame(cx)
+        if self.cut {
+            return Poll::Ready(None);
+        }
+        let cut = |trailers| Poll::Ready(Some(Ok(http_body::Frame::trailers(trailers))));
+        // An idle stream is checked on the timer; every message before it is sent.
+        if self.due(cx) {
+            if let Some(trailers) = self.revoked() {
+                return cut(trailers);
+            }
+        }
+        match Pin::new(&mut self.body).poll_frame(cx) {
+            Poll::Ready(Some(Ok(frame))) if frame.is_data() => match self.revoked() {
+                Some(trailers) => cut(trailers),
+                None => Poll::Ready(Some(Ok(frame))),
+            },
+            other => other,
+        }
     }
 
     fn is_end_stream(&self) -> bool {
-        self.body.is_end_stream()
+        self.cut || self.body.is_end_stream()
     }
 
     fn size_hint(&self) -> http_body::SizeHint {
@@ -430,15 +568,15 @@ mod tests {
             h.insert(http::header::AUTHORIZATION, v);
             h
         };
-        let code = |r: Result<Principal, Status>| r.unwrap_err().code();
+        let code = |r: Result<(Principal, Credential), Status>| r.unwrap_err().code();
         assert_eq!(
             code(g.admit(exec, &none, None)),
             tonic::Code::Unauthenticated
         );
         let by_cert = g.admit(exec, &none, Some("robot:a".into())).unwrap();
-        assert_eq!(by_cert.name, "robot:a");
+        assert_eq!(by_cert.0.name, "robot:a");
         let both = g.admit(exec, &as_token(&robot.token), Some("robot:a".into()));
-        assert_eq!(both.unwrap().name, "robot:a");
+        assert_eq!(both.unwrap().0.name, "robot:a");
         let e = g
             .admit(exec, &as_token(&teacher.token), Some("robot:a".into()))
             .unwrap_err();

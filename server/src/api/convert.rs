@@ -15,6 +15,14 @@ pub fn actor_of<T>(req: &Request<T>) -> Result<String, Status> {
         .ok_or_else(|| Status::unauthenticated("this call was not authenticated"))
 }
 
+/// The authenticated principal of the call, roles included (for checks inside a stream).
+pub fn principal_of<T>(req: &Request<T>) -> Result<crate::principals::Principal, Status> {
+    req.extensions()
+        .get::<crate::principals::Principal>()
+        .cloned()
+        .ok_or_else(|| Status::unauthenticated("this call was not authenticated"))
+}
+
 /// Parses a domain id from a request field, naming the field when it is invalid.
 pub fn parse_id<T>(
     field: &str,

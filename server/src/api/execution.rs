@@ -7,19 +7,23 @@
 use std::sync::Arc;
 
 use seeswitch_proto::v1::{
-    execute_request::Msg, execution_server, Decision, DecisionKind, Directive, ExecuteRequest,
-    UserCommandKind,
+    execute_request::Msg, execution_server, AnswerKind as ProtoAnswer, Decision, DecisionKind,
+    Directive, ExecuteOpen, ExecuteRequest, UserCommandKind,
 };
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
-use super::convert::{actor_of, command_id, task_id};
+use super::auth::authorize_in_stream;
+use super::convert::{command_id, principal_of, task_id};
 use super::{blocking, AppState, Background};
 use crate::execution::record::Outcome;
-use crate::execution::{Engine, ExecError, Observed, Session, StepOutcome, RESUME_GRACE};
-use crate::graph::{DsId, TaskId};
+use crate::execution::{
+    AnswerKind, Engine, ExecError, Observed, Session, StepOutcome, TeacherAnswer, RESUME_GRACE,
+};
+use crate::graph::{AnomalyId, DsId, TaskId};
 use crate::metrics::Metrics;
 use crate::policy::{PolicyConfig, Verdict};
+use crate::principals::Principal;
 
 /// Directives buffered per session before the server waits for the robot to read them.
 const DIRECTIVE_BUFFER: usize = 16;
@@ -94,6 +98,8 @@ fn directive(seq: u64, s: &Session, o: &StepOutcome) -> Directive {
         rollout: String::new(),
         resumed: false,
         next_seq: seq + 1,
+        answer: ProtoAnswer::Unspecified as i32,
+        answered_by: String::new(),
     }
 }
 
@@ -122,6 +128,11 @@ fn resumed(s: &Session) -> Directive {
         graph_version: s.graph_version(),
         resumed: true,
         next_seq: s.next_seq(),
+        // Still waiting on a teacher: the robot holds until the answer comes.
+        anomaly: s
+            .pending_anomaly()
+            .map(ToString::to_string)
+            .unwrap_or_default(),
         ..Directive::default()
     }
 }
@@ -224,6 +235,333 @@ pub(super) fn schedule_retraining(
     }
 }
 
+/// Answers a stream holds before a teacher's call is refused (one per anomaly it raised).
+const ANSWER_BUFFER: usize = 4;
+
+/// What one step of a stream's loop leads to.
+enum Flow {
+    /// Go on reading.
+    Go,
+    /// End the session: how, and the status to end the stream with, if any.
+    End(Outcome, Option<Status>),
+    /// The robot is gone: park the session for a resume.
+    Park,
+}
+
+/// What woke a stream's loop.
+enum Event {
+    /// The robot sent a message, closed its side, or dropped.
+    Inbound(Result<Option<ExecuteRequest>, Status>),
+    /// A teacher answered.
+    Answer(TeacherAnswer),
+    /// The server is shutting down.
+    Closing,
+}
+
+/// One attached session and the stream it is attached to.
+struct Run {
+    engine: Arc<Engine>,
+    /// `None` only while a step runs on a blocking thread, or after that step panicked.
+    session: Option<Session>,
+    principal: Principal,
+    tx: tokio::sync::mpsc::Sender<Result<Directive, Status>>,
+    /// Where teachers' answers to this session's anomalies arrive.
+    answers: (
+        tokio::sync::mpsc::Sender<TeacherAnswer>,
+        tokio::sync::mpsc::Receiver<TeacherAnswer>,
+    ),
+    /// The anomaly registered for teachers from this stream.
+    registered: Option<AnomalyId>,
+    metrics: Arc<Metrics>,
+}
+
+impl Run {
+    fn session(&mut self) -> &mut Session {
+        self.session
+            .as_mut()
+            .expect("the session is back once its step has returned")
+    }
+
+    /// Puts the session's pending anomaly before teachers, once per stream.
+    fn register_waiting(&mut self) {
+        let Some(w) = self.session.as_ref().and_then(|s| s.waiting()) else {
+            return;
+        };
+        if self.registered.as_ref() == Some(&w.anomaly) {
+            return;
+        }
+        let w = w.clone();
+        self.registered = Some(w.anomaly.clone());
+        self.engine.answers().wait(w, self.answers.0.clone());
+    }
+
+    async fn on_observation(&mut self, o: seeswitch_proto::v1::Observation) -> Flow {
+        let seq = o.seq;
+        let obs = match observed(o) {
+            Ok(obs) => obs,
+            Err(s) => return Flow::End(Outcome::Failed, Some(s)),
+        };
+        let r = self
+            .with_session(move |e, s| e.observe(s, obs).map_err(exec_status))
+            .await;
+        let out = match r {
+            Ok(out) => out,
+            // An error status ends a gRPC stream: the session ends with it, and what was
+            // executed is stored.
+            Err(status) => return Flow::End(Outcome::Failed, Some(status)),
+        };
+        self.metrics.decision_latency.observe_us(out.latency_us);
+        self.register_waiting();
+        let d = directive(seq, self.session(), &out);
+        let done = d.done;
+        if self.tx.send(Ok(d)).await.is_err() && !done {
+            return Flow::Park; // the robot stopped listening: treat it as a drop
+        }
+        if done {
+            return Flow::End(Outcome::Done, None);
+        }
+        Flow::Go
+    }
+
+    /// Runs `step` on the session on a blocking thread (it embeds, reads and appends).
+    async fn with_session<T: Send + 'static>(
+        &mut self,
+        step: impl FnOnce(&Engine, &mut Session) -> Result<T, Status> + Send + 'static,
+    ) -> Result<T, Status> {
+        let engine = self.engine.clone();
+        let Some(mut session) = self.session.take() else {
+            return Err(Status::internal("the session's step panicked"));
+        };
+        let joined = tokio::task::spawn_blocking(move || {
+            let r = step(&engine, &mut session);
+            (session, r)
+        })
+        .await;
+        match joined {
+            Ok((session, r)) => {
+                self.session = Some(session);
+                r
+            }
+            // The session went down with the panic; nothing more to store.
+            Err(_) => Err(Status::internal("the session's step panicked")),
+        }
+    }
+
+    async fn on_command(&mut self, c: seeswitch_proto::v1::UserCommand) -> Flow {
+        let kind = match UserCommandKind::try_from(c.kind) {
+            Ok(k) if k != UserCommandKind::Unspecified => k,
+            _ => {
+                let why = "unknown user command: send ANOMALY, PAUSE or CONTINUE (a teacher: APPROVE, BRANCH)";
+                return Flow::End(Outcome::Failed, Some(Status::invalid_argument(why)));
+            }
+        };
+        if let Err(status) = authorize_in_stream(&self.principal, kind) {
+            return Flow::End(Outcome::Failed, Some(status));
+        }
+        let (engine, by) = (self.engine.clone(), self.principal.name.clone());
+        match kind {
+            UserCommandKind::Approve => engine.approve(self.session(), &by),
+            UserCommandKind::Pause => engine.set_paused(self.session(), true),
+            UserCommandKind::Continue => engine.set_paused(self.session(), false),
+            UserCommandKind::Branch => return Flow::End(Outcome::Branched, None),
+            UserCommandKind::Anomaly => {
+                let r = self
+                    .with_session(|e, s| e.flag(s).map_err(exec_status))
+                    .await;
+                if let Err(status) = r {
+                    return Flow::End(Outcome::Failed, Some(status));
+                }
+                self.register_waiting();
+            }
+            UserCommandKind::Unspecified => unreachable!("refused above"),
+        }
+        Flow::Go
+    }
+
+    /// A teacher's answer: applied, then told to the robot in a directive of its own.
+    async fn on_answer(&mut self, answer: TeacherAnswer) -> Flow {
+        let a = answer.clone();
+        let r = self
+            .with_session(move |e, s| e.apply_answer(s, &a).map_err(exec_status))
+            .await;
+        let ends = match r {
+            Ok(ends) => ends,
+            Err(status) => return Flow::End(Outcome::Failed, Some(status)),
+        };
+        self.registered = None;
+        let d = answered(self.session(), &answer);
+        if self.tx.send(Ok(d)).await.is_err() && !ends {
+            return Flow::Park;
+        }
+        if ends {
+            return Flow::End(Outcome::Branched, None);
+        }
+        Flow::Go
+    }
+}
+
+/// The directive that tells the robot a teacher's answer: it answers no observation.
+fn answered(s: &Session, a: &TeacherAnswer) -> Directive {
+    let kind = match a.kind {
+        AnswerKind::Approve => ProtoAnswer::Approve,
+        AnswerKind::Branch => ProtoAnswer::Branch,
+        AnswerKind::Dismiss => ProtoAnswer::Dismiss,
+    };
+    Directive {
+        resumed: false,
+        anomaly: a.anomaly.to_string(),
+        answer: kind as i32,
+        answered_by: a.teacher.clone(),
+        ..resumed(s)
+    }
+}
+
+/// Drives one attached session until its stream ends, then stores what it executed.
+async fn drive(
+    mut run: Run,
+    mut inbound: Streaming<ExecuteRequest>,
+    task: TaskId,
+    background: Background,
+    closing_rx: tokio::sync::watch::Receiver<bool>,
+) {
+    let mut closing = closing_rx.clone();
+    let (outcome, failure) = loop {
+        let event = tokio::select! {
+            next = inbound.message() => Event::Inbound(next),
+            Some(answer) = run.answers.1.recv() => Event::Answer(answer),
+            _ = closing.wait_for(|c| *c) => Event::Closing,
+        };
+        let flow = match event {
+            Event::Inbound(Ok(Some(ExecuteRequest {
+                msg: Some(Msg::Observation(o)),
+            }))) => run.on_observation(o).await,
+            Event::Inbound(Ok(Some(ExecuteRequest {
+                msg: Some(Msg::Command(c)),
+            }))) => run.on_command(c).await,
+            Event::Inbound(Ok(Some(_))) => Flow::End(
+                Outcome::Failed,
+                Some(Status::invalid_argument(
+                    "only one `open` per stream; then observations and commands",
+                )),
+            ),
+            Event::Inbound(Ok(None)) => Flow::End(Outcome::Stopped, None),
+            Event::Inbound(Err(status)) if !run.session().done() => {
+                tracing::warn!(session = run.session().id(), %status, "stream dropped; the session waits for its robot to resume");
+                Flow::Park
+            }
+            Event::Inbound(Err(_)) => Flow::End(Outcome::Stopped, None),
+            Event::Answer(answer) => run.on_answer(answer).await,
+            // The server is shutting down: store the rollout so far and end the session.
+            Event::Closing => Flow::End(Outcome::Shutdown, None),
+        };
+        match flow {
+            Flow::Go => continue,
+            Flow::End(outcome, failure) => break (outcome, failure),
+            Flow::Park => {
+                let Run {
+                    engine,
+                    session: Some(session),
+                    metrics,
+                    ..
+                } = run
+                else {
+                    return;
+                };
+                park(engine, metrics, background, task, session, closing_rx);
+                return;
+            }
+        }
+    };
+    end(run, task, &background, outcome, failure).await;
+}
+
+/// Stores the session's rollout and record, then tells the robot where it went.
+async fn end(
+    run: Run,
+    task: TaskId,
+    background: &Background,
+    mut outcome: Outcome,
+    failure: Option<Status>,
+) {
+    let Run {
+        engine,
+        session,
+        tx,
+        metrics,
+        ..
+    } = run;
+    let Some(session) = session else {
+        let _ = tx
+            .send(Err(failure.unwrap_or_else(|| {
+                Status::internal("the session's step panicked")
+            })))
+            .await;
+        return;
+    };
+    let (done, version) = (session.done(), session.graph_version());
+    if failure.is_some() {
+        outcome = Outcome::Failed;
+    } else if done {
+        outcome = Outcome::Done;
+    }
+    let reason = failure
+        .as_ref()
+        .map(|f| f.message().to_string())
+        .unwrap_or_default();
+    match finish(engine, metrics, background, task, session, outcome, &reason).await {
+        Ok(_) if failure.is_some() => {
+            let _ = tx.send(Err(failure.expect("checked"))).await;
+        }
+        Ok(rollout) => {
+            // The last word: where the rollout went.
+            let last = Directive {
+                done,
+                graph_version: version,
+                rollout,
+                ..Directive::default()
+            };
+            let _ = tx.send(Ok(last)).await;
+        }
+        Err(s) => {
+            let _ = tx.send(Err(s)).await;
+        }
+    }
+}
+
+/// The session a stream's `open` asks for: resumed after a drop, or opened and warmed up.
+async fn open_session(
+    engine: &Arc<Engine>,
+    open: &ExecuteOpen,
+    task: &TaskId,
+    session_id: &str,
+    robot: String,
+) -> Result<(Session, Option<Directive>), Status> {
+    if open.resume {
+        let s = resume_session(engine, task, session_id, &robot).await?;
+        let first = resumed(&s);
+        return Ok((s, Some(first)));
+    }
+    let mut config = PolicyConfig::default();
+    if open.epsilon > 0.0 {
+        config.epsilon = open.epsilon;
+    }
+    let version = (open.graph_version > 0).then_some(open.graph_version);
+    let (e, t, sid) = (engine.clone(), task.clone(), session_id.to_string());
+    let s = blocking(move || {
+        let s = e
+            .open(&t, version, &sid, &robot, config)
+            .map_err(exec_status)?;
+        if let Err(err) = e.warm_up(&s) {
+            let why = err.to_string();
+            let _ = e.finish(s, Outcome::Failed, &why);
+            return Err(exec_status(err));
+        }
+        Ok(s)
+    })
+    .await?;
+    Ok((s, None))
+}
+
 #[tonic::async_trait]
 impl execution_server::Execution for ExecutionService {
     type ExecuteStream = ReceiverStream<Result<Directive, Status>>;
@@ -234,10 +572,11 @@ impl execution_server::Execution for ExecutionService {
     ) -> Result<Response<Self::ExecuteStream>, Status> {
         let engine = self.state.engine.clone().ok_or_else(|| {
             Status::unavailable(
-                "this server runs without the Switcher's model: run .ci/setup.sh, then restart it",
+                "this server was started without execution (--no-execution, or [switcher] \
+                 execution = false): restart it with the Switcher's model",
             )
         })?;
-        let actor = actor_of(&req)?;
+        let principal = principal_of(&req)?;
         let mut inbound = req.into_inner();
         let open = match inbound.message().await? {
             Some(ExecuteRequest {
@@ -249,181 +588,37 @@ impl execution_server::Execution for ExecutionService {
                 ))
             }
         };
-        let task = task_id(open.task)?;
-        let session_id = command_id(open.session)?;
+        let task = task_id(open.task.clone())?;
+        let session_id = command_id(open.session.clone())?;
         let robot = if open.robot.is_empty() {
-            actor
+            principal.name.clone()
         } else {
-            format!("{actor}/{}", open.robot)
+            format!("{}/{}", principal.name, open.robot)
         };
-        let mut config = PolicyConfig::default();
-        if open.epsilon > 0.0 {
-            config.epsilon = open.epsilon;
-        }
-        let version = (open.graph_version > 0).then_some(open.graph_version);
+        let (session, first) = open_session(&engine, &open, &task, &session_id, robot).await?;
         let (tx, rx) = tokio::sync::mpsc::channel(DIRECTIVE_BUFFER);
-        let mut session = if open.resume {
-            let s = resume_session(&engine, &task, &session_id, &robot).await?;
+        if let Some(d) = first {
             // Cannot fail: the receiver is returned below, and the buffer is empty.
-            let _ = tx.try_send(Ok(resumed(&s)));
-            s
-        } else {
-            let (e, t, sid) = (engine.clone(), task.clone(), session_id.clone());
-            blocking(move || {
-                let s = e
-                    .open(&t, version, &sid, &robot, config)
-                    .map_err(exec_status)?;
-                if let Err(err) = e.warm_up(&s) {
-                    let why = err.to_string();
-                    let _ = e.finish(s, Outcome::Failed, &why);
-                    return Err(exec_status(err));
-                }
-                Ok(s)
-            })
-            .await?
+            let _ = tx.try_send(Ok(d));
+        }
+        let mut run = Run {
+            engine,
+            session: Some(session),
+            principal,
+            tx,
+            answers: tokio::sync::mpsc::channel(ANSWER_BUFFER),
+            registered: None,
+            metrics: self.state.metrics.clone(),
         };
-
-        let closing_rx = self.state.closing.subscribe();
-        let mut closing = closing_rx.clone();
-        let metrics = self.state.metrics.clone();
-        let background = self.state.background.clone();
-        let active = metrics.session();
+        run.register_waiting(); // a resumed session may still wait on a teacher
+        let active = self.state.metrics.session();
+        let (background, closing) = (
+            self.state.background.clone(),
+            self.state.closing.subscribe(),
+        );
         self.state.background.spawn(async move {
             let _active = active;
-            let mut failure = None;
-            let mut outcome = Outcome::Stopped;
-            loop {
-                let next = tokio::select! {
-                    next = inbound.message() => next,
-                    // The server is shutting down: store the rollout so far and end the session.
-                    _ = closing.wait_for(|c| *c) => {
-                        outcome = Outcome::Shutdown;
-                        break;
-                    }
-                };
-                let msg = match next {
-                    Ok(Some(m)) => m.msg,
-                    Ok(None) => break,
-                    Err(status) if !session.done() => {
-                        tracing::warn!(session = session.id(), %status, "stream dropped; the session waits for its robot to resume");
-                        park(engine, metrics, background, task, session, closing_rx);
-                        return;
-                    }
-                    Err(_) => break,
-                };
-                match msg {
-                    Some(Msg::Observation(o)) => {
-                        let seq = o.seq;
-                        let obs = match observed(o) {
-                            Ok(obs) => obs,
-                            Err(s) => {
-                                failure = Some(s);
-                                break;
-                            }
-                        };
-                        let e = engine.clone();
-                        let stepped = tokio::task::spawn_blocking(move || {
-                            let r = e.observe(&mut session, obs);
-                            (session, r)
-                        })
-                        .await;
-                        let Ok((s, r)) = stepped else {
-                            // The session went down with the panic; nothing more to store.
-                            let _ = tx
-                                .send(Err(Status::internal("the session's step panicked")))
-                                .await;
-                            return;
-                        };
-                        session = s;
-                        match r {
-                            Ok(out) => {
-                                metrics.decision_latency.observe_us(out.latency_us);
-                                let d = directive(seq, &session, &out);
-                                let done = d.done;
-                                if done {
-                                    outcome = Outcome::Done;
-                                }
-                                if tx.send(Ok(d)).await.is_err() && !done {
-                                    // The robot stopped listening: treat it as a drop.
-                                    park(engine, metrics, background, task, session, closing_rx);
-                                    return;
-                                }
-                                if done {
-                                    break;
-                                }
-                            }
-                            Err(e) => {
-                                // An error status ends a gRPC stream: the session ends with
-                                // it, and what was executed is stored below.
-                                failure = Some(exec_status(e));
-                                break;
-                            }
-                        }
-                    }
-                    Some(Msg::Command(c)) => match UserCommandKind::try_from(c.kind) {
-                        Ok(UserCommandKind::Approve) => engine.approve(&mut session),
-                        Ok(UserCommandKind::Pause) => engine.set_paused(&mut session, true),
-                        Ok(UserCommandKind::Continue) => engine.set_paused(&mut session, false),
-                        Ok(UserCommandKind::Branch) => {
-                            outcome = Outcome::Branched;
-                            break;
-                        }
-                        Ok(UserCommandKind::Anomaly) => {
-                            let e = engine.clone();
-                            let r = tokio::task::spawn_blocking(move || {
-                                let r = e.flag(&mut session);
-                                (session, r)
-                            })
-                            .await;
-                            let Ok((s, r)) = r else { return };
-                            session = s;
-                            if let Err(e) = r {
-                                failure = Some(exec_status(e));
-                                break;
-                            }
-                        }
-                        _ => {
-                            failure = Some(Status::invalid_argument("unknown user command"));
-                            break;
-                        }
-                    },
-                    _ => {
-                        failure = Some(Status::invalid_argument(
-                            "only one `open` per stream; then observations and commands",
-                        ));
-                        break;
-                    }
-                }
-            }
-            let done = session.done();
-            let last_t = session.graph_version();
-            let reason = failure.as_ref().map(|f| f.message().to_string());
-            if reason.is_some() {
-                outcome = Outcome::Failed;
-            } else if done {
-                outcome = Outcome::Done;
-            }
-            let reason = reason.unwrap_or_default();
-            match finish(engine, metrics, &background, task, session, outcome, &reason).await {
-                Ok(rollout) => {
-                    if let Some(f) = failure {
-                        let _ = tx.send(Err(f)).await;
-                    } else {
-                        // The last word: where the rollout went.
-                        let _ = tx
-                            .send(Ok(Directive {
-                                done,
-                                graph_version: last_t,
-                                rollout,
-                                ..Directive::default()
-                            }))
-                            .await;
-                    }
-                }
-                Err(s) => {
-                    let _ = tx.send(Err(s)).await;
-                }
-            }
+            drive(run, inbound, task, background, closing).await;
         });
         Ok(Response::new(ReceiverStream::new(rx)))
     }

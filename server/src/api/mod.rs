@@ -2,6 +2,7 @@
 //! other way round. Each service is a small struct over the shared [`AppState`].
 
 mod admin;
+mod answers;
 pub mod auth;
 mod background;
 mod convert;

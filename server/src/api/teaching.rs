@@ -8,9 +8,11 @@
 use std::collections::BTreeMap;
 
 use seeswitch_proto::v1::{
-    recording_chunk::Chunk, teaching_server, AnomalyRequest, DismissAnomalyRequest, Graph,
-    RaiseAnomalyRequest, RecordingChunk, RecordingHeader,
+    recording_chunk::Chunk, teaching_server, AnomalyRequest, AnswerAnomalyRequest,
+    AnswerAnomalyResponse, DismissAnomalyRequest, Graph, RaiseAnomalyRequest, RecordingChunk,
+    RecordingHeader, WaitingAnomaly, WatchAnomaliesRequest,
 };
+use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
 use super::convert::{actor_of, command_id, graph_to_pb, parse_id, task_id};
@@ -220,6 +222,23 @@ impl TeachingService {
 
 #[tonic::async_trait]
 impl teaching_server::Teaching for TeachingService {
+    type WatchAnomaliesStream = ReceiverStream<Result<WaitingAnomaly, Status>>;
+
+    async fn answer_anomaly(
+        &self,
+        req: Request<AnswerAnomalyRequest>,
+    ) -> Result<Response<AnswerAnomalyResponse>, Status> {
+        let teacher = actor_of(&req)?;
+        super::answers::answer(&self.state, &teacher, req.into_inner()).map(Response::new)
+    }
+
+    async fn watch_anomalies(
+        &self,
+        req: Request<WatchAnomaliesRequest>,
+    ) -> Result<Response<Self::WatchAnomaliesStream>, Status> {
+        super::answers::watch(&self.state, req.into_inner()).map(Response::new)
+    }
+
     async fn record_demonstration(
         &self,
         req: Request<Streaming<RecordingChunk>>,

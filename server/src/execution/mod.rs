@@ -12,9 +12,11 @@
 //! `ExecutionStarted`, each `SwitchDecided`, each `ExecutionResumed`, `ExecutionFinished`. Its
 //! event ids derive from the session id, so a retried write is a no-op, never a duplicate.
 
+mod answers;
 pub mod record;
 mod resume;
 
+pub use answers::{AnswerError, AnswerKind, Answers, TeacherAnswer, WaitingAnomaly};
 pub use resume::RESUME_GRACE;
 
 use std::collections::{BTreeMap, HashMap};
@@ -178,8 +180,12 @@ pub struct Session {
     frames: BTreeMap<Digest, Vec<u8>>,
     /// Anomalies raised and not yet answered.
     pending: Option<AnomalyId>,
-    /// Anomalies the user approved (Refine once the rollout is stored).
-    approved: Vec<AnomalyId>,
+    /// What a teacher needs to answer the pending anomaly.
+    waiting: Option<WaitingAnomaly>,
+    /// Anomalies a teacher approved, with the teacher (Refine once the rollout is stored).
+    approved: Vec<(AnomalyId, String)>,
+    /// Anomalies a teacher dismissed as false alarms (event ids `<session>-dismiss-<n>`).
+    dismissed: u32,
     /// Parts on which the user approved the view: no further anomalies there this session.
     quiet: Vec<PartId>,
     paused: bool,
@@ -204,6 +210,10 @@ impl Session {
     /// The anomaly awaiting the user's answer.
     pub fn pending_anomaly(&self) -> Option<&AnomalyId> {
         self.pending.as_ref()
+    }
+    /// The pending anomaly as a teacher sees it.
+    pub fn waiting(&self) -> Option<&WaitingAnomaly> {
+        self.waiting.as_ref()
     }
     /// Whether the task is complete.
     pub fn done(&self) -> bool {
@@ -265,6 +275,8 @@ pub struct Engine {
     schema: Schema,
     /// Sessions alive on this server: attached to a stream, or parked awaiting resumption.
     sessions: Mutex<HashMap<String, resume::Slot>>,
+    /// The anomalies attached sessions wait on, for teachers to answer.
+    answers: Answers,
 }
 
 fn cmd_meta(command_id: String, actor: &str, session: &str) -> CommandMeta {
@@ -288,7 +300,13 @@ impl Engine {
             monitors: Mutex::default(),
             schema: Schema::seeswitch(),
             sessions: Mutex::default(),
+            answers: Answers::default(),
         }
+    }
+
+    /// The anomalies sessions wait on, and the way teachers' answers reach them.
+    pub fn answers(&self) -> &Answers {
+        &self.answers
     }
 
     fn store(&self) -> &Arc<dyn EventStore> {
@@ -360,7 +378,9 @@ impl Engine {
             rollout: Vec::new(),
             frames: BTreeMap::new(),
             pending: None,
+            waiting: None,
             approved: Vec::new(),
+            dismissed: 0,
             quiet: Vec::new(),
             paused: false,
             anomalies: 0,
@@ -483,6 +503,9 @@ impl Engine {
             .validate()
             .map_err(|source| ExecError::Pose { seq: o.seq, source })?;
         s.next_seq += 1;
+        if s.paused || s.pending.is_some() {
+            return Ok(hold(s, &o, started));
+        }
         let g = s.policy.graph().clone();
         let t = s.policy.t();
         let active = s.policy.active().clone();
@@ -549,15 +572,8 @@ impl Engine {
         if anomalous && can_branch && at_reference && !s.quiet.contains(&active) {
             out.verdict = Verdict::Anomaly;
         }
-        if s.paused || s.pending.is_some() {
-            out.verdict = Verdict::Anomaly; // hold while the user decides
-        } else if out.verdict == Verdict::Anomaly {
-            let score = if out.anomaly_score.is_finite() {
-                out.anomaly_score
-            } else {
-                0.0
-            };
-            let id = self.raise(s, score)?;
+        if out.verdict == Verdict::Anomaly {
+            let id = self.raise(s, out.anomaly_score, out.threshold)?;
             tracing::info!(session = s.id, anomaly = %id, t, part = %active, score = out.anomaly_score, threshold = out.threshold, "anomaly");
             out.anomaly = Some(id);
         }
@@ -600,14 +616,53 @@ impl Engine {
         })
     }
 
-    /// The user approved the flagged view (Refine): go on; the rollout joins the training set
-    /// when the session finishes.
-    pub fn approve(&self, s: &mut Session) {
+    /// Teacher `by` approved the flagged view (Refine): go on; the rollout joins the training
+    /// set when the session finishes, with `by` as the Refine's actor.
+    pub fn approve(&self, s: &mut Session, by: &str) {
         if let Some(a) = s.pending.take() {
-            s.approved.push(a);
+            s.approved.push((a, by.to_string()));
             s.quiet.push(s.policy.active().clone());
         }
+        s.waiting = None;
         s.paused = false;
+    }
+
+    /// Teacher `by` dismissed the pending anomaly as a false alarm: go on, store that it was
+    /// dismissed (by `by`), and aggregate nothing.
+    pub fn dismiss(&self, s: &mut Session, by: &str) -> Result<(), ExecError> {
+        let Some(anomaly) = s.pending.clone() else {
+            return Ok(());
+        };
+        s.dismissed += 1;
+        let meta = cmd_meta(format!("{}-dismiss-{}", s.id, s.dismissed), by, &s.id);
+        let cmd = Command::DismissAnomaly {
+            anomaly,
+            rollout: None,
+        };
+        self.tasks.execute(&s.task, cmd, &meta)?;
+        s.pending = None;
+        s.waiting = None;
+        s.quiet.push(s.policy.active().clone());
+        s.paused = false;
+        Ok(())
+    }
+
+    /// Applies a teacher's answer to `s`; `true` when the session ends with it (Branch). An
+    /// answer to an anomaly the session no longer waits on changes nothing.
+    pub fn apply_answer(&self, s: &mut Session, answer: &TeacherAnswer) -> Result<bool, ExecError> {
+        if s.pending.as_ref() != Some(&answer.anomaly) {
+            return Ok(false);
+        }
+        tracing::info!(session = s.id, anomaly = %answer.anomaly, answer = answer.kind.name(), teacher = answer.teacher, "anomaly answered");
+        match answer.kind {
+            AnswerKind::Approve => self.approve(s, &answer.teacher),
+            AnswerKind::Dismiss => self.dismiss(s, &answer.teacher)?,
+            AnswerKind::Branch => {
+                s.waiting = None;
+                return Ok(true);
+            }
+        }
+        Ok(false)
     }
 
     /// Pause or resume (the robot holds while paused).
@@ -617,11 +672,11 @@ impl Engine {
 
     /// The user flagged an anomaly the Switcher missed.
     pub fn flag(&self, s: &mut Session) -> Result<AnomalyId, ExecError> {
-        self.raise(s, 0.0)
+        self.raise(s, f32::NAN, f32::NAN)
     }
 
-    /// Raises an anomaly at the session's current part and time; it awaits the user.
-    fn raise(&self, s: &mut Session, score: f32) -> Result<AnomalyId, ExecError> {
+    /// Raises an anomaly at the session's current part and time; it awaits a teacher.
+    fn raise(&self, s: &mut Session, score: f32, threshold: f32) -> Result<AnomalyId, ExecError> {
         s.anomalies += 1;
         let id = AnomalyId::new(format!("{}-a{}", s.id, s.anomalies))
             .expect("session ids are valid ids");
@@ -629,12 +684,24 @@ impl Engine {
             anomaly: id.clone(),
             part: s.policy.active().clone(),
             t: s.policy.t(),
-            score,
+            score: if score.is_finite() { score } else { 0.0 },
             rollout: None,
         };
         let meta = cmd_meta(format!("{}-raise-{}", s.id, s.anomalies), &s.robot, &s.id);
         self.tasks.execute(&s.task, cmd, &meta)?;
         s.pending = Some(id.clone());
+        s.waiting = Some(WaitingAnomaly {
+            task: s.task.clone(),
+            session: s.id.clone(),
+            robot: s.robot.clone(),
+            anomaly: id.clone(),
+            part: s.policy.active().clone(),
+            t: s.policy.t(),
+            score,
+            threshold,
+            raised_at_us: now_us(),
+            order: 0,
+        });
         Ok(id)
     }
 
@@ -698,14 +765,14 @@ impl Engine {
         self.tasks
             .execute(&s.task, Command::RecordRollout { recording, part }, &meta)?;
         let mut retrain = Vec::new();
-        for (i, a) in s.approved.iter().enumerate() {
+        for (i, (a, teacher)) in s.approved.iter().enumerate() {
             let out = self.tasks.execute(
                 &s.task,
                 Command::DismissAnomaly {
                     anomaly: a.clone(),
                     rollout: Some(id.clone()),
                 },
-                &cmd_meta(format!("{}-refine-{i}", s.id), &s.robot, &s.id),
+                &cmd_meta(format!("{}-refine-{i}", s.id), teacher, &s.id),
             )?;
             for e in &out.events {
                 if let crate::graph::TaskEvent::RolloutAggregated { ds: Some(d), .. } = e {
@@ -735,4 +802,27 @@ impl Engine {
         tracing::info!(task = %task, ds = %ds, classifier = %digest, ms = started.elapsed().as_millis() as u64, "switcher retrained");
         Ok(digest)
     }
+}
+
+/// The answer to an observation while the session waits (paused, or on a teacher): the robot
+/// holds at its reference; the Switcher does not run, and the rollout gains nothing.
+fn hold(s: &mut Session, o: &Observed, started: Instant) -> StepOutcome {
+    StepOutcome {
+        directive: s.policy.step(&o.pose, &Verdict::Anomaly),
+        verdict: Verdict::Anomaly,
+        ds: None,
+        labels: Vec::new(),
+        scores: Vec::new(),
+        anomaly_score: f32::NAN,
+        threshold: f32::NAN,
+        anomaly: None,
+        latency_us: started.elapsed().as_micros() as u64,
+    }
+}
+
+/// Now, µs since the Unix epoch.
+fn now_us() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros() as i64)
 }

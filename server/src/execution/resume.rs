@@ -46,6 +46,7 @@ impl Engine {
 
     /// Forgets `session`: it has finished (or never started).
     pub(super) fn detach(&self, session: &str) {
+        self.answers.withdraw(session);
         self.slots().remove(session);
     }
 
@@ -53,6 +54,7 @@ impl Engine {
     /// [`Engine::abandon`] once [`RESUME_GRACE`] has passed.
     pub fn park(&self, s: Session) -> u32 {
         let generation = s.resumes;
+        self.answers.withdraw(&s.id);
         tracing::info!(
             session = s.id,
             next_seq = s.next_seq,
