@@ -135,3 +135,102 @@ async fn a_robot_executes_a_taught_task_through_the_served_binary_over_tls() {
     assert!(verify.contains("OK: no faults"), "{verify}");
     assert!(verify.contains("ExecutionFinished"), "{verify}");
 }
+
+/// The server's resident memory, from `/proc`: (now, peak), bytes.
+fn rss(pid: u32) -> (u64, u64) {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let kib = |key: &str| {
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix(key))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+            .unwrap_or_else(|| panic!("no {key} in {status}"))
+            * 1024
+    };
+    (kib("VmRSS:"), kib("VmHWM:"))
+}
+
+/// An auditor's whole allowance of open calls — idle subscribers that never read, and reads
+/// of every event at once — over a log of 0.5 MB events: the server's memory is bounded in
+/// bytes, not in events, so it stays near its idle size.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn idle_subscribers_and_large_reads_of_large_events_stay_within_a_memory_bound() {
+    use seeswitch_server::store::{EventStore, ExpectedVersion, NewEvent, SledStore};
+    const EVENTS: usize = 160;
+    const EVENT_BYTES: usize = 512 << 10;
+    let dir = tempfile::tempdir().unwrap();
+    let store_dir = dir.path().join("store");
+    {
+        let store = SledStore::open(&store_dir, Default::default()).unwrap();
+        for i in 0..EVENTS {
+            let e = NewEvent {
+                id: format!("bulk-{i}"),
+                event_type: "Bulk".into(),
+                schema_version: 1,
+                actor: "local:test".into(),
+                correlation_id: String::new(),
+                payload: vec![(i % 251) as u8; EVENT_BYTES],
+                blob_refs: Vec::new(),
+            };
+            store
+                .append("$bulk", ExpectedVersion::Any, vec![e])
+                .unwrap();
+        }
+    }
+    let auditor = add_principal(&store_dir, "auditor:probe", &["auditor"]);
+    let port = free_port();
+    let mut server = Running(
+        Command::new(bin())
+            .args(["serve", "--no-execution", "--store"])
+            .arg(&store_dir)
+            .args(["--listen", &format!("127.0.0.1:{port}")])
+            .env("RUST_LOG", "warn")
+            .spawn()
+            .unwrap(),
+    );
+    server.wait_listening(port);
+    let at = Endpoint::new(format!("http://127.0.0.1:{port}"), &auditor);
+    let mut warm = seeswitch_client::HistoryClient::connect(&at).await.unwrap();
+    warm.read_all(0, 1).await.unwrap();
+    let (idle, _) = rss(server.0.id());
+
+    // 60 subscribers from the start of the log that never read, and 4 reads of it all.
+    let mut held = Vec::new();
+    for _ in 0..60 {
+        let mut c = seeswitch_client::HistoryClient::connect(&at).await.unwrap();
+        held.push(c.subscribe("", 0).await.unwrap());
+    }
+    let reads = (0..4).map(|_| {
+        let at = at.clone();
+        tokio::spawn(async move {
+            let mut c = seeswitch_client::HistoryClient::connect(&at).await.unwrap();
+            c.read_all(0, 0).await.unwrap()
+        })
+    });
+    for r in reads.collect::<Vec<_>>() {
+        let (events, _) = r.await.unwrap();
+        assert!(!events.is_empty());
+        let bytes: usize = events.iter().map(|e| e.payload.len()).sum();
+        assert!(bytes <= 4 << 20, "one page is {bytes} bytes");
+    }
+    tokio::time::sleep(std::time::Duration::from_secs(3)).await;
+    let (now, peak) = rss(server.0.id());
+    let bound = idle + (256 << 20);
+    eprintln!(
+        "server RSS: idle {} MB, peak {} MB, now {} MB (bound {} MB)",
+        idle >> 20,
+        peak >> 20,
+        now >> 20,
+        bound >> 20
+    );
+    assert!(
+        peak < bound,
+        "peak {} MB over idle {} MB (now {} MB): bound {} MB",
+        peak >> 20,
+        idle >> 20,
+        now >> 20,
+        bound >> 20
+    );
+    drop(held);
+    assert!(server.terminate().success());
+}

@@ -10,12 +10,22 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status};
 
 use super::status::store_status;
-use crate::store::{Direction, EventStore, Subscription, SubscriptionFilter};
+use crate::store::{
+    event_bytes, read_all_within, read_stream_within, Direction, EventStore, Subscription,
+    SubscriptionFilter,
+};
+use tokio_stream::StreamExt;
 
 /// Most events one read returns; larger asks are cut to it (page with `from_position`).
 const MAX_READ: usize = 10_000;
+/// Most bytes of events one read returns (at least one event), whatever `max` asks: a page
+/// of large events is cut short, and the caller pages on from the last position it got.
+/// Below gRPC clients' default 4 MiB message limit.
+const MAX_READ_BYTES: usize = 3 << 20;
 /// Events buffered per subscriber before the server waits for the client to read.
 const SUBSCRIBER_BUFFER: usize = 256;
+/// Bytes of events buffered per subscriber (at least one event) before the server waits.
+const SUBSCRIBER_BYTES: usize = 512 << 10;
 
 /// Serves `seeswitch.v1.History` over any event store.
 pub struct HistoryService {
@@ -55,7 +65,10 @@ impl History for HistoryService {
     ) -> Result<Response<ReadAllResponse>, Status> {
         let r = req.into_inner();
         let (events, head) = self
-            .blocking(move |s| Ok((s.read_all(r.from_position, page_size(r.max))?, s.head())))
+            .blocking(move |s| {
+                let page = read_all_within(s, r.from_position, page_size(r.max), MAX_READ_BYTES)?;
+                Ok((page, s.head()))
+            })
             .await?;
         Ok(Response::new(ReadAllResponse {
             events: events.iter().map(StoredEvent::from).collect(),
@@ -80,10 +93,16 @@ impl History for HistoryService {
         };
         let (events, head) = self
             .blocking(move |s| {
-                Ok((
-                    s.read_stream(&r.stream, r.from_version, direction, page_size(r.max))?,
-                    s.head(),
-                ))
+                let max = page_size(r.max);
+                let page = read_stream_within(
+                    s,
+                    &r.stream,
+                    r.from_version,
+                    direction,
+                    max,
+                    MAX_READ_BYTES,
+                )?;
+                Ok((page, s.head()))
             })
             .await?;
         Ok(Response::new(ReadAllResponse {
@@ -92,7 +111,8 @@ impl History for HistoryService {
         }))
     }
 
-    type SubscribeStream = ReceiverStream<Result<StoredEvent, Status>>;
+    type SubscribeStream =
+        std::pin::Pin<Box<dyn tokio_stream::Stream<Item = Result<StoredEvent, Status>> + Send>>;
 
     async fn subscribe(
         &self,
@@ -105,8 +125,10 @@ impl History for HistoryService {
             SubscriptionFilter::Stream(r.stream)
         };
         let mut sub = Subscription::new(self.store.clone(), filter, r.from_position);
-        // Bounded channel: a slow client makes this task wait, it does not grow a buffer.
+        // Bounded in events and in bytes: a slow client makes this task wait, it does not
+        // grow a buffer. Each buffered event holds permits for its size (KiB) until sent.
         let (tx, rx) = tokio::sync::mpsc::channel(SUBSCRIBER_BUFFER);
+        let budget = Arc::new(tokio::sync::Semaphore::new(SUBSCRIBER_BYTES >> 10));
         let mut closing = self.closing.clone();
         tokio::spawn(async move {
             loop {
@@ -115,13 +137,20 @@ impl History for HistoryService {
                     // The server is shutting down: end the stream rather than hold it open.
                     _ = closing.wait_for(|c| *c) => break,
                 };
+                let kib = next.as_ref().map_or(1, |e| (event_bytes(e) >> 10).max(1));
+                let kib = kib.min(SUBSCRIBER_BYTES >> 10) as u32;
+                let Ok(permit) = budget.clone().acquire_many_owned(kib).await else {
+                    break;
+                };
                 let item = next.map(|e| StoredEvent::from(&e)).map_err(store_status);
                 let failed = item.is_err();
-                if tx.send(item).await.is_err() || failed {
+                if tx.send((item, permit)).await.is_err() || failed {
                     break; // client went away, or the store failed and the client was told
                 }
             }
         });
-        Ok(Response::new(ReceiverStream::new(rx)))
+        // The permit is released as the event leaves the buffer for the connection.
+        let stream = ReceiverStream::new(rx).map(|(item, _permit)| item);
+        Ok(Response::new(Box::pin(stream)))
     }
 }

@@ -19,12 +19,14 @@ mod blob_files;
 #[cfg(test)]
 mod conformance;
 mod memory;
+mod page;
 mod sled;
 mod subscription;
 mod verify;
 
 pub use blob::BlobStore;
 pub use memory::MemoryStore;
+pub use page::{event_bytes, read_all_within, read_stream_within};
 pub use sled::{SledStore, StoreOptions};
 pub use subscription::{Subscription, SubscriptionFilter};
 pub use verify::{verify, VerifyReport};

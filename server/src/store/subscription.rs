@@ -23,6 +23,9 @@ pub enum SubscriptionFilter {
 
 /// Events read per page.
 const PAGE: usize = 256;
+/// Bytes of events read per page (at least one event): a subscriber's memory does not grow
+/// with the size of events.
+const PAGE_BYTES: usize = 256 << 10;
 
 /// A live cursor over the log.
 pub struct Subscription {
@@ -72,12 +75,19 @@ impl Subscription {
 
     fn fill(&mut self) -> Result<(), StoreError> {
         let events = match &self.filter {
-            SubscriptionFilter::All => self.store.read_all(self.next, PAGE)?,
+            SubscriptionFilter::All => {
+                super::read_all_within(&*self.store, self.next, PAGE, PAGE_BYTES)?
+            }
             SubscriptionFilter::Stream(s) => {
-                match self
-                    .store
-                    .read_stream(s, self.next, Direction::Forward, PAGE)
-                {
+                let store = &*self.store;
+                match super::read_stream_within(
+                    store,
+                    s,
+                    self.next,
+                    Direction::Forward,
+                    PAGE,
+                    PAGE_BYTES,
+                ) {
                     Err(StoreError::StreamNotFound(_)) => Vec::new(),
                     other => other?,
                 }
