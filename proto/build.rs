@@ -22,6 +22,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .file_descriptor_set_path(descriptors)
         .build_server(true)
         .build_client(true)
+        // Malformed messages are INVALID_ARGUMENT, not prost's INTERNAL (src/codec.rs).
+        .codec_path("crate::codec::CheckedCodec")
         .compile_protos(&files, &[PathBuf::from("proto")])?;
     Ok(())
 }

@@ -227,3 +227,70 @@ async fn bad_input_is_refused_with_the_right_status_and_stores_nothing() {
     );
     server.stop().await;
 }
+
+/// Sends and receives raw bytes: a client that does not speak our messages.
+#[derive(Clone, Default)]
+struct RawCodec;
+
+impl tonic::codec::Codec for RawCodec {
+    type Encode = Vec<u8>;
+    type Decode = Vec<u8>;
+    type Encoder = RawCodec;
+    type Decoder = RawCodec;
+    fn encoder(&mut self) -> RawCodec {
+        RawCodec
+    }
+    fn decoder(&mut self) -> RawCodec {
+        RawCodec
+    }
+}
+
+impl tonic::codec::Encoder for RawCodec {
+    type Item = Vec<u8>;
+    type Error = tonic::Status;
+    fn encode(
+        &mut self,
+        item: Vec<u8>,
+        buf: &mut tonic::codec::EncodeBuf<'_>,
+    ) -> Result<(), tonic::Status> {
+        prost::bytes::BufMut::put_slice(buf, &item);
+        Ok(())
+    }
+}
+
+impl tonic::codec::Decoder for RawCodec {
+    type Item = Vec<u8>;
+    type Error = tonic::Status;
+    fn decode(
+        &mut self,
+        buf: &mut tonic::codec::DecodeBuf<'_>,
+    ) -> Result<Option<Vec<u8>>, tonic::Status> {
+        let n = prost::bytes::Buf::remaining(buf);
+        Ok(Some(prost::bytes::Buf::copy_to_bytes(buf, n).to_vec()))
+    }
+}
+
+#[tokio::test]
+async fn a_malformed_message_is_invalid_argument_and_stores_nothing() {
+    let server = Server::start().await;
+    let channel = seeswitch_client::connect(&server.teacher("alice"))
+        .await
+        .unwrap();
+    let head = server.store.head();
+    let mut grpc = tonic::client::Grpc::new(channel);
+    grpc.ready().await.unwrap();
+    // Field 1 (task) claims 127 bytes and carries one.
+    let path =
+        tonic::codegen::http::uri::PathAndQuery::from_static("/seeswitch.v1.Tasks/CreateTask");
+    let refused = grpc
+        .unary(tonic::Request::new(vec![0x0a, 0x7f, b'p']), path, RawCodec)
+        .await
+        .unwrap_err();
+    assert_eq!(refused.code(), Code::InvalidArgument, "{refused:?}");
+    assert!(
+        refused.message().contains("CreateTaskRequest"),
+        "{refused:?}"
+    );
+    assert_eq!(server.store.head(), head, "a refused call stores nothing");
+    server.stop().await;
+}

@@ -2,6 +2,8 @@
 //!
 //! Everything here is generated from `proto/seeswitch/v1/*.proto` by `build.rs`.
 
+pub mod codec;
+
 /// Package `seeswitch.v1`: services, request/response messages, event payloads and the
 /// stored event envelope.
 pub mod v1 {

@@ -21,7 +21,47 @@ pub const TARGETS: &[(&str, Entry)] = &[
     ("npz", npz),
     ("frame", frame),
     ("trajectory", trajectory),
+    ("request", request),
 ];
+
+/// Decodes `bytes` as `T` the way every service does (`seeswitch_proto::codec`): it may
+/// refuse them, but only as the sender's mistake, never INTERNAL.
+fn decode_as<T: Message + Default>(bytes: &[u8]) {
+    if let Err(status) = seeswitch_proto::codec::decode::<T>(bytes) {
+        assert_eq!(status.code(), tonic::Code::InvalidArgument, "{status:?}");
+    }
+}
+
+/// The request message of every RPC: the first byte picks which, the rest is the message.
+pub fn request(bytes: &[u8]) {
+    let Some((which, message)) = bytes.split_first() else {
+        return;
+    };
+    let decoders: [fn(&[u8]); 21] = [
+        decode_as::<pb::AddPrincipalRequest>,
+        decode_as::<pb::AnomalyRequest>,
+        decode_as::<pb::AnswerAnomalyRequest>,
+        decode_as::<pb::BackupRequest>,
+        decode_as::<pb::CreateTaskRequest>,
+        decode_as::<pb::DiffGraphRequest>,
+        decode_as::<pb::DismissAnomalyRequest>,
+        decode_as::<pb::ExecuteRequest>,
+        decode_as::<pb::GetGraphRequest>,
+        decode_as::<pb::IssueTokenRequest>,
+        decode_as::<pb::ListPrincipalsRequest>,
+        decode_as::<pb::ListTasksRequest>,
+        decode_as::<pb::RaiseAnomalyRequest>,
+        decode_as::<pb::ReadAllRequest>,
+        decode_as::<pb::ReadStreamRequest>,
+        decode_as::<pb::RecordingChunk>,
+        decode_as::<pb::RevokePrincipalRequest>,
+        decode_as::<pb::RevokeTokenRequest>,
+        decode_as::<pb::RoleRequest>,
+        decode_as::<pb::SubscribeRequest>,
+        decode_as::<pb::WatchAnomaliesRequest>,
+    ];
+    decoders[usize::from(*which) % decoders.len()](message);
+}
 
 /// A Teaching upload message, decoded and checked into domain values as `api::teaching`
 /// does: ids, frame header, pose, sample.
@@ -212,6 +252,33 @@ mod tests {
             ("frame", png),
             ("frame", jpeg),
             ("trajectory", crate::codec::encode_trajectory(&traj)),
+            // `request`: selector byte 4 (CreateTaskRequest), 13 (ReadAllRequest), 2
+            // (AnswerAnomalyRequest), then a length that runs past the end.
+            ("request", {
+                let create = pb::CreateTaskRequest {
+                    task: "peg".into(),
+                    name: "peg pick".into(),
+                    command_id: "c1".into(),
+                    ..Default::default()
+                };
+                [vec![4], create.encode_to_vec()].concat()
+            }),
+            ("request", {
+                let read = pb::ReadAllRequest {
+                    from_position: 3,
+                    max: 10,
+                };
+                [vec![13], read.encode_to_vec()].concat()
+            }),
+            ("request", {
+                let answer = pb::AnswerAnomalyRequest {
+                    task: "peg".into(),
+                    anomaly: "s1-a1".into(),
+                    kind: pb::AnswerKind::Approve as i32,
+                };
+                [vec![2], answer.encode_to_vec()].concat()
+            }),
+            ("request", vec![4, 0x0a, 0x7f, b'p']),
         ]
     }
 
