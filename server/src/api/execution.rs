@@ -45,7 +45,10 @@ fn exec_status(e: ExecError) -> Status {
         ExecError::Policy(p) => Status::failed_precondition(p.to_string()),
         ExecError::Projection(p) => super::projection_status(p),
         ExecError::Task(t) => super::task_status(t),
-        ExecError::Frame { .. } | ExecError::Pose { .. } | ExecError::OutOfOrder { .. } => {
+        ExecError::Frame { .. }
+        | ExecError::Pose { .. }
+        | ExecError::Gripper { .. }
+        | ExecError::OutOfOrder { .. } => {
             Status::invalid_argument(e.to_string())
         }
         ExecError::Store(s) => super::store_status(s),

@@ -86,6 +86,14 @@ pub enum ExecError {
         /// Why.
         source: crate::graph::PoseError,
     },
+    /// A gripper value out of range.
+    #[error("observation {seq}: gripper is {value}; send 0 (open) .. 1 (closed), or a width in metres")]
+    Gripper {
+        /// The observation.
+        seq: u64,
+        /// The value sent.
+        value: f64,
+    },
     /// The store failed.
     #[error(transparent)]
     Store(#[from] StoreError),
@@ -502,6 +510,12 @@ impl Engine {
         o.pose
             .validate()
             .map_err(|source| ExecError::Pose { seq: o.seq, source })?;
+        if !crate::graph::limits::gripper_in_range(o.gripper) {
+            return Err(ExecError::Gripper {
+                seq: o.seq,
+                value: o.gripper,
+            });
+        }
         s.next_seq += 1;
         if s.paused || s.pending.is_some() {
             return Ok(hold(s, &o, started));

@@ -102,6 +102,9 @@ impl TaskGraph {
     /// whatever this returns, [`apply`](TaskGraph::apply) accepts in order.
     pub fn handle(&self, cmd: Command) -> Result<Vec<TaskEvent>, GraphError> {
         let events = match cmd {
+            Command::CreateTask { e, .. } if e > super::limits::MAX_CONTEXT_WINDOW => {
+                return Err(GraphError::WindowTooLong { e })
+            }
             Command::CreateTask { name, e } => vec![TaskEvent::TaskCreated { name, e }],
             Command::RecordDemonstration {
                 recording,
@@ -275,6 +278,13 @@ mod tests {
                 e: 0
             }),
             Err(GraphError::ZeroWindow)
+        );
+        assert_eq!(
+            g.handle(Command::CreateTask {
+                name: "a".into(),
+                e: 100_000
+            }),
+            Err(GraphError::WindowTooLong { e: 100_000 })
         );
         run(
             &mut g,

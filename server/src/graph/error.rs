@@ -25,6 +25,12 @@ pub enum GraphError {
     /// The context window length `e` is zero.
     #[error("the DS context window must be at least 1 timestep long (the paper uses 10)")]
     ZeroWindow,
+    /// The context window length `e` is longer than any DS needs.
+    #[error("a DS context window of {e} timesteps is over the limit of {} (the paper uses 10)", super::limits::MAX_CONTEXT_WINDOW)]
+    WindowTooLong {
+        /// The length asked for.
+        e: u32,
+    },
     /// An id is already taken.
     #[error("{kind} id {id} is already in use in this task; choose a new id")]
     Duplicate {
@@ -186,8 +192,8 @@ pub enum GraphError {
         /// What is wrong.
         source: PoseError,
     },
-    /// A sample with a NaN or infinite gripper value.
-    #[error("sample {sample}: gripper is not finite ({value})")]
+    /// A sample whose gripper value is not finite or outside its range.
+    #[error("sample {sample}: gripper is {value}; send 0 (open) .. 1 (closed), or a width in metres")]
     NonFiniteGripper {
         /// Index of the sample.
         sample: usize,

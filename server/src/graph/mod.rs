@@ -13,6 +13,7 @@ mod diff;
 mod error;
 mod event;
 mod id;
+pub mod limits;
 mod part;
 mod pose;
 mod recording;

@@ -24,6 +24,14 @@ pub enum PoseError {
         /// Its value.
         value: f64,
     },
+    /// A position coordinate outside the workspace box.
+    #[error("{field} is {value} m, outside the workspace (±{} m of the base frame): send positions in metres, base frame", super::limits::WORKSPACE_HALF_EXTENT_M)]
+    OutsideWorkspace {
+        /// Which coordinate, e.g. "position[0]".
+        field: String,
+        /// Its value.
+        value: f64,
+    },
     /// The orientation is not a unit quaternion.
     #[error("quaternion norm is {norm:.6}, expected 1 ± {UNIT_QUATERNION_TOLERANCE}")]
     NotUnit {
@@ -54,6 +62,15 @@ impl Pose {
         for (field, value) in named {
             if !value.is_finite() {
                 return Err(PoseError::NonFinite { field, value });
+            }
+        }
+        for (i, value) in self.position.iter().enumerate() {
+            if !super::limits::in_workspace(*value) {
+                let field = format!("position[{i}]");
+                return Err(PoseError::OutsideWorkspace {
+                    field,
+                    value: *value,
+                });
             }
         }
         let norm = self.quaternion_norm();
@@ -88,5 +105,12 @@ mod tests {
         };
         let err = long.validate().unwrap_err();
         assert!(err.to_string().contains("1.414214"), "{err}");
+        let far = Pose {
+            position: [0.1, 12.0, 0.3],
+            ..ok
+        };
+        assert!(
+            matches!(far.validate(), Err(PoseError::OutsideWorkspace { field, .. }) if field == "position[1]")
+        );
     }
 }

@@ -10,8 +10,8 @@ pub struct Sample {
     pub t: u32,
     /// End-effector pose.
     pub pose: Pose,
-    /// Gripper state (0 open .. 1 closed; recorders may use widths, so only finiteness is
-    /// checked).
+    /// Gripper state (0 open .. 1 closed, or a width in metres): in
+    /// [`super::limits::GRIPPER_RANGE`].
     pub gripper: f64,
     /// Digest of the encoded eye-in-hand frame in the blob store.
     pub frame: Digest,
@@ -31,7 +31,7 @@ pub fn validate_samples(samples: &[Sample]) -> Result<(), GraphError> {
         s.pose
             .validate()
             .map_err(|source| GraphError::BadPose { sample: i, source })?;
-        if !s.gripper.is_finite() {
+        if !super::limits::gripper_in_range(s.gripper) {
             return Err(GraphError::NonFiniteGripper {
                 sample: i,
                 value: s.gripper,
@@ -90,6 +90,11 @@ mod tests {
         );
         let mut grip = sample(0);
         grip.gripper = f64::INFINITY;
+        assert!(matches!(
+            validate_samples(&[grip.clone()]),
+            Err(GraphError::NonFiniteGripper { sample: 0, .. })
+        ));
+        grip.gripper = 4.0;
         assert!(matches!(
             validate_samples(&[grip]),
             Err(GraphError::NonFiniteGripper { sample: 0, .. })
