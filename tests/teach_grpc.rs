@@ -294,3 +294,33 @@ async fn a_malformed_message_is_invalid_argument_and_stores_nothing() {
     assert_eq!(server.store.head(), head, "a refused call stores nothing");
     server.stop().await;
 }
+
+/// Health needs no token, but idle `Health.Watch` streams cannot pile up without bound: the
+/// unauthenticated callers share one principal's allowance of open calls.
+#[tokio::test]
+async fn unauthenticated_watch_streams_are_bounded() {
+    let server = Server::start().await;
+    let channel = tonic::transport::Channel::from_shared(server.addr.clone())
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let mut grpc = tonic::client::Grpc::new(channel);
+    let watch = || tonic::codegen::http::uri::PathAndQuery::from_static("/grpc.health.v1.Health/Watch");
+    let mut held = Vec::new();
+    let refused = loop {
+        grpc.ready().await.unwrap();
+        match grpc
+            .server_streaming(tonic::Request::new(Vec::new()), watch(), RawCodec)
+            .await
+        {
+            Ok(stream) => held.push(stream),
+            Err(status) => break status,
+        }
+        assert!(held.len() <= 64, "more than 64 idle watchers were let in");
+    };
+    assert_eq!(refused.code(), Code::ResourceExhausted, "{refused:?}");
+    assert_eq!(held.len(), 64);
+    drop(held);
+    server.stop().await;
+}

@@ -344,7 +344,7 @@ where
     fn call(&mut self, mut req: http::Request<B>) -> Self::Future {
         let path = req.uri().path().to_string();
         if open(&path) {
-            return Box::pin(self.inner.call(req));
+            return self.call_open(req);
         }
         // The directory read is an in-memory lookup unless the log moved (then one short
         // stream read), so it runs inline rather than on a blocking thread.
@@ -365,20 +365,38 @@ where
         Box::pin(async move {
             let response = call.await?;
             // The slot lives as long as the response body: a stream holds it until it ends.
-            let recheck = tokio::time::interval_at(
-                tokio::time::Instant::now() + RECHECK_EVERY,
-                RECHECK_EVERY,
-            );
-            Ok(response.map(|body| {
-                tonic::body::Body::new(Held {
-                    body,
-                    slot,
-                    gate,
-                    credential,
-                    recheck,
-                    cut: false,
-                })
-            }))
+            let held = |body| Held::new(body, slot, gate, Some(credential));
+            Ok(response.map(|body| tonic::body::Body::new(held(body))))
+        })
+    }
+}
+
+/// The usage bucket every unauthenticated call (health, reflection) shares: probes need no
+/// token, but together they get one principal's rate and open streams, so idle
+/// `Health.Watch` streams cannot pile up without bound.
+const ANONYMOUS: &str = "$anonymous";
+
+impl<S> Auth<S> {
+    /// An open call (health, reflection): limited as one shared principal, never rechecked.
+    fn call_open<B>(&mut self, req: http::Request<B>) -> BoxFuture<http::Response<tonic::body::Body>, S::Error>
+    where
+        S: tower_service::Service<http::Request<B>, Response = http::Response<tonic::body::Body>>
+            + Send
+            + 'static,
+        S::Future: Send + 'static,
+    {
+        let slot = match self.gate.take(ANONYMOUS) {
+            Ok(slot) => slot,
+            Err(status) => {
+                self.gate.metrics.refused();
+                return Box::pin(async move { Ok(status.into_http()) });
+            }
+        };
+        let call = self.inner.call(req);
+        let gate = self.gate.clone();
+        Box::pin(async move {
+            let response = call.await?;
+            Ok(response.map(|body| tonic::body::Body::new(Held::new(body, slot, gate, None))))
         })
     }
 }
@@ -391,15 +409,34 @@ struct Held {
     body: tonic::body::Body,
     slot: Slot,
     gate: Arc<Gate>,
-    credential: Credential,
+    /// `None`: an open call, which has none to recheck.
+    credential: Option<Credential>,
     recheck: tokio::time::Interval,
     cut: bool,
 }
 
 impl Held {
+    fn new(
+        body: tonic::body::Body,
+        slot: Slot,
+        gate: Arc<Gate>,
+        credential: Option<Credential>,
+    ) -> Self {
+        let recheck =
+            tokio::time::interval_at(tokio::time::Instant::now() + RECHECK_EVERY, RECHECK_EVERY);
+        Held {
+            body,
+            slot,
+            gate,
+            credential,
+            recheck,
+            cut: false,
+        }
+    }
+
     /// The trailers that end the call, if its credential stopped authenticating.
     fn revoked(&mut self) -> Option<http::HeaderMap> {
-        let status = self.gate.authenticate(&self.credential).err()?;
+        let status = self.gate.authenticate(self.credential.as_ref()?).err()?;
         if status.code() != tonic::Code::Unauthenticated {
             return None; // the directory could not be read: not a revocation
         }
