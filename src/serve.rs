@@ -270,6 +270,15 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
             .with_context(|| format!("opening the store in {}", s.store.display()))?,
     );
     let state = app_state(store.clone(), s.switcher.as_ref())?;
+    if let Some(engine) = &state.engine {
+        // Sessions a crash left open are closed before any robot can reach them.
+        let closed = engine
+            .close_interrupted()
+            .context("closing the sessions a crash left open")?;
+        if !closed.is_empty() {
+            tracing::warn!(sessions = ?closed, "closed sessions the last server left open (outcome interrupted)");
+        }
+    }
     let sized = store.clone();
     state
         .metrics

@@ -234,3 +234,132 @@ async fn idle_subscribers_and_large_reads_of_large_events_stay_within_a_memory_b
     drop(held);
     assert!(server.terminate().success());
 }
+
+/// kill -9 in the middle of a session: what the robot executed is in the log (a crash loses
+/// at most the last chunk of steps, and this session waited past the chunk's window), and
+/// the next server over the log closes the session with it — its rollout stored, its id no
+/// longer stuck.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_session_survives_kill_9_of_the_server_and_is_closed_with_what_it_executed() {
+    use common::kinematic::{frame, x_at};
+    use seeswitch_migrations::Schema;
+    use seeswitch_proto::v1::{execute_request::Msg, ExecuteRequest, Observation};
+    use seeswitch_server::execution::record::Outcome;
+    use seeswitch_server::store::SledStore;
+
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let teacher = add_principal(&store, "teacher:alice", &["teacher"]);
+    let robot_token = add_principal(&store, "robot:fr3", &["robot"]);
+    let serve = |port: u16| {
+        let mut s = Running(
+            Command::new(bin())
+                .args(["serve", "--store"])
+                .arg(&store)
+                .args(["--listen", &format!("127.0.0.1:{port}")])
+                .spawn()
+                .unwrap(),
+        );
+        s.wait_listening(port);
+        s
+    };
+    let port = free_port();
+    let mut server = serve(port);
+    let at = |port: u16, token: &str| Endpoint::new(format!("http://127.0.0.1:{port}"), token);
+    let mut teach = TeachClient::connect(&at(port, &teacher)).await.unwrap();
+    teach
+        .create_task("peg", "peg pick", 10, "c0")
+        .await
+        .unwrap();
+    teach
+        .record_demonstration(header("c1", "d0", "s0"), samples(0, 0, 40))
+        .await
+        .unwrap();
+
+    let connect = |port: u16| {
+        let endpoint = at(port, &robot_token);
+        async move {
+            seeswitch_proto::v1::execution_client::ExecutionClient::new(
+                seeswitch_client::connect(&endpoint).await.unwrap(),
+            )
+        }
+    };
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    let req = |m| ExecuteRequest { msg: Some(m) };
+    tx.send(req(Msg::Open(open("crashy")))).await.unwrap();
+    let mut directives = connect(port)
+        .await
+        .execute(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .unwrap()
+        .into_inner();
+    let executed = 30u64;
+    for seq in 0..executed {
+        let obs = Observation {
+            seq,
+            frame: frame(0, seq as f32),
+            position: vec![x_at(seq as f64), 0.0, 0.3],
+            orientation: vec![0.0, 1.0, 0.0, 0.0],
+            gripper: 0.0,
+        };
+        tx.send(req(Msg::Observation(obs))).await.unwrap();
+        let d = directives.message().await.unwrap().expect("a directive");
+        assert_eq!(d.seq, seq);
+    }
+    // Past the chunk window, then no clean stop at all.
+    tokio::time::sleep(std::time::Duration::from_millis(1500)).await;
+    server.0.kill().unwrap();
+    server.0.wait().unwrap();
+    drop(directives);
+
+    let port = free_port();
+    let mut server = serve(port);
+    let open_again = |resume: bool| {
+        let (tx, rx) = tokio::sync::mpsc::channel(1);
+        tx.try_send(req(Msg::Open(seeswitch_proto::v1::ExecuteOpen {
+            resume,
+            ..open("crashy")
+        })))
+        .unwrap();
+        tokio_stream::wrappers::ReceiverStream::new(rx)
+    };
+    let resumed = connect(port)
+        .await
+        .execute(open_again(true))
+        .await
+        .unwrap_err();
+    assert_eq!(
+        resumed.code(),
+        tonic::Code::FailedPrecondition,
+        "{resumed:?}"
+    );
+    assert!(resumed.message().contains("interrupted"), "{resumed:?}");
+    let reopened = connect(port)
+        .await
+        .execute(open_again(false))
+        .await
+        .unwrap_err();
+    assert_eq!(reopened.code(), tonic::Code::AlreadyExists, "{reopened:?}");
+    assert!(server.terminate().success());
+
+    let verify = run_ok(
+        Command::new(bin())
+            .args(["store", "verify", "--store"])
+            .arg(&store),
+    );
+    assert!(verify.contains("OK: no faults"), "{verify}");
+    let store = SledStore::open(&store, Default::default()).unwrap();
+    let record = seeswitch_server::execution::read_session(&store, &Schema::seeswitch(), "crashy")
+        .unwrap()
+        .expect("the session's record");
+    assert_eq!(
+        record.steps().count() as u64,
+        executed,
+        "every step executed is in the log"
+    );
+    let sampled = record.steps().filter(|s| s.sampled).count();
+    assert!(sampled > 20, "{sampled} samples");
+    let (outcome, rollout) = record.finished().expect("closed by the next server");
+    assert_eq!(outcome, Outcome::Interrupted);
+    assert_eq!(rollout.map(|r| r.as_str()), Some("crashy-rollout"));
+}

@@ -306,7 +306,8 @@ async fn unauthenticated_watch_streams_are_bounded() {
         .await
         .unwrap();
     let mut grpc = tonic::client::Grpc::new(channel);
-    let watch = || tonic::codegen::http::uri::PathAndQuery::from_static("/grpc.health.v1.Health/Watch");
+    let watch =
+        || tonic::codegen::http::uri::PathAndQuery::from_static("/grpc.health.v1.Health/Watch");
     let mut held = Vec::new();
     let refused = loop {
         grpc.ready().await.unwrap();

@@ -81,6 +81,8 @@ pub const CURRENT: &[(&str, u32)] = &[
     ("ExecutionResumed", 1),
     ("SwitchDecided", 1),
     ("ExecutionFinished", 1),
+    ("StepsRecorded", 1),
+    ("AnomalyAnswered", 1),
     ("PrincipalAdded", 1),
     ("RoleGranted", 1),
     ("RoleRevoked", 1),

@@ -111,7 +111,29 @@ fn session_json(e: &SessionEvent) -> serde_json::Value {
         } => json!({"outcome": outcome.name(), "reason": reason, "steps": steps, "t": t,
                     "final_part": final_part.as_str(),
                     "rollout": rollout.as_ref().map(|r| r.as_str()), "anomalies": anomalies}),
+        SessionEvent::StepsRecorded { steps } => json!({
+            "steps": steps.iter().map(|s| json!({
+                "seq": s.seq, "t": s.t, "part": s.part.as_str(), "next_t": s.next_t,
+                "next_part": s.next_part.as_str(), "verdict": format!("{:?}", s.verdict),
+                "sampled": s.sampled, "ds": s.ds.as_ref().map(|d| d.as_str()),
+                "scores": s.scores, "anomaly_score": finite(s.anomaly_score),
+                "threshold": finite(s.threshold),
+                "anomaly": s.anomaly.as_ref().map(|a| a.as_str()), "latency_us": s.latency_us,
+            })).collect::<Vec<_>>()
+        }),
+        SessionEvent::AnomalyAnswered {
+            anomaly,
+            kind,
+            teacher,
+            next_seq,
+        } => json!({"anomaly": anomaly.as_str(), "answer": kind.name(), "teacher": teacher,
+                    "next_seq": next_seq}),
     }
+}
+
+/// JSON has no NaN: a score no model gave is null.
+fn finite(x: f32) -> Option<f32> {
+    x.is_finite().then_some(x)
 }
 
 /// Writes session `session` of `store` as MCAP to `out`.

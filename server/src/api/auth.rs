@@ -378,7 +378,10 @@ const ANONYMOUS: &str = "$anonymous";
 
 impl<S> Auth<S> {
     /// An open call (health, reflection): limited as one shared principal, never rechecked.
-    fn call_open<B>(&mut self, req: http::Request<B>) -> BoxFuture<http::Response<tonic::body::Body>, S::Error>
+    fn call_open<B>(
+        &mut self,
+        req: http::Request<B>,
+    ) -> BoxFuture<http::Response<tonic::body::Body>, S::Error>
     where
         S: tower_service::Service<http::Request<B>, Response = http::Response<tonic::body::Body>>
             + Send

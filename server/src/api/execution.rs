@@ -48,9 +48,7 @@ fn exec_status(e: ExecError) -> Status {
         ExecError::Frame { .. }
         | ExecError::Pose { .. }
         | ExecError::Gripper { .. }
-        | ExecError::OutOfOrder { .. } => {
-            Status::invalid_argument(e.to_string())
-        }
+        | ExecError::OutOfOrder { .. } => Status::invalid_argument(e.to_string()),
         ExecError::Store(s) => super::store_status(s),
         ExecError::SessionExists(_) => Status::already_exists(e.to_string()),
         ExecError::SessionFinished { .. } => Status::failed_precondition(e.to_string()),
@@ -257,6 +255,8 @@ enum Event {
     Inbound(Result<Option<ExecuteRequest>, Status>),
     /// A teacher answered.
     Answer(TeacherAnswer),
+    /// The steps held must go into the record now.
+    Flush,
     /// The server is shutting down.
     Closing,
 }
@@ -362,12 +362,32 @@ impl Run {
             return Flow::End(Outcome::Failed, Some(status));
         }
         let (engine, by) = (self.engine.clone(), self.principal.name.clone());
-        match kind {
-            UserCommandKind::Approve => engine.approve(self.session(), &by),
-            UserCommandKind::Pause => engine.set_paused(self.session(), true),
-            UserCommandKind::Continue => engine.set_paused(self.session(), false),
-            UserCommandKind::Branch => return Flow::End(Outcome::Branched, None),
-            UserCommandKind::Anomaly => {
+        let pending = self.session().pending_anomaly().cloned();
+        match (kind, pending) {
+            // A teacher's answer given in the stream itself: the same as through Teaching.
+            (UserCommandKind::Approve | UserCommandKind::Branch, Some(anomaly)) => {
+                let answer = TeacherAnswer {
+                    anomaly,
+                    kind: match kind {
+                        UserCommandKind::Approve => AnswerKind::Approve,
+                        _ => AnswerKind::Branch,
+                    },
+                    teacher: by,
+                };
+                let r = self
+                    .with_session(move |e, s| e.apply_answer(s, &answer).map_err(exec_status))
+                    .await;
+                match r {
+                    Ok(true) => return Flow::End(Outcome::Branched, None),
+                    Ok(false) => {}
+                    Err(status) => return Flow::End(Outcome::Failed, Some(status)),
+                }
+            }
+            (UserCommandKind::Approve, None) => engine.approve(self.session(), &by),
+            (UserCommandKind::Branch, None) => return Flow::End(Outcome::Branched, None),
+            (UserCommandKind::Pause, _) => engine.set_paused(self.session(), true),
+            (UserCommandKind::Continue, _) => engine.set_paused(self.session(), false),
+            (UserCommandKind::Anomaly, _) => {
                 let r = self
                     .with_session(|e, s| e.flag(s).map_err(exec_status))
                     .await;
@@ -376,7 +396,7 @@ impl Run {
                 }
                 self.register_waiting();
             }
-            UserCommandKind::Unspecified => unreachable!("refused above"),
+            (UserCommandKind::Unspecified, _) => unreachable!("refused above"),
         }
         Flow::Go
     }
@@ -429,10 +449,13 @@ async fn drive(
 ) {
     let mut closing = closing_rx.clone();
     let (outcome, failure) = loop {
+        let due = run.session.as_ref().and_then(Session::flush_due);
+        let flush_at = tokio::time::Instant::from_std(due.unwrap_or_else(std::time::Instant::now));
         let event = tokio::select! {
             next = inbound.message() => Event::Inbound(next),
             Some(answer) = run.answers.1.recv() => Event::Answer(answer),
             _ = closing.wait_for(|c| *c) => Event::Closing,
+            _ = tokio::time::sleep_until(flush_at), if due.is_some() => Event::Flush,
         };
         let flow = match event {
             Event::Inbound(Ok(Some(ExecuteRequest {
@@ -454,6 +477,13 @@ async fn drive(
             }
             Event::Inbound(Err(_)) => Flow::End(Outcome::Stopped, None),
             Event::Answer(answer) => run.on_answer(answer).await,
+            Event::Flush => match run
+                .with_session(|e, s| e.flush(s).map_err(exec_status))
+                .await
+            {
+                Ok(()) => Flow::Go,
+                Err(status) => Flow::End(Outcome::Failed, Some(status)),
+            },
             // The server is shutting down: store the rollout so far and end the session.
             Event::Closing => Flow::End(Outcome::Shutdown, None),
         };
@@ -461,6 +491,13 @@ async fn drive(
             Flow::Go => continue,
             Flow::End(outcome, failure) => break (outcome, failure),
             Flow::Park => {
+                // What the robot did so far is in the record before the session waits.
+                if let Err(status) = run
+                    .with_session(|e, s| e.flush(s).map_err(exec_status))
+                    .await
+                {
+                    tracing::error!(%status, "recording a dropped session's steps failed");
+                }
                 let Run {
                     engine,
                     session: Some(session),

@@ -6,17 +6,114 @@ use seeswitch_migrations::Schema;
 use seeswitch_proto::v1 as pb;
 
 use super::{id, CodecError, Envelope};
-use crate::execution::record::{Outcome, SessionEvent};
-use crate::graph::{DsId, PartId, RecordingId, TaskId};
+use crate::digest::Digest;
+use crate::execution::record::{Outcome, SessionEvent, Step, StepVerdict};
+use crate::execution::AnswerKind;
+use crate::graph::{AnomalyId, DsId, PartId, RecordingId, TaskId};
 use crate::store::NewEvent;
 
 /// Every session event type this build can decode.
-pub const SESSION_EVENT_TYPES: [&str; 4] = [
+pub const SESSION_EVENT_TYPES: [&str; 6] = [
     "ExecutionStarted",
     "ExecutionResumed",
     "SwitchDecided",
     "ExecutionFinished",
+    "StepsRecorded",
+    "AnomalyAnswered",
 ];
+
+fn verdict_to_pb(v: StepVerdict) -> pb::DecisionKind {
+    match v {
+        StepVerdict::Continue => pb::DecisionKind::Continue,
+        StepVerdict::Switch => pb::DecisionKind::Switch,
+        StepVerdict::Anomaly => pb::DecisionKind::Anomaly,
+    }
+}
+
+fn verdict_from_pb(v: i32) -> Option<StepVerdict> {
+    Some(match pb::DecisionKind::try_from(v).ok()? {
+        pb::DecisionKind::Continue => StepVerdict::Continue,
+        pb::DecisionKind::Switch => StepVerdict::Switch,
+        pb::DecisionKind::Anomaly => StepVerdict::Anomaly,
+        pb::DecisionKind::Unspecified => return None,
+    })
+}
+
+fn answer_to_pb(k: AnswerKind) -> pb::AnswerKind {
+    match k {
+        AnswerKind::Approve => pb::AnswerKind::Approve,
+        AnswerKind::Branch => pb::AnswerKind::Branch,
+        AnswerKind::Dismiss => pb::AnswerKind::Dismiss,
+    }
+}
+
+fn answer_from_pb(v: i32) -> Option<AnswerKind> {
+    Some(match pb::AnswerKind::try_from(v).ok()? {
+        pb::AnswerKind::Approve => AnswerKind::Approve,
+        pb::AnswerKind::Branch => AnswerKind::Branch,
+        pb::AnswerKind::Dismiss => AnswerKind::Dismiss,
+        pb::AnswerKind::Unspecified => return None,
+    })
+}
+
+fn step_to_pb(s: Step) -> pb::SessionStep {
+    pb::SessionStep {
+        seq: s.seq,
+        frame: s.frame.as_bytes().to_vec(),
+        position: s.pose.position.to_vec(),
+        orientation: s.pose.orientation.to_vec(),
+        gripper: s.gripper,
+        t: s.t,
+        part: s.part.to_string(),
+        next_t: s.next_t,
+        next_part: s.next_part.to_string(),
+        verdict: verdict_to_pb(s.verdict) as i32,
+        sampled: s.sampled,
+        ds: s.ds.map(|d| d.to_string()).unwrap_or_default(),
+        labels: s.labels,
+        scores: s.scores,
+        anomaly_score: s.anomaly_score,
+        threshold: s.threshold,
+        anomaly: s.anomaly.map(|a| a.to_string()).unwrap_or_default(),
+        latency_us: s.latency_us,
+        done: s.done,
+    }
+}
+
+fn step_from_pb(ty: &'static str, m: pb::SessionStep) -> Result<Step, CodecError> {
+    let missing = |field| CodecError::Missing {
+        event_type: ty,
+        field,
+    };
+    let part = |s: String| id(ty, PartId::new, s);
+    let optional = |s: String| (!s.is_empty()).then_some(s);
+    Ok(Step {
+        seq: m.seq,
+        frame: Digest::from_slice(&m.frame).map_err(|source| CodecError::BadDigest {
+            event_type: ty,
+            source,
+        })?,
+        pose: crate::codec::pose_from_wire(m.position, m.orientation)
+            .map_err(|_| missing("a pose: 3 position and 4 orientation values"))?,
+        gripper: m.gripper,
+        t: m.t,
+        part: part(m.part)?,
+        next_t: m.next_t,
+        next_part: part(m.next_part)?,
+        verdict: verdict_from_pb(m.verdict).ok_or_else(|| missing("verdict"))?,
+        sampled: m.sampled,
+        ds: optional(m.ds).map(|d| id(ty, DsId::new, d)).transpose()?,
+        labels: m.labels,
+        scores: m.scores,
+        anomaly_score: m.anomaly_score,
+        threshold: m.threshold,
+        anomaly: optional(m.anomaly)
+            .map(|a| id(ty, AnomalyId::new, a))
+            .transpose()?,
+        latency_us: m.latency_us,
+        done: m.done,
+    })
+}
 
 fn outcome_to_pb(o: Outcome) -> pb::ExecutionOutcome {
     match o {
@@ -26,6 +123,7 @@ fn outcome_to_pb(o: Outcome) -> pb::ExecutionOutcome {
         Outcome::Abandoned => pb::ExecutionOutcome::Abandoned,
         Outcome::Failed => pb::ExecutionOutcome::Failed,
         Outcome::Shutdown => pb::ExecutionOutcome::Shutdown,
+        Outcome::Interrupted => pb::ExecutionOutcome::Interrupted,
     }
 }
 
@@ -37,6 +135,7 @@ fn outcome_from_pb(v: i32) -> Option<Outcome> {
         pb::ExecutionOutcome::Abandoned => Outcome::Abandoned,
         pb::ExecutionOutcome::Failed => Outcome::Failed,
         pb::ExecutionOutcome::Shutdown => Outcome::Shutdown,
+        pb::ExecutionOutcome::Interrupted => Outcome::Interrupted,
         pb::ExecutionOutcome::Unspecified => return None,
     })
 }
@@ -78,6 +177,22 @@ pub fn encode_session(event: &SessionEvent) -> (&'static str, Vec<u8>) {
             labels,
             scores,
             seq,
+        }
+        .encode_to_vec(),
+        SessionEvent::StepsRecorded { steps } => pb::StepsRecorded {
+            steps: steps.into_iter().map(step_to_pb).collect(),
+        }
+        .encode_to_vec(),
+        SessionEvent::AnomalyAnswered {
+            anomaly,
+            kind,
+            teacher,
+            next_seq,
+        } => pb::AnomalyAnswered {
+            anomaly: anomaly.to_string(),
+            kind: answer_to_pb(kind) as i32,
+            teacher,
+            next_seq,
         }
         .encode_to_vec(),
         SessionEvent::ExecutionFinished {
@@ -144,6 +259,25 @@ pub fn decode_session(event_type: &str, payload: &[u8]) -> Result<SessionEvent, 
                 labels: m.labels,
                 scores: m.scores,
                 seq: m.seq,
+            }
+        }
+        "StepsRecorded" => {
+            let m = pb::StepsRecorded::decode(payload).map_err(undecodable)?;
+            let steps = m.steps.into_iter().map(|s| step_from_pb(ty, s));
+            SessionEvent::StepsRecorded {
+                steps: steps.collect::<Result<_, _>>()?,
+            }
+        }
+        "AnomalyAnswered" => {
+            let m = pb::AnomalyAnswered::decode(payload).map_err(undecodable)?;
+            SessionEvent::AnomalyAnswered {
+                anomaly: id(ty, AnomalyId::new, m.anomaly)?,
+                kind: answer_from_pb(m.kind).ok_or(CodecError::Missing {
+                    event_type: ty,
+                    field: "kind",
+                })?,
+                teacher: m.teacher,
+                next_seq: m.next_seq,
             }
         }
         // `ty` is one of SESSION_EVENT_TYPES, so this is ExecutionFinished.
@@ -234,6 +368,71 @@ mod tests {
                 rollout: Some(RecordingId::new("run-rollout").unwrap()),
                 anomalies: 1,
             },
+            SessionEvent::ExecutionFinished {
+                outcome: Outcome::Interrupted,
+                reason: "crash".into(),
+                steps: 3,
+                t: 2,
+                final_part: PartId::new("s0").unwrap(),
+                rollout: None,
+                anomalies: 0,
+            },
+            SessionEvent::StepsRecorded {
+                steps: vec![
+                    Step {
+                        seq: 5,
+                        frame: Digest::of(b"frame"),
+                        pose: crate::graph::Pose {
+                            position: [0.4, 0.0, 0.3],
+                            orientation: [0.0, 1.0, 0.0, 0.0],
+                        },
+                        gripper: 0.04,
+                        t: 3,
+                        part: PartId::new("s0").unwrap(),
+                        next_t: 4,
+                        next_part: PartId::new("s1").unwrap(),
+                        verdict: StepVerdict::Switch,
+                        sampled: true,
+                        ds: Some(DsId::new("ds1").unwrap()),
+                        labels: vec!["s0b".into(), "s1".into()],
+                        scores: vec![0.1, 0.9],
+                        anomaly_score: 0.5,
+                        threshold: 0.25,
+                        anomaly: None,
+                        latency_us: 120_000,
+                        done: false,
+                    },
+                    Step {
+                        seq: 6,
+                        frame: Digest::of(b"other"),
+                        pose: crate::graph::Pose {
+                            position: [0.41, 0.0, 0.3],
+                            orientation: [0.0, 1.0, 0.0, 0.0],
+                        },
+                        gripper: 0.0,
+                        t: 4,
+                        part: PartId::new("s1").unwrap(),
+                        next_t: 4,
+                        next_part: PartId::new("s1").unwrap(),
+                        verdict: StepVerdict::Anomaly,
+                        sampled: false,
+                        ds: None,
+                        labels: Vec::new(),
+                        scores: Vec::new(),
+                        anomaly_score: f32::NAN,
+                        threshold: f32::NAN,
+                        anomaly: Some(AnomalyId::new("run-a1").unwrap()),
+                        latency_us: 90_000,
+                        done: false,
+                    },
+                ],
+            },
+            SessionEvent::AnomalyAnswered {
+                anomaly: AnomalyId::new("run-a1").unwrap(),
+                kind: AnswerKind::Approve,
+                teacher: "teacher:alice".into(),
+                next_seq: 7,
+            },
         ]
     }
 
@@ -242,7 +441,9 @@ mod tests {
         let schema = Schema::seeswitch();
         for e in every_event() {
             let (ty, bytes) = encode_session(&e);
-            assert_eq!(decode_session(ty, &bytes).unwrap(), e);
+            // Compared as text: a step no model judged carries NaN scores (NaN != NaN).
+            let back = decode_session(ty, &bytes).unwrap();
+            assert_eq!(format!("{back:?}"), format!("{e:?}"));
             let version = schema.current_version(ty).unwrap();
             check_stored(&schema, ty, version, &bytes).unwrap();
         }

@@ -13,6 +13,7 @@
 //! event ids derive from the session id, so a retried write is a no-op, never a duplicate.
 
 mod answers;
+mod progress;
 pub mod record;
 mod resume;
 
@@ -87,7 +88,9 @@ pub enum ExecError {
         source: crate::graph::PoseError,
     },
     /// A gripper value out of range.
-    #[error("observation {seq}: gripper is {value}; send 0 (open) .. 1 (closed), or a width in metres")]
+    #[error(
+        "observation {seq}: gripper is {value}; send 0 (open) .. 1 (closed), or a width in metres"
+    )]
     Gripper {
         /// The observation.
         seq: u64,
@@ -200,6 +203,9 @@ pub struct Session {
     anomalies: u32,
     /// Events in the session's record so far: the next one's stream version.
     logged: u64,
+    /// Steps not yet in the record, with their frames, and when the first of them was taken.
+    unlogged: Vec<(record::Step, Vec<u8>)>,
+    chunk_since: Option<Instant>,
     /// Switches recorded (event ids `<session>/switch-<n>`).
     switches: u32,
     /// Times resumed (event ids `<session>/resumed-<n>`).
@@ -323,23 +329,51 @@ impl Engine {
 
     /// Appends `event` to the record of `s`, as its next version.
     fn log(&self, s: &mut Session, id: String, event: SessionEvent) -> Result<(), ExecError> {
+        self.log_with(s, id, event, Vec::new())
+    }
+
+    /// Appends `event` to the record of `s`, referencing `blobs` (stored before).
+    fn log_with(
+        &self,
+        s: &mut Session,
+        id: String,
+        event: SessionEvent,
+        blobs: Vec<Digest>,
+    ) -> Result<(), ExecError> {
+        let at = RecordAt {
+            session: &s.id,
+            actor: &s.robot,
+            logged: s.logged,
+        };
+        self.append_record(&at, &id, &event, blobs)?;
+        s.logged += 1;
+        Ok(())
+    }
+
+    /// Appends `event` to a session's record at exactly its next version.
+    fn append_record(
+        &self,
+        at: &RecordAt<'_>,
+        id: &str,
+        event: &SessionEvent,
+        blob_refs: Vec<Digest>,
+    ) -> Result<(), ExecError> {
         let new = session_to_new_event(
             &self.schema,
-            &event,
+            event,
             Envelope {
-                id: &id,
-                actor: &s.robot,
-                correlation_id: &s.id,
-                blob_refs: Vec::new(),
+                id,
+                actor: at.actor,
+                correlation_id: at.session,
+                blob_refs,
             },
         )?;
-        let expected = match s.logged {
+        let expected = match at.logged {
             0 => ExpectedVersion::NoStream,
             n => ExpectedVersion::Exact(n - 1),
         };
         self.store()
-            .append(&session_stream(&s.id), expected, vec![new])?;
-        s.logged += 1;
+            .append(&session_stream(at.session), expected, vec![new])?;
         Ok(())
     }
 
@@ -393,6 +427,8 @@ impl Engine {
             paused: false,
             anomalies: 0,
             logged: 0,
+            unlogged: Vec::new(),
+            chunk_since: None,
             switches: 0,
             resumes: 0,
         };
@@ -497,8 +533,18 @@ impl Engine {
             .map(|_| ())
     }
 
-    /// One step: the Switcher's verdict on the frame at `t`, then Algorithm 1.
+    /// One step: the Switcher's verdict on the frame at `t`, then Algorithm 1; the step is
+    /// recorded for the session's durable progress ([`Engine::flush`]).
     pub fn observe(&self, s: &mut Session, o: Observed) -> Result<StepOutcome, ExecError> {
+        let before = (s.policy.t(), s.policy.active().clone());
+        let seen = (o.seq, o.frame.clone(), o.pose, o.gripper);
+        let out = self.decide(s, o)?;
+        self.record_step(s, before, seen, &out)?;
+        Ok(out)
+    }
+
+    /// The Switcher's verdict on the frame at `t`, then Algorithm 1.
+    fn decide(&self, s: &mut Session, o: Observed) -> Result<StepOutcome, ExecError> {
         let started = Instant::now();
         if o.seq != s.next_seq {
             return Err(ExecError::OutOfOrder {
@@ -667,6 +713,7 @@ impl Engine {
         if s.pending.as_ref() != Some(&answer.anomaly) {
             return Ok(false);
         }
+        self.log_answer(s, answer)?;
         tracing::info!(session = s.id, anomaly = %answer.anomaly, answer = answer.kind.name(), teacher = answer.teacher, "anomaly answered");
         match answer.kind {
             AnswerKind::Approve => self.approve(s, &answer.teacher),
@@ -728,7 +775,7 @@ impl Engine {
         outcome: Outcome,
         reason: &str,
     ) -> Result<(Option<RecordingId>, Vec<DsId>), ExecError> {
-        let stored = self.store_rollout(&s);
+        let stored = self.flush(&mut s).and_then(|()| self.store_rollout(&s));
         let (rollout, retrain) = match stored {
             Ok(r) => r,
             Err(e) => {
@@ -755,38 +802,58 @@ impl Engine {
 
     /// Stores the rollout of `s` (if any timestep was reached) and the Refines it carries.
     fn store_rollout(&self, s: &Session) -> Result<(Option<RecordingId>, Vec<DsId>), ExecError> {
-        if s.rollout.is_empty() {
+        for bytes in s.frames.values() {
+            self.blobs.put_blob(bytes)?;
+        }
+        let rollout = Rollout {
+            task: &s.task,
+            session: &s.id,
+            robot: &s.robot,
+            part: s.policy.active().clone(),
+            samples: &s.rollout,
+            approved: &s.approved,
+        };
+        self.record_rollout(&rollout)
+    }
+
+    /// Stores a session's rollout (its frames already blobs) and the Refines it carries, with
+    /// ids derived from the session id: a retry, or a second closing, writes nothing twice.
+    fn record_rollout(
+        &self,
+        r: &Rollout<'_>,
+    ) -> Result<(Option<RecordingId>, Vec<DsId>), ExecError> {
+        if r.samples.is_empty() {
             return Ok((None, Vec::new()));
         }
-        let mut refs = Vec::with_capacity(s.frames.len() + 1);
-        for bytes in s.frames.values() {
-            refs.push(self.blobs.put_blob(bytes)?);
-        }
+        let mut refs: Vec<Digest> = r.samples.iter().map(|x| x.frame).collect();
+        refs.sort_unstable();
+        refs.dedup();
         let trajectory = self
             .blobs
-            .put_blob(&crate::codec::encode_trajectory(&s.rollout))?;
+            .put_blob(&crate::codec::encode_trajectory(r.samples))?;
         refs.insert(0, trajectory);
-        let id = RecordingId::new(format!("{}-rollout", s.id)).expect("session ids are valid ids");
+        let id =
+            RecordingId::new(format!("{}-rollout", r.session)).expect("session ids are valid ids");
         let recording = Recording {
             id: id.clone(),
             trajectory,
-            len: s.rollout.len() as u32,
+            len: r.samples.len() as u32,
             modality: Modality::Scripted,
         };
-        let part = s.policy.active().clone();
-        let mut meta = cmd_meta(format!("{}-rollout", s.id), &s.robot, &s.id);
+        let mut meta = cmd_meta(format!("{}-rollout", r.session), r.robot, r.session);
         meta.blob_refs = refs;
+        let part = r.part.clone();
         self.tasks
-            .execute(&s.task, Command::RecordRollout { recording, part }, &meta)?;
+            .execute(r.task, Command::RecordRollout { recording, part }, &meta)?;
         let mut retrain = Vec::new();
-        for (i, (a, teacher)) in s.approved.iter().enumerate() {
+        for (i, (a, teacher)) in r.approved.iter().enumerate() {
             let out = self.tasks.execute(
-                &s.task,
+                r.task,
                 Command::DismissAnomaly {
                     anomaly: a.clone(),
                     rollout: Some(id.clone()),
                 },
-                &cmd_meta(format!("{}-refine-{i}", s.id), teacher, &s.id),
+                &cmd_meta(format!("{}-refine-{i}", r.session), teacher, r.session),
             )?;
             for e in &out.events {
                 if let crate::graph::TaskEvent::RolloutAggregated { ds: Some(d), .. } = e {
@@ -794,7 +861,11 @@ impl Engine {
                 }
             }
         }
-        tracing::info!(session = s.id, samples = s.rollout.len(), "rollout stored");
+        tracing::info!(
+            session = r.session,
+            samples = r.samples.len(),
+            "rollout stored"
+        );
         Ok((Some(id), retrain))
     }
 
@@ -816,6 +887,26 @@ impl Engine {
         tracing::info!(task = %task, ds = %ds, classifier = %digest, ms = started.elapsed().as_millis() as u64, "switcher retrained");
         Ok(digest)
     }
+}
+
+/// Where the next event of a session's record goes: its stream, actor, and version.
+struct RecordAt<'a> {
+    session: &'a str,
+    actor: &'a str,
+    /// Events in the record so far.
+    logged: u64,
+}
+
+/// What a session's rollout is made of, from a live session or from its record.
+struct Rollout<'a> {
+    task: &'a TaskId,
+    session: &'a str,
+    robot: &'a str,
+    /// The part active at the end: the rollout's part.
+    part: PartId,
+    samples: &'a [Sample],
+    /// Anomalies a teacher approved, with the teacher.
+    approved: &'a [(AnomalyId, String)],
 }
 
 /// The answer to an observation while the session waits (paused, or on a teacher): the robot

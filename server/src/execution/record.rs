@@ -5,7 +5,10 @@
 //! back whole. The session's anomalies and its rollout are task events (they change what the
 //! graph knows); they carry the session id as correlation id.
 
-use crate::graph::{DsId, PartId, RecordingId, TaskId};
+use super::AnswerKind;
+use crate::digest::Digest;
+use crate::graph::{AnomalyId, DsId, PartId, Pose, RecordingId, TaskId};
+use crate::policy::Verdict;
 
 /// Prefix of every session stream. Streams starting with `$` are the system's, never tasks.
 pub const SESSION_STREAM_PREFIX: &str = "$session-";
@@ -30,6 +33,9 @@ pub enum Outcome {
     Failed,
     /// The server shut down.
     Shutdown,
+    /// The server stopped without finishing it (crash, kill -9, power loss); closed by the
+    /// next server over the log with what its record holds.
+    Interrupted,
 }
 
 impl Outcome {
@@ -42,8 +48,74 @@ impl Outcome {
             Outcome::Abandoned => "abandoned",
             Outcome::Failed => "failed",
             Outcome::Shutdown => "shutdown",
+            Outcome::Interrupted => "interrupted",
         }
     }
+}
+
+/// What was decided on one observation (the wire form of [`Verdict`] without its target,
+/// which [`Step::next_part`] names).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepVerdict {
+    /// Go on.
+    Continue,
+    /// Switch to `next_part`.
+    Switch,
+    /// Hold: an anomaly raised now, waiting on a teacher, or paused.
+    Anomaly,
+}
+
+impl StepVerdict {
+    /// The step verdict of a policy verdict.
+    pub fn of(v: &Verdict) -> Self {
+        match v {
+            Verdict::Continue => StepVerdict::Continue,
+            Verdict::Switch(_) => StepVerdict::Switch,
+            Verdict::Anomaly => StepVerdict::Anomaly,
+        }
+    }
+}
+
+/// One observation the server received and the decision it made on it: durable session
+/// progress, appended in chunks ([`SessionEvent::StepsRecorded`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Step {
+    /// The observation's seq.
+    pub seq: u64,
+    /// Digest of its frame (a blob stored before the chunk).
+    pub frame: Digest,
+    /// The robot's pose.
+    pub pose: Pose,
+    /// The robot's gripper.
+    pub gripper: f64,
+    /// Task time and active part before the step.
+    pub t: u32,
+    /// The active part before the step.
+    pub part: PartId,
+    /// Task time after the step.
+    pub next_t: u32,
+    /// Active part after the step.
+    pub next_part: PartId,
+    /// What was decided.
+    pub verdict: StepVerdict,
+    /// Whether the view became the rollout's sample at `t`.
+    pub sampled: bool,
+    /// The DS whose classifier decided, if one did.
+    pub ds: Option<DsId>,
+    /// The classifier's labels and scores.
+    pub labels: Vec<String>,
+    /// Per label, its score.
+    pub scores: Vec<f32>,
+    /// Anomaly score and threshold (NaN where no model judged the view).
+    pub anomaly_score: f32,
+    /// The threshold it was held to.
+    pub threshold: f32,
+    /// The anomaly this step raised.
+    pub anomaly: Option<AnomalyId>,
+    /// Time to decide, µs.
+    pub latency_us: u64,
+    /// The task was complete after this step.
+    pub done: bool,
 }
 
 /// One fact of a session's record.
@@ -86,6 +158,22 @@ pub enum SessionEvent {
         /// The deciding observation.
         seq: u64,
     },
+    /// Observations and decisions since the last chunk, in seq order.
+    StepsRecorded {
+        /// The steps.
+        steps: Vec<Step>,
+    },
+    /// A teacher's answer reached the session.
+    AnomalyAnswered {
+        /// The anomaly answered.
+        anomaly: AnomalyId,
+        /// The answer.
+        kind: AnswerKind,
+        /// The teacher principal.
+        teacher: String,
+        /// The session's next observation when it arrived.
+        next_seq: u64,
+    },
     /// The session ended.
     ExecutionFinished {
         /// How.
@@ -112,6 +200,8 @@ impl SessionEvent {
             SessionEvent::ExecutionStarted { .. } => "ExecutionStarted",
             SessionEvent::ExecutionResumed { .. } => "ExecutionResumed",
             SessionEvent::SwitchDecided { .. } => "SwitchDecided",
+            SessionEvent::StepsRecorded { .. } => "StepsRecorded",
+            SessionEvent::AnomalyAnswered { .. } => "AnomalyAnswered",
             SessionEvent::ExecutionFinished { .. } => "ExecutionFinished",
         }
     }

@@ -26,7 +26,10 @@ pub enum GraphError {
     #[error("the DS context window must be at least 1 timestep long (the paper uses 10)")]
     ZeroWindow,
     /// The context window length `e` is longer than any DS needs.
-    #[error("a DS context window of {e} timesteps is over the limit of {} (the paper uses 10)", super::limits::MAX_CONTEXT_WINDOW)]
+    #[error(
+        "a DS context window of {e} timesteps is over the limit of {} (the paper uses 10)",
+        super::limits::MAX_CONTEXT_WINDOW
+    )]
     WindowTooLong {
         /// The length asked for.
         e: u32,
@@ -193,7 +196,9 @@ pub enum GraphError {
         source: PoseError,
     },
     /// A sample whose gripper value is not finite or outside its range.
-    #[error("sample {sample}: gripper is {value}; send 0 (open) .. 1 (closed), or a width in metres")]
+    #[error(
+        "sample {sample}: gripper is {value}; send 0 (open) .. 1 (closed), or a width in metres"
+    )]
     NonFiniteGripper {
         /// Index of the sample.
         sample: usize,

@@ -1,0 +1,224 @@
+//! Durable session progress: every observation a session receives and every decision it
+//! makes go into its record as it runs, in chunks ([`SessionEvent::StepsRecorded`]) of at most
+//! [`STEP_CHUNK`] steps or [`CHUNK_WINDOW`], so a crash loses at most the last chunk; teachers'
+//! answers go in as they arrive ([`SessionEvent::AnomalyAnswered`]). A server that starts over
+//! a log closes every session a crash left open with what its record holds
+//! ([`Engine::close_interrupted`]): its rollout, its Refines, and `ExecutionFinished` with
+//! [`Outcome::Interrupted`].
+//!
+//! Invariant: a chunk's frames are blobs before the chunk is appended, and chunk ids derive
+//! from the session id and the first seq, so a retried flush writes nothing twice.
+//! Invariant: closing an interrupted session writes exactly what [`Engine::finish`] would
+//! have (same event ids), so a crash in the middle of a finish is completed, not doubled.
+
+use std::time::{Duration, Instant};
+
+use super::record::{
+    session_stream, Outcome, SessionEvent, SessionRecord, Step, StepVerdict, SESSION_STREAM_PREFIX,
+};
+use super::{Engine, ExecError, RecordAt, Rollout, Session, StepOutcome, TeacherAnswer};
+use crate::graph::{AnomalyId, PartId, Pose, Sample};
+use crate::projection::AsOf;
+
+/// Most steps held before they are appended.
+pub const STEP_CHUNK: usize = 16;
+/// Longest a step waits to be appended.
+pub const CHUNK_WINDOW: Duration = Duration::from_millis(500);
+
+impl Session {
+    /// When the steps held now must be appended, if any are held.
+    pub fn flush_due(&self) -> Option<Instant> {
+        self.chunk_since.map(|since| since + CHUNK_WINDOW)
+    }
+}
+
+impl Engine {
+    /// Holds the step just decided; appends the chunk once it is full or old enough.
+    pub(super) fn record_step(
+        &self,
+        s: &mut Session,
+        (t, part): (u32, PartId),
+        (seq, frame, pose, gripper): (u64, Vec<u8>, Pose, f64),
+        out: &StepOutcome,
+    ) -> Result<(), ExecError> {
+        let d = &out.directive;
+        let step = Step {
+            seq,
+            frame: crate::digest::Digest::of(&frame),
+            pose,
+            gripper,
+            t,
+            part,
+            next_t: d.t,
+            next_part: d.active.clone(),
+            verdict: StepVerdict::of(&out.verdict),
+            sampled: d.t > t || d.done,
+            ds: out.ds.clone(),
+            labels: out.labels.clone(),
+            scores: out.scores.clone(),
+            anomaly_score: out.anomaly_score,
+            threshold: out.threshold,
+            anomaly: out.anomaly.clone(),
+            latency_us: out.latency_us,
+            done: d.done,
+        };
+        s.unlogged.push((step, frame));
+        s.chunk_since.get_or_insert_with(Instant::now);
+        if s.unlogged.len() >= STEP_CHUNK || s.flush_due().is_some_and(|due| due <= Instant::now())
+        {
+            self.flush(s)?;
+        }
+        Ok(())
+    }
+
+    /// Appends the steps held, their frames first.
+    pub fn flush(&self, s: &mut Session) -> Result<(), ExecError> {
+        let Some(first) = s.unlogged.first().map(|(step, _)| step.seq) else {
+            return Ok(());
+        };
+        let mut frames = Vec::with_capacity(s.unlogged.len());
+        for (_, bytes) in &s.unlogged {
+            frames.push(self.blobs.put_blob(bytes)?);
+        }
+        frames.sort_unstable();
+        frames.dedup();
+        let steps = s.unlogged.iter().map(|(step, _)| step.clone()).collect();
+        let id = format!("{}/steps-{first}", s.id);
+        self.log_with(s, id, SessionEvent::StepsRecorded { steps }, frames)?;
+        s.unlogged.clear();
+        s.chunk_since = None;
+        Ok(())
+    }
+
+    /// Records that `answer` reached `s` (the steps before it first, to keep their order).
+    pub(super) fn log_answer(
+        &self,
+        s: &mut Session,
+        answer: &TeacherAnswer,
+    ) -> Result<(), ExecError> {
+        self.flush(s)?;
+        let id = format!("{}/answer-{}", s.id, answer.anomaly);
+        let event = SessionEvent::AnomalyAnswered {
+            anomaly: answer.anomaly.clone(),
+            kind: answer.kind,
+            teacher: answer.teacher.clone(),
+            next_seq: s.next_seq,
+        };
+        self.log(s, id, event)
+    }
+
+    /// Closes every session whose record a crash left open (no `ExecutionFinished`), with
+    /// what the record holds. Returns the sessions closed. Sessions alive on this server are
+    /// never among them: call it before serving.
+    pub fn close_interrupted(&self) -> Result<Vec<String>, ExecError> {
+        let mut closed = Vec::new();
+        for (stream, _) in self.store().streams()? {
+            let Some(session) = stream.strip_prefix(SESSION_STREAM_PREFIX) else {
+                continue;
+            };
+            let Some(record) = self.session_record(session)? else {
+                continue;
+            };
+            if record.finished().is_some() {
+                continue;
+            }
+            self.close_from_record(&record)?;
+            closed.push(session.to_string());
+        }
+        Ok(closed)
+    }
+
+    /// Stores the rollout of an interrupted session's record and finishes the record.
+    fn close_from_record(&self, record: &SessionRecord) -> Result<(), ExecError> {
+        let Some((task, robot, version, _)) = record.started() else {
+            return Ok(()); // nothing started: nothing to close
+        };
+        let steps: Vec<&Step> = record.steps().collect();
+        let samples: Vec<Sample> = steps
+            .iter()
+            .filter(|s| s.sampled)
+            .enumerate()
+            .map(|(i, s)| Sample {
+                t: i as u32,
+                pose: s.pose,
+                gripper: s.gripper,
+                frame: s.frame,
+            })
+            .collect();
+        let (t, part) = match steps.last() {
+            Some(last) => (last.next_t, last.next_part.clone()),
+            None => (0, self.root_part(task, version)?),
+        };
+        let approved = record.approved();
+        let rollout = Rollout {
+            task,
+            session: &record.session,
+            robot,
+            part: part.clone(),
+            samples: &samples,
+            approved: &approved,
+        };
+        let (rollout, _) = self.record_rollout(&rollout)?;
+        let finished = SessionEvent::ExecutionFinished {
+            outcome: Outcome::Interrupted,
+            reason: "the server stopped without finishing the session (a crash, kill -9 or power loss); closed with what its record holds".into(),
+            steps: steps.last().map_or(0, |s| s.seq + 1),
+            t,
+            final_part: part,
+            rollout,
+            anomalies: steps.iter().filter(|s| s.anomaly.is_some()).count() as u32,
+        };
+        let at = RecordAt {
+            session: &record.session,
+            actor: robot,
+            logged: record.events.len() as u64,
+        };
+        let id = format!("{}/finished", record.session);
+        self.append_record(&at, &id, &finished, Vec::new())?;
+        tracing::warn!(
+            session = record.session,
+            steps = steps.len(),
+            samples = samples.len(),
+            stream = session_stream(&record.session),
+            "closed a session a crash left open"
+        );
+        Ok(())
+    }
+
+    /// The part a session of `task` at `version` starts on.
+    fn root_part(&self, task: &crate::graph::TaskId, version: u64) -> Result<PartId, ExecError> {
+        let g = self
+            .tasks
+            .projection()
+            .graph(task.as_str(), AsOf::Version(version))?;
+        Ok(g.root()
+            .cloned()
+            .unwrap_or_else(|| PartId::new("s0").expect("a valid id")))
+    }
+}
+
+impl SessionRecord {
+    /// Every recorded step, in order.
+    pub fn steps(&self) -> impl Iterator<Item = &Step> {
+        self.events.iter().flat_map(|(_, e)| match e {
+            SessionEvent::StepsRecorded { steps } => steps.as_slice(),
+            _ => &[],
+        })
+    }
+
+    /// The anomalies a teacher approved, with the teacher, in order.
+    pub fn approved(&self) -> Vec<(AnomalyId, String)> {
+        self.events
+            .iter()
+            .filter_map(|(_, e)| match e {
+                SessionEvent::AnomalyAnswered {
+                    anomaly,
+                    kind: super::AnswerKind::Approve,
+                    teacher,
+                    ..
+                } => Some((anomaly.clone(), teacher.clone())),
+                _ => None,
+            })
+            .collect()
+    }
+}
