@@ -12,6 +12,7 @@ mod eval;
 mod export_cmd;
 mod import_cmd;
 mod principal_cmd;
+mod robot_cmd;
 mod serve;
 mod sim_robot;
 mod store_cmd;
@@ -56,6 +57,9 @@ enum Command {
     /// A local CA and TLS certificates for the server and for clients.
     #[command(subcommand)]
     Cert(cert::CertCommand),
+    /// A robot against a server: the simulated FR3 executes a task.
+    #[command(subcommand)]
+    Robot(robot_cmd::RobotCommand),
     /// What this binary finds of the files it needs (ONNX Runtime, the model, MuJoCo's FR3),
     /// and whether the Switcher loads.
     Doctor,
@@ -82,6 +86,7 @@ fn main() -> std::process::ExitCode {
         Command::Principal(c) => principal_cmd::run(c),
         Command::Cert(c) => cert::run(c),
         Command::Doctor => doctor::run(),
+        Command::Robot(c) => robot_cmd::run(c),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
