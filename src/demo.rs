@@ -21,9 +21,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use seeswitch_client::{
-    Answer, Endpoint, ExecutionReport, Executor, HistoryClient, Supervisor, TeachClient,
-};
+use seeswitch_client::{Answer, Endpoint, ExecutionReport, Executor, Supervisor, TeachClient};
 use seeswitch_proto::v1::{AnomalyRequest, ExecuteOpen, RecordingHeader, TeachingModality};
 use seeswitch_server::principals::{Principals, Role};
 use seeswitch_server::store::{SledStore, StoreOptions};
@@ -64,6 +62,20 @@ pub struct DemoArgs {
     /// Distractor objects on the repeated executions' scenes.
     #[arg(long, default_value_t = 0)]
     pub repeat_distractors: usize,
+    /// Run the lessons against a server someone else started (e.g. `https://lab:50051`)
+    /// instead of starting `seeswitch serve` here; then no MCAPs are written (they are read
+    /// from the store: `seeswitch export mcap` where it is).
+    #[arg(long, requires_all = ["robot_token", "teacher_token"])]
+    pub server: Option<String>,
+    /// The robot principal's token on `--server`.
+    #[arg(long, env = "SEESWITCH_ROBOT_TOKEN")]
+    pub robot_token: Option<String>,
+    /// The teacher principal's token on `--server`.
+    #[arg(long, env = "SEESWITCH_TEACHER_TOKEN")]
+    pub teacher_token: Option<String>,
+    /// The CA certificate (PEM) of an https `--server`.
+    #[arg(long)]
+    pub ca: Option<PathBuf>,
 }
 
 impl DemoArgs {
@@ -213,78 +225,23 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     let started = Instant::now();
     std::fs::create_dir_all(a.out.join("sessions"))
         .with_context(|| format!("cannot create {}", a.out.display()))?;
-    let store_dir = a.store.clone().unwrap_or_else(|| a.out.join("store"));
-    if a.store.is_none() && store_dir.exists() {
-        std::fs::remove_dir_all(&store_dir)
-            .with_context(|| format!("cannot empty {}", store_dir.display()))?;
-    }
     let all = lessons();
-    let mut lessons = Vec::new();
-    for name in &a.lessons {
-        let lesson = all
-            .iter()
-            .find(|l| l.task == name)
-            .with_context(|| format!("no lesson {name:?}: pick from peg-pick, probe-measure"))?;
-        lessons.push(lesson);
-    }
-    anyhow::ensure!(!lessons.is_empty(), "name at least one lesson");
-    let count = lessons.len();
+    let lessons = pick_lessons(&all, &a.lessons)?;
     let mut sim = Sim::new(&SceneConfig {
         seed: a.seed,
         board: lessons[0].taught.1,
         ..SceneConfig::default()
     })
     .context("the demo needs MuJoCo and the FR3 model: run .ci/setup.sh first")?;
-    let tokens = demo_principals(&store_dir)?;
-    let server = crate::child_server::ChildServer::start(&store_dir)?;
-    let addr = server.addr().to_string();
+    let target = Target::start(&a)?;
     let rt = tokio::runtime::Runtime::new()?;
-    let outcomes = rt.block_on(async {
-        tracing::info!(%addr, store = %store_dir.display(), "server up");
-        let mut outcomes = Vec::new();
-        let mut result = Ok(());
-        for (i, lesson) in lessons.iter().enumerate() {
-            let repeats = Repeats {
-                n: a.repeat,
-                variation: a.repeat_variation(),
-            };
-            match teach_and_execute(
-                &addr,
-                &tokens,
-                &mut sim,
-                a.seed,
-                lesson,
-                (i + 1, count),
-                &repeats,
-            )
-            .await
-            {
-                Ok(o) => outcomes.push(o),
-                Err(e) => {
-                    result = Err(e);
-                    break;
-                }
-            }
-        }
-        result.map(|()| outcomes)
-    });
-    server.stop()?;
+    let outcomes = rt.block_on(run_lessons(&a, &target.endpoints, &mut sim, &lessons));
+    let store_dir = target.stop()?;
     let outcomes = outcomes?;
-    let store = Arc::new(SledStore::open(&store_dir, StoreOptions::default())?);
-
-    // Every session as MCAP, straight from the store the server wrote.
-    let mut exported = Vec::new();
-    for r in outcomes.iter().flat_map(|o| &o.runs) {
-        let path = a.out.join("sessions").join(format!("{}.mcap", r.name));
-        let file = std::io::BufWriter::new(
-            std::fs::File::create(&path)
-                .with_context(|| format!("cannot create {}", path.display()))?,
-        );
-        let n = seeswitch_server::export::session_to_mcap(&*store, &*store, &r.name, file)
-            .with_context(|| format!("exporting session {} as MCAP", r.name))?;
-        tracing::info!(session = r.name, frames = n.frames, path = %path.display(), "session exported");
-        exported.push(format!("sessions/{}.mcap", r.name));
-    }
+    let exported = match &store_dir {
+        Some(dir) => export_sessions(dir, &a.out, &outcomes)?,
+        None => Vec::new(),
+    };
     let frames: Vec<_> = outcomes.iter().flat_map(|o| o.frames.clone()).collect();
     seeswitch_sim::contact_sheet(&frames, 4).save(a.out.join("eye-in-hand.png"))?;
     sim.render_overview()?.save(a.out.join("overview.png"))?;
@@ -356,7 +313,7 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         "seed": a.seed, "runs": json_runs, "checks": json_checks,
         "retrain_ms": outcomes.iter().map(|o| (o.lesson, o.retrain_ms)).collect::<std::collections::BTreeMap<_, _>>(),
         "ok": ok, "elapsed_s": started.elapsed().as_secs_f64(),
-        "store": store_dir, "artefacts": artefacts,
+        "store": store_dir, "server": a.server, "artefacts": artefacts,
     });
     std::fs::write(
         a.out.join("summary.json"),
@@ -373,11 +330,133 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The lessons named, in order.
+fn pick_lessons<'a>(all: &'a [Lesson], names: &[String]) -> anyhow::Result<Vec<&'a Lesson>> {
+    let mut picked = Vec::new();
+    for name in names {
+        let lesson = all
+            .iter()
+            .find(|l| l.task == name)
+            .with_context(|| format!("no lesson {name:?}: pick from peg-pick, probe-measure"))?;
+        picked.push(lesson);
+    }
+    anyhow::ensure!(!picked.is_empty(), "name at least one lesson");
+    Ok(picked)
+}
+
+/// Where the demo's clients connect: the teacher and the robot, each as its own principal.
+struct Endpoints {
+    teacher: Endpoint,
+    robot: Endpoint,
+}
+
+/// The server the lessons run against: `seeswitch serve` started here on a store of the
+/// demo's, or one someone else runs.
+struct Target {
+    endpoints: Endpoints,
+    local: Option<(crate::child_server::ChildServer, PathBuf)>,
+}
+
+impl Target {
+    fn start(a: &DemoArgs) -> anyhow::Result<Self> {
+        if let Some(url) = &a.server {
+            let with_ca = |e: Endpoint| -> anyhow::Result<Endpoint> {
+                let Some(ca) = &a.ca else { return Ok(e) };
+                let ca_pem =
+                    std::fs::read(ca).with_context(|| format!("reading {}", ca.display()))?;
+                Ok(e.with_tls(seeswitch_client::ClientTls {
+                    ca_pem,
+                    domain: None,
+                    identity: None,
+                }))
+            };
+            let token = |t: &Option<String>| t.clone().unwrap_or_default();
+            let endpoints = Endpoints {
+                teacher: with_ca(Endpoint::new(url.clone(), token(&a.teacher_token)))?,
+                robot: with_ca(Endpoint::new(url.clone(), token(&a.robot_token)))?,
+            };
+            tracing::info!(
+                server = url,
+                "running the lessons against a server started elsewhere"
+            );
+            return Ok(Target {
+                endpoints,
+                local: None,
+            });
+        }
+        let store_dir = a.store.clone().unwrap_or_else(|| a.out.join("store"));
+        if a.store.is_none() && store_dir.exists() {
+            std::fs::remove_dir_all(&store_dir)
+                .with_context(|| format!("cannot empty {}", store_dir.display()))?;
+        }
+        let tokens = demo_principals(&store_dir)?;
+        let server = crate::child_server::ChildServer::start(&store_dir)?;
+        let addr = server.addr().to_string();
+        tracing::info!(%addr, store = %store_dir.display(), "server up");
+        Ok(Target {
+            endpoints: Endpoints {
+                teacher: Endpoint::new(addr.clone(), tokens.teacher),
+                robot: Endpoint::new(addr, tokens.robot),
+            },
+            local: Some((server, store_dir)),
+        })
+    }
+
+    /// Stops a server started here; returns its store.
+    fn stop(self) -> anyhow::Result<Option<PathBuf>> {
+        let Some((server, store_dir)) = self.local else {
+            return Ok(None);
+        };
+        server.stop()?;
+        Ok(Some(store_dir))
+    }
+}
+
+/// Every lesson in turn, stopping at the first that fails.
+async fn run_lessons(
+    a: &DemoArgs,
+    endpoints: &Endpoints,
+    sim: &mut Sim,
+    lessons: &[&Lesson],
+) -> anyhow::Result<Vec<Outcome>> {
+    let repeats = Repeats {
+        n: a.repeat,
+        variation: a.repeat_variation(),
+    };
+    let mut outcomes = Vec::new();
+    for (i, lesson) in lessons.iter().enumerate() {
+        let at = (i + 1, lessons.len());
+        outcomes.push(teach_and_execute(endpoints, sim, a.seed, lesson, at, &repeats).await?);
+    }
+    Ok(outcomes)
+}
+
+/// Every session as MCAP, straight from the store the server wrote.
+fn export_sessions(
+    store_dir: &std::path::Path,
+    out: &std::path::Path,
+    outcomes: &[Outcome],
+) -> anyhow::Result<Vec<String>> {
+    let store = Arc::new(SledStore::open(store_dir, StoreOptions::default())?);
+    let mut exported = Vec::new();
+    for r in outcomes.iter().flat_map(|o| &o.runs) {
+        let path = out.join("sessions").join(format!("{}.mcap", r.name));
+        let file = std::io::BufWriter::new(
+            std::fs::File::create(&path)
+                .with_context(|| format!("cannot create {}", path.display()))?,
+        );
+        let n = seeswitch_server::export::session_to_mcap(&*store, &*store, &r.name, file)
+            .with_context(|| format!("exporting session {} as MCAP", r.name))?;
+        tracing::info!(session = r.name, frames = n.frames, path = %path.display(), "session exported");
+        exported.push(format!("sessions/{}.mcap", r.name));
+    }
+    Ok(exported)
+}
+
 /// Bearer tokens of the demo's principals.
 struct DemoTokens {
     teacher: String,
     robot: String,
-    auditor: String,
 }
 
 /// One principal per part the demo plays, added to the store before its server starts; the
@@ -396,7 +475,6 @@ fn demo_principals(store_dir: &std::path::Path) -> anyhow::Result<DemoTokens> {
     Ok(DemoTokens {
         teacher: token("teacher:demo-user", Role::Teacher)?,
         robot: token("robot:fr3-sim", Role::Robot)?,
-        auditor: token("auditor:demo", Role::Auditor)?,
     })
 }
 
@@ -409,8 +487,7 @@ struct Repeats {
 /// Teaches `lesson`, meets its novel scene, teaches the recovery, and executes both scenes
 /// (then `repeats.n` more times each, on varied scenes).
 async fn teach_and_execute(
-    addr: &str,
-    tokens: &DemoTokens,
+    endpoints: &Endpoints,
     sim: &mut Sim,
     seed: u64,
     lesson: &Lesson,
@@ -418,16 +495,15 @@ async fn teach_and_execute(
     repeats: &Repeats,
 ) -> anyhow::Result<Outcome> {
     let task = lesson.task;
-    let teacher_at = Endpoint::new(addr, &tokens.teacher);
+    let teacher_at = endpoints.teacher.clone();
     let mut teacher = TeachClient::connect(&teacher_at).await?;
     let plan = Plan::default();
     let supervisor = scripted_teacher(&teacher_at, task, &plan).await?;
-    let mut exec = Executor::connect(&Endpoint::new(addr, &tokens.robot)).await?;
+    let mut exec = Executor::connect(&endpoints.robot).await?;
     let mut exec = Exec {
         exec: &mut exec,
         plan: &plan,
     };
-    let mut history = HistoryClient::connect(&Endpoint::new(addr, &tokens.auditor)).await?;
     let mut demonstrator = Demonstrator::new(seed, NoiseConfig::default()).recording(true);
     let (taught, novel) = (&lesson.taught, &lesson.novel);
     let mut runs = Vec::new();
@@ -530,14 +606,21 @@ async fn teach_and_execute(
         .record_demonstration(header, samples(&recovery)?)
         .await?;
     tracing::info!(t, successors = ?g.decision_states.first().map(|d| d.successors.clone()), "DS inserted");
-    let mut sub = history.subscribe(task, 0).await?;
+    // The Switcher retrains in the background; the graph names the DS's classifier once it
+    // has one (what a teacher sees too).
     tokio::time::timeout(Duration::from_secs(600), async {
-        while let Some(e) = sub.message().await? {
-            if e.event_type == "SwitcherRetrained" {
+        loop {
+            let g = teacher
+                .graph(task, seeswitch_client::GraphAt::Latest)
+                .await?;
+            if g.decision_states
+                .iter()
+                .any(|d| d.id == "ds1" && !d.classifier.is_empty())
+            {
                 return anyhow::Ok(());
             }
+            tokio::time::sleep(Duration::from_millis(250)).await;
         }
-        bail!("the history stream ended before the Switcher retrained")
     })
     .await
     .context("the Switcher did not retrain within 10 minutes")??;

@@ -70,9 +70,7 @@ fn board(scene: &str) -> anyhow::Result<BoardState> {
         "peg-b" => peg(Slot::B),
         "door-open" => door(true),
         "door-closed" => door(false),
-        other => anyhow::bail!(
-            "no scene {other:?}: pick peg-a, peg-b, door-open or door-closed"
-        ),
+        other => anyhow::bail!("no scene {other:?}: pick peg-a, peg-b, door-open or door-closed"),
     })
 }
 
@@ -108,7 +106,10 @@ pub fn run(c: RobotCommand) -> anyhow::Result<()> {
     let report = rt.block_on(async {
         let mut exec = Executor::connect(&endpoint).await?.rate(a.hz);
         let mut robot = SimRobot::new(&mut sim, 0);
-        eprintln!("robot sim: executing {} as session {session} on {}", a.task, a.scene);
+        eprintln!(
+            "robot sim: executing {} as session {session} on {}",
+            a.task, a.scene
+        );
         anyhow::Ok(exec.run(open, &mut robot, a.max_steps).await?)
     })?;
     if a.json {

@@ -81,6 +81,10 @@ pub fn graph_to_pb(g: &TaskGraph) -> pb::Graph {
                 window: d.window,
                 incoming: d.incoming.to_string(),
                 successors: d.successors.iter().map(|s| s.to_string()).collect(),
+                classifier: g
+                    .classifier(&d.id)
+                    .map(|r| r.classifier.to_string())
+                    .unwrap_or_default(),
             })
             .collect(),
         variants: g
