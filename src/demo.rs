@@ -30,7 +30,7 @@ use seeswitch_sim::{
     VariationConfig,
 };
 
-use crate::sim_robot::{samples, SimRobot};
+use crate::sim_robot::{peg_board, probe_board, samples, SimRobot};
 
 /// Options of `demo`.
 #[derive(clap::Args)]
@@ -131,16 +131,7 @@ struct Lesson {
 type Demonstrate = fn(&mut Demonstrator, &mut Sim) -> Result<Vec<SimSample>, SimError>;
 
 fn lessons() -> [Lesson; 2] {
-    let peg = |slot| BoardState {
-        door_open: false,
-        peg: Some(slot),
-        probe: None,
-    };
-    let door = |open| BoardState {
-        door_open: open,
-        peg: None,
-        probe: Some(Slot::A),
-    };
+    let (peg, door) = (peg_board, probe_board);
     [
         Lesson {
             task: "peg-pick",

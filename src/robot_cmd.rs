@@ -10,7 +10,7 @@ use seeswitch_client::{ClientTls, Endpoint, Executor};
 use seeswitch_proto::v1::ExecuteOpen;
 use seeswitch_sim::{BoardState, SceneConfig, Sim, Slot};
 
-use crate::sim_robot::SimRobot;
+use crate::sim_robot::{peg_board, probe_board, SimRobot};
 
 /// Robots that run against a server.
 #[derive(clap::Subcommand)]
@@ -55,21 +55,11 @@ pub struct SimArgs {
 }
 
 fn board(scene: &str) -> anyhow::Result<BoardState> {
-    let peg = |slot| BoardState {
-        door_open: false,
-        peg: Some(slot),
-        probe: None,
-    };
-    let door = |open| BoardState {
-        door_open: open,
-        peg: None,
-        probe: Some(Slot::A),
-    };
     Ok(match scene {
-        "peg-a" => peg(Slot::A),
-        "peg-b" => peg(Slot::B),
-        "door-open" => door(true),
-        "door-closed" => door(false),
+        "peg-a" => peg_board(Slot::A),
+        "peg-b" => peg_board(Slot::B),
+        "door-open" => probe_board(true),
+        "door-closed" => probe_board(false),
         other => anyhow::bail!("no scene {other:?}: pick peg-a, peg-b, door-open or door-closed"),
     })
 }

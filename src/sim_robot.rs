@@ -88,3 +88,21 @@ impl Robot for SimRobot<'_> {
         Ok(())
     }
 }
+
+/// The board with the peg at `slot` (the peg-pick lesson's scenes).
+pub fn peg_board(slot: seeswitch_sim::Slot) -> seeswitch_sim::BoardState {
+    seeswitch_sim::BoardState {
+        door_open: false,
+        peg: Some(slot),
+        probe: None,
+    }
+}
+
+/// The board with the probe at `l_A` behind a door, open or closed (probe measure's scenes).
+pub fn probe_board(door_open: bool) -> seeswitch_sim::BoardState {
+    seeswitch_sim::BoardState {
+        door_open,
+        peg: None,
+        probe: Some(seeswitch_sim::Slot::A),
+    }
+}

@@ -26,6 +26,19 @@ fn outside_cargo(cmd: &mut Command) -> &mut Command {
     cmd
 }
 
+/// Task "peg", taught with a 40-sample demonstration of scene 0, as `teacher`.
+async fn teach_peg(teacher: &Endpoint) {
+    let mut teach = TeachClient::connect(teacher).await.unwrap();
+    teach
+        .create_task("peg", "peg pick", 10, "c0")
+        .await
+        .unwrap();
+    teach
+        .record_demonstration(header("c1", "d0", "s0"), samples(0, 0, 40))
+        .await
+        .unwrap();
+}
+
 #[test]
 fn doctor_finds_every_file_outside_cargo() {
     let report = run_ok(outside_cargo(Command::new(bin()).arg("doctor")));
@@ -91,15 +104,7 @@ async fn a_robot_executes_a_taught_task_through_the_served_binary_over_tls() {
         Endpoint::new(format!("https://127.0.0.1:{port}"), token).with_tls(tls.clone())
     };
 
-    let mut teach = TeachClient::connect(&at(&teacher)).await.unwrap();
-    teach
-        .create_task("peg", "peg pick", 10, "c0")
-        .await
-        .unwrap();
-    teach
-        .record_demonstration(header("c1", "d0", "s0"), samples(0, 0, 40))
-        .await
-        .unwrap();
+    teach_peg(&at(&teacher)).await;
     let mut exec = Executor::connect(&at(&robot_token))
         .await
         .unwrap()
@@ -266,15 +271,7 @@ async fn a_session_survives_kill_9_of_the_server_and_is_closed_with_what_it_exec
     let port = free_port();
     let mut server = serve(port);
     let at = |port: u16, token: &str| Endpoint::new(format!("http://127.0.0.1:{port}"), token);
-    let mut teach = TeachClient::connect(&at(port, &teacher)).await.unwrap();
-    teach
-        .create_task("peg", "peg pick", 10, "c0")
-        .await
-        .unwrap();
-    teach
-        .record_demonstration(header("c1", "d0", "s0"), samples(0, 0, 40))
-        .await
-        .unwrap();
+    teach_peg(&at(port, &teacher)).await;
 
     let connect = |port: u16| {
         let endpoint = at(port, &robot_token);
