@@ -34,6 +34,15 @@ pub enum TaskError {
     /// A create for a task id that is taken.
     #[error("task '{0}' already exists: pick another id, or read it")]
     AlreadyExists(String),
+    /// A command id already used for another command: only a retry of the same command may
+    /// reuse it.
+    #[error("command id '{command_id}' was already used for a different command (on task '{task}' or another): send a new command with a fresh command id; reuse an id only to retry the same command")]
+    CommandIdReused {
+        /// The task the command was sent to.
+        task: String,
+        /// The reused id.
+        command_id: String,
+    },
     /// The task does not exist.
     #[error(transparent)]
     Projection(#[from] ProjectionError),
@@ -141,7 +150,7 @@ impl Tasks {
             if let Some(v) = meta.expected_version {
                 if v != g.version() {
                     // An idempotent retry of a command that already landed is not stale.
-                    if let Some(done) = self.already_applied(task, meta)? {
+                    if let Some(done) = self.already_applied(task, &command, meta)? {
                         return Ok(done);
                     }
                     return Err(TaskError::Stale {
@@ -154,10 +163,10 @@ impl Tasks {
             let v = g.version();
             ((*g).clone(), ExpectedVersion::Exact(v - 1))
         };
-        let events = match graph.handle(command) {
+        let events = match graph.handle(command.clone()) {
             Ok(events) => events,
             Err(refused) => {
-                return match self.already_applied(task, meta)? {
+                return match self.already_applied(task, &command, meta)? {
                     Some(done) => Ok(done),
                     None => Err(refused.into()),
                 }
@@ -187,11 +196,14 @@ impl Tasks {
                 Ok(Outcome { graph, events })
             }
             Err(StoreError::WrongExpectedVersion { .. }) if creating => {
-                match self.already_applied(task, meta)? {
+                match self.already_applied(task, &command, meta)? {
                     Some(done) => Ok(done),
                     None => Err(TaskError::AlreadyExists(task.to_string())),
                 }
             }
+            // The store compares an id's events with what it holds; another command's events
+            // under a used id are refused there.
+            Err(StoreError::IdempotencyConflict { .. }) => Err(self.reused(task, meta)),
             Err(StoreError::WrongExpectedVersion { actual, .. }) => Err(TaskError::Stale {
                 task: task.to_string(),
                 expected: graph.version(),
@@ -201,10 +213,13 @@ impl Tasks {
         }
     }
 
-    /// If the command with this id is already in the task's log, its outcome.
+    /// If the command with this id is already in the task's log, its outcome; an error when
+    /// the id is there for another command. A retry is the same command: decided again on
+    /// the graph the first was decided on, it gives the events stored, with the same blobs.
     fn already_applied(
         &self,
         task: &TaskId,
+        command: &Command,
         meta: &CommandMeta,
     ) -> Result<Option<Outcome>, TaskError> {
         let first_id = format!("{}/0", meta.command_id);
@@ -236,11 +251,41 @@ impl Tasks {
                 &e.event.payload,
             )?);
         }
+        let same = first.event.blob_refs == meta.blob_refs
+            && self.decide_at(task, first.version, command)?.as_ref() == Some(&events);
+        if !same {
+            return Err(self.reused(task, meta));
+        }
         let last = mine.last().map_or(first.version, |e| e.version);
         let graph = self
             .projection
             .graph(task.as_str(), AsOf::Version(last + 1))?;
         Ok(Some(Outcome { graph, events }))
+    }
+}
+
+impl Tasks {
+    /// The events `command` gives on the task's graph as of `version` (`None`: refused).
+    fn decide_at(
+        &self,
+        task: &TaskId,
+        version: u64,
+        command: &Command,
+    ) -> Result<Option<Vec<TaskEvent>>, TaskError> {
+        let graph = if version == 0 {
+            Arc::new(TaskGraph::new(task.clone()))
+        } else {
+            self.projection
+                .graph(task.as_str(), AsOf::Version(version))?
+        };
+        Ok(graph.handle(command.clone()).ok())
+    }
+
+    fn reused(&self, task: &TaskId, meta: &CommandMeta) -> TaskError {
+        TaskError::CommandIdReused {
+            task: task.to_string(),
+            command_id: meta.command_id.clone(),
+        }
     }
 }
 
@@ -414,6 +459,51 @@ mod tests {
         check_projection(Arc::new(
             SledStore::open(dir.path(), StoreOptions::default()).unwrap(),
         ));
+    }
+
+    #[test]
+    fn a_reused_command_id_with_other_content_is_refused_and_stores_nothing() {
+        let store: Arc<dyn EventStore> = Arc::new(MemoryStore::default());
+        let tasks = Tasks::new(store.clone(), Arc::new(Projection::new(store.clone(), 4)));
+        let task = TaskId::new("t").unwrap();
+        let create = |name: &str| Command::CreateTask {
+            name: name.into(),
+            e: 10,
+        };
+        tasks
+            .execute(&task, create("x"), &meta("c0", None))
+            .unwrap();
+        let demo = |len| Command::RecordDemonstration {
+            recording: recording("d0", len),
+            part: part("s0"),
+            recovery: None,
+        };
+        tasks.execute(&task, demo(20), &meta("c1", None)).unwrap();
+        let head = store.head();
+        // Another recording under the same command id: the domain refuses it on the latest
+        // graph (s0 exists), and it is not a retry of what c1 stored either.
+        let reused = [
+            (create("y"), meta("c0", None)),
+            (demo(30), meta("c1", None)),
+            (demo(30), meta("c1", Some(1))),
+            (raise("a", "s0", 5), meta("c1", None)),
+        ];
+        for (cmd, m) in reused {
+            let why = format!("{cmd:?} as {}", m.command_id);
+            match tasks.execute(&task, cmd, &m) {
+                Err(TaskError::CommandIdReused { command_id, .. }) => {
+                    assert_eq!(command_id, m.command_id, "{why}")
+                }
+                other => panic!("{why}: expected a refused id, got {other:?}"),
+            }
+            assert_eq!(store.head(), head, "{why}: nothing stored");
+        }
+        // The same command again is still a retry: its first outcome, nothing written.
+        let again = tasks
+            .execute(&task, demo(20), &meta("c1", Some(1)))
+            .unwrap();
+        assert_eq!(again.graph.version(), 2);
+        assert_eq!(store.head(), head);
     }
 
     #[test]

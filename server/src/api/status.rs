@@ -28,7 +28,9 @@ pub fn task_status(e: TaskError) -> Status {
     match e {
         TaskError::Refused(g) => graph_status(g),
         TaskError::Stale { .. } => Status::aborted(e.to_string()),
-        TaskError::AlreadyExists(_) => Status::already_exists(e.to_string()),
+        TaskError::AlreadyExists(_) | TaskError::CommandIdReused { .. } => {
+            Status::already_exists(e.to_string())
+        }
         TaskError::Projection(p) => projection_status(p),
         TaskError::Store(s) => store_status(s),
         TaskError::Codec(c) => Status::internal(c.to_string()),
