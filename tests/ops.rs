@@ -227,3 +227,53 @@ fn serve_from_config_with_tls_reflection_health_metrics_and_a_clean_stop() {
     assert!(verify.contains("OK: no faults"), "{verify}");
     assert!(verify.contains("PrincipalAdded"), "{verify}");
 }
+
+/// A flipped byte in sled's config: `store verify` and `serve` say the store is
+/// corrupt, where, and to restore it from a backup; exit non-zero; and do not panic.
+#[test]
+fn a_store_with_a_flipped_byte_is_reported_corrupt_without_a_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    run_ok(Command::new(bin()).args([
+        "principal",
+        "add",
+        "--store",
+        store.to_str().unwrap(),
+        "--name",
+        "admin:root",
+        "--role",
+        "admin",
+    ]));
+    // sled's config, made not UTF-8 ("created using a sled version earlier than 0.29"), and
+    // with a value that does not parse (the log's own flips are the store's unit test).
+    for (file, offset, mask) in [("conf", 3, 0xff), ("conf", 15, 0x5a)] {
+        let damaged = dir.path().join(format!("damaged-{file}-{offset}"));
+        std::fs::create_dir(&damaged).unwrap();
+        for entry in std::fs::read_dir(&store).unwrap() {
+            let entry = entry.unwrap();
+            if entry.file_type().unwrap().is_file() {
+                std::fs::copy(entry.path(), damaged.join(entry.file_name())).unwrap();
+            }
+        }
+        let mut bytes = std::fs::read(damaged.join(file)).unwrap();
+        bytes[offset] ^= mask;
+        std::fs::write(damaged.join(file), bytes).unwrap();
+        let at = damaged.to_str().unwrap();
+        let port = free_port().to_string();
+        let listen = format!("127.0.0.1:{port}");
+        let serve = ["serve", "--store", at, "--listen", &listen];
+        for args in [&["store", "verify", "--store", at][..], &serve[..]] {
+            let out = Command::new(bin()).args(args).output().unwrap();
+            let stderr = String::from_utf8_lossy(&out.stderr);
+            assert!(
+                !out.status.success(),
+                "{args:?} on damaged {file}: {stderr}"
+            );
+            assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+            assert!(
+                stderr.contains(at) && stderr.contains("restore the store from a backup"),
+                "{args:?} on damaged {file}: {stderr}"
+            );
+        }
+    }
+}

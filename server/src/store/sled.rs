@@ -425,6 +425,72 @@ impl Blobs {
     }
 }
 
+/// What to do about a store sled cannot open.
+const RESTORE_ADVICE: &str = "restore the store from a backup (`seeswitch store restore --from BACKUP --to DIR`, then serve --store DIR), and keep this directory for inspection";
+
+/// sled's own error on opening damaged files, as corruption of the file it concerns: its log
+/// (`db`), its config (`conf`, which sled calls "created using a sled version earlier than
+/// 0.29" when it is not UTF-8), or either, where sled does not say which.
+fn damaged(path: &std::path::Path, e: &sled::Error) -> StoreError {
+    let file = match e {
+        sled::Error::Unsupported(_) => path.join("conf").display().to_string(),
+        sled::Error::Corruption { at: Some(_), .. } => path.join("db").display().to_string(),
+        _ => format!("{} (sled's log `db` or config `conf`)", path.display()),
+    };
+    StoreError::Corrupt {
+        location: file,
+        reason: format!("sled cannot read it ({e}): {RESTORE_ADVICE}"),
+    }
+}
+
+/// Opens sled's database, reporting a panic inside sled as corruption: sled 0.34 panics
+/// instead of returning an error on some damaged logs and snapshots.
+fn open_caught(
+    config: &sled::Config,
+    path: &std::path::Path,
+) -> Result<sled::Result<sled::Db>, StoreError> {
+    catch_quietly(|| config.open()).map_err(|panic| StoreError::Corrupt {
+        location: format!("{} (sled's files)", path.display()),
+        reason: format!("sled failed reading them ({panic}): {RESTORE_ADVICE}"),
+    })
+}
+
+/// Held while the process's panic hook is swapped.
+static HOOK_SWAP: Mutex<()> = Mutex::new(());
+
+/// Runs `f`, returning its panic's message instead of unwinding. The panic hook is
+/// process-global: while `f` runs, a hook that stays quiet on this thread only (other
+/// threads' panics reach the previous hook) replaces it, and the previous one is put back
+/// after; a lock keeps two such calls from interleaving their swaps.
+fn catch_quietly<T>(f: impl FnOnce() -> T) -> Result<T, String> {
+    type Hook = Box<dyn Fn(&std::panic::PanicHookInfo<'_>) + Sync + Send + 'static>;
+    thread_local! {
+        static QUIET: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    }
+    let _swap = HOOK_SWAP.lock().unwrap_or_else(|p| p.into_inner());
+    let previous: Arc<Hook> = Arc::new(std::panic::take_hook());
+    let forward = previous.clone();
+    std::panic::set_hook(Box::new(move |info| {
+        if !QUIET.with(std::cell::Cell::get) {
+            forward(info)
+        }
+    }));
+    QUIET.with(|q| q.set(true));
+    let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+    QUIET.with(|q| q.set(false));
+    drop(std::panic::take_hook()); // ours, and with it `forward`
+    let restored: Hook =
+        Arc::try_unwrap(previous).unwrap_or_else(|shared| Box::new(move |info| shared(info)));
+    std::panic::set_hook(restored);
+    caught.map_err(|payload| {
+        payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "a panic without a message".into())
+    })
+}
+
 /// sled's database in `path` with the store's settings, its blobs, and its log file.
 fn open_db(
     path: &std::path::Path,
@@ -441,7 +507,7 @@ fn open_db(
     let started = std::time::Instant::now();
     let lock_held = |e: &sled::Error| matches!(e, sled::Error::Io(e) if e.to_string().contains("could not acquire lock"));
     let db = loop {
-        match config.open() {
+        match open_caught(&config, path)? {
             Err(e) if lock_held(&e) && started.elapsed() < LOCK_WAIT => {
                 tracing::debug!(path = %path.display(), "sled's lock is still held; retrying");
                 std::thread::sleep(std::time::Duration::from_millis(20));
@@ -453,6 +519,9 @@ fn open_db(
                     path.display(),
                     LOCK_WAIT.as_secs()
                 )))
+            }
+            Err(e @ (sled::Error::Corruption { .. } | sled::Error::Unsupported(_))) => {
+                return Err(damaged(path, &e))
             }
             other => break other.map_err(backend)?,
         }
@@ -1077,5 +1146,102 @@ impl BlobStore for SledStore {
 
     fn has_blob(&self, digest: &Digest) -> Result<bool, StoreError> {
         self.shared.blobs.has(digest)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::store::{EventStore, ExpectedVersion, NewEvent};
+
+    /// A closed store of a few events.
+    fn small_store() -> tempfile::TempDir {
+        let dir = tempfile::tempdir().unwrap();
+        let store = SledStore::open(dir.path(), StoreOptions::default()).unwrap();
+        for i in 0..20 {
+            let e = NewEvent {
+                id: format!("e{i}"),
+                event_type: "X".into(),
+                schema_version: 1,
+                actor: "teacher:a".into(),
+                correlation_id: String::new(),
+                payload: vec![i as u8; 100],
+                blob_refs: vec![],
+            };
+            store.append("t", ExpectedVersion::Any, vec![e]).unwrap();
+        }
+        drop(store);
+        // Reopened (it waits for sled's lock) and closed: the files are at rest.
+        drop(SledStore::open(dir.path(), StoreOptions::default()).unwrap());
+        dir
+    }
+
+    /// A copy of the store in `src` with one byte of `file` XORed with `mask`.
+    fn flipped(src: &std::path::Path, file: &str, offset: usize, mask: u8) -> tempfile::TempDir {
+        let copy = tempfile::tempdir().unwrap();
+        for entry in std::fs::read_dir(src).unwrap() {
+            let entry = entry.unwrap();
+            if entry.file_type().unwrap().is_file() {
+                std::fs::copy(entry.path(), copy.path().join(entry.file_name())).unwrap();
+            }
+        }
+        let path = copy.path().join(file);
+        let mut bytes = std::fs::read(&path).unwrap();
+        bytes[offset] ^= mask;
+        std::fs::write(&path, bytes).unwrap();
+        copy
+    }
+
+    #[test]
+    fn a_flipped_byte_in_sleds_files_is_corruption_naming_the_file_and_what_to_do() {
+        let store = small_store();
+        // In the log's first message; in the config's text (not UTF-8 any more: sled
+        // says "created using a sled version earlier than 0.29"); in a config value.
+        for (file, offset, mask) in [("db", 40, 0xff), ("conf", 3, 0xff), ("conf", 15, 0x5a)] {
+            let copy = flipped(store.path(), file, offset, mask);
+            match SledStore::open(copy.path(), StoreOptions::default()) {
+                Err(e @ StoreError::Corrupt { .. }) => {
+                    let msg = e.to_string();
+                    let at = copy.path().display().to_string();
+                    assert!(msg.contains(&at), "{file}@{offset}: {msg}");
+                    assert!(msg.contains("restore"), "{file}@{offset}: {msg}");
+                }
+                Err(e) => panic!("{file}@{offset}: not reported as corruption: {e}"),
+                Ok(_) => panic!("{file}@{offset}: opened"),
+            }
+        }
+    }
+
+    #[test]
+    fn a_panic_inside_sled_is_caught_quietly_and_the_previous_hook_restored() {
+        use std::sync::atomic::AtomicUsize;
+        static SEEN: AtomicUsize = AtomicUsize::new(0);
+        // Hooks are swapped under the lock catch_quietly takes, as other tests open stores.
+        let swap = HOOK_SWAP.lock().unwrap();
+        let original = Arc::new(std::panic::take_hook());
+        let forward = original.clone();
+        std::panic::set_hook(Box::new(move |info| {
+            if info.payload().downcast_ref::<&str>() == Some(&"counted") {
+                SEEN.fetch_add(1, Ordering::SeqCst);
+            } else {
+                forward(info);
+            }
+        }));
+        drop(swap);
+        let caught = catch_quietly(|| -> u32 { panic!("counted") });
+        assert_eq!(caught, Err("counted".to_string()));
+        assert_eq!(SEEN.load(Ordering::SeqCst), 0, "the panic was not reported");
+        assert_eq!(catch_quietly(|| 7), Ok(7));
+        // Our hook is back: a panic outside reaches it.
+        assert!(std::panic::catch_unwind(|| panic!("counted")).is_err());
+        assert_eq!(
+            SEEN.load(Ordering::SeqCst),
+            1,
+            "the previous hook is in place"
+        );
+        let _swap = HOOK_SWAP.lock().unwrap();
+        drop(std::panic::take_hook());
+        let original = Arc::try_unwrap(original).unwrap_or_else(|_| unreachable!());
+        std::panic::set_hook(original);
     }
 }
