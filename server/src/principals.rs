@@ -42,6 +42,17 @@ pub const CERTIFICATE_URI_PREFIX: &str = "seeswitch:principal:";
 /// Events read per page while catching up.
 const PAGE: usize = 1024;
 
+/// The actor of changes made with `seeswitch principal …` on a stopped server's store.
+pub const LOCAL_ACTOR: &str = "local:cli";
+
+/// Actor names the server and its tools write events as themselves: no principal may take
+/// one, or its events would pass for theirs.
+pub const RESERVED_NAMES: [&str; 3] = [
+    crate::execution::SWITCHER_ACTOR,
+    crate::import::folder::ACTOR,
+    LOCAL_ACTOR,
+];
+
 /// What a principal may do.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Role {
@@ -197,6 +208,12 @@ pub enum PrincipalError {
     /// Names must be printable and short.
     #[error("principal name {0:?} is invalid: use 1..=128 characters without whitespace or '/', e.g. \"robot:fr3-1\"")]
     InvalidName(String),
+    /// A name the server writes events as itself.
+    #[error("principal name {0:?} is reserved for the server's own events: pick another name, e.g. \"teacher:alice\"")]
+    ReservedName(String),
+    /// The change would leave no unrevoked principal with the admin role.
+    #[error("{0} is the last principal with the admin role: grant admin to another principal first, then retry")]
+    LastAdmin(String),
     /// No such role.
     #[error("unknown role {0}: use robot, teacher, auditor or admin")]
     UnknownRole(String),
@@ -288,6 +305,9 @@ pub fn check_name(name: &str) -> Result<(), PrincipalError> {
             .any(|c| c.is_whitespace() || c.is_control() || c == '/')
     {
         return Err(PrincipalError::InvalidName(name.to_string()));
+    }
+    if RESERVED_NAMES.contains(&name) {
+        return Err(PrincipalError::ReservedName(name.to_string()));
     }
     Ok(())
 }
@@ -603,6 +623,19 @@ impl Directory {
             .ok_or_else(|| PrincipalError::UnknownPrincipal(name.to_string()))
     }
 
+    /// Refuses a change that takes `name`'s admin role away (or all of its roles, revoking
+    /// it) when no other unrevoked principal holds that role: nobody could manage the
+    /// principals of a running server any more.
+    fn keep_an_admin(&self, name: &str) -> Result<(), PrincipalError> {
+        let admin = |p: &Principal| !p.revoked && p.roles.contains(&Role::Admin);
+        let is_admin = self.principals.get(name).is_some_and(admin);
+        let another = self.principals.values().any(|p| p.name != name && admin(p));
+        if is_admin && !another {
+            return Err(PrincipalError::LastAdmin(name.to_string()));
+        }
+        Ok(())
+    }
+
     /// The principal `name`, if it exists and is not revoked (a revoked one takes no changes).
     fn live(&self, name: &str) -> Result<&Principal, PrincipalError> {
         let p = self.known(name)?;
@@ -898,6 +931,9 @@ impl Principals {
                         "{name} does not have the {role} role"
                     )));
                 }
+                if role == Role::Admin {
+                    dir.keep_an_admin(&name)?;
+                }
                 let e = PrincipalEvent::RoleRevoked {
                     name: name.clone(),
                     role,
@@ -910,6 +946,7 @@ impl Principals {
                         "{name} is already revoked"
                     )));
                 }
+                dir.keep_an_admin(&name)?;
                 let e = PrincipalEvent::PrincipalRevoked { name: name.clone() };
                 (name, vec![e], None)
             }
@@ -1041,6 +1078,7 @@ mod tests {
     #[test]
     fn a_second_directory_on_the_same_log_sees_every_change() {
         let (store, p) = principals();
+        add(&p, "admin:root", &[Role::Admin], None);
         let t = add(&p, "auditor:eve", &[Role::Auditor], None);
         p.execute(
             PrincipalCommand::Grant {
@@ -1067,6 +1105,67 @@ mod tests {
             other.authenticate(&t.token).unwrap().roles,
             [Role::Auditor].into()
         );
+    }
+
+    #[test]
+    fn the_last_admin_can_neither_lose_its_role_nor_be_revoked() {
+        let (store, p) = principals();
+        add(&p, "admin:root", &[Role::Admin, Role::Teacher], None);
+        add(&p, "teacher:alice", &[Role::Teacher], None);
+        let drop_role = |name: &str| PrincipalCommand::Revoke {
+            name: name.into(),
+            role: Role::Admin,
+        };
+        let revoke = |name: &str| PrincipalCommand::RevokePrincipal { name: name.into() };
+        let head = store.head();
+        for cmd in [drop_role("admin:root"), revoke("admin:root")] {
+            match p.execute(cmd.clone(), "admin:root") {
+                Err(e @ PrincipalError::LastAdmin(_)) => {
+                    assert!(e
+                        .to_string()
+                        .contains("grant admin to another principal first"))
+                }
+                other => panic!("{cmd:?}: expected LastAdmin, got {other:?}"),
+            }
+        }
+        assert_eq!(store.head(), head, "nothing stored");
+        // Its other roles are its own to drop; with a second admin, the first may go.
+        let teacher = PrincipalCommand::Revoke {
+            name: "admin:root".into(),
+            role: Role::Teacher,
+        };
+        p.execute(teacher, "admin:root").unwrap();
+        let grant = PrincipalCommand::Grant {
+            name: "teacher:alice".into(),
+            role: Role::Admin,
+        };
+        p.execute(grant, "admin:root").unwrap();
+        p.execute(revoke("admin:root"), "teacher:alice").unwrap();
+        assert!(matches!(
+            p.execute(drop_role("teacher:alice"), "teacher:alice"),
+            Err(PrincipalError::LastAdmin(_))
+        ));
+    }
+
+    #[test]
+    fn the_servers_own_actor_names_are_not_principal_names() {
+        let (store, p) = principals();
+        for name in RESERVED_NAMES {
+            let cmd = PrincipalCommand::Add {
+                name: name.into(),
+                roles: [Role::Teacher].into(),
+                expires_at_us: None,
+            };
+            match p.execute(cmd, "admin:test") {
+                Err(e @ PrincipalError::ReservedName(_)) => {
+                    assert!(e.to_string().contains(name), "{e}")
+                }
+                other => panic!("{name}: expected ReservedName, got {other:?}"),
+            }
+            assert!(check_name(name).is_err(), "{name} in a certificate");
+        }
+        assert!(RESERVED_NAMES.contains(&"switcher"));
+        assert_eq!(store.head(), 0);
     }
 
     #[test]

@@ -33,6 +33,7 @@ impl PrincipalsService {
 pub fn principal_status(e: PrincipalError) -> Status {
     match e {
         PrincipalError::InvalidName(_)
+        | PrincipalError::ReservedName(_)
         | PrincipalError::UnknownRole(_)
         | PrincipalError::NoRoles
         | PrincipalError::ExpiredAlready(_) => Status::invalid_argument(e.to_string()),
@@ -40,7 +41,7 @@ pub fn principal_status(e: PrincipalError) -> Status {
         PrincipalError::UnknownPrincipal(_) | PrincipalError::UnknownToken(_) => {
             Status::not_found(e.to_string())
         }
-        PrincipalError::NoChange(_) | PrincipalError::Revoked(_) => {
+        PrincipalError::NoChange(_) | PrincipalError::Revoked(_) | PrincipalError::LastAdmin(_) => {
             Status::failed_precondition(e.to_string())
         }
         PrincipalError::Store(s) => super::store_status(s),

@@ -39,6 +39,9 @@ use crate::switcher::{Monitor, Switcher, SwitcherError};
 use crate::tasks::{CommandMeta, TaskError, Tasks};
 use record::{session_stream, Outcome, SessionEvent, SessionRecord};
 
+/// The actor of the events the server appends by itself (retrained classifiers).
+pub const SWITCHER_ACTOR: &str = "switcher";
+
 /// The monitor compares a view at `t` with the part's frames in `t-k..=t+k`.
 pub const MONITOR_K: u64 = 3;
 
@@ -727,7 +730,7 @@ impl Engine {
         // Event ids are global: the task is part of the id, as two tasks may both have a `ds1`.
         let meta = cmd_meta(
             format!("retrain-{task}-{ds}-v{}", g.version()),
-            "switcher",
+            SWITCHER_ACTOR,
             "",
         );
         self.tasks
