@@ -6,11 +6,8 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use anyhow::Context;
-use seeswitch_server::principals::{now_us, PrincipalCommand, Principals, Role};
+use seeswitch_server::principals::{now_us, PrincipalCommand, Principals, Role, LOCAL_ACTOR};
 use seeswitch_server::store::{EventStore, SledStore, StoreOptions};
-
-/// Actor recorded for changes made here: whoever can open the store's files.
-const LOCAL_ACTOR: &str = "local:cli";
 
 /// `principal` subcommands.
 #[derive(clap::Subcommand)]
@@ -79,8 +76,15 @@ fn open(dir: &std::path::Path) -> anyhow::Result<Principals> {
     Ok(Principals::new(events))
 }
 
-fn expiry(days: Option<u32>) -> Option<i64> {
-    days.map(|d| now_us() + i64::from(d) * 86_400 * 1_000_000)
+/// The expiry `--expires-in-days` asks for; on the command line "never" is leaving the flag
+/// out, so 0 (an expiry of now) is refused here with that advice.
+fn expiry(days: Option<u32>) -> anyhow::Result<Option<i64>> {
+    match days {
+        Some(0) => anyhow::bail!(
+            "--expires-in-days 0 would expire the token at once: give 1 or more days, or leave the flag out for a token that never expires"
+        ),
+        days => Ok(days.map(|d| now_us() + i64::from(d) * 86_400 * 1_000_000)),
+    }
 }
 
 /// Runs a `principal` subcommand.
@@ -117,7 +121,7 @@ pub fn run(c: PrincipalCommandArgs) -> anyhow::Result<()> {
             let cmd = PrincipalCommand::Add {
                 name,
                 roles,
-                expires_at_us: expiry(expires_in_days),
+                expires_at_us: expiry(expires_in_days)?,
             };
             (store, cmd)
         }
@@ -129,7 +133,7 @@ pub fn run(c: PrincipalCommandArgs) -> anyhow::Result<()> {
             store,
             PrincipalCommand::Issue {
                 name,
-                expires_at_us: expiry(expires_in_days),
+                expires_at_us: expiry(expires_in_days)?,
             },
         ),
         PrincipalCommandArgs::RevokeToken { store, id } => {

@@ -277,3 +277,27 @@ fn a_store_with_a_flipped_byte_is_reported_corrupt_without_a_panic() {
         }
     }
 }
+
+/// On the command line a token that never expires is one without `--expires-in-days`; 0 is
+/// refused with that advice (not the API's "0 for never"), and stores nothing.
+#[test]
+fn principal_add_with_zero_days_says_to_leave_the_flag_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let out = Command::new(bin())
+        .args(["principal", "add", "--store", store.to_str().unwrap()])
+        .args([
+            "--name",
+            "admin:root",
+            "--role",
+            "admin",
+            "--expires-in-days",
+            "0",
+        ])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(stderr.contains("leave the flag out"), "{stderr}");
+    assert!(!stderr.contains("0 for never"), "{stderr}");
+}
