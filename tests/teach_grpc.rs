@@ -200,6 +200,38 @@ async fn bad_input_is_refused_with_the_right_status_and_stores_nothing() {
     assert_eq!(k, Code::InvalidArgument);
     assert!(m.contains("w x y z"), "{m}");
 
+    // Pixels that do not decode behind a header that does: refused at the boundary, so no
+    // task is poisoned for its executions.
+    let mut cut = samples(5, 2);
+    let whole = cut[2].frame.clone();
+    cut[2].frame = whole[..whole.len() - 20].to_vec();
+    let (k, m) = code(c.record_rollout(header("x11", "rx", "s0"), cut).await);
+    assert_eq!(k, Code::InvalidArgument, "{m}");
+    assert!(m.contains("sample 2") && m.contains("do not decode"), "{m}");
+    // A few kB that inflate to 4 Mpx: refused from the header, before any decoding.
+    let mut bomb = samples(5, 2);
+    bomb[0].frame =
+        seeswitch_server::frame::encode_png(2048, 2048, 1, &vec![0; 2048 * 2048]).unwrap();
+    let (k, m) = code(c.record_rollout(header("x12", "rx", "s0"), bomb).await);
+    assert_eq!(k, Code::InvalidArgument, "{m}");
+    assert!(m.contains("pixels"), "{m}");
+    // Out of the workspace, a gripper out of range, a window no DS needs.
+    let mut far = samples(5, 2);
+    far[1].position[0] = 40.0;
+    let (k, m) = code(c.record_rollout(header("x13", "rx", "s0"), far).await);
+    assert_eq!(k, Code::InvalidArgument, "{m}");
+    assert!(m.contains("workspace"), "{m}");
+    let mut grip = samples(5, 2);
+    grip[3].gripper = 7.0;
+    let (k, m) = code(c.record_rollout(header("x14", "rx", "s0"), grip).await);
+    assert_eq!(k, Code::InvalidArgument, "{m}");
+    let (k, m) = code(c.create_task("wide", "x", 100_000, "x15").await);
+    assert_eq!(k, Code::InvalidArgument, "{m}");
+    // A 100 k-character id is refused with a message that still fits a status.
+    let (k, m) = code(c.create_task(&"t".repeat(100_000), "x", 10, "x16").await);
+    assert_eq!(k, Code::InvalidArgument, "{m}");
+    assert!(m.len() < 300 && m.contains("100000 bytes"), "{}", m.len());
+
     let (k, _) = code(c.raise_anomaly(raise("x5", "a", "s0", 500)).await);
     assert_eq!(k, Code::OutOfRange, "an offset beyond the part's length");
     let (k, _) = code(c.raise_anomaly(raise("x6", "a", "no-such-part", 5)).await);

@@ -1,13 +1,18 @@
 //! Eye-in-hand frames at the boundary: every frame that enters the system is an encoded PNG
-//! or JPEG of a sane size. Only the header is read here; decoding happens where pixels are
-//! needed (the Switcher's preprocessing).
+//! or JPEG of a sane size whose pixels decode. The limits here — sides, decoded pixels,
+//! encoded bytes — are the only ones: the Switcher's preprocessing decodes under them too, so
+//! a frame the boundary accepted always embeds, and a small file that claims (or inflates
+//! to) a huge image is refused before it costs memory or time.
 
 use std::io::Cursor;
 
 /// Smallest side accepted, in pixels: below it a ViT patch grid has nothing to see.
 pub const MIN_SIDE: u32 = 16;
 /// Largest side accepted, in pixels.
-pub const MAX_SIDE: u32 = 4096;
+pub const MAX_SIDE: u32 = 2048;
+/// Most decoded pixels accepted: a 3-megapixel camera (2048 × 1536); eye-in-hand cameras
+/// stream far less, and the Switcher sees 224 × 224.
+pub const MAX_PIXELS: u64 = 2048 * 1536;
 /// Largest encoded frame accepted, in bytes.
 pub const MAX_FRAME_BYTES: usize = 8 << 20;
 
@@ -48,13 +53,52 @@ pub enum FrameError {
         /// Height found.
         height: u32,
     },
+    /// Too many pixels.
+    #[error("the frame is {width}×{height}, over the limit of {MAX_PIXELS} pixels (224×224 is what the Switcher uses)")]
+    TooManyPixels {
+        /// Width found.
+        width: u32,
+        /// Height found.
+        height: u32,
+    },
     /// Too many bytes.
     #[error("the encoded frame is {0} bytes, over the limit of {MAX_FRAME_BYTES}")]
     TooLarge(usize),
+    /// The header reads, the pixels do not.
+    #[error("the frame's {0:?} pixels do not decode ({1}): send whole, uncorrupted images")]
+    Pixels(FrameFormat, String),
 }
 
-/// Checks an encoded frame's format and size from its header.
+/// Whether a `width` × `height` image is within [`MAX_PIXELS`].
+pub fn within_pixels(width: u32, height: u32) -> bool {
+    u64::from(width) * u64::from(height) <= MAX_PIXELS
+}
+
+/// Decoder limits for a frame of the size its header gave: a header that lies cannot make
+/// the decoder allocate more than that image needs.
+pub fn decode_limits(width: u32, height: u32) -> image::Limits {
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_SIDE);
+    limits.max_image_height = Some(MAX_SIDE);
+    limits.max_alloc = Some(u64::from(width) * u64::from(height) * 8 + (1 << 20));
+    limits
+}
+
+/// Checks an encoded frame: format and size from its header, then every pixel decodes.
 pub fn check_frame(bytes: &[u8]) -> Result<FrameInfo, FrameError> {
+    let info = check_header(bytes)?;
+    let mut reader = image::ImageReader::new(Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|_| FrameError::Format)?;
+    reader.limits(decode_limits(info.width, info.height));
+    reader
+        .decode()
+        .map_err(|e| FrameError::Pixels(info.format, e.to_string()))?;
+    Ok(info)
+}
+
+/// Checks an encoded frame's format and size from its header alone.
+pub fn check_header(bytes: &[u8]) -> Result<FrameInfo, FrameError> {
     if bytes.len() > MAX_FRAME_BYTES {
         return Err(FrameError::TooLarge(bytes.len()));
     }
@@ -71,6 +115,9 @@ pub fn check_frame(bytes: &[u8]) -> Result<FrameInfo, FrameError> {
         .map_err(|e| FrameError::Header(format, e.to_string()))?;
     if !(MIN_SIDE..=MAX_SIDE).contains(&width) || !(MIN_SIDE..=MAX_SIDE).contains(&height) {
         return Err(FrameError::Size { width, height });
+    }
+    if !within_pixels(width, height) {
+        return Err(FrameError::TooManyPixels { width, height });
     }
     Ok(FrameInfo {
         format,
@@ -136,5 +183,34 @@ mod tests {
             check_frame(&png[..20]),
             Err(FrameError::Header(FrameFormat::Png, _))
         ));
+    }
+
+    #[test]
+    fn a_frame_whose_pixels_do_not_decode_is_refused() {
+        let png = encode_png(64, 64, 3, &vec![90; 64 * 64 * 3]).unwrap();
+        // The header (and IHDR) intact, the image data cut short.
+        let cut = &png[..png.len() - 30];
+        assert!(check_header(cut).is_ok());
+        assert!(matches!(
+            check_frame(cut),
+            Err(FrameError::Pixels(FrameFormat::Png, _))
+        ));
+        // (JPEG's decoder fills a truncated scan in, so a cut JPEG decodes: it embeds too.)
+    }
+
+    #[test]
+    fn a_small_file_of_a_huge_image_is_refused_from_its_header() {
+        // A 2048 × 2048 gray PNG of zeros compresses to a few kB; it claims 4.2 Mpx.
+        let bomb = encode_png(2048, 2048, 1, &vec![0; 2048 * 2048]).unwrap();
+        assert!(bomb.len() < 100_000, "{} bytes", bomb.len());
+        assert_eq!(
+            check_frame(&bomb).unwrap_err(),
+            FrameError::TooManyPixels {
+                width: 2048,
+                height: 2048
+            }
+        );
+        let wide = encode_png(4096, 16, 1, &vec![0; 4096 * 16]).unwrap();
+        assert!(matches!(check_frame(&wide), Err(FrameError::Size { .. })));
     }
 }

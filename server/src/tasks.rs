@@ -165,6 +165,9 @@ impl Tasks {
         };
         let events = match graph.handle(command.clone()) {
             Ok(events) => events,
+            // A new task's graph is empty: its refusal is of the content (a blank name, a bad
+            // window), which no earlier attempt under this id can have stored.
+            Err(refused) if creating => return Err(refused.into()),
             Err(refused) => {
                 return match self.already_applied(task, &command, meta)? {
                     Some(done) => Ok(done),

@@ -363,11 +363,37 @@ where
         let call = self.inner.call(req);
         let gate = self.gate.clone();
         Box::pin(async move {
-            let response = call.await?;
+            let mut response = call.await?;
+            cap_message(response.headers_mut());
             // The slot lives as long as the response body: a stream holds it until it ends.
             let held = |body| Held::new(body, slot, gate, Some(credential));
             Ok(response.map(|body| tonic::body::Body::new(held(body))))
         })
+    }
+}
+
+/// Longest `grpc-message` sent, in bytes (percent-encoded): well inside clients' header
+/// limits, whatever a handler's message quotes.
+const MAX_STATUS_MESSAGE: usize = 2048;
+
+/// Cuts an over-long `grpc-message` in `headers` (outside any `%XX` escape) and says so.
+fn cap_message(headers: &mut http::HeaderMap) {
+    let Some(message) = headers.get("grpc-message") else {
+        return;
+    };
+    let bytes = message.as_bytes();
+    if bytes.len() <= MAX_STATUS_MESSAGE {
+        return;
+    }
+    let mut cut = MAX_STATUS_MESSAGE;
+    // Back off to the start of an escape the cut would split.
+    if let Some(p) = bytes[cut - 2..cut].iter().position(|&b| b == b'%') {
+        cut = cut - 2 + p;
+    }
+    let mut capped = bytes[..cut].to_vec();
+    capped.extend_from_slice(b"%E2%80%A6 (message cut)");
+    if let Ok(v) = http::HeaderValue::from_bytes(&capped) {
+        headers.insert("grpc-message", v);
     }
 }
 
@@ -492,6 +518,12 @@ impl http_body::Body for Held {
                 Some(trailers) => cut(trailers),
                 None => Poll::Ready(Some(Ok(frame))),
             },
+            Poll::Ready(Some(Ok(mut frame))) => {
+                if let Some(trailers) = frame.trailers_mut() {
+                    cap_message(trailers);
+                }
+                Poll::Ready(Some(Ok(frame)))
+            }
             other => other,
         }
     }
@@ -587,6 +619,23 @@ mod tests {
         assert_eq!(bearer(&h).unwrap_err().code(), tonic::Code::Unauthenticated);
         h.insert(http::header::AUTHORIZATION, "Bearer sst_1".parse().unwrap());
         assert_eq!(bearer(&h).unwrap(), Some("sst_1"));
+    }
+
+    #[test]
+    fn an_over_long_status_message_is_cut_outside_an_escape() {
+        let mut h = http::HeaderMap::new();
+        let long = "%41".repeat(2000);
+        h.insert("grpc-message", long.parse().unwrap());
+        cap_message(&mut h);
+        let v = h.get("grpc-message").unwrap().to_str().unwrap();
+        assert!(v.len() < MAX_STATUS_MESSAGE + 40, "{}", v.len());
+        assert!(v.ends_with("%E2%80%A6 (message cut)"), "{v}");
+        let kept = v.strip_suffix("%E2%80%A6 (message cut)").unwrap();
+        assert_eq!(kept.len() % 3, 0, "no escape is split");
+        let mut short = http::HeaderMap::new();
+        short.insert("grpc-message", "fine".parse().unwrap());
+        cap_message(&mut short);
+        assert_eq!(short.get("grpc-message").unwrap(), "fine");
     }
 
     #[test]

@@ -36,7 +36,8 @@ pub fn parse_id<T>(
 pub fn task_id(value: String) -> Result<crate::graph::TaskId, Status> {
     if crate::principals::is_system_stream(&value) {
         return Err(Status::invalid_argument(format!(
-            "task: {value:?} names a system stream; task ids may not start with '$'"
+            "task: {} names a system stream; task ids may not start with '$'",
+            crate::graph::quoted(&value)
         )));
     }
     parse_id("task", value, crate::graph::TaskId::new)

@@ -7,9 +7,22 @@ use std::sync::Arc;
 /// Longest id accepted, in bytes: ids travel in every event and log line.
 pub const MAX_ID_LEN: usize = 128;
 
+/// Most characters of a client's text an error message quotes.
+pub const QUOTED_CHARS: usize = 64;
+
+/// `value` as an error message quotes it: whole when short, else its first
+/// [`QUOTED_CHARS`] characters and its length (a message must fit a gRPC status header,
+/// and a person needs only enough to recognise it).
+pub fn quoted(value: &str) -> String {
+    match value.char_indices().nth(QUOTED_CHARS) {
+        None => format!("{value:?}"),
+        Some((cut, _)) => format!("{:?}… ({} bytes)", &value[..cut], value.len()),
+    }
+}
+
 /// An id string that cannot name anything.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("{kind} id {value:?} is invalid: {reason}")]
+#[error("{kind} id {} is invalid: {reason}", quoted(value))]
 pub struct InvalidId {
     /// What the id was meant to name ("part", "decision state", ...).
     pub kind: &'static str,
@@ -109,5 +122,16 @@ mod tests {
         let err = AnomalyId::new("a\n").unwrap_err();
         assert_eq!(err.kind, "anomaly");
         assert!(err.to_string().contains("whitespace"));
+    }
+
+    #[test]
+    fn a_long_value_is_quoted_short_with_its_length() {
+        let err = TaskId::new("x".repeat(100_000)).unwrap_err();
+        let message = err.to_string();
+        assert!(message.len() < 200, "{message}");
+        assert!(message.contains("(100000 bytes)"), "{message}");
+        assert_eq!(quoted("peg"), "\"peg\"");
+        // Cut on a character boundary.
+        assert!(quoted(&"é".repeat(100)).contains("(200 bytes)"));
     }
 }

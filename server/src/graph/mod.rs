@@ -37,7 +37,7 @@ pub use diff::{
 };
 pub use error::GraphError;
 pub use event::TaskEvent;
-pub use id::{AnomalyId, DsId, InvalidId, PartId, RecordingId, TaskId, MAX_ID_LEN};
+pub use id::{quoted, AnomalyId, DsId, InvalidId, PartId, RecordingId, TaskId, MAX_ID_LEN};
 pub use part::SkillPart;
 pub use pose::{Pose, PoseError, UNIT_QUATERNION_TOLERANCE};
 pub use recording::{Modality, Recording};

@@ -832,7 +832,7 @@ mod tests {
 
     fn rec(n: usize, scale: f64) -> npz::Recording {
         npz::Recording {
-            traj: (0..n).map(|i| [i as f64, 0.0, 0.0]).collect(),
+            traj: (0..n).map(|i| [0.01 * i as f64, 0.0, 0.0]).collect(),
             ori: vec![[scale, 0.0, 0.0, 0.0]; n],
             grip: vec![0.0; n],
             frames: vec![

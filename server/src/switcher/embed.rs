@@ -25,7 +25,7 @@ pub const ORT_DYLIB_VAR: &str = "ORT_DYLIB_PATH";
 pub const MODEL_VAR: &str = "SEESWITCH_MODEL";
 /// Largest accepted side of an encoded frame. Eye-in-hand cameras give at most a few
 /// thousand pixels; anything larger is a corrupt header or an attack on memory.
-pub const MAX_SIDE: u32 = 8192;
+pub const MAX_SIDE: u32 = crate::frame::MAX_SIDE;
 /// ImageNet channel means (RGB), as the reference's torchvision `Normalize`.
 pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
 /// ImageNet channel standard deviations (RGB).
@@ -385,7 +385,12 @@ pub fn preprocess(encoded: &[u8]) -> Result<Vec<f32>> {
     let (width, height) = reader
         .into_dimensions()
         .map_err(|e| SwitcherError::Undecodable(e.to_string()))?;
-    if width == 0 || height == 0 || width > MAX_SIDE || height > MAX_SIDE {
+    if width == 0
+        || height == 0
+        || width > MAX_SIDE
+        || height > MAX_SIDE
+        || !crate::frame::within_pixels(width, height)
+    {
         return Err(SwitcherError::BadSize {
             width,
             height,
@@ -397,11 +402,7 @@ pub fn preprocess(encoded: &[u8]) -> Result<Vec<f32>> {
     reader = image::ImageReader::new(std::io::Cursor::new(encoded))
         .with_guessed_format()
         .map_err(|e| SwitcherError::Undecodable(e.to_string()))?;
-    let mut limits = image::Limits::default();
-    limits.max_image_width = Some(MAX_SIDE);
-    limits.max_image_height = Some(MAX_SIDE);
-    limits.max_alloc = Some(u64::from(width) * u64::from(height) * 8 + (1 << 20));
-    reader.limits(limits);
+    reader.limits(crate::frame::decode_limits(width, height));
     let img = reader
         .decode()
         .map_err(|e| SwitcherError::Undecodable(e.to_string()))?;
