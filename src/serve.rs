@@ -9,6 +9,7 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use seeswitch_server::api::{AppState, CallLimits, ServeOptions, TlsFiles};
+use seeswitch_server::graph::Limits;
 use seeswitch_server::store::{EventStore, SledStore, StoreOptions};
 use seeswitch_server::switcher::SwitcherConfig;
 
@@ -114,6 +115,27 @@ struct FileLimits {
     burst: Option<u32>,
     max_streams: Option<u32>,
     max_message_bytes: Option<usize>,
+    /// Positions within ± this many metres of the robot's base [default: 3].
+    workspace_m: Option<f64>,
+    /// The gripper's range [default: -0.01 .. 1.01].
+    gripper_min: Option<f64>,
+    gripper_max: Option<f64>,
+}
+
+impl FileLimits {
+    /// The ranges of taught and sensed values, over the defaults.
+    fn values(&self) -> anyhow::Result<Limits> {
+        let d = Limits::default();
+        let limits = Limits {
+            workspace_half_extent_m: self.workspace_m.unwrap_or(d.workspace_half_extent_m),
+            gripper_min: self.gripper_min.unwrap_or(d.gripper_min),
+            gripper_max: self.gripper_max.unwrap_or(d.gripper_max),
+        };
+        limits
+            .check()
+            .map_err(|why| anyhow::anyhow!("[limits] in the config file: {why}"))?;
+        Ok(limits)
+    }
 }
 
 /// The settings after merging flags, environment and file.
@@ -122,6 +144,8 @@ struct Settings {
     listen: SocketAddr,
     metrics_listen: Option<SocketAddr>,
     options: ServeOptions,
+    /// What taught and sensed values must lie in.
+    limits: Limits,
     /// `None`: no execution (`--no-execution`).
     switcher: Option<SwitcherSettings>,
 }
@@ -183,6 +207,7 @@ impl ServeArgs {
             file.switcher.unwrap_or_default(),
         );
         let fl = file.limits.unwrap_or_default();
+        let value_limits = fl.values()?;
         let d = CallLimits::default();
         let limits = CallLimits {
             requests_per_second: self
@@ -205,6 +230,7 @@ impl ServeArgs {
                 max_message_bytes: self.max_message_bytes.or(fl.max_message_bytes).unwrap_or(0),
                 backup_dir: self.backup_dir.or(file.backup_dir),
             },
+            limits: value_limits,
             switcher,
         })
     }
@@ -233,9 +259,10 @@ fn switcher_settings(
 /// before the server binds, so a missing or wrong one stops it at start-up.
 fn app_state(
     store: Arc<SledStore>,
+    limits: Limits,
     switcher: Option<&SwitcherSettings>,
 ) -> anyhow::Result<AppState> {
-    let state = AppState::new(store);
+    let state = AppState::new(store).with_limits(limits);
     let Some(s) = switcher else {
         tracing::warn!("started with --no-execution: Execution answers UNAVAILABLE");
         return Ok(state);
@@ -269,7 +296,7 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
         SledStore::open(&s.store, StoreOptions::default())
             .with_context(|| format!("opening the store in {}", s.store.display()))?,
     );
-    let state = app_state(store.clone(), s.switcher.as_ref())?;
+    let state = app_state(store.clone(), s.limits, s.switcher.as_ref())?;
     if let Some(engine) = &state.engine {
         // Sessions a crash left open are closed before any robot can reach them.
         let closed = engine

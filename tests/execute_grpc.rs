@@ -161,13 +161,25 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
         .graph("peg", seeswitch_client::GraphAt::Latest)
         .await
         .unwrap();
+    // The same parts and decision states; only the DS's classifier is new.
     let shape = |g: &seeswitch_proto::v1::Graph| {
+        let dss = g
+            .decision_states
+            .iter()
+            .map(|d| seeswitch_proto::v1::DecisionState {
+                classifier: String::new(),
+                ..d.clone()
+            });
         (
             g.parts.iter().map(|p| p.id.clone()).collect::<Vec<_>>(),
-            g.decision_states.clone(),
+            dss.collect::<Vec<_>>(),
         )
     };
     assert_eq!(shape(&before), shape(&after));
+    assert_ne!(
+        before.decision_states[0].classifier,
+        after.decision_states[0].classifier
+    );
     assert!(after.version > before.version);
 
     // One more Refine, and the server stops at once: a stopping server waits for the
@@ -305,6 +317,31 @@ async fn bad_execution_input_gets_a_clear_status_and_the_store_stays_consistent(
     let (code, msg) = status(&r);
     assert_eq!(code, tonic::Code::InvalidArgument);
     assert!(msg.contains("observation 0"), "{msg}");
+    // Pixels that do not decode behind a header that does, and another camera's size.
+    let whole = frame(0, 0.0);
+    let cut = whole[..whole.len() - 20].to_vec();
+    let r = exchange(
+        &server.robot("arm-2"),
+        vec![open("s-cut", "peg"), obs(0, cut, x_at(0.0))],
+    )
+    .await;
+    let (code, msg) = status(&r);
+    assert_eq!(code, tonic::Code::InvalidArgument, "{msg}");
+    assert!(msg.contains("do not decode"), "{msg}");
+    let small = seeswitch_server::switcher::synth::png(&seeswitch_server::switcher::synth::render(
+        64,
+        64,
+        Some(77),
+        &[],
+    ));
+    let r = exchange(
+        &server.robot("arm-2"),
+        vec![open("s-size", "peg"), obs(0, small, x_at(0.0))],
+    )
+    .await;
+    let (code, msg) = status(&r);
+    assert_eq!(code, tonic::Code::InvalidArgument, "{msg}");
+    assert!(msg.contains("64×64") && msg.contains("224×224"), "{msg}");
 
     let mut history = HistoryClient::connect(&server.auditor()).await.unwrap();
     let events = history.read_stream("peg", 0, false, 1000).await.unwrap();

@@ -360,3 +360,61 @@ async fn a_session_survives_kill_9_of_the_server_and_is_closed_with_what_it_exec
     assert_eq!(outcome, Outcome::Interrupted);
     assert_eq!(rollout.map(|r| r.as_str()), Some("crashy-rollout"));
 }
+
+/// The ranges of taught and sensed values are the deployment's to set (`[limits]`): a
+/// narrower workspace refuses what the default admits, and limits that admit nothing stop
+/// the server at start-up.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_workspace_and_gripper_limits_come_from_the_config_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let teacher = add_principal(&store, "teacher:alice", &["teacher"]);
+    let config = dir.path().join("seeswitch.toml");
+    let write = |limits: &str| std::fs::write(&config, format!("[limits]\n{limits}\n")).unwrap();
+    write("gripper_min = 1.0\ngripper_max = 0.0");
+    let out = Command::new(bin())
+        .args(["serve", "--no-execution", "--store"])
+        .arg(&store)
+        .arg("--config")
+        .arg(&config)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("gripper_min < gripper_max"), "{stderr}");
+
+    write("workspace_m = 1.0");
+    let port = free_port();
+    let mut server = Running(
+        Command::new(bin())
+            .args(["serve", "--no-execution", "--store"])
+            .arg(&store)
+            .arg("--config")
+            .arg(&config)
+            .args(["--listen", &format!("127.0.0.1:{port}")])
+            .spawn()
+            .unwrap(),
+    );
+    server.wait_listening(port);
+    let at = Endpoint::new(format!("http://127.0.0.1:{port}"), &teacher);
+    let mut teach = TeachClient::connect(&at).await.unwrap();
+    teach
+        .create_task("peg", "peg pick", 10, "c0")
+        .await
+        .unwrap();
+    let mut far = samples(0, 0, 10);
+    far[4].position[1] = 1.5;
+    let refused = teach
+        .record_demonstration(header("c1", "d0", "s0"), far)
+        .await
+        .unwrap_err();
+    assert!(
+        refused.to_string().contains("outside the workspace (±1 m"),
+        "{refused}"
+    );
+    teach
+        .record_demonstration(header("c2", "d0", "s0"), samples(0, 0, 10))
+        .await
+        .unwrap();
+    assert!(server.terminate().success());
+}

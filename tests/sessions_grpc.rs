@@ -61,7 +61,19 @@ async fn a_dropped_connection_resumes_the_session_with_nothing_lost_or_twice() {
     assert_eq!(r.rollout, "flaky-rollout");
 
     let mut history = HistoryClient::connect(&server.auditor()).await.unwrap();
-    let record = events(&mut history, "$session-flaky").await;
+    let all = events(&mut history, "$session-flaky").await;
+    // Every observation the server took is recorded once, in seq order, across both drops.
+    let seqs: Vec<u64> = all
+        .iter()
+        .filter(|e| e.event_type == "StepsRecorded")
+        .flat_map(|e| pb::StepsRecorded::decode(&*e.payload).unwrap().steps)
+        .map(|s| s.seq)
+        .collect();
+    assert_eq!(seqs, (0..seqs.len() as u64).collect::<Vec<_>>());
+    let record: Vec<_> = all
+        .into_iter()
+        .filter(|e| e.event_type != "StepsRecorded")
+        .collect();
     assert_eq!(
         types(&record),
         [
@@ -79,6 +91,11 @@ async fn a_dropped_connection_resumes_the_session_with_nothing_lost_or_twice() {
     let finished = pb::ExecutionFinished::decode(&*record[3].payload).unwrap();
     assert_eq!(finished.outcome, pb::ExecutionOutcome::Done as i32);
     assert_eq!(finished.rollout.as_deref(), Some("flaky-rollout"));
+    assert_eq!(
+        seqs.len() as u64,
+        finished.steps,
+        "every step the server took"
+    );
 
     // The rollout is stored once, with every timestep of the 30-sample task exactly once.
     let task = events(&mut history, "peg").await;
@@ -302,4 +319,58 @@ async fn futures_join<T>(tasks: Vec<tokio::task::JoinHandle<T>>) -> Vec<T> {
         out.push(t.await.unwrap());
     }
     out
+}
+
+/// A client that cancels its call (closes its side and drops the stream) has its session
+/// parked like any dropped connection, not ended as stopped: it can resume it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_cancelled_call_parks_the_session_for_a_resume() {
+    use pb::{execute_request::Msg, ExecuteRequest, Observation};
+    let (server, _teacher) = taught(30).await;
+    let robot = server.robot("arm-1");
+    let connect = || async {
+        pb::execution_client::ExecutionClient::new(seeswitch_client::connect(&robot).await.unwrap())
+    };
+    let req = |m| ExecuteRequest { msg: Some(m) };
+    let observe = |seq: u64| {
+        req(Msg::Observation(Observation {
+            seq,
+            frame: frame(0, seq as f32),
+            position: vec![x_at(seq as f64), 0.0, 0.3],
+            orientation: vec![0.0, 1.0, 0.0, 0.0],
+            gripper: 0.0,
+        }))
+    };
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    tx.send(req(Msg::Open(open("cancelled")))).await.unwrap();
+    let mut directives = connect()
+        .await
+        .execute(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .unwrap()
+        .into_inner();
+    for seq in 0..3 {
+        tx.send(observe(seq)).await.unwrap();
+        directives.message().await.unwrap().unwrap();
+    }
+    drop(tx);
+    drop(directives);
+
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    let resume = pb::ExecuteOpen {
+        resume: true,
+        ..open("cancelled")
+    };
+    tx.send(req(Msg::Open(resume))).await.unwrap();
+    let mut directives = connect()
+        .await
+        .execute(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .expect("the cancelled session is parked, so it resumes")
+        .into_inner();
+    let first = directives.message().await.unwrap().unwrap();
+    assert!(first.resumed && first.next_seq == 3, "{first:?}");
+    drop(tx);
+    while directives.message().await.unwrap().is_some() {}
+    server.stop().await;
 }

@@ -236,6 +236,8 @@ pub fn session_to_mcap<W: Write + Seek>(
         "seeswitch.Event",
         EVENT_SCHEMA,
     )?;
+    // Every observation's decision, as the record's chunks hold them.
+    let steps_ch = channel(&mut w, "/seeswitch/steps", "seeswitch.Event", EVENT_SCHEMA)?;
 
     let mut n = Exported::default();
     let mut sequence = 0u32;
@@ -254,7 +256,11 @@ pub fn session_to_mcap<W: Write + Seek>(
     };
     for (us, e) in &record.events {
         let v = json!({"type": e.type_name(), "event": session_json(e)});
-        put(&mut w, events, us * 1000, v)?;
+        let ch = match e {
+            SessionEvent::StepsRecorded { .. } => steps_ch,
+            _ => events,
+        };
+        put(&mut w, ch, us * 1000, v)?;
     }
     for (ns, a) in anomalies {
         put(

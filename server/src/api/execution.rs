@@ -48,6 +48,7 @@ fn exec_status(e: ExecError) -> Status {
         ExecError::Frame { .. }
         | ExecError::Pose { .. }
         | ExecError::Gripper { .. }
+        | ExecError::FrameSize { .. }
         | ExecError::OutOfOrder { .. } => Status::invalid_argument(e.to_string()),
         ExecError::Store(s) => super::store_status(s),
         ExecError::SessionExists(_) => Status::already_exists(e.to_string()),
@@ -236,6 +237,10 @@ pub(super) fn schedule_retraining(
     }
 }
 
+/// How long a half-closed stream's receiving side is watched: a cancelling client resets
+/// the call right after closing its side.
+const CANCEL_WAIT: std::time::Duration = std::time::Duration::from_millis(250);
+
 /// Answers a stream holds before a teacher's call is refused (one per anomaly it raised).
 const ANSWER_BUFFER: usize = 4;
 
@@ -401,6 +406,25 @@ impl Run {
         Flow::Go
     }
 
+    /// The robot closed its side of the stream: a stop, unless its receiving side goes too
+    /// within [`CANCEL_WAIT`] (a cancelled call, a client gone), which parks the session for
+    /// a resume like any other drop.
+    async fn half_closed(&mut self) -> Flow {
+        if self.session().done() {
+            return Flow::End(Outcome::Stopped, None);
+        }
+        match tokio::time::timeout(CANCEL_WAIT, self.tx.closed()).await {
+            Ok(()) => {
+                tracing::warn!(
+                    session = self.session().id(),
+                    "the robot cancelled its stream; the session waits for it to resume"
+                );
+                Flow::Park
+            }
+            Err(_) => Flow::End(Outcome::Stopped, None),
+        }
+    }
+
     /// A teacher's answer: applied, then told to the robot in a directive of its own.
     async fn on_answer(&mut self, answer: TeacherAnswer) -> Flow {
         let a = answer.clone();
@@ -470,7 +494,7 @@ async fn drive(
                     "only one `open` per stream; then observations and commands",
                 )),
             ),
-            Event::Inbound(Ok(None)) => Flow::End(Outcome::Stopped, None),
+            Event::Inbound(Ok(None)) => run.half_closed().await,
             Event::Inbound(Err(status)) if !run.session().done() => {
                 tracing::warn!(session = run.session().id(), %status, "stream dropped; the session waits for its robot to resume");
                 Flow::Park

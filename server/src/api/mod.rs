@@ -64,6 +64,8 @@ pub struct AppState {
     pub principals: Arc<Principals>,
     /// Operational figures, scraped by Prometheus.
     pub metrics: Arc<Metrics>,
+    /// What taught and sensed values must lie in.
+    pub limits: crate::graph::Limits,
     /// Flips to `true` when the server shuts down, so long-lived streams (subscriptions,
     /// execution sessions) end cleanly instead of holding the shutdown open.
     closing: tokio::sync::watch::Sender<bool>,
@@ -86,9 +88,17 @@ impl AppState {
             store: events,
             blobs: store,
             engine: None,
+            limits: crate::graph::Limits::default(),
             closing: tokio::sync::watch::channel(false).0,
             background: Background::default(),
         }
+    }
+
+    /// Checks taught and sensed values against `limits` (call before
+    /// [`AppState::with_switcher`], which hands them to execution).
+    pub fn with_limits(mut self, limits: crate::graph::Limits) -> Self {
+        self.limits = limits;
+        self
     }
 
     /// Adds the Switcher: the embedder, its cache in `cache_dir` (derived data beside the
@@ -102,11 +112,8 @@ impl AppState {
         // 2048 embeddings of about 790 KiB: at most about 1.6 GB in memory.
         let cache = Arc::new(EmbeddingCache::open(cache_dir, 2048)?);
         let trainer = Arc::new(Trainer::new(embedder, cache, self.blobs.clone(), config));
-        self.engine = Some(Arc::new(Engine::new(
-            self.tasks.clone(),
-            trainer,
-            self.blobs.clone(),
-        )));
+        let engine = Engine::new(self.tasks.clone(), trainer, self.blobs.clone());
+        self.engine = Some(Arc::new(engine.with_limits(self.limits)));
         Ok(self)
     }
 }

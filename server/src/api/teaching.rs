@@ -22,7 +22,7 @@ use crate::codec;
 use crate::digest::Digest;
 use crate::frame::check_frame;
 use crate::graph::{
-    validate_samples, AnomalyId, BranchIds, Command, DsId, PartId, Recording, RecordingId,
+    validate_samples_within, AnomalyId, BranchIds, Command, DsId, PartId, Recording, RecordingId,
     Recovery, Sample,
 };
 use crate::tasks::CommandMeta;
@@ -121,7 +121,10 @@ struct Upload {
     frames: BTreeMap<Digest, Vec<u8>>,
 }
 
-async fn receive(mut stream: Streaming<RecordingChunk>) -> Result<Upload, Status> {
+async fn receive(
+    mut stream: Streaming<RecordingChunk>,
+    limits: &crate::graph::Limits,
+) -> Result<Upload, Status> {
     let header = match stream.message().await? {
         Some(RecordingChunk {
             chunk: Some(Chunk::Header(h)),
@@ -181,7 +184,7 @@ async fn receive(mut stream: Streaming<RecordingChunk>) -> Result<Upload, Status
             frame,
         });
     }
-    validate_samples(&samples).map_err(graph_status)?;
+    validate_samples_within(&samples, limits).map_err(graph_status)?;
     Ok(Upload {
         header,
         samples,
@@ -244,7 +247,7 @@ impl teaching_server::Teaching for TeachingService {
         req: Request<Streaming<RecordingChunk>>,
     ) -> Result<Response<Graph>, Status> {
         let actor = actor_of(&req)?;
-        let upload = receive(req.into_inner()).await?;
+        let upload = receive(req.into_inner(), &self.state.limits).await?;
         let (anomaly, new_ds, tail) = (
             upload.header.anomaly.clone(),
             upload.header.new_ds.clone(),
@@ -276,7 +279,7 @@ impl teaching_server::Teaching for TeachingService {
         req: Request<Streaming<RecordingChunk>>,
     ) -> Result<Response<Graph>, Status> {
         let actor = actor_of(&req)?;
-        let upload = receive(req.into_inner()).await?;
+        let upload = receive(req.into_inner(), &self.state.limits).await?;
         self.commit(actor, upload, |recording, part| {
             Ok(Command::RecordRollout { recording, part })
         })

@@ -90,6 +90,16 @@ pub enum ExecError {
         /// Why.
         source: crate::graph::PoseError,
     },
+    /// A frame of another size than the task's.
+    #[error("observation {seq}: the frame is {}×{}, but the task was taught with {}×{} frames: stream the camera the task was taught with, at its resolution", got.0, got.1, want.0, want.1)]
+    FrameSize {
+        /// The observation.
+        seq: u64,
+        /// Its frame's width and height.
+        got: (u32, u32),
+        /// The task's.
+        want: (u32, u32),
+    },
     /// A gripper value out of range.
     #[error(
         "observation {seq}: gripper is {value}; send 0 (open) .. 1 (closed), or a width in metres"
@@ -204,6 +214,9 @@ pub struct Session {
     quiet: Vec<PartId>,
     paused: bool,
     anomalies: u32,
+    /// The size of the task's frames (its first demonstration's), which every observed
+    /// frame must have; `None` where it could not be read.
+    frame_size: Option<(u32, u32)>,
     /// Events in the session's record so far: the next one's stream version.
     logged: u64,
     /// Steps not yet in the record, with their frames, and when the first of them was taken.
@@ -294,6 +307,8 @@ pub struct Engine {
     sessions: Mutex<HashMap<String, resume::Slot>>,
     /// The anomalies attached sessions wait on, for teachers to answer.
     answers: Answers,
+    /// What observations must lie in.
+    limits: crate::graph::Limits,
 }
 
 fn cmd_meta(command_id: String, actor: &str, session: &str) -> CommandMeta {
@@ -318,7 +333,14 @@ impl Engine {
             schema: Schema::seeswitch(),
             sessions: Mutex::default(),
             answers: Answers::default(),
+            limits: crate::graph::Limits::default(),
         }
+    }
+
+    /// The same engine, checking observations against `limits`.
+    pub fn with_limits(mut self, limits: crate::graph::Limits) -> Self {
+        self.limits = limits;
+        self
     }
 
     /// The anomalies sessions wait on, and the way teachers' answers reach them.
@@ -412,6 +434,7 @@ impl Engine {
             }
         }
         let epsilon = config.epsilon;
+        let frame_size = self.frame_size(&graph, &trajectories)?;
         let policy = Policy::new(graph, trajectories, config)?;
         self.attach_new(session)?;
         let mut s = Session {
@@ -429,6 +452,7 @@ impl Engine {
             quiet: Vec::new(),
             paused: false,
             anomalies: 0,
+            frame_size,
             logged: 0,
             unlogged: Vec::new(),
             chunk_since: None,
@@ -528,6 +552,28 @@ impl Engine {
         Ok(m)
     }
 
+    /// The size of the frames `g` was taught with: its root demonstration's first frame.
+    fn frame_size(
+        &self,
+        g: &TaskGraph,
+        trajectories: &HashMap<RecordingId, Arc<Vec<Sample>>>,
+    ) -> Result<Option<(u32, u32)>, ExecError> {
+        let first = g
+            .root()
+            .and_then(|root| g.part(root))
+            .and_then(|p| trajectories.get(&p.recording))
+            .and_then(|t| t.first());
+        let Some(sample) = first else {
+            return Ok(None);
+        };
+        let Some(bytes) = self.blobs.get_blob(&sample.frame)? else {
+            return Ok(None);
+        };
+        Ok(crate::frame::check_header(&bytes)
+            .ok()
+            .map(|i| (i.width, i.height)))
+    }
+
     /// Loads what the session will need (the root part's monitor) before the robot moves, so
     /// the first observations do not wait for it.
     pub fn warm_up(&self, s: &Session) -> Result<(), ExecError> {
@@ -555,11 +601,22 @@ impl Engine {
                 want: s.next_seq,
             });
         }
-        check_frame(&o.frame).map_err(|source| ExecError::Frame { seq: o.seq, source })?;
-        o.pose
-            .validate()
+        let info =
+            check_frame(&o.frame).map_err(|source| ExecError::Frame { seq: o.seq, source })?;
+        if let Some(want) = s
+            .frame_size
+            .filter(|&want| want != (info.width, info.height))
+        {
+            return Err(ExecError::FrameSize {
+                seq: o.seq,
+                got: (info.width, info.height),
+                want,
+            });
+        }
+        self.limits
+            .check_pose(&o.pose)
             .map_err(|source| ExecError::Pose { seq: o.seq, source })?;
-        if !crate::graph::limits::gripper_in_range(o.gripper) {
+        if !self.limits.gripper_in_range(o.gripper) {
             return Err(ExecError::Gripper {
                 seq: o.seq,
                 value: o.gripper,

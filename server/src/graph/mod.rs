@@ -38,10 +38,11 @@ pub use diff::{
 pub use error::GraphError;
 pub use event::TaskEvent;
 pub use id::{quoted, AnomalyId, DsId, InvalidId, PartId, RecordingId, TaskId, MAX_ID_LEN};
+pub use limits::Limits;
 pub use part::SkillPart;
 pub use pose::{Pose, PoseError, UNIT_QUATERNION_TOLERANCE};
 pub use recording::{Modality, Recording};
 pub use retraining::Retraining;
-pub use sample::{validate_samples, Sample};
+pub use sample::{validate_samples, validate_samples_within, Sample};
 pub use task::TaskGraph;
 pub use variant::{SkillVariant, TracePoint};

@@ -25,12 +25,14 @@ pub enum PoseError {
         value: f64,
     },
     /// A position coordinate outside the workspace box.
-    #[error("{field} is {value} m, outside the workspace (±{} m of the base frame): send positions in metres, base frame", super::limits::WORKSPACE_HALF_EXTENT_M)]
+    #[error("{field} is {value} m, outside the workspace (±{limit} m of the base frame): send positions in metres, base frame")]
     OutsideWorkspace {
         /// Which coordinate, e.g. "position[0]".
         field: String,
         /// Its value.
         value: f64,
+        /// The workspace's half-extent.
+        limit: f64,
     },
     /// The orientation is not a unit quaternion.
     #[error("quaternion norm is {norm:.6}, expected 1 ± {UNIT_QUATERNION_TOLERANCE}")]
@@ -46,8 +48,15 @@ impl Pose {
         self.orientation.iter().map(|x| x * x).sum::<f64>().sqrt()
     }
 
-    /// Checks every coordinate is finite and the orientation is a unit quaternion.
+    /// Checks the pose against the default [`super::limits::Limits`]: finite, a unit
+    /// quaternion, inside the workspace.
     pub fn validate(&self) -> Result<(), PoseError> {
+        super::limits::Limits::default().check_pose(self)
+    }
+
+    /// Finite coordinates and a unit quaternion (what every pose must be, whatever the
+    /// workspace).
+    pub fn validate_shape(&self) -> Result<(), PoseError> {
         let named = self
             .position
             .iter()
@@ -62,15 +71,6 @@ impl Pose {
         for (field, value) in named {
             if !value.is_finite() {
                 return Err(PoseError::NonFinite { field, value });
-            }
-        }
-        for (i, value) in self.position.iter().enumerate() {
-            if !super::limits::in_workspace(*value) {
-                let field = format!("position[{i}]");
-                return Err(PoseError::OutsideWorkspace {
-                    field,
-                    value: *value,
-                });
             }
         }
         let norm = self.quaternion_norm();

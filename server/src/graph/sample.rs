@@ -11,7 +11,7 @@ pub struct Sample {
     /// End-effector pose.
     pub pose: Pose,
     /// Gripper state (0 open .. 1 closed, or a width in metres): in
-    /// [`super::limits::GRIPPER_RANGE`].
+    /// the range of [`super::limits::Limits`].
     pub gripper: f64,
     /// Digest of the encoded eye-in-hand frame in the blob store.
     pub frame: Digest,
@@ -21,6 +21,14 @@ pub struct Sample {
 /// unit quaternion, finite gripper, and `t` numbering the samples 0, 1, 2, ... without gaps
 /// (the domain addresses samples by index, so `t` must agree with it).
 pub fn validate_samples(samples: &[Sample]) -> Result<(), GraphError> {
+    validate_samples_within(samples, &super::limits::Limits::default())
+}
+
+/// [`validate_samples`] against `limits` (a deployment's workspace and gripper range).
+pub fn validate_samples_within(
+    samples: &[Sample],
+    limits: &super::limits::Limits,
+) -> Result<(), GraphError> {
     if samples.is_empty() {
         return Err(GraphError::EmptyTrajectory);
     }
@@ -28,10 +36,10 @@ pub fn validate_samples(samples: &[Sample]) -> Result<(), GraphError> {
         if s.t as usize != i {
             return Err(GraphError::SampleOutOfOrder { sample: i, t: s.t });
         }
-        s.pose
-            .validate()
+        limits
+            .check_pose(&s.pose)
             .map_err(|source| GraphError::BadPose { sample: i, source })?;
-        if !super::limits::gripper_in_range(s.gripper) {
+        if !limits.gripper_in_range(s.gripper) {
             return Err(GraphError::NonFiniteGripper {
                 sample: i,
                 value: s.gripper,
