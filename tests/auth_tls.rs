@@ -474,8 +474,8 @@ async fn a_robot_with_only_its_certificate_executes_and_its_session_is_recorded_
 /// gets no directive after the revocation.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn revocation_ends_the_open_streams_of_the_revoked() {
-    use common::kinematic::{frame, open, taught, x_at};
-    use pb::{execute_request::Msg, ExecuteRequest, Observation};
+    use common::kinematic::{observation, open, taught};
+    use pb::{execute_request::Msg, ExecuteRequest};
     let (server, _teacher) = taught(20).await;
     let revoke = |name: &str| {
         server
@@ -524,15 +524,7 @@ async fn revocation_ends_the_open_streams_of_the_revoked() {
         .await
         .unwrap()
         .into_inner();
-    let observe = |seq: u64| ExecuteRequest {
-        msg: Some(Msg::Observation(Observation {
-            seq,
-            frame: frame(0, seq as f32),
-            position: vec![x_at(seq as f64), 0.0, 0.3],
-            orientation: vec![0.0, 1.0, 0.0, 0.0],
-            gripper: 0.0,
-        })),
-    };
+    let observe = |seq: u64| observation(0, seq);
     tx.send(observe(0)).await.unwrap();
     assert!(directives.message().await.unwrap().is_some());
     revoke("robot:arm-1");

@@ -106,23 +106,14 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     // decision states stay as they were.
     use prost::Message;
     use seeswitch_proto::v1::{
-        execute_request::Msg, ExecuteRequest, Observation, SwitcherRetrained, UserCommand,
-        UserCommandKind,
+        execute_request::Msg, ExecuteRequest, SwitcherRetrained, UserCommand, UserCommandKind,
     };
     let before = teacher
         .graph("peg", seeswitch_client::GraphAt::Latest)
         .await
         .unwrap();
     let req = |m| ExecuteRequest { msg: Some(m) };
-    let obs = |seq: u64| {
-        req(Msg::Observation(Observation {
-            seq,
-            frame: frame(0, seq as f32),
-            position: vec![x_at(seq as f64), 0.0, 0.3],
-            orientation: vec![0.0, 1.0, 0.0, 0.0],
-            gripper: 0.0,
-        }))
-    };
+    let obs = |seq: u64| observation(0, seq);
     let command = |kind: UserCommandKind| req(Msg::Command(UserCommand { kind: kind as i32 }));
     let flag_after = t as u64 + 2;
     // A session that flags the view inside the window and then approves it.
@@ -360,22 +351,12 @@ async fn bad_execution_input_gets_a_clear_status_and_the_store_stays_consistent(
 /// Teaching reaches the waiting robot and is recorded as the teacher's.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn only_a_teacher_answers_an_anomaly_and_the_answer_reaches_the_robot() {
-    use seeswitch_proto::v1::{
-        execute_request::Msg, ExecuteRequest, Observation, UserCommand, UserCommandKind,
-    };
+    use seeswitch_proto::v1::{execute_request::Msg, ExecuteRequest, UserCommand, UserCommandKind};
     use seeswitch_server::store::{Direction, EventStore};
     let (server, _teacher) = taught(40).await;
     let req = |m| ExecuteRequest { msg: Some(m) };
     let mut requests = vec![req(Msg::Open(open("robot-approves")))];
-    requests.extend((0..REVEAL as u64 + 6).map(|seq| {
-        req(Msg::Observation(Observation {
-            seq,
-            frame: frame(1, seq as f32),
-            position: vec![x_at(seq as f64), 0.0, 0.3],
-            orientation: vec![0.0, 1.0, 0.0, 0.0],
-            gripper: 0.0,
-        }))
-    }));
+    requests.extend((0..REVEAL as u64 + 6).map(|seq| observation(1, seq)));
     requests.push(req(Msg::Command(UserCommand {
         kind: UserCommandKind::Approve as i32,
     })));

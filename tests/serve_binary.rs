@@ -246,9 +246,9 @@ async fn idle_subscribers_and_large_reads_of_large_events_stay_within_a_memory_b
 /// longer stuck.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_session_survives_kill_9_of_the_server_and_is_closed_with_what_it_executed() {
-    use common::kinematic::{frame, x_at};
+    use common::kinematic::observation;
     use seeswitch_migrations::Schema;
-    use seeswitch_proto::v1::{execute_request::Msg, ExecuteRequest, Observation};
+    use seeswitch_proto::v1::{execute_request::Msg, ExecuteRequest};
     use seeswitch_server::execution::record::Outcome;
     use seeswitch_server::store::SledStore;
 
@@ -292,14 +292,7 @@ async fn a_session_survives_kill_9_of_the_server_and_is_closed_with_what_it_exec
         .into_inner();
     let executed = 30u64;
     for seq in 0..executed {
-        let obs = Observation {
-            seq,
-            frame: frame(0, seq as f32),
-            position: vec![x_at(seq as f64), 0.0, 0.3],
-            orientation: vec![0.0, 1.0, 0.0, 0.0],
-            gripper: 0.0,
-        };
-        tx.send(req(Msg::Observation(obs))).await.unwrap();
+        tx.send(observation(0, seq)).await.unwrap();
         let d = directives.message().await.unwrap().expect("a directive");
         assert_eq!(d.seq, seq);
     }

@@ -325,22 +325,13 @@ async fn futures_join<T>(tasks: Vec<tokio::task::JoinHandle<T>>) -> Vec<T> {
 /// parked like any dropped connection, not ended as stopped: it can resume it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_cancelled_call_parks_the_session_for_a_resume() {
-    use pb::{execute_request::Msg, ExecuteRequest, Observation};
+    use pb::{execute_request::Msg, ExecuteRequest};
     let (server, _teacher) = taught(30).await;
     let robot = server.robot("arm-1");
     let connect = || async {
         pb::execution_client::ExecutionClient::new(seeswitch_client::connect(&robot).await.unwrap())
     };
     let req = |m| ExecuteRequest { msg: Some(m) };
-    let observe = |seq: u64| {
-        req(Msg::Observation(Observation {
-            seq,
-            frame: frame(0, seq as f32),
-            position: vec![x_at(seq as f64), 0.0, 0.3],
-            orientation: vec![0.0, 1.0, 0.0, 0.0],
-            gripper: 0.0,
-        }))
-    };
     let (tx, rx) = tokio::sync::mpsc::channel(4);
     tx.send(req(Msg::Open(open("cancelled")))).await.unwrap();
     let mut directives = connect()
@@ -350,7 +341,7 @@ async fn a_cancelled_call_parks_the_session_for_a_resume() {
         .unwrap()
         .into_inner();
     for seq in 0..3 {
-        tx.send(observe(seq)).await.unwrap();
+        tx.send(observation(0, seq)).await.unwrap();
         directives.message().await.unwrap().unwrap();
     }
     drop(tx);

@@ -21,6 +21,21 @@ pub fn x_at(t: f64) -> f64 {
     0.4 + 0.002 * t
 }
 
+/// Observation `seq` of a robot standing where the demonstration was at task time `seq`,
+/// seeing `scene`: what a kinematic robot streams when every directive advances.
+pub fn observation(scene: usize, seq: u64) -> seeswitch_proto::v1::ExecuteRequest {
+    use seeswitch_proto::v1::{execute_request::Msg, ExecuteRequest, Observation};
+    ExecuteRequest {
+        msg: Some(Msg::Observation(Observation {
+            seq,
+            frame: frame(scene, seq as f32),
+            position: vec![x_at(seq as f64), 0.0, 0.3],
+            orientation: vec![0.0, 1.0, 0.0, 0.0],
+            gripper: 0.0,
+        })),
+    }
+}
+
 /// A robot that reaches every reference; it sees scene `scene` of the board.
 pub struct Kinematic {
     /// The scene the camera sees.
