@@ -195,8 +195,17 @@ async fn idle_subscribers_and_large_reads_of_large_events_stay_within_a_memory_b
     );
     server.wait_listening(port);
     let at = Endpoint::new(format!("http://127.0.0.1:{port}"), &auditor);
+    // Idle, with the store's cache warm: one reader pages through the whole log first, so
+    // what is measured next is what the readers themselves cost.
     let mut warm = seeswitch_client::HistoryClient::connect(&at).await.unwrap();
-    warm.read_all(0, 1).await.unwrap();
+    let mut from = 0;
+    loop {
+        let (page, head) = warm.read_all(from, 0).await.unwrap();
+        from += page.len() as u64;
+        if page.is_empty() || from >= head {
+            break;
+        }
+    }
     let (idle, _) = rss(server.0.id());
 
     // 60 subscribers from the start of the log that never read, and 4 reads of it all.

@@ -1,13 +1,16 @@
 //! Pages of the log bounded in **bytes** as well as in events: what a reader that serves
 //! other people (History's reads, subscriptions) takes from the store at once, so memory
 //! does not grow with the size of events. A page always holds at least one event (a single
-//! event larger than the budget is still readable), and never reads more than one small
-//! chunk past its budget.
+//! event larger than the budget is still readable), and reads past its budget by at most one
+//! small chunk, sized from the events already read (two at first, so a log of large events
+//! costs a reader two of them, not sixteen).
 
 use super::{Direction, EventStore, RecordedEvent, StoreError};
 
-/// Events read from the store per chunk while a page fills.
+/// Most events read from the store per chunk while a page fills.
 const CHUNK: usize = 16;
+/// Events in the first chunk, before their size is known.
+const FIRST_CHUNK: usize = 2;
 
 /// Bytes an event holds in memory, roughly: its payload and its strings.
 pub fn event_bytes(e: &RecordedEvent) -> usize {
@@ -28,8 +31,8 @@ pub fn read_all_within(
     max: usize,
     max_bytes: usize,
 ) -> Result<Vec<RecordedEvent>, StoreError> {
-    fill(max, max_bytes, |done| {
-        store.read_all(from + done as u64, CHUNK)
+    fill(max, max_bytes, |done, n| {
+        store.read_all(from + done as u64, n)
     })
 }
 
@@ -43,7 +46,7 @@ pub fn read_stream_within(
     max: usize,
     max_bytes: usize,
 ) -> Result<Vec<RecordedEvent>, StoreError> {
-    fill(max, max_bytes, |done| {
+    fill(max, max_bytes, |done, n| {
         let at = match direction {
             Direction::Forward => from + done as u64,
             // Backward from `from`: past the first version there is nothing more to read.
@@ -52,21 +55,23 @@ pub fn read_stream_within(
                 None => return Ok(Vec::new()),
             },
         };
-        store.read_stream(stream, at, direction, CHUNK)
+        store.read_stream(stream, at, direction, n)
     })
 }
 
-/// Takes chunks from `read` (given how many events the page has) until the page is full.
+/// Takes chunks from `read` (given how many events the page has, and how many to read)
+/// until the page is full.
 fn fill(
     max: usize,
     max_bytes: usize,
-    mut read: impl FnMut(usize) -> Result<Vec<RecordedEvent>, StoreError>,
+    mut read: impl FnMut(usize, usize) -> Result<Vec<RecordedEvent>, StoreError>,
 ) -> Result<Vec<RecordedEvent>, StoreError> {
     let mut page = Vec::new();
     let mut bytes = 0usize;
     while page.len() < max {
-        let chunk = read(page.len())?;
-        let short = chunk.len() < CHUNK;
+        let n = next_chunk(page.len(), bytes, max_bytes).min(max - page.len());
+        let chunk = read(page.len(), n)?;
+        let short = chunk.len() < n;
         for e in chunk {
             let size = event_bytes(&e);
             if page.len() == max || (!page.is_empty() && bytes + size > max_bytes) {
@@ -80,6 +85,15 @@ fn fill(
         }
     }
     Ok(page)
+}
+
+/// How many events to read next: as many as the budget left holds at the mean size so far.
+fn next_chunk(events: usize, bytes: usize, max_bytes: usize) -> usize {
+    if events == 0 {
+        return FIRST_CHUNK;
+    }
+    let mean = (bytes / events).max(1);
+    (max_bytes.saturating_sub(bytes) / mean).clamp(1, CHUNK)
 }
 
 #[cfg(test)]
