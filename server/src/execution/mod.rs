@@ -601,8 +601,9 @@ impl Engine {
                 want: s.next_seq,
             });
         }
-        let info =
-            check_frame(&o.frame).map_err(|source| ExecError::Frame { seq: o.seq, source })?;
+        // The header here; the pixels once, below, by whichever step decodes them.
+        let frame_error = |source| ExecError::Frame { seq: o.seq, source };
+        let info = crate::frame::check_header(&o.frame).map_err(frame_error)?;
         if let Some(want) = s
             .frame_size
             .filter(|&want| want != (info.width, info.height))
@@ -622,14 +623,32 @@ impl Engine {
                 value: o.gripper,
             });
         }
+        let holding = s.paused || s.pending.is_some();
+        let embedding = if holding {
+            check_frame(&o.frame).map_err(frame_error)?;
+            None
+        } else {
+            // The Switcher decodes under the boundary's limits: a frame it cannot decode is
+            // the robot's, like any other bad frame.
+            let embedded = self
+                .trainer
+                .embedder()
+                .embed(&[&o.frame])
+                .map_err(|e| match e {
+                    SwitcherError::Undecodable(why) => {
+                        frame_error(FrameError::Pixels(info.format, why))
+                    }
+                    e => e.into(),
+                })?;
+            embedded.into_iter().next()
+        };
         s.next_seq += 1;
-        if s.paused || s.pending.is_some() {
+        let Some(embedding) = embedding else {
             return Ok(hold(s, &o, started));
-        }
+        };
         let g = s.policy.graph().clone();
         let t = s.policy.t();
         let active = s.policy.active().clone();
-        let embedding = self.trainer.embedder().embed(&[&o.frame])?.remove(0);
 
         let mut out = Judgement {
             verdict: Verdict::Continue,
