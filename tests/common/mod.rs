@@ -41,6 +41,15 @@ impl Server {
 
     /// A server listening with `options` (TLS, limits).
     pub async fn start_with(switcher: bool, options: ServeOptions) -> Server {
+        let config = switcher.then(seeswitch_server::switcher::SwitcherConfig::default);
+        Self::start_configured(config, options).await
+    }
+
+    /// A server with the Switcher configured by `switcher` (none: no Switcher).
+    pub async fn start_configured(
+        switcher: Option<seeswitch_server::switcher::SwitcherConfig>,
+        options: ServeOptions,
+    ) -> Server {
         // Server logs go to the test's output (shown on failure, or with --nocapture).
         let _ = tracing_subscriber::fmt()
             .with_env_filter(
@@ -53,14 +62,14 @@ impl Server {
         let store =
             Arc::new(SledStore::open(dir.path().join("store"), StoreOptions::default()).unwrap());
         let mut state = AppState::new(store.clone());
-        if switcher {
+        if let Some(config) = switcher {
             let embedder = seeswitch_server::switcher::Embedder::from_env(2)
                 .unwrap_or_else(|e| panic!("this test needs the real model: {e}"));
             state = state
                 .with_switcher(
                     Arc::new(embedder),
                     &dir.path().join("embeddings"),
-                    Default::default(),
+                    config,
                 )
                 .unwrap();
         }
@@ -132,6 +141,19 @@ impl Server {
     pub async fn stop(mut self) {
         let _ = self.stop.take().unwrap().send(());
         self.task.take().unwrap().await.unwrap().unwrap();
+    }
+
+    /// Stops the server, closes its store, and hands over its directory (kept while the
+    /// returned value lives).
+    pub async fn stop_keeping_dir(mut self) -> tempfile::TempDir {
+        let _ = self.stop.take().unwrap().send(());
+        self.task.take().unwrap().await.unwrap().unwrap();
+        let Server {
+            store, state, dir, ..
+        } = self;
+        drop(state);
+        drop(store);
+        dir
     }
 }
 
