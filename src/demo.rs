@@ -24,11 +24,11 @@ use anyhow::{bail, Context};
 use seeswitch_client::{Answer, Endpoint, ExecutionReport, Executor, Supervisor, TeachClient};
 use seeswitch_proto::v1::{AnomalyRequest, ExecuteOpen, RecordingHeader, TeachingModality};
 use seeswitch_server::principals::{Principals, Role};
-use seeswitch_server::store::{SledStore, StoreOptions};
 use seeswitch_sim::{
     BoardState, Demonstrator, NoiseConfig, SceneConfig, Sim, SimError, SimSample, Slot, Task,
     VariationConfig,
 };
+use seeswitch_store::{SledStore, StoreOptions};
 
 use crate::sim_robot::{peg_board, probe_board, samples, SimRobot};
 

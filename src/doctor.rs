@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use seeswitch_server::switcher::synth::{board_scene, png, render};
+use seeswitch_switcher::synth::{board_scene, png, render};
 
 use crate::switcher_files::{default_threads, SwitcherFiles, BUILT_DEPS};
 

@@ -5,10 +5,10 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use anyhow::Context;
-use seeswitch_server::graph::windows::cluster_offsets;
-use seeswitch_server::graph::{ds_window_datasets, DsWindowDataset, TaskGraph};
+use seeswitch_domain::graph::windows::cluster_offsets;
+use seeswitch_domain::graph::{ds_window_datasets, DsWindowDataset, TaskGraph};
 use seeswitch_server::projection::{AsOf, Projection};
-use seeswitch_server::store::EventStore;
+use seeswitch_store::EventStore;
 use serde::Serialize;
 
 use crate::store_cmd::open_existing;

@@ -8,8 +8,8 @@ use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use seeswitch_server::import::folder::{import_folder, ImportProgress, ImportStage};
 use seeswitch_server::projection::Projection;
-use seeswitch_server::store::{EventStore, SledStore, StoreOptions};
 use seeswitch_server::tasks::Tasks;
+use seeswitch_store::{EventStore, SledStore, StoreOptions};
 
 /// Import subcommands.
 #[derive(clap::Subcommand)]

@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use seeswitch_server::principals::{now_us, PrincipalCommand, Principals, Role, LOCAL_ACTOR};
-use seeswitch_server::store::{EventStore, SledStore, StoreOptions};
+use seeswitch_store::{EventStore, SledStore, StoreOptions};
 
 /// `principal` subcommands.
 #[derive(clap::Subcommand)]

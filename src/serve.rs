@@ -8,10 +8,10 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::Context;
+use seeswitch_domain::graph::Limits;
 use seeswitch_server::api::{AppState, CallLimits, ServeOptions, TlsFiles};
-use seeswitch_server::graph::Limits;
-use seeswitch_server::store::{EventStore, SledStore, StoreOptions};
-use seeswitch_server::switcher::SwitcherConfig;
+use seeswitch_store::{EventStore, SledStore, StoreOptions};
+use seeswitch_switcher::SwitcherConfig;
 
 use crate::switcher_files::{default_threads, Named, SwitcherFiles};
 

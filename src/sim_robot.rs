@@ -6,7 +6,7 @@ use seeswitch_sim::{RgbImage, Sim, SimError, SimSample};
 
 /// Encodes a simulator frame as PNG (what the robot streams).
 pub fn png(img: &RgbImage) -> anyhow::Result<Vec<u8>> {
-    Ok(seeswitch_server::frame::encode_png(
+    Ok(seeswitch_switcher::frame::encode_png(
         img.width(),
         img.height(),
         3,

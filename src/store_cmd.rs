@@ -8,14 +8,14 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use rand::{Rng, SeedableRng};
+use seeswitch_digest::Digest;
+use seeswitch_domain::graph::{Modality, PartId, Recording, RecordingId, TaskEvent};
 use seeswitch_migrations::Schema;
 use seeswitch_server::codec::{self, Envelope};
-use seeswitch_server::digest::Digest;
-use seeswitch_server::graph::{Modality, PartId, Recording, RecordingId, TaskEvent};
 use seeswitch_server::principals;
 use seeswitch_server::projection::{every_core, Projection};
-use seeswitch_server::store::backup;
-use seeswitch_server::store::{
+use seeswitch_store::backup;
+use seeswitch_store::{
     verify, BlobStore, EventStore, ExpectedVersion, RecordedEvent, SledStore, StoreOptions,
 };
 

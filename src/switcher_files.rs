@@ -8,8 +8,8 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use seeswitch_server::switcher::embed::{MODEL_VAR, ORT_DYLIB_VAR};
-use seeswitch_server::switcher::{Embedder, EmbedderConfig};
+use seeswitch_switcher::embed::{MODEL_VAR, ORT_DYLIB_VAR};
+use seeswitch_switcher::{Embedder, EmbedderConfig};
 
 /// The `.deps/` folder of the checkout this binary was built from.
 pub const BUILT_DEPS: &str = env!("SEESWITCH_BUILT_DEPS");

@@ -13,7 +13,7 @@ use seeswitch_client::{
 use seeswitch_proto::v1 as pb;
 use seeswitch_server::api::{ServeOptions, TlsFiles};
 use seeswitch_server::principals::{now_us, PrincipalCommand, Role};
-use seeswitch_server::store::{Direction, EventStore};
+use seeswitch_store::{Direction, EventStore};
 
 /// Certificates for 127.0.0.1 and client certificates of `robot:arm-1`, `teacher:alice` and
 /// `robot:ghost` (a principal no server here knows), made by the CLI.

@@ -14,7 +14,7 @@ use seeswitch_proto::v1 as pb;
 use seeswitch_server::api::{graph_to_pb, ServeOptions};
 use seeswitch_server::principals::Role;
 use seeswitch_server::projection::{AsOf, Projection};
-use seeswitch_server::store::{Direction, EventStore, SledStore, StoreOptions};
+use seeswitch_store::{Direction, EventStore, SledStore, StoreOptions};
 
 const WRITERS: usize = 4;
 

@@ -8,8 +8,8 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use rand::{Rng, SeedableRng};
-use seeswitch_server::digest::Digest;
-use seeswitch_server::store::{verify, BlobStore, EventStore, SledStore, StoreOptions};
+use seeswitch_digest::Digest;
+use seeswitch_store::{verify, BlobStore, EventStore, SledStore, StoreOptions};
 
 const CYCLES: usize = 20;
 

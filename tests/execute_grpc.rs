@@ -176,8 +176,8 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     // One more Refine, and the server stops at once: a stopping server waits for the
     // retraining it started, so its classifier is in the log when `stop` returns (without
     // `Background::drain` in `serve_with`, this count is one short).
-    let retrainings = |store: &seeswitch_server::store::SledStore| {
-        use seeswitch_server::store::{Direction, EventStore};
+    let retrainings = |store: &seeswitch_store::SledStore| {
+        use seeswitch_store::{Direction, EventStore};
         let all = store
             .read_stream("peg", 0, Direction::Forward, usize::MAX)
             .unwrap();
@@ -319,12 +319,8 @@ async fn bad_execution_input_gets_a_clear_status_and_the_store_stays_consistent(
     let (code, msg) = status(&r);
     assert_eq!(code, tonic::Code::InvalidArgument, "{msg}");
     assert!(msg.contains("do not decode"), "{msg}");
-    let small = seeswitch_server::switcher::synth::png(&seeswitch_server::switcher::synth::render(
-        64,
-        64,
-        Some(77),
-        &[],
-    ));
+    let small =
+        seeswitch_switcher::synth::png(&seeswitch_switcher::synth::render(64, 64, Some(77), &[]));
     let r = exchange(
         &server.robot("arm-2"),
         vec![open("s-size", "peg"), obs(0, small, x_at(0.0))],
@@ -352,7 +348,7 @@ async fn bad_execution_input_gets_a_clear_status_and_the_store_stays_consistent(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn only_a_teacher_answers_an_anomaly_and_the_answer_reaches_the_robot() {
     use seeswitch_proto::v1::{execute_request::Msg, ExecuteRequest, UserCommand, UserCommandKind};
-    use seeswitch_server::store::{Direction, EventStore};
+    use seeswitch_store::{Direction, EventStore};
     let (server, _teacher) = taught(40).await;
     let req = |m| ExecuteRequest { msg: Some(m) };
     let mut requests = vec![req(Msg::Open(open("robot-approves")))];
@@ -369,7 +365,7 @@ async fn only_a_teacher_answers_an_anomaly_and_the_answer_reaches_the_robot() {
     let refused = got.last().unwrap().as_ref().unwrap_err();
     assert_eq!(refused.code(), tonic::Code::PermissionDenied, "{refused:?}");
     assert!(refused.message().contains("AnswerAnomaly"), "{refused:?}");
-    let events = |store: &seeswitch_server::store::SledStore| {
+    let events = |store: &seeswitch_store::SledStore| {
         store
             .read_stream("peg", 0, Direction::Forward, usize::MAX)
             .unwrap()

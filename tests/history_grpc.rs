@@ -4,7 +4,7 @@ mod common;
 
 use common::Server;
 use seeswitch_client::{ClientError, HistoryClient};
-use seeswitch_server::store::{EventStore, ExpectedVersion, NewEvent};
+use seeswitch_store::{EventStore, ExpectedVersion, NewEvent};
 
 fn ev(id: &str) -> NewEvent {
     NewEvent {

@@ -6,13 +6,13 @@ use std::path::Path;
 use std::process::{Command, Output};
 use std::sync::Arc;
 
-use seeswitch_server::graph::task_ds_window_datasets;
+use seeswitch_domain::graph::task_ds_window_datasets;
 use seeswitch_server::import::index::parse_index;
 use seeswitch_server::import::name::RecordingName;
 use seeswitch_server::import::npz::{encode_npz, Compression, GrayFrame, NpzWriter, Recording};
 use seeswitch_server::import::study::group_recordings;
 use seeswitch_server::projection::{AsOf, Projection};
-use seeswitch_server::store::{EventStore, SledStore, StoreOptions};
+use seeswitch_store::{EventStore, SledStore, StoreOptions};
 
 /// `shared/` lies beside the repository (also in CI, where the repo is cloned elsewhere).
 const INDEX: &str = concat!(

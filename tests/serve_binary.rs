@@ -160,7 +160,7 @@ fn rss(pid: u32) -> (u64, u64) {
 /// bytes, not in events, so it stays near its idle size.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn idle_subscribers_and_large_reads_of_large_events_stay_within_a_memory_bound() {
-    use seeswitch_server::store::{EventStore, ExpectedVersion, NewEvent, SledStore};
+    use seeswitch_store::{EventStore, ExpectedVersion, NewEvent, SledStore};
     const EVENTS: usize = 160;
     const EVENT_BYTES: usize = 512 << 10;
     let dir = tempfile::tempdir().unwrap();
@@ -256,10 +256,10 @@ async fn idle_subscribers_and_large_reads_of_large_events_stay_within_a_memory_b
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_session_survives_kill_9_of_the_server_and_is_closed_with_what_it_executed() {
     use common::kinematic::observation;
+    use seeswitch_domain::session::Outcome;
     use seeswitch_migrations::Schema;
     use seeswitch_proto::v1::{execute_request::Msg, ExecuteRequest};
-    use seeswitch_server::execution::record::Outcome;
-    use seeswitch_server::store::SledStore;
+    use seeswitch_store::SledStore;
 
     let dir = tempfile::tempdir().unwrap();
     let store = dir.path().join("store");

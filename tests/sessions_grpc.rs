@@ -9,7 +9,7 @@ use common::proxy::Proxy;
 use prost::Message;
 use seeswitch_client::{Answer, Endpoint, HistoryClient, Robot, Sensed, Supervisor, TeachClient};
 use seeswitch_proto::v1::{self as pb, AnomalyRequest, RecordingHeader};
-use seeswitch_server::store::BlobStore;
+use seeswitch_store::BlobStore;
 
 /// The kinematic robot, whose network drops when it senses for the n-th time (n in `cut_at`).
 struct Flaky<'a> {
@@ -110,7 +110,7 @@ async fn a_dropped_connection_resumes_the_session_with_nothing_lost_or_twice() {
         (recording.id.as_str(), recording.len),
         ("flaky-rollout", 30)
     );
-    let digest = seeswitch_server::digest::Digest::from_slice(&recording.trajectory).unwrap();
+    let digest = seeswitch_digest::Digest::from_slice(&recording.trajectory).unwrap();
     let blob = server
         .store
         .get_blob(&digest)

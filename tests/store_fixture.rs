@@ -74,7 +74,11 @@ async fn a_store_written_before_the_split_opens_verifies_and_replays_the_same() 
     let expected: Expected =
         serde_json::from_slice(&std::fs::read(fixture().join("expected.json")).unwrap()).unwrap();
 
-    let verify = run_ok(Command::new(bin()).args(["store", "verify", "--store"]).arg(&store));
+    let verify = run_ok(
+        Command::new(bin())
+            .args(["store", "verify", "--store"])
+            .arg(&store),
+    );
     assert!(verify.contains("OK: no faults"), "{verify}");
 
     let auditor = common::process::add_principal(&store, "auditor:fixture", &["auditor"]);
@@ -93,13 +97,15 @@ async fn a_store_written_before_the_split_opens_verifies_and_replays_the_same() 
     assert!(server.terminate().success());
 
     // The classifier's bytes decode, and encode again to the same bytes.
-    use seeswitch_server::store::{BlobStore, SledStore, StoreOptions};
+    use seeswitch_store::{BlobStore, SledStore, StoreOptions};
     let opened = SledStore::open(&store, StoreOptions::default()).unwrap();
     for digest in expected.classifiers.values() {
-        let digest: seeswitch_server::digest::Digest = digest.parse().unwrap();
-        let bytes = opened.get_blob(&digest).unwrap().expect("the classifier's blob");
-        let classifier =
-            seeswitch_server::switcher::TrainedClassifier::from_bytes(&bytes).unwrap();
+        let digest: seeswitch_digest::Digest = digest.parse().unwrap();
+        let bytes = opened
+            .get_blob(&digest)
+            .unwrap()
+            .expect("the classifier's blob");
+        let classifier = seeswitch_switcher::TrainedClassifier::from_bytes(&bytes).unwrap();
         assert_eq!(classifier.to_bytes(), bytes);
     }
 }
@@ -122,7 +128,7 @@ fn raise(command: &str, anomaly: &str, part: &str, t: u32) -> RaiseAnomalyReques
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "writes the checked-in fixture"]
 async fn write_store_fixture() {
-    use seeswitch_server::switcher::{Method, SwitcherConfig};
+    use seeswitch_switcher::{Method, SwitcherConfig};
     let config = SwitcherConfig {
         method: Method::Attn,
         ..SwitcherConfig::default()
@@ -135,7 +141,10 @@ async fn write_store_fixture() {
         .record_demonstration(header(TASK, "c1", "d0", "s0"), samples(60, 1))
         .await
         .unwrap();
-    teach.raise_anomaly(raise("c2", "a1", "s0", 40)).await.unwrap();
+    teach
+        .raise_anomaly(raise("c2", "a1", "s0", 40))
+        .await
+        .unwrap();
     let confirm = AnomalyRequest {
         task: TASK.into(),
         command_id: "c3".into(),

@@ -6,7 +6,7 @@ mod common;
 use common::{samples, Server};
 use seeswitch_client::{ClientError, GraphAt, TeachClient};
 use seeswitch_proto::v1::{AnomalyRequest, RaiseAnomalyRequest, RecordingHeader, TeachingModality};
-use seeswitch_server::store::EventStore;
+use seeswitch_store::EventStore;
 use tonic::Code;
 
 fn header(command: &str, recording: &str, part: &str) -> RecordingHeader {
@@ -211,7 +211,7 @@ async fn bad_input_is_refused_with_the_right_status_and_stores_nothing() {
     // A few kB that inflate to 4 Mpx: refused from the header, before any decoding.
     let mut bomb = samples(5, 2);
     bomb[0].frame =
-        seeswitch_server::frame::encode_png(2048, 2048, 1, &vec![0; 2048 * 2048]).unwrap();
+        seeswitch_switcher::frame::encode_png(2048, 2048, 1, &vec![0; 2048 * 2048]).unwrap();
     let (k, m) = code(c.record_rollout(header("x12", "rx", "s0"), bomb).await);
     assert_eq!(k, Code::InvalidArgument, "{m}");
     assert!(m.contains("pixels"), "{m}");

@@ -7,11 +7,11 @@ use prost::Message;
 use seeswitch_migrations::Schema;
 use seeswitch_proto::v1 as pb;
 
-use crate::digest::{Digest, DigestError};
-use crate::graph::{
+use seeswitch_digest::{Digest, DigestError};
+use seeswitch_domain::graph::{
     AnomalyId, DsId, InvalidId, Modality, PartId, Pose, Recording, RecordingId, Sample, TaskEvent,
 };
-use crate::store::NewEvent;
+use seeswitch_store::NewEvent;
 
 pub mod session;
 
@@ -220,7 +220,7 @@ pub fn encode_trajectory(samples: &[Sample]) -> Vec<u8> {
 }
 
 /// The samples of a trajectory blob. Shapes are checked here; values (finite, unit
-/// quaternions) by [`validate_samples`](crate::graph::validate_samples).
+/// quaternions) by [`validate_samples`](seeswitch_domain::graph::validate_samples).
 pub fn decode_trajectory(bytes: &[u8]) -> Result<Vec<Sample>, CodecError> {
     let t = pb::Trajectory::decode(bytes).map_err(|source| CodecError::Undecodable {
         event_type: "Trajectory",
@@ -426,7 +426,7 @@ pub fn decode(event_type: &str, payload: &[u8]) -> Result<TaskEvent, CodecError>
             for (label, input) in m.labels.into_iter().zip(&m.inputs) {
                 examples.push((part(label)?, digest(input)?));
             }
-            TaskEvent::SwitcherRetrained(Box::new(crate::graph::Retraining {
+            TaskEvent::SwitcherRetrained(Box::new(seeswitch_domain::graph::Retraining {
                 ds: ds(m.ds)?,
                 method: m.method,
                 config: m.config,
@@ -506,7 +506,22 @@ fn recording_from_pb(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::graph::testkit::*;
+    use proptest::prelude::*;
+    use seeswitch_domain::graph::testkit::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+        /// Every event survives the stored form (a NaN score aside, which equals nothing).
+        #[test]
+        fn every_event_survives_the_stored_form(event in arbitrary_event()) {
+            if let TaskEvent::AnomalyRaised { score, .. } = &event {
+                prop_assume!(!score.is_nan());
+            }
+            let (ty, bytes) = encode(&event);
+            prop_assert_eq!(decode(ty, &bytes).unwrap(), event);
+        }
+    }
 
     fn every_event() -> Vec<TaskEvent> {
         vec![
@@ -566,7 +581,7 @@ mod tests {
                 part: part("s0b"),
                 recording: rec("ro"),
             },
-            TaskEvent::SwitcherRetrained(Box::new(crate::graph::Retraining {
+            TaskEvent::SwitcherRetrained(Box::new(seeswitch_domain::graph::Retraining {
                 ds: ds("d1"),
                 method: "attn".into(),
                 config: "gating=hard reduce=mean attn_keep=0.2 percentile_keep=0.1".into(),
@@ -663,7 +678,7 @@ mod tests {
 #[cfg(test)]
 mod stored_tests {
     use super::*;
-    use crate::store::{EventStore, ExpectedVersion, SledStore, StoreOptions};
+    use seeswitch_store::{EventStore, ExpectedVersion, SledStore, StoreOptions};
 
     /// The v1 wire form of `TaskCreated`, written out by hand: field 1 (name) only.
     fn task_created_v1(name: &str) -> Vec<u8> {

@@ -15,10 +15,10 @@ use seeswitch_migrations::Schema;
 use serde_json::json;
 
 use crate::codec::{self, CodecError};
-use crate::execution::record::SessionEvent;
 use crate::execution::{read_session, ExecError};
-use crate::graph::TaskEvent;
-use crate::store::{BlobStore, Direction, EventStore, StoreError};
+use seeswitch_domain::graph::TaskEvent;
+use seeswitch_domain::session::SessionEvent;
+use seeswitch_store::{BlobStore, Direction, EventStore, StoreError};
 
 /// One task timestep on the exported timeline: 50 ms (20 Hz).
 pub const TASK_PERIOD_NS: u64 = 50_000_000;
@@ -40,7 +40,7 @@ pub enum ExportError {
     Codec(#[from] CodecError),
     /// A blob the rollout references is missing.
     #[error("blob {0} of the rollout is missing from the store: run `seeswitch store verify`")]
-    MissingBlob(crate::digest::Digest),
+    MissingBlob(seeswitch_digest::Digest),
     /// Writing the MCAP failed.
     #[error("writing MCAP: {0}")]
     Mcap(#[from] mcap::McapError),

@@ -8,7 +8,7 @@ use prost::Message;
 use seeswitch_migrations::{Schema, CURRENT};
 use seeswitch_proto::v1 as pb;
 
-use crate::graph::{PartId, RecordingId, Sample, TaskId};
+use seeswitch_domain::graph::{PartId, RecordingId, Sample, TaskId};
 
 /// One fuzz target's entry: takes any bytes, must return.
 pub type Entry = fn(&[u8]);
@@ -77,7 +77,7 @@ pub fn recording_chunk(bytes: &[u8]) {
             let _ = crate::codec::modality_from_pb(h.modality);
         }
         Some(pb::recording_chunk::Chunk::Sample(s)) => {
-            if crate::frame::check_frame(&s.frame).is_err() {
+            if seeswitch_switcher::frame::check_frame(&s.frame).is_err() {
                 return;
             }
             if let Ok(pose) = crate::codec::pose_from_wire(s.position, s.orientation) {
@@ -85,9 +85,9 @@ pub fn recording_chunk(bytes: &[u8]) {
                     t: s.t,
                     pose,
                     gripper: s.gripper,
-                    frame: crate::digest::Digest::of(&s.frame),
+                    frame: seeswitch_digest::Digest::of(&s.frame),
                 };
-                let _ = crate::graph::validate_samples(&[sample]);
+                let _ = seeswitch_domain::graph::validate_samples(&[sample]);
             }
         }
         None => {}
@@ -105,7 +105,7 @@ pub fn execute_request(bytes: &[u8]) {
         }
         Some(pb::execute_request::Msg::Observation(o)) => {
             let _ = crate::codec::pose_from_wire(o.position, o.orientation);
-            let _ = crate::frame::check_frame(&o.frame);
+            let _ = seeswitch_switcher::frame::check_frame(&o.frame);
         }
         Some(pb::execute_request::Msg::Command(c)) => {
             let _ = pb::UserCommandKind::try_from(c.kind);
@@ -135,8 +135,8 @@ pub fn npz(bytes: &[u8]) {
 
 /// A frame: the header check every upload gets, then the Switcher's full decode and resize.
 pub fn frame(bytes: &[u8]) {
-    if crate::frame::check_frame(bytes).is_ok() {
-        let _ = crate::switcher::embed::preprocess(bytes);
+    if seeswitch_switcher::frame::check_frame(bytes).is_ok() {
+        let _ = seeswitch_switcher::embed::preprocess(bytes);
     }
 }
 
@@ -148,11 +148,11 @@ pub fn trajectory(bytes: &[u8]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::graph::{Pose, TaskEvent};
+    use seeswitch_domain::graph::{Pose, TaskEvent};
 
     /// Valid inputs for each target, from the real encoders: libFuzzer mutates from these.
     fn seeds() -> Vec<(&'static str, Vec<u8>)> {
-        let png = crate::frame::encode_png(16, 16, 1, &[7u8; 256]).unwrap();
+        let png = seeswitch_switcher::frame::encode_png(16, 16, 1, &[7u8; 256]).unwrap();
         let mut jpeg = Vec::new();
         image::codecs::jpeg::JpegEncoder::new(&mut jpeg)
             .encode(&[90u8; 16 * 16 * 3], 16, 16, image::ExtendedColorType::Rgb8)
@@ -186,7 +186,7 @@ mod tests {
                 orientation: [1.0, 0.0, 0.0, 0.0],
             },
             gripper: 0.0,
-            frame: crate::digest::Digest::of(&png),
+            frame: seeswitch_digest::Digest::of(&png),
         }];
         let rec = crate::import::npz::Recording {
             traj: vec![[0.4, 0.0, 0.3]; 2],
@@ -300,7 +300,7 @@ mod tests {
         for (name, bytes) in seeds() {
             match name {
                 "npz" => assert!(crate::import::npz::decode_npz(&bytes).is_ok()),
-                "frame" => assert!(crate::switcher::embed::preprocess(&bytes).is_ok()),
+                "frame" => assert!(seeswitch_switcher::embed::preprocess(&bytes).is_ok()),
                 "trajectory" => assert!(crate::codec::decode_trajectory(&bytes).is_ok()),
                 _ => {}
             }

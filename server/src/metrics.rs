@@ -8,7 +8,7 @@ use std::fmt::Write as _;
 use std::sync::atomic::{AtomicI64, AtomicU64, Ordering::Relaxed};
 use std::sync::{Arc, OnceLock};
 
-use crate::store::{
+use seeswitch_store::{
     AppendResult, Direction, EventStore, ExpectedVersion, NewEvent, RecordedEvent, StoreError,
 };
 

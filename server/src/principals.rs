@@ -17,15 +17,9 @@ use rand::RngCore;
 use seeswitch_migrations::{MigrationError, Schema};
 use seeswitch_proto::v1 as pb;
 
-use crate::store::{Direction, EventStore, ExpectedVersion, NewEvent, StoreError};
+use seeswitch_store::{Direction, EventStore, ExpectedVersion, NewEvent, StoreError};
 
-/// The stream holding every principal event. `$` marks system streams, which are not tasks.
-pub const PRINCIPALS_STREAM: &str = "$principals";
-
-/// Whether `stream` is a system stream (not a task).
-pub fn is_system_stream(stream: &str) -> bool {
-    stream.starts_with('$')
-}
+pub use seeswitch_domain::streams::{is_system_stream, PRINCIPALS_STREAM};
 
 /// Prefix of every bearer token, so a leaked one is recognisable (and greppable).
 const TOKEN_PREFIX: &str = "sst_";
@@ -1002,7 +996,7 @@ impl Principals {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::store::MemoryStore;
+    use seeswitch_store::MemoryStore;
 
     fn principals() -> (Arc<MemoryStore>, Principals) {
         let store = Arc::new(MemoryStore::default());

@@ -14,8 +14,10 @@ use std::sync::{Arc, Mutex};
 use seeswitch_migrations::Schema;
 
 use crate::codec::{self, CodecError};
-use crate::graph::{diff_events, EventMeta, GraphDiff, GraphError, TaskEvent, TaskGraph, TaskId};
-use crate::store::{try_visit_stream, Direction, EventStore, EventView, StoreError};
+use seeswitch_domain::graph::{
+    diff_events, EventMeta, GraphDiff, GraphError, TaskEvent, TaskGraph, TaskId,
+};
+use seeswitch_store::{try_visit_stream, Direction, EventStore, EventView, StoreError};
 
 /// Which state of a task to rebuild.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -12,11 +12,11 @@
 use std::sync::Arc;
 
 use crate::codec::{self, CodecError};
-use crate::digest::Digest;
-use crate::graph::{DsId, PartId, Retraining, Sample, TaskGraph};
-use crate::store::{BlobStore, StoreError};
-use crate::switcher::{
-    self, Embedder, EmbeddingCache, SwitcherConfig, SwitcherError, TrainedClassifier,
+use seeswitch_digest::Digest;
+use seeswitch_domain::graph::{DsId, PartId, Retraining, Sample, TaskGraph};
+use seeswitch_store::{BlobStore, StoreError};
+use seeswitch_switcher::{
+    Embedder, EmbeddingCache, SwitcherConfig, SwitcherError, TrainedClassifier,
 };
 
 /// Why a classifier could not be (re)built.
@@ -154,19 +154,19 @@ impl Trainer {
         }
         let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
         let embedded = self.cache.embed_frames(&self.embedder, &refs)?;
-        let labelled: Vec<switcher::Example<'_>> = examples
+        let labelled: Vec<seeswitch_switcher::Example<'_>> = examples
             .iter()
             .zip(&embedded)
             .enumerate()
             .map(|(i, ((label, d), e))| {
-                let x = switcher::Example::new(label.as_str(), *d, e);
+                let x = seeswitch_switcher::Example::new(label.as_str(), *d, e);
                 match timesteps.get(i) {
                     Some(t) => x.at(*t),
                     None => x,
                 }
             })
             .collect();
-        Ok(switcher::train(config, &labelled)?)
+        Ok(seeswitch_switcher::train(config, &labelled)?)
     }
 
     /// Trains the classifier of `ds` on the graph as it is, stores its parameters as a blob,
@@ -232,12 +232,12 @@ impl Trainer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::graph::testkit::{part, rec};
-    use crate::graph::{Command, Modality, Pose, Recording, TaskId};
     use crate::projection::{AsOf, Projection};
-    use crate::store::{EventStore, MemoryStore};
-    use crate::switcher::testutil::{frame, shared_embedder};
     use crate::tasks::{CommandMeta, Tasks};
+    use seeswitch_domain::graph::testkit::{part, rec};
+    use seeswitch_domain::graph::{Command, Modality, Pose, Recording, TaskId};
+    use seeswitch_store::{EventStore, MemoryStore};
+    use seeswitch_switcher::testutil::{frame, shared_embedder};
 
     /// A recording of `len` samples whose frames show scene `class`, stored as blobs.
     fn recording(store: &MemoryStore, id: &str, len: u32, class: usize) -> Recording {
@@ -288,14 +288,14 @@ mod tests {
                 part: part("s0"),
                 recovery: None,
             },
-            crate::graph::testkit::raise("a1", "s0", 15),
+            seeswitch_domain::graph::testkit::raise("a1", "s0", 15),
             Command::ConfirmAnomaly {
-                anomaly: crate::graph::testkit::anomaly("a1"),
-                recovery: Some(crate::graph::RecoveryDemonstration {
+                anomaly: seeswitch_domain::graph::testkit::anomaly("a1"),
+                recovery: Some(seeswitch_domain::graph::RecoveryDemonstration {
                     recording: rescue,
                     part: part("s1"),
-                    ids: crate::graph::BranchIds {
-                        ds: crate::graph::testkit::ds("d1"),
+                    ids: seeswitch_domain::graph::BranchIds {
+                        ds: seeswitch_domain::graph::testkit::ds("d1"),
                         tail: part("s0b"),
                     },
                 }),
@@ -316,7 +316,7 @@ mod tests {
             blobs,
             SwitcherConfig::default(),
         );
-        let ds = crate::graph::testkit::ds("d1");
+        let ds = seeswitch_domain::graph::testkit::ds("d1");
 
         let set = trainer.training_set(&g, &ds).unwrap();
         assert_eq!(

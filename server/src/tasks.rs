@@ -10,10 +10,10 @@ use std::sync::Arc;
 use seeswitch_migrations::Schema;
 
 use crate::codec::{self, CodecError, Envelope};
-use crate::digest::Digest;
-use crate::graph::{Command, GraphError, TaskEvent, TaskGraph, TaskId};
 use crate::projection::{AsOf, Projection, ProjectionError};
-use crate::store::{EventStore, ExpectedVersion, StoreError};
+use seeswitch_digest::Digest;
+use seeswitch_domain::graph::{Command, GraphError, TaskEvent, TaskGraph, TaskId};
+use seeswitch_store::{EventStore, ExpectedVersion, StoreError};
 
 /// Why a command was not carried out. Nothing was appended in any case.
 #[derive(Debug, thiserror::Error)]
@@ -231,7 +231,7 @@ impl Tasks {
         let back = self.store.read_stream(
             task.as_str(),
             latest.saturating_sub(1),
-            crate::store::Direction::Backward,
+            seeswitch_store::Direction::Backward,
             256,
         )?;
         let Some(first) = back.iter().find(|e| e.event.id == first_id) else {
@@ -295,8 +295,8 @@ impl Tasks {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::graph::testkit::*;
-    use crate::store::{ExpectedVersion, MemoryStore, NewEvent, SledStore, StoreOptions};
+    use seeswitch_domain::graph::testkit::*;
+    use seeswitch_store::{ExpectedVersion, MemoryStore, NewEvent, SledStore, StoreOptions};
 
     fn meta(id: &str, expected: Option<u64>) -> CommandMeta {
         CommandMeta {
@@ -348,7 +348,7 @@ mod tests {
 
         // Every version, from every snapshot interval, equals a plain fold of the log prefix.
         let log: Vec<TaskEvent> = store
-            .read_stream("task-1", 0, crate::store::Direction::Forward, usize::MAX)
+            .read_stream("task-1", 0, seeswitch_store::Direction::Forward, usize::MAX)
             .unwrap()
             .iter()
             .map(|e| {
@@ -378,7 +378,7 @@ mod tests {
         // Time travel: the graph as of each event's time holds that event.
         let p = tasks.projection();
         for e in store
-            .read_stream("task-1", 0, crate::store::Direction::Forward, usize::MAX)
+            .read_stream("task-1", 0, seeswitch_store::Direction::Forward, usize::MAX)
             .unwrap()
         {
             assert!(

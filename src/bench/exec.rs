@@ -12,9 +12,9 @@ use seeswitch_client::{Answer, Endpoint, Executor, Supervisor, TeachClient};
 use seeswitch_proto::v1::{ExecuteOpen, RecordingHeader, TeachingModality};
 use seeswitch_server::api::{serve, AppState};
 use seeswitch_server::principals::Role;
-use seeswitch_server::store::{SledStore, StoreOptions};
-use seeswitch_server::switcher::{Monitor, SwitcherConfig};
 use seeswitch_sim::{BoardState, Demonstrator, NoiseConfig, SceneConfig, Sim, Slot};
+use seeswitch_store::{SledStore, StoreOptions};
+use seeswitch_switcher::{Monitor, SwitcherConfig};
 use serde_json::json;
 
 use crate::sim_robot::{samples, SimRobot};

@@ -15,15 +15,15 @@ use std::time::Instant;
 
 use anyhow::Context;
 use rand::{Rng, SeedableRng};
-use seeswitch_migrations::Schema;
-use seeswitch_server::codec::{self, Envelope};
-use seeswitch_server::digest::Digest;
-use seeswitch_server::graph::{
+use seeswitch_digest::Digest;
+use seeswitch_domain::graph::{
     AnomalyId, BranchIds, Command, DsId, Modality, PartId, Recording, RecordingId,
     RecoveryDemonstration, TaskEvent, TaskGraph, TaskId,
 };
+use seeswitch_migrations::Schema;
+use seeswitch_server::codec::{self, Envelope};
 use seeswitch_server::projection::{every_core, AsOf, Projection};
-use seeswitch_server::store::{
+use seeswitch_store::{
     try_visit_stream, BlobStore, EventStore, ExpectedVersion, NewEvent, SledStore, StoreOptions,
 };
 
@@ -200,7 +200,7 @@ pub fn run(a: GraphBenchArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn id<T>(make: fn(String) -> Result<T, seeswitch_server::graph::InvalidId>, s: String) -> T {
+fn id<T>(make: fn(String) -> Result<T, seeswitch_domain::graph::InvalidId>, s: String) -> T {
     make(s).expect("benchmark ids are valid")
 }
 

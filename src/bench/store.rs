@@ -17,8 +17,8 @@ use std::time::{Duration, Instant};
 use anyhow::Context as _;
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::RngCore as _;
-use seeswitch_server::digest::Digest;
-use seeswitch_server::store::{
+use seeswitch_digest::Digest;
+use seeswitch_store::{
     AppendResult, BlobStore as _, EventStore as _, ExpectedVersion, NewEvent, RecordedEvent,
     SledStore, StoreOptions,
 };

@@ -9,11 +9,11 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
-use seeswitch_server::digest::Digest;
-use seeswitch_server::switcher::agreement::{self, AgreementSet, MIN_AGREEMENT};
-use seeswitch_server::switcher::embed::{input_tensor, preprocess};
-use seeswitch_server::switcher::synth::{board_scene, png, render};
-use seeswitch_server::switcher::{
+use seeswitch_digest::Digest;
+use seeswitch_switcher::agreement::{self, AgreementSet, MIN_AGREEMENT};
+use seeswitch_switcher::embed::{input_tensor, preprocess};
+use seeswitch_switcher::synth::{board_scene, png, render};
+use seeswitch_switcher::{
     train, AttnConfig, Embedder, EmbedderConfig, EmbeddingCache, Example, Gating, Method, Reduce,
     Switcher, SwitcherConfig,
 };

@@ -29,17 +29,15 @@ use std::time::Instant;
 use anyhow::Context;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
+use seeswitch_digest::Digest;
+use seeswitch_domain::graph::{DsWindowDataset, PartId, RecordingId, TaskGraph};
+use seeswitch_domain::session::{Outcome, SessionEvent, SessionRecord, SESSION_STREAM_PREFIX};
 use seeswitch_migrations::Schema;
-use seeswitch_server::digest::Digest;
 use seeswitch_server::execution::read_session;
-use seeswitch_server::execution::record::{
-    Outcome, SessionEvent, SessionRecord, SESSION_STREAM_PREFIX,
-};
-use seeswitch_server::graph::{DsWindowDataset, PartId, RecordingId, TaskGraph};
 use seeswitch_server::projection::{AsOf, Projection};
 use seeswitch_server::retrain::Trainer;
-use seeswitch_server::store::{BlobStore, EventStore};
-use seeswitch_server::switcher::{
+use seeswitch_store::{BlobStore, EventStore};
+use seeswitch_switcher::{
     train, Embedding, EmbeddingCache, Example, Method, SwitcherConfig, TrainedClassifier,
 };
 use serde::Serialize;
@@ -364,7 +362,7 @@ fn session_successor(
 
 /// Reads, labels and embeds DS-window datasets.
 struct Loader<'a> {
-    store: &'a Arc<seeswitch_server::store::SledStore>,
+    store: &'a Arc<seeswitch_store::SledStore>,
     trainer: &'a Trainer,
     projection: &'a Projection,
     sessions: &'a BTreeMap<RecordingId, SessionRecord>,

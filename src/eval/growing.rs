@@ -13,17 +13,17 @@ use std::time::Instant;
 use anyhow::Context;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
+use seeswitch_digest::Digest;
 use seeswitch_server::baseline::{AegpClassifier, AegpConfig, KeypointClassifier, KeypointConfig};
-use seeswitch_server::digest::Digest;
-use seeswitch_server::switcher::synth::png;
-use seeswitch_server::switcher::{
-    train, AttnConfig, Embedder, Embedding, EmbeddingCache, Example, Gating, Method, Reduce,
-    SwitcherConfig,
-};
 use seeswitch_sim::dataset::{controlled_states, replay};
 use seeswitch_sim::{
     contact_sheet, BoardState, Demonstrator, NoiseConfig, RgbImage, SceneConfig, Sim,
     VariationConfig,
+};
+use seeswitch_switcher::synth::png;
+use seeswitch_switcher::{
+    train, AttnConfig, Embedder, Embedding, EmbeddingCache, Example, Gating, Method, Reduce,
+    SwitcherConfig,
 };
 use serde::Serialize;
 

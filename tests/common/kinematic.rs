@@ -3,7 +3,7 @@
 
 use seeswitch_client::{Answer, Endpoint, Executor, Robot, Sensed, Supervisor, TeachClient};
 use seeswitch_proto::v1::{ExecuteOpen, RecordingHeader, Sample, TeachingModality};
-use seeswitch_server::switcher::synth::{board_scene, png, render};
+use seeswitch_switcher::synth::{board_scene, png, render};
 
 use super::Server;
 

@@ -11,7 +11,7 @@ use std::sync::Arc;
 use seeswitch_client::Endpoint;
 use seeswitch_server::api::{serve_with, AppState, ServeError, ServeOptions};
 use seeswitch_server::principals::{Principals, Role};
-use seeswitch_server::store::{SledStore, StoreOptions};
+use seeswitch_store::{SledStore, StoreOptions};
 
 /// Actor recorded for the principals the harness sets up.
 const HARNESS: &str = "local:test-harness";
@@ -41,13 +41,13 @@ impl Server {
 
     /// A server listening with `options` (TLS, limits).
     pub async fn start_with(switcher: bool, options: ServeOptions) -> Server {
-        let config = switcher.then(seeswitch_server::switcher::SwitcherConfig::default);
+        let config = switcher.then(seeswitch_switcher::SwitcherConfig::default);
         Self::start_configured(config, options).await
     }
 
     /// A server with the Switcher configured by `switcher` (none: no Switcher).
     pub async fn start_configured(
-        switcher: Option<seeswitch_server::switcher::SwitcherConfig>,
+        switcher: Option<seeswitch_switcher::SwitcherConfig>,
         options: ServeOptions,
     ) -> Server {
         // Server logs go to the test's output (shown on failure, or with --nocapture).
@@ -63,14 +63,10 @@ impl Server {
             Arc::new(SledStore::open(dir.path().join("store"), StoreOptions::default()).unwrap());
         let mut state = AppState::new(store.clone());
         if let Some(config) = switcher {
-            let embedder = seeswitch_server::switcher::Embedder::from_env(2)
+            let embedder = seeswitch_switcher::Embedder::from_env(2)
                 .unwrap_or_else(|e| panic!("this test needs the real model: {e}"));
             state = state
-                .with_switcher(
-                    Arc::new(embedder),
-                    &dir.path().join("embeddings"),
-                    config,
-                )
+                .with_switcher(Arc::new(embedder), &dir.path().join("embeddings"), config)
                 .unwrap();
         }
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
@@ -179,7 +175,7 @@ pub fn frame(seed: u8) -> Vec<u8> {
     let px: Vec<u8> = (0..32 * 32)
         .map(|i| (i as u8).wrapping_mul(seed | 1))
         .collect();
-    seeswitch_server::frame::encode_png(32, 32, 1, &px).unwrap()
+    seeswitch_switcher::frame::encode_png(32, 32, 1, &px).unwrap()
 }
 
 /// `n` samples of a slow straight motion, a new frame every 10 samples.

@@ -6,7 +6,7 @@ use seeswitch_proto::v1 as pb;
 use tonic::{Request, Response, Status};
 
 use super::{blocking, AppState};
-use crate::store::backup::{backup, BackupError};
+use seeswitch_store::backup::{backup, BackupError};
 
 /// Serves `seeswitch.v1.Admin`.
 pub struct AdminService {

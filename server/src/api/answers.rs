@@ -14,7 +14,7 @@ use tonic::Status;
 use super::convert::{parse_id, task_id};
 use super::AppState;
 use crate::execution::{AnswerError, AnswerKind, Engine, WaitingAnomaly};
-use crate::graph::{AnomalyId, TaskId};
+use seeswitch_domain::graph::{AnomalyId, TaskId};
 
 /// Waiting anomalies a watcher may have unread before the server waits for it.
 const WATCH_BUFFER: usize = 16;

@@ -574,7 +574,7 @@ mod tests {
     }
 
     fn gate(limits: CallLimits) -> Arc<Gate> {
-        let store = Arc::new(crate::store::MemoryStore::default());
+        let store = Arc::new(seeswitch_store::MemoryStore::default());
         Arc::new(Gate {
             principals: Arc::new(Principals::new(store)),
             metrics: Arc::new(Metrics::default()),

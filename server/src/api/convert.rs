@@ -4,7 +4,7 @@ use seeswitch_proto::v1 as pb;
 use tonic::{Request, Status};
 
 use crate::codec;
-use crate::graph::{GraphDiff, TaskGraph};
+use seeswitch_domain::graph::{GraphDiff, TaskGraph};
 
 /// The actor of a call: the principal the auth layer authenticated (`api::auth`). Anything
 /// the client says about itself (metadata, request fields) is ignored.
@@ -27,20 +27,20 @@ pub fn principal_of<T>(req: &Request<T>) -> Result<crate::principals::Principal,
 pub fn parse_id<T>(
     field: &str,
     value: String,
-    new: fn(String) -> Result<T, crate::graph::InvalidId>,
+    new: fn(String) -> Result<T, seeswitch_domain::graph::InvalidId>,
 ) -> Result<T, Status> {
     new(value).map_err(|e| Status::invalid_argument(format!("{field}: {e}")))
 }
 
 /// Parses the task id of a request; system streams (`$…`, e.g. the principals) are not tasks.
-pub fn task_id(value: String) -> Result<crate::graph::TaskId, Status> {
+pub fn task_id(value: String) -> Result<seeswitch_domain::graph::TaskId, Status> {
     if crate::principals::is_system_stream(&value) {
         return Err(Status::invalid_argument(format!(
             "task: {} names a system stream; task ids may not start with '$'",
-            crate::graph::quoted(&value)
+            seeswitch_domain::graph::quoted(&value)
         )));
     }
-    parse_id("task", value, crate::graph::TaskId::new)
+    parse_id("task", value, seeswitch_domain::graph::TaskId::new)
 }
 
 /// Checks a client-chosen command id (the idempotency key of a call).
@@ -115,7 +115,7 @@ pub fn graph_to_pb(g: &TaskGraph) -> pb::Graph {
 
 /// A diff as sent to clients: one line per change, with who made it.
 pub fn diff_to_pb(d: &GraphDiff) -> pb::GraphDiff {
-    fn by(c: &Option<crate::graph::EventMeta>) -> Option<pb::ChangeBy> {
+    fn by(c: &Option<seeswitch_domain::graph::EventMeta>) -> Option<pb::ChangeBy> {
         c.as_ref().map(|m| pb::ChangeBy {
             version: m.version,
             actor: m.actor.clone(),
@@ -141,7 +141,7 @@ pub fn diff_to_pb(d: &GraphDiff) -> pb::GraphDiff {
         push("decision_state_added", c.what.to_string(), by(&c.by));
     }
     for c in &d.successors_changed {
-        let list = |v: &[crate::graph::PartId]| {
+        let list = |v: &[seeswitch_domain::graph::PartId]| {
             v.iter()
                 .map(|p| p.to_string())
                 .collect::<Vec<_>>()

@@ -16,14 +16,14 @@ use tonic::{Request, Response, Status, Streaming};
 use super::auth::authorize_in_stream;
 use super::convert::{command_id, principal_of, task_id};
 use super::{blocking, AppState, Background};
-use crate::execution::record::Outcome;
 use crate::execution::{
     AnswerKind, Engine, ExecError, Observed, Session, StepOutcome, TeacherAnswer, RESUME_GRACE,
 };
-use crate::graph::{AnomalyId, DsId, TaskId};
 use crate::metrics::Metrics;
-use crate::policy::{PolicyConfig, Verdict};
 use crate::principals::Principal;
+use seeswitch_domain::graph::{AnomalyId, DsId, TaskId};
+use seeswitch_domain::policy::{PolicyConfig, Verdict};
+use seeswitch_domain::session::Outcome;
 
 /// Directives buffered per session before the server waits for the robot to read them.
 const DIRECTIVE_BUFFER: usize = 16;

@@ -10,7 +10,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status};
 
 use super::status::store_status;
-use crate::store::{
+use seeswitch_store::{
     event_bytes, read_all_within, read_stream_within, Direction, EventStore, Subscription,
     SubscriptionFilter,
 };
@@ -42,7 +42,7 @@ impl HistoryService {
     /// Runs a blocking store read off the async executor.
     async fn blocking<T: Send + 'static>(
         &self,
-        f: impl FnOnce(&dyn EventStore) -> Result<T, crate::store::StoreError> + Send + 'static,
+        f: impl FnOnce(&dyn EventStore) -> Result<T, seeswitch_store::StoreError> + Send + 'static,
     ) -> Result<T, Status> {
         let store = self.store.clone();
         super::blocking(move || f(&*store).map_err(store_status)).await

@@ -38,9 +38,9 @@ use crate::metrics::{MeteredStore, Metrics};
 use crate::principals::Principals;
 use crate::projection::Projection;
 use crate::retrain::Trainer;
-use crate::store::{BlobStore, EventStore};
-use crate::switcher::{Embedder, EmbeddingCache, SwitcherConfig, SwitcherError};
 use crate::tasks::Tasks;
+use seeswitch_store::{BlobStore, EventStore};
+use seeswitch_switcher::{Embedder, EmbeddingCache, SwitcherConfig, SwitcherError};
 
 /// Largest gRPC message accepted or sent: a demonstration chunk with its frames fits.
 pub const MAX_MESSAGE_BYTES: usize = 16 << 20;
@@ -65,7 +65,7 @@ pub struct AppState {
     /// Operational figures, scraped by Prometheus.
     pub metrics: Arc<Metrics>,
     /// What taught and sensed values must lie in.
-    pub limits: crate::graph::Limits,
+    pub limits: seeswitch_domain::graph::Limits,
     /// Flips to `true` when the server shuts down, so long-lived streams (subscriptions,
     /// execution sessions) end cleanly instead of holding the shutdown open.
     closing: tokio::sync::watch::Sender<bool>,
@@ -88,7 +88,7 @@ impl AppState {
             store: events,
             blobs: store,
             engine: None,
-            limits: crate::graph::Limits::default(),
+            limits: seeswitch_domain::graph::Limits::default(),
             closing: tokio::sync::watch::channel(false).0,
             background: Background::default(),
         }
@@ -96,7 +96,7 @@ impl AppState {
 
     /// Checks taught and sensed values against `limits` (call before
     /// [`AppState::with_switcher`], which hands them to execution).
-    pub fn with_limits(mut self, limits: crate::graph::Limits) -> Self {
+    pub fn with_limits(mut self, limits: seeswitch_domain::graph::Limits) -> Self {
         self.limits = limits;
         self
     }

@@ -3,10 +3,10 @@
 
 use tonic::{Code, Status};
 
-use crate::graph::GraphError;
 use crate::projection::ProjectionError;
-use crate::store::StoreError;
 use crate::tasks::TaskError;
+use seeswitch_domain::graph::GraphError;
+use seeswitch_store::StoreError;
 
 /// The status for a store error.
 pub fn store_status(e: StoreError) -> Status {

@@ -9,9 +9,9 @@ use tonic::{Request, Response, Status};
 use super::convert::{actor_of, command_id, diff_to_pb, graph_to_pb, task_id};
 use super::status::{projection_status, store_status, task_status};
 use super::{blocking, AppState};
-use crate::graph::{Command, DEFAULT_WINDOW};
 use crate::projection::AsOf;
 use crate::tasks::CommandMeta;
+use seeswitch_domain::graph::{Command, DEFAULT_WINDOW};
 
 /// Serves `seeswitch.v1.Tasks`.
 pub struct TasksService {

@@ -19,13 +19,13 @@ use super::convert::{actor_of, command_id, graph_to_pb, parse_id, task_id};
 use super::status::{graph_status, store_status, task_status};
 use super::{blocking, AppState};
 use crate::codec;
-use crate::digest::Digest;
-use crate::frame::check_frame;
-use crate::graph::{
+use crate::tasks::CommandMeta;
+use seeswitch_digest::Digest;
+use seeswitch_domain::graph::{
     validate_samples_within, AnomalyId, BranchIds, Command, DsId, PartId, Recording, RecordingId,
     Recovery, Sample,
 };
-use crate::tasks::CommandMeta;
+use seeswitch_switcher::frame::check_frame;
 
 /// Most samples in one recording (at 20 Hz: over an hour).
 pub const MAX_SAMPLES: usize = 100_000;
@@ -97,7 +97,7 @@ impl TeachingService {
                 .events
                 .iter()
                 .filter_map(|e| match e {
-                    crate::graph::TaskEvent::BranchAdded { ds, .. } => Some(ds.clone()),
+                    seeswitch_domain::graph::TaskEvent::BranchAdded { ds, .. } => Some(ds.clone()),
                     _ => None,
                 })
                 .collect();
@@ -123,7 +123,7 @@ struct Upload {
 
 async fn receive(
     mut stream: Streaming<RecordingChunk>,
-    limits: &crate::graph::Limits,
+    limits: &seeswitch_domain::graph::Limits,
 ) -> Result<Upload, Status> {
     let header = match stream.message().await? {
         Some(RecordingChunk {

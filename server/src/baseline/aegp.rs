@@ -169,8 +169,8 @@ impl AegpClassifier {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::switcher::rng::SplitMix64;
     use image::Rgb;
+    use seeswitch_switcher::rng::SplitMix64;
 
     /// A 48 × 48 noisy grey image with a 14-pixel square: red near the top left (class 0) or
     /// blue near the bottom right (class 1), moved by up to 4 pixels each way.

@@ -15,8 +15,8 @@
 //! bit-identical parameters on every run.
 
 use super::aegp::AegpError;
-use crate::switcher::mil::{axpy, dot};
-use crate::switcher::rng::SplitMix64;
+use seeswitch_switcher::mil::{axpy, dot};
+use seeswitch_switcher::rng::SplitMix64;
 
 const ADAM_BETA1: f32 = 0.9;
 const ADAM_BETA2: f32 = 0.999;

@@ -2,7 +2,7 @@
 //! and RANSAC around it (a seeded, fixed number of 4-point hypotheses, then a least-squares
 //! refit on the best consensus set), so the inlier count is reproducible.
 
-use crate::switcher::rng::SplitMix64;
+use seeswitch_switcher::rng::SplitMix64;
 
 /// A 2-D point (pixels).
 pub type Point = [f64; 2];

@@ -9,7 +9,7 @@ use std::sync::OnceLock;
 
 use image::{imageops, GrayImage};
 
-use crate::switcher::rng::SplitMix64;
+use seeswitch_switcher::rng::SplitMix64;
 
 /// Radius of the disc the orientation and the tests see, pixels of a pyramid level.
 const PATCH_RADIUS: i32 = 15;

@@ -6,11 +6,11 @@ use seeswitch_migrations::Schema;
 use seeswitch_proto::v1 as pb;
 
 use super::{id, CodecError, Envelope};
-use crate::digest::Digest;
-use crate::execution::record::{Outcome, SessionEvent, Step, StepVerdict};
 use crate::execution::AnswerKind;
-use crate::graph::{AnomalyId, DsId, PartId, RecordingId, TaskId};
-use crate::store::NewEvent;
+use seeswitch_digest::Digest;
+use seeswitch_domain::graph::{AnomalyId, DsId, PartId, RecordingId, TaskId};
+use seeswitch_domain::session::{Outcome, SessionEvent, Step, StepVerdict};
+use seeswitch_store::NewEvent;
 
 /// Every session event type this build can decode.
 pub const SESSION_EVENT_TYPES: [&str; 6] = [
@@ -382,7 +382,7 @@ mod tests {
                     Step {
                         seq: 5,
                         frame: Digest::of(b"frame"),
-                        pose: crate::graph::Pose {
+                        pose: seeswitch_domain::graph::Pose {
                             position: [0.4, 0.0, 0.3],
                             orientation: [0.0, 1.0, 0.0, 0.0],
                         },
@@ -405,7 +405,7 @@ mod tests {
                     Step {
                         seq: 6,
                         frame: Digest::of(b"other"),
-                        pose: crate::graph::Pose {
+                        pose: seeswitch_domain::graph::Pose {
                             position: [0.41, 0.0, 0.3],
                             orientation: [0.0, 1.0, 0.0, 0.0],
                         },

@@ -14,29 +14,8 @@ use std::sync::Mutex;
 
 use tokio::sync::{mpsc, watch};
 
-use crate::graph::{AnomalyId, PartId, TaskId};
-
-/// What a teacher answered.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum AnswerKind {
-    /// Refine: the view is fine; go on, and the rollout joins the training set.
-    Approve,
-    /// Branch: the session ends; the teacher demonstrates a recovery.
-    Branch,
-    /// A false alarm: go on; nothing joins the training set.
-    Dismiss,
-}
-
-impl AnswerKind {
-    /// Lower-case name, for logs and messages.
-    pub fn name(self) -> &'static str {
-        match self {
-            AnswerKind::Approve => "approve",
-            AnswerKind::Branch => "branch",
-            AnswerKind::Dismiss => "dismiss",
-        }
-    }
-}
+use seeswitch_domain::graph::{AnomalyId, PartId, TaskId};
+pub use seeswitch_domain::session::AnswerKind;
 
 /// One teacher's answer to one anomaly.
 #[derive(Clone, Debug, PartialEq, Eq)]

@@ -8,13 +8,12 @@
 //! Invariant: a session executes one pinned graph version from start to end; a Branch or a
 //! Refine it causes lands in the log and is seen by the *next* session.
 //! Invariant: retraining runs in the background; no observation waits for it.
-//! Invariant: every session has a record in its own stream ([`record::session_stream`]):
+//! Invariant: every session has a record in its own stream ([`session_stream`]):
 //! `ExecutionStarted`, each `SwitchDecided`, each `ExecutionResumed`, `ExecutionFinished`. Its
 //! event ids derive from the session id, so a retried write is a no-op, never a duplicate.
 
 mod answers;
 mod progress;
-pub mod record;
 mod resume;
 
 pub use answers::{AnswerError, AnswerKind, Answers, TeacherAnswer, WaitingAnomaly};
@@ -28,19 +27,19 @@ use seeswitch_migrations::Schema;
 
 use crate::codec::session::{decode_stored_session, session_to_new_event};
 use crate::codec::{CodecError, Envelope};
-use crate::digest::Digest;
-use crate::frame::{check_frame, FrameError};
-use crate::graph::{
+use crate::projection::{AsOf, ProjectionError};
+use crate::retrain::{RetrainError, Trainer};
+use crate::tasks::{CommandMeta, TaskError, Tasks};
+use seeswitch_digest::Digest;
+use seeswitch_domain::graph::{
     AnomalyId, Command, DecisionState, DsId, Modality, PartId, Pose, Recording, RecordingId,
     Retraining, Sample, TaskGraph, TaskId,
 };
-use crate::policy::{Directive, Policy, PolicyConfig, PolicyError, Verdict};
-use crate::projection::{AsOf, ProjectionError};
-use crate::retrain::{RetrainError, Trainer};
-use crate::store::{BlobStore, Direction, EventStore, ExpectedVersion, StoreError};
-use crate::switcher::{Monitor, Switcher, SwitcherError};
-use crate::tasks::{CommandMeta, TaskError, Tasks};
-use record::{session_stream, Outcome, SessionEvent, SessionRecord};
+use seeswitch_domain::policy::{Directive, Policy, PolicyConfig, PolicyError, Verdict};
+use seeswitch_domain::session::{session_stream, Outcome, SessionEvent, SessionRecord};
+use seeswitch_store::{BlobStore, Direction, EventStore, ExpectedVersion, StoreError};
+use seeswitch_switcher::frame::{check_frame, FrameError};
+use seeswitch_switcher::{Monitor, Switcher, SwitcherError};
 
 /// The actor of the events the server appends by itself (retrained classifiers).
 pub const SWITCHER_ACTOR: &str = "switcher";
@@ -88,7 +87,7 @@ pub enum ExecError {
         /// The observation.
         seq: u64,
         /// Why.
-        source: crate::graph::PoseError,
+        source: seeswitch_domain::graph::PoseError,
     },
     /// A frame of another size than the task's.
     #[error("observation {seq}: the frame is {}×{}, but the task was taught with {}×{} frames: stream the camera the task was taught with, at its resolution", got.0, got.1, want.0, want.1)]
@@ -220,7 +219,7 @@ pub struct Session {
     /// Events in the session's record so far: the next one's stream version.
     logged: u64,
     /// Steps not yet in the record, with their frames, and when the first of them was taken.
-    unlogged: Vec<(record::Step, Vec<u8>)>,
+    unlogged: Vec<(seeswitch_domain::session::Step, Vec<u8>)>,
     chunk_since: Option<Instant>,
     /// Switches recorded (event ids `<session>/switch-<n>`).
     switches: u32,
@@ -308,7 +307,7 @@ pub struct Engine {
     /// The anomalies attached sessions wait on, for teachers to answer.
     answers: Answers,
     /// What observations must lie in.
-    limits: crate::graph::Limits,
+    limits: seeswitch_domain::graph::Limits,
 }
 
 fn cmd_meta(command_id: String, actor: &str, session: &str) -> CommandMeta {
@@ -333,12 +332,12 @@ impl Engine {
             schema: Schema::seeswitch(),
             sessions: Mutex::default(),
             answers: Answers::default(),
-            limits: crate::graph::Limits::default(),
+            limits: seeswitch_domain::graph::Limits::default(),
         }
     }
 
     /// The same engine, checking observations against `limits`.
-    pub fn with_limits(mut self, limits: crate::graph::Limits) -> Self {
+    pub fn with_limits(mut self, limits: seeswitch_domain::graph::Limits) -> Self {
         self.limits = limits;
         self
     }
@@ -538,7 +537,7 @@ impl Engine {
             .trainer
             .cache()
             .embed_frames(self.trainer.embedder(), &refs)?;
-        let pairs: Vec<(u64, &crate::switcher::Embedding)> = times
+        let pairs: Vec<(u64, &seeswitch_switcher::Embedding)> = times
             .iter()
             .copied()
             .zip(embedded.iter().map(|e| &**e))
@@ -569,7 +568,7 @@ impl Engine {
         let Some(bytes) = self.blobs.get_blob(&sample.frame)? else {
             return Ok(None);
         };
-        Ok(crate::frame::check_header(&bytes)
+        Ok(seeswitch_switcher::frame::check_header(&bytes)
             .ok()
             .map(|i| (i.width, i.height)))
     }
@@ -603,7 +602,7 @@ impl Engine {
         }
         // The header here; the pixels once, below, by whichever step decodes them.
         let frame_error = |source| ExecError::Frame { seq: o.seq, source };
-        let info = crate::frame::check_header(&o.frame).map_err(frame_error)?;
+        let info = seeswitch_switcher::frame::check_header(&o.frame).map_err(frame_error)?;
         if let Some(want) = s
             .frame_size
             .filter(|&want| want != (info.width, info.height))
@@ -935,7 +934,10 @@ impl Engine {
                 &cmd_meta(format!("{}-refine-{i}", r.session), teacher, r.session),
             )?;
             for e in &out.events {
-                if let crate::graph::TaskEvent::RolloutAggregated { ds: Some(d), .. } = e {
+                if let seeswitch_domain::graph::TaskEvent::RolloutAggregated {
+                    ds: Some(d), ..
+                } = e
+                {
                     retrain.push(d.clone());
                 }
             }

@@ -13,12 +13,12 @@
 
 use std::time::{Duration, Instant};
 
-use super::record::{
+use super::{Engine, ExecError, RecordAt, Rollout, Session, StepOutcome, TeacherAnswer};
+use crate::projection::AsOf;
+use seeswitch_domain::graph::{PartId, Pose, Sample};
+use seeswitch_domain::session::{
     session_stream, Outcome, SessionEvent, SessionRecord, Step, StepVerdict, SESSION_STREAM_PREFIX,
 };
-use super::{Engine, ExecError, RecordAt, Rollout, Session, StepOutcome, TeacherAnswer};
-use crate::graph::{AnomalyId, PartId, Pose, Sample};
-use crate::projection::AsOf;
 
 /// Most steps held before they are appended.
 pub const STEP_CHUNK: usize = 16;
@@ -44,7 +44,7 @@ impl Engine {
         let d = &out.directive;
         let step = Step {
             seq,
-            frame: crate::digest::Digest::of(&frame),
+            frame: seeswitch_digest::Digest::of(&frame),
             pose,
             gripper,
             t,
@@ -186,7 +186,11 @@ impl Engine {
     }
 
     /// The part a session of `task` at `version` starts on.
-    fn root_part(&self, task: &crate::graph::TaskId, version: u64) -> Result<PartId, ExecError> {
+    fn root_part(
+        &self,
+        task: &seeswitch_domain::graph::TaskId,
+        version: u64,
+    ) -> Result<PartId, ExecError> {
         let g = self
             .tasks
             .projection()
@@ -194,31 +198,5 @@ impl Engine {
         Ok(g.root()
             .cloned()
             .unwrap_or_else(|| PartId::new("s0").expect("a valid id")))
-    }
-}
-
-impl SessionRecord {
-    /// Every recorded step, in order.
-    pub fn steps(&self) -> impl Iterator<Item = &Step> {
-        self.events.iter().flat_map(|(_, e)| match e {
-            SessionEvent::StepsRecorded { steps } => steps.as_slice(),
-            _ => &[],
-        })
-    }
-
-    /// The anomalies a teacher approved, with the teacher, in order.
-    pub fn approved(&self) -> Vec<(AnomalyId, String)> {
-        self.events
-            .iter()
-            .filter_map(|(_, e)| match e {
-                SessionEvent::AnomalyAnswered {
-                    anomaly,
-                    kind: super::AnswerKind::Approve,
-                    teacher,
-                    ..
-                } => Some((anomaly.clone(), teacher.clone())),
-                _ => None,
-            })
-            .collect()
     }
 }

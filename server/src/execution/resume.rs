@@ -8,9 +8,9 @@
 
 use std::time::Duration;
 
-use super::record::SessionEvent;
 use super::{Engine, ExecError, Session};
-use crate::graph::TaskId;
+use seeswitch_domain::graph::TaskId;
+use seeswitch_domain::session::SessionEvent;
 
 /// How long a dropped session waits for its robot.
 pub const RESUME_GRACE: Duration = Duration::from_secs(30);

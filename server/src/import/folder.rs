@@ -46,17 +46,17 @@ use image::{ExtendedColorType, ImageEncoder};
 use thiserror::Error;
 
 use crate::codec;
-use crate::digest::Digest;
-use crate::graph::{
-    validate_samples, AnomalyId, BranchIds, Command, DsId, GraphError, InvalidId, Modality, PartId,
-    Pose, Recording, RecordingId, RecoveryDemonstration, Sample, TaskGraph, TaskId, DEFAULT_WINDOW,
-};
 use crate::import::name::{self, NameError, RecordingName};
 use crate::import::npz::{self, decode_npz, GrayFrame, NpzError};
 use crate::import::study::{group_recordings, StudyError, TaskGroup};
 use crate::projection::{AsOf, ProjectionError};
-use crate::store::{BlobStore, Direction, StoreError};
 use crate::tasks::{CommandMeta, TaskError, Tasks};
+use seeswitch_digest::Digest;
+use seeswitch_domain::graph::{
+    validate_samples, AnomalyId, BranchIds, Command, DsId, GraphError, InvalidId, Modality, PartId,
+    Pose, Recording, RecordingId, RecoveryDemonstration, Sample, TaskGraph, TaskId, DEFAULT_WINDOW,
+};
+use seeswitch_store::{BlobStore, Direction, StoreError};
 
 /// How far a quaternion's norm may be from 1 for the importer to normalise it.
 pub const QUATERNION_TOLERANCE: f64 = 0.05;
@@ -828,7 +828,7 @@ mod tests {
     use super::*;
     use crate::import::npz::{encode_npz, Compression};
     use crate::projection::Projection;
-    use crate::store::{EventStore, MemoryStore};
+    use seeswitch_store::{EventStore, MemoryStore};
 
     fn rec(n: usize, scale: f64) -> npz::Recording {
         npz::Recording {
@@ -918,10 +918,14 @@ mod tests {
         let first = events.remove(0);
         let task = "a_kin_wrap";
         partial
-            .append(task, crate::store::ExpectedVersion::NoStream, vec![first])
+            .append(
+                task,
+                seeswitch_store::ExpectedVersion::NoStream,
+                vec![first],
+            )
             .unwrap();
         partial
-            .append(task, crate::store::ExpectedVersion::Any, events)
+            .append(task, seeswitch_store::ExpectedVersion::Any, events)
             .unwrap();
         let resumed = import_folder(dir.path(), &tasks2, &*partial, &|_| {}).unwrap();
         assert_eq!(resumed.events_written as usize, log.len() - 4);

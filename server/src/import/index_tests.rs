@@ -89,7 +89,7 @@ fn index_gives_72_study_groups_and_86_ds_windows() {
             }
             by_parent
                 .values()
-                .map(|o| crate::graph::windows::cluster_offsets(o, 10).len())
+                .map(|o| seeswitch_domain::graph::windows::cluster_offsets(o, 10).len())
                 .sum::<usize>()
         })
         .sum();

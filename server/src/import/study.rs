@@ -15,8 +15,8 @@ use std::collections::BTreeMap;
 
 use thiserror::Error;
 
-use crate::graph::windows::{cluster_offsets, DsWindow};
 use crate::import::name::{Branch, Modality, RecordingName};
+use seeswitch_domain::graph::windows::{cluster_offsets, DsWindow};
 
 /// One skill part of a task group: a demonstration and its rollouts.
 #[derive(Debug, Clone, PartialEq)]

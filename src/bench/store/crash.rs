@@ -11,8 +11,8 @@ use std::time::Duration;
 
 use anyhow::Context as _;
 use rand::Rng as _;
-use seeswitch_server::digest::Digest;
-use seeswitch_server::store::{BlobStore as _, EventStore as _, SledStore, StoreOptions};
+use seeswitch_digest::Digest;
+use seeswitch_store::{BlobStore as _, EventStore as _, SledStore, StoreOptions};
 
 use super::{fresh_dir, progress, CrashReport};
 

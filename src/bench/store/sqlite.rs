@@ -12,8 +12,8 @@ use std::time::Duration;
 
 use anyhow::Context as _;
 use rusqlite::{params, Connection, OptionalExtension as _, TransactionBehavior};
-use seeswitch_server::digest::Digest;
-use seeswitch_server::store::{AppendResult, ExpectedVersion, NewEvent, RecordedEvent};
+use seeswitch_digest::Digest;
+use seeswitch_store::{AppendResult, ExpectedVersion, NewEvent, RecordedEvent};
 
 use super::{Backend, Conn};
 

@@ -1,0 +1,281 @@
+//! The record of an execution session: what a robot did, for audit and replay.
+//!
+//! A session writes its own stream, [`session_stream`], apart from the task's: a robot
+//! executing never moves the graph's version under a teacher, and every session can be read
+//! back whole. The session's anomalies and its rollout are task events (they change what the
+//! graph knows); they carry the session id as correlation id.
+
+use crate::graph::{AnomalyId, DsId, PartId, Pose, RecordingId, TaskId};
+use crate::policy::Verdict;
+use seeswitch_digest::Digest;
+
+pub use crate::streams::{session_stream, SESSION_STREAM_PREFIX};
+
+/// What a teacher answered.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AnswerKind {
+    /// Refine: the view is fine; go on, and the rollout joins the training set.
+    Approve,
+    /// Branch: the session ends; the teacher demonstrates a recovery.
+    Branch,
+    /// A false alarm: go on; nothing joins the training set.
+    Dismiss,
+}
+
+impl AnswerKind {
+    /// Lower-case name, for logs and messages.
+    pub fn name(self) -> &'static str {
+        match self {
+            AnswerKind::Approve => "approve",
+            AnswerKind::Branch => "branch",
+            AnswerKind::Dismiss => "dismiss",
+        }
+    }
+}
+
+/// How a session ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// The task timeline reached its end.
+    Done,
+    /// The user answered an anomaly with a Branch; a recovery demonstration follows.
+    Branched,
+    /// The robot closed the stream before the end.
+    Stopped,
+    /// The connection dropped and the robot did not resume in time.
+    Abandoned,
+    /// An observation or command was refused.
+    Failed,
+    /// The server shut down.
+    Shutdown,
+    /// The server stopped without finishing it (crash, kill -9, power loss); closed by the
+    /// next server over the log with what its record holds.
+    Interrupted,
+}
+
+impl Outcome {
+    /// Lower-case name, as printed in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Outcome::Done => "done",
+            Outcome::Branched => "branched",
+            Outcome::Stopped => "stopped",
+            Outcome::Abandoned => "abandoned",
+            Outcome::Failed => "failed",
+            Outcome::Shutdown => "shutdown",
+            Outcome::Interrupted => "interrupted",
+        }
+    }
+}
+
+/// What was decided on one observation (the wire form of [`Verdict`] without its target,
+/// which [`Step::next_part`] names).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepVerdict {
+    /// Go on.
+    Continue,
+    /// Switch to `next_part`.
+    Switch,
+    /// Hold: an anomaly raised now, waiting on a teacher, or paused.
+    Anomaly,
+}
+
+impl StepVerdict {
+    /// The step verdict of a policy verdict.
+    pub fn of(v: &Verdict) -> Self {
+        match v {
+            Verdict::Continue => StepVerdict::Continue,
+            Verdict::Switch(_) => StepVerdict::Switch,
+            Verdict::Anomaly => StepVerdict::Anomaly,
+        }
+    }
+}
+
+/// One observation the server received and the decision it made on it: durable session
+/// progress, appended in chunks ([`SessionEvent::StepsRecorded`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Step {
+    /// The observation's seq.
+    pub seq: u64,
+    /// Digest of its frame (a blob stored before the chunk).
+    pub frame: Digest,
+    /// The robot's pose.
+    pub pose: Pose,
+    /// The robot's gripper.
+    pub gripper: f64,
+    /// Task time and active part before the step.
+    pub t: u32,
+    /// The active part before the step.
+    pub part: PartId,
+    /// Task time after the step.
+    pub next_t: u32,
+    /// Active part after the step.
+    pub next_part: PartId,
+    /// What was decided.
+    pub verdict: StepVerdict,
+    /// Whether the view became the rollout's sample at `t`.
+    pub sampled: bool,
+    /// The DS whose classifier decided, if one did.
+    pub ds: Option<DsId>,
+    /// The classifier's labels and scores.
+    pub labels: Vec<String>,
+    /// Per label, its score.
+    pub scores: Vec<f32>,
+    /// Anomaly score and threshold (NaN where no model judged the view).
+    pub anomaly_score: f32,
+    /// The threshold it was held to.
+    pub threshold: f32,
+    /// The anomaly this step raised.
+    pub anomaly: Option<AnomalyId>,
+    /// Time to decide, µs.
+    pub latency_us: u64,
+    /// The task was complete after this step.
+    pub done: bool,
+}
+
+/// One fact of a session's record.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SessionEvent {
+    /// A robot opened the session.
+    ExecutionStarted {
+        /// The task executed.
+        task: TaskId,
+        /// The executing principal and robot.
+        robot: String,
+        /// The graph version executed from start to end.
+        graph_version: u64,
+        /// ε of Algorithm 1, metres.
+        epsilon: f64,
+    },
+    /// The robot resumed after a dropped connection.
+    ExecutionResumed {
+        /// The next observation expected.
+        next_seq: u64,
+        /// Task time when resuming.
+        t: u32,
+        /// Active part when resuming.
+        part: PartId,
+    },
+    /// The Switcher chose a successor.
+    SwitchDecided {
+        /// Task time of the switch.
+        t: u32,
+        /// The part left.
+        from: PartId,
+        /// The part entered.
+        to: PartId,
+        /// The DS whose classifier chose.
+        ds: DsId,
+        /// The permitted successors, in score order.
+        labels: Vec<String>,
+        /// Per label, its score.
+        scores: Vec<f32>,
+        /// The deciding observation.
+        seq: u64,
+    },
+    /// Observations and decisions since the last chunk, in seq order.
+    StepsRecorded {
+        /// The steps.
+        steps: Vec<Step>,
+    },
+    /// A teacher's answer reached the session.
+    AnomalyAnswered {
+        /// The anomaly answered.
+        anomaly: AnomalyId,
+        /// The answer.
+        kind: AnswerKind,
+        /// The teacher principal.
+        teacher: String,
+        /// The session's next observation when it arrived.
+        next_seq: u64,
+    },
+    /// The session ended.
+    ExecutionFinished {
+        /// How.
+        outcome: Outcome,
+        /// Why, when it failed.
+        reason: String,
+        /// Observations processed.
+        steps: u64,
+        /// Task time at the end.
+        t: u32,
+        /// Active part at the end.
+        final_part: PartId,
+        /// The stored rollout, if any timestep was reached.
+        rollout: Option<RecordingId>,
+        /// Anomalies raised.
+        anomalies: u32,
+    },
+}
+
+impl SessionEvent {
+    /// The event's type name, as stored.
+    pub fn type_name(&self) -> &'static str {
+        match self {
+            SessionEvent::ExecutionStarted { .. } => "ExecutionStarted",
+            SessionEvent::ExecutionResumed { .. } => "ExecutionResumed",
+            SessionEvent::SwitchDecided { .. } => "SwitchDecided",
+            SessionEvent::StepsRecorded { .. } => "StepsRecorded",
+            SessionEvent::AnomalyAnswered { .. } => "AnomalyAnswered",
+            SessionEvent::ExecutionFinished { .. } => "ExecutionFinished",
+        }
+    }
+}
+
+/// A session's record read back: what replay and audit need.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionRecord {
+    /// The session id.
+    pub session: String,
+    /// Its events, in order, with their timestamps (µs since the epoch).
+    pub events: Vec<(u64, SessionEvent)>,
+}
+
+impl SessionRecord {
+    /// Every recorded step, in order.
+    pub fn steps(&self) -> impl Iterator<Item = &Step> {
+        self.events.iter().flat_map(|(_, e)| match e {
+            SessionEvent::StepsRecorded { steps } => steps.as_slice(),
+            _ => &[],
+        })
+    }
+
+    /// The anomalies a teacher approved, with the teacher, in order.
+    pub fn approved(&self) -> Vec<(AnomalyId, String)> {
+        self.events
+            .iter()
+            .filter_map(|(_, e)| match e {
+                SessionEvent::AnomalyAnswered {
+                    anomaly,
+                    kind: AnswerKind::Approve,
+                    teacher,
+                    ..
+                } => Some((anomaly.clone(), teacher.clone())),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// The task, robot, graph version and start time, from `ExecutionStarted`.
+    pub fn started(&self) -> Option<(&TaskId, &str, u64, u64)> {
+        self.events.iter().find_map(|(ts, e)| match e {
+            SessionEvent::ExecutionStarted {
+                task,
+                robot,
+                graph_version,
+                ..
+            } => Some((task, robot.as_str(), *graph_version, *ts)),
+            _ => None,
+        })
+    }
+
+    /// The outcome and rollout, once the session has ended.
+    pub fn finished(&self) -> Option<(Outcome, Option<&RecordingId>)> {
+        self.events.iter().find_map(|(_, e)| match e {
+            SessionEvent::ExecutionFinished {
+                outcome, rollout, ..
+            } => Some((*outcome, rollout.as_ref())),
+            _ => None,
+        })
+    }
+}

@@ -1,0 +1,192 @@
+//! An in-memory [`EventStore`] + [`BlobStore`]: nothing survives the process. For projections'
+//! and services' tests, and as the second implementation the conformance suite holds the
+//! sled store against.
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::Mutex;
+
+use tokio::sync::watch;
+
+use super::append::{self, LogView, Plan};
+use super::{
+    blob, AppendResult, BlobStore, Direction, EventStore, ExpectedVersion, Limits, NewEvent,
+    RecordedEvent, StoreError,
+};
+use seeswitch_digest::Digest;
+
+#[derive(Default)]
+struct Inner {
+    events: Vec<RecordedEvent>,
+    streams: BTreeMap<String, Vec<u64>>,
+    ids: HashMap<String, u64>,
+    blobs: HashMap<Digest, Vec<u8>>,
+    last_us: i64,
+}
+
+impl LogView for Inner {
+    fn stream_version(&self, stream: &str) -> Result<Option<u64>, StoreError> {
+        Ok(self.streams.get(stream).map(|v| v.len() as u64 - 1))
+    }
+    fn position_of_id(&self, id: &str) -> Result<Option<u64>, StoreError> {
+        Ok(self.ids.get(id).copied())
+    }
+    fn event_at(&self, position: u64) -> Result<RecordedEvent, StoreError> {
+        Ok(self.events[position as usize].clone())
+    }
+    fn has_blob(&self, digest: &Digest) -> Result<bool, StoreError> {
+        Ok(self.blobs.contains_key(digest))
+    }
+}
+
+/// The in-memory store.
+pub struct MemoryStore {
+    inner: Mutex<Inner>,
+    limits: Limits,
+    head: watch::Sender<u64>,
+}
+
+impl Default for MemoryStore {
+    fn default() -> Self {
+        Self::new(Limits::default())
+    }
+}
+
+impl MemoryStore {
+    /// An empty store with these limits.
+    pub fn new(limits: Limits) -> Self {
+        MemoryStore {
+            inner: Mutex::default(),
+            limits,
+            head: watch::channel(0).0,
+        }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Inner> {
+        // A panic while holding the lock cannot leave Inner half-updated: every mutation below
+        // happens after all fallible steps. So a poisoned lock is still consistent.
+        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+impl EventStore for MemoryStore {
+    fn append(
+        &self,
+        stream: &str,
+        expected: ExpectedVersion,
+        events: Vec<NewEvent>,
+    ) -> Result<AppendResult, StoreError> {
+        let mut inner = self.lock();
+        let next = inner.events.len() as u64;
+        let now = append::stamp(inner.last_us);
+        match append::plan(&*inner, &self.limits, stream, expected, events, next, now)? {
+            Plan::AlreadyAppended(r) => Ok(r),
+            Plan::Write(recorded, result) => {
+                inner.last_us = now;
+                for e in recorded {
+                    inner.ids.insert(e.event.id.clone(), e.position);
+                    inner
+                        .streams
+                        .entry(e.stream.clone())
+                        .or_default()
+                        .push(e.position);
+                    inner.events.push(e);
+                }
+                let head = inner.events.len() as u64;
+                drop(inner);
+                // Appends that race publish their heads in any order once the lock is
+                // dropped; keeping the largest makes the head only move forwards, so it
+                // always ends at the log's length.
+                self.head.send_if_modified(|h| {
+                    let newer = head > *h;
+                    if newer {
+                        *h = head;
+                    }
+                    newer
+                });
+                Ok(result)
+            }
+        }
+    }
+
+    fn read_stream(
+        &self,
+        stream: &str,
+        from: u64,
+        direction: Direction,
+        max: usize,
+    ) -> Result<Vec<RecordedEvent>, StoreError> {
+        append::check_stream(stream)?;
+        let inner = self.lock();
+        let positions = inner
+            .streams
+            .get(stream)
+            .ok_or_else(|| StoreError::StreamNotFound(stream.to_string()))?;
+        let pick = |p: &u64| inner.events[*p as usize].clone();
+        Ok(match direction {
+            Direction::Forward => positions
+                .iter()
+                .skip(from as usize)
+                .take(max)
+                .map(pick)
+                .collect(),
+            Direction::Backward => {
+                let end = (from as usize + 1).min(positions.len());
+                positions[..end].iter().rev().take(max).map(pick).collect()
+            }
+        })
+    }
+
+    fn read_all(&self, from: u64, max: usize) -> Result<Vec<RecordedEvent>, StoreError> {
+        let inner = self.lock();
+        Ok(inner
+            .events
+            .iter()
+            .skip(from as usize)
+            .take(max)
+            .cloned()
+            .collect())
+    }
+
+    fn stream_version(&self, stream: &str) -> Result<Option<u64>, StoreError> {
+        self.lock().stream_version(stream)
+    }
+
+    fn streams(&self) -> Result<Vec<(String, u64)>, StoreError> {
+        Ok(self
+            .lock()
+            .streams
+            .iter()
+            .map(|(s, v)| (s.clone(), v.len() as u64 - 1))
+            .collect())
+    }
+
+    fn head(&self) -> u64 {
+        *self.head.borrow()
+    }
+
+    fn watch_head(&self) -> watch::Receiver<u64> {
+        self.head.subscribe()
+    }
+}
+
+impl BlobStore for MemoryStore {
+    fn put_blob(&self, bytes: &[u8]) -> Result<Digest, StoreError> {
+        if bytes.len() > self.limits.max_blob_bytes {
+            return Err(StoreError::TooLarge {
+                what: "a blob".into(),
+                size: bytes.len(),
+                limit: self.limits.max_blob_bytes,
+            });
+        }
+        let d = Digest::of(bytes);
+        self.lock().blobs.entry(d).or_insert_with(|| bytes.to_vec());
+        Ok(d)
+    }
+    fn get_blob(&self, digest: &Digest) -> Result<Option<Vec<u8>>, StoreError> {
+        let bytes = self.lock().blobs.get(digest).cloned();
+        bytes.map(|b| blob::check_blob(digest, b)).transpose()
+    }
+    fn has_blob(&self, digest: &Digest) -> Result<bool, StoreError> {
+        Ok(self.lock().blobs.contains_key(digest))
+    }
+}
