@@ -30,7 +30,7 @@ use seeswitch_sim::{
 };
 use seeswitch_store::{SledStore, StoreOptions};
 
-use crate::sim_robot::{peg_board, probe_board, samples, SimRobot};
+use seeswitch_sim::robot::{peg_board, probe_board, samples, SimRobot};
 
 /// Options of `demo`.
 #[derive(clap::Args)]

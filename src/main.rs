@@ -2,19 +2,15 @@
 //!
 //! Errors are `anyhow` here, at the binary's edge; the libraries use typed `thiserror` errors.
 
-mod bench;
 mod cert;
 mod child_server;
 mod demo;
 mod doctor;
-mod ds_windows;
-mod eval;
 mod export_cmd;
 mod import_cmd;
 mod principal_cmd;
 mod robot_cmd;
 mod serve;
-mod sim_robot;
 mod store_cmd;
 mod switcher_files;
 
@@ -39,18 +35,18 @@ enum Command {
     Store(store_cmd::StoreCommand),
     /// Benchmarks; with `--json` the last line printed is one JSON object of the figures.
     #[command(subcommand)]
-    Bench(bench::BenchCommand),
+    Bench(seeswitch_lab::bench::BenchCommand),
     /// Import recordings made elsewhere.
     #[command(subcommand)]
     Import(import_cmd::ImportCommand),
     /// The DS-window datasets of every task.
-    DsWindows(ds_windows::DsWindowsArgs),
+    DsWindows(seeswitch_lab::ds_windows::DsWindowsArgs),
     /// Export recorded sessions (MCAP, for Foxglove).
     #[command(subcommand)]
     Export(export_cmd::ExportCommand),
     /// The paper's experiments: JSON, PNG plots and a table in `--out`.
     #[command(subcommand)]
-    Eval(eval::EvalCommand),
+    Eval(seeswitch_lab::eval::EvalCommand),
     /// Principals, roles and tokens of a store (its server stopped): the first admin.
     #[command(subcommand)]
     Principal(principal_cmd::PrincipalCommandArgs),
@@ -78,11 +74,11 @@ fn main() -> std::process::ExitCode {
         Command::Serve(a) => serve::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Store(c) => store_cmd::run(c),
-        Command::Bench(c) => bench::run(c),
+        Command::Bench(c) => seeswitch_lab::bench::run(c, &lab_host()),
         Command::Import(c) => import_cmd::run(c),
-        Command::DsWindows(a) => ds_windows::run(a),
+        Command::DsWindows(a) => seeswitch_lab::ds_windows::run(a, &lab_host()),
         Command::Export(c) => export_cmd::run(c),
-        Command::Eval(c) => eval::run(c),
+        Command::Eval(c) => seeswitch_lab::eval::run(c, &lab_host()),
         Command::Principal(c) => principal_cmd::run(c),
         Command::Cert(c) => cert::run(c),
         Command::Doctor => doctor::run(),
@@ -94,5 +90,13 @@ fn main() -> std::process::ExitCode {
             eprintln!("error: {e:#}");
             std::process::ExitCode::FAILURE
         }
+    }
+}
+
+/// How the lab's commands find the model and open a store: as `serve` and `store` do.
+fn lab_host() -> seeswitch_lab::Host<'static> {
+    seeswitch_lab::Host {
+        load_embedder: &|threads| switcher_files::SwitcherFiles::from_env().load(threads),
+        open_store: &|dir| store_cmd::open_existing(dir),
     }
 }

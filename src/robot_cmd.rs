@@ -10,7 +10,7 @@ use seeswitch_client::{ClientTls, Endpoint, Executor};
 use seeswitch_proto::v1::ExecuteOpen;
 use seeswitch_sim::{BoardState, SceneConfig, Sim, Slot};
 
-use crate::sim_robot::{peg_board, probe_board, SimRobot};
+use seeswitch_sim::robot::{peg_board, probe_board, SimRobot};
 
 /// Robots that run against a server.
 #[derive(clap::Subcommand)]

@@ -3,9 +3,8 @@
 //! The service over the lower crates (`seeswitch-domain`, `seeswitch-store`,
 //! `seeswitch-switcher`). Modules, one per concept: `codec` (domain events as stored payloads), `projection` (graphs by replay, time travel),
 //! `import` (the authors' recordings), `principals` (identity and roles, as events), `metrics`,
-//! `api` (gRPC services), `baseline` (the keypoint-matching Switcher baseline).
+//! `api` (gRPC services).
 pub mod api;
-pub mod baseline;
 pub mod codec;
 pub mod execution;
 pub mod export;

@@ -16,6 +16,8 @@ pub mod dataset;
 pub mod demonstrator;
 mod error;
 mod math;
+#[cfg(feature = "robot")]
+pub mod robot;
 pub mod scene;
 pub mod simulator;
 pub mod task;

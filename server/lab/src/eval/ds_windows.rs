@@ -43,7 +43,6 @@ use seeswitch_switcher::{
 use serde::Serialize;
 
 use super::{bar, write_json};
-use crate::store_cmd::open_existing;
 
 /// Options of `eval ds-windows`.
 #[derive(clap::Args, Debug)]
@@ -690,7 +689,7 @@ fn anomaly(
 }
 
 /// Runs the evaluation.
-pub fn run(a: DsWindowsArgs) -> anyhow::Result<()> {
+pub fn run(a: DsWindowsArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
     let started = Instant::now();
     anyhow::ensure!(
         !a.shots.is_empty() && a.shots.iter().all(|&s| s >= 1),
@@ -699,12 +698,9 @@ pub fn run(a: DsWindowsArgs) -> anyhow::Result<()> {
     anyhow::ensure!(a.e != Some(0), "--e must be at least 1 (the paper uses 10)");
     let heads = heads(&a)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let store = Arc::new(open_existing(&a.store)?);
-    let embedder = Arc::new(
-        crate::switcher_files::SwitcherFiles::from_env()
-            .load(a.threads)
-            .context("loading the DINOv2 backbone")?,
-    );
+    let store = Arc::new((host.open_store)(&a.store)?);
+    let embedder =
+        Arc::new((host.load_embedder)(a.threads).context("loading the DINOv2 backbone")?);
     let cache_dir = a
         .cache
         .clone()

@@ -17,7 +17,7 @@ use seeswitch_store::{SledStore, StoreOptions};
 use seeswitch_switcher::{Monitor, SwitcherConfig};
 use serde_json::json;
 
-use crate::sim_robot::{samples, SimRobot};
+use seeswitch_sim::robot::{samples, SimRobot};
 
 /// Options of `bench exec`.
 #[derive(clap::Args)]
@@ -105,12 +105,10 @@ fn robot(
 }
 
 /// Runs the benchmark.
-pub fn run(a: ExecBenchArgs) -> anyhow::Result<()> {
+pub fn run(a: ExecBenchArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     let embedder = Arc::new(
-        crate::switcher_files::SwitcherFiles::from_env()
-            .load(a.threads)
-            .context("bench exec needs the model: run .ci/setup.sh")?,
+        (host.load_embedder)(a.threads).context("bench exec needs the model: run .ci/setup.sh")?,
     );
     let store = Arc::new(SledStore::open(
         dir.path().join("store"),

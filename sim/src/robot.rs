@@ -1,21 +1,28 @@
-//! The MuJoCo arm as a [`Robot`] the executor drives: what the demo and `bench exec` run.
+//! The MuJoCo arm as a [`Robot`] the client's executor drives: what the demo, `seeswitch
+//! robot sim` and `bench exec` run (feature `robot`).
 
+use image::ImageEncoder;
 use seeswitch_client::{Robot, Sensed};
 use seeswitch_proto::v1::Sample;
-use seeswitch_sim::{RgbImage, Sim, SimError, SimSample};
+
+use crate::{RgbImage, Sim, SimError, SimSample};
 
 /// Encodes a simulator frame as PNG (what the robot streams).
-pub fn png(img: &RgbImage) -> anyhow::Result<Vec<u8>> {
-    Ok(seeswitch_switcher::frame::encode_png(
-        img.width(),
-        img.height(),
-        3,
-        img.as_raw(),
-    )?)
+pub fn png(img: &RgbImage) -> Result<Vec<u8>, SimError> {
+    let mut out = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut out)
+        .write_image(
+            img.as_raw(),
+            img.width(),
+            img.height(),
+            image::ExtendedColorType::Rgb8,
+        )
+        .map_err(|e| SimError::Render(format!("encoding a frame as PNG: {e}")))?;
+    Ok(out)
 }
 
 /// A scripted demonstration as the samples a teacher streams.
-pub fn samples(recorded: &[SimSample]) -> anyhow::Result<Vec<Sample>> {
+pub fn samples(recorded: &[SimSample]) -> Result<Vec<Sample>, SimError> {
     recorded
         .iter()
         .enumerate()
@@ -59,7 +66,7 @@ impl Robot for SimRobot<'_> {
     type Error = SimError;
     fn sense(&mut self) -> Result<Sensed, SimError> {
         let img = self.sim.render_eye()?;
-        let frame = png(&img).map_err(|e| SimError::Render(e.to_string()))?;
+        let frame = png(&img)?;
         if self.frames.len() < self.keep {
             self.frames.push(img);
             self.encoded.push(frame.clone());
@@ -79,7 +86,7 @@ impl Robot for SimRobot<'_> {
         gripper: f64,
     ) -> Result<(), SimError> {
         self.sim.step_towards(
-            &seeswitch_sim::Pose {
+            &crate::Pose {
                 pos: position,
                 quat: orientation,
             },
@@ -90,8 +97,8 @@ impl Robot for SimRobot<'_> {
 }
 
 /// The board with the peg at `slot` (the peg-pick lesson's scenes).
-pub fn peg_board(slot: seeswitch_sim::Slot) -> seeswitch_sim::BoardState {
-    seeswitch_sim::BoardState {
+pub fn peg_board(slot: crate::Slot) -> crate::BoardState {
+    crate::BoardState {
         door_open: false,
         peg: Some(slot),
         probe: None,
@@ -99,10 +106,10 @@ pub fn peg_board(slot: seeswitch_sim::Slot) -> seeswitch_sim::BoardState {
 }
 
 /// The board with the probe at `l_A` behind a door, open or closed (probe measure's scenes).
-pub fn probe_board(door_open: bool) -> seeswitch_sim::BoardState {
-    seeswitch_sim::BoardState {
+pub fn probe_board(door_open: bool) -> crate::BoardState {
+    crate::BoardState {
         door_open,
         peg: None,
-        probe: Some(seeswitch_sim::Slot::A),
+        probe: Some(crate::Slot::A),
     }
 }

@@ -11,8 +11,6 @@ use seeswitch_server::projection::{AsOf, Projection};
 use seeswitch_store::EventStore;
 use serde::Serialize;
 
-use crate::store_cmd::open_existing;
-
 /// Options of `ds-windows`.
 #[derive(clap::Args)]
 pub struct DsWindowsArgs {
@@ -48,9 +46,9 @@ struct Document {
 }
 
 /// Lists the DS-window datasets of every task in the store.
-pub fn run(a: DsWindowsArgs) -> anyhow::Result<()> {
+pub fn run(a: DsWindowsArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
     anyhow::ensure!(a.e != Some(0), "--e must be at least 1 (the paper uses 10)");
-    let store: Arc<dyn EventStore> = Arc::new(open_existing(&a.store)?);
+    let store: Arc<dyn EventStore> = Arc::new((host.open_store)(&a.store)?);
     // Each task is read once, at its latest version: snapshots would not be reused.
     let projection = Projection::new(store.clone(), 0);
     let streams: Vec<_> = store

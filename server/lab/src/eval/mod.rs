@@ -29,10 +29,10 @@ pub enum EvalCommand {
 }
 
 /// Runs one experiment.
-pub fn run(cmd: EvalCommand) -> anyhow::Result<()> {
+pub fn run(cmd: EvalCommand, host: &crate::Host<'_>) -> anyhow::Result<()> {
     match cmd {
-        EvalCommand::GrowingClasses(a) => growing::run(a),
-        EvalCommand::DsWindows(a) => ds_windows::run(a),
+        EvalCommand::GrowingClasses(a) => growing::run(a, host),
+        EvalCommand::DsWindows(a) => ds_windows::run(a, host),
     }
 }
 

@@ -26,12 +26,12 @@ pub enum BenchCommand {
 }
 
 /// Runs one benchmark.
-pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
+pub fn run(cmd: BenchCommand, host: &crate::Host<'_>) -> anyhow::Result<()> {
     match cmd {
         BenchCommand::Store(a) => store::run(a),
         BenchCommand::Switcher(a) => switcher::run(a),
         BenchCommand::Graph(a) => graph::run(a),
         BenchCommand::Sim(a) => sim::run(a),
-        BenchCommand::Exec(a) => exec::run(a),
+        BenchCommand::Exec(a) => exec::run(a, host),
     }
 }

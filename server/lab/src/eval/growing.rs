@@ -10,11 +10,11 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 
+use crate::baseline::{AegpClassifier, AegpConfig, KeypointClassifier, KeypointConfig};
 use anyhow::Context;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use seeswitch_digest::Digest;
-use seeswitch_server::baseline::{AegpClassifier, AegpConfig, KeypointClassifier, KeypointConfig};
 use seeswitch_sim::dataset::{controlled_states, replay};
 use seeswitch_sim::{
     contact_sheet, BoardState, Demonstrator, NoiseConfig, RgbImage, SceneConfig, Sim,
@@ -386,7 +386,7 @@ fn evaluate(
 }
 
 /// Runs the experiment.
-pub fn run(a: GrowingArgs) -> anyhow::Result<()> {
+pub fn run(a: GrowingArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
     let started = Instant::now();
     anyhow::ensure!(
         (2..=DWELL).contains(&a.frames),
@@ -432,9 +432,7 @@ pub fn run(a: GrowingArgs) -> anyhow::Result<()> {
     );
     let recorded = record(&a, order, &test_variation)?;
 
-    let embedder = crate::switcher_files::SwitcherFiles::from_env()
-        .load(a.threads)
-        .context("loading the DINOv2 backbone")?;
+    let embedder = (host.load_embedder)(a.threads).context("loading the DINOv2 backbone")?;
     let cache_dir = a.cache.clone().unwrap_or_else(|| a.out.join("embeddings"));
     let total_frames = recorded.len() * (1 + a.executions) * a.frames;
     let cache = EmbeddingCache::open(&cache_dir, total_frames)
