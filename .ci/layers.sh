@@ -22,3 +22,5 @@ forbid seeswitch-domain tonic prost sled ort image seeswitch-store seeswitch-swi
 forbid seeswitch-switcher seeswitch-domain seeswitch-store tonic sled
 # The store knows nothing of the domain or the Switcher.
 forbid seeswitch-store seeswitch-domain seeswitch-switcher ort image
+# The service never links the research code.
+forbid seeswitch-server seeswitch-lab plotters rusqlite

@@ -178,6 +178,7 @@ async fn missing_unknown_expired_and_revoked_tokens_are_unauthenticated() {
             name: "robot:short-lived".into(),
             roles: vec![pb::Role::Robot as i32],
             token_expires_at_us: soon,
+            ..Default::default()
         })
         .await
         .unwrap()
@@ -210,6 +211,7 @@ async fn missing_unknown_expired_and_revoked_tokens_are_unauthenticated() {
     admin
         .revoke_token(pb::RevokeTokenRequest {
             token_id: carol_info.tokens[0].token_id.clone(),
+            ..Default::default()
         })
         .await
         .unwrap();
@@ -225,6 +227,7 @@ async fn missing_unknown_expired_and_revoked_tokens_are_unauthenticated() {
         .revoke_role(pb::RoleRequest {
             name: "teacher:dave".into(),
             role: pb::Role::Teacher as i32,
+            ..Default::default()
         })
         .await
         .unwrap();
@@ -256,6 +259,7 @@ async fn missing_unknown_expired_and_revoked_tokens_are_unauthenticated() {
             name: "has space".into(),
             roles: vec![pb::Role::Robot as i32],
             token_expires_at_us: 0,
+            ..Default::default()
         })
         .await
         .unwrap_err();
@@ -264,6 +268,7 @@ async fn missing_unknown_expired_and_revoked_tokens_are_unauthenticated() {
         .grant_role(pb::RoleRequest {
             name: "robot:nobody".into(),
             role: pb::Role::Robot as i32,
+            ..Default::default()
         })
         .await
         .unwrap_err();
@@ -533,5 +538,60 @@ async fn revocation_ends_the_open_streams_of_the_revoked() {
     }
     let refused = directives.message().await.unwrap_err();
     assert_eq!(refused.code(), tonic::Code::Unauthenticated, "{refused:?}");
+    server.stop().await;
+}
+
+/// A principals call retried with its command id (a client whose answer was lost) appends
+/// nothing the second time: the same principal comes back, with the first token's id and no
+/// secret (a token is shown once). The id used for another change is refused.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_retried_principals_call_appends_nothing_twice() {
+    let server = Server::start().await;
+    let admin = server.endpoint("admin:root", &[Role::Admin]);
+    let mut admin = PrincipalsClient::new(seeswitch_client::connect(&admin).await.unwrap());
+    let add = pb::AddPrincipalRequest {
+        name: "robot:arm-7".into(),
+        roles: vec![pb::Role::Robot as i32],
+        token_expires_at_us: 0,
+        command_id: "add-arm-7".into(),
+    };
+    let first = admin.add_principal(add.clone()).await.unwrap().into_inner();
+    assert!(first.token.starts_with("sst_"), "{first:?}");
+    let head = server.store.head();
+    let again = admin.add_principal(add.clone()).await.unwrap().into_inner();
+    assert_eq!(server.store.head(), head, "the retry appended nothing");
+    assert_eq!(
+        (again.principal.as_str(), again.token_id.as_str()),
+        ("robot:arm-7", first.token_id.as_str())
+    );
+    assert!(again.token.is_empty(), "a token is shown once: {again:?}");
+    let mut arm = TeachClient::connect(&Endpoint::new(server.addr.clone(), &first.token))
+        .await
+        .unwrap();
+    arm.list_tasks().await.unwrap();
+
+    let grant = pb::RoleRequest {
+        name: "robot:arm-7".into(),
+        role: pb::Role::Teacher as i32,
+        command_id: "grant-arm-7".into(),
+    };
+    let granted = admin.grant_role(grant.clone()).await.unwrap().into_inner();
+    let head = server.store.head();
+    let regranted = admin.grant_role(grant).await.unwrap().into_inner();
+    assert_eq!(server.store.head(), head);
+    assert_eq!(granted, regranted);
+
+    // The same id for another change: refused, nothing stored.
+    let other = pb::AddPrincipalRequest {
+        name: "robot:arm-8".into(),
+        ..add
+    };
+    let refused = admin.add_principal(other).await.unwrap_err();
+    assert_eq!(refused.code(), tonic::Code::AlreadyExists, "{refused:?}");
+    assert!(
+        refused.message().contains("fresh command id"),
+        "{refused:?}"
+    );
+    assert_eq!(server.store.head(), head);
     server.stop().await;
 }

@@ -6,6 +6,7 @@
 //! `api` (gRPC services).
 pub mod api;
 pub mod codec;
+pub mod command_ids;
 pub mod execution;
 pub mod export;
 pub mod fuzzing;

@@ -17,6 +17,7 @@ use rand::RngCore;
 use seeswitch_migrations::{MigrationError, Schema};
 use seeswitch_proto::v1 as pb;
 
+use crate::command_ids;
 use seeswitch_store::{Direction, EventStore, ExpectedVersion, NewEvent, StoreError};
 
 pub use seeswitch_domain::streams::{is_system_stream, PRINCIPALS_STREAM};
@@ -235,6 +236,9 @@ pub enum PrincipalError {
     /// The log could not be read or written.
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// The command id was used for another command.
+    #[error("command id '{0}' was already used for a different principal change: send a new command with a fresh command id; reuse an id only to retry the same change")]
+    CommandIdReused(String),
     /// A stored principal event does not decode.
     #[error("principal event at version {version} of {PRINCIPALS_STREAM}: {reason}")]
     Corrupt {
@@ -853,17 +857,147 @@ impl Principals {
             .ok_or_else(|| PrincipalError::NoChange("no token issued".into()))
     }
 
-    /// Decides `cmd` on the current directory and appends its events as `actor`.
+    /// Decides `cmd` on the current directory and appends its events as `actor`, under a
+    /// fresh command id (no idempotency: see [`Principals::execute_as`]).
     pub fn execute(
         &self,
         cmd: PrincipalCommand,
         actor: &str,
     ) -> Result<PrincipalOutcome, PrincipalError> {
+        self.execute_as(cmd, actor, &command_ids::fresh("principal"))
+    }
+
+    /// Decides `cmd` on the current directory and appends its events as `actor`, with ids
+    /// `<command_id>/<n>`. A retry under the same id appends nothing and returns the
+    /// principal as it is now, without a token: a token is shown once (a client that lost
+    /// it issues a new one). The id used for another command is refused.
+    pub fn execute_as(
+        &self,
+        cmd: PrincipalCommand,
+        actor: &str,
+        command_id: &str,
+    ) -> Result<PrincipalOutcome, PrincipalError> {
         // The lock is held from decision to append, so two admins cannot both add one name.
         let mut guard = self.current()?;
-        let dir = &guard.0;
-        let now = now_us();
-        let (name, events, issued) = match cmd {
+        if let Some(done) = self.already_applied(&guard.0, &cmd, command_id)? {
+            return Ok(done);
+        }
+        let decided = guard.0.decide(cmd, now_us())?;
+        let expected = ExpectedVersion::after(guard.0.version);
+        let new_events = decided
+            .events
+            .iter()
+            .enumerate()
+            .map(|(n, e)| {
+                self.new_event(e, command_ids::event_id(command_id, n), actor, command_id)
+            })
+            .collect();
+        // A lost race surfaces as WrongExpectedVersion: nothing written, the caller retries.
+        match self.store.append(PRINCIPALS_STREAM, expected, new_events) {
+            Err(StoreError::IdempotencyConflict { .. }) => {
+                return Err(PrincipalError::CommandIdReused(command_id.to_string()))
+            }
+            r => r?,
+        };
+        for e in &decided.events {
+            guard.0.apply(e);
+        }
+        guard.0.outcome(&decided.principal, decided.issued)
+    }
+
+    /// The outcome of `cmd` if it is already in the log under `command_id`.
+    fn already_applied(
+        &self,
+        dir: &Directory,
+        cmd: &PrincipalCommand,
+        command_id: &str,
+    ) -> Result<Option<PrincipalOutcome>, PrincipalError> {
+        let stored = command_ids::recent_events_of(
+            &*self.store,
+            PRINCIPALS_STREAM,
+            dir.version,
+            command_id,
+        )?;
+        if stored.is_empty() {
+            return Ok(None);
+        }
+        let mut events = Vec::with_capacity(stored.len());
+        for e in &stored {
+            let event = decode_stored(
+                &self.schema,
+                &e.event.event_type,
+                e.event.schema_version,
+                &e.event.payload,
+            )
+            .map_err(|reason| PrincipalError::Corrupt {
+                version: e.version,
+                reason,
+            })?;
+            events.push(event);
+        }
+        let Some(principal) = cmd.decided_as(&events, dir) else {
+            return Err(PrincipalError::CommandIdReused(command_id.to_string()));
+        };
+        // The token it issued, without its secret: that was shown once, to the first call.
+        let issued = events.iter().find_map(|e| match e {
+            PrincipalEvent::TokenIssued {
+                principal,
+                id,
+                expires_at_us,
+                ..
+            } => Some(IssuedToken {
+                principal: principal.clone(),
+                id: id.clone(),
+                token: String::new(),
+                expires_at_us: *expires_at_us,
+            }),
+            _ => None,
+        });
+        Ok(Some(dir.outcome(&principal, issued)?))
+    }
+
+    /// `event` as the store appends it.
+    fn new_event(
+        &self,
+        event: &PrincipalEvent,
+        id: String,
+        actor: &str,
+        command_id: &str,
+    ) -> NewEvent {
+        let (event_type, payload) = encode(event);
+        let schema_version = self
+            .schema
+            .current_version(event_type)
+            .expect("every principal event type is in the schema");
+        NewEvent {
+            id,
+            event_type: event_type.to_string(),
+            schema_version,
+            actor: actor.to_string(),
+            correlation_id: command_id.to_string(),
+            payload,
+            blob_refs: vec![],
+        }
+    }
+}
+
+/// A command decided on the directory: the events to append, the principal they concern,
+/// and the token issued (its secret exists only here, never in an event).
+struct Decided {
+    principal: String,
+    events: Vec<PrincipalEvent>,
+    issued: Option<IssuedToken>,
+}
+
+impl Directory {
+    /// The events `cmd` gives now, or why it is refused.
+    fn decide(&self, cmd: PrincipalCommand, now: i64) -> Result<Decided, PrincipalError> {
+        let decided = |principal: String, events, issued| Decided {
+            principal,
+            events,
+            issued,
+        };
+        Ok(match cmd {
             PrincipalCommand::Add {
                 name,
                 roles,
@@ -873,42 +1007,30 @@ impl Principals {
                 if roles.is_empty() {
                     return Err(PrincipalError::NoRoles);
                 }
-                if dir.principal(&name).is_some() {
+                if self.principal(&name).is_some() {
                     return Err(PrincipalError::AlreadyExists(name));
                 }
-                let (issued, token) = dir.issue(&name, expires_at_us, now)?;
+                let (issued, token) = self.issue(&name, expires_at_us, now)?;
                 let added = PrincipalEvent::Added {
                     name: name.clone(),
                     roles,
                 };
-                (name, vec![added, token], Some(issued))
+                decided(name, vec![added, token], Some(issued))
             }
             PrincipalCommand::Issue {
                 name,
                 expires_at_us,
             } => {
-                dir.live(&name)?;
-                let (issued, token) = dir.issue(&name, expires_at_us, now)?;
-                (name, vec![token], Some(issued))
+                self.live(&name)?;
+                let (issued, token) = self.issue(&name, expires_at_us, now)?;
+                decided(name, vec![token], Some(issued))
             }
             PrincipalCommand::RevokeToken { id } => {
-                let t = dir
-                    .tokens
-                    .get(&id)
-                    .ok_or_else(|| PrincipalError::UnknownToken(id.clone()))?;
-                if t.revoked {
-                    return Err(PrincipalError::NoChange(format!(
-                        "token {id} is already revoked"
-                    )));
-                }
-                (
-                    t.principal.clone(),
-                    vec![PrincipalEvent::TokenRevoked { id }],
-                    None,
-                )
+                let principal = self.revocable_token(&id)?;
+                decided(principal, vec![PrincipalEvent::TokenRevoked { id }], None)
             }
             PrincipalCommand::Grant { name, role } => {
-                if dir.live(&name)?.roles.contains(&role) {
+                if self.live(&name)?.roles.contains(&role) {
                     return Err(PrincipalError::NoChange(format!(
                         "{name} already has the {role} role"
                     )));
@@ -917,69 +1039,64 @@ impl Principals {
                     name: name.clone(),
                     role,
                 };
-                (name, vec![e], None)
+                decided(name, vec![e], None)
             }
             PrincipalCommand::Revoke { name, role } => {
-                if !dir.live(&name)?.roles.contains(&role) {
-                    return Err(PrincipalError::NoChange(format!(
-                        "{name} does not have the {role} role"
-                    )));
-                }
-                if role == Role::Admin {
-                    dir.keep_an_admin(&name)?;
-                }
+                self.check_role_revocable(&name, role)?;
                 let e = PrincipalEvent::RoleRevoked {
                     name: name.clone(),
                     role,
                 };
-                (name, vec![e], None)
+                decided(name, vec![e], None)
             }
             PrincipalCommand::RevokePrincipal { name } => {
-                if dir.known(&name)?.revoked {
+                if self.known(&name)?.revoked {
                     return Err(PrincipalError::NoChange(format!(
                         "{name} is already revoked"
                     )));
                 }
-                dir.keep_an_admin(&name)?;
+                self.keep_an_admin(&name)?;
                 let e = PrincipalEvent::PrincipalRevoked { name: name.clone() };
-                (name, vec![e], None)
+                decided(name, vec![e], None)
             }
-        };
-        let expected = match dir.version {
-            0 => ExpectedVersion::NoStream,
-            v => ExpectedVersion::Exact(v - 1),
-        };
-        let mut nonce = [0u8; 8];
-        rand::rngs::OsRng.fill_bytes(&mut nonce);
-        let batch: String = nonce.iter().map(|b| format!("{b:02x}")).collect();
-        let new_events = events
-            .iter()
-            .enumerate()
-            .map(|(i, e)| {
-                let (event_type, payload) = encode(e);
-                let schema_version = self
-                    .schema
-                    .current_version(event_type)
-                    .expect("every principal event type is in the schema");
-                NewEvent {
-                    id: format!("principal-{batch}/{i}"),
-                    event_type: event_type.to_string(),
-                    schema_version,
-                    actor: actor.to_string(),
-                    correlation_id: batch.clone(),
-                    payload,
-                    blob_refs: vec![],
-                }
-            })
-            .collect();
-        // A lost race surfaces as WrongExpectedVersion: nothing written, the caller retries.
-        self.store.append(PRINCIPALS_STREAM, expected, new_events)?;
-        for e in &events {
-            guard.0.apply(e);
+        })
+    }
+
+    /// The principal of token `id`, if it can be revoked.
+    fn revocable_token(&self, id: &str) -> Result<String, PrincipalError> {
+        let t = self
+            .tokens
+            .get(id)
+            .ok_or_else(|| PrincipalError::UnknownToken(id.to_string()))?;
+        if t.revoked {
+            return Err(PrincipalError::NoChange(format!(
+                "token {id} is already revoked"
+            )));
         }
-        let dir = &guard.0;
-        let principal = dir.known(&name)?.clone();
-        let tokens = dir
+        Ok(t.principal.clone())
+    }
+
+    /// Refuses taking `role` from `name` when it lacks it, or when it is the last admin.
+    fn check_role_revocable(&self, name: &str, role: Role) -> Result<(), PrincipalError> {
+        if !self.live(name)?.roles.contains(&role) {
+            return Err(PrincipalError::NoChange(format!(
+                "{name} does not have the {role} role"
+            )));
+        }
+        if role == Role::Admin {
+            self.keep_an_admin(name)?;
+        }
+        Ok(())
+    }
+
+    /// Principal `name` with its tokens, and the token just issued.
+    fn outcome(
+        &self,
+        name: &str,
+        issued: Option<IssuedToken>,
+    ) -> Result<PrincipalOutcome, PrincipalError> {
+        let principal = self.known(name)?.clone();
+        let tokens = self
             .tokens
             .values()
             .filter(|t| t.principal == name)
@@ -990,6 +1107,59 @@ impl Principals {
             tokens,
             issued,
         })
+    }
+}
+
+impl PrincipalCommand {
+    /// The principal concerned, if `events` are what this command appended (a token's
+    /// secret aside, which no event holds); `None` when they are another command's.
+    fn decided_as(&self, events: &[PrincipalEvent], dir: &Directory) -> Option<String> {
+        use PrincipalEvent as E;
+        let issued_to = |e: &E, who: &str, expiry: Option<i64>| {
+            matches!(e, E::TokenIssued { principal, expires_at_us, .. }
+                if principal == who && *expires_at_us == expiry)
+        };
+        let same = match (self, events) {
+            (
+                PrincipalCommand::Add {
+                    name,
+                    roles,
+                    expires_at_us,
+                },
+                [E::Added { name: n, roles: r }, token],
+            ) => n == name && r == roles && issued_to(token, name, *expires_at_us),
+            (
+                PrincipalCommand::Issue {
+                    name,
+                    expires_at_us,
+                },
+                [token],
+            ) => issued_to(token, name, *expires_at_us),
+            (PrincipalCommand::RevokeToken { id }, [E::TokenRevoked { id: i }]) => {
+                return (i == id).then(|| dir.tokens.get(id).map(|t| t.principal.clone()))?;
+            }
+            (PrincipalCommand::Grant { name, role }, [E::RoleGranted { name: n, role: r }])
+            | (PrincipalCommand::Revoke { name, role }, [E::RoleRevoked { name: n, role: r }]) => {
+                n == name && r == role
+            }
+            (PrincipalCommand::RevokePrincipal { name }, [E::PrincipalRevoked { name: n }]) => {
+                n == name
+            }
+            _ => false,
+        };
+        same.then(|| self.principal().to_string())
+    }
+
+    /// The principal the command names (`RevokeToken` names a token, not a principal).
+    fn principal(&self) -> &str {
+        match self {
+            PrincipalCommand::Add { name, .. }
+            | PrincipalCommand::Issue { name, .. }
+            | PrincipalCommand::Grant { name, .. }
+            | PrincipalCommand::Revoke { name, .. }
+            | PrincipalCommand::RevokePrincipal { name } => name,
+            PrincipalCommand::RevokeToken { id } => id,
+        }
     }
 }
 
@@ -1160,6 +1330,84 @@ mod tests {
         }
         assert!(RESERVED_NAMES.contains(&"switcher"));
         assert_eq!(store.head(), 0);
+    }
+
+    #[test]
+    fn every_principal_change_retried_under_its_command_id_appends_nothing() {
+        let (store, p) = principals();
+        add(&p, "admin:root", &[Role::Admin], None);
+        let robot = PrincipalCommand::Add {
+            name: "robot:a".into(),
+            roles: [Role::Robot].into(),
+            expires_at_us: None,
+        };
+        let first = p.execute_as(robot.clone(), "admin:root", "c1").unwrap();
+        let token = first.issued.clone().unwrap();
+        let issue = PrincipalCommand::Issue {
+            name: "robot:a".into(),
+            expires_at_us: None,
+        };
+        let second = p.execute_as(issue.clone(), "admin:root", "c2").unwrap();
+        let changes = [
+            (robot, "c1"),
+            (issue, "c2"),
+            (
+                PrincipalCommand::Grant {
+                    name: "robot:a".into(),
+                    role: Role::Teacher,
+                },
+                "c3",
+            ),
+            (
+                PrincipalCommand::Revoke {
+                    name: "robot:a".into(),
+                    role: Role::Teacher,
+                },
+                "c4",
+            ),
+            (
+                PrincipalCommand::RevokeToken {
+                    id: second.issued.unwrap().id,
+                },
+                "c5",
+            ),
+            (
+                PrincipalCommand::RevokePrincipal {
+                    name: "robot:a".into(),
+                },
+                "c6",
+            ),
+        ];
+        for (cmd, id) in &changes[2..] {
+            p.execute_as(cmd.clone(), "admin:root", id).unwrap();
+        }
+        let head = store.head();
+        for (cmd, id) in &changes {
+            let again = p.execute_as(cmd.clone(), "admin:root", id).unwrap();
+            assert_eq!(again.principal.name, "robot:a", "{cmd:?}");
+            assert_eq!(store.head(), head, "{cmd:?} retried");
+            if let Some(t) = again.issued {
+                assert!(t.token.is_empty(), "{cmd:?}: shown once");
+            }
+        }
+        let retried = p
+            .execute_as(changes[0].0.clone(), "admin:root", "c1")
+            .unwrap();
+        assert_eq!(retried.issued.unwrap().id, token.id);
+        for (cmd, id) in [(&changes[2].0, "c1"), (&changes[0].0, "c6")] {
+            match p.execute_as(cmd.clone(), "admin:root", id) {
+                Err(PrincipalError::CommandIdReused(used)) => assert_eq!(used, id),
+                other => panic!("{cmd:?} as {id}: {other:?}"),
+            }
+        }
+        assert_eq!(store.head(), head);
+        let ids: Vec<_> = store
+            .read_stream(PRINCIPALS_STREAM, 0, Direction::Forward, 100)
+            .unwrap()
+            .into_iter()
+            .map(|e| e.event.id)
+            .collect();
+        assert!(ids.contains(&"c1/0".to_string()) && ids.contains(&"c1/1".to_string()));
     }
 
     #[test]

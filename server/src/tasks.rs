@@ -10,6 +10,7 @@ use std::sync::Arc;
 use seeswitch_migrations::Schema;
 
 use crate::codec::{self, CodecError, Envelope};
+use crate::command_ids;
 use crate::projection::{AsOf, Projection, ProjectionError};
 use seeswitch_digest::Digest;
 use seeswitch_domain::graph::{Command, GraphError, TaskEvent, TaskGraph, TaskId};
@@ -160,8 +161,7 @@ impl Tasks {
                     });
                 }
             }
-            let v = g.version();
-            ((*g).clone(), ExpectedVersion::Exact(v - 1))
+            ((*g).clone(), ExpectedVersion::after(g.version()))
         };
         let events = match graph.handle(command.clone()) {
             Ok(events) => events,
@@ -177,7 +177,7 @@ impl Tasks {
         };
         let mut appends = Vec::with_capacity(events.len());
         for (i, e) in events.iter().enumerate() {
-            let id = format!("{}/{i}", meta.command_id);
+            let id = command_ids::event_id(&meta.command_id, i);
             let envelope = Envelope {
                 id: &id,
                 actor: &meta.actor,
@@ -225,26 +225,12 @@ impl Tasks {
         command: &Command,
         meta: &CommandMeta,
     ) -> Result<Option<Outcome>, TaskError> {
-        let first_id = format!("{}/0", meta.command_id);
         let latest = self.projection.latest_version(task.as_str())?;
-        // Commands are recent when retried: look back a bounded stretch of the stream.
-        let back = self.store.read_stream(
-            task.as_str(),
-            latest.saturating_sub(1),
-            seeswitch_store::Direction::Backward,
-            256,
-        )?;
-        let Some(first) = back.iter().find(|e| e.event.id == first_id) else {
+        let mine =
+            command_ids::recent_events_of(&*self.store, task.as_str(), latest, &meta.command_id)?;
+        let Some(first) = mine.first() else {
             return Ok(None);
         };
-        let mine: Vec<_> = back
-            .iter()
-            .rev()
-            .filter(|e| {
-                e.version >= first.version
-                    && e.event.id.starts_with(&format!("{}/", meta.command_id))
-            })
-            .collect();
         let mut events = Vec::with_capacity(mine.len());
         for e in &mine {
             events.push(codec::decode_stored(

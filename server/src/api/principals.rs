@@ -8,6 +8,7 @@ use tonic::{Request, Response, Status};
 
 use super::blocking;
 use super::convert::actor_of;
+use crate::command_ids;
 use crate::principals::{
     Principal, PrincipalCommand, PrincipalError, PrincipalOutcome, Principals, Role, TokenInfo,
 };
@@ -23,9 +24,23 @@ impl PrincipalsService {
         PrincipalsService { principals }
     }
 
-    async fn run(&self, actor: String, cmd: PrincipalCommand) -> Result<PrincipalOutcome, Status> {
+    /// Executes `cmd` as `actor` under the request's `command_id` (empty: a fresh one).
+    async fn run(
+        &self,
+        actor: String,
+        cmd: PrincipalCommand,
+        command_id: String,
+    ) -> Result<PrincipalOutcome, Status> {
         let p = self.principals.clone();
-        blocking(move || p.execute(cmd, &actor).map_err(principal_status)).await
+        let command_id = match command_id.is_empty() {
+            true => command_ids::fresh("principal"),
+            false => super::convert::command_id(command_id)?,
+        };
+        blocking(move || {
+            p.execute_as(cmd, &actor, &command_id)
+                .map_err(principal_status)
+        })
+        .await
     }
 }
 
@@ -37,7 +52,9 @@ pub fn principal_status(e: PrincipalError) -> Status {
         | PrincipalError::UnknownRole(_)
         | PrincipalError::NoRoles
         | PrincipalError::ExpiredAlready(_) => Status::invalid_argument(e.to_string()),
-        PrincipalError::AlreadyExists(_) => Status::already_exists(e.to_string()),
+        PrincipalError::AlreadyExists(_) | PrincipalError::CommandIdReused(_) => {
+            Status::already_exists(e.to_string())
+        }
         PrincipalError::UnknownPrincipal(_) | PrincipalError::UnknownToken(_) => {
             Status::not_found(e.to_string())
         }
@@ -103,7 +120,9 @@ impl pb::principals_server::Principals for PrincipalsService {
             roles,
             expires_at_us: expiry(r.token_expires_at_us),
         };
-        Ok(Response::new(issued(self.run(actor, cmd).await?)?))
+        Ok(Response::new(issued(
+            self.run(actor, cmd, r.command_id).await?,
+        )?))
     }
 
     async fn issue_token(
@@ -116,7 +135,9 @@ impl pb::principals_server::Principals for PrincipalsService {
             name: r.name,
             expires_at_us: expiry(r.expires_at_us),
         };
-        Ok(Response::new(issued(self.run(actor, cmd).await?)?))
+        Ok(Response::new(issued(
+            self.run(actor, cmd, r.command_id).await?,
+        )?))
     }
 
     async fn revoke_token(
@@ -124,10 +145,9 @@ impl pb::principals_server::Principals for PrincipalsService {
         req: Request<pb::RevokeTokenRequest>,
     ) -> Result<Response<pb::PrincipalInfo>, Status> {
         let actor = actor_of(&req)?;
-        let id = req.into_inner().token_id;
-        let o = self
-            .run(actor, PrincipalCommand::RevokeToken { id })
-            .await?;
+        let r = req.into_inner();
+        let cmd = PrincipalCommand::RevokeToken { id: r.token_id };
+        let o = self.run(actor, cmd, r.command_id).await?;
         Ok(Response::new(info(&o.principal, &o.tokens)))
     }
 
@@ -141,7 +161,7 @@ impl pb::principals_server::Principals for PrincipalsService {
             name: r.name,
             role: role(r.role)?,
         };
-        let o = self.run(actor, cmd).await?;
+        let o = self.run(actor, cmd, r.command_id).await?;
         Ok(Response::new(info(&o.principal, &o.tokens)))
     }
 
@@ -155,7 +175,7 @@ impl pb::principals_server::Principals for PrincipalsService {
             name: r.name,
             role: role(r.role)?,
         };
-        let o = self.run(actor, cmd).await?;
+        let o = self.run(actor, cmd, r.command_id).await?;
         Ok(Response::new(info(&o.principal, &o.tokens)))
     }
 
@@ -164,10 +184,9 @@ impl pb::principals_server::Principals for PrincipalsService {
         req: Request<pb::RevokePrincipalRequest>,
     ) -> Result<Response<pb::PrincipalInfo>, Status> {
         let actor = actor_of(&req)?;
-        let name = req.into_inner().name;
-        let o = self
-            .run(actor, PrincipalCommand::RevokePrincipal { name })
-            .await?;
+        let r = req.into_inner();
+        let cmd = PrincipalCommand::RevokePrincipal { name: r.name };
+        let o = self.run(actor, cmd, r.command_id).await?;
         Ok(Response::new(info(&o.principal, &o.tokens)))
     }
 

@@ -392,10 +392,7 @@ impl Engine {
                 blob_refs,
             },
         )?;
-        let expected = match at.logged {
-            0 => ExpectedVersion::NoStream,
-            n => ExpectedVersion::Exact(n - 1),
-        };
+        let expected = ExpectedVersion::after(at.logged);
         self.store()
             .append(&session_stream(at.session), expected, vec![new])?;
         Ok(())

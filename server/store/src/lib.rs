@@ -46,6 +46,18 @@ pub enum ExpectedVersion {
     Exact(u64),
 }
 
+impl ExpectedVersion {
+    /// What a writer that has read all `count` events of a stream expects: no stream when
+    /// it read none, else the version of the last (versions count from 0). The one place
+    /// this rule is written.
+    pub fn after(count: u64) -> Self {
+        match count {
+            0 => ExpectedVersion::NoStream,
+            n => ExpectedVersion::Exact(n - 1),
+        }
+    }
+}
+
 /// An event to append, before the store has given it a position.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct NewEvent {
