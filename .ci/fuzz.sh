@@ -17,7 +17,7 @@ fi
 # --dev: the dev profile of fuzz/Cargo.toml, which optimises only libFuzzer and the crates the
 # decoders run (debug assertions on). cargo-fuzz's default release build (every crate at -O3
 # in one codegen unit) took a third longer cold on a 2-core machine for about as many runs
-# per second (README, Fuzzing). Every target is built in one cargo call, so their shared
+# per second (docs/performance.md, "Fuzzing in CI"). Every target is built in one cargo call, so their shared
 # dependencies build once; each `run` then finds its binary fresh.
 build=(--dev)
 # Optimised crates instantiate generic functions themselves rather than calling the

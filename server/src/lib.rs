@@ -14,5 +14,6 @@ pub mod import;
 pub mod metrics;
 pub mod principals;
 pub mod projection;
+pub mod recording_blobs;
 pub mod retrain;
 pub mod tasks;

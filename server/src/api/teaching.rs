@@ -19,6 +19,7 @@ use super::convert::{actor_of, command_id, graph_to_pb, parse_id, task_id};
 use super::status::{graph_status, store_status, task_status};
 use super::{blocking, AppState};
 use crate::codec;
+use crate::recording_blobs::store_recording;
 use crate::tasks::CommandMeta;
 use seeswitch_digest::Digest;
 use seeswitch_domain::graph::{
@@ -61,29 +62,18 @@ impl TeachingService {
                     "modality: name how it was taught (kinesthetic, joystick, gesture, scripted)",
                 )
             })?;
-            let mut refs = Vec::with_capacity(upload.frames.len() + 1);
-            for bytes in upload.frames.values() {
-                refs.push(state.blobs.put_blob(bytes).map_err(store_status)?);
-            }
-            let trajectory = state
-                .blobs
-                .put_blob(&codec::encode_trajectory(&upload.samples))
+            let command_id = command_id(h.command_id)?;
+            let frames = upload.frames.values().map(Vec::as_slice);
+            let stored = store_recording(&*state.blobs, id, modality, &upload.samples, frames)
                 .map_err(store_status)?;
-            refs.insert(0, trajectory);
-            let recording = Recording {
-                id,
-                trajectory,
-                len: upload.samples.len() as u32,
-                modality,
-            };
             let meta = CommandMeta {
-                command_id: command_id(h.command_id)?,
+                command_id,
                 actor,
                 correlation_id: String::new(),
                 expected_version: (h.expected_version > 0).then_some(h.expected_version),
-                blob_refs: refs,
+                blob_refs: stored.blob_refs,
             };
-            let cmd = command(recording, part)?;
+            let cmd = command(stored.recording, part)?;
             let out = state
                 .tasks
                 .execute(&task, cmd, &meta)

@@ -28,12 +28,13 @@ use seeswitch_migrations::Schema;
 use crate::codec::session::{decode_stored_session, session_to_new_event};
 use crate::codec::{CodecError, Envelope};
 use crate::projection::{AsOf, ProjectionError};
+use crate::recording_blobs::store_recording;
 use crate::retrain::{RetrainError, Trainer};
 use crate::tasks::{CommandMeta, TaskError, Tasks};
 use seeswitch_digest::Digest;
 use seeswitch_domain::graph::{
-    AnomalyId, Command, DecisionState, DsId, Modality, PartId, Pose, Recording, RecordingId,
-    Retraining, Sample, TaskGraph, TaskId,
+    AnomalyId, Command, DecisionState, DsId, Modality, PartId, Pose, RecordingId, Retraining,
+    Sample, TaskGraph, TaskId,
 };
 use seeswitch_domain::policy::{Directive, Policy, PolicyConfig, PolicyError, Verdict};
 use seeswitch_domain::session::{session_stream, Outcome, SessionEvent, SessionRecord};
@@ -877,9 +878,6 @@ impl Engine {
 
     /// Stores the rollout of `s` (if any timestep was reached) and the Refines it carries.
     fn store_rollout(&self, s: &Session) -> Result<(Option<RecordingId>, Vec<DsId>), ExecError> {
-        for bytes in s.frames.values() {
-            self.blobs.put_blob(bytes)?;
-        }
         let rollout = Rollout {
             task: &s.task,
             session: &s.id,
@@ -887,6 +885,7 @@ impl Engine {
             part: s.policy.active().clone(),
             samples: &s.rollout,
             approved: &s.approved,
+            frames: &s.frames,
         };
         self.record_rollout(&rollout)
     }
@@ -900,23 +899,19 @@ impl Engine {
         if r.samples.is_empty() {
             return Ok((None, Vec::new()));
         }
-        let mut refs: Vec<Digest> = r.samples.iter().map(|x| x.frame).collect();
-        refs.sort_unstable();
-        refs.dedup();
-        let trajectory = self
-            .blobs
-            .put_blob(&crate::codec::encode_trajectory(r.samples))?;
-        refs.insert(0, trajectory);
         let id =
             RecordingId::new(format!("{}-rollout", r.session)).expect("session ids are valid ids");
-        let recording = Recording {
-            id: id.clone(),
-            trajectory,
-            len: r.samples.len() as u32,
-            modality: Modality::Scripted,
-        };
+        let frames = r.frames.values().map(Vec::as_slice);
+        let stored = store_recording(
+            &*self.blobs,
+            id.clone(),
+            Modality::Scripted,
+            r.samples,
+            frames,
+        )?;
+        let recording = stored.recording;
         let mut meta = cmd_meta(format!("{}-rollout", r.session), r.robot, r.session);
-        meta.blob_refs = refs;
+        meta.blob_refs = stored.blob_refs;
         let part = r.part.clone();
         self.tasks
             .execute(r.task, Command::RecordRollout { recording, part }, &meta)?;
@@ -985,6 +980,8 @@ struct Rollout<'a> {
     samples: &'a [Sample],
     /// Anomalies a teacher approved, with the teacher.
     approved: &'a [(AnomalyId, String)],
+    /// Frames not yet stored, by digest (none when the session's record stored them).
+    frames: &'a BTreeMap<Digest, Vec<u8>>,
 }
 
 /// The answer to an observation while the session waits (paused, or on a teacher): the robot

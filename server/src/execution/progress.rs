@@ -11,6 +11,7 @@
 //! Invariant: closing an interrupted session writes exactly what [`Engine::finish`] would
 //! have (same event ids), so a crash in the middle of a finish is completed, not doubled.
 
+use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use super::{Engine, ExecError, RecordAt, Rollout, Session, StepOutcome, TeacherAnswer};
@@ -157,6 +158,7 @@ impl Engine {
             part: part.clone(),
             samples: &samples,
             approved: &approved,
+            frames: &BTreeMap::new(),
         };
         let (rollout, _) = self.record_rollout(&rollout)?;
         let finished = SessionEvent::ExecutionFinished {

@@ -45,11 +45,11 @@ use image::codecs::png::PngEncoder;
 use image::{ExtendedColorType, ImageEncoder};
 use thiserror::Error;
 
-use crate::codec;
 use crate::import::name::{self, NameError, RecordingName};
 use crate::import::npz::{self, decode_npz, GrayFrame, NpzError};
 use crate::import::study::{group_recordings, StudyError, TaskGroup};
 use crate::projection::{AsOf, ProjectionError};
+use crate::recording_blobs::{store_frame, store_recording};
 use crate::tasks::{CommandMeta, TaskError, Tasks};
 use seeswitch_digest::Digest;
 use seeswitch_domain::graph::{
@@ -618,13 +618,9 @@ fn samples(
     Ok(samples)
 }
 
-/// The domain's recording of `item`: `len` samples in the blob `trajectory`.
-fn recording(item: &Item<'_>, len: usize, trajectory: Digest) -> Result<Recording, ImportError> {
-    let id = RecordingId::new(stem(item.name)).map_err(|source| ImportError::Id {
-        path: item.path.to_path_buf(),
-        source,
-    })?;
-    let modality = match item.role {
+/// How `item` was taught.
+fn modality(item: &Item<'_>) -> Modality {
+    match item.role {
         // Rollouts are the robot's autonomous executions, whoever taught the skill.
         Role::Trial { .. } => Modality::Scripted,
         Role::Root | Role::Branch { .. } => match item.name.modality {
@@ -632,17 +628,29 @@ fn recording(item: &Item<'_>, len: usize, trajectory: Digest) -> Result<Recordin
             name::Modality::Joy => Modality::Joystick,
             name::Modality::Gst => Modality::Gesture,
         },
-    };
+    }
+}
+
+/// The domain's recording of `item`: `len` samples in the blob `trajectory`.
+fn recording(item: &Item<'_>, len: usize, trajectory: Digest) -> Result<Recording, ImportError> {
     Ok(Recording {
-        id,
+        id: recording_id(item)?,
         trajectory,
         len: len as u32,
-        modality,
+        modality: modality(item),
     })
 }
 
-/// Stores `rec`'s frames (PNG) and trajectory; returns its recording and the blobs it
-/// references (trajectory first, then each distinct frame).
+/// The id of `item`'s recording: its file's stem.
+fn recording_id(item: &Item<'_>) -> Result<RecordingId, ImportError> {
+    RecordingId::new(stem(item.name)).map_err(|source| ImportError::Id {
+        path: item.path.to_path_buf(),
+        source,
+    })
+}
+
+/// Stores `rec`'s frames (PNG, one at a time) and trajectory; returns its recording and the
+/// blobs it references.
 fn store_blobs(
     item: &Item<'_>,
     rec: &npz::Recording,
@@ -653,25 +661,17 @@ fn store_blobs(
         path: item.path.to_path_buf(),
         source,
     };
-    let mut put = |bytes: &[u8]| -> Result<Digest, ImportError> {
-        let d = Digest::of(bytes);
-        if !blobs.has_blob(&d).map_err(blob_err)? {
-            blobs.put_blob(bytes).map_err(blob_err)?;
-            report.blobs_stored += 1;
-        }
-        Ok(d)
-    };
     let mut frames = Vec::with_capacity(rec.len());
     for (i, f) in rec.frames.iter().enumerate() {
-        frames.push(put(&png(item.path, i, f)?)?);
+        let (digest, new) = store_frame(blobs, &png(item.path, i, f)?).map_err(blob_err)?;
+        report.blobs_stored += usize::from(new);
+        frames.push(digest);
     }
     let samples = samples(item, rec, &frames)?;
-    let trajectory = put(&codec::encode_trajectory(&samples))?;
-    let recording = recording(item, samples.len(), trajectory)?;
-    let mut refs = vec![trajectory];
-    let mut seen = HashSet::new();
-    refs.extend(frames.into_iter().filter(|d| seen.insert(*d)));
-    Ok((recording, refs))
+    let id = recording_id(item)?;
+    let stored = store_recording(blobs, id, modality(item), &samples, []).map_err(blob_err)?;
+    report.blobs_stored += stored.new_blobs;
+    Ok((stored.recording, stored.blob_refs))
 }
 
 fn png(path: &Path, index: usize, f: &GrayFrame) -> Result<Vec<u8>, ImportError> {
@@ -873,7 +873,8 @@ mod tests {
             .graph("a_kin_wrap", AsOf::Latest)
             .unwrap();
         let traj = &g.recordings().values().next().unwrap().trajectory;
-        let samples = codec::decode_trajectory(&store.get_blob(traj).unwrap().unwrap()).unwrap();
+        let samples =
+            crate::codec::decode_trajectory(&store.get_blob(traj).unwrap().unwrap()).unwrap();
         assert!(samples
             .iter()
             .all(|s| s.pose.orientation == [1.0, 0.0, 0.0, 0.0]));

@@ -1,0 +1,110 @@
+//! How a recording's blobs are stored, whichever way it arrives — a teacher's upload, a
+//! robot's rollout, the importer: each frame once, then the trajectory (its samples, which
+//! name their frames by digest). The command that records it references the trajectory
+//! first, then each distinct frame by digest order; a retried command references the same.
+
+use seeswitch_digest::Digest;
+use seeswitch_domain::graph::{Modality, Recording, RecordingId, Sample};
+use seeswitch_store::{BlobStore, StoreError};
+
+use crate::codec;
+
+/// A recording whose blobs are stored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredRecording {
+    /// The recording, naming its trajectory blob.
+    pub recording: Recording,
+    /// What the command recording it references: the trajectory, then each distinct frame.
+    pub blob_refs: Vec<Digest>,
+    /// How many of the blobs were not in the store before.
+    pub new_blobs: usize,
+}
+
+/// Stores `frames` (each one not yet stored) and the trajectory of `samples`, whose frames
+/// are among `frames` or stored before, as recording `id` taught by `modality`.
+pub fn store_recording<'a>(
+    blobs: &dyn BlobStore,
+    id: RecordingId,
+    modality: Modality,
+    samples: &[Sample],
+    frames: impl IntoIterator<Item = &'a [u8]>,
+) -> Result<StoredRecording, StoreError> {
+    let mut new_blobs = 0;
+    for bytes in frames {
+        new_blobs += usize::from(store_frame(blobs, bytes)?.1);
+    }
+    let (trajectory, new) = store_frame(blobs, &codec::encode_trajectory(samples))?;
+    new_blobs += usize::from(new);
+    let mut frames: Vec<Digest> = samples.iter().map(|s| s.frame).collect();
+    frames.sort_unstable();
+    frames.dedup();
+    let mut blob_refs = Vec::with_capacity(frames.len() + 1);
+    blob_refs.push(trajectory);
+    blob_refs.extend(frames);
+    let recording = Recording {
+        id,
+        trajectory,
+        len: samples.len() as u32,
+        modality,
+    };
+    Ok(StoredRecording {
+        recording,
+        blob_refs,
+        new_blobs,
+    })
+}
+
+/// Stores one blob of a recording (a frame, as it is encoded) unless the store holds it: its
+/// digest, and whether it was new. For a caller that streams frames rather than hold them,
+/// before [`store_recording`] with no frames.
+pub fn store_frame(blobs: &dyn BlobStore, bytes: &[u8]) -> Result<(Digest, bool), StoreError> {
+    let digest = Digest::of(bytes);
+    if blobs.has_blob(&digest)? {
+        return Ok((digest, false));
+    }
+    blobs.put_blob(bytes)?;
+    Ok((digest, true))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use seeswitch_domain::graph::Pose;
+    use seeswitch_store::MemoryStore;
+
+    fn sample(t: u32, frame: &[u8]) -> Sample {
+        Sample {
+            t,
+            pose: Pose {
+                position: [0.4, 0.0, 0.3],
+                orientation: [0.0, 1.0, 0.0, 0.0],
+            },
+            gripper: 0.0,
+            frame: Digest::of(frame),
+        }
+    }
+
+    #[test]
+    fn a_recording_references_its_trajectory_then_each_distinct_frame_once() {
+        let store = MemoryStore::default();
+        let (a, b) = (b"frame a".as_slice(), b"frame b".as_slice());
+        let samples = [sample(0, b), sample(1, a), sample(2, b)];
+        let id = || RecordingId::new("d0").unwrap();
+        let stored =
+            store_recording(&store, id(), Modality::Joystick, &samples, [b, a, b]).unwrap();
+        assert_eq!(stored.new_blobs, 3, "two frames and the trajectory");
+        let mut frames = vec![Digest::of(a), Digest::of(b)];
+        frames.sort_unstable();
+        assert_eq!(stored.blob_refs[1..], frames[..]);
+        assert_eq!(stored.blob_refs[0], stored.recording.trajectory);
+        assert_eq!(stored.recording.len, 3);
+        let bytes = store
+            .get_blob(&stored.recording.trajectory)
+            .unwrap()
+            .unwrap();
+        assert_eq!(bytes, codec::encode_trajectory(&samples));
+        // Again, frames already stored (a rollout's): nothing new, the same references.
+        let again = store_recording(&store, id(), Modality::Joystick, &samples, []).unwrap();
+        assert_eq!((again.new_blobs, &again.blob_refs), (0, &stored.blob_refs));
+    }
+}
