@@ -256,7 +256,7 @@ async fn idle_subscribers_and_large_reads_of_large_events_stay_within_a_memory_b
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_session_survives_kill_9_of_the_server_and_is_closed_with_what_it_executed() {
     use common::kinematic::observation;
-    use seeswitch_domain::session::Outcome;
+    use seeswitch_domain::session::SessionOutcome;
     use seeswitch_migrations::Schema;
     use seeswitch_proto::v1::{execute_request::Msg, ExecuteRequest};
     use seeswitch_store::SledStore;
@@ -359,7 +359,7 @@ async fn a_session_survives_kill_9_of_the_server_and_is_closed_with_what_it_exec
     let sampled = record.steps().filter(|s| s.sampled).count();
     assert!(sampled > 20, "{sampled} samples");
     let (outcome, rollout) = record.finished().expect("closed by the next server");
-    assert_eq!(outcome, Outcome::Interrupted);
+    assert_eq!(outcome, SessionOutcome::Interrupted);
     assert_eq!(rollout.map(|r| r.as_str()), Some("crashy-rollout"));
 }
 

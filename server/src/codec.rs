@@ -109,6 +109,39 @@ pub fn encode(event: &TaskEvent) -> (&'static str, Vec<u8>) {
             part: part.to_string(),
         }
         .encode_to_vec(),
+        TaskEvent::AnomalyRaised { .. }
+        | TaskEvent::AnomalyConfirmed { .. }
+        | TaskEvent::AnomalyDismissed { .. }
+        | TaskEvent::RolloutAggregated { .. } => encode_anomaly_event(event),
+        TaskEvent::DecisionStateInserted { ds, t, split, tail } => pb::DecisionStateInserted {
+            ds: ds.to_string(),
+            t,
+            split: split.to_string(),
+            tail: tail.to_string(),
+        }
+        .encode_to_vec(),
+        TaskEvent::BranchAdded {
+            ds,
+            part,
+            recording,
+            anomaly,
+            offset,
+        } => pb::BranchAdded {
+            ds: ds.to_string(),
+            part: part.to_string(),
+            recording: Some(recording_to_pb(recording)),
+            anomaly: anomaly.to_string(),
+            offset,
+        }
+        .encode_to_vec(),
+        TaskEvent::SwitcherRetrained(r) => retraining_to_pb(*r).encode_to_vec(),
+    };
+    (event.type_name(), bytes)
+}
+
+/// The payload of an anomaly's events, and of a rollout aggregated on answering one.
+fn encode_anomaly_event(event: &TaskEvent) -> Vec<u8> {
+    match event.clone() {
         TaskEvent::AnomalyRaised {
             anomaly,
             part,
@@ -131,27 +164,6 @@ pub fn encode(event: &TaskEvent) -> (&'static str, Vec<u8>) {
             anomaly: anomaly.to_string(),
         }
         .encode_to_vec(),
-        TaskEvent::DecisionStateInserted { ds, t, split, tail } => pb::DecisionStateInserted {
-            ds: ds.to_string(),
-            t,
-            split: split.to_string(),
-            tail: tail.to_string(),
-        }
-        .encode_to_vec(),
-        TaskEvent::BranchAdded {
-            ds,
-            part,
-            recording,
-            anomaly,
-            offset,
-        } => pb::BranchAdded {
-            ds: ds.to_string(),
-            part: part.to_string(),
-            recording: Some(recording_to_pb(recording)),
-            anomaly: anomaly.to_string(),
-            offset,
-        }
-        .encode_to_vec(),
         TaskEvent::RolloutAggregated {
             ds,
             part,
@@ -162,26 +174,29 @@ pub fn encode(event: &TaskEvent) -> (&'static str, Vec<u8>) {
             recording: recording.to_string(),
         }
         .encode_to_vec(),
-        TaskEvent::SwitcherRetrained(r) => pb::SwitcherRetrained {
-            ds: r.ds.to_string(),
-            method: r.method,
-            config: r.config,
-            seed: r.seed,
-            labels: r.examples.iter().map(|(l, _)| l.to_string()).collect(),
-            inputs: r
-                .examples
-                .iter()
-                .map(|(_, d)| d.as_bytes().to_vec())
-                .collect(),
-            backbone: r.backbone.as_bytes().to_vec(),
-            classifier: r.classifier.as_bytes().to_vec(),
-            train_accuracy: r.train_accuracy,
-            thresholds: r.thresholds,
-            timesteps: r.timesteps,
-        }
-        .encode_to_vec(),
-    };
-    (event.type_name(), bytes)
+        _ => unreachable!("encode_anomaly_event is called for anomaly events only"),
+    }
+}
+
+/// The payload of a retraining record.
+fn retraining_to_pb(r: seeswitch_domain::graph::Retraining) -> pb::SwitcherRetrained {
+    pb::SwitcherRetrained {
+        ds: r.ds.to_string(),
+        method: r.method,
+        config: r.config,
+        seed: r.seed,
+        labels: r.examples.iter().map(|(l, _)| l.to_string()).collect(),
+        inputs: r
+            .examples
+            .iter()
+            .map(|(_, d)| d.as_bytes().to_vec())
+            .collect(),
+        backbone: r.backbone.as_bytes().to_vec(),
+        classifier: r.classifier.as_bytes().to_vec(),
+        train_accuracy: r.train_accuracy,
+        thresholds: r.thresholds,
+        timesteps: r.timesteps,
+    }
 }
 
 /// A pose from its wire form (`position` x y z, `orientation` w x y z), naming what is
@@ -329,7 +344,6 @@ pub fn decode(event_type: &str, payload: &[u8]) -> Result<TaskEvent, CodecError>
     let part = |s: String| id(ty, PartId::new, s);
     let anomaly = |s: String| id(ty, AnomalyId::new, s);
     let ds = |s: String| id(ty, DsId::new, s);
-    let rec_id = |s: String| id(ty, RecordingId::new, s);
     let event = match ty {
         "TaskCreated" => {
             let m = pb::TaskCreated::decode(payload).map_err(undecodable)?;
@@ -352,6 +366,47 @@ pub fn decode(event_type: &str, payload: &[u8]) -> Result<TaskEvent, CodecError>
                 part: part(m.part)?,
             }
         }
+        "AnomalyRaised" | "AnomalyConfirmed" | "AnomalyDismissed" | "RolloutAggregated" => {
+            decode_anomaly_event(ty, payload)?
+        }
+        "DecisionStateInserted" => {
+            let m = pb::DecisionStateInserted::decode(payload).map_err(undecodable)?;
+            TaskEvent::DecisionStateInserted {
+                ds: ds(m.ds)?,
+                t: m.t,
+                split: part(m.split)?,
+                tail: part(m.tail)?,
+            }
+        }
+        "BranchAdded" => {
+            let m = pb::BranchAdded::decode(payload).map_err(undecodable)?;
+            TaskEvent::BranchAdded {
+                ds: ds(m.ds)?,
+                part: part(m.part)?,
+                recording: recording_from_pb(ty, m.recording)?,
+                anomaly: anomaly(m.anomaly)?,
+                offset: m.offset,
+            }
+        }
+        // `ty` is one of EVENT_TYPES, so this is SwitcherRetrained.
+        _ => {
+            let m = pb::SwitcherRetrained::decode(payload).map_err(undecodable)?;
+            TaskEvent::SwitcherRetrained(Box::new(retraining_from_pb(ty, m)?))
+        }
+    };
+    Ok(event)
+}
+
+/// The events of an anomaly, and of a rollout aggregated on answering one, stored as `ty`.
+fn decode_anomaly_event(ty: &'static str, payload: &[u8]) -> Result<TaskEvent, CodecError> {
+    let undecodable = |source| CodecError::Undecodable {
+        event_type: ty,
+        source,
+    };
+    let part = |s: String| id(ty, PartId::new, s);
+    let anomaly = |s: String| id(ty, AnomalyId::new, s);
+    let rec_id = |s: String| id(ty, RecordingId::new, s);
+    Ok(match ty {
         "AnomalyRaised" => {
             let m = pb::AnomalyRaised::decode(payload).map_err(undecodable)?;
             TaskEvent::AnomalyRaised {
@@ -374,73 +429,58 @@ pub fn decode(event_type: &str, payload: &[u8]) -> Result<TaskEvent, CodecError>
                 anomaly: anomaly(m.anomaly)?,
             }
         }
-        "DecisionStateInserted" => {
-            let m = pb::DecisionStateInserted::decode(payload).map_err(undecodable)?;
-            TaskEvent::DecisionStateInserted {
-                ds: ds(m.ds)?,
-                t: m.t,
-                split: part(m.split)?,
-                tail: part(m.tail)?,
-            }
-        }
-        "BranchAdded" => {
-            let m = pb::BranchAdded::decode(payload).map_err(undecodable)?;
-            TaskEvent::BranchAdded {
-                ds: ds(m.ds)?,
-                part: part(m.part)?,
-                recording: recording_from_pb(ty, m.recording)?,
-                anomaly: anomaly(m.anomaly)?,
-                offset: m.offset,
-            }
-        }
         "RolloutAggregated" => {
             let m = pb::RolloutAggregated::decode(payload).map_err(undecodable)?;
             TaskEvent::RolloutAggregated {
-                ds: m.ds.map(ds).transpose()?,
+                ds: m.ds.map(|s| id(ty, DsId::new, s)).transpose()?,
                 part: part(m.part)?,
                 recording: rec_id(m.recording)?,
             }
         }
-        // `ty` is one of EVENT_TYPES, so this is SwitcherRetrained.
-        _ => {
-            let m = pb::SwitcherRetrained::decode(payload).map_err(undecodable)?;
-            let digest = |b: &[u8]| {
-                Digest::from_slice(b).map_err(|source| CodecError::BadDigest {
-                    event_type: ty,
-                    source,
-                })
-            };
-            if m.labels.len() != m.inputs.len() {
-                return Err(CodecError::Missing {
-                    event_type: ty,
-                    field: "a label for every input (labels and inputs differ in length)",
-                });
-            }
-            if !m.timesteps.is_empty() && m.timesteps.len() != m.inputs.len() {
-                return Err(CodecError::Missing {
-                    event_type: ty,
-                    field: "a timestep for every input (timesteps and inputs differ in length)",
-                });
-            }
-            let mut examples = Vec::with_capacity(m.inputs.len());
-            for (label, input) in m.labels.into_iter().zip(&m.inputs) {
-                examples.push((part(label)?, digest(input)?));
-            }
-            TaskEvent::SwitcherRetrained(Box::new(seeswitch_domain::graph::Retraining {
-                ds: ds(m.ds)?,
-                method: m.method,
-                config: m.config,
-                seed: m.seed,
-                examples,
-                timesteps: m.timesteps,
-                backbone: digest(&m.backbone)?,
-                classifier: digest(&m.classifier)?,
-                train_accuracy: m.train_accuracy,
-                thresholds: m.thresholds,
-            }))
-        }
+        _ => unreachable!("decode_anomaly_event is called for anomaly events only"),
+    })
+}
+
+/// A retraining record from its payload, stored as `ty`.
+fn retraining_from_pb(
+    ty: &'static str,
+    m: pb::SwitcherRetrained,
+) -> Result<seeswitch_domain::graph::Retraining, CodecError> {
+    let part = |s: String| id(ty, PartId::new, s);
+    let digest = |b: &[u8]| {
+        Digest::from_slice(b).map_err(|source| CodecError::BadDigest {
+            event_type: ty,
+            source,
+        })
     };
-    Ok(event)
+    if m.labels.len() != m.inputs.len() {
+        return Err(CodecError::Missing {
+            event_type: ty,
+            field: "a label for every input (labels and inputs differ in length)",
+        });
+    }
+    if !m.timesteps.is_empty() && m.timesteps.len() != m.inputs.len() {
+        return Err(CodecError::Missing {
+            event_type: ty,
+            field: "a timestep for every input (timesteps and inputs differ in length)",
+        });
+    }
+    let mut examples = Vec::with_capacity(m.inputs.len());
+    for (label, input) in m.labels.into_iter().zip(&m.inputs) {
+        examples.push((part(label)?, digest(input)?));
+    }
+    Ok(seeswitch_domain::graph::Retraining {
+        ds: id(ty, DsId::new, m.ds)?,
+        method: m.method,
+        config: m.config,
+        seed: m.seed,
+        examples,
+        timesteps: m.timesteps,
+        backbone: digest(&m.backbone)?,
+        classifier: digest(&m.classifier)?,
+        train_accuracy: m.train_accuracy,
+        thresholds: m.thresholds,
+    })
 }
 
 fn id<T>(

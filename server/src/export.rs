@@ -149,25 +149,62 @@ pub fn session_to_mcap<W: Write + Seek>(
     let (task, robot, graph_version, started_us) = record
         .started()
         .ok_or_else(|| ExportError::NoSession(session.to_string()))?;
-    let start_ns = started_us * 1000;
     let rollout = record.finished().and_then(|(_, r)| r.cloned());
+    let of_task = session_task_events(store, &schema, task, session, rollout.as_ref())?;
 
-    // The session's anomalies and its rollout are task events correlated with the session.
-    let mut anomalies = Vec::new();
-    let mut trajectory = None;
+    let mut meta = BTreeMap::new();
+    meta.insert("session".to_string(), session.to_string());
+    meta.insert("task".to_string(), task.to_string());
+    meta.insert("robot".to_string(), robot.to_string());
+    meta.insert("graph_version".to_string(), graph_version.to_string());
+    let mut mcap = McapSession::create(out, meta)?;
+    for (us, e) in &record.events {
+        let v = json!({"type": e.type_name(), "event": session_json(e)});
+        let channel = match e {
+            SessionEvent::StepsRecorded { .. } => mcap.channels.steps,
+            _ => mcap.channels.events,
+        };
+        mcap.put(channel, us * 1000, v)?;
+    }
+    for (ns, a) in of_task.anomalies {
+        let v = json!({"type": "AnomalyRaised", "event": a});
+        mcap.put(mcap.channels.anomaly, ns, v)?;
+    }
+    if let Some(digest) = of_task.trajectory {
+        mcap.put_rollout(blobs, digest, started_us * 1000)?;
+    }
+    mcap.finish()
+}
+
+/// What the task's stream holds of a session: its anomalies (log time, ns, and the event
+/// as JSON) and its rollout's trajectory.
+struct SessionTaskEvents {
+    anomalies: Vec<(u64, serde_json::Value)>,
+    trajectory: Option<seeswitch_digest::Digest>,
+}
+
+/// The session's anomalies and its rollout: task events correlated with the session.
+fn session_task_events(
+    store: &dyn EventStore,
+    schema: &Schema,
+    task: &seeswitch_domain::graph::TaskId,
+    session: &str,
+    rollout: Option<&seeswitch_domain::graph::RecordingId>,
+) -> Result<SessionTaskEvents, ExportError> {
+    let mut found = SessionTaskEvents {
+        anomalies: Vec::new(),
+        trajectory: None,
+    };
     let mut from = 0;
     loop {
         let page = store.read_stream(task.as_str(), from, Direction::Forward, 512)?;
         if page.is_empty() {
-            break;
+            return Ok(found);
         }
         from += page.len() as u64;
-        for r in page {
-            if r.event.correlation_id != session {
-                continue;
-            }
+        for r in page.iter().filter(|r| r.event.correlation_id == session) {
             let e = codec::decode_stored(
-                &schema,
+                schema,
                 &r.event.event_type,
                 r.event.schema_version,
                 &r.event.payload,
@@ -179,102 +216,101 @@ pub fn session_to_mcap<W: Write + Seek>(
                     t,
                     score,
                     ..
-                } => anomalies.push((
+                } => found.anomalies.push((
                     r.recorded_at_us.max(0) as u64 * 1000,
                     json!({"anomaly": anomaly.as_str(), "part": part.as_str(), "t": t, "score": score}),
                 )),
-                TaskEvent::RolloutRecorded { recording, .. }
-                    if Some(&recording.id) == rollout.as_ref() =>
-                {
-                    trajectory = Some(recording.trajectory)
+                TaskEvent::RolloutRecorded { recording, .. } if Some(&recording.id) == rollout => {
+                    found.trajectory = Some(recording.trajectory)
                 }
                 _ => {}
             }
         }
     }
+}
 
-    let mut w = mcap::WriteOptions::new()
-        .compression(None)
-        .profile("")
-        .create(out)?;
-    let mut meta = BTreeMap::new();
-    meta.insert("session".to_string(), session.to_string());
-    meta.insert("task".to_string(), task.to_string());
-    meta.insert("robot".to_string(), robot.to_string());
-    meta.insert("graph_version".to_string(), graph_version.to_string());
-    w.write_metadata(&mcap::records::Metadata {
-        name: "seeswitch.session".into(),
-        metadata: meta,
-    })?;
-    let none = BTreeMap::new();
-    let channel = |w: &mut mcap::Writer<W>, topic: &str, name: &str, schema: &str| {
-        let id = w.add_schema(name, "jsonschema", schema.as_bytes())?;
-        w.add_channel(id, topic, "json", &none)
-    };
-    let image = channel(
-        &mut w,
-        "/eye_in_hand/image",
-        "foxglove.CompressedImage",
-        IMAGE_SCHEMA,
-    )?;
-    let pose = channel(&mut w, "/robot/pose", "foxglove.PoseInFrame", POSE_SCHEMA)?;
-    let gripper = channel(
-        &mut w,
-        "/robot/gripper",
-        "seeswitch.Gripper",
-        GRIPPER_SCHEMA,
-    )?;
-    let events = channel(
-        &mut w,
-        "/seeswitch/session",
-        "seeswitch.Event",
-        EVENT_SCHEMA,
-    )?;
-    let anomaly_ch = channel(
-        &mut w,
-        "/seeswitch/anomaly",
-        "seeswitch.Event",
-        EVENT_SCHEMA,
-    )?;
-    // Every observation's decision, as the record's chunks hold them.
-    let steps_ch = channel(&mut w, "/seeswitch/steps", "seeswitch.Event", EVENT_SCHEMA)?;
+/// The topics of an exported session.
+#[derive(Clone, Copy)]
+struct Channels {
+    image: u16,
+    pose: u16,
+    gripper: u16,
+    events: u16,
+    anomaly: u16,
+    /// Every observation's decision, as the record's chunks hold them.
+    steps: u16,
+}
 
-    let mut n = Exported::default();
-    let mut sequence = 0u32;
-    let mut put = |w: &mut mcap::Writer<W>, channel_id, ns: u64, v: serde_json::Value| {
-        sequence += 1;
-        n.messages += 1;
-        w.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id,
-                sequence,
-                log_time: ns,
-                publish_time: ns,
-            },
-            v.to_string().as_bytes(),
-        )
-    };
-    for (us, e) in &record.events {
-        let v = json!({"type": e.type_name(), "event": session_json(e)});
-        let ch = match e {
-            SessionEvent::StepsRecorded { .. } => steps_ch,
-            _ => events,
+/// An MCAP file being written: its channels, and what was written so far.
+struct McapSession<W: Write + Seek> {
+    writer: mcap::Writer<W>,
+    channels: Channels,
+    sequence: u32,
+    exported: Exported,
+}
+
+impl<W: Write + Seek> McapSession<W> {
+    /// Starts the file with the session's metadata and every channel.
+    fn create(out: W, metadata: BTreeMap<String, String>) -> Result<Self, ExportError> {
+        let mut writer = mcap::WriteOptions::new()
+            .compression(None)
+            .profile("")
+            .create(out)?;
+        writer.write_metadata(&mcap::records::Metadata {
+            name: "seeswitch.session".into(),
+            metadata,
+        })?;
+        let none = BTreeMap::new();
+        let mut channel = |topic: &str, name: &str, schema: &str| {
+            let id = writer.add_schema(name, "jsonschema", schema.as_bytes())?;
+            writer.add_channel(id, topic, "json", &none)
         };
-        put(&mut w, ch, us * 1000, v)?;
+        let channels = Channels {
+            image: channel(
+                "/eye_in_hand/image",
+                "foxglove.CompressedImage",
+                IMAGE_SCHEMA,
+            )?,
+            pose: channel("/robot/pose", "foxglove.PoseInFrame", POSE_SCHEMA)?,
+            gripper: channel("/robot/gripper", "seeswitch.Gripper", GRIPPER_SCHEMA)?,
+            events: channel("/seeswitch/session", "seeswitch.Event", EVENT_SCHEMA)?,
+            anomaly: channel("/seeswitch/anomaly", "seeswitch.Event", EVENT_SCHEMA)?,
+            steps: channel("/seeswitch/steps", "seeswitch.Event", EVENT_SCHEMA)?,
+        };
+        Ok(McapSession {
+            writer,
+            channels,
+            sequence: 0,
+            exported: Exported::default(),
+        })
     }
-    for (ns, a) in anomalies {
-        put(
-            &mut w,
-            anomaly_ch,
-            ns,
-            json!({"type": "AnomalyRaised", "event": a}),
-        )?;
+
+    /// Writes `value` on `channel` at `ns`.
+    fn put(&mut self, channel: u16, ns: u64, value: serde_json::Value) -> Result<(), ExportError> {
+        self.sequence += 1;
+        self.exported.messages += 1;
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: self.sequence,
+            log_time: ns,
+            publish_time: ns,
+        };
+        self.writer
+            .write_to_known_channel(&header, value.to_string().as_bytes())?;
+        Ok(())
     }
-    let mut frames = 0;
-    if let Some(digest) = trajectory {
+
+    /// Each sample of the rollout's trajectory: its frame, pose and gripper, stamped on the
+    /// task timeline from `start_ns`.
+    fn put_rollout(
+        &mut self,
+        blobs: &dyn BlobStore,
+        trajectory: seeswitch_digest::Digest,
+        start_ns: u64,
+    ) -> Result<(), ExportError> {
         let bytes = blobs
-            .get_blob(&digest)?
-            .ok_or(ExportError::MissingBlob(digest))?;
+            .get_blob(&trajectory)?
+            .ok_or(ExportError::MissingBlob(trajectory))?;
         let b64 = base64::engine::general_purpose::STANDARD;
         for s in codec::decode_trajectory(&bytes)? {
             let ns = start_ns + s.t as u64 * TASK_PERIOD_NS;
@@ -286,28 +322,25 @@ pub fn session_to_mcap<W: Write + Seek>(
             } else {
                 "jpeg"
             };
-            put(
-                &mut w,
-                image,
-                ns,
-                json!({"timestamp": stamp(ns), "frame_id": "eye_in_hand",
-                       "data": b64.encode(&frame), "format": format}),
-            )?;
+            let image = json!({"timestamp": stamp(ns), "frame_id": "eye_in_hand",
+                               "data": b64.encode(&frame), "format": format});
+            self.put(self.channels.image, ns, image)?;
             let [x, y, z] = s.pose.position;
             let [qw, qx, qy, qz] = s.pose.orientation;
-            put(
-                &mut w,
-                pose,
-                ns,
-                json!({"timestamp": stamp(ns), "frame_id": "base", "pose": {
-                    "position": {"x": x, "y": y, "z": z},
-                    "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}}),
-            )?;
-            put(&mut w, gripper, ns, json!({"t": s.t, "gripper": s.gripper}))?;
-            frames += 1;
+            let pose = json!({"timestamp": stamp(ns), "frame_id": "base", "pose": {
+                "position": {"x": x, "y": y, "z": z},
+                "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}});
+            self.put(self.channels.pose, ns, pose)?;
+            let gripper = json!({"t": s.t, "gripper": s.gripper});
+            self.put(self.channels.gripper, ns, gripper)?;
+            self.exported.frames += 1;
         }
+        Ok(())
     }
-    w.finish()?;
-    n.frames = frames;
-    Ok(n)
+
+    /// Ends the file; what was written.
+    fn finish(mut self) -> Result<Exported, ExportError> {
+        self.writer.finish()?;
+        Ok(self.exported)
+    }
 }

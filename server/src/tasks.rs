@@ -72,7 +72,7 @@ pub struct CommandMeta {
 
 /// The outcome of a command.
 #[derive(Debug, Clone)]
-pub struct Outcome {
+pub struct CommandOutcome {
     /// The graph after the command.
     pub graph: Arc<TaskGraph>,
     /// The events the command appended (or had appended, on an idempotent retry).
@@ -122,7 +122,7 @@ impl Tasks {
         task: &TaskId,
         command: Command,
         meta: &CommandMeta,
-    ) -> Result<Outcome, TaskError> {
+    ) -> Result<CommandOutcome, TaskError> {
         let mut races = 0;
         loop {
             match self.execute_once(task, command.clone(), meta) {
@@ -142,7 +142,7 @@ impl Tasks {
         task: &TaskId,
         command: Command,
         meta: &CommandMeta,
-    ) -> Result<Outcome, TaskError> {
+    ) -> Result<CommandOutcome, TaskError> {
         let creating = matches!(command, Command::CreateTask { .. });
         let (graph, expected) = if creating {
             (TaskGraph::new(task.clone()), ExpectedVersion::NoStream)
@@ -196,7 +196,7 @@ impl Tasks {
                 let graph = self
                     .projection
                     .graph(task.as_str(), AsOf::Version(r.last_version + 1))?;
-                Ok(Outcome { graph, events })
+                Ok(CommandOutcome { graph, events })
             }
             Err(StoreError::WrongExpectedVersion { .. }) if creating => {
                 match self.already_applied(task, &command, meta)? {
@@ -224,7 +224,7 @@ impl Tasks {
         task: &TaskId,
         command: &Command,
         meta: &CommandMeta,
-    ) -> Result<Option<Outcome>, TaskError> {
+    ) -> Result<Option<CommandOutcome>, TaskError> {
         let latest = self.projection.latest_version(task.as_str())?;
         let mine =
             command_ids::recent_events_of(&*self.store, task.as_str(), latest, &meta.command_id)?;
@@ -249,7 +249,7 @@ impl Tasks {
         let graph = self
             .projection
             .graph(task.as_str(), AsOf::Version(last + 1))?;
-        Ok(Some(Outcome { graph, events }))
+        Ok(Some(CommandOutcome { graph, events }))
     }
 }
 

@@ -40,9 +40,9 @@ pub enum Verdict {
     Anomaly,
 }
 
-/// What the robot should do next.
+/// What the robot tracks next: the reference of the active part at task time `t`.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Directive {
+pub struct Tracking {
     /// The part being replayed.
     pub active: PartId,
     /// Task time of the reference.
@@ -191,9 +191,9 @@ impl Policy {
         (s.pose, s.gripper)
     }
 
-    fn directive(&self, switched_from: Option<PartId>) -> Directive {
+    fn directive(&self, switched_from: Option<PartId>) -> Tracking {
         let (reference, gripper) = self.reference();
-        Directive {
+        Tracking {
             active: self.active.clone(),
             t: self.t,
             reference,
@@ -205,7 +205,7 @@ impl Policy {
 
     /// One iteration of Algorithm 1 for the robot at `observed`, given the Switcher's verdict
     /// on the frame at the current `t`.
-    pub fn step(&mut self, observed: &Pose, verdict: &Verdict) -> Directive {
+    pub fn step(&mut self, observed: &Pose, verdict: &Verdict) -> Tracking {
         if self.done {
             return self.directive(None);
         }
@@ -314,7 +314,7 @@ mod tests {
     }
 
     /// Drives the policy with a perfect robot (always at the reference).
-    fn drive(p: &mut Policy, verdict: impl Fn(&Policy) -> Verdict, max: usize) -> Vec<Directive> {
+    fn drive(p: &mut Policy, verdict: impl Fn(&Policy) -> Verdict, max: usize) -> Vec<Tracking> {
         let mut out = Vec::new();
         for _ in 0..max {
             let (at, _) = p.reference();

@@ -35,7 +35,7 @@ impl AnswerKind {
 
 /// How a session ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Outcome {
+pub enum SessionOutcome {
     /// The task timeline reached its end.
     Done,
     /// The user answered an anomaly with a Branch; a recovery demonstration follows.
@@ -53,17 +53,17 @@ pub enum Outcome {
     Interrupted,
 }
 
-impl Outcome {
+impl SessionOutcome {
     /// Lower-case name, as printed in reports.
     pub fn name(self) -> &'static str {
         match self {
-            Outcome::Done => "done",
-            Outcome::Branched => "branched",
-            Outcome::Stopped => "stopped",
-            Outcome::Abandoned => "abandoned",
-            Outcome::Failed => "failed",
-            Outcome::Shutdown => "shutdown",
-            Outcome::Interrupted => "interrupted",
+            SessionOutcome::Done => "done",
+            SessionOutcome::Branched => "branched",
+            SessionOutcome::Stopped => "stopped",
+            SessionOutcome::Abandoned => "abandoned",
+            SessionOutcome::Failed => "failed",
+            SessionOutcome::Shutdown => "shutdown",
+            SessionOutcome::Interrupted => "interrupted",
         }
     }
 }
@@ -192,7 +192,7 @@ pub enum SessionEvent {
     /// The session ended.
     ExecutionFinished {
         /// How.
-        outcome: Outcome,
+        outcome: SessionOutcome,
         /// Why, when it failed.
         reason: String,
         /// Observations processed.
@@ -270,7 +270,7 @@ impl SessionRecord {
     }
 
     /// The outcome and rollout, once the session has ended.
-    pub fn finished(&self) -> Option<(Outcome, Option<&RecordingId>)> {
+    pub fn finished(&self) -> Option<(SessionOutcome, Option<&RecordingId>)> {
         self.events.iter().find_map(|(_, e)| match e {
             SessionEvent::ExecutionFinished {
                 outcome, rollout, ..

@@ -23,7 +23,7 @@ use crate::metrics::Metrics;
 use crate::principals::Principal;
 use seeswitch_domain::graph::{AnomalyId, DsId, TaskId};
 use seeswitch_domain::policy::{PolicyConfig, Verdict};
-use seeswitch_domain::session::Outcome;
+use seeswitch_domain::session::SessionOutcome;
 
 /// Directives buffered per session before the server waits for the robot to read them.
 const DIRECTIVE_BUFFER: usize = 16;
@@ -63,8 +63,9 @@ fn exec_status(e: ExecError) -> Status {
 }
 
 fn directive(seq: u64, s: &Session, o: &StepOutcome) -> Directive {
-    let d = &o.directive;
-    let kind = match &o.verdict {
+    let d = &o.tracking;
+    let j = &o.judgement;
+    let kind = match &j.verdict {
         Verdict::Continue => DecisionKind::Continue,
         Verdict::Switch(_) => DecisionKind::Switch,
         Verdict::Anomaly => DecisionKind::Anomaly,
@@ -83,16 +84,16 @@ fn directive(seq: u64, s: &Session, o: &StepOutcome) -> Directive {
                 .as_ref()
                 .map(|_| d.active.to_string())
                 .unwrap_or_default(),
-            ds: o.ds.as_ref().map(ToString::to_string).unwrap_or_default(),
-            labels: o.labels.clone(),
-            scores: o.scores.clone(),
-            anomaly_score: o.anomaly_score,
-            threshold: o.threshold,
+            ds: j.ds.as_ref().map(ToString::to_string).unwrap_or_default(),
+            labels: j.labels.clone(),
+            scores: j.scores.clone(),
+            anomaly_score: j.anomaly_score,
+            threshold: j.threshold,
             latency_us: o.latency_us,
         }),
         done: d.done,
         graph_version: s.graph_version(),
-        anomaly: o
+        anomaly: j
             .anomaly
             .as_ref()
             .map(ToString::to_string)
@@ -182,8 +183,8 @@ fn park(
     let generation = engine.park(session);
     background.clone().spawn(async move {
         let outcome = tokio::select! {
-            _ = tokio::time::sleep(RESUME_GRACE) => Outcome::Abandoned,
-            _ = closing.wait_for(|c| *c) => Outcome::Shutdown,
+            _ = tokio::time::sleep(RESUME_GRACE) => SessionOutcome::Abandoned,
+            _ = closing.wait_for(|c| *c) => SessionOutcome::Shutdown,
         };
         let Some(session) = engine.abandon(&id, generation) else {
             return; // resumed
@@ -204,7 +205,7 @@ async fn finish(
     background: &Background,
     task: TaskId,
     session: Session,
-    outcome: Outcome,
+    outcome: SessionOutcome,
     reason: &str,
 ) -> Result<String, Status> {
     let e = engine.clone();
@@ -249,7 +250,7 @@ enum Flow {
     /// Go on reading.
     Go,
     /// End the session: how, and the status to end the stream with, if any.
-    End(Outcome, Option<Status>),
+    End(SessionOutcome, Option<Status>),
     /// The robot is gone: park the session for a resume.
     Park,
 }
@@ -307,7 +308,7 @@ impl Run {
         let seq = o.seq;
         let obs = match observed(o) {
             Ok(obs) => obs,
-            Err(s) => return Flow::End(Outcome::Failed, Some(s)),
+            Err(s) => return Flow::End(SessionOutcome::Failed, Some(s)),
         };
         let r = self
             .with_session(move |e, s| e.observe(s, obs).map_err(exec_status))
@@ -316,7 +317,7 @@ impl Run {
             Ok(out) => out,
             // An error status ends a gRPC stream: the session ends with it, and what was
             // executed is stored.
-            Err(status) => return Flow::End(Outcome::Failed, Some(status)),
+            Err(status) => return Flow::End(SessionOutcome::Failed, Some(status)),
         };
         self.metrics.decision_latency.observe_us(out.latency_us);
         self.register_waiting();
@@ -326,7 +327,7 @@ impl Run {
             return Flow::Park; // the robot stopped listening: treat it as a drop
         }
         if done {
-            return Flow::End(Outcome::Done, None);
+            return Flow::End(SessionOutcome::Done, None);
         }
         Flow::Go
     }
@@ -360,11 +361,11 @@ impl Run {
             Ok(k) if k != UserCommandKind::Unspecified => k,
             _ => {
                 let why = "unknown user command: send ANOMALY, PAUSE or CONTINUE (a teacher: APPROVE, BRANCH)";
-                return Flow::End(Outcome::Failed, Some(Status::invalid_argument(why)));
+                return Flow::End(SessionOutcome::Failed, Some(Status::invalid_argument(why)));
             }
         };
         if let Err(status) = authorize_in_stream(&self.principal, kind) {
-            return Flow::End(Outcome::Failed, Some(status));
+            return Flow::End(SessionOutcome::Failed, Some(status));
         }
         let (engine, by) = (self.engine.clone(), self.principal.name.clone());
         let pending = self.session().pending_anomaly().cloned();
@@ -383,13 +384,13 @@ impl Run {
                     .with_session(move |e, s| e.apply_answer(s, &answer).map_err(exec_status))
                     .await;
                 match r {
-                    Ok(true) => return Flow::End(Outcome::Branched, None),
+                    Ok(true) => return Flow::End(SessionOutcome::Branched, None),
                     Ok(false) => {}
-                    Err(status) => return Flow::End(Outcome::Failed, Some(status)),
+                    Err(status) => return Flow::End(SessionOutcome::Failed, Some(status)),
                 }
             }
             (UserCommandKind::Approve, None) => engine.approve(self.session(), &by),
-            (UserCommandKind::Branch, None) => return Flow::End(Outcome::Branched, None),
+            (UserCommandKind::Branch, None) => return Flow::End(SessionOutcome::Branched, None),
             (UserCommandKind::Pause, _) => engine.set_paused(self.session(), true),
             (UserCommandKind::Continue, _) => engine.set_paused(self.session(), false),
             (UserCommandKind::Anomaly, _) => {
@@ -397,7 +398,7 @@ impl Run {
                     .with_session(|e, s| e.flag(s).map_err(exec_status))
                     .await;
                 if let Err(status) = r {
-                    return Flow::End(Outcome::Failed, Some(status));
+                    return Flow::End(SessionOutcome::Failed, Some(status));
                 }
                 self.register_waiting();
             }
@@ -411,7 +412,7 @@ impl Run {
     /// a resume like any other drop.
     async fn half_closed(&mut self) -> Flow {
         if self.session().done() {
-            return Flow::End(Outcome::Stopped, None);
+            return Flow::End(SessionOutcome::Stopped, None);
         }
         match tokio::time::timeout(CANCEL_WAIT, self.tx.closed()).await {
             Ok(()) => {
@@ -421,7 +422,7 @@ impl Run {
                 );
                 Flow::Park
             }
-            Err(_) => Flow::End(Outcome::Stopped, None),
+            Err(_) => Flow::End(SessionOutcome::Stopped, None),
         }
     }
 
@@ -433,7 +434,7 @@ impl Run {
             .await;
         let ends = match r {
             Ok(ends) => ends,
-            Err(status) => return Flow::End(Outcome::Failed, Some(status)),
+            Err(status) => return Flow::End(SessionOutcome::Failed, Some(status)),
         };
         self.registered = None;
         let d = answered(self.session(), &answer);
@@ -441,7 +442,7 @@ impl Run {
             return Flow::Park;
         }
         if ends {
-            return Flow::End(Outcome::Branched, None);
+            return Flow::End(SessionOutcome::Branched, None);
         }
         Flow::Go
     }
@@ -489,7 +490,7 @@ async fn drive(
                 msg: Some(Msg::Command(c)),
             }))) => run.on_command(c).await,
             Event::Inbound(Ok(Some(_))) => Flow::End(
-                Outcome::Failed,
+                SessionOutcome::Failed,
                 Some(Status::invalid_argument(
                     "only one `open` per stream; then observations and commands",
                 )),
@@ -499,17 +500,17 @@ async fn drive(
                 tracing::warn!(session = run.session().id(), %status, "stream dropped; the session waits for its robot to resume");
                 Flow::Park
             }
-            Event::Inbound(Err(_)) => Flow::End(Outcome::Stopped, None),
+            Event::Inbound(Err(_)) => Flow::End(SessionOutcome::Stopped, None),
             Event::Answer(answer) => run.on_answer(answer).await,
             Event::Flush => match run
                 .with_session(|e, s| e.flush(s).map_err(exec_status))
                 .await
             {
                 Ok(()) => Flow::Go,
-                Err(status) => Flow::End(Outcome::Failed, Some(status)),
+                Err(status) => Flow::End(SessionOutcome::Failed, Some(status)),
             },
             // The server is shutting down: store the rollout so far and end the session.
-            Event::Closing => Flow::End(Outcome::Shutdown, None),
+            Event::Closing => Flow::End(SessionOutcome::Shutdown, None),
         };
         match flow {
             Flow::Go => continue,
@@ -544,7 +545,7 @@ async fn end(
     run: Run,
     task: TaskId,
     background: &Background,
-    mut outcome: Outcome,
+    mut outcome: SessionOutcome,
     failure: Option<Status>,
 ) {
     let Run {
@@ -564,9 +565,9 @@ async fn end(
     };
     let (done, version) = (session.done(), session.graph_version());
     if failure.is_some() {
-        outcome = Outcome::Failed;
+        outcome = SessionOutcome::Failed;
     } else if done {
-        outcome = Outcome::Done;
+        outcome = SessionOutcome::Done;
     }
     let reason = failure
         .as_ref()
@@ -617,7 +618,7 @@ async fn open_session(
             .map_err(exec_status)?;
         if let Err(err) = e.warm_up(&s) {
             let why = err.to_string();
-            let _ = e.finish(s, Outcome::Failed, &why);
+            let _ = e.finish(s, SessionOutcome::Failed, &why);
             return Err(exec_status(err));
         }
         Ok(s)

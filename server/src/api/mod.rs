@@ -172,6 +172,45 @@ pub async fn serve(
     serve_with(state, listener, ServeOptions::default(), shutdown).await
 }
 
+/// The health reporter, with every service serving (Execution only with a Switcher).
+async fn health_of(
+    state: &AppState,
+) -> (
+    tonic_health::server::HealthReporter,
+    tonic_health::pb::health_server::HealthServer<impl tonic_health::pb::health_server::Health>,
+) {
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health.set_serving::<TasksServer<TasksService>>().await;
+    health
+        .set_serving::<TeachingServer<TeachingService>>()
+        .await;
+    health.set_serving::<HistoryServer<HistoryService>>().await;
+    health
+        .set_serving::<PrincipalsServer<PrincipalsService>>()
+        .await;
+    if state.engine.is_some() {
+        health
+            .set_serving::<ExecutionServer<ExecutionService>>()
+            .await;
+    } else {
+        health
+            .set_not_serving::<ExecutionServer<ExecutionService>>()
+            .await;
+    }
+    (health, health_service)
+}
+
+/// The server's TLS: its identity, and the client CA when clients present certificates.
+fn tls_config(tls: &TlsFiles) -> tonic::transport::ServerTlsConfig {
+    let mut config = tonic::transport::ServerTlsConfig::new().identity(
+        tonic::transport::Identity::from_pem(&tls.cert_pem, &tls.key_pem),
+    );
+    if let Some(ca) = &tls.client_ca_pem {
+        config = config.client_ca_root(tonic::transport::Certificate::from_pem(ca));
+    }
+    config
+}
+
 /// Serves every service on a bound listener until `shutdown` resolves; in-flight calls (and
 /// the appends they make) finish first, long-lived streams are ended, and the background
 /// work (sessions storing their rollouts, retraining) is waited for. Every `seeswitch.v1`
@@ -194,24 +233,7 @@ pub async fn serve_with(
                 .max_encoding_message_size(max)
         };
     }
-    let (health, health_service) = tonic_health::server::health_reporter();
-    health.set_serving::<TasksServer<TasksService>>().await;
-    health
-        .set_serving::<TeachingServer<TeachingService>>()
-        .await;
-    health.set_serving::<HistoryServer<HistoryService>>().await;
-    health
-        .set_serving::<PrincipalsServer<PrincipalsService>>()
-        .await;
-    if state.engine.is_some() {
-        health
-            .set_serving::<ExecutionServer<ExecutionService>>()
-            .await;
-    } else {
-        health
-            .set_not_serving::<ExecutionServer<ExecutionService>>()
-            .await;
-    }
+    let (health, health_service) = health_of(&state).await;
     // Both reflection versions: v1 is the standard, v1alpha what older tools (grpcurl < 1.9) ask.
     let reflection = || {
         tonic_reflection::server::Builder::configure()
@@ -220,16 +242,9 @@ pub async fn serve_with(
     };
     let reflection_v1 = reflection().build_v1()?;
     let reflection_v1alpha = reflection().build_v1alpha()?;
-
     let mut builder = tonic::transport::Server::builder();
     if let Some(tls) = &options.tls {
-        let mut config = tonic::transport::ServerTlsConfig::new().identity(
-            tonic::transport::Identity::from_pem(&tls.cert_pem, &tls.key_pem),
-        );
-        if let Some(ca) = &tls.client_ca_pem {
-            config = config.client_ca_root(tonic::transport::Certificate::from_pem(ca));
-        }
-        builder = builder.tls_config(config)?;
+        builder = builder.tls_config(tls_config(tls))?;
     }
     let closing = state.closing.clone();
     let background = state.background.clone();

@@ -83,14 +83,7 @@ impl TeachingService {
         .await?;
         // A Branch changes a DS's successors: retrain its classifier, off the request path.
         if let Some(engine) = &self.state.engine {
-            let dss = out
-                .events
-                .iter()
-                .filter_map(|e| match e {
-                    seeswitch_domain::graph::TaskEvent::BranchAdded { ds, .. } => Some(ds.clone()),
-                    _ => None,
-                })
-                .collect();
+            let dss = seeswitch_domain::graph::stale_classifiers(&out.events);
             super::execution::schedule_retraining(
                 engine.clone(),
                 self.state.metrics.clone(),

@@ -9,7 +9,7 @@ use super::{id, CodecError, Envelope};
 use crate::execution::AnswerKind;
 use seeswitch_digest::Digest;
 use seeswitch_domain::graph::{AnomalyId, DsId, PartId, RecordingId, TaskId};
-use seeswitch_domain::session::{Outcome, SessionEvent, Step, StepVerdict};
+use seeswitch_domain::session::{SessionEvent, SessionOutcome, Step, StepVerdict};
 use seeswitch_store::NewEvent;
 
 /// Every session event type this build can decode.
@@ -115,27 +115,27 @@ fn step_from_pb(ty: &'static str, m: pb::SessionStep) -> Result<Step, CodecError
     })
 }
 
-fn outcome_to_pb(o: Outcome) -> pb::ExecutionOutcome {
+fn outcome_to_pb(o: SessionOutcome) -> pb::ExecutionOutcome {
     match o {
-        Outcome::Done => pb::ExecutionOutcome::Done,
-        Outcome::Branched => pb::ExecutionOutcome::Branched,
-        Outcome::Stopped => pb::ExecutionOutcome::Stopped,
-        Outcome::Abandoned => pb::ExecutionOutcome::Abandoned,
-        Outcome::Failed => pb::ExecutionOutcome::Failed,
-        Outcome::Shutdown => pb::ExecutionOutcome::Shutdown,
-        Outcome::Interrupted => pb::ExecutionOutcome::Interrupted,
+        SessionOutcome::Done => pb::ExecutionOutcome::Done,
+        SessionOutcome::Branched => pb::ExecutionOutcome::Branched,
+        SessionOutcome::Stopped => pb::ExecutionOutcome::Stopped,
+        SessionOutcome::Abandoned => pb::ExecutionOutcome::Abandoned,
+        SessionOutcome::Failed => pb::ExecutionOutcome::Failed,
+        SessionOutcome::Shutdown => pb::ExecutionOutcome::Shutdown,
+        SessionOutcome::Interrupted => pb::ExecutionOutcome::Interrupted,
     }
 }
 
-fn outcome_from_pb(v: i32) -> Option<Outcome> {
+fn outcome_from_pb(v: i32) -> Option<SessionOutcome> {
     Some(match pb::ExecutionOutcome::try_from(v).ok()? {
-        pb::ExecutionOutcome::Done => Outcome::Done,
-        pb::ExecutionOutcome::Branched => Outcome::Branched,
-        pb::ExecutionOutcome::Stopped => Outcome::Stopped,
-        pb::ExecutionOutcome::Abandoned => Outcome::Abandoned,
-        pb::ExecutionOutcome::Failed => Outcome::Failed,
-        pb::ExecutionOutcome::Shutdown => Outcome::Shutdown,
-        pb::ExecutionOutcome::Interrupted => Outcome::Interrupted,
+        pb::ExecutionOutcome::Done => SessionOutcome::Done,
+        pb::ExecutionOutcome::Branched => SessionOutcome::Branched,
+        pb::ExecutionOutcome::Stopped => SessionOutcome::Stopped,
+        pb::ExecutionOutcome::Abandoned => SessionOutcome::Abandoned,
+        pb::ExecutionOutcome::Failed => SessionOutcome::Failed,
+        pb::ExecutionOutcome::Shutdown => SessionOutcome::Shutdown,
+        pb::ExecutionOutcome::Interrupted => SessionOutcome::Interrupted,
         pb::ExecutionOutcome::Unspecified => return None,
     })
 }
@@ -360,7 +360,7 @@ mod tests {
                 seq: 61,
             },
             SessionEvent::ExecutionFinished {
-                outcome: Outcome::Done,
+                outcome: SessionOutcome::Done,
                 reason: String::new(),
                 steps: 300,
                 t: 120,
@@ -369,7 +369,7 @@ mod tests {
                 anomalies: 1,
             },
             SessionEvent::ExecutionFinished {
-                outcome: Outcome::Interrupted,
+                outcome: SessionOutcome::Interrupted,
                 reason: "crash".into(),
                 steps: 3,
                 t: 2,

@@ -36,11 +36,11 @@ use seeswitch_domain::graph::{
     AnomalyId, Command, DecisionState, DsId, Modality, PartId, Pose, RecordingId, Retraining,
     Sample, TaskGraph, TaskId,
 };
-use seeswitch_domain::policy::{Directive, Policy, PolicyConfig, PolicyError, Verdict};
-use seeswitch_domain::session::{session_stream, Outcome, SessionEvent, SessionRecord};
+use seeswitch_domain::policy::{Policy, PolicyConfig, PolicyError, Tracking, Verdict};
+use seeswitch_domain::session::{session_stream, SessionEvent, SessionOutcome, SessionRecord};
 use seeswitch_store::{BlobStore, Direction, EventStore, ExpectedVersion, StoreError};
 use seeswitch_switcher::frame::{check_frame, FrameError};
-use seeswitch_switcher::{Monitor, Switcher, SwitcherError};
+use seeswitch_switcher::{Embedding, Monitor, Switcher, SwitcherError};
 
 /// The actor of the events the server appends by itself (retrained classifiers).
 pub const SWITCHER_ACTOR: &str = "switcher";
@@ -162,7 +162,16 @@ pub struct Observed {
 #[derive(Debug, Clone)]
 pub struct StepOutcome {
     /// What to track next.
-    pub directive: Directive,
+    pub tracking: Tracking,
+    /// The Switcher's judgement the policy acted on.
+    pub judgement: Judgement,
+    /// Time spent deciding (embedding, Switcher, policy).
+    pub latency_us: u64,
+}
+
+/// The Switcher's judgement of one view, before the policy steps on its verdict.
+#[derive(Debug, Clone)]
+pub struct Judgement {
     /// The verdict acted on.
     pub verdict: Verdict,
     /// The DS whose classifier decided, if any.
@@ -171,25 +180,27 @@ pub struct StepOutcome {
     pub labels: Vec<String>,
     /// Per label, its score.
     pub scores: Vec<f32>,
-    /// Anomaly score of the view and its threshold (NaN when no model was active).
+    /// Anomaly score of the view (NaN when no model was active).
     pub anomaly_score: f32,
     /// The threshold the score was held to.
     pub threshold: f32,
     /// An anomaly raised by this observation.
     pub anomaly: Option<AnomalyId>,
-    /// Time spent deciding (embedding, Switcher, policy).
-    pub latency_us: u64,
 }
 
-/// The Switcher's side of a [`StepOutcome`], gathered before the policy steps.
-struct Judgement {
-    verdict: Verdict,
-    ds: Option<DsId>,
-    labels: Vec<String>,
-    scores: Vec<f32>,
-    anomaly_score: f32,
-    threshold: f32,
-    anomaly: Option<AnomalyId>,
+impl Judgement {
+    /// No model judged the view: `verdict`, with no scores.
+    fn unjudged(verdict: Verdict) -> Self {
+        Judgement {
+            verdict,
+            ds: None,
+            labels: Vec::new(),
+            scores: Vec::new(),
+            anomaly_score: f32::NAN,
+            threshold: f32::NAN,
+            anomaly: None,
+        }
+    }
 }
 
 /// One execution session.
@@ -592,15 +603,58 @@ impl Engine {
     /// The Switcher's verdict on the frame at `t`, then Algorithm 1.
     fn decide(&self, s: &mut Session, o: Observed) -> Result<StepOutcome, ExecError> {
         let started = Instant::now();
+        let info = self.check_observation(s, &o)?;
+        let embedding = self.embed_unless_holding(s, &o, info)?;
+        s.next_seq += 1;
+        let Some(embedding) = embedding else {
+            // The session waits (paused, or on a teacher): the robot holds at its reference;
+            // the Switcher does not run, and the rollout gains nothing.
+            let judgement = Judgement::unjudged(Verdict::Anomaly);
+            let tracking = s.policy.step(&o.pose, &judgement.verdict);
+            return Ok(StepOutcome {
+                tracking,
+                judgement,
+                latency_us: started.elapsed().as_micros() as u64,
+            });
+        };
+        let t = s.policy.t();
+        let (mut judgement, anomalous) = self.judge(s, &embedding, t)?;
+        if anomalous && may_raise(s, &o) {
+            judgement.verdict = Verdict::Anomaly;
+        }
+        if judgement.verdict == Verdict::Anomaly {
+            let id = self.raise(s, judgement.anomaly_score, judgement.threshold)?;
+            tracing::info!(session = s.id, anomaly = %id, t, part = %s.policy.active(), score = judgement.anomaly_score, threshold = judgement.threshold, "anomaly");
+            judgement.anomaly = Some(id);
+        }
+        let tracking = s.policy.step(&o.pose, &judgement.verdict);
+        self.log_switch(s, &tracking, &judgement, t, o.seq)?;
+        if tracking.t > t || tracking.done {
+            take_sample(s, o);
+        }
+        Ok(StepOutcome {
+            tracking,
+            judgement,
+            latency_us: started.elapsed().as_micros() as u64,
+        })
+    }
+
+    /// Refuses an observation out of order, or whose frame header, size, pose or gripper
+    /// is not what the session can take; the frame's header when it is.
+    fn check_observation(
+        &self,
+        s: &Session,
+        o: &Observed,
+    ) -> Result<seeswitch_switcher::frame::FrameInfo, ExecError> {
         if o.seq != s.next_seq {
             return Err(ExecError::OutOfOrder {
                 got: o.seq,
                 want: s.next_seq,
             });
         }
-        // The header here; the pixels once, below, by whichever step decodes them.
-        let frame_error = |source| ExecError::Frame { seq: o.seq, source };
-        let info = seeswitch_switcher::frame::check_header(&o.frame).map_err(frame_error)?;
+        // The header here; the pixels once, later, by whichever step decodes them.
+        let info = seeswitch_switcher::frame::check_header(&o.frame)
+            .map_err(|source| ExecError::Frame { seq: o.seq, source })?;
         if let Some(want) = s
             .frame_size
             .filter(|&want| want != (info.width, info.height))
@@ -620,136 +674,114 @@ impl Engine {
                 value: o.gripper,
             });
         }
-        let holding = s.paused || s.pending.is_some();
-        let embedding = if holding {
-            check_frame(&o.frame).map_err(frame_error)?;
-            None
-        } else {
-            // The Switcher decodes under the boundary's limits: a frame it cannot decode is
-            // the robot's, like any other bad frame.
-            let embedded = self
-                .trainer
-                .embedder()
-                .embed(&[&o.frame])
-                .map_err(|e| match e {
-                    SwitcherError::Undecodable(why) => {
-                        frame_error(FrameError::Pixels(info.format, why))
-                    }
-                    e => e.into(),
-                })?;
-            embedded.into_iter().next()
-        };
-        s.next_seq += 1;
-        let Some(embedding) = embedding else {
-            return Ok(hold(s, &o, started));
-        };
-        let g = s.policy.graph().clone();
-        let t = s.policy.t();
-        let active = s.policy.active().clone();
+        Ok(info)
+    }
 
-        let mut out = Judgement {
-            verdict: Verdict::Continue,
-            ds: None,
-            labels: Vec::new(),
-            scores: Vec::new(),
-            anomaly_score: f32::NAN,
-            threshold: f32::NAN,
-            anomaly: None,
-        };
-        let mut anomalous = false;
+    /// The frame's embedding, or `None` while the session holds (its pixels are still
+    /// checked then). An undecodable frame is the robot's error, like any other bad frame.
+    fn embed_unless_holding(
+        &self,
+        s: &Session,
+        o: &Observed,
+        info: seeswitch_switcher::frame::FrameInfo,
+    ) -> Result<Option<Embedding>, ExecError> {
+        let frame_error = |source| ExecError::Frame { seq: o.seq, source };
+        if s.paused || s.pending.is_some() {
+            check_frame(&o.frame).map_err(frame_error)?;
+            return Ok(None);
+        }
+        // The Switcher decodes under the boundary's limits.
+        let embedded = self
+            .trainer
+            .embedder()
+            .embed(&[&o.frame])
+            .map_err(|e| match e {
+                SwitcherError::Undecodable(why) => {
+                    frame_error(FrameError::Pixels(info.format, why))
+                }
+                e => e.into(),
+            })?;
+        Ok(embedded.into_iter().next())
+    }
+
+    /// The judgement of the view at `t` — by the active DS's classifier inside its window,
+    /// by the part's monitor elsewhere — and whether the view is unfamiliar.
+    fn judge(
+        &self,
+        s: &Session,
+        embedding: &Embedding,
+        t: u32,
+    ) -> Result<(Judgement, bool), ExecError> {
+        let g = s.policy.graph().clone();
+        let active = s.policy.active().clone();
+        let mut judgement = Judgement::unjudged(Verdict::Continue);
         let classifier = s
             .policy
             .active_ds()
             .and_then(|d| g.classifier(&d.id).map(|r| (d, r)));
-        if let Some((d, record)) = classifier {
-            let switcher = self.switcher(d, record)?;
-            let decision = switcher.decide(&embedding, t as u64)?;
-            out.ds = Some(d.id.clone());
-            out.labels = switcher.classifier().labels().to_vec();
-            out.scores = decision.scores.clone();
-            out.threshold = decision.threshold;
-            out.anomaly_score = decision
-                .anomaly_scores
-                .iter()
-                .copied()
-                .fold(f32::NAN, f32::max);
-            anomalous = decision.anomaly;
-            // Once the user has approved a flagged view on this part (Refine), the view is
-            // known to be fine: follow the classifier's best class even where the anomaly
-            // detector, trained on few near-identical frames, still finds it unfamiliar.
-            let choice = if s.quiet.contains(&active) {
-                decision.predicted
-            } else {
-                decision.successor
-            };
-            if let Some(succ) = choice {
-                let p = PartId::new(succ.label).expect("labels are part ids");
-                if p != active {
-                    out.verdict = Verdict::Switch(p);
-                }
-            }
-        } else {
+        let Some((d, record)) = classifier else {
             let v = self
                 .monitor(&g, &active, s.policy.trajectory(&active))?
-                .check(&embedding, t as u64)?;
-            if v.active {
-                out.anomaly_score = v.score;
-                out.threshold = v.threshold;
-                anomalous = v.anomaly;
+                .check(embedding, t as u64)?;
+            if !v.active {
+                return Ok((judgement, false));
+            }
+            judgement.anomaly_score = v.score;
+            judgement.threshold = v.threshold;
+            return Ok((judgement, v.anomaly));
+        };
+        let switcher = self.switcher(d, record)?;
+        let decision = switcher.decide(embedding, t as u64)?;
+        judgement.ds = Some(d.id.clone());
+        judgement.labels = switcher.classifier().labels().to_vec();
+        judgement.scores = decision.scores.clone();
+        judgement.threshold = decision.threshold;
+        judgement.anomaly_score = decision
+            .anomaly_scores
+            .iter()
+            .copied()
+            .fold(f32::NAN, f32::max);
+        // Once the user has approved a flagged view on this part (Refine), the view is
+        // known to be fine: follow the classifier's best class even where the anomaly
+        // detector, trained on few near-identical frames, still finds it unfamiliar.
+        let choice = if s.quiet.contains(&active) {
+            decision.predicted
+        } else {
+            decision.successor
+        };
+        if let Some(succ) = choice {
+            let p = PartId::new(succ.label).expect("labels are part ids");
+            if p != active {
+                judgement.verdict = Verdict::Switch(p);
             }
         }
-        // Raised only where the user could answer with a Branch: a DS needs an incoming part,
-        // so not at the first timestep of a part that starts the task (the root at t = 0).
-        let part = g.part(&active).expect("active part is in the graph");
-        let can_branch = t > part.offset || g.ds_at_start_of(&active).is_some();
-        // A view taken on the way to the reference is not the scene at `t`: judge it only at
-        // the reference (Algorithm 1 advances `t` there too).
-        let at_reference = s.policy.at_reference(&o.pose);
-        if anomalous && can_branch && at_reference && !s.quiet.contains(&active) {
-            out.verdict = Verdict::Anomaly;
-        }
-        if out.verdict == Verdict::Anomaly {
-            let id = self.raise(s, out.anomaly_score, out.threshold)?;
-            tracing::info!(session = s.id, anomaly = %id, t, part = %active, score = out.anomaly_score, threshold = out.threshold, "anomaly");
-            out.anomaly = Some(id);
-        }
-        let directive = s.policy.step(&o.pose, &out.verdict);
-        if let (Some(from), Some(ds)) = (&directive.switched_from, &out.ds) {
-            s.switches += 1;
-            let id = format!("{}/switch-{}", s.id, s.switches);
-            let event = SessionEvent::SwitchDecided {
-                t,
-                from: from.clone(),
-                to: directive.active.clone(),
-                ds: ds.clone(),
-                labels: out.labels.clone(),
-                scores: out.scores.clone(),
-                seq: o.seq,
-            };
-            self.log(s, id, event)?;
-        }
-        if directive.t > t || directive.done {
-            // The view at `t` was reached: it is the rollout's sample at task time `t`.
-            let frame = Digest::of(&o.frame);
-            s.frames.entry(frame).or_insert(o.frame);
-            s.rollout.push(Sample {
-                t: s.rollout.len() as u32,
-                pose: o.pose,
-                gripper: o.gripper,
-                frame,
-            });
-        }
-        Ok(StepOutcome {
-            directive,
-            verdict: out.verdict,
-            ds: out.ds,
-            labels: out.labels,
-            scores: out.scores,
-            anomaly_score: out.anomaly_score,
-            threshold: out.threshold,
-            anomaly: out.anomaly,
-            latency_us: started.elapsed().as_micros() as u64,
-        })
+        Ok((judgement, decision.anomaly))
+    }
+
+    /// Records a switch the policy made on `judgement`, with the classifier's scores.
+    fn log_switch(
+        &self,
+        s: &mut Session,
+        tracking: &Tracking,
+        judgement: &Judgement,
+        t: u32,
+        seq: u64,
+    ) -> Result<(), ExecError> {
+        let (Some(from), Some(ds)) = (&tracking.switched_from, &judgement.ds) else {
+            return Ok(());
+        };
+        s.switches += 1;
+        let id = format!("{}/switch-{}", s.id, s.switches);
+        let event = SessionEvent::SwitchDecided {
+            t,
+            from: from.clone(),
+            to: tracking.active.clone(),
+            ds: ds.clone(),
+            labels: judgement.labels.clone(),
+            scores: judgement.scores.clone(),
+            seq,
+        };
+        self.log(s, id, event)
     }
 
     /// Teacher `by` approved the flagged view (Refine): go on; the rollout joins the training
@@ -848,7 +880,7 @@ impl Engine {
     pub fn finish(
         &self,
         mut s: Session,
-        outcome: Outcome,
+        outcome: SessionOutcome,
         reason: &str,
     ) -> Result<(Option<RecordingId>, Vec<DsId>), ExecError> {
         let stored = self.flush(&mut s).and_then(|()| self.store_rollout(&s));
@@ -925,12 +957,9 @@ impl Engine {
                 },
                 &cmd_meta(format!("{}-refine-{i}", r.session), teacher, r.session),
             )?;
-            for e in &out.events {
-                if let seeswitch_domain::graph::TaskEvent::RolloutAggregated {
-                    ds: Some(d), ..
-                } = e
-                {
-                    retrain.push(d.clone());
+            for ds in seeswitch_domain::graph::stale_classifiers(&out.events) {
+                if !retrain.contains(&ds) {
+                    retrain.push(ds);
                 }
             }
         }
@@ -984,20 +1013,29 @@ struct Rollout<'a> {
     frames: &'a BTreeMap<Digest, Vec<u8>>,
 }
 
-/// The answer to an observation while the session waits (paused, or on a teacher): the robot
-/// holds at its reference; the Switcher does not run, and the rollout gains nothing.
-fn hold(s: &mut Session, o: &Observed, started: Instant) -> StepOutcome {
-    StepOutcome {
-        directive: s.policy.step(&o.pose, &Verdict::Anomaly),
-        verdict: Verdict::Anomaly,
-        ds: None,
-        labels: Vec::new(),
-        scores: Vec::new(),
-        anomaly_score: f32::NAN,
-        threshold: f32::NAN,
-        anomaly: None,
-        latency_us: started.elapsed().as_micros() as u64,
-    }
+/// Whether an unfamiliar view may raise an anomaly: only where the user could answer with a
+/// Branch (a DS needs an incoming part, so not at the first timestep of a part that starts
+/// the task, the root at t = 0), at the reference (a view taken on the way to it is not the
+/// scene at `t`; Algorithm 1 advances `t` there too), and not on a part whose view the user
+/// has approved (Refine).
+fn may_raise(s: &Session, o: &Observed) -> bool {
+    let g = s.policy.graph();
+    let active = s.policy.active();
+    let part = g.part(active).expect("active part is in the graph");
+    let can_branch = s.policy.t() > part.offset || g.ds_at_start_of(active).is_some();
+    can_branch && s.policy.at_reference(&o.pose) && !s.quiet.contains(active)
+}
+
+/// The view at `t` was reached: it is the rollout's sample at task time `t`.
+fn take_sample(s: &mut Session, o: Observed) {
+    let frame = Digest::of(&o.frame);
+    s.frames.entry(frame).or_insert(o.frame);
+    s.rollout.push(Sample {
+        t: s.rollout.len() as u32,
+        pose: o.pose,
+        gripper: o.gripper,
+        frame,
+    });
 }
 
 /// Now, µs since the Unix epoch.

@@ -4,7 +4,7 @@
 //! answers go in as they arrive ([`SessionEvent::AnomalyAnswered`]). A server that starts over
 //! a log closes every session a crash left open with what its record holds
 //! ([`Engine::close_interrupted`]): its rollout, its Refines, and `ExecutionFinished` with
-//! [`Outcome::Interrupted`].
+//! [`SessionOutcome::Interrupted`].
 //!
 //! Invariant: a chunk's frames are blobs before the chunk is appended, and chunk ids derive
 //! from the session id and the first seq, so a retried flush writes nothing twice.
@@ -18,7 +18,8 @@ use super::{Engine, ExecError, RecordAt, Rollout, Session, StepOutcome, TeacherA
 use crate::projection::AsOf;
 use seeswitch_domain::graph::{PartId, Pose, Sample};
 use seeswitch_domain::session::{
-    session_stream, Outcome, SessionEvent, SessionRecord, Step, StepVerdict, SESSION_STREAM_PREFIX,
+    session_stream, SessionEvent, SessionOutcome, SessionRecord, Step, StepVerdict,
+    SESSION_STREAM_PREFIX,
 };
 
 /// Most steps held before they are appended.
@@ -42,7 +43,7 @@ impl Engine {
         (seq, frame, pose, gripper): (u64, Vec<u8>, Pose, f64),
         out: &StepOutcome,
     ) -> Result<(), ExecError> {
-        let d = &out.directive;
+        let d = &out.tracking;
         let step = Step {
             seq,
             frame: seeswitch_digest::Digest::of(&frame),
@@ -52,14 +53,14 @@ impl Engine {
             part,
             next_t: d.t,
             next_part: d.active.clone(),
-            verdict: StepVerdict::of(&out.verdict),
+            verdict: StepVerdict::of(&out.judgement.verdict),
             sampled: d.t > t || d.done,
-            ds: out.ds.clone(),
-            labels: out.labels.clone(),
-            scores: out.scores.clone(),
-            anomaly_score: out.anomaly_score,
-            threshold: out.threshold,
-            anomaly: out.anomaly.clone(),
+            ds: out.judgement.ds.clone(),
+            labels: out.judgement.labels.clone(),
+            scores: out.judgement.scores.clone(),
+            anomaly_score: out.judgement.anomaly_score,
+            threshold: out.judgement.threshold,
+            anomaly: out.judgement.anomaly.clone(),
             latency_us: out.latency_us,
             done: d.done,
         };
@@ -162,7 +163,7 @@ impl Engine {
         };
         let (rollout, _) = self.record_rollout(&rollout)?;
         let finished = SessionEvent::ExecutionFinished {
-            outcome: Outcome::Interrupted,
+            outcome: SessionOutcome::Interrupted,
             reason: "the server stopped without finishing the session (a crash, kill -9 or power loss); closed with what its record holds".into(),
             steps: steps.last().map_or(0, |s| s.seq + 1),
             t,

@@ -306,8 +306,43 @@ pub fn import_folder(
     if paths.is_empty() {
         return Err(ImportError::NoRecordings(dir.to_path_buf()));
     }
+    let groups = group_recordings(named(&paths)?)?;
+    let mut plans = Vec::with_capacity(groups.len());
+    for g in &groups {
+        plans.push(plan_group(g, tasks)?);
+    }
+    let mut stage = Stage {
+        progress,
+        done: 0,
+        total: plans.iter().map(GroupPlan::files_to_write).sum(),
+    };
+    // Pass 1: everything that can be refused is refused before anything is written.
+    for plan in plans.iter().filter(|p| p.applied < p.total()) {
+        check_group(plan, tasks, &mut stage)?;
+    }
+    // Pass 2: store the blobs of each file, then append its commands.
+    let mut report = ImportReport {
+        groups: groups.len(),
+        files: paths.len(),
+        ..ImportReport::default()
+    };
+    let mut referenced = HashSet::new();
+    stage.done = 0;
+    for plan in &plans {
+        if plan.applied < plan.total() {
+            report.groups_written += 1;
+            write_group(plan, tasks, blobs, &mut stage, &mut report, &mut referenced)?;
+        }
+        count_graph(plan, tasks, &mut report)?;
+    }
+    report.blobs_referenced = referenced.len();
+    Ok(report)
+}
+
+/// The recordings' names, parsed from their file names.
+fn named(paths: &[PathBuf]) -> Result<Vec<(RecordingName, PathBuf)>, ImportError> {
     let mut named = Vec::with_capacity(paths.len());
-    for path in &paths {
+    for path in paths {
         let file_name = path
             .file_name()
             .and_then(|n| n.to_str())
@@ -318,108 +353,117 @@ pub fn import_folder(
         })?;
         named.push((name, path.clone()));
     }
-    let groups = group_recordings(named)?;
-    let mut plans = Vec::with_capacity(groups.len());
-    for g in &groups {
-        plans.push(plan_group(g, tasks)?);
-    }
+    Ok(named)
+}
 
-    // Pass 1: everything that can be refused is refused before anything is written.
-    let check_total: usize = plans.iter().map(GroupPlan::files_to_write).sum();
-    let mut done = 0;
-    for plan in plans.iter().filter(|p| p.applied < p.total()) {
-        let mut graph = start_graph(plan, tasks)?;
-        for (item, skip) in plan.pending() {
-            let rec = decode(item.path)?;
-            // The domain decides on ids and lengths; digests are known only once stored.
-            let placeholder = Digest::of(&[]);
-            samples(item, &rec, &vec![placeholder; rec.len()])?;
-            let recording = recording(item, rec.len(), placeholder)?;
-            for (_, command) in commands(plan, item, &graph, recording)?
-                .into_iter()
-                .skip(skip)
-            {
-                let events = graph
-                    .handle(command)
-                    .map_err(|source| ImportError::Refused {
-                        path: item.path.to_path_buf(),
-                        source,
-                    })?;
-                for e in &events {
-                    graph.apply(e).map_err(|source| ImportError::Refused {
-                        path: item.path.to_path_buf(),
-                        source,
-                    })?;
-                }
-            }
-            done += 1;
-            progress(ImportProgress {
-                stage: ImportStage::Checking,
-                done,
-                total: check_total,
-            });
-        }
-    }
+/// Files done in the pass under way, reported as each one ends.
+struct Stage<'a> {
+    progress: &'a dyn Fn(ImportProgress),
+    done: usize,
+    total: usize,
+}
 
-    // Pass 2: store the blobs of each file, then append its commands.
-    let mut report = ImportReport {
-        groups: groups.len(),
-        files: paths.len(),
-        ..ImportReport::default()
-    };
-    let mut referenced = HashSet::new();
-    done = 0;
-    for plan in &plans {
-        if plan.applied < plan.total() {
-            report.groups_written += 1;
-            let mut graph = Arc::new(start_graph(plan, tasks)?);
-            for (item, skip) in plan.pending() {
-                let rec = decode(item.path)?;
-                let (recording, refs) = store_blobs(item, &rec, blobs, &mut report)?;
-                referenced.extend(refs.iter().copied());
-                let cmds = commands(plan, item, &graph, recording)?;
-                for (id, command) in cmds.into_iter().skip(skip) {
-                    let meta = CommandMeta {
-                        blob_refs: if carries_recording(&command) {
-                            refs.clone()
-                        } else {
-                            Vec::new()
-                        },
-                        command_id: id,
-                        actor: ACTOR.to_string(),
-                        correlation_id: format!("import:{}", plan.task),
-                        expected_version: Some(graph.version()),
-                    };
-                    let out = tasks
-                        .execute(&plan.task, command, &meta)
-                        .map_err(|source| ImportError::Task {
-                            path: item.path.to_path_buf(),
-                            source,
-                        })?;
-                    report.events_written += out.events.len() as u64;
-                    graph = out.graph;
-                }
-                done += 1;
-                progress(ImportProgress {
-                    stage: ImportStage::Writing,
-                    done,
-                    total: check_total,
-                });
+impl Stage<'_> {
+    /// One more file done in `stage`.
+    fn file_done(&mut self, stage: ImportStage) {
+        self.done += 1;
+        (self.progress)(ImportProgress {
+            stage,
+            done: self.done,
+            total: self.total,
+        });
+    }
+}
+
+/// Decides every pending command of `plan` on a scratch graph, storing nothing: a file the
+/// domain refuses stops the import before anything is written.
+fn check_group(
+    plan: &GroupPlan<'_>,
+    tasks: &Tasks,
+    stage: &mut Stage<'_>,
+) -> Result<(), ImportError> {
+    let mut graph = start_graph(plan, tasks)?;
+    for (item, skip) in plan.pending() {
+        let rec = decode(item.path)?;
+        let refused = |source| ImportError::Refused {
+            path: item.path.to_path_buf(),
+            source,
+        };
+        // The domain decides on ids and lengths; digests are known only once stored.
+        let placeholder = Digest::of(&[]);
+        samples(item, &rec, &vec![placeholder; rec.len()])?;
+        let recording = recording(item, rec.len(), placeholder)?;
+        for (_, command) in commands(plan, item, &graph, recording)?
+            .into_iter()
+            .skip(skip)
+        {
+            for e in &graph.handle(command).map_err(refused)? {
+                graph.apply(e).map_err(refused)?;
             }
         }
-        let g = tasks
-            .projection()
-            .graph(plan.task.as_str(), AsOf::Latest)
-            .map_err(|source| ImportError::Read {
-                task: plan.task.to_string(),
-                source,
-            })?;
-        report.parts += g.parts().len();
-        report.decision_states += g.decision_states().len();
-        report.rollouts += g.rollouts().len();
+        stage.file_done(ImportStage::Checking);
     }
-    report.blobs_referenced = referenced.len();
-    Ok(report)
+    Ok(())
+}
+
+/// Stores the blobs of each pending file of `plan`, then appends its commands.
+fn write_group(
+    plan: &GroupPlan<'_>,
+    tasks: &Tasks,
+    blobs: &dyn BlobStore,
+    stage: &mut Stage<'_>,
+    report: &mut ImportReport,
+    referenced: &mut HashSet<Digest>,
+) -> Result<(), ImportError> {
+    let mut graph = Arc::new(start_graph(plan, tasks)?);
+    for (item, skip) in plan.pending() {
+        let rec = decode(item.path)?;
+        let (recording, refs) = store_blobs(item, &rec, blobs, report)?;
+        referenced.extend(refs.iter().copied());
+        let cmds = commands(plan, item, &graph, recording)?;
+        for (id, command) in cmds.into_iter().skip(skip) {
+            let meta = CommandMeta {
+                blob_refs: if carries_recording(&command) {
+                    refs.clone()
+                } else {
+                    Vec::new()
+                },
+                command_id: id,
+                actor: ACTOR.to_string(),
+                correlation_id: format!("import:{}", plan.task),
+                expected_version: Some(graph.version()),
+            };
+            let out = tasks
+                .execute(&plan.task, command, &meta)
+                .map_err(|source| ImportError::Task {
+                    path: item.path.to_path_buf(),
+                    source,
+                })?;
+            report.events_written += out.events.len() as u64;
+            graph = out.graph;
+        }
+        stage.file_done(ImportStage::Writing);
+    }
+    Ok(())
+}
+
+/// Adds `plan`'s task, as it is now, to the report's counts.
+fn count_graph(
+    plan: &GroupPlan<'_>,
+    tasks: &Tasks,
+    report: &mut ImportReport,
+) -> Result<(), ImportError> {
+    let g = tasks
+        .projection()
+        .graph(plan.task.as_str(), AsOf::Latest)
+        .map_err(|source| ImportError::Read {
+            task: plan.task.to_string(),
+            source,
+        })?;
+    report.parts += g.parts().len();
+    report.decision_states += g.decision_states().len();
+    report.rollouts += g.rollouts().len();
+    Ok(())
 }
 
 /// The `.npz` files directly in `dir`, by name (other files and folders are not recordings).
@@ -709,13 +753,11 @@ fn commands(
     graph: &TaskGraph,
     recording: Recording,
 ) -> Result<Vec<(String, Command)>, ImportError> {
-    let path = || item.path.to_path_buf();
     let id_err = |source| ImportError::Id {
-        path: path(),
+        path: item.path.to_path_buf(),
         source,
     };
     let s = stem(item.name);
-    let ids = item.command_ids.iter().cloned();
     let commands = match item.role {
         Role::Root => {
             let g = plan.group;
@@ -732,66 +774,94 @@ fn commands(
             ]
         }
         Role::Branch { parent, offset } => {
-            let anomaly = AnomalyId::new(format!("branch:{s}")).map_err(id_err)?;
-            // When resuming after the raise, the anomaly names the part it was raised on.
-            let on = match graph.anomaly(&anomaly) {
-                Some(a) => a.part.clone(),
-                None => covering_part(plan, item, parent, offset, graph)?,
-            };
-            let split = &graph
-                .part(&on)
-                .map(|p| p.recording.to_string())
-                .unwrap_or_default();
-            vec![
-                Command::RaiseAnomaly {
-                    anomaly: anomaly.clone(),
-                    part: on,
-                    t: offset,
-                    // The authors' files carry no anomaly score.
-                    score: 1.0,
-                    rollout: None,
-                },
-                Command::ConfirmAnomaly {
-                    anomaly,
-                    recovery: Some(RecoveryDemonstration {
-                        recording,
-                        part: PartId::new(s).map_err(id_err)?,
-                        // Used only when the domain splits: the view of `split` from `offset`.
-                        ids: BranchIds {
-                            ds: DsId::new(format!("ds:{split}@{offset}")).map_err(id_err)?,
-                            tail: PartId::new(format!("{split}@{offset}")).map_err(id_err)?,
-                        },
-                    }),
-                },
-            ]
+            branch_commands(plan, item, graph, recording, (parent, offset))?
         }
         Role::Trial { part, aggregate } => {
             let part = PartId::new(stem(&plan.group.parts[part].name)).map_err(id_err)?;
-            let rollout = recording.id.clone();
-            let mut cmds = vec![Command::RecordRollout {
-                recording,
-                part: part.clone(),
-            }];
-            if aggregate {
-                let anomaly = AnomalyId::new(format!("refine:{s}")).map_err(id_err)?;
-                // Before any branch from this part: it is whole, and starts at its offset.
-                let t = graph.part(&part).map_or(0, |p| p.offset);
-                cmds.push(Command::RaiseAnomaly {
-                    anomaly: anomaly.clone(),
-                    part,
-                    t,
-                    score: 0.0,
-                    rollout: Some(rollout),
-                });
-                cmds.push(Command::DismissAnomaly {
-                    anomaly,
-                    rollout: None,
-                });
-            }
-            cmds
+            trial_commands(graph, recording, part, aggregate, &s).map_err(id_err)?
         }
     };
-    Ok(ids.zip(commands).collect())
+    Ok(item.command_ids.iter().cloned().zip(commands).collect())
+}
+
+/// A branch file: its anomaly raised where the parent's part covers `offset`, and confirmed
+/// with the file as the recovery.
+fn branch_commands(
+    plan: &GroupPlan<'_>,
+    item: &Item<'_>,
+    graph: &TaskGraph,
+    recording: Recording,
+    (parent, offset): (usize, u32),
+) -> Result<Vec<Command>, ImportError> {
+    let id_err = |source| ImportError::Id {
+        path: item.path.to_path_buf(),
+        source,
+    };
+    let s = stem(item.name);
+    let anomaly = AnomalyId::new(format!("branch:{s}")).map_err(id_err)?;
+    // When resuming after the raise, the anomaly names the part it was raised on.
+    let on = match graph.anomaly(&anomaly) {
+        Some(a) => a.part.clone(),
+        None => covering_part(plan, item, parent, offset, graph)?,
+    };
+    let split = &graph
+        .part(&on)
+        .map(|p| p.recording.to_string())
+        .unwrap_or_default();
+    let raise = Command::RaiseAnomaly {
+        anomaly: anomaly.clone(),
+        part: on,
+        t: offset,
+        // The authors' files carry no anomaly score.
+        score: 1.0,
+        rollout: None,
+    };
+    let confirm = Command::ConfirmAnomaly {
+        anomaly,
+        recovery: Some(RecoveryDemonstration {
+            recording,
+            part: PartId::new(s).map_err(id_err)?,
+            // Used only when the domain splits: the view of `split` from `offset`.
+            ids: BranchIds {
+                ds: DsId::new(format!("ds:{split}@{offset}")).map_err(id_err)?,
+                tail: PartId::new(format!("{split}@{offset}")).map_err(id_err)?,
+            },
+        }),
+    };
+    Ok(vec![raise, confirm])
+}
+
+/// A trial file: its rollout of `part`, and, when it is aggregated, a Refine of it (an
+/// anomaly raised on the rollout and dismissed).
+fn trial_commands(
+    graph: &TaskGraph,
+    recording: Recording,
+    part: PartId,
+    aggregate: bool,
+    stem: &str,
+) -> Result<Vec<Command>, InvalidId> {
+    let rollout = recording.id.clone();
+    let mut cmds = vec![Command::RecordRollout {
+        recording,
+        part: part.clone(),
+    }];
+    if aggregate {
+        let anomaly = AnomalyId::new(format!("refine:{stem}"))?;
+        // Before any branch from this part: it is whole, and starts at its offset.
+        let t = graph.part(&part).map_or(0, |p| p.offset);
+        cmds.push(Command::RaiseAnomaly {
+            anomaly: anomaly.clone(),
+            part,
+            t,
+            score: 0.0,
+            rollout: Some(rollout),
+        });
+        cmds.push(Command::DismissAnomaly {
+            anomaly,
+            rollout: None,
+        });
+    }
+    Ok(cmds)
 }
 
 /// The view (part) of group part `parent`'s demonstration that covers task time `offset`.

@@ -186,25 +186,15 @@ pub fn group_recordings<T>(
 fn build_group<T>(pending: Pending<T>) -> Result<TaskGroup<T>, StudyError> {
     let Pending { mut demos, trials } = pending;
     let Some((root_name, root_item)) = demos.remove(&None) else {
-        // A group exists only because some name was put in it.
-        let first = demos
-            .values()
-            .map(|(n, _)| n)
-            .chain(trials.iter().map(|(n, _)| n))
-            .next();
-        return Err(StudyError::MissingRoot {
-            group: first.map(RecordingName::group).unwrap_or_default(),
-            example: first.map(ToString::to_string).unwrap_or_default(),
-        });
+        return Err(missing_root(&demos, &trials));
     };
     let group = root_name.group();
     // Branches in creation order: by offset, then parent, then name.
-    let mut branches: Vec<((u32, u32), RecordingName, T)> = demos
+    let mut branches: Vec<Branched<T>> = demos
         .into_iter()
         .filter_map(|(k, (n, t))| k.map(|k| (k, n, t)))
         .collect();
     branches.sort_by(|a, b| (a.0 .1, a.0 .0, &a.1).cmp(&(b.0 .1, b.0 .0, &b.1)));
-
     let mut parts = vec![Part {
         name: root_name.clone(),
         demo: root_item,
@@ -212,6 +202,48 @@ fn build_group<T>(pending: Pending<T>) -> Result<TaskGroup<T>, StudyError> {
         offset: 0,
         trials: Vec::new(),
     }];
+    let index = place_branches(&mut parts, branches, &group)?;
+    for (name, item) in trials {
+        attach_trial(&mut parts, &index, name, item)?;
+    }
+    for p in &mut parts {
+        p.trials.sort_by_key(|t| t.n);
+    }
+    Ok(TaskGroup {
+        user: root_name.user,
+        modality: root_name.modality,
+        task: root_name.task,
+        parts,
+    })
+}
+
+/// A branch demonstration: its (parent start, offset), name and item.
+type Branched<T> = ((u32, u32), RecordingName, T);
+
+/// The error for a group without its root demonstration, naming one of its recordings.
+fn missing_root<T>(
+    demos: &BTreeMap<PartKey, (RecordingName, T)>,
+    trials: &[(RecordingName, T)],
+) -> StudyError {
+    // A group exists only because some name was put in it.
+    let first = demos
+        .values()
+        .map(|(n, _)| n)
+        .chain(trials.iter().map(|(n, _)| n))
+        .next();
+    StudyError::MissingRoot {
+        group: first.map(RecordingName::group).unwrap_or_default(),
+        example: first.map(ToString::to_string).unwrap_or_default(),
+    }
+}
+
+/// Appends each branch (in creation order) to `parts` under the one part that starts at its
+/// parent offset; the index of every part by key.
+fn place_branches<T>(
+    parts: &mut Vec<Part<T>>,
+    branches: Vec<Branched<T>>,
+    group: &str,
+) -> Result<BTreeMap<PartKey, usize>, StudyError> {
     // Parts of every start offset, to resolve parents (all branches, not just earlier ones,
     // so that an ambiguity is reported even if one candidate comes later).
     let mut starts: BTreeMap<u32, usize> = BTreeMap::new();
@@ -225,7 +257,7 @@ fn build_group<T>(pending: Pending<T>) -> Result<TaskGroup<T>, StudyError> {
         let count = starts.get(&parent).copied().unwrap_or(0);
         if count == 0 {
             return Err(StudyError::UnknownParent {
-                group,
+                group: group.to_string(),
                 name: name.to_string(),
                 parent,
             });
@@ -239,7 +271,7 @@ fn build_group<T>(pending: Pending<T>) -> Result<TaskGroup<T>, StudyError> {
         }
         if count > 1 {
             return Err(StudyError::AmbiguousParent {
-                group,
+                group: group.to_string(),
                 name: name.to_string(),
                 parent,
                 count,
@@ -256,37 +288,38 @@ fn build_group<T>(pending: Pending<T>) -> Result<TaskGroup<T>, StudyError> {
             trials: Vec::new(),
         });
     }
-    for (name, item) in trials {
-        let key = part_key(name.branch);
-        let Some(&at) = index.get(&key) else {
-            let part = RecordingName {
-                trial: None,
-                ..name.clone()
-            };
-            return Err(StudyError::TrialOfUnknownPart {
-                name: name.to_string(),
-                part: part.to_string(),
-            });
+    Ok(index)
+}
+
+/// Adds a trial to the part it names; refuses a trial of no part, or a second trial of one
+/// number.
+fn attach_trial<T>(
+    parts: &mut [Part<T>],
+    index: &BTreeMap<PartKey, usize>,
+    name: RecordingName,
+    item: T,
+) -> Result<(), StudyError> {
+    let key = part_key(name.branch);
+    let Some(&at) = index.get(&key) else {
+        let part = RecordingName {
+            trial: None,
+            ..name.clone()
         };
-        let n = name.trial.unwrap_or_default();
-        let trials = &mut parts[at].trials;
-        if let Some(same) = trials.iter().find(|t| t.n == n) {
-            return Err(StudyError::Duplicate {
-                first: same.name.to_string(),
-                second: name.to_string(),
-            });
-        }
-        trials.push(Trial { name, n, item });
+        return Err(StudyError::TrialOfUnknownPart {
+            name: name.to_string(),
+            part: part.to_string(),
+        });
+    };
+    let n = name.trial.unwrap_or_default();
+    let trials = &mut parts[at].trials;
+    if let Some(same) = trials.iter().find(|t| t.n == n) {
+        return Err(StudyError::Duplicate {
+            first: same.name.to_string(),
+            second: name.to_string(),
+        });
     }
-    for p in &mut parts {
-        p.trials.sort_by_key(|t| t.n);
-    }
-    Ok(TaskGroup {
-        user: root_name.user,
-        modality: root_name.modality,
-        task: root_name.task,
-        parts,
-    })
+    trials.push(Trial { name, n, item });
+    Ok(())
 }
 
 #[cfg(test)]

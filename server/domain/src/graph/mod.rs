@@ -42,7 +42,7 @@ pub use limits::Limits;
 pub use part::SkillPart;
 pub use pose::{Pose, PoseError, UNIT_QUATERNION_TOLERANCE};
 pub use recording::{Modality, Recording};
-pub use retraining::Retraining;
+pub use retraining::{stale_classifiers, Retraining};
 pub use sample::{validate_samples, validate_samples_within, Sample};
 pub use task::TaskGraph;
 pub use variant::{SkillVariant, TracePoint};

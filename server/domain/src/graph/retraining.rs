@@ -1,8 +1,26 @@
 //! The record of one retraining of a decision state's classifier (paper Sec. III-D): enough to
 //! rebuild a bit-identical classifier by replay, and to check that it is.
 
-use super::{DsId, PartId};
+use super::{DsId, PartId, TaskEvent};
 use seeswitch_digest::Digest;
+
+/// The decision states whose classifiers `events` make stale, each once, in order: a branch
+/// gives its DS a new class, a rollout aggregated inside a DS window gives it new frames.
+/// What is retrained after a command, whichever service ran it.
+pub fn stale_classifiers<'a>(events: impl IntoIterator<Item = &'a TaskEvent>) -> Vec<DsId> {
+    let mut stale: Vec<DsId> = Vec::new();
+    for event in events {
+        let ds = match event {
+            TaskEvent::BranchAdded { ds, .. } => ds,
+            TaskEvent::RolloutAggregated { ds: Some(ds), .. } => ds,
+            _ => continue,
+        };
+        if !stale.contains(ds) {
+            stale.push(ds.clone());
+        }
+    }
+    stale
+}
 
 /// What went into a DS classifier and what came out. The trained parameters are a blob named
 /// by `classifier`; training is deterministic, so the same inputs give the same digest.
@@ -36,7 +54,7 @@ pub struct Retraining {
 mod tests {
     use super::*;
     use crate::graph::testkit::*;
-    use crate::graph::{GraphError, TaskEvent};
+    use crate::graph::GraphError;
 
     fn retrained(ds_id: &str, labels: &[&str]) -> TaskEvent {
         TaskEvent::SwitcherRetrained(Box::new(Retraining {
@@ -83,5 +101,32 @@ mod tests {
             before.parts(),
             "retraining leaves the structure alone"
         );
+    }
+
+    #[test]
+    fn branches_and_aggregated_rollouts_make_their_ds_classifier_stale_once() {
+        let branch = |d: &str| TaskEvent::BranchAdded {
+            ds: ds(d),
+            part: part("n1"),
+            recording: recording("r1", 10),
+            anomaly: anomaly("a1"),
+            offset: 40,
+        };
+        let aggregated = |d: Option<&str>| TaskEvent::RolloutAggregated {
+            ds: d.map(ds),
+            part: part("s0"),
+            recording: rec("ro"),
+        };
+        let events = [
+            aggregated(None),
+            branch("d2"),
+            aggregated(Some("d1")),
+            branch("d2"),
+            TaskEvent::AnomalyConfirmed {
+                anomaly: anomaly("a1"),
+            },
+        ];
+        assert_eq!(stale_classifiers(&events), [ds("d2"), ds("d1")]);
+        assert!(stale_classifiers(&[]).is_empty());
     }
 }

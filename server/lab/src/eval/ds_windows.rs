@@ -31,7 +31,9 @@ use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use seeswitch_digest::Digest;
 use seeswitch_domain::graph::{DsWindowDataset, PartId, RecordingId, TaskGraph};
-use seeswitch_domain::session::{Outcome, SessionEvent, SessionRecord, SESSION_STREAM_PREFIX};
+use seeswitch_domain::session::{
+    SessionEvent, SessionOutcome, SessionRecord, SESSION_STREAM_PREFIX,
+};
 use seeswitch_migrations::Schema;
 use seeswitch_server::execution::read_session;
 use seeswitch_server::projection::{AsOf, Projection};
@@ -966,7 +968,7 @@ fn eas_rows(
                 g.recordings().contains_key(*r)
                     && s.started().is_some_and(|(t, ..)| t.as_str() == task)
             })
-            .filter_map(|(r, s)| s.finished().map(|(o, _)| (r, o == Outcome::Done)))
+            .filter_map(|(r, s)| s.finished().map(|(o, _)| (r, o == SessionOutcome::Done)))
             .collect();
         if outcomes.is_empty() {
             continue;
