@@ -227,9 +227,28 @@ pub fn decode_npz_limited(bytes: &[u8], max_decoded_bytes: u64) -> Result<Record
     assemble(traj, ori, grip, img)
 }
 
+/// The decoded bytes a file may still take, of the limit per file.
 struct Budget {
     left: u64,
     limit: u64,
+}
+
+impl Budget {
+    /// Takes `needed` bytes for array `name` from what is left, or refuses it: the bytes to
+    /// allocate.
+    fn take(&mut self, name: &str, needed: u64) -> Result<usize, NpzError> {
+        let too_large = |left| NpzError::TooLarge {
+            array: name.to_string(),
+            needed,
+            left,
+            limit: self.limit,
+        };
+        if needed > self.left {
+            return Err(too_large(self.left));
+        }
+        self.left -= needed;
+        usize::try_from(needed).map_err(|_| too_large(self.left))
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -272,71 +291,13 @@ fn read_npy(name: &str, mut r: impl Read, budget: &mut Budget) -> Result<Array, 
         entry: format!("{name}.npy"),
         detail: e.to_string(),
     };
-    let not_npy = |detail: String| NpzError::NotNpy {
-        array: name.to_string(),
-        detail,
-    };
-    let mut prefix = [0u8; 8];
-    read_full(&mut r, &mut prefix)
-        .map_err(corrupt)?
-        .then_some(())
-        .ok_or_else(|| not_npy("it is shorter than the 8-byte .npy preamble".into()))?;
-    if &prefix[..6] != MAGIC {
-        return Err(not_npy(format!(
-            "it does not start with the .npy magic (found {:02x?})",
-            &prefix[..6]
-        )));
-    }
-    let (major, minor) = (prefix[6], prefix[7]);
-    let len_bytes = match major {
-        1 => 2,
-        2 | 3 => 4,
-        _ => {
-            return Err(not_npy(format!(
-                "unknown .npy format version {major}.{minor}"
-            )))
-        }
-    };
-    let mut len_buf = [0u8; 4];
-    let short = || not_npy("its header is cut short".into());
-    read_full(&mut r, &mut len_buf[..len_bytes])
-        .map_err(corrupt)?
-        .then_some(())
-        .ok_or_else(short)?;
-    let header_len = u32::from_le_bytes(len_buf) as usize;
-    if header_len > MAX_HEADER_LEN {
-        return Err(NpzError::BadHeader {
-            array: name.to_string(),
-            detail: format!("header of {header_len} bytes, over the {MAX_HEADER_LEN}-byte cap"),
-        });
-    }
-    let mut header_bytes = vec![0u8; header_len];
-    read_full(&mut r, &mut header_bytes)
-        .map_err(corrupt)?
-        .then_some(())
-        .ok_or_else(short)?;
-    let header = parse_header(name, &header_bytes, major)?;
-
+    let header = read_npy_header(name, &mut r)?;
     let needed = header
         .shape
         .iter()
         .try_fold(header.kind.size(), |acc, &d| acc.checked_mul(d))
         .unwrap_or(u64::MAX);
-    if needed > budget.left {
-        return Err(NpzError::TooLarge {
-            array: name.to_string(),
-            needed,
-            left: budget.left,
-            limit: budget.limit,
-        });
-    }
-    budget.left -= needed;
-    let len = usize::try_from(needed).map_err(|_| NpzError::TooLarge {
-        array: name.to_string(),
-        needed,
-        left: budget.left,
-        limit: budget.limit,
-    })?;
+    let len = budget.take(name, needed)?;
     let mut data = vec![0u8; len];
     let wrong_length = |found: String| NpzError::WrongLength {
         array: name.to_string(),
@@ -359,6 +320,59 @@ fn read_npy(name: &str, mut r: impl Read, budget: &mut Budget) -> Result<Array, 
         header,
         data,
     })
+}
+
+/// The preamble and header of array `name`'s `.npy` entry: magic, format version, header
+/// length (capped) and the header itself.
+fn read_npy_header(name: &str, r: &mut impl Read) -> Result<Header, NpzError> {
+    let corrupt = |e: std::io::Error| NpzError::Corrupt {
+        entry: format!("{name}.npy"),
+        detail: e.to_string(),
+    };
+    let not_npy = |detail: String| NpzError::NotNpy {
+        array: name.to_string(),
+        detail,
+    };
+    let mut prefix = [0u8; 8];
+    read_full(&mut *r, &mut prefix)
+        .map_err(corrupt)?
+        .then_some(())
+        .ok_or_else(|| not_npy("it is shorter than the 8-byte .npy preamble".into()))?;
+    if &prefix[..6] != MAGIC {
+        return Err(not_npy(format!(
+            "it does not start with the .npy magic (found {:02x?})",
+            &prefix[..6]
+        )));
+    }
+    let (major, minor) = (prefix[6], prefix[7]);
+    let len_bytes = match major {
+        1 => 2,
+        2 | 3 => 4,
+        _ => {
+            return Err(not_npy(format!(
+                "unknown .npy format version {major}.{minor}"
+            )))
+        }
+    };
+    let mut len_buf = [0u8; 4];
+    let short = || not_npy("its header is cut short".into());
+    read_full(&mut *r, &mut len_buf[..len_bytes])
+        .map_err(corrupt)?
+        .then_some(())
+        .ok_or_else(short)?;
+    let header_len = u32::from_le_bytes(len_buf) as usize;
+    if header_len > MAX_HEADER_LEN {
+        return Err(NpzError::BadHeader {
+            array: name.to_string(),
+            detail: format!("header of {header_len} bytes, over the {MAX_HEADER_LEN}-byte cap"),
+        });
+    }
+    let mut header_bytes = vec![0u8; header_len];
+    read_full(&mut *r, &mut header_bytes)
+        .map_err(corrupt)?
+        .then_some(())
+        .ok_or_else(short)?;
+    parse_header(name, &header_bytes, major)
 }
 
 /// Fills `buf` completely; `Ok(false)` when the reader ends first.
