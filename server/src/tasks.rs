@@ -175,21 +175,7 @@ impl Tasks {
                 }
             }
         };
-        let mut appends = Vec::with_capacity(events.len());
-        for (i, e) in events.iter().enumerate() {
-            let id = command_ids::event_id(&meta.command_id, i);
-            let envelope = Envelope {
-                id: &id,
-                actor: &meta.actor,
-                correlation_id: &meta.correlation_id,
-                blob_refs: if i == 0 {
-                    meta.blob_refs.clone()
-                } else {
-                    Vec::new()
-                },
-            };
-            appends.push(codec::to_new_event(&self.schema, e, envelope)?);
-        }
+        let appends = self.new_events(&events, meta)?;
         let r = self.store.append(task.as_str(), expected, appends);
         match r {
             Ok(r) => {
@@ -214,6 +200,31 @@ impl Tasks {
             }),
             Err(e) => Err(e.into()),
         }
+    }
+
+    /// `events` as the store appends them: ids `<command id>/<n>`, the command's blobs
+    /// referenced by the first.
+    fn new_events(
+        &self,
+        events: &[TaskEvent],
+        meta: &CommandMeta,
+    ) -> Result<Vec<seeswitch_store::NewEvent>, TaskError> {
+        let mut appends = Vec::with_capacity(events.len());
+        for (i, e) in events.iter().enumerate() {
+            let id = command_ids::event_id(&meta.command_id, i);
+            let envelope = Envelope {
+                id: &id,
+                actor: &meta.actor,
+                correlation_id: &meta.correlation_id,
+                blob_refs: if i == 0 {
+                    meta.blob_refs.clone()
+                } else {
+                    Vec::new()
+                },
+            };
+            appends.push(codec::to_new_event(&self.schema, e, envelope)?);
+        }
+        Ok(appends)
     }
 
     /// If the command with this id is already in the task's log, its outcome; an error when

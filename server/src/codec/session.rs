@@ -217,6 +217,26 @@ pub fn encode_session(event: &SessionEvent) -> (&'static str, Vec<u8>) {
     (event.type_name(), bytes)
 }
 
+/// A switch the session made, from its payload stored as `ty`.
+fn switch_from_pb(ty: &'static str, m: pb::SwitchDecided) -> Result<SessionEvent, CodecError> {
+    if m.labels.len() != m.scores.len() {
+        return Err(CodecError::Missing {
+            event_type: ty,
+            field: "a score for every label (labels and scores differ in length)",
+        });
+    }
+    let part = |s: String| id(ty, PartId::new, s);
+    Ok(SessionEvent::SwitchDecided {
+        t: m.t,
+        from: part(m.from_part)?,
+        to: part(m.to_part)?,
+        ds: id(ty, DsId::new, m.ds)?,
+        labels: m.labels,
+        scores: m.scores,
+        seq: m.seq,
+    })
+}
+
 /// The session event stored as `event_type` with `payload` (already at the current schema).
 pub fn decode_session(event_type: &str, payload: &[u8]) -> Result<SessionEvent, CodecError> {
     let ty = super::known_type(&SESSION_EVENT_TYPES, event_type)?;
@@ -244,22 +264,7 @@ pub fn decode_session(event_type: &str, payload: &[u8]) -> Result<SessionEvent, 
             }
         }
         "SwitchDecided" => {
-            let m = pb::SwitchDecided::decode(payload).map_err(undecodable)?;
-            if m.labels.len() != m.scores.len() {
-                return Err(CodecError::Missing {
-                    event_type: ty,
-                    field: "a score for every label (labels and scores differ in length)",
-                });
-            }
-            SessionEvent::SwitchDecided {
-                t: m.t,
-                from: part(m.from_part)?,
-                to: part(m.to_part)?,
-                ds: id(ty, DsId::new, m.ds)?,
-                labels: m.labels,
-                scores: m.scores,
-                seq: m.seq,
-            }
+            switch_from_pb(ty, pb::SwitchDecided::decode(payload).map_err(undecodable)?)?
         }
         "StepsRecorded" => {
             let m = pb::StepsRecorded::decode(payload).map_err(undecodable)?;
