@@ -1,15 +1,13 @@
-//! Who may do what: principals (robots and people), their roles and their credentials —
-//! bearer tokens, and client certificates that name a principal ([`certificate_principal`]).
+//! Principals as a service: [`Principals`] keeps the domain's [`Directory`] (the fold of
+//! [`PRINCIPALS_STREAM`], in `seeswitch_domain::principal`) current against the store and
+//! appends each change it decides, with ids `<command id>/<n>` like every command; the wire
+//! form of principal events; and client certificates that name a principal
+//! ([`certificate_principal`]). The domain's types are re-exported here.
 //!
-//! Every change is an event in the [`PRINCIPALS_STREAM`] of the same log as the tasks, so the
-//! audit trail also says who could act, from when to when. The [`Directory`] is the fold of
-//! that stream; [`Principals`] keeps it current against the store and appends new changes.
-//! Tokens are 256 random bits shown once; only their BLAKE3 hash is stored (a slow password
-//! hash buys nothing for secrets of that entropy).
-//!
-//! Transport-free: the gRPC layer (`api::auth`) maps its errors to statuses.
+//! Transport-free: the gRPC layer (`api::auth`, `api::principals`) maps its errors to
+//! statuses.
 
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::BTreeSet;
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use prost::Message;
@@ -18,15 +16,10 @@ use seeswitch_migrations::{MigrationError, Schema};
 use seeswitch_proto::v1 as pb;
 
 use crate::command_ids;
+pub use seeswitch_domain::principal::*;
 use seeswitch_store::{Direction, EventStore, ExpectedVersion, NewEvent, StoreError};
 
 pub use seeswitch_domain::streams::{is_system_stream, PRINCIPALS_STREAM};
-
-/// Prefix of every bearer token, so a leaked one is recognisable (and greppable).
-const TOKEN_PREFIX: &str = "sst_";
-
-/// Longest principal name, in bytes.
-const MAX_NAME_LEN: usize = 128;
 
 /// How a client certificate names its principal: a subject-alternative-name URI of this
 /// prefix followed by the name (`seeswitch:principal:robot:fr3-1`), as `seeswitch cert
@@ -37,54 +30,17 @@ pub const CERTIFICATE_URI_PREFIX: &str = "seeswitch:principal:";
 /// Events read per page while catching up.
 const PAGE: usize = 1024;
 
-/// The actor of changes made with `seeswitch principal …` on a stopped server's store.
-pub const LOCAL_ACTOR: &str = "local:cli";
-
-/// Actor names the server and its tools write events as themselves: no principal may take
-/// one, or its events would pass for theirs.
-pub const RESERVED_NAMES: [&str; 3] = [
-    crate::execution::SWITCHER_ACTOR,
-    crate::import::folder::ACTOR,
-    LOCAL_ACTOR,
-];
-
-/// What a principal may do.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub enum Role {
-    /// Executes tasks, streams rollouts, raises anomalies.
-    Robot,
-    /// Creates tasks, demonstrates, confirms or dismisses anomalies.
-    Teacher,
-    /// Reads the history, graphs and diffs.
-    Auditor,
-    /// Manages principals and tasks.
-    Admin,
+/// Role values on the wire.
+pub trait RoleWire: Sized {
+    /// The wire value.
+    fn to_pb(self) -> pb::Role;
+    /// The role of wire value `v`.
+    fn from_pb(v: i32) -> Result<Self, Refusal>;
 }
 
-impl Role {
-    /// Every role, in order.
-    pub const ALL: [Role; 4] = [Role::Robot, Role::Teacher, Role::Auditor, Role::Admin];
-
-    /// The role's name as typed on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            Role::Robot => "robot",
-            Role::Teacher => "teacher",
-            Role::Auditor => "auditor",
-            Role::Admin => "admin",
-        }
-    }
-
-    /// The role named `s`.
-    pub fn parse(s: &str) -> Result<Role, PrincipalError> {
-        Role::ALL
-            .into_iter()
-            .find(|r| r.name() == s)
-            .ok_or_else(|| PrincipalError::UnknownRole(s.to_string()))
-    }
-
+impl RoleWire for Role {
     /// The wire value.
-    pub fn to_pb(self) -> pb::Role {
+    fn to_pb(self) -> pb::Role {
         match self {
             Role::Robot => pb::Role::Robot,
             Role::Teacher => pb::Role::Teacher,
@@ -94,145 +50,23 @@ impl Role {
     }
 
     /// The role of wire value `v`.
-    pub fn from_pb(v: i32) -> Result<Role, PrincipalError> {
+    fn from_pb(v: i32) -> Result<Role, Refusal> {
         match pb::Role::try_from(v) {
             Ok(pb::Role::Robot) => Ok(Role::Robot),
             Ok(pb::Role::Teacher) => Ok(Role::Teacher),
             Ok(pb::Role::Auditor) => Ok(Role::Auditor),
             Ok(pb::Role::Admin) => Ok(Role::Admin),
-            _ => Err(PrincipalError::UnknownRole(format!("wire value {v}"))),
+            _ => Err(Refusal::UnknownRole(format!("wire value {v}"))),
         }
     }
-}
-
-impl std::fmt::Display for Role {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-/// An authenticated caller: its name is the actor of every event it causes.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Principal {
-    /// e.g. `robot:fr3-1`, `teacher:alice`.
-    pub name: String,
-    /// What it may do.
-    pub roles: BTreeSet<Role>,
-    /// Revoked by an admin: no credential of it authenticates any more (so an authenticated
-    /// principal never is).
-    pub revoked: bool,
-}
-
-/// A token as the directory knows it (never the secret).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct TokenInfo {
-    /// Public id (the first 16 hex digits of the token's hash), used to revoke it.
-    pub id: String,
-    /// The principal it authenticates.
-    pub principal: String,
-    /// Refused from this time on (µs since the Unix epoch); `None`: never expires.
-    pub expires_at_us: Option<i64>,
-    /// Refused for good.
-    pub revoked: bool,
-}
-
-/// A freshly issued token: the only time its secret is seen.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct IssuedToken {
-    /// The principal it authenticates.
-    pub principal: String,
-    /// Its public id.
-    pub id: String,
-    /// The bearer token itself.
-    pub token: String,
-    /// When it expires; `None`: never.
-    pub expires_at_us: Option<i64>,
-}
-
-/// One change of the directory, as stored in [`PRINCIPALS_STREAM`].
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum PrincipalEvent {
-    /// A new principal.
-    Added {
-        /// Its name.
-        name: String,
-        /// Its first roles.
-        roles: BTreeSet<Role>,
-    },
-    /// A role given.
-    RoleGranted {
-        /// The principal.
-        name: String,
-        /// The role.
-        role: Role,
-    },
-    /// A role taken away.
-    RoleRevoked {
-        /// The principal.
-        name: String,
-        /// The role.
-        role: Role,
-    },
-    /// A token that authenticates `principal`.
-    TokenIssued {
-        /// The principal.
-        principal: String,
-        /// Public id.
-        id: String,
-        /// BLAKE3 of the token.
-        hash: [u8; 32],
-        /// When it expires; `None`: never.
-        expires_at_us: Option<i64>,
-    },
-    /// A token refused from now on.
-    TokenRevoked {
-        /// Its public id.
-        id: String,
-    },
-    /// A principal refused from now on, whatever credential it presents; it stays listed,
-    /// since the log names it as an actor.
-    PrincipalRevoked {
-        /// The principal.
-        name: String,
-    },
 }
 
 /// Why a directory change or read failed.
 #[derive(Debug, thiserror::Error)]
 pub enum PrincipalError {
-    /// Names must be printable and short.
-    #[error("principal name {0:?} is invalid: use 1..=128 characters without whitespace or '/', e.g. \"robot:fr3-1\"")]
-    InvalidName(String),
-    /// A name the server writes events as itself.
-    #[error("principal name {0:?} is reserved for the server's own events: pick another name, e.g. \"teacher:alice\"")]
-    ReservedName(String),
-    /// The change would leave no unrevoked principal with the admin role.
-    #[error("{0} is the last principal with the admin role: grant admin to another principal first, then retry")]
-    LastAdmin(String),
-    /// No such role.
-    #[error("unknown role {0}: use robot, teacher, auditor or admin")]
-    UnknownRole(String),
-    /// A principal needs at least one role to do anything.
-    #[error("give the principal at least one role (robot, teacher, auditor, admin)")]
-    NoRoles,
-    /// Name taken.
-    #[error("principal {0} already exists: issue it another token instead")]
-    AlreadyExists(String),
-    /// No such principal.
-    #[error("no principal {0}: add it first (`seeswitch principal add`)")]
-    UnknownPrincipal(String),
-    /// No such token.
-    #[error("no token with id {0}: list the principals to see their token ids")]
-    UnknownToken(String),
-    /// The principal was revoked; it takes no new tokens or roles.
-    #[error("principal {0} was revoked: add a new principal instead")]
-    Revoked(String),
-    /// The change would change nothing.
-    #[error("{0}")]
-    NoChange(String),
-    /// An expiry already in the past.
-    #[error("expiry {0} µs is in the past: give a future time or 0 for never")]
-    ExpiredAlready(i64),
+    /// The directory refused the change.
+    #[error(transparent)]
+    Refused(#[from] Refusal),
     /// The log could not be read or written.
     #[error(transparent)]
     Store(#[from] StoreError),
@@ -247,67 +81,6 @@ pub enum PrincipalError {
         /// What is wrong.
         reason: String,
     },
-}
-
-/// Why a token was refused.
-#[derive(Debug, thiserror::Error, PartialEq, Eq)]
-pub enum AuthError {
-    /// Not one of ours.
-    #[error("unknown token: ask an admin for a token (`seeswitch principal add`)")]
-    Unknown,
-    /// Past its expiry.
-    #[error("token {id} of {principal} expired: ask an admin for a new one")]
-    Expired {
-        /// Token id.
-        id: String,
-        /// Whose.
-        principal: String,
-    },
-    /// Revoked by an admin.
-    #[error("token {id} of {principal} was revoked: ask an admin for a new one")]
-    Revoked {
-        /// Token id.
-        id: String,
-        /// Whose.
-        principal: String,
-    },
-    /// The principal behind a valid credential was revoked.
-    #[error("principal {0} was revoked: an admin adds a new principal (with a new certificate or token)")]
-    PrincipalRevoked(String),
-    /// A client certificate names a principal the directory does not know.
-    #[error("the client certificate names principal {0}, which does not exist: an admin adds it (`seeswitch principal add --name {0}`), or use a certificate made for an existing one")]
-    UnknownPrincipal(String),
-    /// A client certificate that cannot be read, or names several principals.
-    #[error("client certificate: {0}")]
-    BadCertificate(String),
-    /// The client certificate and the bearer token belong to different principals.
-    #[error("the client certificate names {certificate} but the token is {token}'s: a call is made as one principal (send {certificate}'s token, or none)")]
-    Mismatch {
-        /// Whom the certificate names.
-        certificate: String,
-        /// Whom the token authenticates.
-        token: String,
-    },
-    /// The directory could not be read.
-    #[error("cannot read the principals: {0}")]
-    Unavailable(String),
-}
-
-/// Checks that `name` may name a principal (what `seeswitch cert client` checks before
-/// writing one into a certificate).
-pub fn check_name(name: &str) -> Result<(), PrincipalError> {
-    if name.is_empty()
-        || name.len() > MAX_NAME_LEN
-        || name
-            .chars()
-            .any(|c| c.is_whitespace() || c.is_control() || c == '/')
-    {
-        return Err(PrincipalError::InvalidName(name.to_string()));
-    }
-    if RESERVED_NAMES.contains(&name) {
-        return Err(PrincipalError::ReservedName(name.to_string()));
-    }
-    Ok(())
 }
 
 /// The URI that names principal `name` in a client certificate.
@@ -341,14 +114,6 @@ pub fn certificate_principal(der: &[u8]) -> Result<Option<String>, AuthError> {
     }
     check_name(name).map_err(|e| AuthError::BadCertificate(e.to_string()))?;
     Ok(Some(name.to_string()))
-}
-
-fn hash_token(token: &str) -> [u8; 32] {
-    *blake3::hash(token.as_bytes()).as_bytes()
-}
-
-fn token_id(hash: &[u8; 32]) -> String {
-    hash[..8].iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// Microseconds since the Unix epoch, now.
@@ -487,257 +252,6 @@ pub fn decode_stored(
     decode(event_type, &current)
 }
 
-/// The fold of [`PRINCIPALS_STREAM`]: who exists, with which roles and tokens.
-#[derive(Debug, Default, Clone)]
-pub struct Directory {
-    principals: BTreeMap<String, Principal>,
-    tokens: BTreeMap<String, TokenInfo>,
-    by_hash: HashMap<[u8; 32], String>,
-    /// Events folded so far (the next stream version to read).
-    version: u64,
-}
-
-impl Directory {
-    /// Folds one event in. Events are decided before they are stored, so a stored event always
-    /// applies; an inconsistent one (from a damaged log) is skipped rather than trusted.
-    pub fn apply(&mut self, e: &PrincipalEvent) {
-        self.version += 1;
-        match e {
-            PrincipalEvent::Added { name, roles } => {
-                self.principals
-                    .entry(name.clone())
-                    .or_insert_with(|| Principal {
-                        name: name.clone(),
-                        roles: roles.clone(),
-                        revoked: false,
-                    });
-            }
-            PrincipalEvent::RoleGranted { name, role } => {
-                if let Some(p) = self.principals.get_mut(name) {
-                    p.roles.insert(*role);
-                }
-            }
-            PrincipalEvent::RoleRevoked { name, role } => {
-                if let Some(p) = self.principals.get_mut(name) {
-                    p.roles.remove(role);
-                }
-            }
-            PrincipalEvent::TokenIssued {
-                principal,
-                id,
-                hash,
-                expires_at_us,
-            } => {
-                self.by_hash.insert(*hash, id.clone());
-                self.tokens.insert(
-                    id.clone(),
-                    TokenInfo {
-                        id: id.clone(),
-                        principal: principal.clone(),
-                        expires_at_us: *expires_at_us,
-                        revoked: false,
-                    },
-                );
-            }
-            PrincipalEvent::TokenRevoked { id } => {
-                if let Some(t) = self.tokens.get_mut(id) {
-                    t.revoked = true;
-                }
-            }
-            PrincipalEvent::PrincipalRevoked { name } => {
-                if let Some(p) = self.principals.get_mut(name) {
-                    p.revoked = true;
-                }
-            }
-        }
-    }
-
-    /// The principal `token` authenticates at time `now_us`.
-    pub fn authenticate(&self, token: &str, now_us: i64) -> Result<Principal, AuthError> {
-        let info = self
-            .by_hash
-            .get(&hash_token(token))
-            .and_then(|id| self.tokens.get(id))
-            .ok_or(AuthError::Unknown)?;
-        if info.revoked {
-            return Err(AuthError::Revoked {
-                id: info.id.clone(),
-                principal: info.principal.clone(),
-            });
-        }
-        if info.expires_at_us.is_some_and(|t| now_us >= t) {
-            return Err(AuthError::Expired {
-                id: info.id.clone(),
-                principal: info.principal.clone(),
-            });
-        }
-        let p = self
-            .principals
-            .get(&info.principal)
-            .ok_or(AuthError::Unknown)?;
-        if p.revoked {
-            return Err(AuthError::PrincipalRevoked(p.name.clone()));
-        }
-        Ok(p.clone())
-    }
-
-    /// The principal a verified client certificate names `name` (the certificate is the
-    /// credential: the CA vouched for the name, the directory says whether it may act).
-    pub fn authenticate_certificate(&self, name: &str) -> Result<Principal, AuthError> {
-        let p = self
-            .principals
-            .get(name)
-            .ok_or_else(|| AuthError::UnknownPrincipal(name.to_string()))?;
-        if p.revoked {
-            return Err(AuthError::PrincipalRevoked(p.name.clone()));
-        }
-        Ok(p.clone())
-    }
-
-    /// The principal named `name`.
-    pub fn principal(&self, name: &str) -> Option<&Principal> {
-        self.principals.get(name)
-    }
-
-    /// Every principal with its tokens.
-    pub fn list(&self) -> Vec<(Principal, Vec<TokenInfo>)> {
-        self.principals
-            .values()
-            .map(|p| {
-                let tokens = self
-                    .tokens
-                    .values()
-                    .filter(|t| t.principal == p.name)
-                    .cloned()
-                    .collect();
-                (p.clone(), tokens)
-            })
-            .collect()
-    }
-
-    fn known(&self, name: &str) -> Result<&Principal, PrincipalError> {
-        self.principals
-            .get(name)
-            .ok_or_else(|| PrincipalError::UnknownPrincipal(name.to_string()))
-    }
-
-    /// Refuses a change that takes `name`'s admin role away (or all of its roles, revoking
-    /// it) when no other unrevoked principal holds that role: nobody could manage the
-    /// principals of a running server any more.
-    fn keep_an_admin(&self, name: &str) -> Result<(), PrincipalError> {
-        let admin = |p: &Principal| !p.revoked && p.roles.contains(&Role::Admin);
-        let is_admin = self.principals.get(name).is_some_and(admin);
-        let another = self.principals.values().any(|p| p.name != name && admin(p));
-        if is_admin && !another {
-            return Err(PrincipalError::LastAdmin(name.to_string()));
-        }
-        Ok(())
-    }
-
-    /// The principal `name`, if it exists and is not revoked (a revoked one takes no changes).
-    fn live(&self, name: &str) -> Result<&Principal, PrincipalError> {
-        let p = self.known(name)?;
-        if p.revoked {
-            return Err(PrincipalError::Revoked(name.to_string()));
-        }
-        Ok(p)
-    }
-
-    /// A new token for `principal`, with the event that records it.
-    fn issue(
-        &self,
-        principal: &str,
-        expires_at_us: Option<i64>,
-        now_us: i64,
-    ) -> Result<(IssuedToken, PrincipalEvent), PrincipalError> {
-        if let Some(t) = expires_at_us.filter(|t| *t <= now_us) {
-            return Err(PrincipalError::ExpiredAlready(t));
-        }
-        let mut secret = [0u8; 32];
-        rand::rngs::OsRng.fill_bytes(&mut secret);
-        let token = format!(
-            "{TOKEN_PREFIX}{}",
-            secret
-                .iter()
-                .map(|b| format!("{b:02x}"))
-                .collect::<String>()
-        );
-        let hash = hash_token(&token);
-        let id = token_id(&hash);
-        Ok((
-            IssuedToken {
-                principal: principal.to_string(),
-                id: id.clone(),
-                token,
-                expires_at_us,
-            },
-            PrincipalEvent::TokenIssued {
-                principal: principal.to_string(),
-                id,
-                hash,
-                expires_at_us,
-            },
-        ))
-    }
-}
-
-/// A change an admin asks for.
-#[derive(Debug, Clone)]
-pub enum PrincipalCommand {
-    /// A new principal and its first token.
-    Add {
-        /// Its name.
-        name: String,
-        /// Its roles (at least one).
-        roles: BTreeSet<Role>,
-        /// When the token expires; `None`: never.
-        expires_at_us: Option<i64>,
-    },
-    /// Another token.
-    Issue {
-        /// The principal.
-        name: String,
-        /// When it expires; `None`: never.
-        expires_at_us: Option<i64>,
-    },
-    /// Refuse a token.
-    RevokeToken {
-        /// Its id.
-        id: String,
-    },
-    /// Give a role.
-    Grant {
-        /// The principal.
-        name: String,
-        /// The role.
-        role: Role,
-    },
-    /// Take a role away.
-    Revoke {
-        /// The principal.
-        name: String,
-        /// The role.
-        role: Role,
-    },
-    /// Refuse a principal for good, whichever credential it presents (tokens and client
-    /// certificates alike: a certificate cannot be recalled, so the directory refuses it).
-    RevokePrincipal {
-        /// The principal.
-        name: String,
-    },
-}
-
-/// What a command did: the principal it concerned, and the token it issued, if any.
-#[derive(Debug, Clone)]
-pub struct PrincipalOutcome {
-    /// The principal after the change.
-    pub principal: Principal,
-    /// Its tokens after the change.
-    pub tokens: Vec<TokenInfo>,
-    /// The token issued by `Add` or `Issue`.
-    pub issued: Option<IssuedToken>,
-}
-
 /// The directory kept current against the log, and the only writer of principal events.
 pub struct Principals {
     store: Arc<dyn EventStore>,
@@ -764,7 +278,7 @@ impl Principals {
             return Ok(guard);
         }
         loop {
-            let from = guard.0.version;
+            let from = guard.0.version();
             let page = self
                 .store
                 .read_stream(PRINCIPALS_STREAM, from, Direction::Forward, PAGE);
@@ -818,7 +332,7 @@ impl Principals {
 
     /// Whether any principal exists (a fresh store needs its first admin).
     pub fn is_empty(&self) -> Result<bool, PrincipalError> {
-        Ok(self.current()?.0.principals.is_empty())
+        Ok(self.current()?.0.is_empty())
     }
 
     /// A token for `name` holding at least `roles`: the principal is added if missing, and
@@ -839,7 +353,7 @@ impl Principals {
             return self
                 .execute(cmd, actor)?
                 .issued
-                .ok_or_else(|| PrincipalError::NoChange("no token issued".into()));
+                .ok_or_else(|| PrincipalError::from(Refusal::NoChange("no token issued".into())));
         };
         for role in roles.iter().filter(|r| !has.contains(r)) {
             let cmd = PrincipalCommand::Grant {
@@ -854,7 +368,7 @@ impl Principals {
         };
         self.execute(cmd, actor)?
             .issued
-            .ok_or_else(|| PrincipalError::NoChange("no token issued".into()))
+            .ok_or_else(|| PrincipalError::from(Refusal::NoChange("no token issued".into())))
     }
 
     /// Decides `cmd` on the current directory and appends its events as `actor`, under a
@@ -882,8 +396,17 @@ impl Principals {
         if let Some(done) = self.already_applied(&guard.0, &cmd, command_id)? {
             return Ok(done);
         }
-        let decided = guard.0.decide(cmd, now_us())?;
-        let expected = ExpectedVersion::after(guard.0.version);
+        let mut secret = || {
+            let mut secret = [0u8; 32];
+            rand::rngs::OsRng.fill_bytes(&mut secret);
+            secret
+        };
+        let mut now = Now {
+            us: now_us(),
+            secret: &mut secret,
+        };
+        let decided = guard.0.decide(cmd, &mut now)?;
+        let expected = ExpectedVersion::after(guard.0.version());
         let new_events = decided
             .events
             .iter()
@@ -902,7 +425,7 @@ impl Principals {
         for e in &decided.events {
             guard.0.apply(e);
         }
-        guard.0.outcome(&decided.principal, decided.issued)
+        Ok(guard.0.outcome(&decided.principal, decided.issued)?)
     }
 
     /// The outcome of `cmd` if it is already in the log under `command_id`.
@@ -915,7 +438,7 @@ impl Principals {
         let stored = command_ids::recent_events_of(
             &*self.store,
             PRINCIPALS_STREAM,
-            dir.version,
+            dir.version(),
             command_id,
         )?;
         if stored.is_empty() {
@@ -977,188 +500,6 @@ impl Principals {
             correlation_id: command_id.to_string(),
             payload,
             blob_refs: vec![],
-        }
-    }
-}
-
-/// A command decided on the directory: the events to append, the principal they concern,
-/// and the token issued (its secret exists only here, never in an event).
-struct Decided {
-    principal: String,
-    events: Vec<PrincipalEvent>,
-    issued: Option<IssuedToken>,
-}
-
-impl Directory {
-    /// The events `cmd` gives now, or why it is refused.
-    fn decide(&self, cmd: PrincipalCommand, now: i64) -> Result<Decided, PrincipalError> {
-        let decided = |principal: String, events, issued| Decided {
-            principal,
-            events,
-            issued,
-        };
-        Ok(match cmd {
-            PrincipalCommand::Add {
-                name,
-                roles,
-                expires_at_us,
-            } => {
-                check_name(&name)?;
-                if roles.is_empty() {
-                    return Err(PrincipalError::NoRoles);
-                }
-                if self.principal(&name).is_some() {
-                    return Err(PrincipalError::AlreadyExists(name));
-                }
-                let (issued, token) = self.issue(&name, expires_at_us, now)?;
-                let added = PrincipalEvent::Added {
-                    name: name.clone(),
-                    roles,
-                };
-                decided(name, vec![added, token], Some(issued))
-            }
-            PrincipalCommand::Issue {
-                name,
-                expires_at_us,
-            } => {
-                self.live(&name)?;
-                let (issued, token) = self.issue(&name, expires_at_us, now)?;
-                decided(name, vec![token], Some(issued))
-            }
-            PrincipalCommand::RevokeToken { id } => {
-                let principal = self.revocable_token(&id)?;
-                decided(principal, vec![PrincipalEvent::TokenRevoked { id }], None)
-            }
-            PrincipalCommand::Grant { name, role } => {
-                if self.live(&name)?.roles.contains(&role) {
-                    return Err(PrincipalError::NoChange(format!(
-                        "{name} already has the {role} role"
-                    )));
-                }
-                let e = PrincipalEvent::RoleGranted {
-                    name: name.clone(),
-                    role,
-                };
-                decided(name, vec![e], None)
-            }
-            PrincipalCommand::Revoke { name, role } => {
-                self.check_role_revocable(&name, role)?;
-                let e = PrincipalEvent::RoleRevoked {
-                    name: name.clone(),
-                    role,
-                };
-                decided(name, vec![e], None)
-            }
-            PrincipalCommand::RevokePrincipal { name } => {
-                if self.known(&name)?.revoked {
-                    return Err(PrincipalError::NoChange(format!(
-                        "{name} is already revoked"
-                    )));
-                }
-                self.keep_an_admin(&name)?;
-                let e = PrincipalEvent::PrincipalRevoked { name: name.clone() };
-                decided(name, vec![e], None)
-            }
-        })
-    }
-
-    /// The principal of token `id`, if it can be revoked.
-    fn revocable_token(&self, id: &str) -> Result<String, PrincipalError> {
-        let t = self
-            .tokens
-            .get(id)
-            .ok_or_else(|| PrincipalError::UnknownToken(id.to_string()))?;
-        if t.revoked {
-            return Err(PrincipalError::NoChange(format!(
-                "token {id} is already revoked"
-            )));
-        }
-        Ok(t.principal.clone())
-    }
-
-    /// Refuses taking `role` from `name` when it lacks it, or when it is the last admin.
-    fn check_role_revocable(&self, name: &str, role: Role) -> Result<(), PrincipalError> {
-        if !self.live(name)?.roles.contains(&role) {
-            return Err(PrincipalError::NoChange(format!(
-                "{name} does not have the {role} role"
-            )));
-        }
-        if role == Role::Admin {
-            self.keep_an_admin(name)?;
-        }
-        Ok(())
-    }
-
-    /// Principal `name` with its tokens, and the token just issued.
-    fn outcome(
-        &self,
-        name: &str,
-        issued: Option<IssuedToken>,
-    ) -> Result<PrincipalOutcome, PrincipalError> {
-        let principal = self.known(name)?.clone();
-        let tokens = self
-            .tokens
-            .values()
-            .filter(|t| t.principal == name)
-            .cloned()
-            .collect();
-        Ok(PrincipalOutcome {
-            principal,
-            tokens,
-            issued,
-        })
-    }
-}
-
-impl PrincipalCommand {
-    /// The principal concerned, if `events` are what this command appended (a token's
-    /// secret aside, which no event holds); `None` when they are another command's.
-    fn decided_as(&self, events: &[PrincipalEvent], dir: &Directory) -> Option<String> {
-        use PrincipalEvent as E;
-        let issued_to = |e: &E, who: &str, expiry: Option<i64>| {
-            matches!(e, E::TokenIssued { principal, expires_at_us, .. }
-                if principal == who && *expires_at_us == expiry)
-        };
-        let same = match (self, events) {
-            (
-                PrincipalCommand::Add {
-                    name,
-                    roles,
-                    expires_at_us,
-                },
-                [E::Added { name: n, roles: r }, token],
-            ) => n == name && r == roles && issued_to(token, name, *expires_at_us),
-            (
-                PrincipalCommand::Issue {
-                    name,
-                    expires_at_us,
-                },
-                [token],
-            ) => issued_to(token, name, *expires_at_us),
-            (PrincipalCommand::RevokeToken { id }, [E::TokenRevoked { id: i }]) => {
-                return (i == id).then(|| dir.tokens.get(id).map(|t| t.principal.clone()))?;
-            }
-            (PrincipalCommand::Grant { name, role }, [E::RoleGranted { name: n, role: r }])
-            | (PrincipalCommand::Revoke { name, role }, [E::RoleRevoked { name: n, role: r }]) => {
-                n == name && r == role
-            }
-            (PrincipalCommand::RevokePrincipal { name }, [E::PrincipalRevoked { name: n }]) => {
-                n == name
-            }
-            _ => false,
-        };
-        same.then(|| self.principal().to_string())
-    }
-
-    /// The principal the command names (`RevokeToken` names a token, not a principal).
-    fn principal(&self) -> &str {
-        match self {
-            PrincipalCommand::Add { name, .. }
-            | PrincipalCommand::Issue { name, .. }
-            | PrincipalCommand::Grant { name, .. }
-            | PrincipalCommand::Revoke { name, .. }
-            | PrincipalCommand::RevokePrincipal { name } => name,
-            PrincipalCommand::RevokeToken { id } => id,
         }
     }
 }
@@ -1284,7 +625,7 @@ mod tests {
         let head = store.head();
         for cmd in [drop_role("admin:root"), revoke("admin:root")] {
             match p.execute(cmd.clone(), "admin:root") {
-                Err(e @ PrincipalError::LastAdmin(_)) => {
+                Err(PrincipalError::Refused(e @ Refusal::LastAdmin(_))) => {
                     assert!(e
                         .to_string()
                         .contains("grant admin to another principal first"))
@@ -1307,7 +648,7 @@ mod tests {
         p.execute(revoke("admin:root"), "teacher:alice").unwrap();
         assert!(matches!(
             p.execute(drop_role("teacher:alice"), "teacher:alice"),
-            Err(PrincipalError::LastAdmin(_))
+            Err(PrincipalError::Refused(Refusal::LastAdmin(_)))
         ));
     }
 
@@ -1321,7 +662,7 @@ mod tests {
                 expires_at_us: None,
             };
             match p.execute(cmd, "admin:test") {
-                Err(e @ PrincipalError::ReservedName(_)) => {
+                Err(PrincipalError::Refused(e @ Refusal::ReservedName(_))) => {
                     assert!(e.to_string().contains(name), "{e}")
                 }
                 other => panic!("{name}: expected ReservedName, got {other:?}"),
@@ -1482,11 +823,11 @@ mod tests {
         };
         assert!(matches!(
             p.execute(issue, "admin:test"),
-            Err(PrincipalError::Revoked(_))
+            Err(PrincipalError::Refused(Refusal::Revoked(_)))
         ));
         assert!(matches!(
             p.execute(revoke, "admin:test"),
-            Err(PrincipalError::NoChange(_))
+            Err(PrincipalError::Refused(Refusal::NoChange(_)))
         ));
         assert_eq!(store.head(), head);
         // Still listed: the log names it as an actor.

@@ -93,7 +93,7 @@ mod tests {
         let stored =
             store_recording(&store, id(), Modality::Joystick, &samples, [b, a, b]).unwrap();
         assert_eq!(stored.new_blobs, 3, "two frames and the trajectory");
-        let mut frames = vec![Digest::of(a), Digest::of(b)];
+        let mut frames = [Digest::of(a), Digest::of(b)];
         frames.sort_unstable();
         assert_eq!(stored.blob_refs[1..], frames[..]);
         assert_eq!(stored.blob_refs[0], stored.recording.trajectory);

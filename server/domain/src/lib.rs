@@ -12,5 +12,6 @@
 
 pub mod graph;
 pub mod policy;
+pub mod principal;
 pub mod session;
 pub mod streams;

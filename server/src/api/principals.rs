@@ -10,7 +10,8 @@ use super::blocking;
 use super::convert::actor_of;
 use crate::command_ids;
 use crate::principals::{
-    Principal, PrincipalCommand, PrincipalError, PrincipalOutcome, Principals, Role, TokenInfo,
+    Principal, PrincipalCommand, PrincipalError, PrincipalOutcome, Principals, Refusal, Role,
+    RoleWire, TokenInfo,
 };
 
 /// Serves `seeswitch.v1.Principals`.
@@ -47,27 +48,31 @@ impl PrincipalsService {
 /// The status for a refused or failed principal change.
 pub fn principal_status(e: PrincipalError) -> Status {
     match e {
-        PrincipalError::InvalidName(_)
-        | PrincipalError::ReservedName(_)
-        | PrincipalError::UnknownRole(_)
-        | PrincipalError::NoRoles
-        | PrincipalError::ExpiredAlready(_) => Status::invalid_argument(e.to_string()),
-        PrincipalError::AlreadyExists(_) | PrincipalError::CommandIdReused(_) => {
-            Status::already_exists(e.to_string())
-        }
-        PrincipalError::UnknownPrincipal(_) | PrincipalError::UnknownToken(_) => {
-            Status::not_found(e.to_string())
-        }
-        PrincipalError::NoChange(_) | PrincipalError::Revoked(_) | PrincipalError::LastAdmin(_) => {
-            Status::failed_precondition(e.to_string())
-        }
+        PrincipalError::Refused(r) => refusal_status(r),
+        PrincipalError::CommandIdReused(_) => Status::already_exists(e.to_string()),
         PrincipalError::Store(s) => super::store_status(s),
         PrincipalError::Corrupt { .. } => Status::data_loss(e.to_string()),
     }
 }
 
+/// The status for a change the directory refused: the caller's to fix.
+fn refusal_status(r: Refusal) -> Status {
+    match r {
+        Refusal::InvalidName(_)
+        | Refusal::ReservedName(_)
+        | Refusal::UnknownRole(_)
+        | Refusal::NoRoles
+        | Refusal::ExpiredAlready(_) => Status::invalid_argument(r.to_string()),
+        Refusal::AlreadyExists(_) => Status::already_exists(r.to_string()),
+        Refusal::UnknownPrincipal(_) | Refusal::UnknownToken(_) => Status::not_found(r.to_string()),
+        Refusal::NoChange(_) | Refusal::Revoked(_) | Refusal::LastAdmin(_) => {
+            Status::failed_precondition(r.to_string())
+        }
+    }
+}
+
 fn role(v: i32) -> Result<Role, Status> {
-    Role::from_pb(v).map_err(principal_status)
+    Role::from_pb(v).map_err(refusal_status)
 }
 
 fn expiry(us: i64) -> Option<i64> {

@@ -42,8 +42,7 @@ use seeswitch_store::{BlobStore, Direction, EventStore, ExpectedVersion, StoreEr
 use seeswitch_switcher::frame::{check_frame, FrameError};
 use seeswitch_switcher::{Embedding, Monitor, Switcher, SwitcherError};
 
-/// The actor of the events the server appends by itself (retrained classifiers).
-pub const SWITCHER_ACTOR: &str = "switcher";
+pub use seeswitch_domain::principal::SWITCHER_ACTOR;
 
 /// The monitor compares a view at `t` with the part's frames in `t-k..=t+k`.
 pub const MONITOR_K: u64 = 3;

@@ -62,7 +62,7 @@ use seeswitch_store::{BlobStore, Direction, StoreError};
 pub const QUATERNION_TOLERANCE: f64 = 0.05;
 
 /// The actor of every imported event.
-pub const ACTOR: &str = "import:npz";
+pub use seeswitch_domain::principal::IMPORT_ACTOR as ACTOR;
 
 /// Which pass of the import a [`ImportProgress`] reports on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
