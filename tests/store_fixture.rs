@@ -14,10 +14,10 @@ use std::process::Command;
 use std::time::Duration;
 
 use common::process::{bin, free_port, run_ok, Running};
-use common::{header, samples, Server};
+use common::{header, raise, samples, Server};
 use prost::Message;
 use seeswitch_client::{Endpoint, GraphAt, TeachClient};
-use seeswitch_proto::v1::{AnomalyRequest, RaiseAnomalyRequest, RecordingHeader};
+use seeswitch_proto::v1::{AnomalyRequest, RecordingHeader};
 
 const TASK: &str = "peg";
 
@@ -107,19 +107,6 @@ async fn a_store_written_before_the_split_opens_verifies_and_replays_the_same() 
             .expect("the classifier's blob");
         let classifier = seeswitch_switcher::TrainedClassifier::from_bytes(&bytes).unwrap();
         assert_eq!(classifier.to_bytes(), bytes);
-    }
-}
-
-fn raise(command: &str, anomaly: &str, part: &str, t: u32) -> RaiseAnomalyRequest {
-    RaiseAnomalyRequest {
-        task: TASK.into(),
-        command_id: command.into(),
-        expected_version: 0,
-        anomaly: anomaly.into(),
-        part: part.into(),
-        t,
-        score: 0.2,
-        rollout: String::new(),
     }
 }
 

@@ -3,27 +3,14 @@
 
 mod common;
 
-use common::{samples, Server};
+use common::{raise, samples, Server};
 use seeswitch_client::{ClientError, GraphAt, TeachClient};
-use seeswitch_proto::v1::{AnomalyRequest, RaiseAnomalyRequest, RecordingHeader, TeachingModality};
+use seeswitch_proto::v1::{AnomalyRequest, RecordingHeader, TeachingModality};
 use seeswitch_store::EventStore;
 use tonic::Code;
 
 fn header(command: &str, recording: &str, part: &str) -> RecordingHeader {
     common::header("peg", command, recording, part)
-}
-
-fn raise(command: &str, anomaly: &str, part: &str, t: u32) -> RaiseAnomalyRequest {
-    RaiseAnomalyRequest {
-        task: "peg".into(),
-        command_id: command.into(),
-        expected_version: 0,
-        anomaly: anomaly.into(),
-        part: part.into(),
-        t,
-        score: 0.2,
-        rollout: String::new(),
-    }
 }
 
 fn recovery(

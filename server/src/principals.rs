@@ -288,18 +288,8 @@ impl Principals {
                 Err(e) => return Err(e.into()),
             };
             let n = page.len();
-            for e in page {
-                let event = decode_stored(
-                    &self.schema,
-                    &e.event.event_type,
-                    e.event.schema_version,
-                    &e.event.payload,
-                )
-                .map_err(|reason| PrincipalError::Corrupt {
-                    version: e.version,
-                    reason,
-                })?;
-                guard.0.apply(&event);
+            for e in &page {
+                guard.0.apply(&self.decode(e)?);
             }
             if n < PAGE {
                 break;
@@ -444,20 +434,10 @@ impl Principals {
         if stored.is_empty() {
             return Ok(None);
         }
-        let mut events = Vec::with_capacity(stored.len());
-        for e in &stored {
-            let event = decode_stored(
-                &self.schema,
-                &e.event.event_type,
-                e.event.schema_version,
-                &e.event.payload,
-            )
-            .map_err(|reason| PrincipalError::Corrupt {
-                version: e.version,
-                reason,
-            })?;
-            events.push(event);
-        }
+        let events = stored
+            .iter()
+            .map(|e| self.decode(e))
+            .collect::<Result<Vec<_>, _>>()?;
         let Some(principal) = cmd.decided_as(&events, dir) else {
             return Err(PrincipalError::CommandIdReused(command_id.to_string()));
         };
@@ -477,6 +457,20 @@ impl Principals {
             _ => None,
         });
         Ok(Some(dir.outcome(&principal, issued)?))
+    }
+
+    /// The principal event `e` holds, lifted to the current schema.
+    fn decode(&self, e: &seeswitch_store::RecordedEvent) -> Result<PrincipalEvent, PrincipalError> {
+        decode_stored(
+            &self.schema,
+            &e.event.event_type,
+            e.event.schema_version,
+            &e.event.payload,
+        )
+        .map_err(|reason| PrincipalError::Corrupt {
+            version: e.version,
+            reason,
+        })
     }
 
     /// `event` as the store appends it.

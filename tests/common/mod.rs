@@ -210,3 +210,22 @@ pub fn header(
         tail: String::new(),
     }
 }
+
+/// A teacher's request to raise anomaly `anomaly` on `part` of task "peg" at task time `t`.
+pub fn raise(
+    command: &str,
+    anomaly: &str,
+    part: &str,
+    t: u32,
+) -> seeswitch_proto::v1::RaiseAnomalyRequest {
+    seeswitch_proto::v1::RaiseAnomalyRequest {
+        task: "peg".into(),
+        command_id: command.into(),
+        expected_version: 0,
+        anomaly: anomaly.into(),
+        part: part.into(),
+        t,
+        score: 0.2,
+        rollout: String::new(),
+    }
+}
