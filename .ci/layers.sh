@@ -7,7 +7,7 @@ cd "$(dirname "$0")/.."
 forbid() { # crate, then the crates it must not depend on
   local crate=$1; shift
   local tree
-  tree=$(cargo tree --offline -p "$crate" --all-features -e normal --prefix none --format '{p}' | awk '{print $1}' | sort -u)
+  tree=$(cargo tree --locked -p "$crate" --all-features -e normal --prefix none --format '{p}' | awk '{print $1}' | sort -u)
   for dep in "$@"; do
     if grep -qx "$dep" <<<"$tree"; then
       echo "layers: $crate depends on $dep (cargo tree -p $crate -i $dep shows how)" >&2
