@@ -119,18 +119,8 @@ pub fn run(a: ExecBenchArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
         &dir.path().join("embeddings"),
         SwitcherConfig::default(),
     )?;
-    // Principals: one teacher, and one robot per simulated arm (the most any run uses).
-    let token = |name: &str, role: Role| {
-        state
-            .principals
-            .ensure(name, &[role], "local:bench")
-            .map(|t| t.token)
-    };
-    let teacher_token = token("teacher:bench", Role::Teacher)?;
     let most = a.robots.iter().copied().max().unwrap_or(1);
-    let robot_tokens = (0..most)
-        .map(|i| token(&format!("robot:bench-{i}"), Role::Robot))
-        .collect::<Result<Vec<_>, _>>()?;
+    let tokens = Tokens::ensure(&state, most)?;
     let rt = tokio::runtime::Runtime::new()?;
     let listener = rt.block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))?;
     let addr = format!("http://{}", listener.local_addr()?);
@@ -139,7 +129,61 @@ pub fn run(a: ExecBenchArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
         let _ = stopped.await;
     }));
 
-    // Teach the task once: a scripted peg pick in the simulator.
+    let (demo_frames, supervisor) = teach(&rt, &Endpoint::new(addr.clone(), &tokens.teacher))?;
+    // One short session first: the server builds the part's anomaly monitor (embedding
+    // every demonstration frame once) when the first session opens; the runs measure steady
+    // execution, not that.
+    eprintln!("bench exec: warming up (the first session builds the monitor)…");
+    robot(
+        Endpoint::new(addr.clone(), &tokens.robots[0]),
+        "bench-warm-up".into(),
+        9,
+        0.0,
+        2,
+    )?;
+    let counts = run_counts(&a, &addr, &tokens.robots)?;
+    rt.block_on(supervisor.stop())?;
+    let _ = stop.send(());
+    rt.block_on(server)??;
+
+    let first = counts.first.context("no robot ran")?;
+    let bare = bare_switcher(&embedder, &demo_frames, &first.frames)?;
+    report(&a, &counts.rows, counts.sustained, &first, &bare);
+    Ok(())
+}
+
+/// The bench's principals' bearer tokens.
+struct Tokens {
+    /// The teacher's.
+    teacher: String,
+    /// One per simulated arm.
+    robots: Vec<String>,
+}
+
+impl Tokens {
+    /// Principals: one teacher, and one robot per simulated arm (`most`, the most any run
+    /// uses).
+    fn ensure(state: &AppState, most: usize) -> anyhow::Result<Self> {
+        let token = |name: &str, role: Role| {
+            state
+                .principals
+                .ensure(name, &[role], "local:bench")
+                .map(|t| t.token)
+        };
+        let teacher = token("teacher:bench", Role::Teacher)?;
+        let robots = (0..most)
+            .map(|i| token(&format!("robot:bench-{i}"), Role::Robot))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self { teacher, robots })
+    }
+}
+
+/// Teaches the task once, a scripted peg pick in the simulator, with a supervisor that
+/// approves every anomaly; the demonstration's frames and the supervisor.
+fn teach(
+    rt: &tokio::runtime::Runtime,
+    teacher_at: &Endpoint,
+) -> anyhow::Result<(Vec<Vec<u8>>, Supervisor)> {
     eprintln!("bench exec: teaching {TASK}…");
     let board = BoardState {
         door_open: false,
@@ -156,14 +200,11 @@ pub fn run(a: ExecBenchArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
         .peg_pick(&mut sim, Slot::A)?;
     let samples = samples(&demo)?;
     let demo_frames: Vec<Vec<u8>> = samples.iter().map(|s| s.frame.clone()).collect();
-    let teacher_at = Endpoint::new(addr.clone(), &teacher_token);
     // The teacher approves every anomaly through Teaching, so a false alarm does not end a
     // robot's run early (the robot holds until the answer comes).
-    let supervisor = rt.block_on(Supervisor::start(&teacher_at, TASK, |_: &_| {
-        Answer::Approve
-    }))?;
+    let supervisor = rt.block_on(Supervisor::start(teacher_at, TASK, |_: &_| Answer::Approve))?;
     rt.block_on(async {
-        let mut teacher = TeachClient::connect(&teacher_at).await?;
+        let mut teacher = TeachClient::connect(teacher_at).await?;
         teacher.create_task(TASK, TASK, 10, "bench-create").await?;
         let header = RecordingHeader {
             task: TASK.into(),
@@ -176,22 +217,26 @@ pub fn run(a: ExecBenchArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
         teacher.record_demonstration(header, samples).await?;
         anyhow::Ok(())
     })?;
+    Ok((demo_frames, supervisor))
+}
 
-    // One short session first: the server builds the part's anomaly monitor (embedding
-    // every demonstration frame once) when the first session opens; the runs measure steady
-    // execution, not that.
-    eprintln!("bench exec: warming up (the first session builds the monitor)…");
-    robot(
-        Endpoint::new(addr.clone(), &robot_tokens[0]),
-        "bench-warm-up".into(),
-        9,
-        0.0,
-        2,
-    )?;
+/// What the runs at every robot count measured.
+struct CountRuns {
+    /// Per robot count, its figures.
+    rows: Vec<serde_json::Value>,
+    /// The most robots that all kept at least 90 % of the asked rate.
+    sustained: usize,
+    /// Robot 0 of the first run.
+    first: Option<RobotRun>,
+}
 
-    let mut rows = Vec::new();
-    let mut sustained = 0;
-    let mut first: Option<RobotRun> = None;
+/// Runs every robot count of `a` in turn, printing a table row for each.
+fn run_counts(a: &ExecBenchArgs, addr: &str, robot_tokens: &[String]) -> anyhow::Result<CountRuns> {
+    let mut counts = CountRuns {
+        rows: Vec::new(),
+        sustained: 0,
+        first: None,
+    };
     println!(
         "{:>6} {:>9} {:>12} {:>12} {:>12} {:>12}",
         "robots", "min Hz", "rtt p50 ms", "rtt p99 ms", "server p50", "server p99"
@@ -201,60 +246,80 @@ pub fn run(a: ExecBenchArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
             "bench exec: {n} robot(s) at {} Hz, {} steps each…",
             a.hz, a.steps
         );
-        let handles: Vec<_> = (0..n)
-            .map(|i| {
-                let endpoint = Endpoint::new(addr.clone(), &robot_tokens[i]);
-                let (hz, steps) = (a.hz, a.steps);
-                // Unique per row: the same robot count may be asked twice.
-                let session = format!("bench-{row}-{n}-{i}");
-                std::thread::spawn(move || robot(endpoint, session, 10 + i as u64, hz, steps))
-            })
-            .collect();
-        let mut runs = Vec::new();
-        for h in handles {
-            runs.push(
-                h.join()
-                    .map_err(|_| anyhow::anyhow!("a robot thread panicked"))??,
-            );
-        }
-        let rates: Vec<f64> = runs.iter().map(|r| r.steps as f64 / r.wall_s).collect();
-        let min_hz = rates.iter().copied().fold(f64::INFINITY, f64::min);
-        let rtt: Vec<u64> = runs.iter().flat_map(|r| r.round_trip_us.clone()).collect();
-        let dec: Vec<u64> = runs.iter().flat_map(|r| r.decision_us.clone()).collect();
-        let ms = |us: u64| us as f64 / 1e3;
-        println!(
-            "{:>6} {:>9.2} {:>12.1} {:>12.1} {:>12.1} {:>12.1}",
-            n,
-            min_hz,
-            ms(percentile(&rtt, 0.5)),
-            ms(percentile(&rtt, 0.99)),
-            ms(percentile(&dec, 0.5)),
-            ms(percentile(&dec, 0.99))
-        );
+        let runs = run_robots(a, addr, robot_tokens, row, n)?;
+        let (figures, min_hz) = summarise(n, &runs);
         // Sustained: every robot kept at least 90 % of the asked rate.
         if min_hz >= 0.9 * a.hz {
-            sustained = sustained.max(n);
+            counts.sustained = counts.sustained.max(n);
         }
-        rows.push(json!({
-            "robots": n, "min_hz": min_hz, "rates_hz": rates,
-            "round_trip_us_p50": percentile(&rtt, 0.5), "round_trip_us_p99": percentile(&rtt, 0.99),
-            "server_decide_us_p50": percentile(&dec, 0.5), "server_decide_us_p99": percentile(&dec, 0.99),
-        }));
-        if first.is_none() {
-            first = runs.into_iter().next();
+        counts.rows.push(figures);
+        if counts.first.is_none() {
+            counts.first = runs.into_iter().next();
         }
     }
-    rt.block_on(supervisor.stop())?;
-    let _ = stop.send(());
-    rt.block_on(server)??;
+    Ok(counts)
+}
 
-    // The bare Switcher on the frames robot 0 of the first run streamed: embed + monitor, as
-    // the server does per observation, without gRPC, tokio or the store.
-    let first = first.context("no robot ran")?;
-    eprintln!(
-        "bench exec: bare Switcher on {} frames…",
-        first.frames.len()
+/// `n` robots at once, each in its own thread, in row `row` of the table.
+fn run_robots(
+    a: &ExecBenchArgs,
+    addr: &str,
+    robot_tokens: &[String],
+    row: usize,
+    n: usize,
+) -> anyhow::Result<Vec<RobotRun>> {
+    let handles: Vec<_> = (0..n)
+        .map(|i| {
+            let endpoint = Endpoint::new(addr.to_string(), &robot_tokens[i]);
+            let (hz, steps) = (a.hz, a.steps);
+            // Unique per row: the same robot count may be asked twice.
+            let session = format!("bench-{row}-{n}-{i}");
+            std::thread::spawn(move || robot(endpoint, session, 10 + i as u64, hz, steps))
+        })
+        .collect();
+    let mut runs = Vec::new();
+    for h in handles {
+        runs.push(
+            h.join()
+                .map_err(|_| anyhow::anyhow!("a robot thread panicked"))??,
+        );
+    }
+    Ok(runs)
+}
+
+/// One robot count's table row, printed, and its figures with the slowest robot's rate.
+fn summarise(n: usize, runs: &[RobotRun]) -> (serde_json::Value, f64) {
+    let rates: Vec<f64> = runs.iter().map(|r| r.steps as f64 / r.wall_s).collect();
+    let min_hz = rates.iter().copied().fold(f64::INFINITY, f64::min);
+    let rtt: Vec<u64> = runs.iter().flat_map(|r| r.round_trip_us.clone()).collect();
+    let dec: Vec<u64> = runs.iter().flat_map(|r| r.decision_us.clone()).collect();
+    let ms = |us: u64| us as f64 / 1e3;
+    println!(
+        "{:>6} {:>9.2} {:>12.1} {:>12.1} {:>12.1} {:>12.1}",
+        n,
+        min_hz,
+        ms(percentile(&rtt, 0.5)),
+        ms(percentile(&rtt, 0.99)),
+        ms(percentile(&dec, 0.5)),
+        ms(percentile(&dec, 0.99))
     );
+    let figures = json!({
+        "robots": n, "min_hz": min_hz, "rates_hz": rates,
+        "round_trip_us_p50": percentile(&rtt, 0.5), "round_trip_us_p99": percentile(&rtt, 0.99),
+        "server_decide_us_p50": percentile(&dec, 0.5), "server_decide_us_p99": percentile(&dec, 0.99),
+    });
+    (figures, min_hz)
+}
+
+/// The bare Switcher on `frames` (those robot 0 of the first run streamed): embed + monitor
+/// built on the demonstration, as the server does per observation, without gRPC, tokio or
+/// the store; the time of each, in µs.
+fn bare_switcher(
+    embedder: &seeswitch_switcher::Embedder,
+    demo_frames: &[Vec<u8>],
+    frames: &[Vec<u8>],
+) -> anyhow::Result<Vec<u64>> {
+    eprintln!("bench exec: bare Switcher on {} frames…", frames.len());
     let refs: Vec<&[u8]> = demo_frames.iter().map(Vec::as_slice).collect();
     let embedded = embedder.embed(&refs)?;
     let pairs: Vec<(u64, &_)> = embedded
@@ -267,14 +332,26 @@ pub fn run(a: ExecBenchArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
     // The robot advances about one timestep per observation; the monitor's cost does not
     // depend on which `t` it looks at, only on the frames near it.
     let last_t = demo_frames.len() as u64 - 1;
-    for (i, f) in first.frames.iter().enumerate() {
+    for (i, f) in frames.iter().enumerate() {
         let t = (i as u64).min(last_t);
         let started = Instant::now();
         let e = embedder.embed(&[f.as_slice()])?;
         monitor.check(&e[0], t)?;
         bare.push(started.elapsed().as_micros() as u64);
     }
-    let (bare50, bare99) = (percentile(&bare, 0.5), percentile(&bare, 0.99));
+    Ok(bare)
+}
+
+/// Prints the bare Switcher against the 1-robot round trip and the most robots sustained,
+/// and with `--json` every figure.
+fn report(
+    a: &ExecBenchArgs,
+    rows: &[serde_json::Value],
+    sustained: usize,
+    first: &RobotRun,
+    bare: &[u64],
+) {
+    let (bare50, bare99) = (percentile(bare, 0.5), percentile(bare, 0.99));
     let (rtt50, dec50) = (
         percentile(&first.round_trip_us, 0.5),
         percentile(&first.decision_us, 0.5),
@@ -299,5 +376,4 @@ pub fn run(a: ExecBenchArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
             })
         );
     }
-    Ok(())
 }

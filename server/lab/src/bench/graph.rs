@@ -83,121 +83,221 @@ pub fn run(a: GraphBenchArgs) -> anyhow::Result<()> {
     let store = Arc::new(SledStore::open(dir.path(), options)?);
     let events: Arc<dyn EventStore> = store.clone();
 
-    let session = teaching_session(a.stream_events as usize)?;
-    let streams = total.div_ceil(a.stream_events) as usize;
-    let t = Instant::now();
-    let written = write_log(&store, &session, streams, total, a.append_events)?;
-    let write_s = t.elapsed().as_secs_f64();
-    let tasks: Vec<(String, u64)> = events.streams()?;
-    eprintln!(
-        "wrote {written} events in {streams} streams in {write_s:.1} s ({:.0} events/s)",
-        written as f64 / write_s
-    );
-
-    // Replay: the whole of every stream, through the projection (read + decode + apply), on
-    // one thread and then on every core (tasks are independent folds).
+    let log = Log::write(&store, &a, total)?;
     let plain = Projection::new(events.clone(), 0);
-    let threads = every_core();
-    let replay = |threads: usize| -> anyhow::Result<f64> {
-        let t = Instant::now();
-        let (_, replayed) = plain.rebuild_all(threads, &|_| {})?;
-        let s = t.elapsed().as_secs_f64();
-        anyhow::ensure!(
-            replayed == written,
-            "replayed {replayed} of {written} events"
-        );
-        eprintln!(
-            "replay on {threads} thread(s): {:.0} events/s ({s:.2} s)",
-            written as f64 / s
-        );
-        Ok(s)
-    };
-    let replay_s = replay(1)?;
-    let replay_rate = written as f64 / replay_s;
-    let parallel_s = replay(threads)?;
-    let parallel_rate = written as f64 / parallel_s;
-    let split = replay_breakdown(&*events, &tasks)?;
-    eprintln!(
-        "  of which: sled read + envelope {:.2} s, payload decode {:.2} s, apply {:.2} s",
-        split.read_s, split.decode_s, split.apply_s
-    );
-
-    // Time travel to random versions of random tasks.
-    let mut rng = rand::rngs::StdRng::seed_from_u64(0x9a4f);
-    let mut pick = || {
-        let (task, last) = &tasks[rng.gen_range(0..tasks.len())];
-        (task.clone(), rng.gen_range(1..=last + 1))
-    };
-    let without: Vec<(String, u64)> = (0..(versions / 10).max(10)).map(|_| pick()).collect();
-    let with: Vec<(String, u64)> = (0..versions).map(|_| pick()).collect();
-    let no_snap = time_travel(&plain, &without)?;
-    let snapshots = Projection::new(events.clone(), a.snapshot_every);
-    let t = Instant::now();
-    for (task, _) in &tasks {
-        snapshots.graph(task, AsOf::Latest)?;
+    let replay = Replay::measure(&plain, &*events, &log)?;
+    let travel = TimeTravel::measure(&plain, &events, &log.tasks, versions, a.snapshot_every)?;
+    print_figures(&a, &log, &replay, &travel);
+    if a.json {
+        println!("{}", figures_json(&a, &log, &replay, &travel));
     }
-    let snapshot_build_s = t.elapsed().as_secs_f64();
-    let snap = time_travel(&snapshots, &with)?;
+    Ok(())
+}
 
+/// The log as written.
+struct Log {
+    /// Events written.
+    written: u64,
+    /// Task streams.
+    streams: usize,
+    /// Seconds writing took.
+    write_s: f64,
+    /// Every stream with its last version.
+    tasks: Vec<(String, u64)>,
+}
+
+impl Log {
+    /// Writes `total` events of teaching sessions, `a.stream_events` per stream.
+    fn write(store: &SledStore, a: &GraphBenchArgs, total: u64) -> anyhow::Result<Self> {
+        let session = teaching_session(a.stream_events as usize)?;
+        let streams = total.div_ceil(a.stream_events) as usize;
+        let t = Instant::now();
+        let written = write_log(store, &session, streams, total, a.append_events)?;
+        let write_s = t.elapsed().as_secs_f64();
+        let tasks: Vec<(String, u64)> = store.streams()?;
+        eprintln!(
+            "wrote {written} events in {streams} streams in {write_s:.1} s ({:.0} events/s)",
+            written as f64 / write_s
+        );
+        Ok(Self {
+            written,
+            streams,
+            write_s,
+            tasks,
+        })
+    }
+}
+
+/// Replay of the whole log: its times on one thread and on every core, and where one
+/// replay's time goes.
+struct Replay {
+    threads: usize,
+    replay_s: f64,
+    replay_rate: f64,
+    parallel_s: f64,
+    parallel_rate: f64,
+    split: Breakdown,
+}
+
+impl Replay {
+    /// Replays the whole of every stream through the projection `plain` (read + decode +
+    /// apply), on one thread and then on every core (tasks are independent folds).
+    fn measure(plain: &Projection, events: &dyn EventStore, log: &Log) -> anyhow::Result<Self> {
+        let written = log.written;
+        let threads = every_core();
+        let replay = |threads: usize| -> anyhow::Result<f64> {
+            let t = Instant::now();
+            let (_, replayed) = plain.rebuild_all(threads, &|_| {})?;
+            let s = t.elapsed().as_secs_f64();
+            anyhow::ensure!(
+                replayed == written,
+                "replayed {replayed} of {written} events"
+            );
+            eprintln!(
+                "replay on {threads} thread(s): {:.0} events/s ({s:.2} s)",
+                written as f64 / s
+            );
+            Ok(s)
+        };
+        let replay_s = replay(1)?;
+        let parallel_s = replay(threads)?;
+        let split = replay_breakdown(events, &log.tasks)?;
+        eprintln!(
+            "  of which: sled read + envelope {:.2} s, payload decode {:.2} s, apply {:.2} s",
+            split.read_s, split.decode_s, split.apply_s
+        );
+        Ok(Self {
+            threads,
+            replay_s,
+            replay_rate: written as f64 / replay_s,
+            parallel_s,
+            parallel_rate: written as f64 / parallel_s,
+            split,
+        })
+    }
+}
+
+/// Time travel to random versions of random tasks, without and with snapshots.
+struct TimeTravel {
+    /// Versions timed without snapshots.
+    without: usize,
+    no_snap: Percentiles,
+    /// Versions timed with snapshots.
+    with: usize,
+    snap: Percentiles,
+    /// Seconds building every task's snapshots.
+    snapshot_build_s: f64,
+}
+
+impl TimeTravel {
+    /// Times `versions` random versions with snapshots every `snapshot_every` (a tenth of
+    /// them, at least 10, on `plain`, without).
+    fn measure(
+        plain: &Projection,
+        events: &Arc<dyn EventStore>,
+        tasks: &[(String, u64)],
+        versions: usize,
+        snapshot_every: u64,
+    ) -> anyhow::Result<Self> {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(0x9a4f);
+        let mut pick = || {
+            let (task, last) = &tasks[rng.gen_range(0..tasks.len())];
+            (task.clone(), rng.gen_range(1..=last + 1))
+        };
+        let without: Vec<(String, u64)> = (0..(versions / 10).max(10)).map(|_| pick()).collect();
+        let with: Vec<(String, u64)> = (0..versions).map(|_| pick()).collect();
+        let no_snap = time_travel(plain, &without)?;
+        let snapshots = Projection::new(events.clone(), snapshot_every);
+        let t = Instant::now();
+        for (task, _) in tasks {
+            snapshots.graph(task, AsOf::Latest)?;
+        }
+        let snapshot_build_s = t.elapsed().as_secs_f64();
+        let snap = time_travel(&snapshots, &with)?;
+        Ok(Self {
+            without: without.len(),
+            no_snap,
+            with: with.len(),
+            snap,
+            snapshot_build_s,
+        })
+    }
+}
+
+/// Prints the figures as a table.
+fn print_figures(a: &GraphBenchArgs, log: &Log, replay: &Replay, travel: &TimeTravel) {
+    let (written, threads, split) = (log.written, replay.threads, &replay.split);
     println!(
-        "bench graph: {written} events, {streams} streams of ≤{} events",
-        a.stream_events
+        "bench graph: {written} events, {} streams of ≤{} events",
+        log.streams, a.stream_events
     );
     println!(
         "  write (appends of {:<5}, packs of {:<3}) {:>7.0} events/s",
         a.append_events,
         a.pack_events,
-        written as f64 / write_s
+        written as f64 / log.write_s
     );
-    println!("  replay, 1 thread                 {replay_rate:>12.0} events/s");
-    println!("  replay, {threads} threads (goal ≥ 1 000 000/s) {parallel_rate:>7.0} events/s");
+    println!(
+        "  replay, 1 thread                 {:>12.0} events/s",
+        replay.replay_rate
+    );
+    println!(
+        "  replay, {threads} threads (goal ≥ 1 000 000/s) {:>7.0} events/s",
+        replay.parallel_rate
+    );
     println!(
         "    sled read + envelope {:.3} s, payload decode {:.3} s, apply {:.3} s",
         split.read_s, split.decode_s, split.apply_s
     );
     println!(
         "  time travel, no snapshots        p50 {:>8.3} ms  p99 {:>8.3} ms  ({} versions)",
-        no_snap.p50_ms,
-        no_snap.p99_ms,
-        without.len()
+        travel.no_snap.p50_ms, travel.no_snap.p99_ms, travel.without
     );
     println!(
         "  time travel, snapshots every {:<5} p50 {:>7.3} ms  p99 {:>8.3} ms  ({} versions; goal ≤ 10 ms)",
         a.snapshot_every,
-        snap.p50_ms,
-        snap.p99_ms,
-        with.len()
+        travel.snap.p50_ms,
+        travel.snap.p99_ms,
+        travel.with
     );
-    println!("  building the snapshots           {snapshot_build_s:>12.2} s");
-    if a.json {
-        let figures = serde_json::json!({
-            "events": written,
-            "streams": streams,
-            "stream_events": a.stream_events,
-            "append_events": a.append_events,
-            "pack_events": a.pack_events,
-            "write_s": write_s,
-            "write_events_per_s": written as f64 / write_s,
-            "replay_s": replay_s,
-            "replay_events_per_s": replay_rate,
-            "replay_threads": threads,
-            "replay_parallel_s": parallel_s,
-            "replay_parallel_events_per_s": parallel_rate,
-            "replay_read_s": split.read_s,
-            "replay_decode_s": split.decode_s,
-            "replay_apply_s": split.apply_s,
-            "time_travel_no_snapshots_p50_ms": no_snap.p50_ms,
-            "time_travel_no_snapshots_p99_ms": no_snap.p99_ms,
-            "time_travel_no_snapshots_versions": without.len(),
-            "snapshot_every": a.snapshot_every,
-            "snapshot_build_s": snapshot_build_s,
-            "time_travel_snapshots_p50_ms": snap.p50_ms,
-            "time_travel_snapshots_p99_ms": snap.p99_ms,
-            "time_travel_snapshots_versions": with.len(),
-        });
-        println!("{figures}");
-    }
-    Ok(())
+    println!(
+        "  building the snapshots           {:>12.2} s",
+        travel.snapshot_build_s
+    );
+}
+
+/// The figures as one JSON object.
+fn figures_json(
+    a: &GraphBenchArgs,
+    log: &Log,
+    replay: &Replay,
+    travel: &TimeTravel,
+) -> serde_json::Value {
+    serde_json::json!({
+        "events": log.written,
+        "streams": log.streams,
+        "stream_events": a.stream_events,
+        "append_events": a.append_events,
+        "pack_events": a.pack_events,
+        "write_s": log.write_s,
+        "write_events_per_s": log.written as f64 / log.write_s,
+        "replay_s": replay.replay_s,
+        "replay_events_per_s": replay.replay_rate,
+        "replay_threads": replay.threads,
+        "replay_parallel_s": replay.parallel_s,
+        "replay_parallel_events_per_s": replay.parallel_rate,
+        "replay_read_s": replay.split.read_s,
+        "replay_decode_s": replay.split.decode_s,
+        "replay_apply_s": replay.split.apply_s,
+        "time_travel_no_snapshots_p50_ms": travel.no_snap.p50_ms,
+        "time_travel_no_snapshots_p99_ms": travel.no_snap.p99_ms,
+        "time_travel_no_snapshots_versions": travel.without,
+        "snapshot_every": a.snapshot_every,
+        "snapshot_build_s": travel.snapshot_build_s,
+        "time_travel_snapshots_p50_ms": travel.snap.p50_ms,
+        "time_travel_snapshots_p99_ms": travel.snap.p99_ms,
+        "time_travel_snapshots_versions": travel.with,
+    })
 }
 
 fn id<T>(make: fn(String) -> Result<T, seeswitch_domain::graph::InvalidId>, s: String) -> T {
@@ -215,113 +315,126 @@ fn recording(name: String, len: u32, modality: Modality) -> Recording {
 
 /// The events of one teaching session of about `n` events, as the domain decides them.
 fn teaching_session(n: usize) -> anyhow::Result<Vec<TaskEvent>> {
-    const STEP: u32 = 20;
-    const ROLLOUTS: usize = 12;
     // Rounds of 7 branch events and 12 rollouts (8 refined: 4 events each, 4 plain).
     let rounds = n.saturating_sub(2) / (7 + 8 * 4 + 4) + 1;
-    let mut g = TaskGraph::new(id(TaskId::new, "bench".into()));
-    let mut events = Vec::with_capacity(n + 64);
-    let mut run = |g: &mut TaskGraph, c: Command| -> anyhow::Result<()> {
-        let evs = g.handle(c)?;
-        for e in &evs {
-            g.apply(e)?;
-        }
-        events.extend(evs);
-        Ok(())
+    let mut s = Session {
+        g: TaskGraph::new(id(TaskId::new, "bench".into())),
+        events: Vec::with_capacity(n + 64),
     };
-    run(
-        &mut g,
-        Command::CreateTask {
-            name: "bench".into(),
-            e: 10,
-        },
-    )?;
+    s.run(Command::CreateTask {
+        name: "bench".into(),
+        e: 10,
+    })?;
     let root_len = (rounds as u32 + 2) * STEP;
-    run(
-        &mut g,
-        Command::RecordDemonstration {
-            recording: recording("d0".into(), root_len, Modality::Kinesthetic),
-            part: id(PartId::new, "s0".into()),
-            recovery: None,
-        },
-    )?;
+    s.run(Command::RecordDemonstration {
+        recording: recording("d0".into(), root_len, Modality::Kinesthetic),
+        part: id(PartId::new, "s0".into()),
+        recovery: None,
+    })?;
     let mut tail = id(PartId::new, "s0".into());
     for r in 0..rounds {
         let t = (r as u32 + 1) * STEP;
         let new_tail = id(PartId::new, format!("s0@{t}"));
+        let successors = s.branch(r, t, tail, &new_tail)?;
+        tail = new_tail;
+        s.rollouts(r, t, &successors)?;
+    }
+    let mut events = s.events;
+    events.truncate(n);
+    Ok(events)
+}
+
+/// Task time between the DSs of the teaching session's rounds.
+const STEP: u32 = 20;
+/// Rollouts per round of the teaching session.
+const ROLLOUTS: usize = 12;
+
+/// A teaching session under way: the graph, and every event its commands decided.
+struct Session {
+    g: TaskGraph,
+    events: Vec<TaskEvent>,
+}
+
+impl Session {
+    /// Decides `c` on the graph, applies its events and keeps them.
+    fn run(&mut self, c: Command) -> anyhow::Result<()> {
+        let evs = self.g.handle(c)?;
+        for e in &evs {
+            self.g.apply(e)?;
+        }
+        self.events.extend(evs);
+        Ok(())
+    }
+
+    /// Round `r` at time `t`: a Branch on `tail` that inserts a DS (the continuation
+    /// `new_tail`), then a second recovery 4 steps later that joins it; the DS's successors.
+    fn branch(
+        &mut self,
+        r: usize,
+        t: u32,
+        tail: PartId,
+        new_tail: &PartId,
+    ) -> anyhow::Result<Vec<PartId>> {
         let mut successors = vec![new_tail.clone()];
-        // A Branch that inserts a DS, then a second recovery 4 steps later that joins it.
-        for (k, (on, at)) in [(tail.clone(), t), (new_tail.clone(), t + 4)]
+        for (k, (on, at)) in [(tail, t), (new_tail.clone(), t + 4)]
             .into_iter()
             .enumerate()
         {
             let anomaly = id(AnomalyId::new, format!("a{r}.{k}"));
-            run(
-                &mut g,
-                Command::RaiseAnomaly {
-                    anomaly: anomaly.clone(),
-                    part: on,
-                    t: at,
-                    score: 0.9,
-                    rollout: None,
-                },
-            )?;
+            self.run(Command::RaiseAnomaly {
+                anomaly: anomaly.clone(),
+                part: on,
+                t: at,
+                score: 0.9,
+                rollout: None,
+            })?;
             let part = id(PartId::new, format!("b{r}.{k}"));
             successors.push(part.clone());
-            run(
-                &mut g,
-                Command::ConfirmAnomaly {
-                    anomaly,
-                    recovery: Some(RecoveryDemonstration {
-                        recording: recording(format!("rb{r}.{k}"), 30, Modality::Joystick),
-                        part,
-                        ids: BranchIds {
-                            ds: id(DsId::new, format!("d{t}")),
-                            tail: new_tail.clone(),
-                        },
-                    }),
-                },
-            )?;
+            self.run(Command::ConfirmAnomaly {
+                anomaly,
+                recovery: Some(RecoveryDemonstration {
+                    recording: recording(format!("rb{r}.{k}"), 30, Modality::Joystick),
+                    part,
+                    ids: BranchIds {
+                        ds: id(DsId::new, format!("d{t}")),
+                        tail: new_tail.clone(),
+                    },
+                }),
+            })?;
         }
-        tail = new_tail;
+        Ok(successors)
+    }
+
+    /// Round `r`'s rollouts, spread over the DS's `successors`.
+    fn rollouts(&mut self, r: usize, t: u32, successors: &[PartId]) -> anyhow::Result<()> {
         for i in 0..ROLLOUTS {
             let on = successors[i % successors.len()].clone();
             let ro = recording(format!("ro{r}.{i}"), 50, Modality::Scripted);
             let ro_id = ro.id.clone();
-            run(
-                &mut g,
-                Command::RecordRollout {
-                    recording: ro,
-                    part: on.clone(),
-                },
-            )?;
+            self.run(Command::RecordRollout {
+                recording: ro,
+                part: on.clone(),
+            })?;
             // Rollouts on the recoveries are refined into training data; those on the
             // continuation are kept as recorded (a split would copy its growing list).
             if i % successors.len() != 0 {
                 let anomaly = id(AnomalyId::new, format!("f{r}.{i}"));
-                let start = g.part(&on).map_or(t, |p| p.offset);
-                run(
-                    &mut g,
-                    Command::RaiseAnomaly {
-                        anomaly: anomaly.clone(),
-                        part: on,
-                        t: start,
-                        score: 0.2,
-                        rollout: Some(ro_id),
-                    },
-                )?;
-                run(
-                    &mut g,
-                    Command::DismissAnomaly {
-                        anomaly,
-                        rollout: None,
-                    },
-                )?;
+                let start = self.g.part(&on).map_or(t, |p| p.offset);
+                self.run(Command::RaiseAnomaly {
+                    anomaly: anomaly.clone(),
+                    part: on,
+                    t: start,
+                    score: 0.2,
+                    rollout: Some(ro_id),
+                })?;
+                self.run(Command::DismissAnomaly {
+                    anomaly,
+                    rollout: None,
+                })?;
             }
         }
+        Ok(())
     }
-    events.truncate(n);
-    Ok(events)
 }
 
 /// Appends the session to `streams` task streams (the last one cut so the log holds `total`

@@ -300,10 +300,39 @@ pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
         .context("cannot open the sled store")?;
     let sqlite = sqlite::SqliteStore::create(&dir.path().join("sqlite.db"))?;
     let disk_before = fdatasync_rate(dir.path())?;
-    let backends: [(&str, &dyn Backend); 2] = [("sled", &sled), ("sqlite", &sqlite)];
+    let backends: Backends<'_> = [("sled", &sled), ("sqlite", &sqlite)];
     let mut figures = Vec::new();
+    let written = append_figures(&plan, &backends, &mut figures)?;
+    figures.push(read_figure(&backends, written)?);
+    figures.extend(blob_figures(&plan, &backends)?);
+    drop(sled);
 
-    // 1. Durable appends.
+    // 5. Kill -9 cycles (sled only: it is the store whose claim is tested).
+    let crash = if args.crash_cycles > 0 {
+        Some(crash::run(&dir.path().join("crash"), args.crash_cycles)?)
+    } else {
+        None
+    };
+
+    let disk = [disk_before, fdatasync_rate(dir.path())?];
+    print!("{}", table(&figures, crash.as_ref(), disk));
+    if args.json {
+        println!("{}", json(&figures, crash.as_ref(), disk));
+    }
+    Ok(())
+}
+
+/// The two stores under test, by name, sled first.
+type Backends<'a> = [(&'a str, &'a dyn Backend); 2];
+
+/// Durable appends (figure group 1): each case of writers × events per append on both
+/// stores, two figures per case (appends/s and events/s) added to `figures`; the events
+/// written.
+fn append_figures(
+    plan: &Plan,
+    backends: &Backends<'_>,
+    figures: &mut Vec<Figure>,
+) -> anyhow::Result<u64> {
     let cases = [
         (1, 1, plan.single_appends),
         (1, 10, plan.single_appends),
@@ -312,17 +341,7 @@ pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
     ];
     let written: u64 = cases.iter().map(|(w, b, a)| (w * b * a) as u64).sum();
     for (writers, batch, appends) in cases {
-        let tag = format!("{writers}w{batch}e");
-        let mut secs = [0f64; 2];
-        for (i, (name, backend)) in backends.iter().enumerate() {
-            let total = (writers * appends) as u64;
-            let bar = progress(total, format!("{name}: append {writers}w × {batch}e"));
-            let t = append_phase(*backend, &tag, writers, appends, batch, &bar)
-                .with_context(|| format!("{name}: appends {tag}"))?;
-            bar.finish_and_clear();
-            secs[i] = t.as_secs_f64();
-            tracing::info!(store = name, case = %tag, appends = total, secs = secs[i], "appended");
-        }
+        let secs = time_appends(backends, writers, batch, appends)?;
         let appends_total = (writers * appends) as f64;
         let events_total = appends_total * batch as f64;
         let what = format!("durable appends, {writers} writer(s), {batch} event(s)/append");
@@ -341,8 +360,32 @@ pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
             sqlite: events_total / secs[1],
         });
     }
+    Ok(written)
+}
 
-    // 2. Read-all over everything written above.
+/// Seconds each store took for `writers` writers' `appends` appends of `batch` events.
+fn time_appends(
+    backends: &Backends<'_>,
+    writers: usize,
+    batch: usize,
+    appends: usize,
+) -> anyhow::Result<[f64; 2]> {
+    let tag = format!("{writers}w{batch}e");
+    let mut secs = [0f64; 2];
+    for (i, (name, backend)) in backends.iter().enumerate() {
+        let total = (writers * appends) as u64;
+        let bar = progress(total, format!("{name}: append {writers}w × {batch}e"));
+        let t = append_phase(*backend, &tag, writers, appends, batch, &bar)
+            .with_context(|| format!("{name}: appends {tag}"))?;
+        bar.finish_and_clear();
+        secs[i] = t.as_secs_f64();
+        tracing::info!(store = name, case = %tag, appends = total, secs = secs[i], "appended");
+    }
+    Ok(secs)
+}
+
+/// Read-all (figure group 2) over everything written (`written` events) on both stores.
+fn read_figure(backends: &Backends<'_>, written: u64) -> anyhow::Result<Figure> {
     let mut rate = [0f64; 2];
     for (i, (name, backend)) in backends.iter().enumerate() {
         let bar = progress(written, format!("{name}: read all"));
@@ -351,15 +394,18 @@ pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
         tracing::info!(store = name, events = n, secs = t.as_secs_f64(), "read all");
         rate[i] = n as f64 / t.as_secs_f64();
     }
-    figures.push(Figure {
+    Ok(Figure {
         key: "read_all".into(),
         what: format!("read-all, pages of {READ_PAGE}"),
         unit: "events/s",
         sled: rate[0],
         sqlite: rate[1],
-    });
+    })
+}
 
-    // 3. Blobs: the same random bytes for both stores.
+/// Blobs (figure group 3), the same random bytes for both stores: put (with one durable
+/// append referencing them) and get, in MiB/s.
+fn blob_figures(plan: &Plan, backends: &Backends<'_>) -> anyhow::Result<[Figure; 2]> {
     let blobs: Vec<Vec<u8>> = (0..plan.blob_count)
         .map(|_| {
             let mut b = vec![0u8; BLOB_BYTES];
@@ -385,39 +431,26 @@ pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
         put[i] = mib / p.as_secs_f64();
         get[i] = mib / g.as_secs_f64();
     }
-    figures.push(Figure {
-        key: "blob_put".into(),
-        what: format!(
-            "blob put, {} KiB × {}, + 1 durable append referencing them",
-            BLOB_BYTES >> 10,
-            plan.blob_count
-        ),
-        unit: "MiB/s",
-        sled: put[0],
-        sqlite: put[1],
-    });
-    figures.push(Figure {
-        key: "blob_get".into(),
-        what: format!("blob get, {} KiB, digest checked", BLOB_BYTES >> 10),
-        unit: "MiB/s",
-        sled: get[0],
-        sqlite: get[1],
-    });
-    drop(sled);
-
-    // 5. Kill -9 cycles (sled only: it is the store whose claim is tested).
-    let crash = if args.crash_cycles > 0 {
-        Some(crash::run(&dir.path().join("crash"), args.crash_cycles)?)
-    } else {
-        None
-    };
-
-    let disk = [disk_before, fdatasync_rate(dir.path())?];
-    print!("{}", table(&figures, crash.as_ref(), disk));
-    if args.json {
-        println!("{}", json(&figures, crash.as_ref(), disk));
-    }
-    Ok(())
+    Ok([
+        Figure {
+            key: "blob_put".into(),
+            what: format!(
+                "blob put, {} KiB × {}, + 1 durable append referencing them",
+                BLOB_BYTES >> 10,
+                plan.blob_count
+            ),
+            unit: "MiB/s",
+            sled: put[0],
+            sqlite: put[1],
+        },
+        Figure {
+            key: "blob_get".into(),
+            what: format!("blob get, {} KiB, digest checked", BLOB_BYTES >> 10),
+            unit: "MiB/s",
+            sled: get[0],
+            sqlite: get[1],
+        },
+    ])
 }
 
 /// Renders the figures as an aligned text table, with the notes a reader needs.

@@ -6,6 +6,7 @@
 //! shows as a ratio. Frames are synthetic scenes rendered from a seed.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Context;
@@ -14,8 +15,8 @@ use seeswitch_switcher::agreement::{self, AgreementSet, MIN_AGREEMENT};
 use seeswitch_switcher::embed::{input_tensor, preprocess};
 use seeswitch_switcher::synth::{board_scene, png, render};
 use seeswitch_switcher::{
-    train, AttnConfig, Embedder, EmbedderConfig, EmbeddingCache, Example, Gating, Method, Reduce,
-    Switcher, SwitcherConfig,
+    train, AttnConfig, Embedder, EmbedderConfig, Embedding, EmbeddingCache, Example, Gating,
+    Method, Reduce, Switcher, SwitcherConfig,
 };
 use serde_json::{json, Map, Value};
 
@@ -48,236 +49,30 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// Labels of the three DS-window classes.
+const LABELS: [&str; 3] = ["part-a", "part-b", "part-c"];
+
 /// Runs the Switcher benchmark.
 pub fn run(args: SwitcherBenchArgs) -> anyhow::Result<()> {
     let base = EmbedderConfig::from_env(1)?;
     let reps = if args.quick { 5 } else { 20 };
-    let mut variants = vec![("fp32", base.model.clone())];
-    let int8 = int8_sibling(&base.model);
-    if int8.is_file() {
-        variants.push(("int8", int8));
-    } else {
-        eprintln!(
-            "bench switcher: no {} (made by .ci/setup.sh); int8 skipped",
-            int8.display()
-        );
-    }
-
-    let probe = frame(0, 0.0);
-    let mut backbone = Map::new();
-    println!("backbone forward, ms per image (median of {reps}):");
-    println!(
-        "{:<6} {:>7} {:>11} {:>10} {:>12} {:>8}",
-        "model", "threads", "preprocess", "embed", "bare ORT", "ratio"
-    );
-    for (name, model) in &variants {
-        let mut per_threads = Map::new();
-        for threads in [1usize, 2] {
-            eprintln!("bench switcher: {name} backbone at {threads} thread(s)…");
-            let e = Embedder::new(EmbedderConfig {
-                model: model.clone(),
-                intra_threads: threads,
-                ..base.clone()
-            })?;
-            let input = preprocess(&probe)?;
-            let tensor = input_tensor(&input, 1)?;
-            for _ in 0..2 {
-                e.forward_only(&tensor)?;
-                e.embed(&[&probe])?;
-            }
-            let (mut pre, mut emb, mut bare) = (Vec::new(), Vec::new(), Vec::new());
-            for _ in 0..reps {
-                let t = Instant::now();
-                preprocess(&probe)?;
-                pre.push(ms(t));
-                let t = Instant::now();
-                e.embed(&[&probe])?;
-                emb.push(ms(t));
-                let t = Instant::now();
-                e.forward_only(&tensor)?;
-                bare.push(ms(t));
-            }
-            let (pre, emb, bare) = (median(pre), median(emb), median(bare));
-            println!(
-                "{name:<6} {threads:>7} {pre:>11.2} {emb:>10.2} {bare:>12.2} {:>8.3}",
-                emb / bare
-            );
-            per_threads.insert(
-                format!("threads_{threads}"),
-                json!({"preprocess_ms": pre, "embed_ms": emb, "bare_forward_ms": bare, "embed_over_bare": emb / bare}),
-            );
-        }
-        backbone.insert((*name).to_string(), Value::Object(per_threads));
-    }
-
-    // DS-window datasets, embedded once through the cache (as retraining would find them).
-    eprintln!("bench switcher: embedding the DS-window frames…");
-    let embedder = Embedder::new(EmbedderConfig {
-        intra_threads: 2,
-        ..base.clone()
-    })?;
-    let dir = tempfile::tempdir()?;
-    let cache = EmbeddingCache::open(dir.path().join("embeddings"), 256)?;
-    let classes = 3;
-    let mut frames = Vec::new();
-    for c in 0..classes {
-        for t in 0..WINDOW {
-            frames.push((c, frame(c, t as f32)));
-        }
-    }
-    let queries_bytes: Vec<Vec<u8>> = (0..classes)
-        .flat_map(|c| (0..4).map(move |i| frame(c, i as f32 * 3.0 + 0.5)))
-        .collect();
-    let refs: Vec<&[u8]> = frames.iter().map(|(_, f)| f.as_slice()).collect();
-    let embedded = cache.embed_frames(&embedder, &refs)?;
-    let qrefs: Vec<&[u8]> = queries_bytes.iter().map(Vec::as_slice).collect();
-    let queries = cache.embed_frames(&embedder, &qrefs)?;
-    let labels = ["part-a", "part-b", "part-c"];
-
-    let heads: Vec<(String, SwitcherConfig)> = {
-        let mut h = vec![
-            (
-                "mean".to_string(),
-                SwitcherConfig {
-                    method: Method::Mean,
-                    ..SwitcherConfig::default()
-                },
-            ),
-            (
-                "concat".to_string(),
-                SwitcherConfig {
-                    method: Method::Concat,
-                    ..SwitcherConfig::default()
-                },
-            ),
-            (
-                "contrast".to_string(),
-                SwitcherConfig {
-                    method: Method::Contrast,
-                    ..SwitcherConfig::default()
-                },
-            ),
-        ];
-        for gating in [Gating::Hard, Gating::Soft] {
-            for reduce in [Reduce::Mean, Reduce::Max] {
-                let name = format!(
-                    "attn_{}_{}",
-                    if gating == Gating::Hard {
-                        "hard"
-                    } else {
-                        "soft"
-                    },
-                    if reduce == Reduce::Mean {
-                        "mean"
-                    } else {
-                        "max"
-                    }
-                );
-                h.push((
-                    name,
-                    SwitcherConfig {
-                        method: Method::Attn,
-                        attn: AttnConfig {
-                            gating,
-                            reduce,
-                            attn_keep: 0.2,
-                        },
-                        ..SwitcherConfig::default()
-                    },
-                ));
-            }
-        }
-        let mut mil = SwitcherConfig {
-            method: Method::Mil,
-            ..SwitcherConfig::default()
-        };
-        mil.mil.epochs = if args.quick { 20 } else { 100 };
-        h.push(("mil".to_string(), mil));
-        h
-    };
-    let mut head_figs = Map::new();
-    println!("heads ({WINDOW} frames per class; inference per query on cached embeddings):");
-    println!(
-        "{:<15} {:>7} {:>12} {:>12} {:>10}",
-        "head", "classes", "train ms", "infer ms", "held-out"
-    );
-    for (name, cfg) in &heads {
-        let mut per_classes = Map::new();
-        for n_classes in [2usize, 3] {
-            let ex: Vec<Example<'_>> = frames
-                .iter()
-                .zip(&embedded)
-                .filter(|((c, _), _)| *c < n_classes)
-                .map(|((c, f), e)| Example::new(labels[*c], Digest::of(f), e))
-                .collect();
-            let runs = if cfg.method == Method::Mil {
-                1
-            } else if args.quick {
-                3
-            } else {
-                10
-            };
-            eprintln!("bench switcher: training {name} on {n_classes} classes ({runs} run(s))…");
-            let mut times = Vec::new();
-            let mut trained = None;
-            for _ in 0..runs {
-                let t = Instant::now();
-                trained = Some(train(cfg, &ex)?);
-                times.push(ms(t));
-            }
-            let trained = trained.context("no training run")?;
-            let switcher = Switcher::new(trained, 0..=WINDOW as u64);
-            let qs: Vec<_> = queries
-                .iter()
-                .enumerate()
-                .filter(|(i, _)| i / 4 < n_classes)
-                .collect();
-            let t = Instant::now();
-            let mut correct = 0;
-            let rounds = 5;
-            for _ in 0..rounds {
-                correct = 0;
-                for (i, q) in &qs {
-                    let d = switcher.decide(q, 5)?;
-                    correct += usize::from(
-                        d.successor.as_ref().map(|s| s.label.as_str()) == Some(labels[i / 4]),
-                    );
-                }
-            }
-            let infer = ms(t) / (rounds * qs.len()) as f64;
-            let train_ms = median(times);
-            let acc = correct as f64 / qs.len() as f64;
-            println!("{name:<15} {n_classes:>7} {train_ms:>12.2} {infer:>12.4} {acc:>10.2}");
-            let mut fig =
-                json!({"train_ms": train_ms, "infer_ms": infer, "held_out_accuracy": acc});
-            if cfg.method == Method::Mil {
-                fig["epochs"] = json!(cfg.mil.epochs);
-                let per_epoch = train_ms / cfg.mil.epochs as f64;
-                fig["train_ms_per_epoch"] = json!(per_epoch);
-                fig["train_ms_1000_epochs_projected"] = json!(per_epoch * 1000.0);
-                println!(
-                    "{:<15} {n_classes:>7} {:>12.0} (1000 epochs, projected from {})",
-                    "",
-                    per_epoch * 1000.0,
-                    cfg.mil.epochs
-                );
-            }
-            per_classes.insert(format!("classes_{n_classes}"), fig);
-        }
-        head_figs.insert(name.clone(), Value::Object(per_classes));
-    }
+    let variants = model_variants(&base);
+    let backbone = measure_backbone(&base, &variants, reps)?;
+    let window = WindowFrames::embed(&base)?;
+    let heads = head_configs(args.quick);
+    let head_figs = measure_heads(&heads, &window, args.quick)?;
     let int8_agreement = match variants.get(1) {
         Some((_, model)) => Some(int8_agreement(
-            &embedder,
+            &window.embedder,
             model,
-            &frames,
-            &queries_bytes,
-            &labels,
+            &window.frames,
+            &window.queries_bytes,
+            &LABELS,
         )?),
         None => None,
     };
 
-    let stats = cache.stats();
+    let stats = window.cache.stats();
     if args.json {
         let all = json!({
             "bench": "switcher",
@@ -291,6 +86,319 @@ pub fn run(args: SwitcherBenchArgs) -> anyhow::Result<()> {
         println!("{all}");
     }
     Ok(())
+}
+
+/// The backbones to time: fp32, and its int8 sibling where `.ci/setup.sh` made it.
+fn model_variants(base: &EmbedderConfig) -> Vec<(&'static str, PathBuf)> {
+    let mut variants = vec![("fp32", base.model.clone())];
+    let int8 = int8_sibling(&base.model);
+    if int8.is_file() {
+        variants.push(("int8", int8));
+    } else {
+        eprintln!(
+            "bench switcher: no {} (made by .ci/setup.sh); int8 skipped",
+            int8.display()
+        );
+    }
+    variants
+}
+
+/// Median times of one backbone session on one image, in ms.
+struct BackboneTimes {
+    /// Decode, resize and normalise.
+    preprocess: f64,
+    /// The embedder's whole path, encoded frame to embedding.
+    embed: f64,
+    /// ONNX Runtime's forward alone, on a ready tensor.
+    bare: f64,
+}
+
+/// Times every backbone variant at 1 and 2 intra-op threads, prints the table and returns
+/// the figures by variant and thread count.
+fn measure_backbone(
+    base: &EmbedderConfig,
+    variants: &[(&str, PathBuf)],
+    reps: usize,
+) -> anyhow::Result<Map<String, Value>> {
+    let probe = frame(0, 0.0);
+    let mut backbone = Map::new();
+    println!("backbone forward, ms per image (median of {reps}):");
+    println!(
+        "{:<6} {:>7} {:>11} {:>10} {:>12} {:>8}",
+        "model", "threads", "preprocess", "embed", "bare ORT", "ratio"
+    );
+    for (name, model) in variants {
+        let mut per_threads = Map::new();
+        for threads in [1usize, 2] {
+            eprintln!("bench switcher: {name} backbone at {threads} thread(s)…");
+            let e = Embedder::new(EmbedderConfig {
+                model: model.clone(),
+                intra_threads: threads,
+                ..base.clone()
+            })?;
+            let BackboneTimes {
+                preprocess: pre,
+                embed: emb,
+                bare,
+            } = time_backbone(&e, &probe, reps)?;
+            println!(
+                "{name:<6} {threads:>7} {pre:>11.2} {emb:>10.2} {bare:>12.2} {:>8.3}",
+                emb / bare
+            );
+            per_threads.insert(
+                format!("threads_{threads}"),
+                json!({"preprocess_ms": pre, "embed_ms": emb, "bare_forward_ms": bare, "embed_over_bare": emb / bare}),
+            );
+        }
+        backbone.insert((*name).to_string(), Value::Object(per_threads));
+    }
+    Ok(backbone)
+}
+
+/// After two warm-up rounds, the medians over `reps` of preprocessing, embedding and the
+/// bare forward of `probe` through `e`.
+fn time_backbone(e: &Embedder, probe: &[u8], reps: usize) -> anyhow::Result<BackboneTimes> {
+    let input = preprocess(probe)?;
+    let tensor = input_tensor(&input, 1)?;
+    for _ in 0..2 {
+        e.forward_only(&tensor)?;
+        e.embed(&[probe])?;
+    }
+    let (mut pre, mut emb, mut bare) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..reps {
+        let t = Instant::now();
+        preprocess(probe)?;
+        pre.push(ms(t));
+        let t = Instant::now();
+        e.embed(&[probe])?;
+        emb.push(ms(t));
+        let t = Instant::now();
+        e.forward_only(&tensor)?;
+        bare.push(ms(t));
+    }
+    Ok(BackboneTimes {
+        preprocess: median(pre),
+        embed: median(emb),
+        bare: median(bare),
+    })
+}
+
+/// The DS-window datasets, embedded once through the cache (as retraining would find them).
+struct WindowFrames {
+    /// Training embeddings, one per entry of `frames`.
+    embedded: Vec<Arc<Embedding>>,
+    /// Held-out embeddings, four per class, one per entry of `queries_bytes`.
+    queries: Vec<Arc<Embedding>>,
+    /// `WINDOW` frames per class, with their class.
+    frames: Vec<(usize, Vec<u8>)>,
+    /// Four held-out views per class, class by class.
+    queries_bytes: Vec<Vec<u8>>,
+    /// The cache the embeddings went through.
+    cache: EmbeddingCache,
+    /// The folder holding the cache's files (removed after the cache is dropped).
+    _dir: tempfile::TempDir,
+    /// The fp32 backbone at 2 threads.
+    embedder: Embedder,
+}
+
+impl WindowFrames {
+    /// Renders three classes' DS-window frames and held-out views and embeds them.
+    fn embed(base: &EmbedderConfig) -> anyhow::Result<Self> {
+        eprintln!("bench switcher: embedding the DS-window frames…");
+        let embedder = Embedder::new(EmbedderConfig {
+            intra_threads: 2,
+            ..base.clone()
+        })?;
+        let dir = tempfile::tempdir()?;
+        let cache = EmbeddingCache::open(dir.path().join("embeddings"), 256)?;
+        let classes = LABELS.len();
+        let mut frames = Vec::new();
+        for c in 0..classes {
+            for t in 0..WINDOW {
+                frames.push((c, frame(c, t as f32)));
+            }
+        }
+        let queries_bytes: Vec<Vec<u8>> = (0..classes)
+            .flat_map(|c| (0..4).map(move |i| frame(c, i as f32 * 3.0 + 0.5)))
+            .collect();
+        let refs: Vec<&[u8]> = frames.iter().map(|(_, f)| f.as_slice()).collect();
+        let embedded = cache.embed_frames(&embedder, &refs)?;
+        let qrefs: Vec<&[u8]> = queries_bytes.iter().map(Vec::as_slice).collect();
+        let queries = cache.embed_frames(&embedder, &qrefs)?;
+        Ok(Self {
+            embedded,
+            queries,
+            frames,
+            queries_bytes,
+            cache,
+            _dir: dir,
+            embedder,
+        })
+    }
+}
+
+/// The heads to time, by name: the prototype heads, the attention variants and MIL
+/// (100 epochs, 20 with `quick`).
+fn head_configs(quick: bool) -> Vec<(String, SwitcherConfig)> {
+    let with = |method| SwitcherConfig {
+        method,
+        ..SwitcherConfig::default()
+    };
+    let mut heads = vec![
+        ("mean".to_string(), with(Method::Mean)),
+        ("concat".to_string(), with(Method::Concat)),
+        ("contrast".to_string(), with(Method::Contrast)),
+    ];
+    heads.extend(attn_heads());
+    let mut mil = with(Method::Mil);
+    mil.mil.epochs = if quick { 20 } else { 100 };
+    heads.push(("mil".to_string(), mil));
+    heads
+}
+
+/// The attention head at each gating (hard, soft) and reduction (mean, max), keeping 0.2.
+fn attn_heads() -> Vec<(String, SwitcherConfig)> {
+    let mut heads = Vec::new();
+    for gating in [Gating::Hard, Gating::Soft] {
+        for reduce in [Reduce::Mean, Reduce::Max] {
+            let name = format!(
+                "attn_{}_{}",
+                if gating == Gating::Hard {
+                    "hard"
+                } else {
+                    "soft"
+                },
+                if reduce == Reduce::Mean {
+                    "mean"
+                } else {
+                    "max"
+                }
+            );
+            heads.push((
+                name,
+                SwitcherConfig {
+                    method: Method::Attn,
+                    attn: AttnConfig {
+                        gating,
+                        reduce,
+                        attn_keep: 0.2,
+                    },
+                    ..SwitcherConfig::default()
+                },
+            ));
+        }
+    }
+    heads
+}
+
+/// Trains and queries every head on 2 and 3 classes, prints the table and returns the
+/// figures by head and class count.
+fn measure_heads(
+    heads: &[(String, SwitcherConfig)],
+    window: &WindowFrames,
+    quick: bool,
+) -> anyhow::Result<Map<String, Value>> {
+    let mut head_figs = Map::new();
+    println!("heads ({WINDOW} frames per class; inference per query on cached embeddings):");
+    println!(
+        "{:<15} {:>7} {:>12} {:>12} {:>10}",
+        "head", "classes", "train ms", "infer ms", "held-out"
+    );
+    for (name, cfg) in heads {
+        let mut per_classes = Map::new();
+        for n_classes in [2usize, 3] {
+            let fig = measure_head(name, cfg, window, n_classes, quick)?;
+            per_classes.insert(format!("classes_{n_classes}"), fig);
+        }
+        head_figs.insert(name.clone(), Value::Object(per_classes));
+    }
+    Ok(head_figs)
+}
+
+/// One head on the first `n_classes` classes: median training time (one run for MIL, else
+/// 10, 3 with `quick`), inference time per held-out query and held-out accuracy; printed
+/// as a table row and returned as its figures.
+fn measure_head(
+    name: &str,
+    cfg: &SwitcherConfig,
+    window: &WindowFrames,
+    n_classes: usize,
+    quick: bool,
+) -> anyhow::Result<Value> {
+    let ex: Vec<Example<'_>> = window
+        .frames
+        .iter()
+        .zip(&window.embedded)
+        .filter(|((c, _), _)| *c < n_classes)
+        .map(|((c, f), e)| Example::new(LABELS[*c], Digest::of(f), e))
+        .collect();
+    let runs = if cfg.method == Method::Mil {
+        1
+    } else if quick {
+        3
+    } else {
+        10
+    };
+    eprintln!("bench switcher: training {name} on {n_classes} classes ({runs} run(s))…");
+    let mut times = Vec::new();
+    let mut trained = None;
+    for _ in 0..runs {
+        let t = Instant::now();
+        trained = Some(train(cfg, &ex)?);
+        times.push(ms(t));
+    }
+    let trained = trained.context("no training run")?;
+    let switcher = Switcher::new(trained, 0..=WINDOW as u64);
+    let (infer, acc) = held_out(&switcher, &window.queries, n_classes)?;
+    let train_ms = median(times);
+    println!("{name:<15} {n_classes:>7} {train_ms:>12.2} {infer:>12.4} {acc:>10.2}");
+    let mut fig = json!({"train_ms": train_ms, "infer_ms": infer, "held_out_accuracy": acc});
+    if cfg.method == Method::Mil {
+        add_mil_epochs(&mut fig, cfg, train_ms, n_classes);
+    }
+    Ok(fig)
+}
+
+/// Inference time per query (ms, over five rounds) and accuracy of `switcher` on the
+/// held-out views of the first `n_classes` classes.
+fn held_out(
+    switcher: &Switcher,
+    queries: &[Arc<Embedding>],
+    n_classes: usize,
+) -> anyhow::Result<(f64, f64)> {
+    let qs: Vec<_> = queries
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| i / 4 < n_classes)
+        .collect();
+    let t = Instant::now();
+    let mut correct = 0;
+    let rounds = 5;
+    for _ in 0..rounds {
+        correct = 0;
+        for (i, q) in &qs {
+            let d = switcher.decide(q, 5)?;
+            correct +=
+                usize::from(d.successor.as_ref().map(|s| s.label.as_str()) == Some(LABELS[i / 4]));
+        }
+    }
+    let infer = ms(t) / (rounds * qs.len()) as f64;
+    Ok((infer, correct as f64 / qs.len() as f64))
+}
+
+/// MIL's epoch count, time per epoch and the 1000-epoch time projected from it, added to
+/// its figures and printed under its row.
+fn add_mil_epochs(fig: &mut Value, cfg: &SwitcherConfig, train_ms: f64, n_classes: usize) {
+    fig["epochs"] = json!(cfg.mil.epochs);
+    let per_epoch = train_ms / cfg.mil.epochs as f64;
+    fig["train_ms_per_epoch"] = json!(per_epoch);
+    fig["train_ms_1000_epochs_projected"] = json!(per_epoch * 1000.0);
+    println!(
+        "{:<15} {n_classes:>7} {:>12.0} (1000 epochs, projected from {})",
+        "",
+        per_epoch * 1000.0,
+        cfg.mil.epochs
+    );
 }
 
 /// Agreement of every prototype head's decisions, fp32 backbone against int8, on the

@@ -553,17 +553,82 @@ struct Branch {
     per_rollout: Vec<(RecordingId, Counts)>,
 }
 
-/// Branch selection of one head at `shots` (`shuffle`: on permuted training labels).
-/// `Err(reason)` inside `Ok` when the dataset cannot be evaluated so (too few rollouts or
-/// training frames).
+/// One head to evaluate: its name, its configuration and whether its training labels are
+/// permuted (the label-shuffled control).
+struct HeadRun<'a> {
+    name: &'a str,
+    config: &'a SwitcherConfig,
+    shuffle: bool,
+}
+
+/// Branch-selection figures summed over the splits of one run, and each test rollout's
+/// counts.
+#[derive(Default)]
+struct Tally {
+    whole: f64,
+    aligned: f64,
+    balanced_whole: f64,
+    balanced_aligned: f64,
+    train_accuracy: f64,
+    frames: usize,
+    per_rollout: Vec<(RecordingId, Counts)>,
+}
+
+impl Tally {
+    /// Decides every rollout of `test` with `clf`, adding the split's figures.
+    fn score(
+        &mut self,
+        clf: &TrainedClassifier,
+        data: &Data,
+        test: Vec<&Rollout>,
+    ) -> anyhow::Result<()> {
+        self.train_accuracy += f64::from(clf.metrics().train_accuracy);
+        let mut total = Counts::default();
+        let mut by_class = vec![Counts::default(); data.classes.len()];
+        for r in test {
+            let c = decide(clf, data, r)?;
+            total.add(c);
+            by_class[r.class].add(c);
+            self.per_rollout.push((r.id.clone(), c));
+        }
+        self.whole += total.whole as f64 / total.frames as f64;
+        self.aligned += total.aligned as f64 / total.frames as f64;
+        let (b_whole, b_aligned) = balanced(&by_class);
+        self.balanced_whole += b_whole;
+        self.balanced_aligned += b_aligned;
+        self.frames += total.frames;
+        Ok(())
+    }
+
+    /// The means over `splits` splits, as `name`'s result at `shots`.
+    fn into_branch(self, name: &str, shots: usize, splits: usize) -> Branch {
+        let n = splits as f64;
+        Branch {
+            result: BranchResult {
+                head: name.to_string(),
+                shots,
+                splits,
+                test_frames: self.frames,
+                accuracy_whole: self.whole / n,
+                accuracy_aligned: self.aligned / n,
+                balanced_whole: self.balanced_whole / n,
+                balanced_aligned: self.balanced_aligned / n,
+                train_accuracy: self.train_accuracy / n,
+            },
+            per_rollout: self.per_rollout,
+        }
+    }
+}
+
+/// Branch selection of one head at `shots` (on permuted training labels where the run
+/// says so). `Err(reason)` inside `Ok` when the dataset cannot be evaluated so (too few
+/// rollouts or training frames).
 fn branch(
-    name: &str,
-    config: &SwitcherConfig,
+    run: &HeadRun<'_>,
     data: &Data,
     di: usize,
     shots: usize,
     a: &DsWindowsArgs,
-    shuffle: bool,
 ) -> anyhow::Result<Result<Branch, String>> {
     let mut per_class: Vec<Vec<&Rollout>> = vec![Vec::new(); data.classes.len()];
     for r in &data.rollouts {
@@ -578,69 +643,62 @@ fn branch(
         )));
     }
     let splits = if shots == 1 { 1 } else { a.splits.max(1) };
-    let (mut whole, mut aligned, mut train_acc, mut frames) = (0.0, 0.0, 0.0, 0);
-    let (mut balanced_whole, mut balanced_aligned) = (0.0, 0.0);
-    let mut per_rollout = Vec::new();
+    let mut tally = Tally::default();
     for s in 0..splits {
         let mut rng = rand::rngs::StdRng::seed_from_u64(split_seed(a.seed, di, shots, s));
-        let mut train_frames: Vec<(usize, &Frame)> = Vec::new();
-        for (c, demo) in data.demos.iter().enumerate() {
-            train_frames.extend(demo.iter().map(|f| (c, f)));
-        }
-        let mut test: Vec<&Rollout> = Vec::new();
-        for (c, rs) in per_class.iter().enumerate() {
-            let mut rs = rs.clone();
-            rs.shuffle(&mut rng);
-            for r in &rs[..extra] {
-                train_frames.extend(r.frames.iter().map(|f| (c, f)));
-            }
-            test.extend(&rs[extra..]);
-        }
+        let (train_frames, test) = draw_split(data, &per_class, extra, &mut rng);
         if test.is_empty() {
             return Ok(Err("no rollout left to test on".into()));
         }
-        let mut labels: Vec<&str> = train_frames
-            .iter()
-            .map(|(c, _)| data.classes[*c].as_str())
-            .collect();
-        if shuffle {
-            labels.shuffle(&mut rng);
-        }
-        let clf = match fit(config, data, &train_frames, &labels) {
+        let clf = match fit_split(run, data, &train_frames, &mut rng) {
             Ok(c) => c,
-            Err(e) => return Ok(Err(format!("{e:#}"))),
+            Err(reason) => return Ok(Err(reason)),
         };
-        train_acc += f64::from(clf.metrics().train_accuracy);
-        let mut total = Counts::default();
-        let mut by_class = vec![Counts::default(); data.classes.len()];
-        for r in test {
-            let c = decide(&clf, data, r)?;
-            total.add(c);
-            by_class[r.class].add(c);
-            per_rollout.push((r.id.clone(), c));
-        }
-        whole += total.whole as f64 / total.frames as f64;
-        aligned += total.aligned as f64 / total.frames as f64;
-        let (b_whole, b_aligned) = balanced(&by_class);
-        balanced_whole += b_whole;
-        balanced_aligned += b_aligned;
-        frames += total.frames;
+        tally.score(&clf, data, test)?;
     }
-    let n = splits as f64;
-    Ok(Ok(Branch {
-        result: BranchResult {
-            head: name.to_string(),
-            shots,
-            splits,
-            test_frames: frames,
-            accuracy_whole: whole / n,
-            accuracy_aligned: aligned / n,
-            balanced_whole: balanced_whole / n,
-            balanced_aligned: balanced_aligned / n,
-            train_accuracy: train_acc / n,
-        },
-        per_rollout,
-    }))
+    Ok(Ok(tally.into_branch(run.name, shots, splits)))
+}
+
+/// One split: the training frames with their classes (every demonstration frame, then
+/// `extra` rollouts per class drawn with `rng`) and the test rollouts (the rest).
+fn draw_split<'d>(
+    data: &'d Data,
+    per_class: &[Vec<&'d Rollout>],
+    extra: usize,
+    rng: &mut rand::rngs::StdRng,
+) -> (Vec<(usize, &'d Frame)>, Vec<&'d Rollout>) {
+    let mut train_frames: Vec<(usize, &Frame)> = Vec::new();
+    for (c, demo) in data.demos.iter().enumerate() {
+        train_frames.extend(demo.iter().map(|f| (c, f)));
+    }
+    let mut test: Vec<&Rollout> = Vec::new();
+    for (c, rs) in per_class.iter().enumerate() {
+        let mut rs = rs.clone();
+        rs.shuffle(rng);
+        for r in &rs[..extra] {
+            train_frames.extend(r.frames.iter().map(|f| (c, f)));
+        }
+        test.extend(&rs[extra..]);
+    }
+    (train_frames, test)
+}
+
+/// Trains `run`'s head on one split's frames, labelled by class (the labels permuted with
+/// `rng` for the shuffled control); `Err(reason)` when training fails.
+fn fit_split(
+    run: &HeadRun<'_>,
+    data: &Data,
+    train_frames: &[(usize, &Frame)],
+    rng: &mut rand::rngs::StdRng,
+) -> Result<TrainedClassifier, String> {
+    let mut labels: Vec<&str> = train_frames
+        .iter()
+        .map(|(c, _)| data.classes[*c].as_str())
+        .collect();
+    if run.shuffle {
+        labels.shuffle(rng);
+    }
+    fit(run.config, data, train_frames, &labels).map_err(|e| format!("{e:#}"))
 }
 
 /// Anomaly detection of one head: trained on the root class's demonstration frames, tested
@@ -698,63 +756,226 @@ pub fn run(a: DsWindowsArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
     anyhow::ensure!(a.e != Some(0), "--e must be at least 1 (the paper uses 10)");
     let heads = heads(&a)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let store = Arc::new((host.open_store)(&a.store)?);
-    let embedder =
-        Arc::new((host.load_embedder)(a.threads).context("loading the DINOv2 backbone")?);
-    let cache_dir = a
-        .cache
-        .clone()
-        .unwrap_or_else(|| EmbeddingCache::dir_beside(&a.store));
-    let cache = Arc::new(
-        EmbeddingCache::open(&cache_dir, 1024)
-            .with_context(|| format!("opening the embedding cache {}", cache_dir.display()))?,
-    );
-    let blobs: Arc<dyn BlobStore> = store.clone();
-    let trainer = Trainer::new(embedder, cache.clone(), blobs, SwitcherConfig::default());
-    let events: Arc<dyn EventStore> = store.clone();
-    let projection = Projection::new(events, 0);
-    let sessions = sessions_by_rollout(&*store)?;
-    let tasks: Vec<String> = store
-        .streams()?
-        .into_iter()
-        .map(|(s, _)| s)
-        .filter(|s| !seeswitch_server::principals::is_system_stream(s))
-        .collect();
-    tracing::info!(
-        tasks = tasks.len(),
-        sessions = sessions.len(),
-        "reading the store"
-    );
-    let loader = Loader {
-        store: &store,
-        trainer: &trainer,
-        projection: &projection,
-        sessions: &sessions,
+    let sources = Sources::open(&a, host)?;
+    let (graphs, pending) = sources.datasets(a.e)?;
+    let plan = Plan {
+        args: &a,
+        heads: &heads,
     };
-    let mut graphs = Vec::new();
-    let mut pending = Vec::new();
-    for task in &tasks {
-        let g = projection
-            .graph(task, AsOf::Latest)
-            .with_context(|| format!("rebuilding task '{task}'"))?;
-        for d in crate::ds_windows::datasets(&g, a.e) {
-            pending.push((graphs.len(), d));
-        }
-        graphs.push((task.clone(), g));
+    let (reports, eas_terms) = plan.evaluate_all(&sources.loader(), &graphs, &pending)?;
+
+    let mut names: Vec<String> = heads.iter().map(|(n, _)| n.clone()).collect();
+    names.push(SHUFFLED.into());
+    let branch_summary = summarise_branch(&names, &a.shots, &reports);
+    let anomaly_summary = summarise_anomaly(&heads, &reports);
+    let eas = eas_rows(&sources.sessions, &graphs, &eas_terms);
+    print_tables(&a.shots, &branch_summary, &anomaly_summary, &eas);
+    write_histograms(&a, &reports)?;
+    let report = Report {
+        store: a.store.clone(),
+        seed: a.seed,
+        shots: a.shots.clone(),
+        splits: a.splits,
+        percentile_keep: a.percentile_keep,
+        tasks: sources.tasks.len(),
+        datasets: reports,
+        branch: branch_summary,
+        anomaly: anomaly_summary,
+        eas_head: PAPER_HEAD,
+        eas,
+        embedded_frames: sources.cache.stats().computed,
+        wall_s: started.elapsed().as_secs_f64(),
+    };
+    write_json(&a.out.join("ds-windows.json"), &report)?;
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+/// A task's name and its latest graph.
+type TaskGraphs = Vec<(String, Arc<TaskGraph>)>;
+
+/// What the evaluation reads: the store, its embedding cache and a trainer over both, the
+/// task graphs' projection, the session records and the task streams.
+struct Sources {
+    tasks: Vec<String>,
+    sessions: BTreeMap<RecordingId, SessionRecord>,
+    projection: Projection,
+    trainer: Trainer,
+    cache: Arc<EmbeddingCache>,
+    store: Arc<seeswitch_store::SledStore>,
+}
+
+impl Sources {
+    /// Opens the store, the backbone and the embedding cache named by `a`, and reads the
+    /// store's sessions and tasks.
+    fn open(a: &DsWindowsArgs, host: &crate::Host<'_>) -> anyhow::Result<Self> {
+        let store = Arc::new((host.open_store)(&a.store)?);
+        let embedder =
+            Arc::new((host.load_embedder)(a.threads).context("loading the DINOv2 backbone")?);
+        let cache_dir = a
+            .cache
+            .clone()
+            .unwrap_or_else(|| EmbeddingCache::dir_beside(&a.store));
+        let cache = Arc::new(
+            EmbeddingCache::open(&cache_dir, 1024)
+                .with_context(|| format!("opening the embedding cache {}", cache_dir.display()))?,
+        );
+        let blobs: Arc<dyn BlobStore> = store.clone();
+        let trainer = Trainer::new(embedder, cache.clone(), blobs, SwitcherConfig::default());
+        let events: Arc<dyn EventStore> = store.clone();
+        let projection = Projection::new(events, 0);
+        let sessions = sessions_by_rollout(&*store)?;
+        let tasks: Vec<String> = store
+            .streams()?
+            .into_iter()
+            .map(|(s, _)| s)
+            .filter(|s| !seeswitch_server::principals::is_system_stream(s))
+            .collect();
+        tracing::info!(
+            tasks = tasks.len(),
+            sessions = sessions.len(),
+            "reading the store"
+        );
+        Ok(Self {
+            tasks,
+            sessions,
+            projection,
+            trainer,
+            cache,
+            store,
+        })
     }
 
-    let pb = bar(pending.len() as u64, "datasets");
-    let mut reports = Vec::new();
-    let mut eas_terms = EasTerms::new();
-    for (di, (gi, d)) in pending.iter().enumerate() {
-        let (task, g) = &graphs[*gi];
-        pb.set_message(format!("{task} [{}, {}]", d.window.start, d.window.end));
-        let Some(data) = loader.load(task, g, d)? else {
+    /// A loader of datasets from these sources.
+    fn loader(&self) -> Loader<'_> {
+        Loader {
+            store: &self.store,
+            trainer: &self.trainer,
+            projection: &self.projection,
+            sessions: &self.sessions,
+        }
+    }
+
+    /// Every task's latest graph, and every DS-window dataset (base window `e`) with the
+    /// index of its task's graph.
+    fn datasets(
+        &self,
+        e: Option<u32>,
+    ) -> anyhow::Result<(TaskGraphs, Vec<(usize, DsWindowDataset)>)> {
+        let mut graphs = Vec::new();
+        let mut pending = Vec::new();
+        for task in &self.tasks {
+            let g = self
+                .projection
+                .graph(task, AsOf::Latest)
+                .with_context(|| format!("rebuilding task '{task}'"))?;
+            for d in crate::ds_windows::datasets(&g, e) {
+                pending.push((graphs.len(), d));
+            }
+            graphs.push((task.clone(), g));
+        }
+        Ok((graphs, pending))
+    }
+}
+
+/// What every dataset is evaluated with: the options and the heads.
+struct Plan<'a> {
+    args: &'a DsWindowsArgs,
+    heads: &'a [(String, SwitcherConfig)],
+}
+
+impl Plan<'_> {
+    /// Loads and evaluates every pending dataset (those with fewer than two classes left
+    /// out), with a progress bar; the reports and the paper head's one-shot EAS terms.
+    fn evaluate_all(
+        &self,
+        loader: &Loader<'_>,
+        graphs: &TaskGraphs,
+        pending: &[(usize, DsWindowDataset)],
+    ) -> anyhow::Result<(Vec<DatasetReport>, EasTerms)> {
+        let pb = bar(pending.len() as u64, "datasets");
+        let mut reports = Vec::new();
+        let mut eas_terms = EasTerms::new();
+        for (di, (gi, d)) in pending.iter().enumerate() {
+            let (task, g) = &graphs[*gi];
+            pb.set_message(format!("{task} [{}, {}]", d.window.start, d.window.end));
+            let Some(data) = loader.load(task, g, d)? else {
+                pb.inc(1);
+                continue;
+            };
+            let mut rep = DatasetReport::new(&data);
+            self.branch_selection(&mut rep, &data, di, &mut eas_terms)?;
+            self.anomaly_detection(&mut rep, &data)?;
+            reports.push(rep);
             pb.inc(1);
-            continue;
+        }
+        pb.finish_and_clear();
+        Ok((reports, eas_terms))
+    }
+
+    /// Branch selection of every head, and of the shuffled control at one shot, at every
+    /// shot count, into `rep`; the paper head's one-shot counts go to `eas_terms`.
+    fn branch_selection(
+        &self,
+        rep: &mut DatasetReport,
+        data: &Data,
+        di: usize,
+        eas_terms: &mut EasTerms,
+    ) -> anyhow::Result<()> {
+        let mut runs: Vec<HeadRun<'_>> = self
+            .heads
+            .iter()
+            .map(|(n, c)| HeadRun {
+                name: n.as_str(),
+                config: c,
+                shuffle: false,
+            })
+            .collect();
+        let mean = SwitcherConfig {
+            method: Method::Mean,
+            ..self.heads[0].1
         };
-        let mut rep = DatasetReport {
-            task: task.clone(),
+        runs.push(HeadRun {
+            name: SHUFFLED,
+            config: &mean,
+            shuffle: true,
+        });
+        for &shots in &self.args.shots {
+            for run in &runs {
+                if run.shuffle && shots != 1 {
+                    continue;
+                }
+                match branch(run, data, di, shots, self.args)? {
+                    Ok(b) => {
+                        if run.name == PAPER_HEAD && shots == 1 {
+                            add_eas_terms(eas_terms, &data.task, b.per_rollout);
+                        }
+                        rep.branch.push(b.result);
+                    }
+                    Err(reason) => rep.skip(Some(shots), reason),
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Anomaly detection of every head, into `rep`.
+    fn anomaly_detection(&self, rep: &mut DatasetReport, data: &Data) -> anyhow::Result<()> {
+        for (name, config) in self.heads {
+            match anomaly(name, config, data)? {
+                Ok(r) => rep.anomaly.push(r),
+                Err(reason) => rep.skip(None, reason),
+            }
+        }
+        Ok(())
+    }
+}
+
+impl DatasetReport {
+    /// The report of `data` before any head is evaluated on it.
+    fn new(data: &Data) -> Self {
+        DatasetReport {
+            task: data.task.clone(),
             start: data.window.0,
             end: data.window.1,
             classes: data.classes.iter().map(ToString::to_string).collect(),
@@ -766,98 +987,34 @@ pub fn run(a: DsWindowsArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
             branch: Vec::new(),
             anomaly: Vec::new(),
             skipped: Vec::new(),
-        };
-        let mut runs: Vec<(&str, &SwitcherConfig, bool)> =
-            heads.iter().map(|(n, c)| (n.as_str(), c, false)).collect();
-        let mean = SwitcherConfig {
-            method: Method::Mean,
-            ..heads[0].1
-        };
-        runs.push((SHUFFLED, &mean, true));
-        for &shots in &a.shots {
-            for &(name, config, shuffle) in &runs {
-                if shuffle && shots != 1 {
-                    continue;
-                }
-                match branch(name, config, &data, di, shots, &a, shuffle)? {
-                    Ok(b) => {
-                        if name == PAPER_HEAD && shots == 1 {
-                            let terms = eas_terms.entry(task.clone()).or_default();
-                            for (id, c) in b.per_rollout {
-                                let n = c.frames as f64;
-                                terms
-                                    .entry(id)
-                                    .or_default()
-                                    .push((c.whole as f64 / n, c.aligned as f64 / n));
-                            }
-                        }
-                        rep.branch.push(b.result);
-                    }
-                    Err(reason) => {
-                        if !rep.skipped.iter().any(|s| s.shots == Some(shots)) {
-                            rep.skipped.push(Skip {
-                                shots: Some(shots),
-                                reason,
-                            });
-                        }
-                    }
-                }
-            }
         }
-        for (name, config) in &heads {
-            match anomaly(name, config, &data)? {
-                Ok(r) => rep.anomaly.push(r),
-                Err(reason) => {
-                    if !rep.skipped.iter().any(|s| s.shots.is_none()) {
-                        rep.skipped.push(Skip {
-                            shots: None,
-                            reason,
-                        });
-                    }
-                }
-            }
-        }
-        reports.push(rep);
-        pb.inc(1);
     }
-    pb.finish_and_clear();
 
-    let mut names: Vec<String> = heads.iter().map(|(n, _)| n.clone()).collect();
-    names.push(SHUFFLED.into());
-    let branch_summary = summarise_branch(&names, &a.shots, &reports);
-    let anomaly_summary = summarise_anomaly(&heads, &reports);
-    let eas = eas_rows(&sessions, &graphs, &eas_terms);
-    print_tables(&a.shots, &branch_summary, &anomaly_summary, &eas);
+    /// Records why `shots` (`None`: anomaly detection) was not evaluated, once per shot
+    /// count.
+    fn skip(&mut self, shots: Option<usize>, reason: String) {
+        if !self.skipped.iter().any(|s| s.shots == shots) {
+            self.skipped.push(Skip { shots, reason });
+        }
+    }
+}
 
+/// Adds one dataset's per-rollout counts to `task`'s EAS terms, as fractions right.
+fn add_eas_terms(eas_terms: &mut EasTerms, task: &str, per_rollout: Vec<(RecordingId, Counts)>) {
+    let terms = eas_terms.entry(task.to_string()).or_default();
+    for (id, c) in per_rollout {
+        let n = c.frames as f64;
+        terms
+            .entry(id)
+            .or_default()
+            .push((c.whole as f64 / n, c.aligned as f64 / n));
+    }
+}
+
+/// The per-DS accuracy histograms of the paper head, whole-window (`ds-windows.png`) and
+/// time-aligned (`ds-windows-aligned.png`).
+fn write_histograms(a: &DsWindowsArgs, reports: &[DatasetReport]) -> anyhow::Result<()> {
     for (aligned, file) in [(false, "ds-windows.png"), (true, "ds-windows-aligned.png")] {
-        let mut panels: Vec<(String, Vec<f64>)> = a
-            .shots
-            .iter()
-            .map(|&s| {
-                let v = reports
-                    .iter()
-                    .flat_map(|r| &r.branch)
-                    .filter(|b| b.head == PAPER_HEAD && b.shots == s)
-                    .map(|b| {
-                        if aligned {
-                            b.accuracy_aligned
-                        } else {
-                            b.accuracy_whole
-                        }
-                    })
-                    .collect();
-                (format!("branch, {s}/class"), v)
-            })
-            .collect();
-        panels.push((
-            "anomaly".into(),
-            reports
-                .iter()
-                .flat_map(|r| &r.anomaly)
-                .filter(|x| x.head == PAPER_HEAD)
-                .map(|x| x.accuracy)
-                .collect(),
-        ));
         let how = if aligned {
             "time-aligned"
         } else {
@@ -866,27 +1023,47 @@ pub fn run(a: DsWindowsArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
         super::plot::histograms(
             &a.out.join(file),
             &format!("per-DS test accuracy, {PAPER_HEAD}, {how}, seed {}", a.seed),
-            &panels,
+            &accuracy_panels(&a.shots, reports, aligned),
         )?;
     }
-    let report = Report {
-        store: a.store.clone(),
-        seed: a.seed,
-        shots: a.shots.clone(),
-        splits: a.splits,
-        percentile_keep: a.percentile_keep,
-        tasks: tasks.len(),
-        datasets: reports,
-        branch: branch_summary,
-        anomaly: anomaly_summary,
-        eas_head: PAPER_HEAD,
-        eas,
-        embedded_frames: cache.stats().computed,
-        wall_s: started.elapsed().as_secs_f64(),
-    };
-    write_json(&a.out.join("ds-windows.json"), &report)?;
-    println!("wrote {}", a.out.display());
     Ok(())
+}
+
+/// The histograms' panels: the paper head's per-DS branch-selection accuracy at each shot
+/// count (time-aligned or whole-window), then its per-DS anomaly-detection accuracy.
+fn accuracy_panels(
+    shots: &[usize],
+    reports: &[DatasetReport],
+    aligned: bool,
+) -> Vec<(String, Vec<f64>)> {
+    let mut panels: Vec<(String, Vec<f64>)> = shots
+        .iter()
+        .map(|&s| {
+            let v = reports
+                .iter()
+                .flat_map(|r| &r.branch)
+                .filter(|b| b.head == PAPER_HEAD && b.shots == s)
+                .map(|b| {
+                    if aligned {
+                        b.accuracy_aligned
+                    } else {
+                        b.accuracy_whole
+                    }
+                })
+                .collect();
+            (format!("branch, {s}/class"), v)
+        })
+        .collect();
+    panels.push((
+        "anomaly".into(),
+        reports
+            .iter()
+            .flat_map(|r| &r.anomaly)
+            .filter(|x| x.head == PAPER_HEAD)
+            .map(|x| x.accuracy)
+            .collect(),
+    ));
+    panels
 }
 
 fn mean(v: impl Iterator<Item = f64>) -> Option<f64> {

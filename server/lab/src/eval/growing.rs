@@ -299,79 +299,10 @@ fn evaluate(
 ) -> anyhow::Result<HeadResult> {
     let started = Instant::now();
     let k = states.len();
-    let predict: Predictor = match head {
-        Head::Switcher { config, aligned } => {
-            let mut labels: Vec<&str> = states
-                .iter()
-                .flat_map(|s| s.demo.images.iter().map(|_| s.name.as_str()))
-                .collect();
-            if let Some(seed) = shuffle_seed {
-                labels.shuffle(&mut rand::rngs::StdRng::seed_from_u64(seed));
-            }
-            let examples: Vec<Example<'_>> = states
-                .iter()
-                .flat_map(|s| s.demo.digests.iter().zip(&s.demo.embeddings).enumerate())
-                .zip(&labels)
-                .map(|((j, (d, e)), l)| Example::new(l, *d, e).at(j as u32))
-                .collect();
-            let clf = train(config, &examples).with_context(|| format!("training {name}"))?;
-            let index: BTreeMap<String, usize> = states
-                .iter()
-                .enumerate()
-                .map(|(i, s)| (s.name.clone(), i))
-                .collect();
-            let aligned = *aligned;
-            Box::new(move |f: &Frames, j: usize| {
-                let c = if aligned {
-                    clf.assess_at(&f.embeddings[j], j as u64)?.0
-                } else {
-                    clf.classify(&f.embeddings[j])?.0
-                };
-                Ok(index[&clf.labels()[c]])
-            })
-        }
-        Head::Keypoint => {
-            let per_class: Vec<Vec<&RgbImage>> = states
-                .iter()
-                .map(|s| s.demo.images.iter().collect())
-                .collect();
-            let clf = KeypointClassifier::train(KeypointConfig::default(), &per_class);
-            Box::new(move |f: &Frames, j: usize| Ok(clf.classify(&f.images[j]).0))
-        }
-        Head::Aegp(config) => {
-            let per_class: Vec<Vec<&RgbImage>> = states
-                .iter()
-                .map(|s| s.demo.images.iter().collect())
-                .collect();
-            let clf = AegpClassifier::train(*config, &per_class)
-                .with_context(|| format!("training {name}"))?;
-            Box::new(move |f: &Frames, j: usize| Ok(clf.classify(&f.images[j]).class))
-        }
-    };
+    let predict = predictor(name, head, states, shuffle_seed)?;
     let mut per_class = Vec::with_capacity(k);
     for (truth, s) in states.iter().enumerate() {
-        let mut r = ClassResult {
-            state: s.name.clone(),
-            correct_frames: 0,
-            frames: 0,
-            successful_executions: 0,
-            executions: s.executions.len(),
-            predicted: vec![0; k],
-        };
-        for exec in &s.executions {
-            let mut correct = 0;
-            for j in 0..exec.images.len() {
-                let class = predict(exec, j)?;
-                correct += usize::from(class == truth);
-                *r.predicted
-                    .get_mut(class)
-                    .context("a head answered a class it was not trained on")? += 1;
-            }
-            r.correct_frames += correct;
-            r.frames += exec.images.len();
-            r.successful_executions += usize::from(2 * correct > exec.images.len());
-        }
-        per_class.push(r);
+        per_class.push(score_class(&predict, truth, s, k)?);
     }
     let ratio = |n: usize, d: usize| if d == 0 { 0.0 } else { n as f64 / d as f64 };
     let sum = |f: fn(&ClassResult) -> usize| per_class.iter().map(f).sum::<usize>();
@@ -383,6 +314,105 @@ fn evaluate(
         per_class,
         train_ms: started.elapsed().as_secs_f64() * 1e3,
     })
+}
+
+/// Trains `head` on the demonstrations of `states` (a Switcher head's labels permuted with
+/// `shuffle_seed`, when given) and returns how it decides a test frame.
+fn predictor(
+    name: &str,
+    head: &Head,
+    states: &[&State],
+    shuffle_seed: Option<u64>,
+) -> anyhow::Result<Predictor> {
+    let demos = || -> Vec<Vec<&RgbImage>> {
+        states
+            .iter()
+            .map(|s| s.demo.images.iter().collect())
+            .collect()
+    };
+    Ok(match head {
+        Head::Switcher { config, aligned } => {
+            switcher_predictor(name, config, *aligned, states, shuffle_seed)?
+        }
+        Head::Keypoint => {
+            let clf = KeypointClassifier::train(KeypointConfig::default(), &demos());
+            Box::new(move |f: &Frames, j: usize| Ok(clf.classify(&f.images[j]).0))
+        }
+        Head::Aegp(config) => {
+            let clf = AegpClassifier::train(*config, &demos())
+                .with_context(|| format!("training {name}"))?;
+            Box::new(move |f: &Frames, j: usize| Ok(clf.classify(&f.images[j]).class))
+        }
+    })
+}
+
+/// A Switcher head trained on the demonstration frames of `states`, each at its position in
+/// the window; it decides whole-window, or time-aligned where `aligned`.
+fn switcher_predictor(
+    name: &str,
+    config: &SwitcherConfig,
+    aligned: bool,
+    states: &[&State],
+    shuffle_seed: Option<u64>,
+) -> anyhow::Result<Predictor> {
+    let mut labels: Vec<&str> = states
+        .iter()
+        .flat_map(|s| s.demo.images.iter().map(|_| s.name.as_str()))
+        .collect();
+    if let Some(seed) = shuffle_seed {
+        labels.shuffle(&mut rand::rngs::StdRng::seed_from_u64(seed));
+    }
+    let examples: Vec<Example<'_>> = states
+        .iter()
+        .flat_map(|s| s.demo.digests.iter().zip(&s.demo.embeddings).enumerate())
+        .zip(&labels)
+        .map(|((j, (d, e)), l)| Example::new(l, *d, e).at(j as u32))
+        .collect();
+    let clf = train(config, &examples).with_context(|| format!("training {name}"))?;
+    let index: BTreeMap<String, usize> = states
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.name.clone(), i))
+        .collect();
+    Ok(Box::new(move |f: &Frames, j: usize| {
+        let c = if aligned {
+            clf.assess_at(&f.embeddings[j], j as u64)?.0
+        } else {
+            clf.classify(&f.embeddings[j])?.0
+        };
+        Ok(index[&clf.labels()[c]])
+    }))
+}
+
+/// Decides every test frame of state `s` (class `truth` of `k`): its counts.
+fn score_class(
+    predict: &Predictor,
+    truth: usize,
+    s: &State,
+    k: usize,
+) -> anyhow::Result<ClassResult> {
+    let mut r = ClassResult {
+        state: s.name.clone(),
+        correct_frames: 0,
+        frames: 0,
+        successful_executions: 0,
+        executions: s.executions.len(),
+        predicted: vec![0; k],
+    };
+    for exec in &s.executions {
+        let mut correct = 0;
+        for j in 0..exec.images.len() {
+            let class = predict(exec, j)?;
+            correct += usize::from(class == truth);
+            *r.predicted
+                .get_mut(class)
+                .context("a head answered a class it was not trained on")? += 1;
+        }
+        r.correct_frames += correct;
+        r.frames += exec.images.len();
+        r.successful_executions += usize::from(2 * correct > exec.images.len());
+    }
+    Ok(r)
 }
 
 /// Runs the experiment.
@@ -399,20 +429,7 @@ pub fn run(a: GrowingArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
         "need 2 <= --min-classes <= --max-classes <= {}",
         all_states.len()
     );
-    let known = all_heads(a.seed, a.mil_epochs, a.aegp_epochs);
-    let heads: Vec<(String, Head)> = if a.heads.is_empty() {
-        known
-    } else {
-        a.heads
-            .iter()
-            .map(|h| {
-                known.iter().find(|(n, _)| n == h).cloned().ok_or_else(|| {
-                    let names: Vec<&str> = known.iter().map(|(n, _)| n.as_str()).collect();
-                    anyhow::anyhow!("unknown head '{h}'; known: {}", names.join(", "))
-                })
-            })
-            .collect::<anyhow::Result<_>>()?
-    };
+    let heads = selected_heads(&a)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
 
     let mut order = all_states;
@@ -431,7 +448,56 @@ pub fn run(a: GrowingArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
         order.len()
     );
     let recorded = record(&a, order, &test_variation)?;
+    let (states, cache) = embed_states(&a, host, recorded)?;
+    write_contact_sheet(&a, &states)?;
 
+    let ks: Vec<usize> = (a.min_classes..=a.max_classes).collect();
+    let results = evaluate_all(&a, &heads, &states, &ks)?;
+    let mut names: Vec<String> = heads.iter().map(|(n, _)| n.clone()).collect();
+    names.push(SHUFFLED.into());
+    print_table(&names, &ks, &results);
+    write_plot(&a, &names, &results)?;
+    let report = Report {
+        seed: a.seed,
+        executions: a.executions,
+        frames_per_window: a.frames,
+        mil_epochs: a.mil_epochs,
+        aegp_epochs: a.aegp_epochs,
+        test_variation,
+        order: order.iter().map(BoardState::name).collect(),
+        results,
+        embedded_frames: cache.stats().computed,
+        wall_s: started.elapsed().as_secs_f64(),
+    };
+    write_json(&a.out.join("growing-classes.json"), &report)?;
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+/// The heads `--heads` names, in its order (every head when it names none).
+fn selected_heads(a: &GrowingArgs) -> anyhow::Result<Vec<(String, Head)>> {
+    let known = all_heads(a.seed, a.mil_epochs, a.aegp_epochs);
+    if a.heads.is_empty() {
+        return Ok(known);
+    }
+    a.heads
+        .iter()
+        .map(|h| {
+            known.iter().find(|(n, _)| n == h).cloned().ok_or_else(|| {
+                let names: Vec<&str> = known.iter().map(|(n, _)| n.as_str()).collect();
+                anyhow::anyhow!("unknown head '{h}'; known: {}", names.join(", "))
+            })
+        })
+        .collect()
+}
+
+/// Embeds every recorded frame through the embedding cache (`--cache`, else
+/// OUT/embeddings): the states with their embedded frames, and the cache.
+fn embed_states(
+    a: &GrowingArgs,
+    host: &crate::Host<'_>,
+    recorded: Vec<Recorded>,
+) -> anyhow::Result<(Vec<State>, EmbeddingCache)> {
     let embedder = (host.load_embedder)(a.threads).context("loading the DINOv2 backbone")?;
     let cache_dir = a.cache.clone().unwrap_or_else(|| a.out.join("embeddings"));
     let total_frames = recorded.len() * (1 + a.executions) * a.frames;
@@ -460,6 +526,11 @@ pub fn run(a: GrowingArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
             executions,
         });
     }
+    Ok((states, cache))
+}
+
+/// `states.png`: each state's demonstration frame beside its first test execution's.
+fn write_contact_sheet(a: &GrowingArgs, states: &[State]) -> anyhow::Result<()> {
     let sheet: Vec<RgbImage> = states
         .iter()
         .flat_map(|s| [s.demo.images[0].clone(), s.executions[0].images[0].clone()])
@@ -467,13 +538,22 @@ pub fn run(a: GrowingArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
     contact_sheet(&sheet, 4)
         .save(a.out.join("states.png"))
         .context("writing states.png")?;
+    Ok(())
+}
 
-    let ks: Vec<usize> = (a.min_classes..=a.max_classes).collect();
+/// Every head, and the label-shuffled control, at every class count `ks` (the first k
+/// states), with a progress bar.
+fn evaluate_all(
+    a: &GrowingArgs,
+    heads: &[(String, Head)],
+    states: &[State],
+    ks: &[usize],
+) -> anyhow::Result<Vec<HeadResult>> {
     let pb = bar((ks.len() * (heads.len() + 1)) as u64, "evaluating");
     let mut results = Vec::new();
-    for &k in &ks {
+    for &k in ks {
         let subset: Vec<&State> = states[..k].iter().collect();
-        for (name, head) in &heads {
+        for (name, head) in heads {
             pb.set_message(format!("{name} k={k}"));
             results.push(evaluate(name, head, &subset, None)?);
             pb.inc(1);
@@ -485,10 +565,12 @@ pub fn run(a: GrowingArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
         pb.inc(1);
     }
     pb.finish_and_clear();
+    Ok(results)
+}
 
-    let mut names: Vec<String> = heads.iter().map(|(n, _)| n.clone()).collect();
-    names.push(SHUFFLED.into());
-    print_table(&names, &ks, &results);
+/// `growing-classes.png`: per head, the % of test frames decided right against the class
+/// count.
+fn write_plot(a: &GrowingArgs, names: &[String], results: &[HeadResult]) -> anyhow::Result<()> {
     let series: Vec<(String, Vec<(u32, f64)>)> = names
         .iter()
         .map(|n| {
@@ -514,22 +596,7 @@ pub fn run(a: GrowingArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
         "competing classes",
         "test frames decided correctly (%)",
         &series,
-    )?;
-    let report = Report {
-        seed: a.seed,
-        executions: a.executions,
-        frames_per_window: a.frames,
-        mil_epochs: a.mil_epochs,
-        aegp_epochs: a.aegp_epochs,
-        test_variation,
-        order: order.iter().map(BoardState::name).collect(),
-        results,
-        embedded_frames: cache.stats().computed,
-        wall_s: started.elapsed().as_secs_f64(),
-    };
-    write_json(&a.out.join("growing-classes.json"), &report)?;
-    println!("wrote {}", a.out.display());
-    Ok(())
+    )
 }
 
 /// The paper's table: one row per head, one column per class count, % of test frames.

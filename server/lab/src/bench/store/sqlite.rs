@@ -129,38 +129,9 @@ impl Conn for SqliteConn {
             .prepare_cached("SELECT MAX(version) FROM events WHERE stream = ?1")?
             .query_row([stream], |r| r.get(0))?;
         let actual = actual.map(|v| v as u64);
-
-        // Idempotent retry: the first id already stored means the whole append must be.
-        let mut lookup =
-            tx.prepare_cached("SELECT position, stream, version FROM events WHERE id = ?1")?;
-        let first: Option<(i64, String, i64)> = lookup
-            .query_row([&events[0].id], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
-            .optional()?;
-        if let Some((first_pos, first_stream, first_version)) = first {
-            for (i, e) in events.iter().enumerate() {
-                let at: Option<(i64, String)> = lookup
-                    .query_row([&e.id], |r| Ok((r.get(0)?, r.get(1)?)))
-                    .optional()?;
-                anyhow::ensure!(
-                    at == Some((first_pos + i as i64, first_stream.clone()))
-                        && first_stream == stream,
-                    "event id '{}' was already appended elsewhere",
-                    e.id
-                );
-            }
-            let count = events.len() as u64;
-            return Ok(AppendResult {
-                first_position: first_pos as u64,
-                last_version: first_version as u64 + count - 1,
-                count,
-            });
+        if let Some(done) = earlier_append(&tx, stream, &events)? {
+            return Ok(done);
         }
-        for e in &events[1..] {
-            let at: Option<i64> = lookup.query_row([&e.id], |r| r.get(0)).optional()?;
-            anyhow::ensure!(at.is_none(), "event id '{}' was already appended", e.id);
-        }
-        drop(lookup);
-
         let ok = match expected {
             ExpectedVersion::Any => true,
             ExpectedVersion::NoStream => actual.is_none(),
@@ -170,54 +141,14 @@ impl Conn for SqliteConn {
             ok,
             "stream '{stream}' is at version {actual:?}, the append expected {expected:?}"
         );
-        {
-            let mut has = tx.prepare_cached("SELECT 1 FROM blobs WHERE digest = ?1")?;
-            for e in &events {
-                for d in &e.blob_refs {
-                    anyhow::ensure!(
-                        has.exists([&d.0[..]])?,
-                        "event '{}' references blob {d} that is not stored",
-                        e.id
-                    );
-                }
-            }
-        }
-        let last: Option<(i64, i64)> = tx
-            .prepare_cached(
-                "SELECT position, recorded_at_us FROM events ORDER BY position DESC LIMIT 1",
-            )?
-            .query_row([], |r| Ok((r.get(0)?, r.get(1)?)))
-            .optional()?;
-        let (next, floor) = last.map_or((0, 0), |(p, t)| (p + 1, t));
-        let stamp = now_us().max(floor);
-        let first_version = actual.map_or(0, |v| v + 1);
-        {
-            let mut insert = tx.prepare_cached(
-                "INSERT INTO events (position, stream, version, id, type, schema_version,
-                     recorded_at_us, actor, correlation_id, payload, blob_refs)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
-            )?;
-            for (i, e) in events.iter().enumerate() {
-                insert.execute(params![
-                    next + i as i64,
-                    stream,
-                    (first_version + i as u64) as i64,
-                    e.id,
-                    e.event_type,
-                    e.schema_version,
-                    stamp,
-                    e.actor,
-                    e.correlation_id,
-                    e.payload,
-                    refs_bytes(&e.blob_refs),
-                ])?;
-            }
-        }
+        check_blob_refs(&tx, &events)?;
+        let at = Placement::after_last(&tx, actual)?;
+        insert(&tx, stream, &at, &events)?;
         tx.commit()?;
         let count = events.len() as u64;
         Ok(AppendResult {
-            first_position: next as u64,
-            last_version: first_version + count - 1,
+            first_position: at.next as u64,
+            last_version: at.first_version + count - 1,
             count,
         })
     }
@@ -277,4 +208,114 @@ impl Conn for SqliteConn {
         }
         Ok(bytes)
     }
+}
+
+/// Idempotent retry: the first id already stored means the whole append must be, in order
+/// and on `stream`; then the append's result as it was. Otherwise none of the ids may be
+/// stored.
+fn earlier_append(
+    conn: &Connection,
+    stream: &str,
+    events: &[NewEvent],
+) -> anyhow::Result<Option<AppendResult>> {
+    let mut lookup =
+        conn.prepare_cached("SELECT position, stream, version FROM events WHERE id = ?1")?;
+    let first: Option<(i64, String, i64)> = lookup
+        .query_row([&events[0].id], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
+        .optional()?;
+    if let Some((first_pos, first_stream, first_version)) = first {
+        for (i, e) in events.iter().enumerate() {
+            let at: Option<(i64, String)> = lookup
+                .query_row([&e.id], |r| Ok((r.get(0)?, r.get(1)?)))
+                .optional()?;
+            anyhow::ensure!(
+                at == Some((first_pos + i as i64, first_stream.clone())) && first_stream == stream,
+                "event id '{}' was already appended elsewhere",
+                e.id
+            );
+        }
+        let count = events.len() as u64;
+        return Ok(Some(AppendResult {
+            first_position: first_pos as u64,
+            last_version: first_version as u64 + count - 1,
+            count,
+        }));
+    }
+    for e in &events[1..] {
+        let at: Option<i64> = lookup.query_row([&e.id], |r| r.get(0)).optional()?;
+        anyhow::ensure!(at.is_none(), "event id '{}' was already appended", e.id);
+    }
+    Ok(None)
+}
+
+/// Fails unless every blob the events reference is stored.
+fn check_blob_refs(conn: &Connection, events: &[NewEvent]) -> anyhow::Result<()> {
+    let mut has = conn.prepare_cached("SELECT 1 FROM blobs WHERE digest = ?1")?;
+    for e in events {
+        for d in &e.blob_refs {
+            anyhow::ensure!(
+                has.exists([&d.0[..]])?,
+                "event '{}' references blob {d} that is not stored",
+                e.id
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Where an append's events go: the next global position, the stream's next version and
+/// the timestamp they all get.
+struct Placement {
+    next: i64,
+    first_version: u64,
+    stamp: i64,
+}
+
+impl Placement {
+    /// After the log's last event (its timestamp the floor of this one) and the stream's
+    /// version `actual`.
+    fn after_last(conn: &Connection, actual: Option<u64>) -> anyhow::Result<Self> {
+        let last: Option<(i64, i64)> = conn
+            .prepare_cached(
+                "SELECT position, recorded_at_us FROM events ORDER BY position DESC LIMIT 1",
+            )?
+            .query_row([], |r| Ok((r.get(0)?, r.get(1)?)))
+            .optional()?;
+        let (next, floor) = last.map_or((0, 0), |(p, t)| (p + 1, t));
+        Ok(Placement {
+            next,
+            first_version: actual.map_or(0, |v| v + 1),
+            stamp: now_us().max(floor),
+        })
+    }
+}
+
+/// Inserts the events of `stream` at `at`.
+fn insert(
+    conn: &Connection,
+    stream: &str,
+    at: &Placement,
+    events: &[NewEvent],
+) -> anyhow::Result<()> {
+    let mut insert = conn.prepare_cached(
+        "INSERT INTO events (position, stream, version, id, type, schema_version,
+             recorded_at_us, actor, correlation_id, payload, blob_refs)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
+    )?;
+    for (i, e) in events.iter().enumerate() {
+        insert.execute(params![
+            at.next + i as i64,
+            stream,
+            (at.first_version + i as u64) as i64,
+            e.id,
+            e.event_type,
+            e.schema_version,
+            at.stamp,
+            e.actor,
+            e.correlation_id,
+            e.payload,
+            refs_bytes(&e.blob_refs),
+        ])?;
+    }
+    Ok(())
 }
