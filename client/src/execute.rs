@@ -299,8 +299,11 @@ impl Executor {
         robot: &mut R,
         max_steps: usize,
     ) -> Result<ExecutionReport, ClientError> {
-        let mut stream = self.start(open.clone()).await?;
-        let mut report = ExecutionReport::default();
+        let mut s = Session {
+            stream: self.start(open.clone()).await?,
+            open: &open,
+            report: ExecutionReport::default(),
+        };
         let robot_err = |e: R::Error| ClientError::Robot(Box::new(e));
         let mut finished = false;
         let mut seq = 0u64;
@@ -310,86 +313,153 @@ impl Executor {
                 tokio::time::sleep_until(next_tick).await;
                 next_tick += period;
             }
-            let s = robot.sense().map_err(robot_err)?;
+            let sensed = robot.sense().map_err(robot_err)?;
             let sent = std::time::Instant::now();
-            let obs = Observation {
-                seq,
-                frame: s.frame,
-                position: s.position.to_vec(),
-                orientation: s.orientation.to_vec(),
-                gripper: s.gripper,
-            };
-            let d = match Self::exchange(&mut stream, obs).await? {
-                Reply::Directive(d) => *d,
+            let step = match Self::exchange(&mut s.stream, observation(seq, sensed)).await? {
+                Reply::Directive(d) => self.directed(&mut s, *d, seq, sent).await?,
                 Reply::Ended => break,
-                Reply::Dropped(status) => {
-                    tracing::warn!(session = open.session, seq, %status, "connection dropped; resuming the session");
-                    let (resumed, d) = self.resume(&open).await?;
-                    stream = resumed;
-                    report.resumed += 1;
-                    // The server has every observation up to `next_seq`; go on from there.
-                    let mut d = d;
-                    if !d.anomaly.is_empty() {
-                        // It still waits on a teacher.
-                        match self.await_answer(&mut stream, &open, &mut report).await? {
-                            Some(answered) => d = answered,
-                            None => {
-                                finished = report.answer == Some(Answer::Branch);
-                                break;
-                            }
-                        }
-                    }
-                    seq = d.next_seq;
-                    track(robot, &d).map_err(robot_err)?;
-                    continue;
-                }
+                Reply::Dropped(status) => self.resume_dropped(&mut s, &status, seq).await?,
             };
-            seq += 1;
-            report.steps += 1;
-            report.round_trip_us.push(sent.elapsed().as_micros() as u64);
-            report.graph_version = d.graph_version;
-            let left = std::mem::replace(&mut report.final_part, d.active_part.clone());
-            let decision = d.decision.clone().unwrap_or_default();
-            report.decision_us.push(decision.latency_us);
-            if decision.kind == DecisionKind::Switch as i32 && !decision.to_part.is_empty() {
-                report.switches.push((d.t, left, decision.to_part.clone()));
-            }
-            if !d.anomaly.is_empty() {
-                report.anomaly = Some((
-                    d.anomaly.clone(),
-                    d.t,
-                    d.active_part.clone(),
-                    decision.anomaly_score,
-                    decision.threshold,
-                ));
-                match self.await_answer(&mut stream, &open, &mut report).await? {
-                    Some(d) => {
-                        seq = d.next_seq;
-                        track(robot, &d).map_err(robot_err)?;
-                        continue;
-                    }
-                    None => {
-                        finished = report.answer == Some(Answer::Branch);
-                        break;
-                    }
+            match step {
+                Step::Track {
+                    seq: next,
+                    directive,
+                } => {
+                    seq = next;
+                    track(robot, &directive).map_err(robot_err)?;
+                }
+                Step::Stop { finished: ended } => {
+                    finished = ended;
+                    break;
                 }
             }
-            if d.done {
-                report.done = true;
-                finished = true;
-                break;
-            }
-            track(robot, &d).map_err(robot_err)?;
         }
-        // Closing our side ends the session; the server answers with where the rollout went.
+        s.close(finished).await
+    }
+
+    /// The server's directive for observation `seq` (sent at `sent`), recorded in the
+    /// report: its reference to track next, else (done, or an anomaly no one lets the robot
+    /// go on from) the end of the session.
+    async fn directed(
+        &mut self,
+        s: &mut Session<'_>,
+        d: Directive,
+        seq: u64,
+        sent: std::time::Instant,
+    ) -> Result<Step, ClientError> {
+        let report = &mut s.report;
+        report.steps += 1;
+        report.round_trip_us.push(sent.elapsed().as_micros() as u64);
+        report.graph_version = d.graph_version;
+        let left = std::mem::replace(&mut report.final_part, d.active_part.clone());
+        let decision = d.decision.clone().unwrap_or_default();
+        report.decision_us.push(decision.latency_us);
+        if decision.kind == DecisionKind::Switch as i32 && !decision.to_part.is_empty() {
+            report.switches.push((d.t, left, decision.to_part.clone()));
+        }
+        if !d.anomaly.is_empty() {
+            report.anomaly = Some((
+                d.anomaly.clone(),
+                d.t,
+                d.active_part.clone(),
+                decision.anomaly_score,
+                decision.threshold,
+            ));
+            return self.answered(s).await;
+        }
+        if d.done {
+            report.done = true;
+            return Ok(Step::Stop { finished: true });
+        }
+        Ok(Step::Track {
+            seq: seq + 1,
+            directive: Box::new(d),
+        })
+    }
+
+    /// Resumes the session after its connection dropped (at observation `seq`): the server
+    /// has every observation up to its `next_seq`, and the robot goes on from there (once a
+    /// teacher has answered, if the session still waits on one).
+    async fn resume_dropped(
+        &mut self,
+        s: &mut Session<'_>,
+        status: &Status,
+        seq: u64,
+    ) -> Result<Step, ClientError> {
+        tracing::warn!(session = s.open.session, seq, %status, "connection dropped; resuming the session");
+        let (resumed, d) = self.resume(s.open).await?;
+        s.stream = resumed;
+        s.report.resumed += 1;
+        if !d.anomaly.is_empty() {
+            // It still waits on a teacher.
+            return self.answered(s).await;
+        }
+        Ok(Step::Track {
+            seq: d.next_seq,
+            directive: Box::new(d),
+        })
+    }
+
+    /// Holds for a teacher's answer: the answer's directive to track, or the end of the
+    /// session (finished as it should when the teacher branched).
+    async fn answered(&mut self, s: &mut Session<'_>) -> Result<Step, ClientError> {
+        match self
+            .await_answer(&mut s.stream, s.open, &mut s.report)
+            .await?
+        {
+            Some(d) => Ok(Step::Track {
+                seq: d.next_seq,
+                directive: Box::new(d),
+            }),
+            None => Ok(Step::Stop {
+                finished: s.report.answer == Some(Answer::Branch),
+            }),
+        }
+    }
+}
+
+/// One session under way: its stream, how it was opened, and what happened so far.
+struct Session<'o> {
+    stream: Stream,
+    open: &'o ExecuteOpen,
+    report: ExecutionReport,
+}
+
+impl Session<'_> {
+    /// Closes our side, which ends the session; the server answers with where the rollout
+    /// went (and, where the session `finished` as it should, whether the task is done).
+    async fn close(self, finished: bool) -> Result<ExecutionReport, ClientError> {
+        let Session {
+            stream, mut report, ..
+        } = self;
         drop(stream.tx);
-        while let Some(d) = stream.directives.message().await? {
+        let mut directives = stream.directives;
+        while let Some(d) = directives.message().await? {
             if !d.rollout.is_empty() || d.active_part.is_empty() {
                 report.rollout = d.rollout;
                 report.done |= finished && d.done;
             }
         }
         Ok(report)
+    }
+}
+
+/// What one exchange of a session came to.
+enum Step {
+    /// Track `directive`, then send observation `seq`.
+    Track { seq: u64, directive: Box<Directive> },
+    /// The session is over; `finished`: it ended as it should (done, or a teacher branched).
+    Stop { finished: bool },
+}
+
+/// Observation `seq`: what the robot sensed.
+fn observation(seq: u64, s: Sensed) -> Observation {
+    Observation {
+        seq,
+        frame: s.frame,
+        position: s.position.to_vec(),
+        orientation: s.orientation.to_vec(),
+        gripper: s.gripper,
     }
 }
 

@@ -363,12 +363,26 @@ fn assets_xml(a: &Appearance) -> String {
     )
 }
 
+/// The board's world: the key light, floor, table, board and overview camera, the slots
+/// and the measurement point, the door, peg, probe, bowl and post, and the distractors.
 fn world_xml(a: &Appearance) -> String {
     let mut w = String::new();
+    write_board(&mut w, a);
+    write_door(&mut w, a);
+    write_peg_and_probe(&mut w, a);
+    write_bowl(&mut w, a);
+    write_post(&mut w);
+    write_distractors(&mut w, a);
+    w.push('\n');
+    w
+}
+
+/// The key light, floor, table, board and overview camera, the two slots' rings and the
+/// measurement point.
+fn write_board(w: &mut String, a: &Appearance) {
+    let (mx, my) = (MEASURE_POINT[0], MEASURE_POINT[1]);
     let d = a.light_dir;
     let top = BOARD_TOP;
-    let (mx, my) = (MEASURE_POINT[0], MEASURE_POINT[1]);
-    let [dx, dy, dz] = DOOR_HALF;
     // The key light casts no shadow: on Mesa's llvmpipe a shadow pass made each 224×224 frame
     // about 6× slower (≈14 ms without, 80–120 ms with, on this project's 2-core machines).
     // `write!` into a String cannot fail.
@@ -401,6 +415,13 @@ fn world_xml(a: &Appearance) -> String {
         "\n<geom name=\"measure_point\" type=\"cylinder\" pos=\"{mx:.4} {my:.4} {:.4}\" size=\"0.014 0.001\" rgba=\"0.85 0.08 0.08 1\"/>",
         top + 0.001
     );
+}
+
+/// The door over the measurement point, on its hinge.
+fn write_door(w: &mut String, a: &Appearance) {
+    let top = BOARD_TOP;
+    let (mx, my) = (MEASURE_POINT[0], MEASURE_POINT[1]);
+    let [dx, dy, dz] = DOOR_HALF;
     // The door: a lid over the point on a vertical hinge at its far-left corner; opening
     // swings it away from the robot (+x), off the point. Damping and friction keep it where
     // it was pushed.
@@ -419,7 +440,12 @@ fn world_xml(a: &Appearance) -> String {
         rgb(a.door_rgb),
         dz + 0.002
     );
-    // Peg and probe: free bodies, placed by the variation (parked under the table if absent).
+}
+
+/// The peg (at `l_A`) and the probe (at `l_B`) as free bodies, placed by the variation
+/// (parked under the table if absent).
+fn write_peg_and_probe(w: &mut String, a: &Appearance) {
+    let top = BOARD_TOP;
     let [px, py, pz] = PEG_HALF;
     let _ = write!(
         w,
@@ -447,7 +473,10 @@ fn world_xml(a: &Appearance) -> String {
         rgb(a.probe_rgb),
         -qz + 0.005
     );
-    // The bowl: a floor disk and a ring of wall segments.
+}
+
+/// The bowl: a floor disk and a ring of wall segments.
+fn write_bowl(w: &mut String, a: &Appearance) {
     let _ = write!(
         w,
         "\n<body name=\"bowl\" pos=\"{:.4} {:.4} 0\">\n  <geom name=\"bowl_floor\" type=\"cylinder\" pos=\"0 0 0.003\" size=\"{:.4} 0.003\" rgba=\"{}\"/>",
@@ -472,6 +501,11 @@ fn world_xml(a: &Appearance) -> String {
         );
     }
     w.push_str("\n</body>");
+}
+
+/// The post to wrap the cable around.
+fn write_post(w: &mut String) {
+    let top = BOARD_TOP;
     let _ = write!(
         w,
         "\n<geom name=\"post\" type=\"cylinder\" pos=\"{:.4} {:.4} {:.4}\" size=\"{POST_RADIUS} {:.4}\" rgba=\"0.2 0.6 0.3 1\"/>",
@@ -480,6 +514,11 @@ fn world_xml(a: &Appearance) -> String {
         top + POST_HEIGHT / 2.0,
         POST_HEIGHT / 2.0
     );
+}
+
+/// The distractor objects, on the board or on the table.
+fn write_distractors(w: &mut String, a: &Appearance) {
+    let top = BOARD_TOP;
     for (i, dis) in a.distractors.iter().enumerate() {
         let on_board = (0.34..0.66).contains(&dis.xy[0]) && (-0.24..0.24).contains(&dis.xy[1]);
         let base = if on_board { top } else { 0.0 };
@@ -501,8 +540,6 @@ fn world_xml(a: &Appearance) -> String {
             dis.rgba[2]
         );
     }
-    w.push('\n');
-    w
 }
 
 /// Solver options of a scene with the cable: with ~110 degrees of freedom in one chain, dense

@@ -95,6 +95,107 @@ fn id_of(
         })
 }
 
+/// Finds the scene's elements in its model by name.
+struct Lookup<'m> {
+    model: &'m MjModel,
+}
+
+impl Lookup<'_> {
+    fn body(&self, n: &str) -> Result<usize, SimError> {
+        id_of(self.model, MjtObjBase::mjOBJ_BODY, "body", n)
+    }
+
+    fn joint(&self, n: &str) -> Result<usize, SimError> {
+        id_of(self.model, MjtObjBase::mjOBJ_JOINT, "joint", n)
+    }
+
+    fn actuator(&self, n: &str) -> Result<usize, SimError> {
+        id_of(self.model, MjtObjBase::mjOBJ_ACTUATOR, "actuator", n)
+    }
+
+    fn geom(&self, n: &str) -> Result<usize, SimError> {
+        id_of(self.model, MjtObjBase::mjOBJ_GEOM, "geom", n)
+    }
+
+    fn camera(&self, n: &str) -> Result<usize, SimError> {
+        id_of(self.model, MjtObjBase::mjOBJ_CAMERA, "camera", n)
+    }
+
+    /// Joint `j`'s first qpos address.
+    fn qadr(&self, j: usize) -> usize {
+        self.model.jnt_qposadr()[j] as usize
+    }
+
+    /// Joint `j`'s first dof address.
+    fn dadr(&self, j: usize) -> usize {
+        self.model.jnt_dofadr()[j] as usize
+    }
+
+    /// The arm's IK controller (its seven joints and the TCP site), and its seven actuators.
+    fn arm(&self) -> Result<(IkController, [usize; 7]), SimError> {
+        let mut arm_joints = [0; 7];
+        let mut arm_actuators = [0; 7];
+        for i in 0..7 {
+            arm_joints[i] = self.joint(&format!("fr3_joint{}", i + 1))?;
+            arm_actuators[i] = self.actuator(&format!("fr3_joint{}", i + 1))?;
+        }
+        let ik = IkController {
+            qpos_adr: arm_joints.map(|j| self.qadr(j)),
+            dof_adr: arm_joints.map(|j| self.dadr(j)),
+            ranges: arm_joints.map(|j| self.model.jnt_range()[j]),
+            tcp_site: id_of(self.model, MjtObjBase::mjOBJ_SITE, "site", "tcp")?,
+            nv: self.model.ffi().nv as usize,
+        };
+        Ok((ik, arm_actuators))
+    }
+
+    /// The cable's links, their joints and its plug.
+    fn cable(&self) -> Result<CableIds, SimError> {
+        let joints = (0..CABLE_LINKS)
+            .map(|i| self.joint(&format!("cable{i}")))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(CableIds {
+            links: (0..CABLE_LINKS)
+                .map(|i| self.body(&format!("cable{i}")))
+                .collect::<Result<_, _>>()?,
+            qpos: joints.iter().map(|&j| self.qadr(j)).collect(),
+            dofs: joints.iter().map(|&j| self.dadr(j)).collect(),
+            plug: self.geom("cable_plug")?,
+            plug_qpos: self.qadr(self.joint("cable_plug")?),
+            plug_dof: self.dadr(self.joint("cable_plug")?),
+        })
+    }
+
+    /// The board objects' and the gripper's indices, with the arm's actuators and the
+    /// cable's indices found before.
+    fn ids(&self, arm_actuators: [usize; 7], cable: Option<CableIds>) -> Result<Ids, SimError> {
+        let (peg_j, probe_j, door_j) = (
+            self.joint("peg_free")?,
+            self.joint("probe_free")?,
+            self.joint("door_hinge")?,
+        );
+        Ok(Ids {
+            peg_body: self.body("peg")?,
+            probe_body: self.body("probe")?,
+            peg_qpos: self.qadr(peg_j),
+            peg_dof: self.dadr(peg_j),
+            probe_qpos: self.qadr(probe_j),
+            probe_dof: self.dadr(probe_j),
+            door_qpos: self.qadr(door_j),
+            door_dof: self.dadr(door_j),
+            probe_tip: self.geom("probe_tip")? as i32,
+            measure_point: self.geom("measure_point")? as i32,
+            arm_actuators,
+            gripper_actuator: self.actuator("hand")?,
+            finger_qpos: [
+                self.qadr(self.joint("finger_joint1")?),
+                self.qadr(self.joint("finger_joint2")?),
+            ],
+            cable,
+        })
+    }
+}
+
 impl Sim {
     /// Builds the scene of `config` (MJCF generated from it), places the board objects as
     /// its board state says and the robot at home, and opens the offscreen renderers.
@@ -103,69 +204,14 @@ impl Sim {
         let xml = scene::scene_xml(config)?;
         let model =
             MjModel::from_xml_string(&xml).map_err(|e| SimError::Model(format!("{e}: {e:?}")))?;
-        let body = |n: &str| id_of(&model, MjtObjBase::mjOBJ_BODY, "body", n);
-        let joint = |n: &str| id_of(&model, MjtObjBase::mjOBJ_JOINT, "joint", n);
-        let actuator = |n: &str| id_of(&model, MjtObjBase::mjOBJ_ACTUATOR, "actuator", n);
-        let geom = |n: &str| id_of(&model, MjtObjBase::mjOBJ_GEOM, "geom", n);
-        let qadr = |j: usize| model.jnt_qposadr()[j] as usize;
-        let dadr = |j: usize| model.jnt_dofadr()[j] as usize;
-        let mut arm_joints = [0; 7];
-        let mut arm_actuators = [0; 7];
-        for i in 0..7 {
-            arm_joints[i] = joint(&format!("fr3_joint{}", i + 1))?;
-            arm_actuators[i] = actuator(&format!("fr3_joint{}", i + 1))?;
-        }
-        let ik = IkController {
-            qpos_adr: arm_joints.map(qadr),
-            dof_adr: arm_joints.map(dadr),
-            ranges: arm_joints.map(|j| model.jnt_range()[j]),
-            tcp_site: id_of(&model, MjtObjBase::mjOBJ_SITE, "site", "tcp")?,
-            nv: model.ffi().nv as usize,
-        };
+        let look = Lookup { model: &model };
+        let (ik, arm_actuators) = look.arm()?;
         let cable = match config.cable {
             None => None,
-            Some(_) => {
-                let joints = (0..CABLE_LINKS)
-                    .map(|i| joint(&format!("cable{i}")))
-                    .collect::<Result<Vec<_>, _>>()?;
-                Some(CableIds {
-                    links: (0..CABLE_LINKS)
-                        .map(|i| body(&format!("cable{i}")))
-                        .collect::<Result<_, _>>()?,
-                    qpos: joints.iter().map(|&j| qadr(j)).collect(),
-                    dofs: joints.iter().map(|&j| dadr(j)).collect(),
-                    plug: geom("cable_plug")?,
-                    plug_qpos: qadr(joint("cable_plug")?),
-                    plug_dof: dadr(joint("cable_plug")?),
-                })
-            }
+            Some(_) => Some(look.cable()?),
         };
-        let (peg_j, probe_j, door_j) = (
-            joint("peg_free")?,
-            joint("probe_free")?,
-            joint("door_hinge")?,
-        );
-        let ids = Ids {
-            peg_body: body("peg")?,
-            probe_body: body("probe")?,
-            peg_qpos: qadr(peg_j),
-            peg_dof: dadr(peg_j),
-            probe_qpos: qadr(probe_j),
-            probe_dof: dadr(probe_j),
-            door_qpos: qadr(door_j),
-            door_dof: dadr(door_j),
-            probe_tip: geom("probe_tip")? as i32,
-            measure_point: geom("measure_point")? as i32,
-            arm_actuators,
-            gripper_actuator: actuator("hand")?,
-            finger_qpos: [qadr(joint("finger_joint1")?), qadr(joint("finger_joint2")?)],
-            cable,
-        };
-        let cameras = Cameras::new(
-            &model,
-            id_of(&model, MjtObjBase::mjOBJ_CAMERA, "camera", "eye")?,
-            id_of(&model, MjtObjBase::mjOBJ_CAMERA, "camera", "overview")?,
-        )?;
+        let ids = look.ids(arm_actuators, cable)?;
+        let cameras = Cameras::new(&model, look.camera("eye")?, look.camera("overview")?)?;
         let mut data = MjData::new(Box::new(model));
         let q = data.qpos_mut();
         for (i, &adr) in ik.qpos_adr.iter().enumerate() {
