@@ -212,6 +212,8 @@ impl Outcome {
     }
 }
 
+/// Runs the demo: every lesson picked against a server, then the sessions' MCAPs, the
+/// pictures, the table of runs, the checks and `summary.json`; fails when a check does.
 pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     let started = Instant::now();
     std::fs::create_dir_all(a.out.join("sessions"))
@@ -238,78 +240,16 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     sim.render_overview()?.save(a.out.join("overview.png"))?;
 
     println!("\nSee & Switch demo (seed {})", a.seed);
-    println!(
-        "{:<28} {:>6} {:>8} {:>12} {:>11} {:>11}  switches / anomaly",
-        "run", "steps", "success", "final part", "decide p50", "decide p99"
-    );
-    let mut json_runs = Vec::new();
-    let mut ok = true;
-    for o in &outcomes {
-        for r in &o.runs {
-            let (p50, p99) = percentiles(&r.report.decision_us);
-            let answer = match r.report.answer {
-                Some(Answer::Approve) => format!("approved (Refine) by {}", r.report.answered_by),
-                Some(Answer::Dismiss) => format!("dismissed by {}", r.report.answered_by),
-                Some(Answer::Branch) => format!("branched by {}", r.report.answered_by),
-                None => "unanswered".into(),
-            };
-            let anomaly = r.report.anomaly.as_ref().map(|(id, t, part, s, th)| {
-                format!(
-                    "anomaly {id} at t={t} on {part}: score {s:.3} < threshold {th:.3}, {answer}"
-                )
-            });
-            let switches: Vec<String> = r
-                .report
-                .switches
-                .iter()
-                .map(|(t, f, to)| format!("t={t}: {f} → {to}"))
-                .collect();
-            println!(
-                "{:<28} {:>6} {:>8} {:>12} {:>9}ms {:>9}ms  {} {}",
-                r.name,
-                r.report.steps,
-                r.success,
-                r.report.final_part,
-                p50 / 1000,
-                p99 / 1000,
-                switches.join(", "),
-                anomaly.clone().unwrap_or_default()
-            );
-            json_runs.push(serde_json::json!({
-                "task": o.lesson, "run": r.name, "steps": r.report.steps, "success": r.success,
-                "done": r.report.done, "final_part": r.report.final_part, "switches": switches,
-                "anomaly": anomaly, "decision_us_p50": p50, "decision_us_p99": p99,
-                "rollout": r.report.rollout, "graph_version": r.report.graph_version,
-                "mcap": format!("sessions/{}.mcap", r.name),
-            }));
-        }
-        println!(
-            "{}: recovery demonstration succeeded: {}; Switcher retrained in {} ms",
-            o.lesson, o.recovery_ok, o.retrain_ms
-        );
-    }
-    let mut json_checks = Vec::new();
-    for (what, good) in outcomes.iter().flat_map(Outcome::checks) {
-        println!("  [{}] {what}", if good { "ok" } else { "FAILED" });
-        json_checks.push(serde_json::json!({"check": what, "ok": good}));
-        ok &= good;
-    }
-    let mut artefacts = vec![
-        "summary.json".to_string(),
-        "eye-in-hand.png".into(),
-        "overview.png".into(),
-    ];
-    artefacts.extend(exported);
-    let json = serde_json::json!({
-        "seed": a.seed, "runs": json_runs, "checks": json_checks,
-        "retrain_ms": outcomes.iter().map(|o| (o.lesson, o.retrain_ms)).collect::<std::collections::BTreeMap<_, _>>(),
-        "ok": ok, "elapsed_s": started.elapsed().as_secs_f64(),
-        "store": store_dir, "server": a.server, "artefacts": artefacts,
-    });
-    std::fs::write(
-        a.out.join("summary.json"),
-        serde_json::to_string_pretty(&json)?,
-    )?;
+    let runs = print_runs(&outcomes);
+    let (checks, ok) = print_checks(&outcomes);
+    let summary = Summary {
+        runs,
+        checks,
+        ok,
+        store: store_dir,
+        exported,
+    };
+    write_summary(&a, &outcomes, summary, started)?;
     println!(
         "artefacts in {} ({:.0} s)",
         a.out.display(),
@@ -318,6 +258,115 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     if !ok {
         bail!("the demo did not show what it should (see the [FAILED] lines above)");
     }
+    Ok(())
+}
+
+/// Prints the table of every lesson's runs, each lesson's recovery and retraining time
+/// under them; the runs as `summary.json` records them.
+fn print_runs(outcomes: &[Outcome]) -> Vec<serde_json::Value> {
+    println!(
+        "{:<28} {:>6} {:>8} {:>12} {:>11} {:>11}  switches / anomaly",
+        "run", "steps", "success", "final part", "decide p50", "decide p99"
+    );
+    let mut json_runs = Vec::new();
+    for o in outcomes {
+        for r in &o.runs {
+            json_runs.push(print_run(o.lesson, r));
+        }
+        println!(
+            "{}: recovery demonstration succeeded: {}; Switcher retrained in {} ms",
+            o.lesson, o.recovery_ok, o.retrain_ms
+        );
+    }
+    json_runs
+}
+
+/// Prints one run of `lesson` as a row of the table; the run as `summary.json` records it.
+fn print_run(lesson: &str, r: &Run) -> serde_json::Value {
+    let (p50, p99) = percentiles(&r.report.decision_us);
+    let answer = match r.report.answer {
+        Some(Answer::Approve) => format!("approved (Refine) by {}", r.report.answered_by),
+        Some(Answer::Dismiss) => format!("dismissed by {}", r.report.answered_by),
+        Some(Answer::Branch) => format!("branched by {}", r.report.answered_by),
+        None => "unanswered".into(),
+    };
+    let anomaly = r.report.anomaly.as_ref().map(|(id, t, part, s, th)| {
+        format!("anomaly {id} at t={t} on {part}: score {s:.3} < threshold {th:.3}, {answer}")
+    });
+    let switches: Vec<String> = r
+        .report
+        .switches
+        .iter()
+        .map(|(t, f, to)| format!("t={t}: {f} → {to}"))
+        .collect();
+    println!(
+        "{:<28} {:>6} {:>8} {:>12} {:>9}ms {:>9}ms  {} {}",
+        r.name,
+        r.report.steps,
+        r.success,
+        r.report.final_part,
+        p50 / 1000,
+        p99 / 1000,
+        switches.join(", "),
+        anomaly.clone().unwrap_or_default()
+    );
+    serde_json::json!({
+        "task": lesson, "run": r.name, "steps": r.report.steps, "success": r.success,
+        "done": r.report.done, "final_part": r.report.final_part, "switches": switches,
+        "anomaly": anomaly, "decision_us_p50": p50, "decision_us_p99": p99,
+        "rollout": r.report.rollout, "graph_version": r.report.graph_version,
+        "mcap": format!("sessions/{}.mcap", r.name),
+    })
+}
+
+/// Prints every lesson's checks; the checks as `summary.json` records them, and whether all
+/// of them hold.
+fn print_checks(outcomes: &[Outcome]) -> (Vec<serde_json::Value>, bool) {
+    let mut json_checks = Vec::new();
+    let mut ok = true;
+    for (what, good) in outcomes.iter().flat_map(Outcome::checks) {
+        println!("  [{}] {what}", if good { "ok" } else { "FAILED" });
+        json_checks.push(serde_json::json!({"check": what, "ok": good}));
+        ok &= good;
+    }
+    (json_checks, ok)
+}
+
+/// What `summary.json` records besides the options and the lessons' retraining times.
+struct Summary {
+    runs: Vec<serde_json::Value>,
+    checks: Vec<serde_json::Value>,
+    /// Whether every check holds.
+    ok: bool,
+    /// The store of a server started here.
+    store: Option<PathBuf>,
+    /// The sessions' MCAP files, relative to the output folder.
+    exported: Vec<String>,
+}
+
+/// Writes `<out>/summary.json`.
+fn write_summary(
+    a: &DemoArgs,
+    outcomes: &[Outcome],
+    s: Summary,
+    started: Instant,
+) -> anyhow::Result<()> {
+    let mut artefacts = vec![
+        "summary.json".to_string(),
+        "eye-in-hand.png".into(),
+        "overview.png".into(),
+    ];
+    artefacts.extend(s.exported);
+    let json = serde_json::json!({
+        "seed": a.seed, "runs": s.runs, "checks": s.checks,
+        "retrain_ms": outcomes.iter().map(|o| (o.lesson, o.retrain_ms)).collect::<std::collections::BTreeMap<_, _>>(),
+        "ok": s.ok, "elapsed_s": started.elapsed().as_secs_f64(),
+        "store": s.store, "server": a.server, "artefacts": artefacts,
+    });
+    std::fs::write(
+        a.out.join("summary.json"),
+        serde_json::to_string_pretty(&json)?,
+    )?;
     Ok(())
 }
 
@@ -482,208 +531,293 @@ async fn teach_and_execute(
     sim: &mut Sim,
     seed: u64,
     lesson: &Lesson,
-    (n, count): (usize, usize),
+    at: (usize, usize),
     repeats: &Repeats,
 ) -> anyhow::Result<Outcome> {
-    let task = lesson.task;
     let teacher_at = endpoints.teacher.clone();
-    let mut teacher = TeachClient::connect(&teacher_at).await?;
+    let teacher = TeachClient::connect(&teacher_at).await?;
     let plan = Plan::default();
-    let supervisor = scripted_teacher(&teacher_at, task, &plan).await?;
+    let supervisor = scripted_teacher(&teacher_at, lesson.task, &plan).await?;
     let mut exec = Executor::connect(&endpoints.robot).await?;
-    let mut exec = Exec {
-        exec: &mut exec,
-        plan: &plan,
-    };
-    let mut demonstrator = Demonstrator::new(seed, NoiseConfig::default()).recording(true);
-    let (taught, novel) = (&lesson.taught, &lesson.novel);
-    let mut runs = Vec::new();
-    let step = |i: usize, what: String| {
-        tracing::info!("{what}");
-        eprintln!("==> [{n}/{count} {task}] {i}/5 {what}");
-    };
-
-    step(1, format!("teaching {task} on scene {}", taught.0));
-    teacher
-        .create_task(task, task, 10, &format!("{task}-create"))
-        .await?;
-    sim.reset(&taught.1)?;
-    let demo = (lesson.demonstrate)(&mut demonstrator, sim)?;
-    anyhow::ensure!(
-        sim.task_success(lesson.goal),
-        "the scripted demonstration of {task} did not reach its goal"
-    );
-    let header = RecordingHeader {
-        task: task.into(),
-        command_id: format!("{task}-teach"),
-        recording: format!("{task}-demo"),
-        modality: TeachingModality::Scripted as i32,
-        part: "s0".into(),
-        ..Default::default()
-    };
-    teacher
-        .record_demonstration(header, samples(&demo)?)
-        .await?;
-    tracing::info!(samples = demo.len(), "demonstration recorded");
-    let mut frames = vec![demo[demo.len() / 3].frame.clone()];
-
-    let exec_on = |name: &str| format!("{task}-{name}");
-    step(2, format!("executing on scene {}", taught.0));
-    let (r, f) = execute(
-        &mut exec,
-        sim,
+    let mut l = LessonRun {
         lesson,
-        taught,
-        &exec_on(&format!("1-{}", taught.0)),
-        true,
-        demo.len(),
-    )
-    .await?;
-    frames.extend(f.into_iter().step_by(60).take(1));
-    runs.push(r);
-
-    step(
-        3,
-        format!("changing the scene to {} and executing again", novel.0),
-    );
-    let (r, f) = execute(
-        &mut exec,
+        at,
+        teacher,
+        exec: Exec {
+            exec: &mut exec,
+            plan: &plan,
+        },
         sim,
-        lesson,
-        novel,
-        &exec_on(&format!("2-{}", novel.0)),
-        false,
-        demo.len(),
-    )
-    .await?;
-    frames.extend(f.last().cloned());
-    let Some((anomaly, t, _, _, _)) = r.report.anomaly.clone() else {
-        runs.push(r);
-        bail!(
-            "{task}: the scene {} raised no anomaly: the Switcher did not notice the change",
-            novel.0
-        );
+        demonstrator: Demonstrator::new(seed, NoiseConfig::default()).recording(true),
+        runs: Vec::new(),
+        frames: Vec::new(),
     };
-    runs.push(r);
-
-    step(
-        4,
-        "the user confirms the anomaly and demonstrates the recovery from where the robot stands"
-            .into(),
-    );
-    teacher
-        .confirm_anomaly(AnomalyRequest {
-            task: task.into(),
-            command_id: format!("{task}-confirm"),
-            anomaly: anomaly.clone(),
-            expected_version: 0,
-        })
-        .await?;
-    let recovery = (lesson.demonstrate)(&mut demonstrator, sim)?;
-    let recovery_ok = sim.task_success(lesson.goal);
-    let header = RecordingHeader {
-        task: task.into(),
-        command_id: format!("{task}-recovery"),
-        recording: format!("{task}-recovery-{}", novel.0),
-        modality: TeachingModality::Scripted as i32,
-        part: "s1".into(),
-        anomaly,
-        new_ds: "ds1".into(),
-        tail: "s0b".into(),
-        ..Default::default()
-    };
-    let waiting = Instant::now();
-    let g = teacher
-        .record_demonstration(header, samples(&recovery)?)
-        .await?;
-    tracing::info!(t, successors = ?g.decision_states.first().map(|d| d.successors.clone()), "DS inserted");
-    // The Switcher retrains in the background; the graph names the DS's classifier once it
-    // has one (what a teacher sees too).
-    tokio::time::timeout(Duration::from_secs(600), async {
-        loop {
-            let g = teacher
-                .graph(task, seeswitch_client::GraphAt::Latest)
-                .await?;
-            if g.decision_states
-                .iter()
-                .any(|d| d.id == "ds1" && !d.classifier.is_empty())
-            {
-                return anyhow::Ok(());
-            }
-            tokio::time::sleep(Duration::from_millis(250)).await;
-        }
-    })
-    .await
-    .context("the Switcher did not retrain within 10 minutes")??;
-    let retrain_ms = waiting.elapsed().as_millis() as u64;
-
-    step(
-        5,
-        format!(
-            "executing autonomously on scene {}, then on {}",
-            taught.0, novel.0
-        ),
-    );
-    let length = demo.len() + recovery.len();
-    let (r, _) = execute(
-        &mut exec,
-        sim,
-        lesson,
-        taught,
-        &exec_on(&format!("3-{}", taught.0)),
-        true,
-        length,
-    )
-    .await?;
-    runs.push(r);
-    let (r, f) = execute(
-        &mut exec,
-        sim,
-        lesson,
-        novel,
-        &exec_on(&format!("4-{}", novel.0)),
-        true,
-        length,
-    )
-    .await?;
-    frames.extend(f.into_iter().step_by(80).take(1));
-    runs.push(r);
-    for i in 1..=repeats.n {
-        for (k, scene) in [taught, novel].into_iter().enumerate() {
-            eprintln!(
-                "==> [{n}/{count} {task}] repeat {i}/{}: scene {}",
-                repeats.n, scene.0
-            );
-            // A fresh scene per repeat: its seed draws the variation (and only that).
-            let mut varied = Sim::new(&SceneConfig {
-                seed: seed.wrapping_mul(10_000).wrapping_add((2 * i + k) as u64),
-                board: scene.1,
-                variation: repeats.variation.clone(),
-                ..SceneConfig::default()
-            })?;
-            let (r, _) = execute(
-                &mut exec,
-                &mut varied,
-                lesson,
-                scene,
-                &exec_on(&format!("r{i}-{}", scene.0)),
-                true,
-                length,
-            )
-            .await?;
-            runs.push(r);
-        }
-    }
+    let demo_len = l.teach().await?;
+    l.execute_taught(demo_len).await?;
+    let (anomaly, t) = l.meet_novel(demo_len).await?;
+    let recovery = l.teach_recovery(anomaly, t).await?;
+    let length = demo_len + recovery.len;
+    l.execute_both(length).await?;
+    l.repeat(seed, repeats, length).await?;
     for a in supervisor.stop().await? {
         tracing::info!(session = a.anomaly.session, anomaly = a.anomaly.anomaly, answer = ?a.answer, "answered");
     }
     Ok(Outcome {
-        lesson: task,
-        runs,
-        recovery_ok,
-        retrain_ms,
-        frames,
+        lesson: lesson.task,
+        runs: l.runs,
+        recovery_ok: recovery.ok,
+        retrain_ms: recovery.retrain_ms,
+        frames: l.frames,
     })
+}
+
+/// One lesson under way: the teacher's and the robot's clients, the simulator and the
+/// user's demonstrator, and what the runs so far showed.
+struct LessonRun<'a> {
+    lesson: &'a Lesson,
+    /// This lesson's place among the lessons: (n, of how many).
+    at: (usize, usize),
+    teacher: TeachClient,
+    exec: Exec<'a>,
+    sim: &'a mut Sim,
+    demonstrator: Demonstrator,
+    runs: Vec<Run>,
+    /// Eye-in-hand frames for the contact sheet.
+    frames: Vec<seeswitch_sim::RgbImage>,
+}
+
+/// How the recovery's teaching went.
+struct Recovery {
+    /// Whether the recovery demonstration reached the goal.
+    ok: bool,
+    /// Its samples.
+    len: usize,
+    /// From recording it until the Switcher had retrained.
+    retrain_ms: u64,
+}
+
+impl LessonRun<'_> {
+    /// Announces step `i` of 5.
+    fn step(&self, i: usize, what: String) {
+        let ((n, count), task) = (self.at, self.lesson.task);
+        tracing::info!("{what}");
+        eprintln!("==> [{n}/{count} {task}] {i}/5 {what}");
+    }
+
+    /// The session name of run `name` of this lesson's task.
+    fn session(&self, name: &str) -> String {
+        format!("{}-{name}", self.lesson.task)
+    }
+
+    /// Executes the lesson on `scene` in session `name` (`known`: a scene the teacher has
+    /// taught), on the lesson's simulator; keeps the run and returns its frames.
+    async fn execute_on(
+        &mut self,
+        scene: &(&'static str, BoardState),
+        name: &str,
+        known: bool,
+        length: usize,
+    ) -> anyhow::Result<Vec<seeswitch_sim::RgbImage>> {
+        let session = self.session(name);
+        let (r, f) = execute(
+            &mut self.exec,
+            self.sim,
+            self.lesson,
+            scene,
+            &session,
+            known,
+            length,
+        )
+        .await?;
+        self.runs.push(r);
+        Ok(f)
+    }
+
+    /// Step 1: creates the task and records its demonstration on the taught scene; the
+    /// demonstration's length.
+    async fn teach(&mut self) -> anyhow::Result<usize> {
+        let (task, taught) = (self.lesson.task, &self.lesson.taught);
+        self.step(1, format!("teaching {task} on scene {}", taught.0));
+        self.teacher
+            .create_task(task, task, 10, &format!("{task}-create"))
+            .await?;
+        self.sim.reset(&taught.1)?;
+        let demo = (self.lesson.demonstrate)(&mut self.demonstrator, self.sim)?;
+        anyhow::ensure!(
+            self.sim.task_success(self.lesson.goal),
+            "the scripted demonstration of {task} did not reach its goal"
+        );
+        let header = RecordingHeader {
+            task: task.into(),
+            command_id: format!("{task}-teach"),
+            recording: format!("{task}-demo"),
+            modality: TeachingModality::Scripted as i32,
+            part: "s0".into(),
+            ..Default::default()
+        };
+        self.teacher
+            .record_demonstration(header, samples(&demo)?)
+            .await?;
+        tracing::info!(samples = demo.len(), "demonstration recorded");
+        self.frames.push(demo[demo.len() / 3].frame.clone());
+        Ok(demo.len())
+    }
+
+    /// Step 2: executes on the taught scene.
+    async fn execute_taught(&mut self, length: usize) -> anyhow::Result<()> {
+        let taught = self.lesson.taught;
+        self.step(2, format!("executing on scene {}", taught.0));
+        let f = self
+            .execute_on(&taught, &format!("1-{}", taught.0), true, length)
+            .await?;
+        self.frames.extend(f.into_iter().step_by(60).take(1));
+        Ok(())
+    }
+
+    /// Step 3: executes on the novel scene, which must raise an anomaly: its id and task
+    /// time.
+    async fn meet_novel(&mut self, length: usize) -> anyhow::Result<(String, u32)> {
+        let novel = self.lesson.novel;
+        self.step(
+            3,
+            format!("changing the scene to {} and executing again", novel.0),
+        );
+        let f = self
+            .execute_on(&novel, &format!("2-{}", novel.0), false, length)
+            .await?;
+        self.frames.extend(f.last().cloned());
+        let last = self.runs.last().expect("the run was kept");
+        let Some((anomaly, t, _, _, _)) = last.report.anomaly.clone() else {
+            bail!(
+                "{}: the scene {} raised no anomaly: the Switcher did not notice the change",
+                self.lesson.task,
+                novel.0
+            );
+        };
+        Ok((anomaly, t))
+    }
+
+    /// Step 4: the user confirms `anomaly` (at task time `t`) and demonstrates the recovery
+    /// from where the robot stands; the DS is inserted, and the Switcher retrains.
+    async fn teach_recovery(&mut self, anomaly: String, t: u32) -> anyhow::Result<Recovery> {
+        let (task, novel) = (self.lesson.task, self.lesson.novel);
+        self.step(
+            4,
+            "the user confirms the anomaly and demonstrates the recovery from where the robot stands"
+                .into(),
+        );
+        self.teacher
+            .confirm_anomaly(AnomalyRequest {
+                task: task.into(),
+                command_id: format!("{task}-confirm"),
+                anomaly: anomaly.clone(),
+                expected_version: 0,
+            })
+            .await?;
+        let recovery = (self.lesson.demonstrate)(&mut self.demonstrator, self.sim)?;
+        let ok = self.sim.task_success(self.lesson.goal);
+        let header = RecordingHeader {
+            task: task.into(),
+            command_id: format!("{task}-recovery"),
+            recording: format!("{task}-recovery-{}", novel.0),
+            modality: TeachingModality::Scripted as i32,
+            part: "s1".into(),
+            anomaly,
+            new_ds: "ds1".into(),
+            tail: "s0b".into(),
+            ..Default::default()
+        };
+        let waiting = Instant::now();
+        let g = self
+            .teacher
+            .record_demonstration(header, samples(&recovery)?)
+            .await?;
+        tracing::info!(t, successors = ?g.decision_states.first().map(|d| d.successors.clone()), "DS inserted");
+        self.await_classifier().await?;
+        Ok(Recovery {
+            ok,
+            len: recovery.len(),
+            retrain_ms: waiting.elapsed().as_millis() as u64,
+        })
+    }
+
+    /// The Switcher retrains in the background; waits (10 minutes at most) until the graph
+    /// names the new DS's classifier (what a teacher sees too).
+    async fn await_classifier(&mut self) -> anyhow::Result<()> {
+        let task = self.lesson.task;
+        let teacher = &mut self.teacher;
+        tokio::time::timeout(Duration::from_secs(600), async {
+            loop {
+                let g = teacher
+                    .graph(task, seeswitch_client::GraphAt::Latest)
+                    .await?;
+                if g.decision_states
+                    .iter()
+                    .any(|d| d.id == "ds1" && !d.classifier.is_empty())
+                {
+                    return anyhow::Ok(());
+                }
+                tokio::time::sleep(Duration::from_millis(250)).await;
+            }
+        })
+        .await
+        .context("the Switcher did not retrain within 10 minutes")?
+    }
+
+    /// Step 5: executes autonomously on the taught scene, then on the novel one.
+    async fn execute_both(&mut self, length: usize) -> anyhow::Result<()> {
+        let (taught, novel) = (self.lesson.taught, self.lesson.novel);
+        self.step(
+            5,
+            format!(
+                "executing autonomously on scene {}, then on {}",
+                taught.0, novel.0
+            ),
+        );
+        self.execute_on(&taught, &format!("3-{}", taught.0), true, length)
+            .await?;
+        let f = self
+            .execute_on(&novel, &format!("4-{}", novel.0), true, length)
+            .await?;
+        self.frames.extend(f.into_iter().step_by(80).take(1));
+        Ok(())
+    }
+
+    /// Executes each scene `repeats.n` more times, autonomously, each on a fresh scene whose
+    /// seed draws the variation (and only that).
+    async fn repeat(&mut self, seed: u64, repeats: &Repeats, length: usize) -> anyhow::Result<()> {
+        let ((n, count), task) = (self.at, self.lesson.task);
+        for i in 1..=repeats.n {
+            for (k, scene) in [self.lesson.taught, self.lesson.novel]
+                .into_iter()
+                .enumerate()
+            {
+                eprintln!(
+                    "==> [{n}/{count} {task}] repeat {i}/{}: scene {}",
+                    repeats.n, scene.0
+                );
+                let mut varied = Sim::new(&SceneConfig {
+                    seed: seed.wrapping_mul(10_000).wrapping_add((2 * i + k) as u64),
+                    board: scene.1,
+                    variation: repeats.variation.clone(),
+                    ..SceneConfig::default()
+                })?;
+                let session = self.session(&format!("r{i}-{}", scene.0));
+                let (r, _) = execute(
+                    &mut self.exec,
+                    &mut varied,
+                    self.lesson,
+                    &scene,
+                    &session,
+                    true,
+                    length,
+                )
+                .await?;
+                self.runs.push(r);
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The robot's executor, and what the scripted teacher will answer in each of its sessions.
