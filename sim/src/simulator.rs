@@ -101,22 +101,27 @@ struct Lookup<'m> {
 }
 
 impl Lookup<'_> {
+    /// The id of the body named `n`.
     fn body(&self, n: &str) -> Result<usize, SimError> {
         id_of(self.model, MjtObjBase::mjOBJ_BODY, "body", n)
     }
 
+    /// The id of the joint named `n`.
     fn joint(&self, n: &str) -> Result<usize, SimError> {
         id_of(self.model, MjtObjBase::mjOBJ_JOINT, "joint", n)
     }
 
+    /// The id of the actuator named `n`.
     fn actuator(&self, n: &str) -> Result<usize, SimError> {
         id_of(self.model, MjtObjBase::mjOBJ_ACTUATOR, "actuator", n)
     }
 
+    /// The id of the geom named `n`.
     fn geom(&self, n: &str) -> Result<usize, SimError> {
         id_of(self.model, MjtObjBase::mjOBJ_GEOM, "geom", n)
     }
 
+    /// The id of the camera named `n`.
     fn camera(&self, n: &str) -> Result<usize, SimError> {
         id_of(self.model, MjtObjBase::mjOBJ_CAMERA, "camera", n)
     }
