@@ -286,7 +286,7 @@ fn append_loop(dir: &Path, count: u64) -> anyhow::Result<()> {
         let events = [
             TaskEvent::TaskCreated {
                 name: "crash probe".into(),
-                e: 10,
+                context_window: 10,
             },
             TaskEvent::DemonstrationRecorded {
                 recording: probe_recording("demonstration", digest)?,

@@ -232,7 +232,7 @@ mod tests {
                 "stored_event",
                 event(&TaskEvent::TaskCreated {
                     name: "peg pick".into(),
-                    e: 10,
+                    context_window: 10,
                 }),
             ),
             ("stored_event", {

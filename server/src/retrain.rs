@@ -281,7 +281,7 @@ mod tests {
         for (i, c) in [
             Command::CreateTask {
                 name: "peg pick".into(),
-                e: 10,
+                context_window: 10,
             },
             Command::RecordDemonstration {
                 recording: demo,

@@ -311,7 +311,7 @@ mod tests {
         let cmds = vec![
             Command::CreateTask {
                 name: "peg pick".into(),
-                e: 10,
+                context_window: 10,
             },
             Command::RecordDemonstration {
                 recording: recording("d0", 100),
@@ -411,7 +411,7 @@ mod tests {
         // streams left out; a task whose log does not decode is reported, not skipped.
         let create = Command::CreateTask {
             name: "second".into(),
-            e: 10,
+            context_window: 10,
         };
         let task2 = TaskId::new("task-2").unwrap();
         tasks.execute(&task2, create, &meta("t2", None)).unwrap();
@@ -468,7 +468,7 @@ mod tests {
         let task = TaskId::new("t").unwrap();
         let create = |name: &str| Command::CreateTask {
             name: name.into(),
-            e: 10,
+            context_window: 10,
         };
         tasks
             .execute(&task, create("x"), &meta("c0", None))
@@ -518,7 +518,7 @@ mod tests {
         let task = TaskId::new("t").unwrap();
         let create = Command::CreateTask {
             name: "x".into(),
-            e: 10,
+            context_window: 10,
         };
         tasks.execute(&task, create, &meta("c0", None)).unwrap();
         let demo = Command::RecordDemonstration {
@@ -557,7 +557,7 @@ mod tests {
                 &task,
                 Command::CreateTask {
                     name: "x".into(),
-                    e: 10,
+                    context_window: 10,
                 },
                 &meta("c0", None),
             )
@@ -568,7 +568,7 @@ mod tests {
                 &task,
                 Command::CreateTask {
                     name: "x".into(),
-                    e: 10
+                    context_window: 10
                 },
                 &meta("c0b", None)
             ),
@@ -579,7 +579,7 @@ mod tests {
                 &task,
                 Command::CreateTask {
                     name: "x".into(),
-                    e: 10,
+                    context_window: 10,
                 },
                 &meta("c0", None),
             )

@@ -433,7 +433,7 @@ mod tests {
                 &mut g,
                 Command::CreateTask {
                     name: "x".into(),
-                    e: 10,
+                    context_window: 10,
                 },
             )
             .unwrap();

@@ -17,10 +17,10 @@ pub struct DsWindowsArgs {
     /// Directory of the store.
     #[arg(long)]
     pub store: PathBuf,
-    /// Base window length for clustering the DS timesteps; default: each task's own `e`
-    /// (10, the paper's, for imported tasks).
-    #[arg(long)]
-    pub e: Option<u32>,
+    /// Base window length for clustering the DS timesteps; default: each task's own context window
+    /// (10, the paper's `e`, for imported tasks). `--e` is kept as a hidden alias.
+    #[arg(long = "context-window", alias = "e")]
+    pub context_window: Option<u32>,
     /// Print one JSON document instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -47,7 +47,10 @@ struct Document {
 
 /// Lists the DS-window datasets of every task in the store.
 pub fn run(a: DsWindowsArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
-    anyhow::ensure!(a.e != Some(0), "--e must be at least 1 (the paper uses 10)");
+    anyhow::ensure!(
+        a.context_window != Some(0),
+        "--context-window must be at least 1 (the paper uses 10)"
+    );
     let store: Arc<dyn EventStore> = Arc::new((host.open_store)(&a.store)?);
     // Each task is read once, at its latest version: snapshots would not be reused.
     let projection = Projection::new(store.clone(), 0);
@@ -62,7 +65,7 @@ pub fn run(a: DsWindowsArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
         let g = projection
             .graph(task, AsOf::Latest)
             .with_context(|| format!("rebuilding task '{task}'"))?;
-        rows.extend(datasets(&g, a.e).iter().map(|d| row(task, d)));
+        rows.extend(datasets(&g, a.context_window).iter().map(|d| row(task, d)));
     }
     let doc = Document {
         tasks: streams.len(),
@@ -101,9 +104,12 @@ pub fn run(a: DsWindowsArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
 }
 
 /// The DS-window datasets of `g`, its DS timesteps clustered with `e` (default: its own).
-pub(crate) fn datasets(g: &TaskGraph, e: Option<u32>) -> Vec<DsWindowDataset> {
+pub(crate) fn datasets(g: &TaskGraph, context_window: Option<u32>) -> Vec<DsWindowDataset> {
     let offsets: Vec<u32> = g.decision_states().values().map(|d| d.t).collect();
-    ds_window_datasets(g, &cluster_offsets(&offsets, e.unwrap_or(g.e())))
+    ds_window_datasets(
+        g,
+        &cluster_offsets(&offsets, context_window.unwrap_or(g.context_window())),
+    )
 }
 
 fn row(task: &str, d: &DsWindowDataset) -> Row {

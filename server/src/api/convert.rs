@@ -58,7 +58,7 @@ pub fn graph_to_pb(g: &TaskGraph) -> pb::Graph {
     pb::Graph {
         task: g.task().to_string(),
         name: g.name().to_string(),
-        context_window: g.e(),
+        context_window: g.context_window(),
         version: g.version(),
         root: g.root().map(|r| r.to_string()).unwrap_or_default(),
         parts: g

@@ -49,7 +49,14 @@ impl tasks_server::Tasks for TasksService {
         let tasks = self.state.tasks.clone();
         let out = blocking(move || {
             tasks
-                .execute(&task, Command::CreateTask { name: r.name, e }, &meta)
+                .execute(
+                    &task,
+                    Command::CreateTask {
+                        name: r.name,
+                        context_window: e,
+                    },
+                    &meta,
+                )
                 .map_err(task_status)
         })
         .await?;

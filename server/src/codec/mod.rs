@@ -94,7 +94,10 @@ pub enum CodecError {
 /// The stored type name and payload bytes of `event`.
 pub fn encode(event: &TaskEvent) -> (&'static str, Vec<u8>) {
     let bytes = match event.clone() {
-        TaskEvent::TaskCreated { name, e } => pb::TaskCreated {
+        TaskEvent::TaskCreated {
+            name,
+            context_window: e,
+        } => pb::TaskCreated {
             name,
             context_window: e,
         }
@@ -349,7 +352,7 @@ pub fn decode(event_type: &str, payload: &[u8]) -> Result<TaskEvent, CodecError>
             let m = pb::TaskCreated::decode(payload).map_err(undecodable)?;
             TaskEvent::TaskCreated {
                 name: m.name,
-                e: m.context_window,
+                context_window: m.context_window,
             }
         }
         "DemonstrationRecorded" => {
@@ -567,7 +570,7 @@ mod tests {
         vec![
             TaskEvent::TaskCreated {
                 name: "peg pick".into(),
-                e: 10,
+                context_window: 10,
             },
             TaskEvent::DemonstrationRecorded {
                 recording: recording("d0", 100),
@@ -657,7 +660,7 @@ mod tests {
     fn task_created_payload_is_the_documented_message() {
         let (_, bytes) = encode(&TaskEvent::TaskCreated {
             name: "n".into(),
-            e: 12,
+            context_window: 12,
         });
         let m = pb::TaskCreated::decode(bytes.as_slice()).unwrap();
         assert_eq!((m.name.as_str(), m.context_window), ("n", 12));
@@ -757,7 +760,7 @@ mod stored_tests {
             e,
             TaskEvent::TaskCreated {
                 name: "old task".into(),
-                e: 10
+                context_window: 10
             }
         );
         assert_eq!(read.event.payload, stored, "the stored bytes are untouched");
@@ -797,7 +800,7 @@ mod stored_tests {
         let schema = Schema::seeswitch();
         let e = TaskEvent::TaskCreated {
             name: "t".into(),
-            e: 7,
+            context_window: 7,
         };
         let meta = Envelope {
             id: "x",

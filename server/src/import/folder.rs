@@ -764,7 +764,7 @@ fn commands(
             vec![
                 Command::CreateTask {
                     name: format!("{} ({}, {})", g.task, g.user, g.modality),
-                    e: DEFAULT_WINDOW,
+                    context_window: DEFAULT_WINDOW,
                 },
                 Command::RecordDemonstration {
                     recording,

@@ -76,8 +76,8 @@ impl<T> TaskGroup<T> {
     }
 
     /// The group's DS windows: its branch offsets clustered with base length `e`.
-    pub fn ds_windows(&self, e: u32) -> Vec<DsWindow> {
-        cluster_offsets(&self.branch_offsets(), e)
+    pub fn ds_windows(&self, context_window: u32) -> Vec<DsWindow> {
+        cluster_offsets(&self.branch_offsets(), context_window)
     }
 }
 

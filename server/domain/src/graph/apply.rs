@@ -28,7 +28,10 @@ impl TaskGraph {
             });
         }
         match event {
-            TaskEvent::TaskCreated { name, e } => {
+            TaskEvent::TaskCreated {
+                name,
+                context_window: e,
+            } => {
                 if self.is_created() {
                     return Err(GraphError::AlreadyCreated {
                         task: self.task.to_string(),
@@ -41,7 +44,7 @@ impl TaskGraph {
                     return Err(GraphError::ZeroWindow);
                 }
                 self.name = name.clone();
-                self.e = *e;
+                self.context_window = *e;
             }
             TaskEvent::DemonstrationRecorded { recording, part } => {
                 if let Some(root) = &self.root {
@@ -158,7 +161,7 @@ impl TaskGraph {
                     DecisionState {
                         id: ds.clone(),
                         t: *t,
-                        window: self.e,
+                        window: self.context_window,
                         incoming: split.clone(),
                         successors: vec![tail.clone()],
                     },

@@ -39,13 +39,13 @@ pub struct RecoveryDemonstration {
 /// A request to change a task.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Command {
-    /// Start a task with DS window length `e` ([`DEFAULT_WINDOW`](super::DEFAULT_WINDOW) is
-    /// the paper's).
+    /// Start a task with DS context window `context_window` (the paper's `e`;
+    /// [`DEFAULT_WINDOW`](super::DEFAULT_WINDOW) is the paper's value).
     CreateTask {
         /// Human-readable name.
         name: String,
-        /// Context-window length.
-        e: u32,
+        /// Context-window length, timesteps.
+        context_window: u32,
     },
     /// A demonstration: the initial one (no `recovery`), or the recovery for an anomaly
     /// confirmed earlier (Branch).
@@ -102,10 +102,18 @@ impl TaskGraph {
     /// whatever this returns, [`apply`](TaskGraph::apply) accepts in order.
     pub fn handle(&self, cmd: Command) -> Result<Vec<TaskEvent>, GraphError> {
         let events = match cmd {
-            Command::CreateTask { e, .. } if e > super::limits::MAX_CONTEXT_WINDOW => {
-                return Err(GraphError::WindowTooLong { e })
+            Command::CreateTask { context_window, .. }
+                if context_window > super::limits::MAX_CONTEXT_WINDOW =>
+            {
+                return Err(GraphError::WindowTooLong { context_window })
             }
-            Command::CreateTask { name, e } => vec![TaskEvent::TaskCreated { name, e }],
+            Command::CreateTask {
+                name,
+                context_window,
+            } => vec![TaskEvent::TaskCreated {
+                name,
+                context_window,
+            }],
             Command::RecordDemonstration {
                 recording,
                 part,
@@ -268,37 +276,42 @@ mod tests {
         assert_eq!(
             g.handle(Command::CreateTask {
                 name: " ".into(),
-                e: 10
+                context_window: 10
             }),
             Err(GraphError::BlankName)
         );
         assert_eq!(
             g.handle(Command::CreateTask {
                 name: "a".into(),
-                e: 0
+                context_window: 0
             }),
             Err(GraphError::ZeroWindow)
         );
         assert_eq!(
             g.handle(Command::CreateTask {
                 name: "a".into(),
-                e: 100_000
+                context_window: 100_000
             }),
-            Err(GraphError::WindowTooLong { e: 100_000 })
+            Err(GraphError::WindowTooLong {
+                context_window: 100_000
+            })
         );
         run(
             &mut g,
             Command::CreateTask {
                 name: "peg pick".into(),
-                e: 10,
+                context_window: 10,
             },
         )
         .unwrap();
-        assert_eq!((g.name.as_str(), g.e, g.version), ("peg pick", 10, 1));
+        assert_eq!(
+            (g.name.as_str(), g.context_window, g.version),
+            ("peg pick", 10, 1)
+        );
         assert_eq!(
             g.handle(Command::CreateTask {
                 name: "again".into(),
-                e: 10
+                context_window: 10
             }),
             Err(GraphError::AlreadyCreated { task: "t1".into() })
         );
@@ -330,7 +343,7 @@ mod tests {
             &mut fresh,
             Command::CreateTask {
                 name: "n".into(),
-                e: 10,
+                context_window: 10,
             },
         )
         .unwrap();

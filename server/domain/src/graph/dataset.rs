@@ -40,7 +40,7 @@ pub fn ds_window_datasets(g: &TaskGraph, windows: &[DsWindow]) -> Vec<DsWindowDa
 /// Clusters `g`'s DS timesteps with its own `e` and builds each window's dataset.
 pub fn task_ds_window_datasets(g: &TaskGraph) -> Vec<DsWindowDataset> {
     let offsets: Vec<u32> = g.decision_states.values().map(|d| d.t).collect();
-    ds_window_datasets(g, &cluster_offsets(&offsets, g.e))
+    ds_window_datasets(g, &cluster_offsets(&offsets, g.context_window))
 }
 
 fn dataset(g: &TaskGraph, window: &DsWindow) -> DsWindowDataset {

@@ -25,14 +25,14 @@ pub enum GraphError {
     /// The context window length `e` is zero.
     #[error("the DS context window must be at least 1 timestep long (the paper uses 10)")]
     ZeroWindow,
-    /// The context window length `e` is longer than any DS needs.
+    /// The context window is longer than any DS needs.
     #[error(
-        "a DS context window of {e} timesteps is over the limit of {} (the paper uses 10)",
+        "a DS context window of {context_window} timesteps is over the limit of {} (the paper uses 10)",
         super::limits::MAX_CONTEXT_WINDOW
     )]
     WindowTooLong {
         /// The length asked for.
-        e: u32,
+        context_window: u32,
     },
     /// An id is already taken.
     #[error("{kind} id {id} is already in use in this task; choose a new id")]

@@ -5,12 +5,12 @@ use super::{AnomalyId, DsId, PartId, Recording, RecordingId};
 /// One fact in a task's history. Applied in order by [`TaskGraph::apply`](super::TaskGraph::apply).
 #[derive(Debug, Clone, PartialEq)]
 pub enum TaskEvent {
-    /// The task exists, with DS context-window length `e`.
+    /// The task exists, with DS context-window length `context_window` (the paper's `e`).
     TaskCreated {
         /// Human-readable name.
         name: String,
-        /// `e`, the window length of every DS of this task.
-        e: u32,
+        /// The window length of every DS of this task, timesteps.
+        context_window: u32,
     },
     /// The initial demonstration: becomes the root part `s_0` at offset 0.
     DemonstrationRecorded {

@@ -224,7 +224,7 @@ proptest! {
     ) {
         let task = TaskId::new("t").unwrap();
         let mut g = TaskGraph::new(task.clone());
-        let mut log = run(&mut g, Command::CreateTask { name: "random".into(), e }).unwrap();
+        let mut log = run(&mut g, Command::CreateTask { name: "random".into(), context_window: e }).unwrap();
         let root = Command::RecordDemonstration { recording: recording("d0", root_len), part: part("p0"), recovery: None };
         log.extend(run(&mut g, root).unwrap());
         let mut seen = traces(&g);

@@ -16,8 +16,8 @@ pub struct TaskGraph {
     pub(super) task: TaskId,
     /// Human-readable name.
     pub(super) name: String,
-    /// `e`: context-window length given to every new DS.
-    pub(super) e: u32,
+    /// Context-window length given to every new DS (the paper's `e`).
+    pub(super) context_window: u32,
     /// Every recording: demonstrations and rollouts.
     pub(super) recordings: BTreeMap<RecordingId, Recording>,
     /// Recorded rollouts and the part each was executed on.
@@ -45,7 +45,7 @@ impl TaskGraph {
         TaskGraph {
             task,
             name: String::new(),
-            e: DEFAULT_WINDOW,
+            context_window: DEFAULT_WINDOW,
             recordings: BTreeMap::new(),
             rollouts: BTreeMap::new(),
             parts: BTreeMap::new(),
@@ -73,9 +73,9 @@ impl TaskGraph {
         &self.name
     }
 
-    /// `e`: context-window length given to every new DS.
-    pub fn e(&self) -> u32 {
-        self.e
+    /// Context-window length given to every new DS (the paper's `e`).
+    pub fn context_window(&self) -> u32 {
+        self.context_window
     }
 
     /// Number of events applied: the stream version the state corresponds to.

@@ -45,13 +45,13 @@ pub fn run(g: &mut TaskGraph, cmd: Command) -> Result<Vec<TaskEvent>, GraphError
 }
 
 /// A created task with window `e` and root part `s0` replaying recording `d0` of `len` samples.
-pub fn with_root(e: u32, len: u32) -> TaskGraph {
+pub fn with_root(context_window: u32, len: u32) -> TaskGraph {
     let mut g = TaskGraph::new(TaskId::new("t1").unwrap());
     run(
         &mut g,
         Command::CreateTask {
             name: "peg pick".into(),
-            e,
+            context_window,
         },
     )
     .unwrap();
@@ -103,7 +103,10 @@ pub fn arbitrary_event() -> impl Strategy<Value = TaskEvent> {
     let a = |i: usize| anomaly(["a1", "a2", "a3", "a4"][i]);
     let r = |i: usize| ["d0", "ro", "rn1", "new"][i];
     prop_oneof![
-        (".{0,3}", 0..3u32).prop_map(|(name, e)| TaskEvent::TaskCreated { name, e }),
+        (".{0,3}", 0..3u32).prop_map(|(name, e)| TaskEvent::TaskCreated {
+            name,
+            context_window: e
+        }),
         (id(), id(), len()).prop_map(move |(ri, pi, l)| TaskEvent::DemonstrationRecorded {
             recording: recording(r(ri), l),
             part: p(pi)

@@ -42,9 +42,11 @@ pub struct DsWindow {
     pub offsets: Vec<u32>,
 }
 
-/// Clusters branch `offsets` into DS windows of base length `e` (see the module doc for the
-/// exact rule). The result is sorted by `start`; every input offset lands in exactly one window.
-pub fn cluster_offsets(offsets: &[u32], e: u32) -> Vec<DsWindow> {
+/// Clusters branch `offsets` into DS windows of base length `context_window` (the paper's `e`;
+/// see the module doc for the exact rule). The result is sorted by `start`; every input
+/// offset lands in exactly one window.
+pub fn cluster_offsets(offsets: &[u32], context_window: u32) -> Vec<DsWindow> {
+    let e = context_window;
     let mut sorted = offsets.to_vec();
     sorted.sort_unstable();
     let cap = u64::from(e) * 3;

@@ -323,7 +323,7 @@ fn teaching_session(n: usize) -> anyhow::Result<Vec<TaskEvent>> {
     };
     s.run(Command::CreateTask {
         name: "bench".into(),
-        e: 10,
+        context_window: 10,
     })?;
     let root_len = (rounds as u32 + 2) * STEP;
     s.run(Command::RecordDemonstration {

@@ -79,9 +79,10 @@ pub struct DsWindowsArgs {
     /// Quantile of the training scores that sets the anomaly threshold (the paper: 0.1).
     #[arg(long, default_value_t = 0.1)]
     pub percentile_keep: f64,
-    /// Base window length for clustering the DS timesteps; default: each task's own `e`.
-    #[arg(long)]
-    pub e: Option<u32>,
+    /// Base window length for clustering the DS timesteps; default: each task's own context window
+    /// (the paper's `e`). `--e` is kept as a hidden alias.
+    #[arg(long = "context-window", alias = "e")]
+    pub context_window: Option<u32>,
     /// Embedding cache folder (default: the one beside the store, which execution filled).
     #[arg(long)]
     pub cache: Option<PathBuf>,
@@ -755,11 +756,14 @@ pub fn run(a: DsWindowsArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
         !a.shots.is_empty() && a.shots.iter().all(|&s| s >= 1),
         "--shots must name counts of at least 1 (the demonstration is the first)"
     );
-    anyhow::ensure!(a.e != Some(0), "--e must be at least 1 (the paper uses 10)");
+    anyhow::ensure!(
+        a.context_window != Some(0),
+        "--context-window must be at least 1 (the paper uses 10)"
+    );
     let heads = heads(&a)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let sources = Sources::open(&a, host)?;
-    let (graphs, pending) = sources.datasets(a.e)?;
+    let (graphs, pending) = sources.datasets(a.context_window)?;
     let plan = Plan {
         args: &a,
         heads: &heads,
