@@ -154,7 +154,7 @@ impl Default for SwitcherConfig {
         SwitcherConfig {
             // Not the paper's best head (DINOv2 small attn): `contrast` decides far better
             // when the scene holds objects the demonstrations did not, and passes the demo
-            // (README, "The paper's experiments"). Its classifiers hold every training frame's
+            // (`docs/experiments/growing-classes.md`). Its classifiers hold every training frame's
             // patch tokens (~10 MB a DS), which the store keeps as files (`blob_files`).
             method: Method::Contrast,
             attn: AttnConfig::default(),

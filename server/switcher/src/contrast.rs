@@ -1,7 +1,7 @@
 //! The `contrast` head: successors are told apart where their prototypes differ most.
 //!
 //! Not one of the paper's heads; added because every pooled head collapses when the test
-//! scenes carry objects the demonstrations did not (README, "The paper's experiments").
+//! scenes carry objects the demonstrations did not (`docs/experiments/growing-classes.md`).
 //! DINOv2's last-layer patch tokens are contextual: a new object anywhere on the board moves
 //! the tokens of the whole board towards "a board with more objects on it", so the prototype
 //! of a successor whose scene has the probe wins over the one without it almost everywhere,
@@ -28,7 +28,7 @@
 //! the probe (growing classes, seed 7, where `contrast` on the last layer decided 89.5 % of
 //! the frames at 8 classes). An earlier block's token says more about its own patch and less
 //! about the image, and a small turn of the camera moves it less. Block 4 was chosen among
-//! blocks 2, 4, 6, 8, 10 and the last on seeds 1–3 (README, "The `contrast` head"); its
+//! blocks 2, 4, 6, 8, 10 and the last on seeds 1–3 (`docs/experiments/contrast.md`); its
 //! `attn` fallback, the anomaly detector and the monitor stay on the last layer. Classifiers
 //! recorded on the last layer's tokens keep them (`train`'s `TokenLayer`).
 //!
@@ -55,7 +55,7 @@ use super::{DIM, PATCHES};
 /// Why 16: 0 is `concat` (every place alike). On six growing-classes runs at 8 classes (seeds
 /// 0 and 1 with 4 distractors, seed 2 with 8, seed 3 with varied lighting, seeds 0 and 1
 /// clean), γ = 8, 16, 32, 64 decided 95.6, 97.8, 97.3, 97.0 % of the frames on average.
-/// Seeds not among these are the README's check. That was on the last layer's tokens; it
+/// Seeds not among these are `docs/experiments/contrast.md`'s check. That was on the last layer's tokens; it
 /// was not chosen again for block 4's.
 pub const CONTRAST_FOCUS: i32 = 16;
 
