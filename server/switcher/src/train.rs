@@ -1,14 +1,17 @@
 //! Deterministic training of one DS's branch classifier and anomaly detector, and the
 //! classifier's canonical bytes (its digest names it in the `SwitcherRetrained` event, so a
-//! classifier rebuilt by replay can be checked bit for bit).
+//! classifier rebuilt by replay can be checked bit for bit). The byte format is in the
+//! private `bytes` module.
+
+mod bytes;
 
 use super::anomaly::{max_similarity, AnomalyDetector, AnomalyScores};
-use super::config::{AttnConfig, Gating, Method, MilConfig, Reduce, SwitcherConfig};
+use super::config::{Method, SwitcherConfig};
 use super::contrast::ContrastHead;
 use super::error::{Result, SwitcherError};
 use super::heads::{all_finite, argmax, checked_representation, nearest_prototype, prototype};
 use super::mil::MilModel;
-use super::{Embedding, DIM, PATCHES};
+use super::{Embedding, DIM};
 use seeswitch_digest::Digest;
 
 /// One training example.
@@ -41,15 +44,6 @@ impl<'a> Example<'a> {
         Example { t: Some(t), ..self }
     }
 }
-
-/// The serialisation of a classifier without time alignment (kept, so classifiers recorded
-/// before it existed still rebuild bit for bit).
-const MAGIC: &[u8; 8] = b"SSWCLS01";
-/// The serialisation with time alignment: version 1, then the alignment and the examples'
-/// task times at the end.
-const MAGIC_TIMED: &[u8; 8] = b"SSWCLS02";
-/// `time_align` of `None`, as written.
-const NO_ALIGN: u32 = u32::MAX;
 
 /// The learned part of a head.
 #[derive(Clone, Debug, PartialEq)]
@@ -144,70 +138,14 @@ pub struct TrainedClassifier {
 /// threshold is a leave-one-out statistic) and there must be at least one class.
 pub fn train(config: &SwitcherConfig, examples: &[Example<'_>]) -> Result<TrainedClassifier> {
     config.validate()?;
-    let mut labels: Vec<String> = examples.iter().map(|x| x.label.to_string()).collect();
-    labels.sort();
-    labels.dedup();
-    if labels.is_empty() {
-        return Err(SwitcherError::TrainingData("no examples".into()));
-    }
-    let class_of = |l: &str| labels.binary_search_by(|x| x.as_str().cmp(l)).unwrap_or(0);
-    let mut sorted: Vec<(usize, &Example<'_>)> =
-        examples.iter().map(|x| (class_of(x.label), x)).collect();
-    // Stable, and the time breaks ties: one frame (a robot standing still) may be taken at
-    // several times.
-    sorted.sort_by_key(|(c, x)| (*c, x.frame, x.t));
-    let times: Option<Vec<u32>> = sorted.iter().map(|(_, x)| x.t).collect();
-    let ordered: Vec<(usize, Digest, &Embedding)> = sorted
-        .iter()
-        .map(|(c, x)| (*c, x.frame, x.embedding))
-        .collect();
-
-    // Each example is checked as a query is: every value the classifier is made from must be
-    // finite. For `attn` that is the attention and the patches it keeps, so training no
-    // longer reads all 790 KB of every example (it was most of the training time);
-    // `contrast` keeps every patch token, so its examples are checked whole.
-    let reps: Vec<Vec<f32>> = ordered
-        .iter()
-        .map(|(_, _, e)| {
-            if config.method == Method::Contrast {
-                e.check()?;
-            }
-            checked_representation(config.method, &config.attn, e)
-        })
-        .collect::<Result<_>>()?;
-    let mut per_class: Vec<Vec<Vec<f32>>> = vec![Vec::new(); labels.len()];
-    for ((c, _, _), r) in ordered.iter().zip(&reps) {
-        per_class[*c].push(r.clone());
-    }
-    let anomaly = AnomalyDetector::fit(per_class, config.percentile_keep)?;
-
-    let classes: Vec<usize> = ordered.iter().map(|(c, _, _)| *c).collect();
-    let (head, final_loss) = match config.method {
-        Method::Mil => {
-            let bags: Vec<&[f32]> = ordered
-                .iter()
-                .map(|(_, _, e)| e.patches.as_slice())
-                .collect();
-            let (m, loss) =
-                MilModel::train(&bags, &classes, DIM, labels.len(), &config.mil, config.seed);
-            (Head::Mil(m), Some(loss))
-        }
-        Method::Contrast => {
-            let layer = TokenLayer::Local;
-            let tokens = ordered
-                .iter()
-                .map(|(_, _, e)| layer.of(e).to_vec())
-                .collect();
-            (
-                contrast_head(layer, tokens, &reps, &classes, labels.len()),
-                None,
-            )
-        }
-        Method::Mean | Method::Concat | Method::Attn => (
-            Head::Prototypes(class_prototypes(&reps, &classes, labels.len())),
-            None,
-        ),
-    };
+    let Canonical {
+        labels,
+        ordered,
+        times,
+    } = canonical_order(examples)?;
+    let reps = checked_representations(config, &ordered)?;
+    let anomaly = fit_anomaly(config, &ordered, &reps, labels.len())?;
+    let (head, final_loss) = train_head(config, &ordered, &reps, labels.len());
     let mut classifier = TrainedClassifier {
         config: *config,
         labels,
@@ -218,13 +156,130 @@ pub fn train(config: &SwitcherConfig, examples: &[Example<'_>]) -> Result<Traine
         train_accuracy: 0.0,
         final_loss,
     };
+    classifier.train_accuracy = train_accuracy(&classifier, &ordered, &reps);
+    Ok(classifier)
+}
+
+/// (class, frame digest, embedding) of one training example.
+type OrderedExample<'a> = (usize, Digest, &'a Embedding);
+
+/// Training examples in canonical order.
+struct Canonical<'a> {
+    /// The classes' labels, sorted; a class indexes this.
+    labels: Vec<String>,
+    /// Every example, ordered by (class, frame digest, task time).
+    ordered: Vec<OrderedExample<'a>>,
+    /// The examples' task times, parallel to `ordered`, when every one is known.
+    times: Option<Vec<u32>>,
+}
+
+/// Sorts the labels and orders the examples canonically; refuses an empty set.
+fn canonical_order<'a>(examples: &[Example<'a>]) -> Result<Canonical<'a>> {
+    let mut labels: Vec<String> = examples.iter().map(|x| x.label.to_string()).collect();
+    labels.sort();
+    labels.dedup();
+    if labels.is_empty() {
+        return Err(SwitcherError::TrainingData("no examples".into()));
+    }
+    let class_of = |l: &str| labels.binary_search_by(|x| x.as_str().cmp(l)).unwrap_or(0);
+    let mut sorted: Vec<(usize, &Example<'a>)> =
+        examples.iter().map(|x| (class_of(x.label), x)).collect();
+    // Stable, and the time breaks ties: one frame (a robot standing still) may be taken at
+    // several times.
+    sorted.sort_by_key(|(c, x)| (*c, x.frame, x.t));
+    let times: Option<Vec<u32>> = sorted.iter().map(|(_, x)| x.t).collect();
+    let ordered: Vec<OrderedExample<'a>> = sorted
+        .iter()
+        .map(|(c, x)| (*c, x.frame, x.embedding))
+        .collect();
+    Ok(Canonical {
+        labels,
+        ordered,
+        times,
+    })
+}
+
+/// Each example's representation, the example checked as a query is: every value the
+/// classifier is made from must be finite. For `attn` that is the attention and the patches
+/// it keeps, so training no longer reads all 790 KB of every example (it was most of the
+/// training time); `contrast` keeps every patch token, so its examples are checked whole.
+fn checked_representations(
+    config: &SwitcherConfig,
+    ordered: &[OrderedExample<'_>],
+) -> Result<Vec<Vec<f32>>> {
+    ordered
+        .iter()
+        .map(|(_, _, e)| {
+            if config.method == Method::Contrast {
+                e.check()?;
+            }
+            checked_representation(config.method, &config.attn, e)
+        })
+        .collect()
+}
+
+/// The anomaly detector of the examples' representations `reps`, grouped by class.
+fn fit_anomaly(
+    config: &SwitcherConfig,
+    ordered: &[OrderedExample<'_>],
+    reps: &[Vec<f32>],
+    n_classes: usize,
+) -> Result<AnomalyDetector> {
+    let mut per_class: Vec<Vec<Vec<f32>>> = vec![Vec::new(); n_classes];
+    for ((c, _, _), r) in ordered.iter().zip(reps) {
+        per_class[*c].push(r.clone());
+    }
+    AnomalyDetector::fit(per_class, config.percentile_keep)
+}
+
+/// The head `config.method` trains on the examples, and the MIL head's last-epoch loss.
+fn train_head(
+    config: &SwitcherConfig,
+    ordered: &[OrderedExample<'_>],
+    reps: &[Vec<f32>],
+    n_classes: usize,
+) -> (Head, Option<f64>) {
+    let classes: Vec<usize> = ordered.iter().map(|(c, _, _)| *c).collect();
+    match config.method {
+        Method::Mil => {
+            let bags: Vec<&[f32]> = ordered
+                .iter()
+                .map(|(_, _, e)| e.patches.as_slice())
+                .collect();
+            let (m, loss) =
+                MilModel::train(&bags, &classes, DIM, n_classes, &config.mil, config.seed);
+            (Head::Mil(m), Some(loss))
+        }
+        Method::Contrast => {
+            let layer = TokenLayer::Local;
+            let tokens = ordered
+                .iter()
+                .map(|(_, _, e)| layer.of(e).to_vec())
+                .collect();
+            (
+                contrast_head(layer, tokens, reps, &classes, n_classes),
+                None,
+            )
+        }
+        Method::Mean | Method::Concat | Method::Attn => (
+            Head::Prototypes(class_prototypes(reps, &classes, n_classes)),
+            None,
+        ),
+    }
+}
+
+/// The fraction of the training examples `classifier` assigns to their own class.
+fn train_accuracy(
+    classifier: &TrainedClassifier,
+    ordered: &[OrderedExample<'_>],
+    reps: &[Vec<f32>],
+) -> f32 {
     let correct = ordered
         .iter()
-        .zip(&reps)
+        .zip(reps)
         .filter(|((c, _, e), rep)| classifier.classify_rep(e, rep).0 == *c)
         .count();
-    classifier.train_accuracy = correct as f32 / ordered.len() as f32;
-    Ok(classifier)
+    correct as f32 / ordered.len() as f32
 }
 
 impl TrainedClassifier {
@@ -375,249 +430,12 @@ impl TrainedClassifier {
 
     /// The canonical serialisation: little-endian, fixed field order, every parameter.
     pub fn to_bytes(&self) -> Vec<u8> {
-        let mut w = Vec::new();
-        let timed = self.config.time_align.is_some() || self.times.is_some();
-        w.extend_from_slice(if timed { MAGIC_TIMED } else { MAGIC });
-        let c = &self.config;
-        w.push(match c.method {
-            Method::Mean => 0,
-            Method::Concat => 1,
-            Method::Attn => 2,
-            Method::Mil => 3,
-            Method::Contrast => 4,
-        });
-        w.push(match c.attn.gating {
-            Gating::Hard => 0,
-            Gating::Soft => 1,
-        });
-        w.push(match c.attn.reduce {
-            Reduce::Mean => 0,
-            Reduce::Max => 1,
-        });
-        put_f64(&mut w, c.attn.attn_keep);
-        put_f64(&mut w, c.percentile_keep);
-        w.extend_from_slice(&c.seed.to_le_bytes());
-        put_u32(&mut w, c.mil.hidden);
-        put_f32s(&mut w, &[c.mil.dropout, c.mil.lr, c.mil.weight_decay]);
-        put_u32(&mut w, c.mil.epochs);
-        put_f32s(&mut w, &[c.mil.clip_norm]);
-        put_u32(&mut w, self.labels.len());
-        for l in &self.labels {
-            put_u32(&mut w, l.len());
-            w.extend_from_slice(l.as_bytes());
-        }
-        put_u32(&mut w, self.frames.len());
-        for (c, d) in &self.frames {
-            put_u32(&mut w, *c);
-            w.extend_from_slice(d.as_bytes());
-        }
-        match &self.head {
-            Head::Prototypes(p) => {
-                w.push(0);
-                put_matrix(&mut w, p);
-            }
-            Head::Mil(m) => {
-                w.push(1);
-                let (din, hidden, classes) = m.sizes();
-                put_u32(&mut w, din);
-                put_u32(&mut w, hidden);
-                put_u32(&mut w, classes);
-                put_u32(&mut w, m.params().len());
-                put_f32s(&mut w, m.params());
-            }
-            // The prototypes and place weights are functions of the examples: not stored.
-            Head::Contrast { layer, tokens, .. } => {
-                w.push(layer.head_byte());
-                put_matrix(&mut w, tokens);
-            }
-        }
-        for class in &self.anomaly.reps {
-            put_matrix(&mut w, class);
-        }
-        put_f32s(&mut w, &self.anomaly.thresholds);
-        put_f32s(&mut w, &[self.train_accuracy]);
-        put_f64(&mut w, self.final_loss.unwrap_or(f64::NAN));
-        if timed {
-            let k = c.time_align.unwrap_or(NO_ALIGN);
-            w.extend_from_slice(&k.to_le_bytes());
-            match &self.times {
-                None => w.push(0),
-                Some(ts) => {
-                    w.push(1);
-                    for t in ts {
-                        w.extend_from_slice(&t.to_le_bytes());
-                    }
-                }
-            }
-        }
-        w
+        bytes::encode(self)
     }
 
     /// Parses [`TrainedClassifier::to_bytes`]; anything else is a typed error.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
-        let mut r = Reader { buf: bytes, pos: 0 };
-        let timed = match r.take(8)? {
-            m if m == MAGIC => false,
-            m if m == MAGIC_TIMED => true,
-            _ => return Err(corrupt("bad magic")),
-        };
-        let method = match r.u8()? {
-            0 => Method::Mean,
-            1 => Method::Concat,
-            2 => Method::Attn,
-            3 => Method::Mil,
-            4 => Method::Contrast,
-            m => return Err(corrupt(format!("method {m}"))),
-        };
-        let gating = match r.u8()? {
-            0 => Gating::Hard,
-            1 => Gating::Soft,
-            g => return Err(corrupt(format!("gating {g}"))),
-        };
-        let reduce = match r.u8()? {
-            0 => Reduce::Mean,
-            1 => Reduce::Max,
-            g => return Err(corrupt(format!("reduce {g}"))),
-        };
-        let attn_keep = r.f64()?;
-        let percentile_keep = r.f64()?;
-        let seed = u64::from_le_bytes(r.array()?);
-        let hidden = r.u32()?;
-        let [dropout, lr, weight_decay] = [r.f32()?, r.f32()?, r.f32()?];
-        let epochs = r.u32()?;
-        let clip_norm = r.f32()?;
-        let mut config = SwitcherConfig {
-            method,
-            attn: AttnConfig {
-                gating,
-                reduce,
-                attn_keep,
-            },
-            percentile_keep,
-            seed,
-            mil: MilConfig {
-                hidden,
-                dropout,
-                lr,
-                weight_decay,
-                epochs,
-                clip_norm,
-            },
-            time_align: None,
-        };
-        config.validate().map_err(|e| corrupt(e.to_string()))?;
-        let n_labels = r.count(4)?;
-        let mut labels = Vec::with_capacity(n_labels);
-        for _ in 0..n_labels {
-            let len = r.count(1)?;
-            let s = std::str::from_utf8(r.take(len)?).map_err(|_| corrupt("label is not UTF-8"))?;
-            labels.push(s.to_string());
-        }
-        if labels.is_empty() || labels.windows(2).any(|w| w[0] >= w[1]) {
-            return Err(corrupt("labels are not a sorted, non-empty set"));
-        }
-        let n_frames = r.count(36)?;
-        let mut frames = Vec::with_capacity(n_frames);
-        for _ in 0..n_frames {
-            let c = r.u32()?;
-            if c >= labels.len() {
-                return Err(corrupt(format!("frame of class {c}")));
-            }
-            frames.push((c, Digest(r.array()?)));
-        }
-        /// The head as stored: `contrast`'s needs the representations stored after it.
-        enum Stored {
-            Head(Head),
-            Contrast(TokenLayer, Vec<Vec<f32>>),
-        }
-        let stored = match r.u8()? {
-            0 => {
-                let p = r.matrix()?;
-                if p.len() != labels.len() {
-                    return Err(corrupt("one prototype per class"));
-                }
-                Stored::Head(Head::Prototypes(p))
-            }
-            1 => {
-                let (din, hidden, classes) = (r.u32()?, r.u32()?, r.u32()?);
-                let n = r.count(4)?;
-                let params = r.f32s(n)?;
-                if classes != labels.len() || din != DIM {
-                    return Err(corrupt("MIL sizes do not fit the labels"));
-                }
-                Stored::Head(Head::Mil(
-                    MilModel::from_parts(din, hidden, classes, params)
-                        .ok_or_else(|| corrupt("MIL parameter count"))?,
-                ))
-            }
-            h => {
-                let layer =
-                    TokenLayer::of_head_byte(h).ok_or_else(|| corrupt(format!("head {h}")))?;
-                let p = r.matrix()?;
-                if p.len() != frames.len() || p.iter().any(|r| r.len() != PATCHES * DIM) {
-                    return Err(corrupt("one set of patch tokens per training example"));
-                }
-                // Built once the anomaly detector's `attn` representations are read.
-                Stored::Contrast(layer, p)
-            }
-        };
-        let head_fits = match &stored {
-            Stored::Head(Head::Prototypes(_)) => !matches!(method, Method::Mil | Method::Contrast),
-            Stored::Head(Head::Mil(_)) => method == Method::Mil,
-            Stored::Head(Head::Contrast { .. }) | Stored::Contrast(..) => {
-                method == Method::Contrast
-            }
-        };
-        if !head_fits {
-            return Err(corrupt(format!(
-                "a {} classifier with another head",
-                method.name()
-            )));
-        }
-        let mut reps = Vec::with_capacity(labels.len());
-        for c in 0..labels.len() {
-            let class = r.matrix()?;
-            // A time-aligned decision finds an example's representation by its place in its
-            // class.
-            if class.len() != frames.iter().filter(|(k, _)| *k == c).count() {
-                return Err(corrupt("one representation per training example"));
-            }
-            reps.push(class);
-        }
-        let head = match stored {
-            Stored::Head(h) => h,
-            Stored::Contrast(layer, p) => {
-                let classes: Vec<usize> = frames.iter().map(|(c, _)| *c).collect();
-                let pooled: Vec<Vec<f32>> = reps.iter().flatten().cloned().collect();
-                contrast_head(layer, p, &pooled, &classes, labels.len())
-            }
-        };
-        let thresholds = r.f32s(labels.len())?;
-        let train_accuracy = r.f32()?;
-        let loss = r.f64()?;
-        let mut times = None;
-        if timed {
-            config.time_align = Some(r.u32()? as u32).filter(|k| *k != NO_ALIGN);
-            config.validate().map_err(|e| corrupt(e.to_string()))?;
-            match r.u8()? {
-                0 => {}
-                1 => times = Some(r.words(frames.len())?.map(u32::from_le_bytes).collect()),
-                f => return Err(corrupt(format!("times flag {f}"))),
-            }
-        }
-        if r.pos != bytes.len() {
-            return Err(corrupt("trailing bytes"));
-        }
-        Ok(TrainedClassifier {
-            config,
-            labels,
-            frames,
-            times,
-            head,
-            anomaly: AnomalyDetector { reps, thresholds },
-            train_accuracy,
-            final_loss: (!loss.is_nan()).then_some(loss),
-        })
+        bytes::decode(bytes)
     }
 }
 
@@ -657,95 +475,6 @@ fn class_prototypes(rows: &[Vec<f32>], classes: &[usize], n_classes: usize) -> V
             prototype(&members)
         })
         .collect()
-}
-
-fn corrupt(m: impl Into<String>) -> SwitcherError {
-    SwitcherError::Corrupt(m.into())
-}
-
-fn put_u32(w: &mut Vec<u8>, v: usize) {
-    // Every count here is far below 2³²: sizes of DS datasets and embeddings.
-    w.extend_from_slice(&(v as u32).to_le_bytes());
-}
-
-fn put_f64(w: &mut Vec<u8>, v: f64) {
-    w.extend_from_slice(&v.to_le_bytes());
-}
-
-fn put_f32s(w: &mut Vec<u8>, v: &[f32]) {
-    for x in v {
-        w.extend_from_slice(&x.to_le_bytes());
-    }
-}
-
-fn put_matrix(w: &mut Vec<u8>, rows: &[Vec<f32>]) {
-    put_u32(w, rows.len());
-    put_u32(w, rows.first().map_or(0, Vec::len));
-    for r in rows {
-        put_f32s(w, r);
-    }
-}
-
-struct Reader<'a> {
-    buf: &'a [u8],
-    pos: usize,
-}
-
-impl<'a> Reader<'a> {
-    fn take(&mut self, n: usize) -> Result<&'a [u8]> {
-        let end = self
-            .pos
-            .checked_add(n)
-            .filter(|e| *e <= self.buf.len())
-            .ok_or_else(|| corrupt("truncated"))?;
-        let s = &self.buf[self.pos..end];
-        self.pos = end;
-        Ok(s)
-    }
-    fn array<const N: usize>(&mut self) -> Result<[u8; N]> {
-        let mut a = [0u8; N];
-        a.copy_from_slice(self.take(N)?);
-        Ok(a)
-    }
-    fn u8(&mut self) -> Result<u8> {
-        Ok(self.take(1)?[0])
-    }
-    fn u32(&mut self) -> Result<usize> {
-        Ok(u32::from_le_bytes(self.array()?) as usize)
-    }
-    /// A count of items of at least `item` bytes each, refused when the rest of the buffer
-    /// cannot hold them (so a corrupt count never allocates).
-    fn count(&mut self, item: usize) -> Result<usize> {
-        let n = self.u32()?;
-        if n.saturating_mul(item) > self.buf.len() - self.pos {
-            return Err(corrupt("count larger than the data"));
-        }
-        Ok(n)
-    }
-    fn f32(&mut self) -> Result<f32> {
-        Ok(f32::from_le_bytes(self.array()?))
-    }
-    fn f64(&mut self) -> Result<f64> {
-        Ok(f64::from_le_bytes(self.array()?))
-    }
-    /// `n` little-endian 4-byte words.
-    fn words(&mut self, n: usize) -> Result<impl Iterator<Item = [u8; 4]> + 'a> {
-        let bytes = self.take(n.checked_mul(4).ok_or_else(|| corrupt("count overflow"))?)?;
-        Ok(bytes.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]))
-    }
-    fn f32s(&mut self, n: usize) -> Result<Vec<f32>> {
-        Ok(self.words(n)?.map(f32::from_le_bytes).collect())
-    }
-    fn matrix(&mut self) -> Result<Vec<Vec<f32>>> {
-        let rows = self.u32()?;
-        let cols = self.u32()?;
-        if (rows > 0 && cols == 0)
-            || rows.saturating_mul(cols).saturating_mul(4) > self.buf.len() - self.pos
-        {
-            return Err(corrupt("matrix larger than the data"));
-        }
-        (0..rows).map(|_| self.f32s(cols)).collect()
-    }
 }
 
 #[cfg(test)]
