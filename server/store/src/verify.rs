@@ -5,6 +5,7 @@ use std::hash::{DefaultHasher, Hash, Hasher};
 use std::ops::ControlFlow;
 
 use super::{BlobStore, EventStore, EventView, RecordedEvent};
+use seeswitch_digest::Digest;
 
 /// What `verify` found.
 #[derive(Debug, Default, Clone, PartialEq, Eq)]
@@ -40,110 +41,181 @@ pub fn verify(
     blobs: &dyn BlobStore,
     decode: &dyn Fn(&RecordedEvent) -> Result<(), String>,
 ) -> VerifyReport {
-    let mut report = VerifyReport::default();
-    let head = store.head();
-    let mut next_version: HashMap<String, u64> = HashMap::new();
-    // Per stream, the fingerprint of each event read from the log, in version order.
-    let mut fingerprints: HashMap<String, Vec<u64>> = HashMap::new();
-    // Streams with versions missing from the log (faults already): their reads are not compared.
-    let mut gapped: HashSet<String> = HashSet::new();
-    let mut checked_blobs = HashSet::new();
-    let mut last_us = i64::MIN;
-    let mut pos = 0;
-    // Records that could not be read: their stream versions show up as gaps, not faults.
-    let mut unreadable = 0;
-    let mut page_size = PAGE;
-    while pos < head {
-        let page = match store.read_all(pos, page_size) {
-            Ok(p) if p.is_empty() => {
-                report.faults.push(format!(
-                    "position {pos}: below the head {head} but unreadable"
-                ));
-                break;
-            }
-            Ok(p) => p,
-            Err(_) if page_size > 1 => {
-                // Find the bad record by reading this stretch one event at a time.
-                page_size = 1;
-                continue;
-            }
-            Err(e) => {
-                // Step over the bad record and go on: one fault should not hide the others.
-                report.faults.push(format!("position {pos}: {e}"));
-                unreadable += 1;
-                pos += 1;
-                continue;
-            }
-        };
-        page_size = PAGE;
-        for e in page {
-            if e.position != pos {
-                report.faults.push(format!(
-                    "position {pos}: found event at position {}",
-                    e.position
-                ));
-            }
-            pos = e.position + 1;
-            report.events += 1;
-            *report
-                .by_type
-                .entry(e.event.event_type.clone())
-                .or_default() += 1;
-            let want = next_version.entry(e.stream.clone()).or_default();
-            let explained = e.version > *want && e.version - *want <= unreadable;
-            if e.version != *want {
-                gapped.insert(e.stream.clone());
-            }
-            if e.version != *want && !explained {
-                report.faults.push(format!(
-                    "position {}: stream '{}' version {} where {} was due",
-                    e.position, e.stream, e.version, want
-                ));
-            }
-            *want = e.version + 1;
-            // The stream's name is copied once, not per event.
-            match fingerprints.get_mut(&e.stream) {
-                Some(f) => f.push(fingerprint(&e.view())),
-                None => {
-                    fingerprints.insert(e.stream.clone(), vec![fingerprint(&e.view())]);
+    let mut scan = LogScan::default();
+    scan.read_log(store, blobs, decode);
+    let mut report = scan.report;
+    report.blobs = scan.checked_blobs.len() as u64;
+    check_stream_reads(store, scan.fingerprints, &scan.gapped, &mut report.faults);
+    check_stream_index(store, &scan.next_version, &mut report);
+    report
+}
+
+/// What one pass over the log has found so far.
+#[derive(Default)]
+struct LogScan {
+    report: VerifyReport,
+    /// Per stream, the version its next event in the log should have.
+    next_version: HashMap<String, u64>,
+    /// Per stream, the fingerprint of each event read from the log, in version order.
+    fingerprints: HashMap<String, Vec<u64>>,
+    /// Streams with versions missing from the log (faults already): their reads are not
+    /// compared.
+    gapped: HashSet<String>,
+    checked_blobs: HashSet<Digest>,
+    /// The timestamp of the last event read; `None` before the first.
+    last_us: Option<i64>,
+    /// Records that could not be read: their stream versions show up as gaps, not faults.
+    unreadable: u64,
+}
+
+impl LogScan {
+    /// Reads the whole log a page at a time, checking every event; a page that fails is
+    /// read again one event at a time, and a record that cannot be read is stepped over.
+    fn read_log(
+        &mut self,
+        store: &dyn EventStore,
+        blobs: &dyn BlobStore,
+        decode: &dyn Fn(&RecordedEvent) -> Result<(), String>,
+    ) {
+        let head = store.head();
+        let mut pos = 0;
+        let mut page_size = PAGE;
+        while pos < head {
+            let page = match store.read_all(pos, page_size) {
+                Ok(p) if p.is_empty() => {
+                    self.fault(format!(
+                        "position {pos}: below the head {head} but unreadable"
+                    ));
+                    break;
                 }
-            }
-            if e.recorded_at_us < last_us {
-                report
-                    .faults
-                    .push(format!("position {}: timestamp goes backwards", e.position));
-            }
-            last_us = e.recorded_at_us;
-            if let Err(why) = decode(&e) {
-                report.faults.push(format!(
-                    "position {}: {} (schema {}) does not decode: {why}",
-                    e.position, e.event.event_type, e.event.schema_version
-                ));
-            }
-            for d in &e.event.blob_refs {
-                if !checked_blobs.insert(*d) {
+                Ok(p) => p,
+                Err(_) if page_size > 1 => {
+                    // Find the bad record by reading this stretch one event at a time.
+                    page_size = 1;
                     continue;
                 }
-                match blobs.get_blob(d) {
-                    Ok(Some(_)) => {}
-                    Ok(None) => report
-                        .faults
-                        .push(format!("position {}: blob {d} is missing", e.position)),
-                    Err(err) => report
-                        .faults
-                        .push(format!("position {}: blob {d}: {err}", e.position)),
+                Err(e) => {
+                    // Step over the bad record and go on: one fault should not hide the others.
+                    self.fault(format!("position {pos}: {e}"));
+                    self.unreadable += 1;
+                    pos += 1;
+                    continue;
                 }
+            };
+            page_size = PAGE;
+            for e in page {
+                if e.position != pos {
+                    self.fault(format!(
+                        "position {pos}: found event at position {}",
+                        e.position
+                    ));
+                }
+                pos = e.position + 1;
+                self.check_event(&e, blobs, decode);
             }
         }
     }
-    report.blobs = checked_blobs.len() as u64;
+
+    /// Every check of one event read from the log, in the order its faults are reported.
+    fn check_event(
+        &mut self,
+        e: &RecordedEvent,
+        blobs: &dyn BlobStore,
+        decode: &dyn Fn(&RecordedEvent) -> Result<(), String>,
+    ) {
+        self.report.events += 1;
+        *self
+            .report
+            .by_type
+            .entry(e.event.event_type.clone())
+            .or_default() += 1;
+        self.check_version(e);
+        // The stream's name is copied once, not per event.
+        match self.fingerprints.get_mut(&e.stream) {
+            Some(f) => f.push(fingerprint(&e.view())),
+            None => {
+                self.fingerprints
+                    .insert(e.stream.clone(), vec![fingerprint(&e.view())]);
+            }
+        }
+        self.check_timestamp(e);
+        if let Err(why) = decode(e) {
+            self.fault(format!(
+                "position {}: {} (schema {}) does not decode: {why}",
+                e.position, e.event.event_type, e.event.schema_version
+            ));
+        }
+        self.check_blobs(e, blobs);
+    }
+
+    /// The event's stream version must follow the stream's last one, unless records that
+    /// could not be read explain the gap.
+    fn check_version(&mut self, e: &RecordedEvent) {
+        let want = self.next_version.entry(e.stream.clone()).or_default();
+        let due = *want;
+        *want = e.version + 1;
+        let explained = e.version > due && e.version - due <= self.unreadable;
+        if e.version != due {
+            self.gapped.insert(e.stream.clone());
+        }
+        if e.version != due && !explained {
+            self.fault(format!(
+                "position {}: stream '{}' version {} where {due} was due",
+                e.position, e.stream, e.version
+            ));
+        }
+    }
+
+    /// Timestamps never decrease along the log.
+    fn check_timestamp(&mut self, e: &RecordedEvent) {
+        if self.last_us.is_some_and(|last| e.recorded_at_us < last) {
+            self.fault(format!("position {}: timestamp goes backwards", e.position));
+        }
+        self.last_us = Some(e.recorded_at_us);
+    }
+
+    /// Every blob the event references, checked once per store, exists with its content.
+    fn check_blobs(&mut self, e: &RecordedEvent, blobs: &dyn BlobStore) {
+        for d in &e.event.blob_refs {
+            if !self.checked_blobs.insert(*d) {
+                continue;
+            }
+            match blobs.get_blob(d) {
+                Ok(Some(_)) => {}
+                Ok(None) => self.fault(format!("position {}: blob {d} is missing", e.position)),
+                Err(err) => self.fault(format!("position {}: blob {d}: {err}", e.position)),
+            }
+        }
+    }
+
+    fn fault(&mut self, fault: String) {
+        self.report.faults.push(fault);
+    }
+}
+
+/// Reading each stream without gaps in the log gives exactly its events of the log (by
+/// their `fingerprints`), streams in name order.
+fn check_stream_reads(
+    store: &dyn EventStore,
+    fingerprints: HashMap<String, Vec<u64>>,
+    gapped: &HashSet<String>,
+    faults: &mut Vec<String>,
+) {
     let mut streams: Vec<_> = fingerprints.into_iter().collect();
     streams.sort_by(|a, b| a.0.cmp(&b.0));
     for (stream, want) in streams.iter().filter(|(s, _)| !gapped.contains(s)) {
         if let Some(fault) = stream_read_fault(store, stream, want) {
-            report.faults.push(fault);
+            faults.push(fault);
         }
     }
+}
+
+/// The stream index lists exactly the log's streams, each at its last version.
+fn check_stream_index(
+    store: &dyn EventStore,
+    next_version: &HashMap<String, u64>,
+    report: &mut VerifyReport,
+) {
     match store.streams() {
         Ok(index) => {
             report.streams = index.len() as u64;
@@ -160,7 +232,6 @@ pub fn verify(
         }
         Err(e) => report.faults.push(format!("stream index: {e}")),
     }
-    report
 }
 
 /// A hash of every field of an event: equal for the same event read two ways.
