@@ -52,6 +52,10 @@ fn same_content(a: &NewEvent, b: &NewEvent) -> bool {
 
 /// Decides what appending `events` to `stream` at `expected` means for the log in `view`,
 /// whose next free position is `next_position`; `now_us` stamps new events.
+///
+/// The rules run in this order, each decided here once: the append's own shape
+/// (`check_append`), an idempotent retry (`idempotent_retry`), the expected version
+/// (`check_expected`), then the blobs it references (`check_blobs`).
 pub(crate) fn plan(
     view: &impl LogView,
     limits: &Limits,
@@ -61,6 +65,20 @@ pub(crate) fn plan(
     next_position: u64,
     now_us: i64,
 ) -> Result<Plan, StoreError> {
+    check_append(limits, stream, &events)?;
+    let actual = view.stream_version(stream)?;
+    if let Some(result) = idempotent_retry(view, stream, expected, actual, &events)? {
+        return Ok(Plan::AlreadyAppended(result));
+    }
+    check_expected(stream, expected, actual)?;
+    check_blobs(view, &events)?;
+    let first_version = actual.map_or(0, |v| v + 1);
+    Ok(write(stream, events, next_position, first_version, now_us))
+}
+
+/// The checks that need no log: a valid stream name, one to `max_events_per_append`
+/// events, each with a valid id and type, ids distinct, payloads within the limit.
+fn check_append(limits: &Limits, stream: &str, events: &[NewEvent]) -> Result<(), StoreError> {
     check_stream(stream)?;
     if events.is_empty() {
         return Err(StoreError::Invalid(
@@ -75,7 +93,7 @@ pub(crate) fn plan(
         });
     }
     let mut seen = std::collections::HashSet::new();
-    for e in &events {
+    for e in events {
         check_name("an event id", &e.id)?;
         check_name("an event type", &e.event_type)?;
         if !seen.insert(e.id.as_str()) {
@@ -84,19 +102,29 @@ pub(crate) fn plan(
                 e.id
             )));
         }
-        if e.payload.len() > limits.max_payload_bytes {
-            return Err(StoreError::TooLarge {
-                what: format!("the payload of event '{}'", e.id),
-                size: e.payload.len(),
-                limit: limits.max_payload_bytes,
-            });
-        }
+        check_payload(limits, e)?;
     }
+    Ok(())
+}
 
-    let actual = view.stream_version(stream)?;
-    if let Some(result) = idempotent_retry(view, stream, expected, actual, &events)? {
-        return Ok(Plan::AlreadyAppended(result));
+/// Refuses a payload over `max_payload_bytes`.
+fn check_payload(limits: &Limits, e: &NewEvent) -> Result<(), StoreError> {
+    if e.payload.len() > limits.max_payload_bytes {
+        return Err(StoreError::TooLarge {
+            what: format!("the payload of event '{}'", e.id),
+            size: e.payload.len(),
+            limit: limits.max_payload_bytes,
+        });
     }
+    Ok(())
+}
+
+/// Optimistic concurrency: `stream`, at version `actual`, must be where `expected` says.
+fn check_expected(
+    stream: &str,
+    expected: ExpectedVersion,
+    actual: Option<u64>,
+) -> Result<(), StoreError> {
     let matches = match expected {
         ExpectedVersion::Any => true,
         ExpectedVersion::NoStream => actual.is_none(),
@@ -109,7 +137,12 @@ pub(crate) fn plan(
             actual,
         });
     }
-    for e in &events {
+    Ok(())
+}
+
+/// Every blob an event references must already be stored.
+fn check_blobs(view: &impl LogView, events: &[NewEvent]) -> Result<(), StoreError> {
+    for e in events {
         for d in &e.blob_refs {
             if !view.has_blob(d)? {
                 return Err(StoreError::MissingBlob {
@@ -119,7 +152,18 @@ pub(crate) fn plan(
             }
         }
     }
-    let first_version = actual.map_or(0, |v| v + 1);
+    Ok(())
+}
+
+/// The write of `events` to `stream`: positioned from `next_position`, versioned from
+/// `first_version`, stamped `now_us`.
+fn write(
+    stream: &str,
+    events: Vec<NewEvent>,
+    next_position: u64,
+    first_version: u64,
+    now_us: i64,
+) -> Plan {
     let count = events.len() as u64;
     let recorded = events
         .into_iter()
@@ -137,7 +181,7 @@ pub(crate) fn plan(
         last_version: first_version + count - 1,
         count,
     };
-    Ok(Plan::Write(recorded, result))
+    Plan::Write(recorded, result)
 }
 
 /// `Some` when every id is already in the log as exactly this append (same stream, same
