@@ -125,21 +125,7 @@ impl TaskGraph {
                 recording,
                 part,
                 recovery: Some(r),
-            } => {
-                // Checked first: a resolved anomaly's part and time may no longer fit the graph.
-                let status = &self
-                    .anomaly(&r.anomaly)
-                    .ok_or_else(|| GraphError::unknown(AnomalyId::KIND, &r.anomaly))?
-                    .status;
-                if *status != AnomalyStatus::Confirmed {
-                    return Err(GraphError::AnomalyState {
-                        anomaly: r.anomaly.to_string(),
-                        status: status.describe(),
-                        needed: "a recovery needs a confirmed, unresolved anomaly",
-                    });
-                }
-                self.branch(&r.anomaly, recording, part, r.ids)?
-            }
+            } => self.recover(recording, part, r)?,
             Command::RecordRollout { recording, part } => {
                 vec![TaskEvent::RolloutRecorded { recording, part }]
             }
@@ -182,6 +168,28 @@ impl TaskGraph {
             scratch.apply(event)?;
         }
         Ok(events)
+    }
+
+    /// A recovery demonstration for a confirmed anomaly: a Branch there. Checked first: a
+    /// resolved anomaly's part and time may no longer fit the graph.
+    fn recover(
+        &self,
+        recording: Recording,
+        part: PartId,
+        r: Recovery,
+    ) -> Result<Vec<TaskEvent>, GraphError> {
+        let status = &self
+            .anomaly(&r.anomaly)
+            .ok_or_else(|| GraphError::unknown(AnomalyId::KIND, &r.anomaly))?
+            .status;
+        if *status != AnomalyStatus::Confirmed {
+            return Err(GraphError::AnomalyState {
+                anomaly: r.anomaly.to_string(),
+                status: status.describe(),
+                needed: "a recovery needs a confirmed, unresolved anomaly",
+            });
+        }
+        self.branch(&r.anomaly, recording, part, r.ids)
     }
 
     /// Branch: a recovery at anomaly `id` becomes a new part starting where the robot stood.
