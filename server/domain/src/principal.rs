@@ -105,7 +105,7 @@ pub struct IssuedToken {
     pub expires_at_us: Option<i64>,
 }
 
-/// One change of the directory, as stored in [`PRINCIPALS_STREAM`].
+/// One change of the directory, as stored in [`PRINCIPALS_STREAM`](crate::streams::PRINCIPALS_STREAM).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum PrincipalEvent {
     /// A new principal.
@@ -271,7 +271,7 @@ pub fn token_id(hash: &[u8; 32]) -> String {
     hash[..8].iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// The fold of [`PRINCIPALS_STREAM`]: who exists, with which roles and tokens.
+/// The fold of [`PRINCIPALS_STREAM`](crate::streams::PRINCIPALS_STREAM): who exists, with which roles and tokens.
 #[derive(Debug, Default, Clone)]
 pub struct Directory {
     principals: BTreeMap<String, Principal>,

@@ -9,7 +9,7 @@
 //!   where each pair of classes differs most.
 //! - [`anomaly`]: max-cosine-similarity novelty scores with per-class `percentile_keep`
 //!   thresholds.
-//! - [`train`]: deterministic training of a [`TrainedClassifier`], its canonical bytes and
+//! - [`train`](mod@train): deterministic training of a [`TrainedClassifier`], its canonical bytes and
 //!   digest; [`decide`]: the per-DS [`Switcher`] and the per-timestep [`Monitor`].
 //! - [`agreement`]: whether the int8 backbone's decisions agree with fp32's, and the gate
 //!   that refuses it when they do not.

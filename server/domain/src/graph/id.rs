@@ -11,7 +11,7 @@ pub const MAX_ID_LEN: usize = 128;
 pub const QUOTED_CHARS: usize = 64;
 
 /// `value` as an error message quotes it: whole when short, else its first
-/// [`QUOTED_CHARS`] characters and its length (a message must fit a gRPC status header,
+/// `QUOTED_CHARS` characters and its length (a message must fit a gRPC status header,
 /// and a person needs only enough to recognise it).
 pub fn quoted(value: &str) -> String {
     match value.char_indices().nth(QUOTED_CHARS) {

@@ -19,7 +19,7 @@ pub enum PoseError {
     /// A coordinate is NaN or infinite.
     #[error("{field} is not finite ({value})")]
     NonFinite {
-        /// Which coordinate, e.g. "position[2]".
+        /// Which coordinate, e.g. `"position[2]"`.
         field: String,
         /// Its value.
         value: f64,
@@ -27,7 +27,7 @@ pub enum PoseError {
     /// A position coordinate outside the workspace box.
     #[error("{field} is {value} m, outside the workspace (±{limit} m of the base frame): send positions in metres, base frame")]
     OutsideWorkspace {
-        /// Which coordinate, e.g. "position[0]".
+        /// Which coordinate, e.g. `"position[0]"`.
         field: String,
         /// Its value.
         value: f64,
