@@ -4,7 +4,7 @@
 //!
 //! Architecture Invariant: a `seeswitch.v1` call reaches its handler only with an
 //! authenticated [`Principal`] in its extensions, holding a role [`allowed`] for its method;
-//! handlers take the actor from there ([`super::convert::actor_of`]), never from the request.
+//! handlers take the actor from there (`convert::actor_of`), never from the request.
 //! Health and reflection are open (probes and `grpcurl list` carry no token).
 
 use std::collections::HashMap;
@@ -286,7 +286,7 @@ fn certificate_principal(extensions: &http::Extensions) -> Result<Option<String>
     principals::certificate_principal(leaf).map_err(|e| Status::unauthenticated(e.to_string()))
 }
 
-/// The tower layer: wraps the router so every call passes the [`Gate`].
+/// The tower layer: wraps the router so every call passes the `Gate`.
 #[derive(Clone)]
 pub struct AuthLayer {
     gate: Arc<Gate>,

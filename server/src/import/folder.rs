@@ -20,7 +20,7 @@
 //!    variant passes. Trials of the other parts are successors' rollouts as recorded.
 //!
 //! Frames are stored as 8-bit grayscale PNG blobs, each recording's samples as a trajectory
-//! blob ([`codec::encode_trajectory`]); a recording's command references all of them.
+//! blob ([`crate::codec::encode_trajectory`]); a recording's command references all of them.
 //!
 //! Quaternions: the authors' `ori` rows may be slightly off unit norm (they are rounded and
 //! single precision). A quaternion whose norm is within [`QUATERNION_TOLERANCE`] of 1 is
