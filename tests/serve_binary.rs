@@ -420,3 +420,64 @@ async fn the_workspace_and_gripper_limits_come_from_the_config_file() {
         .unwrap();
     assert!(server.terminate().success());
 }
+
+/// A principals call retried with its command id against the served binary — also after the
+/// server was restarted on its store — appends nothing: the same principal and token id come
+/// back, without the secret (shown once).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_retried_principals_call_appends_nothing_even_across_a_restart() {
+    use seeswitch_client::{HistoryClient, PrincipalsClient};
+    use seeswitch_proto::v1 as pb;
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let admin = add_principal(&store, "admin:root", &["admin", "auditor"]);
+    let serve = |port: u16| {
+        let mut server = Running(
+            Command::new(bin())
+                .args(["serve", "--no-execution", "--store"])
+                .arg(&store)
+                .args(["--listen", &format!("127.0.0.1:{port}")])
+                .env("RUST_LOG", "warn")
+                .spawn()
+                .unwrap(),
+        );
+        server.wait_listening(port);
+        server
+    };
+    let add = pb::AddPrincipalRequest {
+        name: "robot:arm-9".into(),
+        roles: vec![pb::Role::Robot as i32],
+        token_expires_at_us: 0,
+        command_id: "add-arm-9".into(),
+    };
+    let mut answers = Vec::new();
+    let mut lengths = Vec::new();
+    for _ in 0..2 {
+        let port = free_port();
+        let mut server = serve(port);
+        let at = Endpoint::new(format!("http://127.0.0.1:{port}"), &admin);
+        let mut principals = PrincipalsClient::new(seeswitch_client::connect(&at).await.unwrap());
+        let mut history = HistoryClient::connect(&at).await.unwrap();
+        for _ in 0..2 {
+            answers.push(
+                principals
+                    .add_principal(add.clone())
+                    .await
+                    .unwrap()
+                    .into_inner(),
+            );
+            let log = history
+                .read_stream("$principals", 0, false, 1000)
+                .await
+                .unwrap();
+            lengths.push(log.len());
+        }
+        assert!(server.terminate().success());
+    }
+    assert!(answers[0].token.starts_with("sst_"), "{:?}", answers[0]);
+    for again in &answers[1..] {
+        assert_eq!(again.token_id, answers[0].token_id);
+        assert!(again.token.is_empty(), "shown once: {again:?}");
+    }
+    assert!(lengths.iter().all(|&n| n == lengths[0]), "{lengths:?}");
+}

@@ -16,8 +16,9 @@ pub struct StoredRecording {
     pub recording: Recording,
     /// What the command recording it references: the trajectory, then each distinct frame.
     pub blob_refs: Vec<Digest>,
-    /// How many of the blobs were not in the store before.
-    pub new_blobs: usize,
+    /// Whether the trajectory was not in the store before (frames are counted, where a
+    /// caller needs it, by [`store_frame`]).
+    pub trajectory_new: bool,
 }
 
 /// Stores `frames` (each one not yet stored) and the trajectory of `samples`, whose frames
@@ -29,12 +30,11 @@ pub fn store_recording<'a>(
     samples: &[Sample],
     frames: impl IntoIterator<Item = &'a [u8]>,
 ) -> Result<StoredRecording, StoreError> {
-    let mut new_blobs = 0;
+    // The store skips a blob it holds: no lookup of ours on a teacher's or a robot's path.
     for bytes in frames {
-        new_blobs += usize::from(store_frame(blobs, bytes)?.1);
+        blobs.put_blob(bytes)?;
     }
-    let (trajectory, new) = store_frame(blobs, &codec::encode_trajectory(samples))?;
-    new_blobs += usize::from(new);
+    let (trajectory, trajectory_new) = store_frame(blobs, &codec::encode_trajectory(samples))?;
     let mut frames: Vec<Digest> = samples.iter().map(|s| s.frame).collect();
     frames.sort_unstable();
     frames.dedup();
@@ -50,7 +50,7 @@ pub fn store_recording<'a>(
     Ok(StoredRecording {
         recording,
         blob_refs,
-        new_blobs,
+        trajectory_new,
     })
 }
 
@@ -92,7 +92,8 @@ mod tests {
         let id = || RecordingId::new("d0").unwrap();
         let stored =
             store_recording(&store, id(), Modality::Joystick, &samples, [b, a, b]).unwrap();
-        assert_eq!(stored.new_blobs, 3, "two frames and the trajectory");
+        assert!(stored.trajectory_new);
+        assert!(store.has_blob(&Digest::of(a)).unwrap() && store.has_blob(&Digest::of(b)).unwrap());
         let mut frames = [Digest::of(a), Digest::of(b)];
         frames.sort_unstable();
         assert_eq!(stored.blob_refs[1..], frames[..]);
@@ -105,6 +106,9 @@ mod tests {
         assert_eq!(bytes, codec::encode_trajectory(&samples));
         // Again, frames already stored (a rollout's): nothing new, the same references.
         let again = store_recording(&store, id(), Modality::Joystick, &samples, []).unwrap();
-        assert_eq!((again.new_blobs, &again.blob_refs), (0, &stored.blob_refs));
+        assert_eq!(
+            (again.trajectory_new, &again.blob_refs),
+            (false, &stored.blob_refs)
+        );
     }
 }

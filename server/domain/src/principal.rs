@@ -668,7 +668,7 @@ impl PrincipalCommand {
             matches!(e, E::TokenIssued { principal, expires_at_us, .. }
                 if principal == who && *expires_at_us == expiry)
         };
-        let same = match (self, events) {
+        let (same, name) = match (self, events) {
             (
                 PrincipalCommand::Add {
                     name,
@@ -676,39 +676,31 @@ impl PrincipalCommand {
                     expires_at_us,
                 },
                 [E::Added { name: n, roles: r }, token],
-            ) => n == name && r == roles && issued_to(token, name, *expires_at_us),
+            ) => (
+                n == name && r == roles && issued_to(token, name, *expires_at_us),
+                name,
+            ),
             (
                 PrincipalCommand::Issue {
                     name,
                     expires_at_us,
                 },
                 [token],
-            ) => issued_to(token, name, *expires_at_us),
+            ) => (issued_to(token, name, *expires_at_us), name),
+            // A token names its principal: the directory says whose it was.
             (PrincipalCommand::RevokeToken { id }, [E::TokenRevoked { id: i }]) => {
                 return (i == id).then(|| dir.tokens.get(id).map(|t| t.principal.clone()))?;
             }
             (PrincipalCommand::Grant { name, role }, [E::RoleGranted { name: n, role: r }])
             | (PrincipalCommand::Revoke { name, role }, [E::RoleRevoked { name: n, role: r }]) => {
-                n == name && r == role
+                (n == name && r == role, name)
             }
             (PrincipalCommand::RevokePrincipal { name }, [E::PrincipalRevoked { name: n }]) => {
-                n == name
+                (n == name, name)
             }
-            _ => false,
+            _ => return None,
         };
-        same.then(|| self.principal().to_string())
-    }
-
-    /// The principal the command names (`RevokeToken` names a token, not a principal).
-    fn principal(&self) -> &str {
-        match self {
-            PrincipalCommand::Add { name, .. }
-            | PrincipalCommand::Issue { name, .. }
-            | PrincipalCommand::Grant { name, .. }
-            | PrincipalCommand::Revoke { name, .. }
-            | PrincipalCommand::RevokePrincipal { name } => name,
-            PrincipalCommand::RevokeToken { id } => id,
-        }
+        same.then(|| name.clone())
     }
 }
 

@@ -714,7 +714,7 @@ fn store_blobs(
     let samples = samples(item, rec, &frames)?;
     let id = recording_id(item)?;
     let stored = store_recording(blobs, id, modality(item), &samples, []).map_err(blob_err)?;
-    report.blobs_stored += stored.new_blobs;
+    report.blobs_stored += usize::from(stored.trajectory_new);
     Ok((stored.recording, stored.blob_refs))
 }
 
