@@ -496,3 +496,5 @@ fn switcher_contrast_classifier_of_a_long_taught_window_is_stored() {
     let back = TrainedClassifier::from_bytes(&store.get_blob(&digest).unwrap().unwrap()).unwrap();
     assert_eq!(back.digest(), c.digest());
 }
+
+mod recorded;

@@ -1,0 +1,195 @@
+//! Classifiers recorded before the paper heads took the authors' preprocessing and maths
+//! (`tests/fixtures/classifiers-v1/`): they load, rebuild bit for bit from their frames and
+//! config, and decide as they did when they were recorded.
+//!
+//! The fixture was written by [`write_recorded_classifiers_fixture`] at 7df6e93+ (colour
+//! input, this project's pooling, floor K, leave-one-out anomaly scores); rerunning it must
+//! not change a byte.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use super::*;
+use crate::testutil::{embedder, frame};
+use seeswitch_digest::Digest;
+
+fn fixture_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/classifiers-v1")
+}
+
+/// The recorded heads: every paper head of the time, whole-window and timed formats.
+fn recorded_configs() -> Vec<(&'static str, SwitcherConfig)> {
+    let base = SwitcherConfig::default();
+    let attn = |gating, reduce| SwitcherConfig {
+        method: Method::Attn,
+        attn: AttnConfig {
+            gating,
+            reduce,
+            attn_keep: 0.2,
+        },
+        ..base
+    };
+    vec![
+        (
+            "mean",
+            SwitcherConfig {
+                method: Method::Mean,
+                time_align: None,
+                ..base
+            },
+        ),
+        (
+            "mean-timed",
+            SwitcherConfig {
+                method: Method::Mean,
+                ..base
+            },
+        ),
+        (
+            "concat",
+            SwitcherConfig {
+                method: Method::Concat,
+                time_align: None,
+                ..base
+            },
+        ),
+        ("attn-hard-mean", attn(Gating::Hard, Reduce::Mean)),
+        ("attn-soft-max", attn(Gating::Soft, Reduce::Max)),
+        (
+            "attn-hard-mean-0.3",
+            SwitcherConfig {
+                attn: AttnConfig {
+                    attn_keep: 0.3,
+                    ..attn(Gating::Hard, Reduce::Mean).attn
+                },
+                time_align: None,
+                ..attn(Gating::Hard, Reduce::Mean)
+            },
+        ),
+        (
+            "mil",
+            SwitcherConfig {
+                method: Method::Mil,
+                seed: 5,
+                mil: MilConfig {
+                    hidden: 8,
+                    lr: 2e-2,
+                    epochs: 20,
+                    ..MilConfig::default()
+                },
+                ..base
+            },
+        ),
+    ]
+}
+
+/// (label, file name, task time) of the training frames; the query frames' names.
+fn training_frames() -> Vec<(String, String, u32)> {
+    let mut out = Vec::new();
+    for class in 0..3 {
+        for (i, t) in [0u32, 3, 6, 9].into_iter().enumerate() {
+            out.push((format!("part-{class}"), format!("train-{class}-{i}.png"), t));
+        }
+    }
+    out
+}
+
+const QUERIES: [(&str, u32); 4] = [
+    ("query-0.png", 4),
+    ("query-1.png", 5),
+    ("query-2.png", 8),
+    ("query-new.png", 4),
+];
+
+/// The frames the fixture holds, written once from the synthetic board.
+fn write_frames(dir: &Path) {
+    for (class, chunk) in training_frames().chunks(4).enumerate() {
+        for (_, name, t) in chunk {
+            std::fs::write(dir.join(name), frame(class, *t as f32)).unwrap();
+        }
+    }
+    for (i, (name, t)) in QUERIES.iter().enumerate() {
+        // Scene 4 is no class's: a view every head should find unfamiliar.
+        let scene = if i < 3 { i } else { 4 };
+        std::fs::write(dir.join(name), frame(scene, *t as f32 + 0.5)).unwrap();
+    }
+}
+
+fn read(dir: &Path, name: &str) -> Vec<u8> {
+    std::fs::read(dir.join(name)).unwrap_or_else(|e| panic!("{}: {e}", dir.join(name).display()))
+}
+
+/// One line per (classifier, query): whole-window and time-aligned class, anomaly flag and
+/// scores as f32 bits.
+fn decisions(name: &str, c: &TrainedClassifier, queries: &[Embedding]) -> String {
+    let mut out = String::new();
+    for ((q, (_, t)), e) in QUERIES.iter().enumerate().zip(queries) {
+        for (how, (class, scores, a)) in [
+            ("whole", c.assess(e).unwrap()),
+            ("at", c.assess_at(e, u64::from(*t)).unwrap()),
+        ] {
+            let bits = |v: &[f32]| {
+                v.iter()
+                    .map(|x| format!("{:08x}", x.to_bits()))
+                    .collect::<Vec<_>>()
+                    .join(",")
+            };
+            writeln!(
+                out,
+                "{name} {q} {how} class={class} anomaly={} scores={} anomaly_scores={}",
+                a.anomaly,
+                bits(&scores),
+                bits(&a.scores)
+            )
+            .unwrap();
+        }
+    }
+    out
+}
+
+/// Trains every recorded head on the fixture's frames: (name, classifier), and the
+/// query embeddings.
+fn train_all(dir: &Path) -> (Vec<(&'static str, TrainedClassifier)>, Vec<Embedding>) {
+    let frames: Vec<(String, Vec<u8>, u32)> = training_frames()
+        .into_iter()
+        .map(|(l, n, t)| (l, read(dir, &n), t))
+        .collect();
+    let refs: Vec<&[u8]> = frames.iter().map(|(_, f, _)| f.as_slice()).collect();
+    let embedded = embedder().embed(&refs).unwrap();
+    let examples: Vec<Example<'_>> = frames
+        .iter()
+        .zip(&embedded)
+        .map(|((l, f, t), e)| Example::new(l, Digest::of(f), e).at(*t))
+        .collect();
+    let qframes: Vec<Vec<u8>> = QUERIES.iter().map(|(n, _)| read(dir, n)).collect();
+    let qrefs: Vec<&[u8]> = qframes.iter().map(Vec::as_slice).collect();
+    let queries = embedder().embed(&qrefs).unwrap();
+    let trained = recorded_configs()
+        .into_iter()
+        .map(|(n, cfg)| (n, train(&cfg, &examples).unwrap()))
+        .collect();
+    (trained, queries)
+}
+
+/// Writes the fixture: frames, each classifier's digest (and its bytes, where small), and
+/// the decisions. Run by hand, once, on the code the fixture records.
+#[test]
+#[ignore = "writes tests/fixtures/classifiers-v1; run by hand only"]
+fn write_recorded_classifiers_fixture() {
+    let dir = fixture_dir();
+    std::fs::create_dir_all(&dir).unwrap();
+    write_frames(&dir);
+    let (trained, queries) = train_all(&dir);
+    let mut digests = String::new();
+    let mut expected = String::new();
+    for (name, c) in &trained {
+        writeln!(digests, "{name} {}", c.digest().to_hex()).unwrap();
+        let bytes = c.to_bytes();
+        if bytes.len() < 200_000 {
+            std::fs::write(dir.join(format!("{name}.cls")), &bytes).unwrap();
+        }
+        expected.push_str(&decisions(name, c, &queries));
+    }
+    std::fs::write(dir.join("digests.txt"), digests).unwrap();
+    std::fs::write(dir.join("decisions.txt"), expected).unwrap();
+}
