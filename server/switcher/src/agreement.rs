@@ -10,11 +10,11 @@
 
 use std::path::Path;
 
-use super::config::SwitcherConfig;
+use super::config::{Input, SwitcherConfig};
 use super::decide::{Decision, Switcher};
 use super::error::{Result, SwitcherError};
 use super::train::{train, Example};
-use super::Embedder;
+use super::{Embedder, Embedding};
 use seeswitch_digest::Digest;
 
 /// The agreement [`qualify`] asks for by default: at most one decision in fifty may differ.
@@ -62,17 +62,30 @@ fn decisions(
     set: &AgreementSet<'_>,
 ) -> Result<Vec<Vec<Decision>>> {
     let frames: Vec<&[u8]> = set.train.iter().map(|(_, f)| *f).collect();
-    let embedded = e.embed(&frames)?;
-    let queries = e.embed(set.queries)?;
-    let examples: Vec<Example<'_>> = set
-        .train
-        .iter()
-        .zip(&embedded)
-        .map(|((label, f), emb)| Example::new(label, Digest::of(f), emb))
-        .collect();
+    // Each input the configs read, embedded once: (training frames, queries).
+    let mut spaces: Vec<(Input, Vec<Embedding>, Vec<Embedding>)> = Vec::new();
+    for input in Input::ALL {
+        if configs.iter().any(|c| c.input == input) {
+            spaces.push((
+                input,
+                e.embed(&frames, input)?,
+                e.embed(set.queries, input)?,
+            ));
+        }
+    }
     configs
         .iter()
         .map(|config| {
+            let (_, embedded, queries) = spaces
+                .iter()
+                .find(|(input, _, _)| *input == config.input)
+                .expect("every config's input was embedded");
+            let examples: Vec<Example<'_>> = set
+                .train
+                .iter()
+                .zip(embedded)
+                .map(|((label, f), emb)| Example::new(label, Digest::of(f), emb))
+                .collect();
             let switcher = Switcher::new(train(config, &examples)?, set.t..=set.t);
             queries.iter().map(|q| switcher.decide(q, set.t)).collect()
         })

@@ -1,5 +1,12 @@
-//! The anomaly detector (paper Sec. III-D): in the same embedding as the branch classifier,
-//! a query's score for a class is its maximum cosine similarity to that class's training
+//! The anomaly detector (paper Sec. III-D), by one of two rules ([`AnomalyRule`]).
+//!
+//! The authors' ([`AnomalyRule::OwnClassScore`], the paper heads under
+//! [`Recipe::Authors`](super::Recipe::Authors)): a query is an anomaly when its best class's
+//! score is below that class's threshold, the `percentile_keep` quantile of the class's own
+//! training frames' scores ([`super::authors::own_class_thresholds`]).
+//!
+//! Ours ([`AnomalyRule::MaxSimilarity`]): in the same embedding as the branch classifier, a
+//! query's score for a class is its maximum cosine similarity to that class's training
 //! representations; below the class's threshold on every class, the query is an anomaly.
 //!
 //! A class's threshold is set from its training scores, each the **leave-one-out** score of
@@ -57,6 +64,17 @@ pub fn leave_one_out_scores(reps: &[&[f32]]) -> Vec<f32> {
         .collect()
 }
 
+/// Which statistic a query's familiarity is judged by.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AnomalyRule {
+    /// The maximum cosine to each class's training representations, against thresholds of
+    /// leave-one-out scores (ours).
+    MaxSimilarity,
+    /// The best class's classifier score against that class's threshold of its own training
+    /// frames' scores (the authors').
+    OwnClassScore,
+}
+
 /// A fitted detector: per class, its training representations and threshold.
 #[derive(Clone, Debug, PartialEq)]
 pub struct AnomalyDetector {
@@ -64,14 +82,18 @@ pub struct AnomalyDetector {
     pub(crate) reps: Vec<Vec<Vec<f32>>>,
     /// Per class, its threshold.
     pub(crate) thresholds: Vec<f32>,
+    /// The rule the thresholds belong to.
+    pub(crate) rule: AnomalyRule,
 }
 
 /// One query's anomaly verdict.
 #[derive(Clone, Debug, PartialEq)]
 pub struct AnomalyScores {
-    /// Per class, the maximum similarity of the query to its training set.
+    /// Per class, the maximum similarity of the query to its training set (the authors'
+    /// rule: the classifier's score).
     pub scores: Vec<f32>,
-    /// True when no class's score reaches its threshold.
+    /// True when no class's score reaches its threshold (the authors' rule: the best class's
+    /// does not).
     pub anomaly: bool,
 }
 
@@ -92,7 +114,40 @@ impl AnomalyDetector {
             // Non-empty by the check above.
             thresholds.push(percentile_keep_threshold(&loo, percentile_keep).unwrap_or(1.0));
         }
-        Ok(AnomalyDetector { reps, thresholds })
+        Ok(AnomalyDetector {
+            reps,
+            thresholds,
+            rule: AnomalyRule::MaxSimilarity,
+        })
+    }
+
+    /// The authors' detector: `thresholds` set from the classes' own training scores; the
+    /// representations are kept for time-aligned decisions.
+    pub fn own_class(reps: Vec<Vec<Vec<f32>>>, thresholds: Vec<f32>) -> Self {
+        AnomalyDetector {
+            reps,
+            thresholds,
+            rule: AnomalyRule::OwnClassScore,
+        }
+    }
+
+    /// The rule the detector judges by.
+    pub fn rule(&self) -> AnomalyRule {
+        self.rule
+    }
+
+    /// The authors' gate on a query's classifier `scores`: their best class (the first of
+    /// equals) is an anomaly when its score is strictly below its threshold.
+    pub fn gate(&self, scores: &[f32]) -> AnomalyScores {
+        let best = super::heads::argmax(scores);
+        let anomaly = match (scores.get(best), self.thresholds.get(best)) {
+            (Some(s), Some(t)) => s < t,
+            _ => true,
+        };
+        AnomalyScores {
+            scores: scores.to_vec(),
+            anomaly,
+        }
     }
 
     /// Per-class thresholds.
@@ -100,7 +155,7 @@ impl AnomalyDetector {
         &self.thresholds
     }
 
-    /// Scores a query representation against every class.
+    /// Scores a query representation against every class ([`AnomalyRule::MaxSimilarity`]).
     pub fn score(&self, query: &[f32]) -> AnomalyScores {
         let scores: Vec<f32> = self
             .reps

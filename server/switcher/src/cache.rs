@@ -1,8 +1,12 @@
-//! Embeddings keyed by (model digest, frame digest): files in a directory beside the store,
+//! Embeddings keyed by (embedding space, frame digest): files in a directory beside the store,
 //! behind an in-memory front. It is derived data — any file can be deleted and is rebuilt
 //! by running the backbone again — so it is plain files, written to a temporary name and
 //! renamed (never a half-written file under a real name), with a checksum that turns a torn
 //! or corrupt file into a cache miss.
+//!
+//! An embedding space is the model fed one [`Input`] ([`space`]): the colour input's is the
+//! model digest itself, as it was before there was another input, so a cache written then
+//! still answers; the gray input's is a digest of the model's and the input's name.
 
 use std::collections::HashMap;
 use std::io::Write;
@@ -10,6 +14,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
+use super::config::Input;
 use super::embed::{Embedder, Embedding};
 use super::error::{Result, SwitcherError};
 use super::{DIM, HEADS, PATCHES};
@@ -23,6 +28,18 @@ const FILE_LEN: usize = MAGIC.len() + 4 * FLOATS + 32;
 /// Frames embedded per backbone call on a miss: one batch amortises the session call
 /// without holding many decoded frames at once.
 const BATCH: usize = 8;
+
+/// The embedding space of `model` fed `input`: the first half of a cache key.
+pub fn space(model: Digest, input: Input) -> Digest {
+    match input {
+        Input::Colour => model,
+        Input::Gray => {
+            let mut named = model.as_bytes().to_vec();
+            named.extend_from_slice(b"/input=gray-bt709-f32-truncated");
+            Digest::of(&named)
+        }
+    }
+}
 
 /// How the cache answered so far.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -185,13 +202,14 @@ impl EmbeddingCache {
 
     /// Embeddings of encoded frames, from the cache where present; the misses go through
     /// the backbone in batches and are stored. Frames are named by the BLAKE3 of their bytes
-    /// (the blob store's digest).
+    /// (the blob store's digest); `input` is what the backbone is fed.
     pub fn embed_frames(
         &self,
         embedder: &Embedder,
         frames: &[&[u8]],
+        input: Input,
     ) -> Result<Vec<Arc<Embedding>>> {
-        let model = embedder.model_digest();
+        let model = space(embedder.model_digest(), input);
         let digests: Vec<Digest> = frames.iter().map(|f| Digest::of(f)).collect();
         let mut out: Vec<Option<Arc<Embedding>>> = Vec::with_capacity(frames.len());
         let mut missing = Vec::new();
@@ -204,7 +222,7 @@ impl EmbeddingCache {
         }
         for chunk in missing.chunks(BATCH) {
             let batch: Vec<&[u8]> = chunk.iter().map(|&i| frames[i]).collect();
-            let embedded = embedder.embed(&batch)?;
+            let embedded = embedder.embed(&batch, input)?;
             self.lock().stats.computed += chunk.len() as u64;
             for (&i, e) in chunk.iter().zip(embedded) {
                 out[i] = Some(self.insert(model, digests[i], e)?);

@@ -1,5 +1,7 @@
 //! What a Switcher is trained with: the head (`method`) and its parameters, named as in the
-//! paper (Sec. III-D, IV-C). Defaults are the reference's, except the head (`contrast`).
+//! paper (Sec. III-D, IV-C), what the backbone is fed ([`Input`]) and whose maths the
+//! prototype heads follow ([`Recipe`]). [`SwitcherConfig::paper`] is a paper head exactly as
+//! the authors' code runs it; [`SwitcherConfig::default`] is our own head, `contrast`.
 
 use super::error::{Result, SwitcherError};
 
@@ -45,6 +47,51 @@ impl Method {
     }
 }
 
+/// What the backbone is fed: the frame's pixels as the network input (before the ImageNet
+/// normalisation every input gets).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Input {
+    /// The RGB channels as decoded, each /255. Our choice, not the paper's: colour is what
+    /// tells the probe from the peg in a grey scene; `contrast` and the monitor were measured
+    /// on it, and every classifier recorded before [`Input::Gray`] existed reads it.
+    Colour,
+    /// The authors' input: BT.709 luma `(0.2126·R + 0.7152·G) + 0.0722·B` in f32, each
+    /// product and sum rounded (no fused multiply-add), clipped to [0, 255] and cut to a byte
+    /// by truncation, /255, repeated to three channels (their dataset generator and
+    /// `dino_model.py`'s `_prep_batch`).
+    Gray,
+}
+
+impl Input {
+    /// Both inputs, in a fixed order.
+    pub const ALL: [Input; 2] = [Input::Colour, Input::Gray];
+
+    /// The name the command line and the records use.
+    pub fn name(self) -> &'static str {
+        match self {
+            Input::Colour => "colour",
+            Input::Gray => "gray",
+        }
+    }
+}
+
+/// Whose maths the prototype heads (`mean`, `concat`, `attn`) and MIL's anomaly gate follow.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Recipe {
+    /// The authors' code (`dino_model.py`): pooled vectors L2-normalised, prototypes the
+    /// normalised mean of them; `attn` weights min-max scaled per frame, `K = round(256·keep)`
+    /// with every patch tied with the K-th kept, soft gating over those K only; a query is an
+    /// anomaly when its best class's score is below that class's threshold, the
+    /// `percentile_keep` quantile of the class's own training scores.
+    Authors,
+    /// This project's: unnormalised pooled vectors and prototypes; raw attention, `K =
+    /// ⌊256·keep⌋` with ties to the lower patch index, soft gating over all patches; an anomaly
+    /// when the maximum cosine to every class's training images is below the class's
+    /// threshold of leave-one-out scores. What `contrast`, its `attn` fallback and the monitor
+    /// read, and what paper-head classifiers recorded before [`Recipe::Authors`] decide with.
+    Ours,
+}
+
 /// How the CLS→patch attention gates patches.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Gating {
@@ -70,7 +117,8 @@ pub struct AttnConfig {
     pub gating: Gating,
     /// Head reduction.
     pub reduce: Reduce,
-    /// Fraction of patches hard gating keeps, in (0, 1] (reference default 0.2).
+    /// Fraction of patches gating keeps, in (0, 1] (the authors' class default 0.2; the
+    /// paper's "dinov2 small attn" keeps [`PAPER_ATTN_KEEP`]).
     pub attn_keep: f64,
 }
 
@@ -83,6 +131,10 @@ impl Default for AttnConfig {
         }
     }
 }
+
+/// The `attn_keep` of the paper's "dinov2 small attn" (the authors' name table and their
+/// evaluation notebook).
+pub const PAPER_ATTN_KEEP: f64 = 0.4;
 
 /// The MIL head's parameters (paper Sec. IV-C).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -147,6 +199,10 @@ pub struct SwitcherConfig {
     /// window, the viewpoint then outweighs the scene difference the DS is about. `None`: the
     /// paper's whole-window prototypes. The MIL head ignores it.
     pub time_align: Option<u32>,
+    /// What the backbone is fed for this classifier: its training frames and every query.
+    pub input: Input,
+    /// Whose maths the prototype heads and the anomaly gate follow (`contrast` has only ours).
+    pub recipe: Recipe,
 }
 
 impl Default for SwitcherConfig {
@@ -162,14 +218,39 @@ impl Default for SwitcherConfig {
             seed: 0,
             mil: MilConfig::default(),
             time_align: Some(DEFAULT_TIME_ALIGN),
+            input: Input::Colour,
+            recipe: Recipe::Ours,
         }
     }
 }
 
 impl SwitcherConfig {
+    /// A paper head as the authors' code runs it: grayscale input, their maths
+    /// ([`Recipe::Authors`]), whole-window prototypes, `attn` at hard gating, mean reduction and
+    /// [`PAPER_ATTN_KEEP`]. `contrast` is not a paper head: its [`SwitcherConfig::default`].
+    pub fn paper(method: Method) -> Self {
+        if method == Method::Contrast {
+            return SwitcherConfig::default();
+        }
+        SwitcherConfig {
+            method,
+            attn: AttnConfig {
+                attn_keep: PAPER_ATTN_KEEP,
+                ..AttnConfig::default()
+            },
+            time_align: None,
+            input: Input::Gray,
+            recipe: Recipe::Authors,
+            ..SwitcherConfig::default()
+        }
+    }
+
     /// Checks every value's range, so training never meets a nonsensical parameter.
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(SwitcherError::Config(m));
+        if self.method == Method::Contrast && self.recipe == Recipe::Authors {
+            return bad("contrast is our own head: it has no authors' recipe".into());
+        }
         if !(self.percentile_keep > 0.0 && self.percentile_keep <= 1.0) {
             return bad(format!(
                 "percentile_keep must be in (0, 1], got {}",

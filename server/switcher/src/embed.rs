@@ -14,6 +14,7 @@ use ort::session::builder::GraphOptimizationLevel;
 use ort::session::Session;
 use ort::value::{Tensor, ValueType};
 
+use super::config::Input;
 use super::error::{ort_err, Result, SwitcherError};
 use super::heads::all_finite;
 use super::{DIM, HEADS, INPUT_SIDE, PATCHES};
@@ -230,13 +231,13 @@ impl Embedder {
         &self.config
     }
 
-    /// Embeds encoded frames (JPEG or PNG), as one batch.
-    pub fn embed(&self, frames: &[&[u8]]) -> Result<Vec<Embedding>> {
-        let mut input = Vec::with_capacity(frames.len() * INPUT_LEN);
+    /// Embeds encoded frames (JPEG or PNG), fed as `input`, as one batch.
+    pub fn embed(&self, frames: &[&[u8]], input: Input) -> Result<Vec<Embedding>> {
+        let mut tensor = Vec::with_capacity(frames.len() * INPUT_LEN);
         for f in frames {
-            input.extend_from_slice(&preprocess(f)?);
+            tensor.extend_from_slice(&preprocess(f, input)?);
         }
-        self.embed_preprocessed(&input, frames.len())
+        self.embed_preprocessed(&tensor, frames.len())
     }
 
     /// Embeds already preprocessed images (`batch` × [`INPUT_LEN`] values).
@@ -366,10 +367,59 @@ fn check_interface(session: &Session, path: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Decodes one encoded frame and preprocesses it as the reference does: grayscale frames
-/// copied to three channels, bicubic (Catmull-Rom) resize to 224×224, values in [0, 1]
+/// Decodes one encoded frame and makes the network input of it: `input`'s pixels
+/// ([`Input::Colour`]: RGB; [`Input::Gray`]: the authors' luma byte in all three channels),
+/// bicubic (Catmull-Rom) resize to 224×224 where the frame is another size, values /255
 /// normalised by the ImageNet mean and std. Returns [`INPUT_LEN`] values, channel-major.
-pub fn preprocess(encoded: &[u8]) -> Result<Vec<f32>> {
+///
+/// The authors resize the float image with torch's bicubic (a = −0.75) where this resizes
+/// bytes with Catmull-Rom (a = −0.5); at 224×224, their frames' size and the simulator's, both
+/// are the identity.
+pub fn preprocess(encoded: &[u8], input: Input) -> Result<Vec<f32>> {
+    let rgb = decode_rgb(encoded)?;
+    let side = INPUT_SIDE as u32;
+    let plane = INPUT_SIDE * INPUT_SIDE;
+    let mut out = vec![0f32; INPUT_LEN];
+    let mut put = |i: usize, values: [u8; 3]| {
+        for (c, v) in values.into_iter().enumerate() {
+            out[c * plane + i] = (f32::from(v) / 255.0 - IMAGENET_MEAN[c]) / IMAGENET_STD[c];
+        }
+    };
+    match input {
+        Input::Colour => {
+            let resized = resize_to(rgb, side);
+            for (i, px) in resized.pixels().enumerate() {
+                put(i, px.0);
+            }
+        }
+        Input::Gray => {
+            let gray = image::GrayImage::from_fn(rgb.width(), rgb.height(), |x, y| {
+                image::Luma([crate::authors::luma(rgb.get_pixel(x, y).0)])
+            });
+            let resized = resize_to(gray, side);
+            for (i, px) in resized.pixels().enumerate() {
+                put(i, [px.0[0]; 3]);
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// `img` at `side`×`side`: itself when it already is, else resized bicubically.
+fn resize_to<P>(img: image::ImageBuffer<P, Vec<u8>>, side: u32) -> image::ImageBuffer<P, Vec<u8>>
+where
+    P: image::Pixel<Subpixel = u8> + 'static,
+{
+    if img.width() == side && img.height() == side {
+        img
+    } else {
+        image::imageops::resize(&img, side, side, FilterType::CatmullRom)
+    }
+}
+
+/// Decodes a JPEG or PNG frame to RGB under the boundary's limits (alpha dropped, a gray
+/// channel copied into all three).
+fn decode_rgb(encoded: &[u8]) -> Result<image::RgbImage> {
     let mut reader = image::ImageReader::new(std::io::Cursor::new(encoded))
         .with_guessed_format()
         .map_err(|e| SwitcherError::Undecodable(e.to_string()))?;
@@ -406,22 +456,7 @@ pub fn preprocess(encoded: &[u8]) -> Result<Vec<f32>> {
     let img = reader
         .decode()
         .map_err(|e| SwitcherError::Undecodable(e.to_string()))?;
-    // to_rgb8 copies a gray channel into all three and drops alpha.
-    let rgb = img.to_rgb8();
-    let side = INPUT_SIDE as u32;
-    let resized = if rgb.width() == side && rgb.height() == side {
-        rgb
-    } else {
-        image::imageops::resize(&rgb, side, side, FilterType::CatmullRom)
-    };
-    let plane = INPUT_SIDE * INPUT_SIDE;
-    let mut out = vec![0f32; INPUT_LEN];
-    for (i, px) in resized.pixels().enumerate() {
-        for c in 0..3 {
-            out[c * plane + i] = (f32::from(px.0[c]) / 255.0 - IMAGENET_MEAN[c]) / IMAGENET_STD[c];
-        }
-    }
-    Ok(out)
+    Ok(img.to_rgb8())
 }
 
 /// Scales `v` to unit L2 norm; a zero vector stays zero (it has no direction).
@@ -552,16 +587,16 @@ mod tests {
     #[test]
     fn switcher_bad_frames_are_typed_errors() {
         assert!(matches!(
-            preprocess(b"not an image"),
+            preprocess(b"not an image", Input::Colour),
             Err(SwitcherError::Undecodable(_))
         ));
         assert!(matches!(
-            preprocess(&[]),
+            preprocess(&[], Input::Colour),
             Err(SwitcherError::Undecodable(_))
         ));
         let good = frame(0, 0.0);
         assert!(matches!(
-            preprocess(&good[..good.len() / 2]),
+            preprocess(&good[..good.len() / 2], Input::Colour),
             Err(SwitcherError::Undecodable(_))
         ));
         // A PNG whose header claims an absurd size (CRC fixed so only the size is wrong).
@@ -572,7 +607,7 @@ mod tests {
         let crc = crc32fast::hash(&huge[12..29]);
         huge[29..33].copy_from_slice(&crc.to_be_bytes());
         assert!(matches!(
-            preprocess(&huge),
+            preprocess(&huge, Input::Colour),
             Err(SwitcherError::BadSize { width: 100_000, .. })
         ));
         let mut zero = tiny.clone();
@@ -580,19 +615,19 @@ mod tests {
         let crc = crc32fast::hash(&zero[12..29]);
         zero[29..33].copy_from_slice(&crc.to_be_bytes());
         assert!(matches!(
-            preprocess(&zero),
+            preprocess(&zero, Input::Colour),
             Err(SwitcherError::BadSize { width: 0, .. } | SwitcherError::Undecodable(_))
         ));
         // A GIF is an image, but not a frame.
         let gif = b"GIF89a\x01\x00\x01\x00\x00\x00\x00;";
         assert!(matches!(
-            preprocess(gif),
+            preprocess(gif, Input::Colour),
             Err(SwitcherError::Undecodable(_))
         ));
         // Tiny frames are fine: they are upsampled.
-        assert_eq!(preprocess(&tiny).unwrap().len(), INPUT_LEN);
+        assert_eq!(preprocess(&tiny, Input::Colour).unwrap().len(), INPUT_LEN);
         assert!(matches!(
-            embedder().embed(&[b"junk"]),
+            embedder().embed(&[b"junk"], Input::Colour),
             Err(SwitcherError::Undecodable(_))
         ));
         assert!(matches!(

@@ -4,7 +4,8 @@
 //! - [`embed`]: the backbone through ONNX Runtime, with the authors' preprocessing.
 //! - [`cache`]: embeddings keyed by (model digest, frame digest), so retraining never re-runs
 //!   the backbone.
-//! - [`heads`]: the image representations (`mean`, `concat`, `attn`) and their prototypes;
+//! - [`heads`]: our image representations (`mean`, `concat`, `attn`) and their prototypes;
+//!   [`authors`]: the paper heads' as the authors' code computes them;
 //!   [`mil`]: the attention-based MIL head; [`contrast`]: per-place prototypes compared
 //!   where each pair of classes differs most.
 //! - [`anomaly`]: max-cosine-similarity novelty scores with per-class `percentile_keep`
@@ -23,6 +24,7 @@
 
 pub mod agreement;
 pub mod anomaly;
+pub mod authors;
 pub mod cache;
 pub mod config;
 pub mod contrast;
@@ -41,7 +43,9 @@ pub mod testutil;
 pub mod train;
 
 pub use cache::EmbeddingCache;
-pub use config::{AttnConfig, Gating, Method, MilConfig, Reduce, SwitcherConfig};
+pub use config::{
+    AttnConfig, Gating, Input, Method, MilConfig, Recipe, Reduce, SwitcherConfig, PAPER_ATTN_KEEP,
+};
 pub use decide::{Decision, Monitor, MonitorVerdict, Successor, Switcher};
 pub use embed::{Embedder, EmbedderConfig, Embedding};
 pub use error::SwitcherError;

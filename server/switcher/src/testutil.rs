@@ -32,7 +32,7 @@ pub fn frame(class: usize, t: f32) -> Vec<u8> {
 /// Embeds frames through the real backbone.
 pub fn embed(frames: &[Vec<u8>]) -> Vec<Embedding> {
     let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
-    embedder().embed(&refs).unwrap()
+    embedder().embed(&refs, crate::Input::Colour).unwrap()
 }
 
 /// An embedding whose patch `k` is the unit vector along `dir(k)`, in the last layer's

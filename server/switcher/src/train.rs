@@ -5,8 +5,9 @@
 
 mod bytes;
 
-use super::anomaly::{max_similarity, AnomalyDetector, AnomalyScores};
-use super::config::{Method, SwitcherConfig};
+use super::anomaly::{max_similarity, AnomalyDetector, AnomalyRule, AnomalyScores};
+use super::authors;
+use super::config::{Method, Recipe, SwitcherConfig};
 use super::contrast::ContrastHead;
 use super::error::{Result, SwitcherError};
 use super::heads::{all_finite, argmax, checked_representation, nearest_prototype, prototype};
@@ -144,20 +145,20 @@ pub fn train(config: &SwitcherConfig, examples: &[Example<'_>]) -> Result<Traine
         times,
     } = canonical_order(examples)?;
     let reps = checked_representations(config, &ordered)?;
-    let anomaly = fit_anomaly(config, &ordered, &reps, labels.len())?;
     let (head, final_loss) = train_head(config, &ordered, &reps, labels.len());
-    let mut classifier = TrainedClassifier {
+    let train_accuracy = train_accuracy(&head, &ordered, &reps);
+    let frames = ordered.iter().map(|(c, d, _)| (*c, *d)).collect();
+    let anomaly = fit_anomaly(config, &ordered, reps, &head, labels.len())?;
+    Ok(TrainedClassifier {
         config: *config,
         labels,
-        frames: ordered.iter().map(|(c, d, _)| (*c, *d)).collect(),
+        frames,
         times,
         head,
         anomaly,
-        train_accuracy: 0.0,
+        train_accuracy,
         final_loss,
-    };
-    classifier.train_accuracy = train_accuracy(&classifier, &ordered, &reps);
-    Ok(classifier)
+    })
 }
 
 /// (class, frame digest, embedding) of one training example.
@@ -213,23 +214,57 @@ fn checked_representations(
             if config.method == Method::Contrast {
                 e.check()?;
             }
-            checked_representation(config.method, &config.attn, e)
+            represent(config, e)
         })
         .collect()
 }
 
-/// The anomaly detector of the examples' representations `reps`, grouped by class.
+/// The representation `config`'s head and anomaly detector compare, of an embedding not
+/// trusted yet: ours ([`checked_representation`]) or the authors' ([`authors::checked_pooled`]).
+fn represent(config: &SwitcherConfig, e: &Embedding) -> Result<Vec<f32>> {
+    match config.recipe {
+        Recipe::Ours => checked_representation(config.method, &config.attn, e),
+        Recipe::Authors => authors::checked_pooled(config.method, &config.attn, e),
+    }
+}
+
+/// The anomaly detector of the examples' representations `reps`, grouped by class: ours
+/// (leave-one-out scores), or the authors' (each example's score for its own class by the
+/// trained `head`, at least two a class as ours needs).
 fn fit_anomaly(
     config: &SwitcherConfig,
     ordered: &[OrderedExample<'_>],
-    reps: &[Vec<f32>],
+    reps: Vec<Vec<f32>>,
+    head: &Head,
     n_classes: usize,
 ) -> Result<AnomalyDetector> {
+    let own: Vec<f32> = match config.recipe {
+        Recipe::Ours => Vec::new(),
+        Recipe::Authors => ordered
+            .iter()
+            .zip(&reps)
+            .map(|((c, _, e), r)| head_scores(head, e, r).1[*c])
+            .collect(),
+    };
+    let classes: Vec<usize> = ordered.iter().map(|(c, _, _)| *c).collect();
     let mut per_class: Vec<Vec<Vec<f32>>> = vec![Vec::new(); n_classes];
-    for ((c, _, _), r) in ordered.iter().zip(reps) {
-        per_class[*c].push(r.clone());
+    for (c, r) in classes.iter().zip(reps) {
+        per_class[*c].push(r);
     }
-    AnomalyDetector::fit(per_class, config.percentile_keep)
+    match config.recipe {
+        Recipe::Ours => AnomalyDetector::fit(per_class, config.percentile_keep),
+        Recipe::Authors => {
+            if let Some(c) = per_class.iter().position(|m| m.len() < 2) {
+                return Err(SwitcherError::TrainingData(format!(
+                    "class {c} has {} example(s); the anomaly threshold needs at least 2",
+                    per_class[c].len()
+                )));
+            }
+            let thresholds =
+                authors::own_class_thresholds(&own, &classes, n_classes, config.percentile_keep);
+            Ok(AnomalyDetector::own_class(per_class, thresholds))
+        }
+    }
 }
 
 /// The head `config.method` trains on the examples, and the MIL head's last-epoch loss.
@@ -261,23 +296,35 @@ fn train_head(
                 None,
             )
         }
-        Method::Mean | Method::Concat | Method::Attn => (
-            Head::Prototypes(class_prototypes(reps, &classes, n_classes)),
-            None,
-        ),
+        Method::Mean | Method::Concat | Method::Attn => {
+            let prototypes = match config.recipe {
+                Recipe::Ours => class_prototypes(reps, &classes, n_classes),
+                Recipe::Authors => authors::prototypes(reps, &classes, n_classes),
+            };
+            (Head::Prototypes(prototypes), None)
+        }
     }
 }
 
-/// The fraction of the training examples `classifier` assigns to their own class.
-fn train_accuracy(
-    classifier: &TrainedClassifier,
-    ordered: &[OrderedExample<'_>],
-    reps: &[Vec<f32>],
-) -> f32 {
+/// The class and scores `head` gives a query whose representation is `rep` (unused by MIL,
+/// which reads the patch tokens; `contrast` reads both).
+fn head_scores(head: &Head, query: &Embedding, rep: &[f32]) -> (usize, Vec<f32>) {
+    match head {
+        Head::Prototypes(p) => nearest_prototype(rep, p),
+        Head::Mil(m) => m.classify(&query.patches),
+        Head::Contrast { layer, whole, .. } => {
+            let s = whole.scores(layer.of(query), rep);
+            (argmax(&s), s)
+        }
+    }
+}
+
+/// The fraction of the training examples `head` assigns to their own class.
+fn train_accuracy(head: &Head, ordered: &[OrderedExample<'_>], reps: &[Vec<f32>]) -> f32 {
     let correct = ordered
         .iter()
         .zip(reps)
-        .filter(|((c, _, e), rep)| classifier.classify_rep(e, rep).0 == *c)
+        .filter(|((c, _, e), rep)| head_scores(head, e, rep).0 == *c)
         .count();
     correct as f32 / ordered.len() as f32
 }
@@ -319,17 +366,9 @@ impl TrainedClassifier {
         Ok((class, scores))
     }
 
-    /// The class and scores of `query`, whose representation is `rep` (unused by MIL, which
-    /// reads the patch tokens; `contrast` reads both).
+    /// The class and scores of `query`, whose representation is `rep`.
     fn classify_rep(&self, query: &Embedding, rep: &[f32]) -> (usize, Vec<f32>) {
-        match &self.head {
-            Head::Prototypes(p) => nearest_prototype(rep, p),
-            Head::Mil(m) => m.classify(&query.patches),
-            Head::Contrast { layer, whole, .. } => {
-                let s = whole.scores(layer.of(query), rep);
-                (argmax(&s), s)
-            }
-        }
+        head_scores(&self.head, query, rep)
     }
 
     /// The query's anomaly scores against each class.
@@ -348,7 +387,8 @@ impl TrainedClassifier {
     /// [`assess`](Self::assess) for a query taken at task time `t`: the class scores come from
     /// the time-aligned prototypes where [`SwitcherConfig::time_align`] allows. The anomaly
     /// scores stay whole-window: a view is familiar if it matches the class anywhere in the
-    /// window, which is what its leave-one-out threshold measures.
+    /// window, which is what its leave-one-out threshold measures (the authors' gate: the
+    /// whole-window scores, which their thresholds were set on).
     pub fn assess_at(&self, query: &Embedding, t: u64) -> Result<(usize, Vec<f32>, AnomalyScores)> {
         self.assess_maybe_at(query, Some(t))
     }
@@ -358,17 +398,28 @@ impl TrainedClassifier {
         query: &Embedding,
         t: Option<u64>,
     ) -> Result<(usize, Vec<f32>, AnomalyScores)> {
-        let rep = checked_representation(self.config.method, &self.config.attn, query)?;
-        let (class, scores) = match t.and_then(|t| self.aligned_scores(query, &rep, t)) {
-            Some(s) => (argmax(&s), s),
-            None => self.classify_rep(query, &rep),
+        let rep = represent(&self.config, query)?;
+        let whole = || self.classify_rep(query, &rep);
+        // The authors' gate reads the whole-window scores; ours, the representation.
+        let authors_gate = self.anomaly.rule() == AnomalyRule::OwnClassScore;
+        let (class, scores, gated) = match t.and_then(|t| self.aligned_scores(query, &rep, t)) {
+            Some(s) => (argmax(&s), s, authors_gate.then(|| whole().1)),
+            None => {
+                let (c, s) = whole();
+                let gated = authors_gate.then(|| s.clone());
+                (c, s, gated)
+            }
         };
         if !all_finite(&scores) {
             return Err(SwitcherError::BadQuery(
                 "a patch token the decision reads is not finite".into(),
             ));
         }
-        Ok((class, scores, self.anomaly.score(&rep)))
+        let anomaly = match gated {
+            Some(w) => self.anomaly.gate(&w),
+            None => self.anomaly.score(&rep),
+        };
+        Ok((class, scores, anomaly))
     }
 
     /// Per class, the maximum similarity of `rep` to its examples taken within `time_align`

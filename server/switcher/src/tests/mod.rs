@@ -229,9 +229,13 @@ fn switcher_cache_means_retraining_never_reruns_the_backbone() {
         EmbeddingCache::open(EmbeddingCache::dir_beside(&dir.path().join("store")), 64).unwrap();
     let frames: Vec<Vec<u8>> = (0..4).map(|i| frame(i % 2, i as f32)).collect();
     let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
-    let first = cache.embed_frames(embedder(), &refs).unwrap();
+    let first = cache
+        .embed_frames(embedder(), &refs, Input::Colour)
+        .unwrap();
     assert_eq!(cache.stats().computed, 4);
-    let second = cache.embed_frames(embedder(), &refs).unwrap();
+    let second = cache
+        .embed_frames(embedder(), &refs, Input::Colour)
+        .unwrap();
     assert_eq!(
         cache.stats().computed,
         4,
@@ -242,7 +246,9 @@ fn switcher_cache_means_retraining_never_reruns_the_backbone() {
     // A new process (cache reopened): answered from files.
     let reopened =
         EmbeddingCache::open(EmbeddingCache::dir_beside(&dir.path().join("store")), 64).unwrap();
-    let third = reopened.embed_frames(embedder(), &refs).unwrap();
+    let third = reopened
+        .embed_frames(embedder(), &refs, Input::Colour)
+        .unwrap();
     assert_eq!(reopened.stats().computed, 0);
     assert_eq!(reopened.stats().disk_hits, 4);
     assert_eq!(first, third);

@@ -2,9 +2,10 @@
 //! (`tests/fixtures/classifiers-v1/`): they load, rebuild bit for bit from their frames and
 //! config, and decide as they did when they were recorded.
 //!
-//! The fixture was written by [`write_recorded_classifiers_fixture`] at 7df6e93+ (colour
-//! input, this project's pooling, floor K, leave-one-out anomaly scores); rerunning it must
-//! not change a byte.
+//! The fixture was written by [`write_recorded_classifiers_fixture`] at a75901d (commit
+//! cee7e9c: colour input, this project's pooling, floor K, leave-one-out anomaly scores);
+//! its configs are today's [`Recipe::Ours`] on [`Input::Colour`], so rerunning it rewrites
+//! the same bytes.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -19,7 +20,11 @@ fn fixture_dir() -> PathBuf {
 
 /// The recorded heads: every paper head of the time, whole-window and timed formats.
 fn recorded_configs() -> Vec<(&'static str, SwitcherConfig)> {
-    let base = SwitcherConfig::default();
+    let base = SwitcherConfig {
+        input: Input::Colour,
+        recipe: Recipe::Ours,
+        ..SwitcherConfig::default()
+    };
     let attn = |gating, reduce| SwitcherConfig {
         method: Method::Attn,
         attn: AttnConfig {
@@ -147,28 +152,95 @@ fn decisions(name: &str, c: &TrainedClassifier, queries: &[Embedding]) -> String
     out
 }
 
-/// Trains every recorded head on the fixture's frames: (name, classifier), and the
-/// query embeddings.
-fn train_all(dir: &Path) -> (Vec<(&'static str, TrainedClassifier)>, Vec<Embedding>) {
+/// The fixture's training frames embedded as `input`, and its query frames.
+fn embedded(dir: &Path, input: Input) -> (Vec<(String, Digest, u32, Embedding)>, Vec<Embedding>) {
     let frames: Vec<(String, Vec<u8>, u32)> = training_frames()
         .into_iter()
         .map(|(l, n, t)| (l, read(dir, &n), t))
         .collect();
     let refs: Vec<&[u8]> = frames.iter().map(|(_, f, _)| f.as_slice()).collect();
-    let embedded = embedder().embed(&refs).unwrap();
-    let examples: Vec<Example<'_>> = frames
-        .iter()
-        .zip(&embedded)
-        .map(|((l, f, t), e)| Example::new(l, Digest::of(f), e).at(*t))
-        .collect();
+    let train = embedder().embed(&refs, input).unwrap();
     let qframes: Vec<Vec<u8>> = QUERIES.iter().map(|(n, _)| read(dir, n)).collect();
     let qrefs: Vec<&[u8]> = qframes.iter().map(Vec::as_slice).collect();
-    let queries = embedder().embed(&qrefs).unwrap();
-    let trained = recorded_configs()
+    let queries = embedder().embed(&qrefs, input).unwrap();
+    let train = frames
         .into_iter()
-        .map(|(n, cfg)| (n, train(&cfg, &examples).unwrap()))
+        .zip(train)
+        .map(|((l, f, t), e)| (l, Digest::of(&f), t, e))
         .collect();
-    (trained, queries)
+    (train, queries)
+}
+
+/// A classifier trained with `config` on the fixture's frames, as retraining by replay
+/// would: each frame embedded as the config says, at its task time.
+fn trained(
+    config: &SwitcherConfig,
+    frames: &[(String, Digest, u32, Embedding)],
+) -> TrainedClassifier {
+    let examples: Vec<Example<'_>> = frames
+        .iter()
+        .map(|(l, d, t, e)| Example::new(l, *d, e).at(*t))
+        .collect();
+    train(config, &examples).unwrap()
+}
+
+/// Trains every recorded head on the fixture's frames: (name, classifier), and the
+/// query embeddings.
+fn train_all(dir: &Path) -> (Vec<(&'static str, TrainedClassifier)>, Vec<Embedding>) {
+    let (frames, queries) = embedded(dir, Input::Colour);
+    let all = recorded_configs()
+        .into_iter()
+        .map(|(n, cfg)| (n, trained(&cfg, &frames)))
+        .collect();
+    (all, queries)
+}
+
+#[test]
+fn switcher_classifiers_recorded_before_the_authors_recipe_rebuild_bit_for_bit_and_decide_as_recorded(
+) {
+    let dir = fixture_dir();
+    let digests = std::fs::read_to_string(dir.join("digests.txt")).unwrap();
+    let expected = std::fs::read_to_string(dir.join("decisions.txt")).unwrap();
+    let (frames, queries) = embedded(&dir, Input::Colour);
+    let mut checked = 0;
+    for (line, (name, today)) in digests.lines().zip(recorded_configs()) {
+        let (recorded_name, digest) = line.split_once(' ').unwrap();
+        assert_eq!(recorded_name, name);
+        // The recorded bytes name their own config, which says what to embed and how.
+        let file = dir.join(format!("{name}.cls"));
+        let config = match std::fs::read(&file) {
+            Ok(bytes) => {
+                assert_eq!(Digest::of(&bytes).to_hex(), digest, "{name}");
+                let loaded = TrainedClassifier::from_bytes(&bytes).unwrap();
+                assert_eq!(loaded.to_bytes(), bytes, "{name}: re-encoded");
+                let want: String = expected
+                    .lines()
+                    .filter(|l| l.starts_with(&format!("{name} ")))
+                    .map(|l| format!("{l}\n"))
+                    .collect();
+                assert_eq!(decisions(name, &loaded, &queries), want, "{name}: loaded");
+                *loaded.config()
+            }
+            // Too large to keep (concat): its config is today's of the same name.
+            Err(_) => today,
+        };
+        assert_eq!(
+            (config.input, config.recipe),
+            (Input::Colour, Recipe::Ours),
+            "{name}"
+        );
+        let rebuilt = trained(&config, &frames);
+        assert_eq!(rebuilt.digest().to_hex(), digest, "{name}: rebuilt");
+        let want: String = expected
+            .lines()
+            .filter(|l| l.starts_with(&format!("{name} ")))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        assert_eq!(decisions(name, &rebuilt, &queries), want, "{name}: rebuilt");
+        checked += 1;
+    }
+    assert_eq!(checked, recorded_configs().len());
+    eprintln!("recorded classifiers: {checked} rebuilt bit for bit, decisions as recorded");
 }
 
 /// Writes the fixture: frames, each classifier's digest (and its bytes, where small), and

@@ -2,16 +2,18 @@
 //! parameter. Its digest names the classifier in the `SwitcherRetrained` event, so these
 //! bytes never change for a classifier already recorded.
 //!
-//! Layout, in order: the magic ([`MAGIC`], or [`MAGIC_TIMED`] when the classifier has a
-//! time alignment or its examples' times); the config (method, gating, reduce, `attn_keep`,
+//! Layout, in order: the magic ([`MAGIC`]; [`MAGIC_TIMED`] when the classifier has a
+//! time alignment or its examples' times; [`MAGIC_INPUT`] when its input or recipe is not
+//! the colour input and our maths, which every classifier recorded before had); the config (method, gating, reduce, `attn_keep`,
 //! `percentile_keep`, seed, the MIL parameters); the labels; the (class, frame digest) of
 //! every example; the head; the anomaly detector's representations per class and its
-//! thresholds; the training accuracy and final loss; and, in the timed format only, the
-//! time alignment and the examples' task times.
+//! thresholds; the training accuracy and final loss; in the timed format and after, the
+//! time alignment and the examples' task times; last, in [`MAGIC_INPUT`]'s format only, the
+//! input and recipe bytes.
 
 use super::{contrast_head, Head, TokenLayer, TrainedClassifier};
-use crate::anomaly::AnomalyDetector;
-use crate::config::{AttnConfig, Gating, Method, MilConfig, Reduce, SwitcherConfig};
+use crate::anomaly::{AnomalyDetector, AnomalyRule};
+use crate::config::{AttnConfig, Gating, Input, Method, MilConfig, Recipe, Reduce, SwitcherConfig};
 use crate::error::{Result, SwitcherError};
 use crate::mil::MilModel;
 use crate::{DIM, PATCHES};
@@ -23,14 +25,23 @@ const MAGIC: &[u8; 8] = b"SSWCLS01";
 /// The serialisation with time alignment: version 1, then the alignment and the examples'
 /// task times at the end.
 const MAGIC_TIMED: &[u8; 8] = b"SSWCLS02";
+/// The serialisation with the backbone input and the recipe: the timed format, then an
+/// input byte (0 colour, 1 gray) and a recipe byte (0 ours, 1 the authors').
+const MAGIC_INPUT: &[u8; 8] = b"SSWCLS03";
 /// `time_align` of `None`, as written.
 const NO_ALIGN: u32 = u32::MAX;
 
 /// [`TrainedClassifier::to_bytes`].
 pub(super) fn encode(classifier: &TrainedClassifier) -> Vec<u8> {
     let mut w = Vec::new();
-    let timed = classifier.config.time_align.is_some() || classifier.times.is_some();
-    w.extend_from_slice(if timed { MAGIC_TIMED } else { MAGIC });
+    let c = &classifier.config;
+    let inputs = (c.input, c.recipe) != (Input::Colour, Recipe::Ours);
+    let timed = inputs || c.time_align.is_some() || classifier.times.is_some();
+    w.extend_from_slice(match (inputs, timed) {
+        (true, _) => MAGIC_INPUT,
+        (false, true) => MAGIC_TIMED,
+        (false, false) => MAGIC,
+    });
     put_config(&mut w, &classifier.config);
     put_labels(&mut w, &classifier.labels);
     put_frames(&mut w, &classifier.frames);
@@ -48,13 +59,17 @@ pub(super) fn encode(classifier: &TrainedClassifier) -> Vec<u8> {
             classifier.times.as_deref(),
         );
     }
+    if inputs {
+        w.push(input_byte(c.input));
+        w.push(recipe_byte(c.recipe));
+    }
     w
 }
 
 /// [`TrainedClassifier::from_bytes`].
 pub(super) fn decode(bytes: &[u8]) -> Result<TrainedClassifier> {
     let mut r = Reader { buf: bytes, pos: 0 };
-    let timed = read_magic(&mut r)?;
+    let (timed, inputs) = read_magic(&mut r)?;
     let mut config = read_config(&mut r)?;
     let labels = read_labels(&mut r)?;
     let frames = read_frames(&mut r, labels.len())?;
@@ -71,6 +86,10 @@ pub(super) fn decode(bytes: &[u8]) -> Result<TrainedClassifier> {
         config.validate().map_err(|e| corrupt(e.to_string()))?;
         times = read_times(&mut r, frames.len())?;
     }
+    if inputs {
+        (config.input, config.recipe) = read_inputs(&mut r)?;
+        config.validate().map_err(|e| corrupt(e.to_string()))?;
+    }
     if r.pos != bytes.len() {
         return Err(corrupt("trailing bytes"));
     }
@@ -80,7 +99,14 @@ pub(super) fn decode(bytes: &[u8]) -> Result<TrainedClassifier> {
         frames,
         times,
         head,
-        anomaly: AnomalyDetector { reps, thresholds },
+        anomaly: match config.recipe {
+            Recipe::Ours => AnomalyDetector {
+                reps,
+                thresholds,
+                rule: AnomalyRule::MaxSimilarity,
+            },
+            Recipe::Authors => AnomalyDetector::own_class(reps, thresholds),
+        },
         train_accuracy,
         final_loss: (!loss.is_nan()).then_some(loss),
     })
@@ -174,13 +200,46 @@ fn put_times(w: &mut Vec<u8>, time_align: Option<u32>, times: Option<&[u32]>) {
     }
 }
 
-/// Whether the bytes are in the timed format.
-fn read_magic(r: &mut Reader<'_>) -> Result<bool> {
+/// Whether the bytes are in the timed format, and whether they end with the input and
+/// recipe.
+fn read_magic(r: &mut Reader<'_>) -> Result<(bool, bool)> {
     match r.take(8)? {
-        m if m == MAGIC => Ok(false),
-        m if m == MAGIC_TIMED => Ok(true),
+        m if m == MAGIC => Ok((false, false)),
+        m if m == MAGIC_TIMED => Ok((true, false)),
+        m if m == MAGIC_INPUT => Ok((true, true)),
         _ => Err(corrupt("bad magic")),
     }
+}
+
+/// The byte an input is stored as.
+fn input_byte(input: Input) -> u8 {
+    match input {
+        Input::Colour => 0,
+        Input::Gray => 1,
+    }
+}
+
+/// The byte a recipe is stored as.
+fn recipe_byte(recipe: Recipe) -> u8 {
+    match recipe {
+        Recipe::Ours => 0,
+        Recipe::Authors => 1,
+    }
+}
+
+/// The input and recipe bytes of [`MAGIC_INPUT`]'s format.
+fn read_inputs(r: &mut Reader<'_>) -> Result<(Input, Recipe)> {
+    let input = match r.u8()? {
+        b if b == input_byte(Input::Colour) => Input::Colour,
+        b if b == input_byte(Input::Gray) => Input::Gray,
+        b => return Err(corrupt(format!("input {b}"))),
+    };
+    let recipe = match r.u8()? {
+        b if b == recipe_byte(Recipe::Ours) => Recipe::Ours,
+        b if b == recipe_byte(Recipe::Authors) => Recipe::Authors,
+        b => return Err(corrupt(format!("recipe {b}"))),
+    };
+    Ok((input, recipe))
 }
 
 /// The config as [`put_config`] wrote it (no time alignment yet), checked valid.
@@ -221,6 +280,8 @@ fn read_config(r: &mut Reader<'_>) -> Result<SwitcherConfig> {
             clip_norm,
         },
         time_align: None,
+        input: Input::Colour,
+        recipe: Recipe::Ours,
     };
     config.validate().map_err(|e| corrupt(e.to_string()))?;
     Ok(config)
