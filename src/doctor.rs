@@ -40,7 +40,7 @@ pub fn run() -> anyhow::Result<()> {
         match files.load(threads).and_then(|e| {
             let frame = png(&render(224, 224, Some(1), &board_scene(1, 0, 0.0)));
             let t = std::time::Instant::now();
-            e.embed(&[&frame])?;
+            e.embed(&[&frame], seeswitch_switcher::Input::Colour)?;
             Ok((e.model_digest(), t.elapsed()))
         }) {
             Ok((digest, took)) => {

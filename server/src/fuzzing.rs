@@ -133,10 +133,13 @@ pub fn npz(bytes: &[u8]) {
     let _ = crate::import::npz::decode_npz_limited(bytes, 16 << 20);
 }
 
-/// A frame: the header check every upload gets, then the Switcher's full decode and resize.
+/// A frame: the header check every upload gets, then the Switcher's full decode and resize,
+/// as each backbone input.
 pub fn frame(bytes: &[u8]) {
     if seeswitch_switcher::frame::check_frame(bytes).is_ok() {
-        let _ = seeswitch_switcher::embed::preprocess(bytes);
+        for input in seeswitch_switcher::Input::ALL {
+            let _ = seeswitch_switcher::embed::preprocess(bytes, input);
+        }
     }
 }
 
@@ -300,7 +303,9 @@ mod tests {
         for (name, bytes) in seeds() {
             match name {
                 "npz" => assert!(crate::import::npz::decode_npz(&bytes).is_ok()),
-                "frame" => assert!(seeswitch_switcher::embed::preprocess(&bytes).is_ok()),
+                "frame" => assert!(seeswitch_switcher::Input::ALL
+                    .into_iter()
+                    .all(|input| seeswitch_switcher::embed::preprocess(&bytes, input).is_ok())),
                 "trajectory" => assert!(crate::codec::decode_trajectory(&bytes).is_ok()),
                 _ => {}
             }

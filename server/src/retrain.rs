@@ -141,7 +141,7 @@ impl Trainer {
     }
 
     /// Trains on `examples` taken at `timesteps` (parallel; empty: unknown), embedding
-    /// through the cache, with `config`.
+    /// through the cache as `config.input` says, with `config`.
     fn train_on(
         &self,
         config: &SwitcherConfig,
@@ -153,7 +153,9 @@ impl Trainer {
             frames.push(self.blob(d)?);
         }
         let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
-        let embedded = self.cache.embed_frames(&self.embedder, &refs)?;
+        let embedded = self
+            .cache
+            .embed_frames(&self.embedder, &refs, config.input)?;
         let labelled: Vec<seeswitch_switcher::Example<'_>> = examples
             .iter()
             .zip(&embedded)
@@ -368,7 +370,10 @@ mod tests {
         // And it tells the branches apart on views it was not trained on.
         let views: Vec<Vec<u8>> = vec![frame(0, 17.5), frame(1, 17.5)];
         let refs: Vec<&[u8]> = views.iter().map(Vec::as_slice).collect();
-        let e = trainer.embedder().embed(&refs).unwrap();
+        let e = trainer
+            .embedder()
+            .embed(&refs, classifier.config().input)
+            .unwrap();
         let labels = classifier.labels().to_vec();
         assert_eq!(labels[classifier.classify(&e[0]).unwrap().0], "s0b");
         assert_eq!(labels[classifier.classify(&e[1]).unwrap().0], "s1");

@@ -40,7 +40,7 @@ use seeswitch_domain::policy::{Policy, PolicyConfig, PolicyError, Tracking, Verd
 use seeswitch_domain::session::{session_stream, SessionEvent, SessionOutcome, SessionRecord};
 use seeswitch_store::{BlobStore, Direction, EventStore, ExpectedVersion, StoreError};
 use seeswitch_switcher::frame::{check_frame, FrameError};
-use seeswitch_switcher::{Embedding, Monitor, Switcher, SwitcherError};
+use seeswitch_switcher::{Embedding, Input, Monitor, Switcher, SwitcherError};
 
 pub use seeswitch_domain::principal::SWITCHER_ACTOR;
 
@@ -541,10 +541,11 @@ impl Engine {
             times.push(t as u64);
         }
         let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
-        let embedded = self
-            .trainer
-            .cache()
-            .embed_frames(self.trainer.embedder(), &refs)?;
+        let embedded = self.trainer.cache().embed_frames(
+            self.trainer.embedder(),
+            &refs,
+            self.trainer.config().input,
+        )?;
         let pairs: Vec<(u64, &seeswitch_switcher::Embedding)> = times
             .iter()
             .copied()
@@ -676,8 +677,9 @@ impl Engine {
         Ok(info)
     }
 
-    /// The frame's embedding, or `None` while the session holds (its pixels are still
-    /// checked then). An undecodable frame is the robot's error, like any other bad frame.
+    /// The frame's embedding, fed as whatever judges it now reads, or `None` while the
+    /// session holds (its pixels are still checked then). An undecodable frame is the
+    /// robot's error, like any other bad frame.
     fn embed_unless_holding(
         &self,
         s: &Session,
@@ -689,11 +691,12 @@ impl Engine {
             check_frame(&o.frame).map_err(frame_error)?;
             return Ok(None);
         }
+        let input = self.input_now(s)?;
         // The Switcher decodes under the boundary's limits.
         let embedded = self
             .trainer
             .embedder()
-            .embed(&[&o.frame])
+            .embed(&[&o.frame], input)
             .map_err(|e| match e {
                 SwitcherError::Undecodable(why) => {
                     frame_error(FrameError::Pixels(info.format, why))
@@ -701,6 +704,20 @@ impl Engine {
                 e => e.into(),
             })?;
         Ok(embedded.into_iter().next())
+    }
+
+    /// What the backbone is fed for the view at the session's `t`: what the active DS's
+    /// classifier was trained on (a paper head's: gray), else what the monitor reads.
+    fn input_now(&self, s: &Session) -> Result<Input, ExecError> {
+        let g = s.policy.graph();
+        let classifier = s
+            .policy
+            .active_ds()
+            .and_then(|d| g.classifier(&d.id).map(|r| (d, r)));
+        Ok(match classifier {
+            Some((d, record)) => self.switcher(d, record)?.classifier().config().input,
+            None => self.trainer.config().input,
+        })
     }
 
     /// The judgement of the view at `t` — by the active DS's classifier inside its window,

@@ -321,7 +321,8 @@ fn bare_switcher(
 ) -> anyhow::Result<Vec<u64>> {
     eprintln!("bench exec: bare Switcher on {} frames…", frames.len());
     let refs: Vec<&[u8]> = demo_frames.iter().map(Vec::as_slice).collect();
-    let embedded = embedder.embed(&refs)?;
+    let input = SwitcherConfig::default().input;
+    let embedded = embedder.embed(&refs, input)?;
     let pairs: Vec<(u64, &_)> = embedded
         .iter()
         .enumerate()
@@ -335,7 +336,7 @@ fn bare_switcher(
     for (i, f) in frames.iter().enumerate() {
         let t = (i as u64).min(last_t);
         let started = Instant::now();
-        let e = embedder.embed(&[f.as_slice()])?;
+        let e = embedder.embed(&[f.as_slice()], input)?;
         monitor.check(&e[0], t)?;
         bare.push(started.elapsed().as_micros() as u64);
     }

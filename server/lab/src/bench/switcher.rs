@@ -15,8 +15,8 @@ use seeswitch_switcher::agreement::{self, AgreementSet, MIN_AGREEMENT};
 use seeswitch_switcher::embed::{input_tensor, preprocess};
 use seeswitch_switcher::synth::{board_scene, png, render};
 use seeswitch_switcher::{
-    train, AttnConfig, Embedder, EmbedderConfig, Embedding, EmbeddingCache, Example, Gating,
-    Method, Reduce, Switcher, SwitcherConfig,
+    train, AttnConfig, Embedder, EmbedderConfig, Embedding, EmbeddingCache, Example, Gating, Input,
+    Method, Reduce, Switcher, SwitcherConfig, PAPER_ATTN_KEEP,
 };
 use serde_json::{json, Map, Value};
 
@@ -158,19 +158,20 @@ fn measure_backbone(
 /// After two warm-up rounds, the medians over `reps` of preprocessing, embedding and the
 /// bare forward of `probe` through `e`.
 fn time_backbone(e: &Embedder, probe: &[u8], reps: usize) -> anyhow::Result<BackboneTimes> {
-    let input = preprocess(probe)?;
+    // The served default's input (`contrast`); the gray one costs the same but a byte pass.
+    let input = preprocess(probe, Input::Colour)?;
     let tensor = input_tensor(&input, 1)?;
     for _ in 0..2 {
         e.forward_only(&tensor)?;
-        e.embed(&[probe])?;
+        e.embed(&[probe], Input::Colour)?;
     }
     let (mut pre, mut emb, mut bare) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..reps {
         let t = Instant::now();
-        preprocess(probe)?;
+        preprocess(probe, Input::Colour)?;
         pre.push(ms(t));
         let t = Instant::now();
-        e.embed(&[probe])?;
+        e.embed(&[probe], Input::Colour)?;
         emb.push(ms(t));
         let t = Instant::now();
         e.forward_only(&tensor)?;
@@ -185,10 +186,11 @@ fn time_backbone(e: &Embedder, probe: &[u8], reps: usize) -> anyhow::Result<Back
 
 /// The DS-window datasets, embedded once through the cache (as retraining would find them).
 struct WindowFrames {
-    /// Training embeddings, one per entry of `frames`.
-    embedded: Vec<Arc<Embedding>>,
-    /// Held-out embeddings, four per class, one per entry of `queries_bytes`.
-    queries: Vec<Arc<Embedding>>,
+    /// Per input (in [`Input::ALL`]'s order), the training embeddings, one per entry of
+    /// `frames`.
+    embedded: Vec<Vec<Arc<Embedding>>>,
+    /// Per input, the held-out embeddings, four per class, one per entry of `queries_bytes`.
+    queries: Vec<Vec<Arc<Embedding>>>,
     /// `WINDOW` frames per class, with their class.
     frames: Vec<(usize, Vec<u8>)>,
     /// Four held-out views per class, class by class.
@@ -202,6 +204,14 @@ struct WindowFrames {
 }
 
 impl WindowFrames {
+    /// The index of `input`'s embeddings.
+    fn of(input: Input) -> usize {
+        Input::ALL
+            .iter()
+            .position(|i| *i == input)
+            .expect("every input is in ALL")
+    }
+
     /// Renders three classes' DS-window frames and held-out views and embeds them.
     fn embed(base: &EmbedderConfig) -> anyhow::Result<Self> {
         eprintln!("bench switcher: embedding the DS-window frames…");
@@ -222,9 +232,12 @@ impl WindowFrames {
             .flat_map(|c| (0..4).map(move |i| frame(c, i as f32 * 3.0 + 0.5)))
             .collect();
         let refs: Vec<&[u8]> = frames.iter().map(|(_, f)| f.as_slice()).collect();
-        let embedded = cache.embed_frames(&embedder, &refs)?;
         let qrefs: Vec<&[u8]> = queries_bytes.iter().map(Vec::as_slice).collect();
-        let queries = cache.embed_frames(&embedder, &qrefs)?;
+        let (mut embedded, mut queries) = (Vec::new(), Vec::new());
+        for input in Input::ALL {
+            embedded.push(cache.embed_frames(&embedder, &refs, input)?);
+            queries.push(cache.embed_frames(&embedder, &qrefs, input)?);
+        }
         Ok(Self {
             embedded,
             queries,
@@ -237,13 +250,10 @@ impl WindowFrames {
     }
 }
 
-/// The heads to time, by name: the prototype heads, the attention variants and MIL
-/// (100 epochs, 20 with `quick`).
+/// The heads to time, by name: the paper's prototype heads, the attention variants and MIL
+/// (100 epochs, 20 with `quick`) as the authors run them, and our `contrast`.
 fn head_configs(quick: bool) -> Vec<(String, SwitcherConfig)> {
-    let with = |method| SwitcherConfig {
-        method,
-        ..SwitcherConfig::default()
-    };
+    let with = SwitcherConfig::paper;
     let mut heads = vec![
         ("mean".to_string(), with(Method::Mean)),
         ("concat".to_string(), with(Method::Concat)),
@@ -256,7 +266,8 @@ fn head_configs(quick: bool) -> Vec<(String, SwitcherConfig)> {
     heads
 }
 
-/// The attention head at each gating (hard, soft) and reduction (mean, max), keeping 0.2.
+/// The paper's attention head at each gating (hard, soft) and reduction (mean, max), keeping
+/// [`PAPER_ATTN_KEEP`].
 fn attn_heads() -> Vec<(String, SwitcherConfig)> {
     let mut heads = Vec::new();
     for gating in [Gating::Hard, Gating::Soft] {
@@ -277,13 +288,12 @@ fn attn_heads() -> Vec<(String, SwitcherConfig)> {
             heads.push((
                 name,
                 SwitcherConfig {
-                    method: Method::Attn,
                     attn: AttnConfig {
                         gating,
                         reduce,
-                        attn_keep: 0.2,
+                        attn_keep: PAPER_ATTN_KEEP,
                     },
-                    ..SwitcherConfig::default()
+                    ..SwitcherConfig::paper(Method::Attn)
                 },
             ));
         }
@@ -328,7 +338,7 @@ fn measure_head(
     let ex: Vec<Example<'_>> = window
         .frames
         .iter()
-        .zip(&window.embedded)
+        .zip(&window.embedded[WindowFrames::of(cfg.input)])
         .filter(|((c, _), _)| *c < n_classes)
         .map(|((c, f), e)| Example::new(LABELS[*c], Digest::of(f), e))
         .collect();
@@ -349,7 +359,8 @@ fn measure_head(
     }
     let trained = trained.context("no training run")?;
     let switcher = Switcher::new(trained, 0..=WINDOW as u64);
-    let (infer, acc) = held_out(&switcher, &window.queries, n_classes)?;
+    let queries = &window.queries[WindowFrames::of(cfg.input)];
+    let (infer, acc) = held_out(&switcher, queries, n_classes)?;
     let train_ms = median(times);
     println!("{name:<15} {n_classes:>7} {train_ms:>12.2} {infer:>12.4} {acc:>10.2}");
     let mut fig = json!({"train_ms": train_ms, "infer_ms": infer, "held_out_accuracy": acc});
@@ -444,13 +455,10 @@ fn int8_agreement(
     ];
     let configs: Vec<SwitcherConfig> = heads
         .iter()
-        .map(|&(_, method, gating)| SwitcherConfig {
-            method,
-            attn: AttnConfig {
-                gating,
-                ..AttnConfig::default()
-            },
-            ..SwitcherConfig::default()
+        .map(|&(_, method, gating)| {
+            let mut c = SwitcherConfig::paper(method);
+            c.attn.gating = gating;
+            c
         })
         .collect();
     let agreements = agreement::decision_agreement(fp32, &int8, &configs, &set)?;

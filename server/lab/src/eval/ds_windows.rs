@@ -40,7 +40,7 @@ use seeswitch_server::projection::{AsOf, Projection};
 use seeswitch_server::retrain::Trainer;
 use seeswitch_store::{BlobStore, EventStore};
 use seeswitch_switcher::{
-    train, Embedding, EmbeddingCache, Example, Method, SwitcherConfig, TrainedClassifier,
+    train, Embedding, EmbeddingCache, Example, Input, Method, SwitcherConfig, TrainedClassifier,
 };
 use serde::Serialize;
 
@@ -96,11 +96,22 @@ const PAPER_HEAD: &str = "attn";
 /// The label-shuffled control: `mean`, one shot, labels permuted over the training frames.
 const SHUFFLED: &str = "mean-shuffled";
 
-/// One frame of a window, embedded.
+/// One frame of a window, embedded as each input the heads read.
 struct Frame {
     digest: Digest,
     t: u32,
-    embedding: Arc<Embedding>,
+    embeddings: Vec<(Input, Arc<Embedding>)>,
+}
+
+impl Frame {
+    /// The frame's embedding as `input` (one of the inputs the loader embedded).
+    fn embedding(&self, input: Input) -> &Embedding {
+        self.embeddings
+            .iter()
+            .find(|(i, _)| *i == input)
+            .map(|(_, e)| &**e)
+            .expect("the loader embeds every input a head reads")
+    }
 }
 
 /// A test rollout's window frames and the class it executed.
@@ -288,11 +299,11 @@ fn heads(a: &DsWindowsArgs) -> anyhow::Result<Vec<(String, SwitcherConfig)>> {
                     "unknown head '{n}'; known: mean, concat, attn, contrast (and --mil)"
                 ),
             };
+            // The paper's heads as the authors' code runs them; `contrast` is ours.
             let mut c = SwitcherConfig {
-                method,
                 seed: a.seed,
                 percentile_keep: a.percentile_keep,
-                ..SwitcherConfig::default()
+                ..SwitcherConfig::paper(method)
             };
             c.mil.epochs = a.mil_epochs;
             c.validate()?;
@@ -368,6 +379,8 @@ struct Loader<'a> {
     trainer: &'a Trainer,
     projection: &'a Projection,
     sessions: &'a BTreeMap<RecordingId, SessionRecord>,
+    /// The inputs the heads read: each frame is embedded as each.
+    inputs: Vec<Input>,
 }
 
 impl Loader<'_> {
@@ -381,19 +394,24 @@ impl Loader<'_> {
             );
         }
         let refs: Vec<&[u8]> = bytes.iter().map(Vec::as_slice).collect();
-        let embedded = self
-            .trainer
-            .cache()
-            .embed_frames(self.trainer.embedder(), &refs)?;
-        Ok(frames
+        let mut out: Vec<Frame> = frames
             .iter()
-            .zip(embedded)
-            .map(|(&(digest, t), embedding)| Frame {
+            .map(|&(digest, t)| Frame {
                 digest,
                 t,
-                embedding,
+                embeddings: Vec::new(),
             })
-            .collect())
+            .collect();
+        for &input in &self.inputs {
+            let embedded =
+                self.trainer
+                    .cache()
+                    .embed_frames(self.trainer.embedder(), &refs, input)?;
+            for (f, e) in out.iter_mut().zip(embedded) {
+                f.embeddings.push((input, e));
+            }
+        }
+        Ok(out)
     }
 
     /// The successor of `d` rollout `r` executed, if known.
@@ -517,7 +535,7 @@ fn fit(
     let examples: Vec<Example<'_>> = train_frames
         .iter()
         .zip(labels)
-        .map(|((_, f), l)| Example::new(l, f.digest, &f.embedding).at(f.t))
+        .map(|((_, f), l)| Example::new(l, f.digest, f.embedding(config.input)).at(f.t))
         .collect();
     train(config, &examples).with_context(|| {
         format!(
@@ -532,8 +550,9 @@ fn decide(clf: &TrainedClassifier, data: &Data, r: &Rollout) -> anyhow::Result<C
     let truth = data.classes[r.class].as_str();
     let mut c = Counts::default();
     for f in &r.frames {
-        let (w, _) = clf.classify(&f.embedding)?;
-        let (a, _, _) = clf.assess_at(&f.embedding, u64::from(f.t))?;
+        let e = f.embedding(clf.config().input);
+        let (w, _) = clf.classify(e)?;
+        let (a, _, _) = clf.assess_at(e, u64::from(f.t))?;
         c.whole += usize::from(clf.labels()[w] == truth);
         c.aligned += usize::from(clf.labels()[a] == truth);
         c.frames += 1;
@@ -725,7 +744,7 @@ fn anomaly(
     let (mut tp, mut fp, mut ood, mut ind) = (0usize, 0usize, 0usize, 0usize);
     for r in &data.rollouts {
         for f in &r.frames {
-            let flagged = clf.anomaly(&f.embedding)?.anomaly;
+            let flagged = clf.anomaly(f.embedding(clf.config().input))?.anomaly;
             if r.class == root {
                 ind += 1;
                 fp += usize::from(flagged);
@@ -768,7 +787,11 @@ pub fn run(a: DsWindowsArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
         args: &a,
         heads: &heads,
     };
-    let (reports, eas_terms) = plan.evaluate_all(&sources.loader(), &graphs, &pending)?;
+    let inputs: Vec<Input> = Input::ALL
+        .into_iter()
+        .filter(|i| heads.iter().any(|(_, c)| c.input == *i))
+        .collect();
+    let (reports, eas_terms) = plan.evaluate_all(&sources.loader(inputs), &graphs, &pending)?;
 
     let mut names: Vec<String> = heads.iter().map(|(n, _)| n.clone()).collect();
     names.push(SHUFFLED.into());
@@ -852,13 +875,14 @@ impl Sources {
         })
     }
 
-    /// A loader of datasets from these sources.
-    fn loader(&self) -> Loader<'_> {
+    /// A loader of datasets from these sources, embedding each frame as each of `inputs`.
+    fn loader(&self, inputs: Vec<Input>) -> Loader<'_> {
         Loader {
             store: &self.store,
             trainer: &self.trainer,
             projection: &self.projection,
             sessions: &self.sessions,
+            inputs,
         }
     }
 

@@ -2,8 +2,9 @@
 //! states (door open/closed × peg at `l_A`/absent × probe at `l_B`/absent) are put in a
 //! seeded order; for k = 2..8 the first k compete. Each state has one demonstration (the
 //! look over the board, on the nominal scene) and N test executions (the demonstration
-//! replayed on a fresh scene, optionally with distractors, lighting and camera jitter). The
-//! frames of the decision state's dwell train every head; each test frame is one decision.
+//! replayed on a fresh scene, its camera re-seated by about a pixel as a real repeat's is,
+//! optionally with distractors, lighting and more camera jitter). The frames of the decision
+//! state's dwell train every head; each test frame is one decision.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -22,8 +23,8 @@ use seeswitch_sim::{
 };
 use seeswitch_switcher::synth::png;
 use seeswitch_switcher::{
-    train, AttnConfig, Embedder, Embedding, EmbeddingCache, Example, Gating, Method, Reduce,
-    SwitcherConfig,
+    train, AttnConfig, Embedder, Embedding, EmbeddingCache, Example, Gating, Input, Method, Reduce,
+    SwitcherConfig, PAPER_ATTN_KEEP,
 };
 use serde::Serialize;
 
@@ -31,6 +32,9 @@ use super::{bar, write_json};
 
 /// Frames of the dwell at the inspection pose (1 s at 20 Hz): the decision state's window.
 const DWELL: usize = 20;
+
+/// The default `--repeat-jitter`, metres.
+pub const REPEAT_JITTER: f64 = 0.0004;
 
 /// Options of `eval growing-classes`.
 #[derive(clap::Args, Debug)]
@@ -53,6 +57,12 @@ pub struct GrowingArgs {
     /// Camera-mount jitter of the test executions, metres (rotation 10× this, radians).
     #[arg(long, default_value_t = 0.0)]
     pub jitter: f64,
+    /// The jitter every test execution gets at least, so that repeats differ as real ones
+    /// do: the default re-seats the camera by up to 0.4 mm and turns it by up to 0.004 rad
+    /// a axis (at the eye camera's 58° over 224 px, 0.9 px). 0: the demonstration's exact
+    /// path, so the test executions of a state are copies of one another.
+    #[arg(long, default_value_t = REPEAT_JITTER)]
+    pub repeat_jitter: f64,
     /// Frames taken from each recording's decision window, evenly spaced (2..=20).
     #[arg(long, default_value_t = 5)]
     pub frames: usize,
@@ -93,54 +103,71 @@ enum Head {
     Aegp(AegpConfig),
 }
 
-/// Every head by name, in table order: the Switcher's prototype heads (`attn` in its four
-/// gating × reduction variants), MIL, the keypoint baseline and the AEGP baseline.
+/// Every head by name, in table order: the paper's heads as the authors' code runs them
+/// (gray input, their maths: `mean`, `concat`, `attn` in its four gating × reduction
+/// variants at keep 0.4, MIL); named options that are not the paper's (`-colour`: the colour
+/// input; `-0.2`: the authors' class default keep; `@t`: time-aligned decisions); our
+/// `contrast`; the keypoint and AEGP baselines.
 fn all_heads(seed: u64, mil_epochs: usize, aegp_epochs: usize) -> Vec<(String, Head)> {
-    let cfg = |method, gating, reduce| {
-        let mut c = SwitcherConfig {
-            method,
-            attn: AttnConfig {
-                gating,
-                reduce,
-                ..AttnConfig::default()
-            },
-            seed,
-            ..SwitcherConfig::default()
-        };
-        c.mil.epochs = mil_epochs;
-        Head::Switcher {
-            config: c,
-            aligned: false,
+    let switcher = |config: SwitcherConfig, aligned: bool| {
+        let mut config = SwitcherConfig { seed, ..config };
+        config.mil.epochs = mil_epochs;
+        if aligned {
+            config.time_align = Some(seeswitch_switcher::config::DEFAULT_TIME_ALIGN);
         }
+        Head::Switcher { config, aligned }
     };
-    let aligned = |h: Head| match h {
-        Head::Switcher { config, .. } => Head::Switcher {
-            config,
-            aligned: true,
+    let attn = |gating, reduce| SwitcherConfig {
+        attn: AttnConfig {
+            gating,
+            reduce,
+            attn_keep: PAPER_ATTN_KEEP,
         },
-        other => other,
+        ..SwitcherConfig::paper(Method::Attn)
     };
-    let plain = |m| cfg(m, Gating::Hard, Reduce::Mean);
+    let paper = |m| switcher(SwitcherConfig::paper(m), false);
     let mut v: Vec<(String, Head)> = vec![
-        ("mean".into(), plain(Method::Mean)),
-        ("concat".into(), plain(Method::Concat)),
-        ("contrast".into(), plain(Method::Contrast)),
+        ("mean".into(), paper(Method::Mean)),
+        ("concat".into(), paper(Method::Concat)),
     ];
     for (g, gn) in [(Gating::Hard, "hard"), (Gating::Soft, "soft")] {
         for (r, rn) in [(Reduce::Mean, "mean"), (Reduce::Max, "max")] {
-            v.push((format!("attn-{gn}-{rn}"), cfg(Method::Attn, g, r)));
+            v.push((format!("attn-{gn}-{rn}"), switcher(attn(g, r), false)));
         }
     }
+    v.push(("mil".into(), paper(Method::Mil)));
+    let hard_mean = attn(Gating::Hard, Reduce::Mean);
+    let colour = SwitcherConfig {
+        input: Input::Colour,
+        ..hard_mean
+    };
+    let keep_02 = SwitcherConfig {
+        attn: AttnConfig {
+            attn_keep: 0.2,
+            ..hard_mean.attn
+        },
+        ..hard_mean
+    };
+    v.push(("attn-hard-mean-colour".into(), switcher(colour, false)));
+    v.push(("attn-hard-mean-0.2".into(), switcher(keep_02, false)));
     // The time-aligned decisions of execution, beside the paper's whole-window prototypes.
-    for (name, m) in [
-        ("mean@t", Method::Mean),
-        ("concat@t", Method::Concat),
-        ("attn-hard-mean@t", Method::Attn),
-        ("contrast@t", Method::Contrast),
-    ] {
-        v.push((name.into(), aligned(plain(m))));
-    }
-    v.push(("mil".into(), cfg(Method::Mil, Gating::Hard, Reduce::Mean)));
+    v.push((
+        "mean@t".into(),
+        switcher(SwitcherConfig::paper(Method::Mean), true),
+    ));
+    v.push((
+        "concat@t".into(),
+        switcher(SwitcherConfig::paper(Method::Concat), true),
+    ));
+    v.push(("attn-hard-mean@t".into(), switcher(hard_mean, true)));
+    v.push((
+        "contrast".into(),
+        switcher(SwitcherConfig::default(), false),
+    ));
+    v.push((
+        "contrast@t".into(),
+        switcher(SwitcherConfig::default(), true),
+    ));
     v.push(("keypoint".into(), Head::Keypoint));
     let mut aegp = AegpConfig::default();
     aegp.autoencoder.seed = seed;
@@ -155,8 +182,20 @@ const SHUFFLED: &str = "mean-shuffled";
 /// One recording's decision-window frames.
 struct Frames {
     images: Vec<RgbImage>,
-    embeddings: Vec<Arc<Embedding>>,
+    /// Per input the heads read, the frames' embeddings.
+    embeddings: Vec<(Input, Vec<Arc<Embedding>>)>,
     digests: Vec<Digest>,
+}
+
+impl Frames {
+    /// The embeddings of the frames as `input` (one the heads read).
+    fn embedded(&self, input: Input) -> &[Arc<Embedding>] {
+        self.embeddings
+            .iter()
+            .find(|(i, _)| *i == input)
+            .map(|(_, e)| e.as_slice())
+            .expect("every input a head reads is embedded")
+    }
 }
 
 /// One board state's data.
@@ -270,19 +309,21 @@ fn record(
     Ok(out)
 }
 
-/// Embeds every frame through the cache, in batches, showing progress.
+/// Embeds every frame as `input` through the cache, in batches, showing progress.
 fn embed_all(
     cache: &EmbeddingCache,
     embedder: &Embedder,
     images: &[&RgbImage],
+    input: Input,
 ) -> anyhow::Result<(Vec<Arc<Embedding>>, Vec<Digest>)> {
     let pb = bar(images.len() as u64, "embedding");
+    pb.set_message(input.name());
     let mut embeddings = Vec::with_capacity(images.len());
     let mut digests = Vec::with_capacity(images.len());
     for chunk in images.chunks(8) {
         let encoded: Vec<Vec<u8>> = chunk.iter().map(|i| png(i)).collect();
         let refs: Vec<&[u8]> = encoded.iter().map(Vec::as_slice).collect();
-        embeddings.extend(cache.embed_frames(embedder, &refs)?);
+        embeddings.extend(cache.embed_frames(embedder, &refs, input)?);
         digests.extend(encoded.iter().map(|e| Digest::of(e)));
         pb.inc(chunk.len() as u64);
     }
@@ -364,7 +405,10 @@ fn switcher_predictor(
     }
     let examples: Vec<Example<'_>> = states
         .iter()
-        .flat_map(|s| s.demo.digests.iter().zip(&s.demo.embeddings).enumerate())
+        .flat_map(|s| {
+            let embedded = s.demo.embedded(config.input);
+            s.demo.digests.iter().zip(embedded).enumerate()
+        })
         .zip(&labels)
         .map(|((j, (d, e)), l)| Example::new(l, *d, e).at(j as u32))
         .collect();
@@ -375,10 +419,11 @@ fn switcher_predictor(
         .map(|(i, s)| (s.name.clone(), i))
         .collect();
     Ok(Box::new(move |f: &Frames, j: usize| {
+        let e = &f.embedded(clf.config().input)[j];
         let c = if aligned {
-            clf.assess_at(&f.embeddings[j], j as u64)?.0
+            clf.assess_at(e, j as u64)?.0
         } else {
-            clf.classify(&f.embeddings[j])?.0
+            clf.classify(e)?.0
         };
         Ok(index[&clf.labels()[c]])
     }))
@@ -435,10 +480,14 @@ pub fn run(a: GrowingArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
     let mut order = all_states;
     order.shuffle(&mut rand::rngs::StdRng::seed_from_u64(a.seed));
     let order = &order[..a.max_classes];
+    anyhow::ensure!(
+        a.jitter >= 0.0 && a.repeat_jitter >= 0.0,
+        "--jitter and --repeat-jitter are distances, at least 0"
+    );
     let test_variation = VariationConfig {
         distractors: a.distractors,
         lighting: a.lighting,
-        camera_jitter: a.jitter,
+        camera_jitter: a.jitter.max(a.repeat_jitter),
         colours: false,
     };
     tracing::info!(
@@ -448,7 +497,7 @@ pub fn run(a: GrowingArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
         order.len()
     );
     let recorded = record(&a, order, &test_variation)?;
-    let (states, cache) = embed_states(&a, host, recorded)?;
+    let (states, cache) = embed_states(&a, host, recorded, &inputs_read(&heads))?;
     write_contact_sheet(&a, &states)?;
 
     let ks: Vec<usize> = (a.min_classes..=a.max_classes).collect();
@@ -491,27 +540,51 @@ fn selected_heads(a: &GrowingArgs) -> anyhow::Result<Vec<(String, Head)>> {
         .collect()
 }
 
-/// Embeds every recorded frame through the embedding cache (`--cache`, else
-/// OUT/embeddings): the states with their embedded frames, and the cache.
+/// The inputs the Switcher heads among `heads` read, and the shuffled control (`mean`).
+fn inputs_read(heads: &[(String, Head)]) -> Vec<Input> {
+    let control = SwitcherConfig::paper(Method::Mean).input;
+    Input::ALL
+        .into_iter()
+        .filter(|i| {
+            *i == control
+                || heads
+                    .iter()
+                    .any(|(_, h)| matches!(h, Head::Switcher { config, .. } if config.input == *i))
+        })
+        .collect()
+}
+
+/// Embeds every recorded frame as each of `inputs` through the embedding cache (`--cache`,
+/// else OUT/embeddings): the states with their embedded frames, and the cache.
 fn embed_states(
     a: &GrowingArgs,
     host: &crate::Host<'_>,
     recorded: Vec<Recorded>,
+    inputs: &[Input],
 ) -> anyhow::Result<(Vec<State>, EmbeddingCache)> {
     let embedder = (host.load_embedder)(a.threads).context("loading the DINOv2 backbone")?;
     let cache_dir = a.cache.clone().unwrap_or_else(|| a.out.join("embeddings"));
     let total_frames = recorded.len() * (1 + a.executions) * a.frames;
-    let cache = EmbeddingCache::open(&cache_dir, total_frames)
+    let cache = EmbeddingCache::open(&cache_dir, total_frames * inputs.len())
         .with_context(|| format!("opening the embedding cache {}", cache_dir.display()))?;
     let images: Vec<&RgbImage> = recorded
         .iter()
         .flat_map(|r| r.demo.iter().chain(r.executions.iter().flatten()))
         .collect();
-    let (mut embeddings, mut digests) = embed_all(&cache, &embedder, &images)?;
+    let mut digests = Vec::new();
+    let mut by_input = Vec::new();
+    for &input in inputs {
+        let (embeddings, d) = embed_all(&cache, &embedder, &images, input)?;
+        digests = d;
+        by_input.push((input, embeddings));
+    }
     let mut take = |images: Vec<RgbImage>| {
         let n = images.len();
         Frames {
-            embeddings: embeddings.drain(..n).collect(),
+            embeddings: by_input
+                .iter_mut()
+                .map(|(input, e)| (*input, e.drain(..n).collect()))
+                .collect(),
             digests: digests.drain(..n).collect(),
             images,
         }
@@ -628,7 +701,23 @@ mod tests {
         assert_eq!(window_indices(100, 4), vec![84, 88, 92, 96]);
         assert_eq!(window_indices(100, 19), (81..100).collect::<Vec<_>>());
         let heads = all_heads(3, 10, 5);
-        assert_eq!(heads.len(), 14);
+        assert_eq!(heads.len(), 17);
+        for (name, head) in &heads {
+            // A head named as the paper's runs as the authors' code does.
+            if let Head::Switcher { config, .. } = head {
+                let paper = !name.contains("contrast")
+                    && !name.contains('@')
+                    && !name.contains("-colour")
+                    && !name.contains("-0.2");
+                if paper {
+                    assert_eq!(
+                        (config.input, config.recipe),
+                        (Input::Gray, seeswitch_switcher::Recipe::Authors),
+                        "{name}"
+                    );
+                }
+            }
+        }
         assert!(heads.iter().any(|(n, _)| n == "concat@t"));
         assert!(heads.iter().any(|(n, _)| n == "contrast@t"));
         assert!(heads.iter().any(|(n, _)| n == "attn-soft-max"));

@@ -152,8 +152,11 @@ fn decisions(name: &str, c: &TrainedClassifier, queries: &[Embedding]) -> String
     out
 }
 
+/// A training frame: label, frame digest, task time, embedding.
+type TrainingFrame = (String, Digest, u32, Embedding);
+
 /// The fixture's training frames embedded as `input`, and its query frames.
-fn embedded(dir: &Path, input: Input) -> (Vec<(String, Digest, u32, Embedding)>, Vec<Embedding>) {
+fn embedded(dir: &Path, input: Input) -> (Vec<TrainingFrame>, Vec<Embedding>) {
     let frames: Vec<(String, Vec<u8>, u32)> = training_frames()
         .into_iter()
         .map(|(l, n, t)| (l, read(dir, &n), t))
