@@ -11,7 +11,7 @@ use anyhow::Context;
 use seeswitch_domain::graph::Limits;
 use seeswitch_server::api::{AppState, CallLimits, ServeOptions, TlsFiles};
 use seeswitch_store::{EventStore, SledStore, StoreOptions};
-use seeswitch_switcher::SwitcherConfig;
+use seeswitch_switcher::{Method, SwitcherConfig};
 
 use crate::switcher_files::{default_threads, Named, SwitcherFiles};
 
@@ -73,6 +73,11 @@ pub struct ServeArgs {
     /// UNAVAILABLE and health reports it NOT_SERVING.
     #[arg(long)]
     pub no_execution: bool,
+    /// The head new classifiers are trained with: `contrast` (ours) [default], or one of the
+    /// paper's heads as the authors' code runs it (`mean`, `concat`, `attn`, `mil`: gray
+    /// input, their maths, `attn` keeping 0.4). Recorded classifiers keep their own.
+    #[arg(long, env = "SEESWITCH_HEAD")]
+    pub head: Option<String>,
 }
 
 /// The settings file: every field optional, the same names as the flags.
@@ -98,6 +103,8 @@ struct FileSwitcher {
     embedding_cache: Option<PathBuf>,
     /// `false`: the same as `--no-execution`.
     execution: Option<bool>,
+    /// The same as `--head`.
+    head: Option<String>,
 }
 
 #[derive(serde::Deserialize)]
@@ -155,6 +162,8 @@ struct SwitcherSettings {
     files: SwitcherFiles,
     threads: usize,
     embedding_cache: PathBuf,
+    /// What new classifiers are trained with.
+    config: SwitcherConfig,
 }
 
 fn read(path: &Path, what: &str) -> anyhow::Result<Vec<u8>> {
@@ -204,8 +213,9 @@ impl ServeArgs {
                 self.embedding_cache,
                 self.no_execution,
             ),
+            self.head,
             file.switcher.unwrap_or_default(),
-        );
+        )?;
         let fl = file.limits.unwrap_or_default();
         let value_limits = fl.values()?;
         let d = CallLimits::default();
@@ -236,23 +246,38 @@ impl ServeArgs {
     }
 }
 
-/// Flags (threads, cache, `--no-execution`) over the file's `[switcher]`.
+/// Flags (threads, cache, `--no-execution`, `--head`) over the file's `[switcher]`.
 fn switcher_settings(
     store: &Path,
     flags: Named,
     (threads, cache, no_execution): (Option<usize>, Option<PathBuf>, bool),
+    head: Option<String>,
     file: FileSwitcher,
-) -> Option<SwitcherSettings> {
+) -> anyhow::Result<Option<SwitcherSettings>> {
     if no_execution || file.execution == Some(false) {
-        return None;
+        return Ok(None);
     }
-    Some(SwitcherSettings {
+    let config = match head.or(file.head) {
+        None => SwitcherConfig::default(),
+        Some(name) => {
+            let method = Method::from_name(&name).with_context(|| {
+                let known: Vec<&str> = Method::ALL.iter().map(|m| m.name()).collect();
+                format!(
+                    "unknown head '{name}' (--head): one of {}",
+                    known.join(", ")
+                )
+            })?;
+            SwitcherConfig::paper(method)
+        }
+    };
+    Ok(Some(SwitcherSettings {
         files: SwitcherFiles::resolve(flags, file.files),
         threads: threads.or(file.threads).unwrap_or_else(default_threads),
         embedding_cache: cache
             .or(file.embedding_cache)
             .unwrap_or_else(|| store.with_extension("embeddings")),
-    })
+        config,
+    }))
 }
 
 /// The state over the store, with the Switcher unless execution is off. Loads the model
@@ -273,14 +298,12 @@ fn app_state(
         model = %s.files.model,
         threads = s.threads,
         cache = %s.embedding_cache.display(),
+        head = s.config.method.name(),
+        input = s.config.input.name(),
         "Switcher loaded"
     );
     state
-        .with_switcher(
-            Arc::new(embedder),
-            &s.embedding_cache,
-            SwitcherConfig::default(),
-        )
+        .with_switcher(Arc::new(embedder), &s.embedding_cache, s.config)
         .with_context(|| {
             format!(
                 "opening the embedding cache in {}",

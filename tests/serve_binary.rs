@@ -481,3 +481,108 @@ async fn a_retried_principals_call_appends_nothing_even_across_a_restart() {
     }
     assert!(lengths.iter().all(|&n| n == lengths[0]), "{lengths:?}");
 }
+
+/// `serve --head attn`: the paper's head as the authors run it, through the deployable
+/// server. The robot's view is embedded as the classifier reads it (gray), the retraining
+/// record names the head, input and recipe, and each scene takes its own branch.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_paper_head_served_with_head_attn_trains_on_gray_frames_and_picks_each_branch() {
+    use common::kinematic::samples;
+    use prost::Message;
+    use seeswitch_client::HistoryClient;
+    use seeswitch_proto::v1::{AnomalyRequest, RecordingHeader, SwitcherRetrained};
+
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let teacher = add_principal(&store, "teacher:alice", &["teacher"]);
+    let robot_token = add_principal(&store, "robot:fr3", &["robot"]);
+    let auditor = add_principal(&store, "auditor:ann", &["auditor"]);
+    let port = free_port();
+    let mut server = Running(
+        outside_cargo(Command::new(bin()).args(["serve", "--head", "attn", "--store"]))
+            .arg(&store)
+            .args(["--listen", &format!("127.0.0.1:{port}")])
+            .spawn()
+            .unwrap(),
+    );
+    server.wait_listening(port);
+    let at = |token: &str| Endpoint::new(format!("http://127.0.0.1:{port}"), token);
+    teach_peg(&at(&teacher)).await;
+    let mut exec = Executor::connect(&at(&robot_token))
+        .await
+        .unwrap()
+        .answer_timeout(std::time::Duration::from_secs(60));
+
+    // The untaught scene is flagged by the monitor (ours, whatever the head); a teacher
+    // answers Branch and demonstrates the recovery from where the robot stands.
+    let supervisor = Supervisor::start(&at(&teacher), "peg", |_: &_| Answer::Branch)
+        .await
+        .unwrap();
+    let r = exec.run(open("run-1"), &mut robot(1), 200).await.unwrap();
+    supervisor.stop().await.unwrap();
+    let (anomaly, t, ..) = r.anomaly.clone().expect("the new scene is an anomaly");
+    let mut teach = TeachClient::connect(&at(&teacher)).await.unwrap();
+    teach
+        .confirm_anomaly(AnomalyRequest {
+            task: "peg".into(),
+            command_id: "c2".into(),
+            anomaly: anomaly.clone(),
+            expected_version: 0,
+        })
+        .await
+        .unwrap();
+    let rec = RecordingHeader {
+        anomaly,
+        new_ds: "d1".into(),
+        tail: "s0b".into(),
+        ..header("c3", "r1", "s1")
+    };
+    teach
+        .record_demonstration(rec, samples(1, t, 30))
+        .await
+        .unwrap();
+
+    let mut history = HistoryClient::connect(&at(&auditor)).await.unwrap();
+    let mut sub = history.subscribe("peg", 0).await.unwrap();
+    let retrained = tokio::time::timeout(std::time::Duration::from_secs(300), async {
+        while let Some(e) = sub.message().await.unwrap() {
+            if e.event_type == "SwitcherRetrained" {
+                return SwitcherRetrained::decode(&*e.payload).unwrap();
+            }
+        }
+        panic!("stream ended")
+    })
+    .await
+    .expect("the Switcher retrains within 5 minutes");
+    assert_eq!(retrained.method, "attn");
+    for said in ["input: Gray", "recipe: Authors", "attn_keep: 0.4"] {
+        assert!(retrained.config.contains(said), "{}", retrained.config);
+    }
+
+    // The authors' gate flags a view whose score for its best class is below that class's
+    // 10th percentile of its own training frames' scores: by design a tenth of the taught
+    // views themselves. A teacher dismisses those; each scene still takes its own branch.
+    let dismissing = Supervisor::start(&at(&teacher), "peg", |_: &_| Answer::Dismiss)
+        .await
+        .unwrap();
+    let a = exec.run(open("run-2"), &mut robot(0), 200).await.unwrap();
+    assert!(a.done, "{a:?}");
+    assert_eq!(a.final_part, "s0b");
+    let b = exec.run(open("run-3"), &mut robot(1), 200).await.unwrap();
+    assert!(b.done, "{b:?}");
+    assert_eq!(b.final_part, "s1");
+    let dismissed = dismissing.stop().await.unwrap();
+    eprintln!(
+        "attn (authors): {} false alarm(s) dismissed over the two runs",
+        dismissed.len()
+    );
+    assert!(dismissed.len() <= 2, "{dismissed:?}");
+
+    assert!(server.terminate().success());
+    let verify = run_ok(
+        Command::new(bin())
+            .args(["store", "verify", "--store"])
+            .arg(&store),
+    );
+    assert!(verify.contains("OK: no faults"), "{verify}");
+}

@@ -541,17 +541,19 @@ impl Engine {
             times.push(t as u64);
         }
         let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+        // Ours whatever the classifiers' head: what the monitor was measured with.
+        let monitor_config = self.trainer.config().monitor();
         let embedded = self.trainer.cache().embed_frames(
             self.trainer.embedder(),
             &refs,
-            self.trainer.config().input,
+            monitor_config.input,
         )?;
         let pairs: Vec<(u64, &seeswitch_switcher::Embedding)> = times
             .iter()
             .copied()
             .zip(embedded.iter().map(|e| &**e))
             .collect();
-        let m = Arc::new(Monitor::new(self.trainer.config(), &pairs, MONITOR_K)?);
+        let m = Arc::new(Monitor::new(&monitor_config, &pairs, MONITOR_K)?);
         tracing::info!(part = %part, frames = frames.len(), ms = started.elapsed().as_millis() as u64, "monitor built");
         self.monitors
             .lock()
@@ -716,7 +718,7 @@ impl Engine {
             .and_then(|d| g.classifier(&d.id).map(|r| (d, r)));
         Ok(match classifier {
             Some((d, record)) => self.switcher(d, record)?.classifier().config().input,
-            None => self.trainer.config().input,
+            None => self.trainer.config().monitor().input,
         })
     }
 

@@ -35,6 +35,11 @@ impl Method {
         Method::Contrast,
     ];
 
+    /// The head a [`Method::name`] names; `None` for any other string.
+    pub fn from_name(name: &str) -> Option<Method> {
+        Method::ALL.into_iter().find(|m| m.name() == name)
+    }
+
     /// The paper's name of the head.
     pub fn name(self) -> &'static str {
         match self {
@@ -241,6 +246,16 @@ impl SwitcherConfig {
             time_align: None,
             input: Input::Gray,
             recipe: Recipe::Authors,
+            ..SwitcherConfig::default()
+        }
+    }
+
+    /// What the per-timestep [`Monitor`](super::Monitor) reads beside classifiers of this
+    /// config: ours, whatever the head — `contrast`'s anomaly representation (our `attn`) of
+    /// the colour input, which it was measured with — at this config's `percentile_keep`.
+    pub fn monitor(&self) -> SwitcherConfig {
+        SwitcherConfig {
+            percentile_keep: self.percentile_keep,
             ..SwitcherConfig::default()
         }
     }
