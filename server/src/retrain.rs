@@ -377,5 +377,32 @@ mod tests {
         let labels = classifier.labels().to_vec();
         assert_eq!(labels[classifier.classify(&e[0]).unwrap().0], "s0b");
         assert_eq!(labels[classifier.classify(&e[1]).unwrap().0], "s1");
+
+        // A paper head embeds the frames gray: a space of its own in the cache, recorded in
+        // the classifier, so replay embeds them gray again and rebuilds it bit for bit —
+        // also on a server whose own head is another.
+        let paper = Trainer::new(
+            shared_embedder().clone(),
+            cache.clone(),
+            store.clone(),
+            SwitcherConfig::paper(seeswitch_switcher::Method::Attn),
+        );
+        let (gray, gray_record) = paper.retrain(&g, &ds).unwrap();
+        assert_eq!(gray.config().input, seeswitch_switcher::Input::Gray);
+        assert!(
+            gray_record.config.contains("Gray"),
+            "{}",
+            gray_record.config
+        );
+        assert!(
+            cache.stats().computed > computed,
+            "gray frames are embedded anew"
+        );
+        let computed = cache.stats().computed;
+        assert_eq!(
+            trainer.rebuild(&gray_record).unwrap().digest(),
+            gray.digest()
+        );
+        assert_eq!(cache.stats().computed, computed);
     }
 }

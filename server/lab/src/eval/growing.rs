@@ -701,7 +701,7 @@ mod tests {
         assert_eq!(window_indices(100, 4), vec![84, 88, 92, 96]);
         assert_eq!(window_indices(100, 19), (81..100).collect::<Vec<_>>());
         let heads = all_heads(3, 10, 5);
-        assert_eq!(heads.len(), 17);
+        assert_eq!(heads.len(), 16);
         for (name, head) in &heads {
             // A head named as the paper's runs as the authors' code does.
             if let Head::Switcher { config, .. } = head {
@@ -715,6 +715,9 @@ mod tests {
                         (Input::Gray, seeswitch_switcher::Recipe::Authors),
                         "{name}"
                     );
+                    if config.method == Method::Attn {
+                        assert_eq!(config.attn.attn_keep, PAPER_ATTN_KEEP, "{name}");
+                    }
                 }
             }
         }

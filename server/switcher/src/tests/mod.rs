@@ -503,4 +503,50 @@ fn switcher_contrast_classifier_of_a_long_taught_window_is_stored() {
     assert_eq!(back.digest(), c.digest());
 }
 
+#[test]
+fn switcher_paper_heads_keep_their_input_and_recipe_in_their_bytes() {
+    let train_set = window(2, &[0.0, 2.0, 4.0]);
+    let ex = examples(&train_set);
+    for method in [Method::Mean, Method::Concat, Method::Attn, Method::Mil] {
+        let mut cfg = SwitcherConfig::paper(method);
+        cfg.mil.epochs = 5;
+        assert_eq!((cfg.input, cfg.recipe), (Input::Gray, Recipe::Authors));
+        assert_eq!(
+            (cfg.attn.attn_keep, cfg.time_align),
+            (PAPER_ATTN_KEEP, None)
+        );
+        let c = train(&cfg, &ex).unwrap();
+        let bytes = c.to_bytes();
+        assert_eq!(&bytes[..8], b"SSWCLS03", "{method:?}");
+        let back = TrainedClassifier::from_bytes(&bytes).unwrap();
+        assert_eq!(back, c, "{method:?}");
+        assert_eq!(back.digest(), c.digest());
+        // The input and recipe bytes end the record; any other value is refused.
+        for at in [bytes.len() - 2, bytes.len() - 1] {
+            let mut bad = bytes.clone();
+            bad[at] = 7;
+            assert!(matches!(
+                TrainedClassifier::from_bytes(&bad),
+                Err(SwitcherError::Corrupt(_))
+            ));
+        }
+        // The authors' gate: the best class below its threshold of own-class scores.
+        let (class, scores, a) = c.assess(&train_set[0].2).unwrap();
+        let threshold = c.metrics().thresholds[class];
+        assert_eq!(a.anomaly, scores[class] < threshold, "{method:?}");
+    }
+    // Our head has no authors' recipe; the same head on another input is a named option.
+    let contrast = SwitcherConfig {
+        recipe: Recipe::Authors,
+        ..SwitcherConfig::default()
+    };
+    assert!(matches!(contrast.validate(), Err(SwitcherError::Config(_))));
+    assert_eq!(
+        SwitcherConfig::paper(Method::Contrast),
+        SwitcherConfig::default()
+    );
+    assert_eq!(Method::from_name("attn"), Some(Method::Attn));
+    assert_eq!(Method::from_name("dinov2"), None);
+}
+
 mod recorded;
