@@ -15,8 +15,8 @@
 use super::anomaly::percentile_keep_index;
 use super::config::{AttnConfig, Gating, Method, Reduce};
 use super::embed::l2_normalise;
-use super::error::{Result, SwitcherError};
-use super::heads::all_finite;
+use super::error::Result;
+use super::heads::{checked, class_prototypes};
 use super::{Embedding, DIM, HEADS, PATCHES};
 
 /// The authors' `eps` of the gating weights' denominators.
@@ -50,27 +50,7 @@ pub fn pooled(method: Method, attn: &AttnConfig, e: &Embedding) -> Vec<f32> {
 /// be finite (for `attn`: the attention, and the pooled vector, so a non-finite kept token
 /// is caught without reading all of them).
 pub fn checked_pooled(method: Method, attn: &AttnConfig, e: &Embedding) -> Result<Vec<f32>> {
-    e.check_shapes()?;
-    if method != Method::Attn {
-        if !all_finite(&e.patches) {
-            return Err(SwitcherError::BadQuery(
-                "a patch token is not finite".into(),
-            ));
-        }
-        return Ok(pooled(method, attn, e));
-    }
-    if !all_finite(&e.attn) {
-        return Err(SwitcherError::BadQuery(
-            "an attention value is not finite".into(),
-        ));
-    }
-    let out = pooled(method, attn, e);
-    if !all_finite(&out) {
-        return Err(SwitcherError::BadQuery(
-            "a patch token the attention keeps is not finite".into(),
-        ));
-    }
-    Ok(out)
+    checked(e, method == Method::Attn, || pooled(method, attn, e))
 }
 
 /// The authors' CLS→patch attention of a frame: reduced over heads (mean or max), then
@@ -143,19 +123,9 @@ fn weighted_sum(e: &Embedding, w: &[f32]) -> Vec<f32> {
 /// Per class, the L2-normalised mean of its rows' pooled vectors (`classes[i]`: row `i`'s
 /// class).
 pub fn prototypes(rows: &[Vec<f32>], classes: &[usize], n_classes: usize) -> Vec<Vec<f32>> {
-    (0..n_classes)
-        .map(|c| {
-            let members: Vec<&[f32]> = rows
-                .iter()
-                .zip(classes)
-                .filter(|(_, k)| **k == c)
-                .map(|(r, _)| r.as_slice())
-                .collect();
-            let mut p = super::heads::prototype(&members);
-            l2_normalise(&mut p);
-            p
-        })
-        .collect()
+    let mut out = class_prototypes(rows, classes, n_classes);
+    out.iter_mut().for_each(|p| l2_normalise(p));
+    out
 }
 
 /// Per class, the threshold of the authors' gate: its training frames' own-class scores

@@ -35,29 +35,36 @@ pub fn checked_representation(
     attn: &AttnConfig,
     e: &Embedding,
 ) -> Result<Vec<f32>> {
-    e.check_shapes()?;
-    // `mean`, `concat` and MIL are made from the last layer's patch tokens alone: checking
-    // the `local` tokens too would double what a query check reads.
-    if !matches!(method, Method::Attn | Method::Contrast) {
-        if !all_finite(&e.patches) {
-            return Err(SwitcherError::BadQuery(
-                "a patch token is not finite".into(),
-            ));
-        }
-        return Ok(representation(method, attn, e));
-    }
     // `contrast` decides on the `local` tokens at its few active places; the classifier
     // checks its scores, which are finite only when those tokens are.
-    if !all_finite(&e.attn) {
-        return Err(SwitcherError::BadQuery(
-            "an attention value is not finite".into(),
-        ));
+    let gated = matches!(method, Method::Attn | Method::Contrast);
+    checked(e, gated, || representation(method, attn, e))
+}
+
+/// `make()` of a query whose values are not trusted yet: its shapes are checked, and then
+/// either every last-layer patch token (`gated` false: `mean`, `concat`, MIL read them all,
+/// and checking the `local` tokens too would double what a query check reads) or the
+/// attention and the representation made (`gated`: a non-finite kept token makes the pooled
+/// vector non-finite).
+pub(crate) fn checked(
+    e: &Embedding,
+    gated: bool,
+    make: impl FnOnce() -> Vec<f32>,
+) -> Result<Vec<f32>> {
+    e.check_shapes()?;
+    let bad = |what: &str| Err(SwitcherError::BadQuery(format!("{what} is not finite")));
+    if !gated {
+        if !all_finite(&e.patches) {
+            return bad("a patch token");
+        }
+        return Ok(make());
     }
-    let r = representation(method, attn, e);
+    if !all_finite(&e.attn) {
+        return bad("an attention value");
+    }
+    let r = make();
     if !all_finite(&r) {
-        return Err(SwitcherError::BadQuery(
-            "a patch token the attention keeps is not finite".into(),
-        ));
+        return bad("a patch token the attention keeps");
     }
     Ok(r)
 }
@@ -183,6 +190,22 @@ pub fn prototype(reps: &[&[f32]]) -> Vec<f32> {
         }
     }
     out.iter().map(|s| (s / reps.len() as f64) as f32).collect()
+}
+
+/// Per class, the [`prototype`] of its rows (`classes[i]`: row `i`'s class), summed in row
+/// order.
+pub fn class_prototypes(rows: &[Vec<f32>], classes: &[usize], n_classes: usize) -> Vec<Vec<f32>> {
+    (0..n_classes)
+        .map(|c| {
+            let members: Vec<&[f32]> = rows
+                .iter()
+                .zip(classes)
+                .filter(|(_, k)| **k == c)
+                .map(|(r, _)| r.as_slice())
+                .collect();
+            prototype(&members)
+        })
+        .collect()
 }
 
 /// Cosine similarity of `query` to each prototype, and the index of the largest (the lowest

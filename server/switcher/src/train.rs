@@ -10,7 +10,9 @@ use super::authors;
 use super::config::{Method, Recipe, SwitcherConfig};
 use super::contrast::ContrastHead;
 use super::error::{Result, SwitcherError};
-use super::heads::{all_finite, argmax, checked_representation, nearest_prototype, prototype};
+use super::heads::{
+    all_finite, argmax, checked_representation, class_prototypes, nearest_prototype, prototype,
+};
 use super::mil::MilModel;
 use super::{Embedding, DIM};
 use seeswitch_digest::Digest;
@@ -510,22 +512,6 @@ fn contrast_head(
         tokens,
         whole,
     }
-}
-
-/// Per class, the [`prototype`] of its rows (`classes[i]`: row `i`'s class), summed in row
-/// order.
-fn class_prototypes(rows: &[Vec<f32>], classes: &[usize], n_classes: usize) -> Vec<Vec<f32>> {
-    (0..n_classes)
-        .map(|c| {
-            let members: Vec<&[f32]> = rows
-                .iter()
-                .zip(classes)
-                .filter(|(_, k)| **k == c)
-                .map(|(r, _)| r.as_slice())
-                .collect();
-            prototype(&members)
-        })
-        .collect()
 }
 
 #[cfg(test)]

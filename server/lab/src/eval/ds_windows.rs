@@ -67,7 +67,8 @@ pub struct DsWindowsArgs {
     /// Random training/test splits per shot count above 1.
     #[arg(long, default_value_t = 5)]
     pub splits: usize,
-    /// Heads, comma separated: mean, concat, attn (the paper's hard-gated attn).
+    /// Heads, comma separated: mean, concat, attn (hard-gated, keep 0.4), mil, as the authors
+    /// run them (gray input, their maths), or our contrast.
     #[arg(long, value_delimiter = ',', default_values_t = ["mean".to_string(), "concat".into(), "attn".into()])]
     pub heads: Vec<String>,
     /// Also evaluate the MIL head (slow: it trains `--mil-epochs` per dataset and split).

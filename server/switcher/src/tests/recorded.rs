@@ -198,6 +198,15 @@ fn train_all(dir: &Path) -> (Vec<(&'static str, TrainedClassifier)>, Vec<Embeddi
     (all, queries)
 }
 
+/// The lines of `decisions.txt` of the classifier `name`.
+fn recorded_decisions(expected: &str, name: &str) -> String {
+    expected
+        .lines()
+        .filter(|l| l.starts_with(&format!("{name} ")))
+        .map(|l| format!("{l}\n"))
+        .collect()
+}
+
 #[test]
 fn switcher_classifiers_recorded_before_the_authors_recipe_rebuild_bit_for_bit_and_decide_as_recorded(
 ) {
@@ -216,11 +225,7 @@ fn switcher_classifiers_recorded_before_the_authors_recipe_rebuild_bit_for_bit_a
                 assert_eq!(Digest::of(&bytes).to_hex(), digest, "{name}");
                 let loaded = TrainedClassifier::from_bytes(&bytes).unwrap();
                 assert_eq!(loaded.to_bytes(), bytes, "{name}: re-encoded");
-                let want: String = expected
-                    .lines()
-                    .filter(|l| l.starts_with(&format!("{name} ")))
-                    .map(|l| format!("{l}\n"))
-                    .collect();
+                let want = recorded_decisions(&expected, name);
                 assert_eq!(decisions(name, &loaded, &queries), want, "{name}: loaded");
                 *loaded.config()
             }
@@ -234,11 +239,7 @@ fn switcher_classifiers_recorded_before_the_authors_recipe_rebuild_bit_for_bit_a
         );
         let rebuilt = trained(&config, &frames);
         assert_eq!(rebuilt.digest().to_hex(), digest, "{name}: rebuilt");
-        let want: String = expected
-            .lines()
-            .filter(|l| l.starts_with(&format!("{name} ")))
-            .map(|l| format!("{l}\n"))
-            .collect();
+        let want = recorded_decisions(&expected, name);
         assert_eq!(decisions(name, &rebuilt, &queries), want, "{name}: rebuilt");
         checked += 1;
     }
