@@ -29,7 +29,7 @@ pub enum BenchCommand {
 pub fn run(cmd: BenchCommand, host: &crate::Host<'_>) -> anyhow::Result<()> {
     match cmd {
         BenchCommand::Store(a) => store::run(a),
-        BenchCommand::Switcher(a) => switcher::run(a),
+        BenchCommand::Switcher(a) => switcher::run(a, host),
         BenchCommand::Graph(a) => graph::run(a),
         BenchCommand::Sim(a) => sim::run(a),
         BenchCommand::Exec(a) => exec::run(a, host),

@@ -52,9 +52,13 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// Labels of the three DS-window classes.
 const LABELS: [&str; 3] = ["part-a", "part-b", "part-c"];
 
-/// Runs the Switcher benchmark.
-pub fn run(args: SwitcherBenchArgs) -> anyhow::Result<()> {
-    let base = EmbedderConfig::from_env(1)?;
+/// Runs the Switcher benchmark, with the model and library the binary finds (as `doctor`
+/// reports them), also outside cargo.
+pub fn run(args: SwitcherBenchArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
+    let base = (host.load_embedder)(1)
+        .context("loading the DINOv2 backbone")?
+        .config()
+        .clone();
     let reps = if args.quick { 5 } else { 20 };
     let variants = model_variants(&base);
     let backbone = measure_backbone(&base, &variants, reps)?;
