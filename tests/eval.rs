@@ -50,7 +50,10 @@ fn growing_classes_small_run_is_far_above_chance_and_its_shuffled_control_is_not
         serde_json::from_slice(&std::fs::read(out.join("growing-classes.json")).unwrap()).unwrap();
     assert_eq!(report["order"].as_array().unwrap().len(), 4);
     // Every test execution is a repeat: its camera re-seated by up to 0.4 mm / 0.004 rad.
-    assert_eq!(report["test_variation"]["camera_jitter"], 0.0004, "{report}");
+    assert_eq!(
+        report["test_variation"]["camera_jitter"], 0.0004,
+        "{report}"
+    );
     // Chance is 1/2 and 1/4; this run gave 0.92 and 0.79 (a paper head, gray, on repeats
     // re-seated by up to a pixel: growing-classes.md has it at 64–70 % over 8 classes).
     assert!(accuracy(&report, "mean", 2) >= 0.75, "{report}");
