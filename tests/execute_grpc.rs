@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use common::kinematic::*;
 use seeswitch_client::{Answer, HistoryClient};
-use seeswitch_proto::v1::{AnomalyRequest, Directive, ExecuteOpen, RecordingHeader};
+use seeswitch_proto::v1::{Directive, ExecuteOpen};
 use seeswitch_server::principals::Role;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -50,25 +50,7 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     assert_eq!(answered[0].anomaly.robot, "robot:arm-1/arm-1");
 
     // The recovery, demonstrated from where the robot stands.
-    teacher
-        .confirm_anomaly(AnomalyRequest {
-            task: "peg".into(),
-            command_id: "c2".into(),
-            anomaly: anomaly.clone(),
-            expected_version: 0,
-        })
-        .await
-        .unwrap();
-    let rec = RecordingHeader {
-        anomaly,
-        new_ds: "d1".into(),
-        tail: "s0b".into(),
-        ..header("c3", "r1", "s1")
-    };
-    let g = teacher
-        .record_demonstration(rec, samples(1, t, 30))
-        .await
-        .unwrap();
+    let g = teach_recovery(&mut teacher, anomaly, t).await;
     assert_eq!(g.decision_states[0].successors, ["s0b", "s1"]);
 
     // Retraining happens in the background; wait for its event.

@@ -487,10 +487,9 @@ async fn a_retried_principals_call_appends_nothing_even_across_a_restart() {
 /// record names the head, input and recipe, and each scene takes its own branch.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_paper_head_served_with_head_attn_trains_on_gray_frames_and_picks_each_branch() {
-    use common::kinematic::samples;
     use prost::Message;
     use seeswitch_client::HistoryClient;
-    use seeswitch_proto::v1::{AnomalyRequest, RecordingHeader, SwitcherRetrained};
+    use seeswitch_proto::v1::SwitcherRetrained;
 
     let dir = tempfile::tempdir().unwrap();
     let store = dir.path().join("store");
@@ -522,25 +521,7 @@ async fn a_paper_head_served_with_head_attn_trains_on_gray_frames_and_picks_each
     supervisor.stop().await.unwrap();
     let (anomaly, t, ..) = r.anomaly.clone().expect("the new scene is an anomaly");
     let mut teach = TeachClient::connect(&at(&teacher)).await.unwrap();
-    teach
-        .confirm_anomaly(AnomalyRequest {
-            task: "peg".into(),
-            command_id: "c2".into(),
-            anomaly: anomaly.clone(),
-            expected_version: 0,
-        })
-        .await
-        .unwrap();
-    let rec = RecordingHeader {
-        anomaly,
-        new_ds: "d1".into(),
-        tail: "s0b".into(),
-        ..header("c3", "r1", "s1")
-    };
-    teach
-        .record_demonstration(rec, samples(1, t, 30))
-        .await
-        .unwrap();
+    common::kinematic::teach_recovery(&mut teach, anomaly, t).await;
 
     let mut history = HistoryClient::connect(&at(&auditor)).await.unwrap();
     let mut sub = history.subscribe("peg", 0).await.unwrap();

@@ -112,6 +112,35 @@ pub fn header(command: &str, recording: &str, part: &str) -> RecordingHeader {
     }
 }
 
+/// A teacher confirms `anomaly`, raised at task time `t` on task "peg", and demonstrates the
+/// recovery from where the robot stands: part `s1` (30 samples of scene 1) in a new DS `d1`
+/// whose other successor is the tail `s0b` (command ids `c2`, `c3`). The graph it makes.
+pub async fn teach_recovery(
+    teacher: &mut TeachClient,
+    anomaly: String,
+    t: u32,
+) -> seeswitch_proto::v1::Graph {
+    teacher
+        .confirm_anomaly(seeswitch_proto::v1::AnomalyRequest {
+            task: "peg".into(),
+            command_id: "c2".into(),
+            anomaly: anomaly.clone(),
+            expected_version: 0,
+        })
+        .await
+        .unwrap();
+    let rec = RecordingHeader {
+        anomaly,
+        new_ds: "d1".into(),
+        tail: "s0b".into(),
+        ..header("c3", "r1", "s1")
+    };
+    teacher
+        .record_demonstration(rec, samples(1, t, 30))
+        .await
+        .unwrap()
+}
+
 /// Opens session `session` of task "peg" as robot arm-1.
 pub fn open(session: &str) -> ExecuteOpen {
     ExecuteOpen {
