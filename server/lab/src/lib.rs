@@ -5,6 +5,7 @@
 
 pub mod baseline;
 pub mod bench;
+mod by_input;
 pub mod ds_windows;
 pub mod eval;
 mod host;

@@ -711,15 +711,23 @@ impl Engine {
     /// What the backbone is fed for the view at the session's `t`: what the active DS's
     /// classifier was trained on (a paper head's: gray), else what the monitor reads.
     fn input_now(&self, s: &Session) -> Result<Input, ExecError> {
+        Ok(match self.ds_switcher(s)? {
+            Some((_, switcher)) => switcher.classifier().config().input,
+            None => self.trainer.config().monitor().input,
+        })
+    }
+
+    /// The active DS and its Switcher, when the policy is inside a DS window whose classifier
+    /// is trained; `None` leaves the view to the part's monitor.
+    fn ds_switcher(&self, s: &Session) -> Result<Option<(DsId, Arc<Switcher>)>, ExecError> {
         let g = s.policy.graph();
         let classifier = s
             .policy
             .active_ds()
             .and_then(|d| g.classifier(&d.id).map(|r| (d, r)));
-        Ok(match classifier {
-            Some((d, record)) => self.switcher(d, record)?.classifier().config().input,
-            None => self.trainer.config().monitor().input,
-        })
+        classifier
+            .map(|(d, record)| Ok((d.id.clone(), self.switcher(d, record)?)))
+            .transpose()
     }
 
     /// The judgement of the view at `t` — by the active DS's classifier inside its window,
@@ -733,11 +741,7 @@ impl Engine {
         let g = s.policy.graph().clone();
         let active = s.policy.active().clone();
         let mut judgement = Judgement::unjudged(Verdict::Continue);
-        let classifier = s
-            .policy
-            .active_ds()
-            .and_then(|d| g.classifier(&d.id).map(|r| (d, r)));
-        let Some((d, record)) = classifier else {
+        let Some((ds, switcher)) = self.ds_switcher(s)? else {
             let v = self
                 .monitor(&g, &active, s.policy.trajectory(&active))?
                 .check(embedding, t as u64)?;
@@ -748,9 +752,8 @@ impl Engine {
             judgement.threshold = v.threshold;
             return Ok((judgement, v.anomaly));
         };
-        let switcher = self.switcher(d, record)?;
         let decision = switcher.decide(embedding, t as u64)?;
-        judgement.ds = Some(d.id.clone());
+        judgement.ds = Some(ds);
         judgement.labels = switcher.classifier().labels().to_vec();
         judgement.scores = decision.scores.clone();
         judgement.threshold = decision.threshold;

@@ -16,6 +16,7 @@
 //! a training image against a set that contains itself would always give 1. The sorted
 //! scores are read at index `round(percentile_keep·(n−1))`.
 
+use super::config::Recipe;
 use super::error::{Result, SwitcherError};
 use super::heads::cosines;
 
@@ -75,6 +76,28 @@ pub enum AnomalyRule {
     OwnClassScore,
 }
 
+impl AnomalyRule {
+    /// The rule of a classifier of `recipe`.
+    pub fn of(recipe: Recipe) -> Self {
+        match recipe {
+            Recipe::Ours => AnomalyRule::MaxSimilarity,
+            Recipe::Authors => AnomalyRule::OwnClassScore,
+        }
+    }
+}
+
+/// Refuses a class of fewer than two examples: a threshold needs a spread of scores (ours, a
+/// leave-one-out score to exist).
+fn check_two_each(reps: &[Vec<Vec<f32>>]) -> Result<()> {
+    match reps.iter().position(|class| class.len() < 2) {
+        Some(c) => Err(SwitcherError::TrainingData(format!(
+            "class {c} has {} example(s); the anomaly threshold needs at least 2",
+            reps[c].len()
+        ))),
+        None => Ok(()),
+    }
+}
+
 /// A fitted detector: per class, its training representations and threshold.
 #[derive(Clone, Debug, PartialEq)]
 pub struct AnomalyDetector {
@@ -101,14 +124,9 @@ impl AnomalyDetector {
     /// Fits thresholds to the representations of each class (each needs two at least, for
     /// a leave-one-out score to exist).
     pub fn fit(reps: Vec<Vec<Vec<f32>>>, percentile_keep: f64) -> Result<Self> {
+        check_two_each(&reps)?;
         let mut thresholds = Vec::with_capacity(reps.len());
-        for (c, class) in reps.iter().enumerate() {
-            if class.len() < 2 {
-                return Err(SwitcherError::TrainingData(format!(
-                    "class {c} has {} example(s); the anomaly threshold needs at least 2",
-                    class.len()
-                )));
-            }
+        for class in &reps {
             let refs: Vec<&[f32]> = class.iter().map(Vec::as_slice).collect();
             let loo = leave_one_out_scores(&refs);
             // Non-empty by the check above.
@@ -121,14 +139,16 @@ impl AnomalyDetector {
         })
     }
 
-    /// The authors' detector: `thresholds` set from the classes' own training scores; the
-    /// representations are kept for time-aligned decisions.
-    pub fn own_class(reps: Vec<Vec<Vec<f32>>>, thresholds: Vec<f32>) -> Self {
-        AnomalyDetector {
+    /// The authors' detector: `thresholds` set from the classes' own training scores (each
+    /// class needs two examples, as ours does); the representations are kept for
+    /// time-aligned decisions.
+    pub fn own_class(reps: Vec<Vec<Vec<f32>>>, thresholds: Vec<f32>) -> Result<Self> {
+        check_two_each(&reps)?;
+        Ok(AnomalyDetector {
             reps,
             thresholds,
             rule: AnomalyRule::OwnClassScore,
-        }
+        })
     }
 
     /// The rule the detector judges by.

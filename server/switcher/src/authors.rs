@@ -86,10 +86,11 @@ pub fn keep_count(attn_keep: f64) -> usize {
 pub fn attention_weights(cfg: &AttnConfig, e: &Embedding) -> Vec<f32> {
     let w = scaled_attention(cfg.reduce, e);
     let keep: Vec<bool> = if cfg.attn_keep < 1.0 {
+        // The K-th largest weight, found in O(n): every patch at least as heavy is kept.
         let k = keep_count(cfg.attn_keep);
-        let mut sorted = w.clone();
-        sorted.sort_by(|a, b| b.total_cmp(a));
-        let kth = sorted[k - 1];
+        let mut by_weight = w.clone();
+        let (_, kth, _) = by_weight.select_nth_unstable_by(k - 1, |a, b| b.total_cmp(a));
+        let kth = *kth;
         w.iter().map(|x| *x >= kth).collect()
     } else {
         vec![true; PATCHES]

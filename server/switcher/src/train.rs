@@ -256,15 +256,9 @@ fn fit_anomaly(
     match config.recipe {
         Recipe::Ours => AnomalyDetector::fit(per_class, config.percentile_keep),
         Recipe::Authors => {
-            if let Some(c) = per_class.iter().position(|m| m.len() < 2) {
-                return Err(SwitcherError::TrainingData(format!(
-                    "class {c} has {} example(s); the anomaly threshold needs at least 2",
-                    per_class[c].len()
-                )));
-            }
             let thresholds =
                 authors::own_class_thresholds(&own, &classes, n_classes, config.percentile_keep);
-            Ok(AnomalyDetector::own_class(per_class, thresholds))
+            AnomalyDetector::own_class(per_class, thresholds)
         }
     }
 }

@@ -20,6 +20,8 @@ use seeswitch_switcher::{
 };
 use serde_json::{json, Map, Value};
 
+use crate::by_input::ByInput;
+
 /// Options of `bench switcher`.
 #[derive(clap::Args)]
 pub struct SwitcherBenchArgs {
@@ -190,11 +192,10 @@ fn time_backbone(e: &Embedder, probe: &[u8], reps: usize) -> anyhow::Result<Back
 
 /// The DS-window datasets, embedded once through the cache (as retraining would find them).
 struct WindowFrames {
-    /// Per input (in [`Input::ALL`]'s order), the training embeddings, one per entry of
-    /// `frames`.
-    embedded: Vec<Vec<Arc<Embedding>>>,
+    /// Per input, the training embeddings, one per entry of `frames`.
+    embedded: ByInput<Vec<Arc<Embedding>>>,
     /// Per input, the held-out embeddings, four per class, one per entry of `queries_bytes`.
-    queries: Vec<Vec<Arc<Embedding>>>,
+    queries: ByInput<Vec<Arc<Embedding>>>,
     /// `WINDOW` frames per class, with their class.
     frames: Vec<(usize, Vec<u8>)>,
     /// Four held-out views per class, class by class.
@@ -208,14 +209,6 @@ struct WindowFrames {
 }
 
 impl WindowFrames {
-    /// The index of `input`'s embeddings.
-    fn of(input: Input) -> usize {
-        Input::ALL
-            .iter()
-            .position(|i| *i == input)
-            .expect("every input is in ALL")
-    }
-
     /// Renders three classes' DS-window frames and held-out views and embeds them.
     fn embed(base: &EmbedderConfig) -> anyhow::Result<Self> {
         eprintln!("bench switcher: embedding the DS-window frames…");
@@ -237,10 +230,10 @@ impl WindowFrames {
             .collect();
         let refs: Vec<&[u8]> = frames.iter().map(|(_, f)| f.as_slice()).collect();
         let qrefs: Vec<&[u8]> = queries_bytes.iter().map(Vec::as_slice).collect();
-        let (mut embedded, mut queries) = (Vec::new(), Vec::new());
+        let (mut embedded, mut queries) = (ByInput::new(), ByInput::new());
         for input in Input::ALL {
-            embedded.push(cache.embed_frames(&embedder, &refs, input)?);
-            queries.push(cache.embed_frames(&embedder, &qrefs, input)?);
+            embedded.insert(input, cache.embed_frames(&embedder, &refs, input)?);
+            queries.insert(input, cache.embed_frames(&embedder, &qrefs, input)?);
         }
         Ok(Self {
             embedded,
@@ -342,7 +335,7 @@ fn measure_head(
     let ex: Vec<Example<'_>> = window
         .frames
         .iter()
-        .zip(&window.embedded[WindowFrames::of(cfg.input)])
+        .zip(window.embedded.get(cfg.input))
         .filter(|((c, _), _)| *c < n_classes)
         .map(|((c, f), e)| Example::new(LABELS[*c], Digest::of(f), e))
         .collect();
@@ -363,7 +356,7 @@ fn measure_head(
     }
     let trained = trained.context("no training run")?;
     let switcher = Switcher::new(trained, 0..=WINDOW as u64);
-    let queries = &window.queries[WindowFrames::of(cfg.input)];
+    let queries = window.queries.get(cfg.input);
     let (infer, acc) = held_out(&switcher, queries, n_classes)?;
     let train_ms = median(times);
     println!("{name:<15} {n_classes:>7} {train_ms:>12.2} {infer:>12.4} {acc:>10.2}");

@@ -44,6 +44,8 @@ use seeswitch_switcher::{
 };
 use serde::Serialize;
 
+use crate::by_input::{inputs_read, ByInput};
+
 use super::{bar, write_json};
 
 /// Options of `eval ds-windows`.
@@ -101,17 +103,13 @@ const SHUFFLED: &str = "mean-shuffled";
 struct Frame {
     digest: Digest,
     t: u32,
-    embeddings: Vec<(Input, Arc<Embedding>)>,
+    embeddings: ByInput<Arc<Embedding>>,
 }
 
 impl Frame {
     /// The frame's embedding as `input` (one of the inputs the loader embedded).
     fn embedding(&self, input: Input) -> &Embedding {
-        self.embeddings
-            .iter()
-            .find(|(i, _)| *i == input)
-            .map(|(_, e)| &**e)
-            .expect("the loader embeds every input a head reads")
+        self.embeddings.get(input)
     }
 }
 
@@ -400,7 +398,7 @@ impl Loader<'_> {
             .map(|&(digest, t)| Frame {
                 digest,
                 t,
-                embeddings: Vec::new(),
+                embeddings: ByInput::new(),
             })
             .collect();
         for &input in &self.inputs {
@@ -409,7 +407,7 @@ impl Loader<'_> {
                     .cache()
                     .embed_frames(self.trainer.embedder(), &refs, input)?;
             for (f, e) in out.iter_mut().zip(embedded) {
-                f.embeddings.push((input, e));
+                f.embeddings.insert(input, e);
             }
         }
         Ok(out)
@@ -788,10 +786,7 @@ pub fn run(a: DsWindowsArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
         args: &a,
         heads: &heads,
     };
-    let inputs: Vec<Input> = Input::ALL
-        .into_iter()
-        .filter(|i| heads.iter().any(|(_, c)| c.input == *i))
-        .collect();
+    let inputs = inputs_read(heads.iter().map(|(_, c)| c));
     let (reports, eas_terms) = plan.evaluate_all(&sources.loader(inputs), &graphs, &pending)?;
 
     let mut names: Vec<String> = heads.iter().map(|(n, _)| n.clone()).collect();

@@ -29,6 +29,7 @@ use seeswitch_switcher::{
 use serde::Serialize;
 
 use super::{bar, write_json};
+use crate::by_input::{inputs_read, ByInput};
 
 /// Frames of the dwell at the inspection pose (1 s at 20 Hz): the decision state's window.
 const DWELL: usize = 20;
@@ -179,23 +180,15 @@ fn all_heads(seed: u64, mil_epochs: usize, aegp_epochs: usize) -> Vec<(String, H
 /// The name of the label-shuffled control (the `mean` head trained on permuted labels).
 const SHUFFLED: &str = "mean-shuffled";
 
+/// Embeddings of a sequence of frames, per input the heads read.
+type Embedded = ByInput<Vec<Arc<Embedding>>>;
+
 /// One recording's decision-window frames.
 struct Frames {
     images: Vec<RgbImage>,
     /// Per input the heads read, the frames' embeddings.
-    embeddings: Vec<(Input, Vec<Arc<Embedding>>)>,
+    embeddings: Embedded,
     digests: Vec<Digest>,
-}
-
-impl Frames {
-    /// The embeddings of the frames as `input` (one the heads read).
-    fn embedded(&self, input: Input) -> &[Arc<Embedding>] {
-        self.embeddings
-            .iter()
-            .find(|(i, _)| *i == input)
-            .map(|(_, e)| e.as_slice())
-            .expect("every input a head reads is embedded")
-    }
 }
 
 /// One board state's data.
@@ -309,21 +302,26 @@ fn record(
     Ok(out)
 }
 
-/// Embeds every frame as `input` through the cache, in batches, showing progress.
+/// Embeds every frame as each of `inputs` through the cache, in batches (each frame encoded
+/// once), showing progress: the embeddings per input, and the frames' digests.
 fn embed_all(
     cache: &EmbeddingCache,
     embedder: &Embedder,
     images: &[&RgbImage],
-    input: Input,
-) -> anyhow::Result<(Vec<Arc<Embedding>>, Vec<Digest>)> {
+    inputs: &[Input],
+) -> anyhow::Result<(Embedded, Vec<Digest>)> {
     let pb = bar(images.len() as u64, "embedding");
-    pb.set_message(input.name());
-    let mut embeddings = Vec::with_capacity(images.len());
+    let mut embeddings = ByInput::new();
+    for &input in inputs {
+        embeddings.insert(input, Vec::with_capacity(images.len()));
+    }
     let mut digests = Vec::with_capacity(images.len());
     for chunk in images.chunks(8) {
         let encoded: Vec<Vec<u8>> = chunk.iter().map(|i| png(i)).collect();
         let refs: Vec<&[u8]> = encoded.iter().map(Vec::as_slice).collect();
-        embeddings.extend(cache.embed_frames(embedder, &refs, input)?);
+        for (input, e) in embeddings.iter_mut() {
+            e.extend(cache.embed_frames(embedder, &refs, input)?);
+        }
         digests.extend(encoded.iter().map(|e| Digest::of(e)));
         pb.inc(chunk.len() as u64);
     }
@@ -406,7 +404,7 @@ fn switcher_predictor(
     let examples: Vec<Example<'_>> = states
         .iter()
         .flat_map(|s| {
-            let embedded = s.demo.embedded(config.input);
+            let embedded = s.demo.embeddings.get(config.input);
             s.demo.digests.iter().zip(embedded).enumerate()
         })
         .zip(&labels)
@@ -419,7 +417,7 @@ fn switcher_predictor(
         .map(|(i, s)| (s.name.clone(), i))
         .collect();
     Ok(Box::new(move |f: &Frames, j: usize| {
-        let e = &f.embedded(clf.config().input)[j];
+        let e = &f.embeddings.get(clf.config().input)[j];
         let c = if aligned {
             clf.assess_at(e, j as u64)?.0
         } else {
@@ -497,7 +495,7 @@ pub fn run(a: GrowingArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
         order.len()
     );
     let recorded = record(&a, order, &test_variation)?;
-    let (states, cache) = embed_states(&a, host, recorded, &inputs_read(&heads))?;
+    let (states, cache) = embed_states(&a, host, recorded, &inputs_of(&heads))?;
     write_contact_sheet(&a, &states)?;
 
     let ks: Vec<usize> = (a.min_classes..=a.max_classes).collect();
@@ -541,17 +539,13 @@ fn selected_heads(a: &GrowingArgs) -> anyhow::Result<Vec<(String, Head)>> {
 }
 
 /// The inputs the Switcher heads among `heads` read, and the shuffled control (`mean`).
-fn inputs_read(heads: &[(String, Head)]) -> Vec<Input> {
-    let control = SwitcherConfig::paper(Method::Mean).input;
-    Input::ALL
-        .into_iter()
-        .filter(|i| {
-            *i == control
-                || heads
-                    .iter()
-                    .any(|(_, h)| matches!(h, Head::Switcher { config, .. } if config.input == *i))
-        })
-        .collect()
+fn inputs_of(heads: &[(String, Head)]) -> Vec<Input> {
+    let control = SwitcherConfig::paper(Method::Mean);
+    let configs = heads.iter().filter_map(|(_, h)| match h {
+        Head::Switcher { config, .. } => Some(config),
+        _ => None,
+    });
+    inputs_read(configs.chain([&control]))
 }
 
 /// Embeds every recorded frame as each of `inputs` through the embedding cache (`--cache`,
@@ -571,20 +565,15 @@ fn embed_states(
         .iter()
         .flat_map(|r| r.demo.iter().chain(r.executions.iter().flatten()))
         .collect();
-    let mut digests = Vec::new();
-    let mut by_input = Vec::new();
-    for &input in inputs {
-        let (embeddings, d) = embed_all(&cache, &embedder, &images, input)?;
-        digests = d;
-        by_input.push((input, embeddings));
-    }
+    let (mut by_input, mut digests) = embed_all(&cache, &embedder, &images, inputs)?;
     let mut take = |images: Vec<RgbImage>| {
         let n = images.len();
+        let mut embeddings = ByInput::new();
+        for (input, e) in by_input.iter_mut() {
+            embeddings.insert(input, e.drain(..n).collect());
+        }
         Frames {
-            embeddings: by_input
-                .iter_mut()
-                .map(|(input, e)| (*input, e.drain(..n).collect()))
-                .collect(),
+            embeddings,
             digests: digests.drain(..n).collect(),
             images,
         }

@@ -99,13 +99,10 @@ pub(super) fn decode(bytes: &[u8]) -> Result<TrainedClassifier> {
         frames,
         times,
         head,
-        anomaly: match config.recipe {
-            Recipe::Ours => AnomalyDetector {
-                reps,
-                thresholds,
-                rule: AnomalyRule::MaxSimilarity,
-            },
-            Recipe::Authors => AnomalyDetector::own_class(reps, thresholds),
+        anomaly: AnomalyDetector {
+            reps,
+            thresholds,
+            rule: AnomalyRule::of(config.recipe),
         },
         train_accuracy,
         final_loss: (!loss.is_nan()).then_some(loss),
