@@ -93,8 +93,30 @@ impl DemoArgs {
 }
 
 /// What the scripted teacher answers in each session: it knows which scenes it has taught,
-/// so it approves an anomaly on a known scene (Refine) and branches on a new one.
-type Plan = Arc<std::sync::Mutex<std::collections::HashMap<String, Answer>>>;
+/// so it approves an anomaly on a known scene (Refine) and branches on a new one — unless the
+/// robot has switched to the branch the scene does not call for: a teacher does not approve
+/// what the robot does there (it would teach that branch this scene), and stops it (Branch,
+/// nothing taught).
+type Plan = Arc<std::sync::Mutex<std::collections::HashMap<String, Expect>>>;
+
+/// The scripted teacher's answer in one session, and the part that is the wrong branch for
+/// its scene (once both branches exist).
+#[derive(Clone, Copy, Debug)]
+struct Expect {
+    answer: Answer,
+    wrong_part: Option<&'static str>,
+}
+
+impl Expect {
+    /// The answer to an anomaly raised on `part`.
+    fn answer(&self, part: &str) -> Answer {
+        if self.wrong_part == Some(part) {
+            Answer::Branch
+        } else {
+            self.answer
+        }
+    }
+}
 
 /// The scripted teacher, a client of its own with the teacher's token: it answers every
 /// anomaly of `task` through Teaching as `plan` says for its session.
@@ -106,7 +128,8 @@ async fn scripted_teacher(
     let plan = plan.clone();
     let decide = move |w: &seeswitch_proto::v1::WaitingAnomaly| {
         let plan = plan.lock().unwrap_or_else(|p| p.into_inner());
-        plan.get(&w.session).copied().unwrap_or(Answer::Approve)
+        plan.get(&w.session)
+            .map_or(Answer::Approve, |e| e.answer(&w.part))
     };
     Supervisor::start(teacher, task, decide)
         .await
@@ -114,9 +137,9 @@ async fn scripted_teacher(
 }
 
 /// One lesson of the demo: a task taught on one scene, then met on another.
-struct Lesson {
+pub(crate) struct Lesson {
     /// Task id.
-    task: &'static str,
+    pub(crate) task: &'static str,
     /// What the simulator checks for success.
     goal: Task,
     /// The scene taught first.
@@ -130,7 +153,7 @@ struct Lesson {
 /// A scripted demonstration of a lesson's task from wherever the robot stands.
 type Demonstrate = fn(&mut Demonstrator, &mut Sim) -> Result<Vec<SimSample>, SimError>;
 
-fn lessons() -> [Lesson; 2] {
+pub(crate) fn lessons() -> [Lesson; 2] {
     let (peg, door) = (peg_board, probe_board);
     [
         Lesson {
@@ -156,19 +179,36 @@ fn lessons() -> [Lesson; 2] {
 }
 
 /// One run: the robot from home on a scene, executed until done (or the user branches).
-struct Run {
-    name: String,
-    report: ExecutionReport,
-    success: bool,
+pub(crate) struct Run {
+    pub(crate) name: String,
+    pub(crate) report: ExecutionReport,
+    pub(crate) success: bool,
+    /// Which of the lesson's runs it was.
+    pub(crate) kind: RunKind,
+}
+
+/// The place of a run in its lesson.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum RunKind {
+    /// On a scene the teacher has taught; `autonomous` once the recovery is taught too (the
+    /// Switcher alone picks the branch), `taught_scene` false on the changed scene.
+    Known {
+        taught_scene: bool,
+        autonomous: bool,
+    },
+    /// On the changed scene before its recovery is taught: it must raise an anomaly.
+    Changed,
 }
 
 /// What one lesson showed.
-struct Outcome {
-    lesson: &'static str,
-    runs: Vec<Run>,
-    recovery_ok: bool,
-    retrain_ms: u64,
-    frames: Vec<seeswitch_sim::RgbImage>,
+pub(crate) struct Outcome {
+    pub(crate) lesson: &'static str,
+    pub(crate) runs: Vec<Run>,
+    /// The changed scenes met before the recovery was taught ([`Repeats::probes`]).
+    pub(crate) probes: Vec<Run>,
+    pub(crate) recovery_ok: bool,
+    pub(crate) retrain_ms: u64,
+    pub(crate) frames: Vec<seeswitch_sim::RgbImage>,
 }
 
 impl Outcome {
@@ -218,19 +258,11 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     let started = Instant::now();
     std::fs::create_dir_all(a.out.join("sessions"))
         .with_context(|| format!("cannot create {}", a.out.display()))?;
-    let all = lessons();
-    let lessons = pick_lessons(&all, &a.lessons)?;
-    let mut sim = Sim::new(&SceneConfig {
-        seed: a.seed,
-        board: lessons[0].taught.1,
-        ..SceneConfig::default()
-    })
-    .context("the demo needs MuJoCo and the FR3 model: run .ci/setup.sh first")?;
-    let target = Target::start(&a)?;
-    let rt = tokio::runtime::Runtime::new()?;
-    let outcomes = rt.block_on(run_lessons(&a, &target.endpoints, &mut sim, &lessons));
-    let store_dir = target.stop()?;
-    let outcomes = outcomes?;
+    let Executed {
+        outcomes,
+        store: store_dir,
+        mut sim,
+    } = execute_lessons(&a, 0)?;
     let exported = match &store_dir {
         Some(dir) => export_sessions(dir, &a.out, &outcomes)?,
         None => Vec::new(),
@@ -315,6 +347,8 @@ fn print_run(lesson: &str, r: &Run) -> serde_json::Value {
         "done": r.report.done, "final_part": r.report.final_part, "switches": switches,
         "anomaly": anomaly, "decision_us_p50": p50, "decision_us_p99": p99,
         "rollout": r.report.rollout, "graph_version": r.report.graph_version,
+        "anomalies": r.report.anomalies,
+        "first_directive_ms": r.report.first_directive_us.map(|us| us as f64 / 1000.0),
         "mcap": format!("sessions/{}.mcap", r.name),
     })
 }
@@ -330,6 +364,47 @@ fn print_checks(outcomes: &[Outcome]) -> (Vec<serde_json::Value>, bool) {
         ok &= good;
     }
     (json_checks, ok)
+}
+
+/// The lessons as they ran, the store of a server started for them, and the first lesson's
+/// simulator.
+pub(crate) struct Executed {
+    pub(crate) outcomes: Vec<Outcome>,
+    pub(crate) store: Option<PathBuf>,
+    pub(crate) sim: Sim,
+}
+
+/// Runs the lessons `a` picks against its server (started here unless `--server`), with
+/// `probes` varied changed scenes met before each recovery is taught; stops the server.
+pub(crate) fn execute_lessons(a: &DemoArgs, probes: usize) -> anyhow::Result<Executed> {
+    let all = lessons();
+    let lessons = pick_lessons(&all, &a.lessons)?;
+    let mut sim = Sim::new(&SceneConfig {
+        seed: a.seed,
+        board: lessons[0].taught.1,
+        ..SceneConfig::default()
+    })
+    .context("the demo needs MuJoCo and the FR3 model: run .ci/setup.sh first")?;
+    let target = Target::start(a)?;
+    let rt = tokio::runtime::Runtime::new()?;
+    let repeats = Repeats {
+        n: a.repeat,
+        variation: a.repeat_variation(),
+        probes,
+    };
+    let outcomes = rt.block_on(run_lessons(
+        a,
+        &target.endpoints,
+        &mut sim,
+        &lessons,
+        &repeats,
+    ));
+    let store = target.stop()?;
+    Ok(Executed {
+        outcomes: outcomes?,
+        store,
+        sim,
+    })
 }
 
 /// What `summary.json` records besides the options and the lessons' retraining times.
@@ -361,6 +436,7 @@ fn write_summary(
         "seed": a.seed, "runs": s.runs, "checks": s.checks,
         "retrain_ms": outcomes.iter().map(|o| (o.lesson, o.retrain_ms)).collect::<std::collections::BTreeMap<_, _>>(),
         "ok": s.ok, "elapsed_s": started.elapsed().as_secs_f64(),
+        "session_start_ms_p50": session_start_ms_p50(outcomes),
         "store": s.store, "server": a.server, "artefacts": artefacts,
     });
     std::fs::write(
@@ -458,15 +534,12 @@ async fn run_lessons(
     endpoints: &Endpoints,
     sim: &mut Sim,
     lessons: &[&Lesson],
+    repeats: &Repeats,
 ) -> anyhow::Result<Vec<Outcome>> {
-    let repeats = Repeats {
-        n: a.repeat,
-        variation: a.repeat_variation(),
-    };
     let mut outcomes = Vec::new();
     for (i, lesson) in lessons.iter().enumerate() {
         let at = (i + 1, lessons.len());
-        outcomes.push(teach_and_execute(endpoints, sim, a.seed, lesson, at, &repeats).await?);
+        outcomes.push(teach_and_execute(endpoints, sim, a.seed, lesson, at, repeats).await?);
     }
     Ok(outcomes)
 }
@@ -518,10 +591,13 @@ fn demo_principals(store_dir: &std::path::Path) -> anyhow::Result<DemoTokens> {
     })
 }
 
-/// The repeated executions after a lesson: how many per scene, on scenes varied how.
-struct Repeats {
-    n: usize,
-    variation: VariationConfig,
+/// The repeated executions after a lesson: how many per scene, on scenes varied how; and how
+/// many varied changed scenes to meet before the recovery is taught (each must raise an
+/// anomaly; the teacher branches and teaches nothing).
+pub(crate) struct Repeats {
+    pub(crate) n: usize,
+    pub(crate) variation: VariationConfig,
+    pub(crate) probes: usize,
 }
 
 /// Teaches `lesson`, meets its novel scene, teaches the recovery, and executes both scenes
@@ -550,10 +626,12 @@ async fn teach_and_execute(
         sim,
         demonstrator: Demonstrator::new(seed, NoiseConfig::default()).recording(true),
         runs: Vec::new(),
+        probes: Vec::new(),
         frames: Vec::new(),
     };
     let demo_len = l.teach().await?;
     l.execute_taught(demo_len).await?;
+    l.probe_changed(seed, repeats, demo_len).await?;
     let (anomaly, t) = l.meet_novel(demo_len).await?;
     let recovery = l.teach_recovery(anomaly, t).await?;
     let length = demo_len + recovery.len;
@@ -565,6 +643,7 @@ async fn teach_and_execute(
     Ok(Outcome {
         lesson: lesson.task,
         runs: l.runs,
+        probes: l.probes,
         recovery_ok: recovery.ok,
         retrain_ms: recovery.retrain_ms,
         frames: l.frames,
@@ -582,6 +661,7 @@ struct LessonRun<'a> {
     sim: &'a mut Sim,
     demonstrator: Demonstrator,
     runs: Vec<Run>,
+    probes: Vec<Run>,
     /// Eye-in-hand frames for the contact sheet.
     frames: Vec<seeswitch_sim::RgbImage>,
 }
@@ -615,17 +695,16 @@ impl LessonRun<'_> {
         &mut self,
         scene: &(&'static str, BoardState),
         name: &str,
-        known: bool,
+        kind: RunKind,
         length: usize,
     ) -> anyhow::Result<Vec<seeswitch_sim::RgbImage>> {
         let session = self.session(name);
         let (r, f) = execute(
             &mut self.exec,
             self.sim,
-            self.lesson,
-            scene,
+            (self.lesson, scene),
             &session,
-            known,
+            kind,
             length,
         )
         .await?;
@@ -668,7 +747,7 @@ impl LessonRun<'_> {
         let taught = self.lesson.taught;
         self.step(2, format!("executing on scene {}", taught.0));
         let f = self
-            .execute_on(&taught, &format!("1-{}", taught.0), true, length)
+            .execute_on(&taught, &format!("1-{}", taught.0), KNOWN_TAUGHT, length)
             .await?;
         self.frames.extend(f.into_iter().step_by(60).take(1));
         Ok(())
@@ -683,7 +762,7 @@ impl LessonRun<'_> {
             format!("changing the scene to {} and executing again", novel.0),
         );
         let f = self
-            .execute_on(&novel, &format!("2-{}", novel.0), false, length)
+            .execute_on(&novel, &format!("2-{}", novel.0), RunKind::Changed, length)
             .await?;
         self.frames.extend(f.last().cloned());
         let last = self.runs.last().expect("the run was kept");
@@ -774,10 +853,15 @@ impl LessonRun<'_> {
                 taught.0, novel.0
             ),
         );
-        self.execute_on(&taught, &format!("3-{}", taught.0), true, length)
-            .await?;
+        self.execute_on(
+            &taught,
+            &format!("3-{}", taught.0),
+            autonomous(true),
+            length,
+        )
+        .await?;
         let f = self
-            .execute_on(&novel, &format!("4-{}", novel.0), true, length)
+            .execute_on(&novel, &format!("4-{}", novel.0), autonomous(false), length)
             .await?;
         self.frames.extend(f.into_iter().step_by(80).take(1));
         Ok(())
@@ -796,25 +880,52 @@ impl LessonRun<'_> {
                     "==> [{n}/{count} {task}] repeat {i}/{}: scene {}",
                     repeats.n, scene.0
                 );
-                let mut varied = Sim::new(&SceneConfig {
-                    seed: seed.wrapping_mul(10_000).wrapping_add((2 * i + k) as u64),
-                    board: scene.1,
-                    variation: repeats.variation.clone(),
-                    ..SceneConfig::default()
-                })?;
+                let seed = seed.wrapping_mul(10_000).wrapping_add((2 * i + k) as u64);
+                let mut varied = varied_sim(seed, &scene, &repeats.variation)?;
                 let session = self.session(&format!("r{i}-{}", scene.0));
                 let (r, _) = execute(
                     &mut self.exec,
                     &mut varied,
-                    self.lesson,
-                    &scene,
+                    (self.lesson, &scene),
                     &session,
-                    true,
+                    autonomous(k == 0),
                     length,
                 )
                 .await?;
                 self.runs.push(r);
             }
+        }
+        Ok(())
+    }
+
+    /// Meets the changed scene `repeats.probes` times on freshly varied scenes before its
+    /// recovery is taught: each must raise an anomaly; the teacher branches and teaches
+    /// nothing, so the graph stays as it was.
+    async fn probe_changed(
+        &mut self,
+        seed: u64,
+        repeats: &Repeats,
+        length: usize,
+    ) -> anyhow::Result<()> {
+        let ((n, count), task, novel) = (self.at, self.lesson.task, self.lesson.novel);
+        for i in 1..=repeats.probes {
+            eprintln!(
+                "==> [{n}/{count} {task}] changed scene {i}/{}: {}",
+                repeats.probes, novel.0
+            );
+            let seed = seed.wrapping_mul(10_000).wrapping_add(5_000 + i as u64);
+            let mut varied = varied_sim(seed, &novel, &repeats.variation)?;
+            let session = self.session(&format!("p{i}-{}", novel.0));
+            let (r, _) = execute(
+                &mut self.exec,
+                &mut varied,
+                (self.lesson, &novel),
+                &session,
+                RunKind::Changed,
+                length,
+            )
+            .await?;
+            self.probes.push(r);
         }
         Ok(())
     }
@@ -826,16 +937,45 @@ struct Exec<'a> {
     plan: &'a Plan,
 }
 
-/// Executes `lesson` from home on `scene`; `known`: whether the teacher has taught this scene.
+/// The first run, on the taught scene, before any recovery.
+const KNOWN_TAUGHT: RunKind = RunKind::Known {
+    taught_scene: true,
+    autonomous: false,
+};
+
+/// A run once both scenes are taught, on the taught scene or the changed one.
+fn autonomous(taught_scene: bool) -> RunKind {
+    RunKind::Known {
+        taught_scene,
+        autonomous: true,
+    }
+}
+
+/// A simulator on `scene` whose `seed` draws the `variation` (and only that).
+fn varied_sim(
+    seed: u64,
+    scene: &(&'static str, BoardState),
+    variation: &VariationConfig,
+) -> anyhow::Result<Sim> {
+    Ok(Sim::new(&SceneConfig {
+        seed,
+        board: scene.1,
+        variation: variation.clone(),
+        ..SceneConfig::default()
+    })?)
+}
+
+/// Executes `lesson` from home on `scene`; the scripted teacher approves an anomaly on a
+/// scene it has taught and branches on the changed one.
 async fn execute(
     exec: &mut Exec<'_>,
     sim: &mut Sim,
-    lesson: &Lesson,
-    scene: &(&'static str, BoardState),
+    (lesson, scene): (&Lesson, &(&'static str, BoardState)),
     session: &str,
-    known: bool,
+    kind: RunKind,
     length: usize,
 ) -> anyhow::Result<(Run, Vec<seeswitch_sim::RgbImage>)> {
+    let known = kind != RunKind::Changed;
     sim.reset(&scene.1)?;
     let open = ExecuteOpen {
         task: lesson.task.into(),
@@ -850,10 +990,20 @@ async fn execute(
     } else {
         Answer::Branch
     };
+    // Once both branches are taught, a robot on the recovery on the taught scene has
+    // switched wrongly. (On the changed scene the robot stands on the taught branch until it
+    // switches inside the DS window, so its part alone does not say it went wrong.)
+    let wrong_part = match kind {
+        RunKind::Known {
+            taught_scene: true,
+            autonomous: true,
+        } => Some("s1"),
+        _ => None,
+    };
     exec.plan
         .lock()
         .unwrap_or_else(|p| p.into_inner())
-        .insert(session.to_string(), answer);
+        .insert(session.to_string(), Expect { answer, wrong_part });
     let report = exec.exec.run(open, &mut robot, length * 6).await?;
     let frames = std::mem::take(&mut robot.frames);
     let success = report.done && sim.task_success(lesson.goal);
@@ -869,12 +1019,23 @@ async fn execute(
             name: session.into(),
             report,
             success,
+            kind,
         },
         frames,
     ))
 }
 
-fn percentiles(us: &[u64]) -> (u64, u64) {
+/// The median time from asking for a session to its first directive, over every run, ms.
+pub(crate) fn session_start_ms_p50(outcomes: &[Outcome]) -> f64 {
+    let starts: Vec<u64> = outcomes
+        .iter()
+        .flat_map(|o| o.runs.iter().chain(&o.probes))
+        .filter_map(|r| r.report.first_directive_us)
+        .collect();
+    percentiles(&starts).0 as f64 / 1000.0
+}
+
+pub(crate) fn percentiles(us: &[u64]) -> (u64, u64) {
     if us.is_empty() {
         return (0, 0);
     }

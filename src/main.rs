@@ -6,6 +6,7 @@ mod cert;
 mod child_server;
 mod demo;
 mod doctor;
+mod eval_execution;
 mod export_cmd;
 mod import_cmd;
 mod principal_cmd;
@@ -46,7 +47,7 @@ enum Command {
     Export(export_cmd::ExportCommand),
     /// The paper's experiments: JSON, PNG plots and a table in `--out`.
     #[command(subcommand)]
-    Eval(seeswitch_lab::eval::EvalCommand),
+    Eval(EvalCli),
     /// Principals, roles and tokens of a store (its server stopped): the first admin.
     #[command(subcommand)]
     Principal(principal_cmd::PrincipalCommandArgs),
@@ -59,6 +60,18 @@ enum Command {
     /// What this binary finds of the files it needs (ONNX Runtime, the model, MuJoCo's FR3),
     /// and whether the Switcher loads.
     Doctor,
+}
+
+/// The experiments: the lab's, and the one that runs the service.
+#[derive(Subcommand)]
+enum EvalCli {
+    #[command(flatten)]
+    Lab(seeswitch_lab::eval::EvalCommand),
+    /// Decision quality in execution, through `seeswitch serve`: the demo's lessons, then
+    /// varied changed scenes before each recovery and varied repeats of both scenes after it;
+    /// right-branch rate, false alarms per run, changed-scene detection, decision and
+    /// session-start times, store growth per retraining (`--out`/execution.json and .png).
+    Execution(eval_execution::ExecutionArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -78,7 +91,8 @@ fn main() -> std::process::ExitCode {
         Command::Import(c) => import_cmd::run(c),
         Command::DsWindows(a) => seeswitch_lab::ds_windows::run(a, &lab_host()),
         Command::Export(c) => export_cmd::run(c),
-        Command::Eval(c) => seeswitch_lab::eval::run(c, &lab_host()),
+        Command::Eval(EvalCli::Lab(c)) => seeswitch_lab::eval::run(c, &lab_host()),
+        Command::Eval(EvalCli::Execution(a)) => eval_execution::run(a),
         Command::Principal(c) => principal_cmd::run(c),
         Command::Cert(c) => cert::run(c),
         Command::Doctor => doctor::run(),

@@ -52,6 +52,19 @@ fn the_demo_teaches_meets_an_anomaly_branches_and_then_picks_the_right_branch() 
         assert_eq!(switches["switches"].as_array().unwrap().len(), 1);
     }
 
+    // Every run says how many anomalies it raised and how long its robot waited for the
+    // first directive; the summary gives the median wait.
+    for r in runs {
+        assert!(r["anomalies"].is_u64(), "{r}");
+        assert!(
+            r["first_directive_ms"].as_f64().is_some_and(|ms| ms > 0.0),
+            "{r}"
+        );
+    }
+    assert!(summary["session_start_ms_p50"]
+        .as_f64()
+        .is_some_and(|ms| ms > 0.0));
+
     // Every session as MCAP, with its frames.
     for r in runs {
         let path = out.path().join(r["mcap"].as_str().unwrap());

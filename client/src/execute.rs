@@ -69,8 +69,13 @@ pub struct ExecutionReport {
     pub steps: usize,
     /// (task time, part left, part entered) for each switch.
     pub switches: Vec<(u32, String, String)>,
-    /// The anomaly raised, if any: (anomaly id, task time, part, score, threshold).
+    /// The last anomaly raised, if any: (anomaly id, task time, part, score, threshold).
     pub anomaly: Option<(String, u32, String, f32, f32)>,
+    /// Anomalies raised in the session.
+    pub anomalies: usize,
+    /// From asking for the session to its first directive, µs: what the robot waits before
+    /// it moves.
+    pub first_directive_us: Option<u64>,
     /// The teacher's answer to it, and who gave it.
     pub answer: Option<Answer>,
     /// The teacher principal who answered.
@@ -89,6 +94,8 @@ pub struct ExecutionReport {
     pub graph_version: u64,
     /// Times the connection dropped and the session was resumed.
     pub resumed: usize,
+    /// When the session was asked for, until its first directive arrives.
+    opened: Option<std::time::Instant>,
 }
 
 /// A connected executor acting as one robot principal.
@@ -299,11 +306,13 @@ impl Executor {
         robot: &mut R,
         max_steps: usize,
     ) -> Result<ExecutionReport, ClientError> {
+        let opened = std::time::Instant::now();
         let mut s = Session {
             stream: self.start(open.clone()).await?,
             open: &open,
             report: ExecutionReport::default(),
         };
+        s.report.opened = Some(opened);
         let robot_err = |e: R::Error| ClientError::Robot(Box::new(e));
         let mut finished = false;
         let mut seq = 0u64;
@@ -350,6 +359,9 @@ impl Executor {
         let report = &mut s.report;
         report.steps += 1;
         report.round_trip_us.push(sent.elapsed().as_micros() as u64);
+        if let Some(opened) = report.opened.take() {
+            report.first_directive_us = Some(opened.elapsed().as_micros() as u64);
+        }
         report.graph_version = d.graph_version;
         let left = std::mem::replace(&mut report.final_part, d.active_part.clone());
         let decision = d.decision.clone().unwrap_or_default();
@@ -358,6 +370,7 @@ impl Executor {
             report.switches.push((d.t, left, decision.to_part.clone()));
         }
         if !d.anomaly.is_empty() {
+            report.anomalies += 1;
             report.anomaly = Some((
                 d.anomaly.clone(),
                 d.t,

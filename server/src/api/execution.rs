@@ -212,8 +212,19 @@ async fn finish(
     let reason = reason.to_string();
     let (rollout, retrain) =
         blocking(move || e.finish(session, outcome, &reason).map_err(exec_status)).await?;
-    schedule_retraining(engine, metrics, background, task, retrain);
+    schedule_retraining(engine.clone(), metrics, background, task.clone(), retrain);
+    schedule_monitors(engine, background, task);
     Ok(rollout.map(|r| r.to_string()).unwrap_or_default())
+}
+
+/// Builds the monitors `task`'s latest graph lacks on a blocking thread, so its next session
+/// opens without embedding; failures are logged (the session then builds what it needs).
+pub(super) fn schedule_monitors(engine: Arc<Engine>, background: &Background, task: TaskId) {
+    background.spawn_blocking(move || {
+        if let Err(e) = engine.prepare_monitors(&task) {
+            tracing::warn!(task = %task, error = %e, "building monitors ahead failed");
+        }
+    });
 }
 
 /// Retrains each DS on a blocking thread; failures are logged, never surfaced to execution.

@@ -248,6 +248,7 @@ pub async fn serve_with(
     }
     let closing = state.closing.clone();
     let background = state.background.clone();
+    let engine = state.engine.clone();
     let history = HistoryService::new(state.store.clone(), closing.subscribe());
     let auth = AuthLayer::new(
         state.principals.clone(),
@@ -281,6 +282,10 @@ pub async fn serve_with(
                     .set_service_status("", tonic_health::ServingStatus::NotServing)
                     .await;
                 closing.send_replace(true);
+                // Monitors built ahead are not worth waiting for.
+                if let Some(engine) = &engine {
+                    engine.stop_preparing();
+                }
             },
         )
         .await?;

@@ -88,9 +88,11 @@ impl TeachingService {
                 engine.clone(),
                 self.state.metrics.clone(),
                 &self.state.background,
-                task,
+                task.clone(),
                 dss,
             );
+            // A new part (or a split): build its monitor before a robot asks for it.
+            super::execution::schedule_monitors(engine.clone(), &self.state.background, task);
         }
         Ok(Response::new(graph_to_pb(&out.graph)))
     }

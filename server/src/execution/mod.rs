@@ -13,10 +13,13 @@
 //! event ids derive from the session id, so a retried write is a no-op, never a duplicate.
 
 mod answers;
+mod monitors;
+mod persistence;
 mod progress;
 mod resume;
 
 pub use answers::{AnswerError, AnswerKind, Answers, TeacherAnswer, WaitingAnomaly};
+pub use persistence::PERSISTENCE;
 pub use resume::RESUME_GRACE;
 
 use std::collections::{BTreeMap, HashMap};
@@ -40,7 +43,7 @@ use seeswitch_domain::policy::{Policy, PolicyConfig, PolicyError, Tracking, Verd
 use seeswitch_domain::session::{session_stream, SessionEvent, SessionOutcome, SessionRecord};
 use seeswitch_store::{BlobStore, Direction, EventStore, ExpectedVersion, StoreError};
 use seeswitch_switcher::frame::{check_frame, FrameError};
-use seeswitch_switcher::{Embedding, Input, Monitor, Switcher, SwitcherError};
+use seeswitch_switcher::{Embedding, Input, Monitor, Recipe, Switcher, SwitcherError};
 
 pub use seeswitch_domain::principal::SWITCHER_ACTOR;
 
@@ -224,6 +227,8 @@ pub struct Session {
     quiet: Vec<PartId>,
     paused: bool,
     anomalies: u32,
+    /// Unfamiliar views in a row that could have raised an anomaly.
+    unfamiliar: persistence::Persistence,
     /// The size of the task's frames (its first demonstration's), which every observed
     /// frame must have; `None` where it could not be read.
     frame_size: Option<(u32, u32)>,
@@ -311,7 +316,7 @@ pub struct Engine {
     blobs: Arc<dyn BlobStore>,
     /// Per classifier digest, the DS's Switcher (classifier bound to its window).
     switchers: Mutex<HashMap<Digest, Arc<Switcher>>>,
-    monitors: Mutex<HashMap<(Digest, PartId), Arc<Monitor>>>,
+    monitors: monitors::Monitors,
     schema: Schema,
     /// Sessions alive on this server: attached to a stream, or parked awaiting resumption.
     sessions: Mutex<HashMap<String, resume::Slot>>,
@@ -339,7 +344,7 @@ impl Engine {
             trainer,
             blobs,
             switchers: Mutex::default(),
-            monitors: Mutex::default(),
+            monitors: monitors::Monitors::default(),
             schema: Schema::seeswitch(),
             sessions: Mutex::default(),
             answers: Answers::default(),
@@ -459,6 +464,7 @@ impl Engine {
             quiet: Vec::new(),
             paused: false,
             anomalies: 0,
+            unfamiliar: persistence::Persistence::default(),
             frame_size,
             logged: 0,
             unlogged: Vec::new(),
@@ -508,58 +514,25 @@ impl Engine {
         Ok(s)
     }
 
-    /// The monitor of `part`: its demonstration's frames, each at its task time, embedded once
-    /// through the cache. Rollouts aggregated into the part (Refine) are not among them: a
-    /// near-copy of a demonstration frame would raise the leave-one-out threshold everywhere
-    /// it lands.
-    fn monitor(
-        &self,
-        g: &TaskGraph,
-        part: &PartId,
-        traj: &[Sample],
-    ) -> Result<Arc<Monitor>, ExecError> {
-        let p = g.part(part).expect("active part is in the graph");
-        let key = (g.recordings()[&p.recording].trajectory, part.clone());
-        if let Some(m) = self
-            .monitors
-            .lock()
-            .unwrap_or_else(|x| x.into_inner())
-            .get(&key)
-        {
-            return Ok(m.clone());
-        }
-        let started = Instant::now();
-        let mut frames = Vec::with_capacity(p.len() as usize);
-        let mut times = Vec::with_capacity(p.len() as usize);
-        for t in p.task_span() {
-            let s = &traj[p.sample_at(t).expect("t in span") as usize];
-            frames.push(
-                self.blobs
-                    .get_blob(&s.frame)?
-                    .ok_or(RetrainError::MissingBlob(s.frame))?,
-            );
-            times.push(t as u64);
-        }
-        let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
-        // Ours whatever the classifiers' head: what the monitor was measured with.
-        let monitor_config = self.trainer.config().monitor();
-        let embedded = self.trainer.cache().embed_frames(
-            self.trainer.embedder(),
-            &refs,
-            monitor_config.input,
-        )?;
-        let pairs: Vec<(u64, &seeswitch_switcher::Embedding)> = times
-            .iter()
-            .copied()
-            .zip(embedded.iter().map(|e| &**e))
-            .collect();
-        let m = Arc::new(Monitor::new(&monitor_config, &pairs, MONITOR_K)?);
-        tracing::info!(part = %part, frames = frames.len(), ms = started.elapsed().as_millis() as u64, "monitor built");
+    /// The monitor of `part` (built now unless built before, in the background or by
+    /// another session).
+    fn monitor(&self, g: &TaskGraph, part: &PartId) -> Result<Arc<Monitor>, ExecError> {
         self.monitors
-            .lock()
-            .unwrap_or_else(|x| x.into_inner())
-            .insert(key, m.clone());
-        Ok(m)
+            .get(&self.trainer, self.blobs.as_ref(), g, part)
+    }
+
+    /// Builds the monitors of every part of `task`'s latest graph that has none yet, so
+    /// sessions open without embedding reference frames. Run in the background after a
+    /// command gives the graph a part or a rollout.
+    pub fn prepare_monitors(&self, task: &TaskId) -> Result<(), ExecError> {
+        let g = self.tasks.projection().graph(task.as_str(), AsOf::Latest)?;
+        self.monitors
+            .prepare(&self.trainer, self.blobs.as_ref(), &g)
+    }
+
+    /// Ends [`Engine::prepare_monitors`] early from now on: the server is stopping.
+    pub fn stop_preparing(&self) {
+        self.monitors.stop_preparing();
     }
 
     /// The size of the frames `g` was taught with: its root demonstration's first frame.
@@ -584,11 +557,22 @@ impl Engine {
             .map(|i| (i.width, i.height)))
     }
 
+    /// Keeps the monitor's grid of a rollout's sample (when the frame was embedded as the
+    /// monitor reads it), so the rollout, once approved, joins the part's monitor without
+    /// embedding its frames again.
+    fn remember_sample(&self, frame: Digest, embedding: &Embedding, input: Input) {
+        if input != self.trainer.config().monitor().input {
+            return;
+        }
+        if let Ok(grid) = seeswitch_switcher::patch_grid::PatchGrid::of(embedding) {
+            self.monitors.remember(frame, grid);
+        }
+    }
+
     /// Loads what the session will need (the root part's monitor) before the robot moves, so
     /// the first observations do not wait for it.
     pub fn warm_up(&self, s: &Session) -> Result<(), ExecError> {
-        let active = s.policy.active();
-        self.monitor(s.policy.graph(), active, s.policy.trajectory(active))
+        self.monitor(s.policy.graph(), s.policy.active())
             .map(|_| ())
     }
 
@@ -606,7 +590,8 @@ impl Engine {
     fn decide(&self, s: &mut Session, o: Observed) -> Result<StepOutcome, ExecError> {
         let started = Instant::now();
         let info = self.check_observation(s, &o)?;
-        let embedding = self.embed_unless_holding(s, &o, info)?;
+        let input = self.input_now(s)?;
+        let embedding = self.embed_unless_holding(s, &o, info, input)?;
         s.next_seq += 1;
         let Some(embedding) = embedding else {
             // The session waits (paused, or on a teacher): the robot holds at its reference;
@@ -621,7 +606,8 @@ impl Engine {
         };
         let t = s.policy.t();
         let (mut judgement, anomalous) = self.judge(s, &embedding, t)?;
-        if anomalous && may_raise(s, &o) {
+        let may = may_raise(s, &o);
+        if s.unfamiliar.judged(anomalous, may) {
             judgement.verdict = Verdict::Anomaly;
         }
         if judgement.verdict == Verdict::Anomaly {
@@ -630,9 +616,14 @@ impl Engine {
             judgement.anomaly = Some(id);
         }
         let tracking = s.policy.step(&o.pose, &judgement.verdict);
+        if tracking.switched_from.is_some() {
+            s.unfamiliar.reset();
+        }
         self.log_switch(s, &tracking, &judgement, t, o.seq)?;
         if tracking.t > t || tracking.done {
-            take_sample(s, o);
+            let frame = Digest::of(&o.frame);
+            self.remember_sample(frame, &embedding, input);
+            take_sample(s, frame, o);
         }
         Ok(StepOutcome {
             tracking,
@@ -687,13 +678,13 @@ impl Engine {
         s: &Session,
         o: &Observed,
         info: seeswitch_switcher::frame::FrameInfo,
+        input: Input,
     ) -> Result<Option<Embedding>, ExecError> {
         let frame_error = |source| ExecError::Frame { seq: o.seq, source };
         if s.paused || s.pending.is_some() {
             check_frame(&o.frame).map_err(frame_error)?;
             return Ok(None);
         }
-        let input = self.input_now(s)?;
         // The Switcher decodes under the boundary's limits.
         let embedded = self
             .trainer
@@ -742,9 +733,7 @@ impl Engine {
         let active = s.policy.active().clone();
         let mut judgement = Judgement::unjudged(Verdict::Continue);
         let Some((ds, switcher)) = self.ds_switcher(s)? else {
-            let v = self
-                .monitor(&g, &active, s.policy.trajectory(&active))?
-                .check(embedding, t as u64)?;
+            let v = self.monitor(&g, &active)?.check(embedding, t as u64)?;
             if !v.active {
                 return Ok((judgement, false));
             }
@@ -762,13 +751,20 @@ impl Engine {
             .iter()
             .copied()
             .fold(f32::NAN, f32::max);
+        let mut anomalous = decision.anomaly;
+        if switcher.classifier().config().recipe == Recipe::Ours {
+            if let Some(v) = self.successors_verdict(&g, &judgement.labels, embedding, t)? {
+                (anomalous, judgement.anomaly_score, judgement.threshold) =
+                    (v.anomaly, v.score, v.threshold);
+            }
+        }
         // Once the user has approved a flagged view on this part (Refine), the view is
-        // known to be fine: follow the classifier's best class even where the anomaly
-        // detector, trained on few near-identical frames, still finds it unfamiliar.
-        let choice = if s.quiet.contains(&active) {
+        // known to be fine: follow the classifier's best class even where the view is still
+        // unfamiliar.
+        let choice = if s.quiet.contains(&active) || !anomalous {
             decision.predicted
         } else {
-            decision.successor
+            None
         };
         if let Some(succ) = choice {
             let p = PartId::new(succ.label).expect("labels are part ids");
@@ -776,7 +772,35 @@ impl Engine {
                 judgement.verdict = Verdict::Switch(p);
             }
         }
-        Ok((judgement, decision.anomaly))
+        Ok((judgement, anomalous))
+    }
+
+    /// Inside a DS window, for our heads: whether the view is unfamiliar to every successor's
+    /// monitor at `t` (the per-DS anomaly, by the monitor's rule, so one rule of
+    /// unfamiliarity holds everywhere); the verdict of the successor it is most familiar to.
+    /// `None` where no successor's monitor judges at `t` (the classifier's own gate decides).
+    fn successors_verdict(
+        &self,
+        g: &TaskGraph,
+        labels: &[String],
+        embedding: &Embedding,
+        t: u32,
+    ) -> Result<Option<seeswitch_switcher::MonitorVerdict>, ExecError> {
+        let mut best: Option<seeswitch_switcher::MonitorVerdict> = None;
+        for label in labels {
+            let Some(part) = PartId::new(label.clone())
+                .ok()
+                .filter(|p| g.part(p).is_some())
+            else {
+                continue;
+            };
+            let v = self.monitor(g, &part)?.check(embedding, t as u64)?;
+            let margin = |v: &seeswitch_switcher::MonitorVerdict| v.score - v.threshold;
+            if v.active && best.as_ref().is_none_or(|b| margin(&v) > margin(b)) {
+                best = Some(v);
+            }
+        }
+        Ok(best)
     }
 
     /// Records a switch the policy made on `judgement`, with the classifier's scores.
@@ -1048,8 +1072,7 @@ fn may_raise(s: &Session, o: &Observed) -> bool {
 }
 
 /// The view at `t` was reached: it is the rollout's sample at task time `t`.
-fn take_sample(s: &mut Session, o: Observed) {
-    let frame = Digest::of(&o.frame);
+fn take_sample(s: &mut Session, frame: Digest, o: Observed) {
     s.frames.entry(frame).or_insert(o.frame);
     s.rollout.push(Sample {
         t: s.rollout.len() as u32,

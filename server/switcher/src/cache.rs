@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
+use super::augment::View;
 use super::config::Input;
 use super::embed::{Embedder, Embedding};
 use super::error::{Result, SwitcherError};
@@ -209,9 +210,46 @@ impl EmbeddingCache {
         frames: &[&[u8]],
         input: Input,
     ) -> Result<Vec<Arc<Embedding>>> {
-        let model = space(embedder.model_digest(), input);
         let digests: Vec<Digest> = frames.iter().map(|f| Digest::of(f)).collect();
-        let mut out: Vec<Option<Arc<Embedding>>> = Vec::with_capacity(frames.len());
+        self.embed_named(embedder, input, &digests, |batch| {
+            let frames: Vec<&[u8]> = batch.iter().map(|&i| frames[i]).collect();
+            embedder.embed(&frames, input)
+        })
+    }
+
+    /// Embeddings of `view` of each encoded frame ([`View::apply`] to its network input),
+    /// from the cache where present (keyed by [`View::digest_of`] the frame's digest).
+    pub fn embed_views(
+        &self,
+        embedder: &Embedder,
+        frames: &[&[u8]],
+        input: Input,
+        view: &View,
+    ) -> Result<Vec<Arc<Embedding>>> {
+        let digests: Vec<Digest> = frames
+            .iter()
+            .map(|f| view.digest_of(&Digest::of(f)))
+            .collect();
+        self.embed_named(embedder, input, &digests, |batch| {
+            let mut tensor = Vec::with_capacity(batch.len() * crate::embed::INPUT_LEN);
+            for &i in batch {
+                tensor.extend(view.apply(&crate::embed::preprocess(frames[i], input)?));
+            }
+            embedder.embed_preprocessed(&tensor, batch.len())
+        })
+    }
+
+    /// The embedding named by each of `digests` in `input`'s space: hits from the cache, the
+    /// misses made by `embed` (given their indices) in batches, and stored.
+    fn embed_named(
+        &self,
+        embedder: &Embedder,
+        input: Input,
+        digests: &[Digest],
+        embed: impl Fn(&[usize]) -> Result<Vec<Embedding>>,
+    ) -> Result<Vec<Arc<Embedding>>> {
+        let model = space(embedder.model_digest(), input);
+        let mut out: Vec<Option<Arc<Embedding>>> = Vec::with_capacity(digests.len());
         let mut missing = Vec::new();
         for (i, d) in digests.iter().enumerate() {
             let e = self.get(model, *d)?;
@@ -221,8 +259,7 @@ impl EmbeddingCache {
             out.push(e);
         }
         for chunk in missing.chunks(BATCH) {
-            let batch: Vec<&[u8]> = chunk.iter().map(|&i| frames[i]).collect();
-            let embedded = embedder.embed(&batch, input)?;
+            let embedded = embed(chunk)?;
             self.lock().stats.computed += chunk.len() as u64;
             for (&i, e) in chunk.iter().zip(embedded) {
                 out[i] = Some(self.insert(model, digests[i], e)?);

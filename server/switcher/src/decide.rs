@@ -1,14 +1,9 @@
-//! The Switcher's answers at execution time: the per-DS [`Switcher`] (branch selection plus
-//! anomaly, active only inside its DS window) and the per-timestep [`Monitor`] (anomaly only,
-//! against the active part's own frames near the same timestep, so an unexpected scene is
-//! flagged before any DS exists).
+//! The per-DS [`Switcher`] at execution time: branch selection plus anomaly, active only
+//! inside its DS window. Outside any window the part's [`Monitor`](super::Monitor) judges.
 
 use std::ops::RangeInclusive;
 
-use super::anomaly::{leave_one_out_scores, max_similarity, percentile_keep_threshold};
-use super::config::SwitcherConfig;
 use super::error::Result;
-use super::heads::checked_representation;
 use super::train::TrainedClassifier;
 use super::Embedding;
 
@@ -91,83 +86,6 @@ impl Switcher {
             scores,
             anomaly_scores: a.scores,
             threshold: self.classifier.metrics().thresholds[class],
-        })
-    }
-}
-
-/// One verdict of the [`Monitor`].
-#[derive(Clone, Debug, PartialEq)]
-pub struct MonitorVerdict {
-    /// False when fewer than two reference frames lie near `t` (no threshold can be set).
-    pub active: bool,
-    /// True when the view is farther from the reference frames than the threshold allows.
-    pub anomaly: bool,
-    /// Maximum similarity of the view to the reference frames near `t`.
-    pub score: f32,
-    /// The `percentile_keep` threshold of those frames' leave-one-out scores.
-    pub threshold: f32,
-    /// How many reference frames lay within the window.
-    pub references: usize,
-}
-
-/// The per-timestep anomaly monitor of one skill part.
-#[derive(Clone, Debug)]
-pub struct Monitor {
-    config: SwitcherConfig,
-    k: u64,
-    /// (timestep, representation), sorted by timestep.
-    frames: Vec<(u64, Vec<f32>)>,
-}
-
-impl Monitor {
-    /// A monitor over the part's own frames (demonstration and aggregated rollouts), each at
-    /// its timestep; a view at `t` is compared with the frames in `t-k..=t+k`.
-    pub fn new(config: &SwitcherConfig, frames: &[(u64, &Embedding)], k: u64) -> Result<Self> {
-        config.validate()?;
-        let mut out = Vec::with_capacity(frames.len());
-        // Checked as a query is: what the representation is made from must be finite.
-        for (t, e) in frames {
-            out.push((*t, checked_representation(config.method, &config.attn, e)?));
-        }
-        // Stable, so frames at one timestep keep their given order (fixes the float sums).
-        out.sort_by_key(|(t, _)| *t);
-        Ok(Monitor {
-            config: *config,
-            k,
-            frames: out,
-        })
-    }
-
-    /// The verdict for the view `query` at timestep `t`.
-    pub fn check(&self, query: &Embedding, t: u64) -> Result<MonitorVerdict> {
-        let q = checked_representation(self.config.method, &self.config.attn, query)?;
-        let lo = t.saturating_sub(self.k);
-        let hi = t.saturating_add(self.k);
-        let near: Vec<&[f32]> = self
-            .frames
-            .iter()
-            .filter(|(ft, _)| (lo..=hi).contains(ft))
-            .map(|(_, r)| r.as_slice())
-            .collect();
-        if near.len() < 2 {
-            return Ok(MonitorVerdict {
-                active: false,
-                anomaly: false,
-                score: f32::NAN,
-                threshold: f32::NAN,
-                references: near.len(),
-            });
-        }
-        let score = max_similarity(&q, near.iter().copied());
-        let threshold =
-            percentile_keep_threshold(&leave_one_out_scores(&near), self.config.percentile_keep)
-                .unwrap_or(1.0);
-        Ok(MonitorVerdict {
-            active: true,
-            anomaly: score < threshold,
-            score,
-            threshold,
-            references: near.len(),
         })
     }
 }

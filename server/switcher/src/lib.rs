@@ -2,6 +2,7 @@
 //! branch classifier and an anomaly detector.
 //!
 //! - [`embed`]: the backbone through ONNX Runtime, with the authors' preprocessing.
+//! - [`augment`]: views of a frame as a camera a little off and another light would see it.
 //! - [`cache`]: embeddings keyed by (model digest, frame digest), so retraining never re-runs
 //!   the backbone.
 //! - [`heads`]: our image representations (`mean`, `concat`, `attn`) and their prototypes;
@@ -11,7 +12,9 @@
 //! - [`anomaly`]: max-cosine-similarity novelty scores with per-class `percentile_keep`
 //!   thresholds.
 //! - [`train`](mod@train): deterministic training of a [`TrainedClassifier`], its canonical bytes and
-//!   digest; [`decide`]: the per-DS [`Switcher`] and the per-timestep [`Monitor`].
+//!   digest; [`decide`]: the per-DS [`Switcher`]; [`monitor`]: the per-timestep [`Monitor`],
+//!   calibrated on evidence that is not a near-copy of the view, comparing views patch by
+//!   patch ([`patch_grid`]).
 //! - [`agreement`]: whether the int8 backbone's decisions agree with fp32's, and the gate
 //!   that refuses it when they do not.
 //! - [`frame`]: the checks and limits every frame passes at the boundary, and under which
@@ -24,6 +27,7 @@
 
 pub mod agreement;
 pub mod anomaly;
+pub mod augment;
 pub mod authors;
 pub mod cache;
 pub mod config;
@@ -34,6 +38,8 @@ pub mod error;
 pub mod frame;
 pub mod heads;
 pub mod mil;
+pub mod monitor;
+pub mod patch_grid;
 pub mod rng;
 pub mod synth;
 #[cfg(test)]
@@ -46,9 +52,10 @@ pub use cache::EmbeddingCache;
 pub use config::{
     AttnConfig, Gating, Input, Method, MilConfig, Recipe, Reduce, SwitcherConfig, PAPER_ATTN_KEEP,
 };
-pub use decide::{Decision, Monitor, MonitorVerdict, Successor, Switcher};
+pub use decide::{Decision, Successor, Switcher};
 pub use embed::{Embedder, EmbedderConfig, Embedding};
 pub use error::SwitcherError;
+pub use monitor::{Monitor, MonitorVerdict, Reference, Seen};
 pub use train::{train, Example, TrainMetrics, TrainedClassifier};
 
 /// Width of one token of DINOv2 ViT-S/14.

@@ -185,3 +185,80 @@ pub fn histograms(path: &Path, title: &str, panels: &[(String, Vec<f64>)]) -> an
     }
     save(path, buf, size)
 }
+
+/// Side-by-side bar charts, one panel per figure, one labelled bar per item (its value written
+/// above it); each panel's axis starts at 0 and ends a quarter above its largest value.
+pub fn bars(
+    path: &Path,
+    title: &str,
+    panels: &[(String, Vec<(String, f64)>)],
+) -> anyhow::Result<()> {
+    font()?;
+    let n = panels.len().max(1) as u32;
+    let size = (360 * n, 380u32);
+    let mut buf = vec![255u8; (size.0 * size.1 * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, size).into_drawing_area();
+        root.fill(&WHITE).map_err(draw_err)?;
+        let root = root.titled(title, (FONT, 18)).map_err(draw_err)?;
+        for (i, ((name, items), area)) in panels
+            .iter()
+            .zip(&root.split_evenly((1, n as usize)))
+            .enumerate()
+        {
+            bar_panel(area, name, items, PALETTE[i % PALETTE.len()])?;
+        }
+        root.present().map_err(draw_err)?;
+    }
+    save(path, buf, size)
+}
+
+fn bar_panel(
+    area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    name: &str,
+    items: &[(String, f64)],
+    colour: RGBColor,
+) -> anyhow::Result<()> {
+    let top = items.iter().map(|(_, v)| *v).fold(0.0, f64::max).max(1e-9) * 1.25;
+    let labels: Vec<String> = items.iter().map(|(l, _)| l.clone()).collect();
+    let mut chart = ChartBuilder::on(area)
+        .caption(name, (FONT, 14))
+        .margin(10)
+        .x_label_area_size(70)
+        .y_label_area_size(40)
+        .build_cartesian_2d(0f64..items.len().max(1) as f64, 0f64..top)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .light_line_style(WHITE)
+        .x_labels(items.len().max(1) * 2 + 1)
+        .x_label_formatter(&|x| {
+            let i = x.floor() as usize;
+            // One label per bar, at its middle.
+            if (x - i as f64 - 0.5).abs() < 1e-6 {
+                labels.get(i).cloned().unwrap_or_default()
+            } else {
+                String::new()
+            }
+        })
+        .label_style((FONT, 11))
+        .draw()
+        .map_err(draw_err)?;
+    chart
+        .draw_series(items.iter().enumerate().map(|(b, (_, v))| {
+            let x = b as f64;
+            Rectangle::new([(x + 0.15, 0.0), (x + 0.85, *v)], colour.filled())
+        }))
+        .map_err(draw_err)?;
+    chart
+        .draw_series(items.iter().enumerate().map(|(b, (_, v))| {
+            Text::new(
+                format!("{v:.2}"),
+                (b as f64 + 0.3, v + top * 0.04),
+                (FONT, 12),
+            )
+        }))
+        .map_err(draw_err)?;
+    Ok(())
+}
