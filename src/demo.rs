@@ -432,8 +432,13 @@ fn write_summary(
         "overview.png".into(),
     ];
     artefacts.extend(s.exported);
+    let growth = match &s.store {
+        Some(dir) => crate::store_growth::retrain_growth(dir)?,
+        None => None,
+    };
     let json = serde_json::json!({
         "seed": a.seed, "runs": s.runs, "checks": s.checks,
+        "store_growth_per_retrain": growth.map(|g| g.json()),
         "retrain_ms": outcomes.iter().map(|o| (o.lesson, o.retrain_ms)).collect::<std::collections::BTreeMap<_, _>>(),
         "ok": s.ok, "elapsed_s": started.elapsed().as_secs_f64(),
         "session_start_ms_p50": session_start_ms_p50(outcomes),

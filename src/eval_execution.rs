@@ -12,9 +12,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use seeswitch_store::{BlobStore, EventStore, SledStore, StoreOptions};
 
 use crate::demo::{self, DemoArgs, Outcome, Run, RunKind};
+use crate::store_growth::{retrain_growth, Growth};
 use seeswitch_client::Answer;
 
 /// Options of `eval execution`.
@@ -152,7 +152,7 @@ fn right_branch(r: &Run, taught_scene: bool) -> bool {
 }
 
 /// `execution.json`: the options, the figures over every run, and per scene.
-fn report(a: &ExecutionArgs, outcomes: &[Outcome], growth: Option<u64>) -> serde_json::Value {
+fn report(a: &ExecutionArgs, outcomes: &[Outcome], growth: Option<Growth>) -> serde_json::Value {
     let mut all = Tally::default();
     let mut scenes: BTreeMap<String, Tally> = BTreeMap::new();
     for o in outcomes {
@@ -168,7 +168,11 @@ fn report(a: &ExecutionArgs, outcomes: &[Outcome], growth: Option<u64>) -> serde
     let top = json.as_object_mut().expect("an object");
     top.insert(
         "store_growth_per_retrain_bytes".into(),
-        serde_json::json!(growth),
+        serde_json::json!(growth.map(|g| g.per_retrain_bytes())),
+    );
+    top.insert(
+        "store_growth_per_retrain".into(),
+        growth.map_or(serde_json::Value::Null, |g| g.json()),
     );
     top.insert(
         "options".into(),
@@ -194,33 +198,6 @@ fn scene_of(lesson: &str, run: &str) -> String {
     format!("{lesson}/{scene}")
 }
 
-/// The mean bytes a Switcher retraining added to the store: its classifier blob (named in
-/// its event) and the event. `None` without retrainings.
-fn retrain_growth(store_dir: &Path) -> anyhow::Result<Option<u64>> {
-    use prost::Message;
-    let store = SledStore::open(store_dir, StoreOptions::default())?;
-    let mut growth = Vec::new();
-    let mut from = 0;
-    loop {
-        let page = store.read_all(from, 512)?;
-        let Some(last) = page.last() else { break };
-        from = last.position + 1;
-        for e in page
-            .iter()
-            .filter(|e| e.event.event_type == "SwitcherRetrained")
-        {
-            let record = seeswitch_proto::v1::SwitcherRetrained::decode(&*e.event.payload)?;
-            let digest = seeswitch_digest::Digest::from_slice(&record.classifier)
-                .context("a retraining names its classifier by a 32-byte digest")?;
-            let blob = store
-                .get_blob(&digest)?
-                .with_context(|| format!("classifier blob {digest} is missing"))?;
-            growth.push((blob.len() + e.event.payload.len()) as u64);
-        }
-    }
-    Ok((!growth.is_empty()).then(|| growth.iter().sum::<u64>() / growth.len() as u64))
-}
-
 fn print_summary(report: &serde_json::Value) {
     println!("\nseeswitch eval execution");
     for key in [
@@ -230,6 +207,7 @@ fn print_summary(report: &serde_json::Value) {
         "decision_ms_p50",
         "session_start_ms_p50",
         "store_growth_per_retrain_bytes",
+        "store_growth_per_retrain",
     ] {
         println!("{key:<32} {}", report[key]);
     }
@@ -331,7 +309,12 @@ mod tests {
             lessons: vec!["peg-pick".into()],
             out: PathBuf::from("unused"),
         };
-        let r = report(&args, &[outcome], Some(1234));
+        let growth = Growth {
+            retrainings: 3,
+            classifier_bytes: 1000,
+            new_token_bytes: 234,
+        };
+        let r = report(&args, &[outcome], Some(growth));
         // r1-lA and r2-lA switched on the taught scene: 3 of 5 autonomous runs right.
         assert_eq!(r["right_branch_rate"], 0.6);
         // Two false alarms over the six runs on taught scenes; r2-lA's anomaly, which
@@ -344,6 +327,7 @@ mod tests {
         assert_eq!(r["decision_ms_p50"], 120.0);
         assert_eq!(r["session_start_ms_p50"], 400.0);
         assert_eq!(r["store_growth_per_retrain_bytes"], 1234);
+        assert_eq!(r["store_growth_per_retrain"]["new_token_blob_bytes"], 234);
         let la = &r["scenes"]["peg-pick/lA"];
         assert_eq!(la["right_branch_rate"], 1.0 / 3.0);
         assert_eq!(la["changed_scene_detection_rate"], serde_json::Value::Null);

@@ -13,6 +13,7 @@ mod principal_cmd;
 mod robot_cmd;
 mod serve;
 mod store_cmd;
+mod store_growth;
 mod switcher_files;
 
 use clap::{Parser, Subcommand};

@@ -65,6 +65,20 @@ fn the_demo_teaches_meets_an_anomaly_branches_and_then_picks_the_right_branch() 
         .as_f64()
         .is_some_and(|ms| ms > 0.0));
 
+    // A retraining's classifier names its frames' tokens by digest: its own bytes and event
+    // stay under 1 MiB, and a retraining adds token blobs for its new frames only.
+    let growth = &summary["store_growth_per_retrain"];
+    assert!(
+        growth["retrainings"].as_u64().is_some_and(|n| n >= 2),
+        "{growth}"
+    );
+    assert!(
+        growth["classifier_and_event_bytes"]
+            .as_u64()
+            .is_some_and(|b| b < 1 << 20),
+        "{growth}"
+    );
+
     // Every session as MCAP, with its frames.
     for r in runs {
         let path = out.path().join(r["mcap"].as_str().unwrap());

@@ -60,6 +60,17 @@ pub enum RetrainError {
     },
 }
 
+/// A classifier [`Trainer::retrain`] trained and stored, with the record that names it.
+pub struct Retrained {
+    /// The classifier.
+    pub classifier: TrainedClassifier,
+    /// What to append as `SwitcherRetrained`.
+    pub record: Retraining,
+    /// Every blob the record's event must reference (so backups copy them and verify
+    /// checks them): the classifier's bytes, then its token blobs.
+    pub blobs: Vec<Digest>,
+}
+
 /// Trains DS classifiers over one store's frames with one embedder.
 pub struct Trainer {
     embedder: Arc<Embedder>,
@@ -171,20 +182,23 @@ impl Trainer {
         Ok(seeswitch_switcher::train(config, &labelled)?)
     }
 
-    /// Trains the classifier of `ds` on the graph as it is, stores its parameters as a blob,
-    /// and returns it with the record to append as `SwitcherRetrained`.
-    pub fn retrain(
-        &self,
-        g: &TaskGraph,
-        ds: &DsId,
-    ) -> Result<(TrainedClassifier, Retraining), RetrainError> {
+    /// Trains the classifier of `ds` on the graph as it is, stores its token blobs and then
+    /// its parameters as blobs, and returns it with the record to append as
+    /// `SwitcherRetrained`. A token blob an earlier classifier stored is not stored again.
+    pub fn retrain(&self, g: &TaskGraph, ds: &DsId) -> Result<Retrained, RetrainError> {
         let (examples, timesteps): (Vec<_>, Vec<_>) = self
             .training_set(g, ds)?
             .into_iter()
             .map(|(p, d, t)| ((p, d), t))
             .unzip();
         let classifier = self.train_on(&self.config, &examples, &timesteps)?;
+        for (_, blob) in classifier.token_blobs() {
+            self.blobs.put_blob(&blob)?;
+        }
         let digest = self.blobs.put_blob(&classifier.to_bytes())?;
+        let blobs = std::iter::once(digest)
+            .chain(classifier.token_blob_digests().iter().copied())
+            .collect();
         let metrics = classifier.metrics();
         let record = Retraining {
             ds: ds.clone(),
@@ -198,7 +212,11 @@ impl Trainer {
             train_accuracy: metrics.train_accuracy,
             thresholds: metrics.thresholds,
         };
-        Ok((classifier, record))
+        Ok(Retrained {
+            classifier,
+            record,
+            blobs,
+        })
     }
 
     /// Rebuilds the classifier a `SwitcherRetrained` record describes by training again on its
@@ -212,8 +230,10 @@ impl Trainer {
                 current,
             });
         }
-        let recorded = TrainedClassifier::from_bytes(&self.blob(&r.classifier)?)?;
-        let rebuilt = self.train_on(recorded.config(), &r.examples, &r.timesteps)?;
+        let recorded = self.load(r)?;
+        let rebuilt = self
+            .train_on(recorded.config(), &r.examples, &r.timesteps)?
+            .keeping_tokens_as(&recorded);
         let got = rebuilt.digest();
         if got != r.classifier {
             return Err(RetrainError::NotReproducible {
@@ -225,9 +245,18 @@ impl Trainer {
         Ok(rebuilt)
     }
 
-    /// The classifier a record names, loaded from its blob (no retraining).
+    /// The classifier a record names, loaded from its blob and the token blobs it names (no
+    /// retraining).
     pub fn load(&self, r: &Retraining) -> Result<TrainedClassifier, RetrainError> {
-        Ok(TrainedClassifier::from_bytes(&self.blob(&r.classifier)?)?)
+        let bytes = self.blob(&r.classifier)?;
+        let token_blob = |d: &Digest| {
+            let missing = |reason: String| SwitcherError::TokenBlob { digest: *d, reason };
+            self.blobs
+                .get_blob(d)
+                .map_err(|e| missing(e.to_string()))?
+                .ok_or_else(|| missing("missing from the store".into()))
+        };
+        Ok(TrainedClassifier::from_stored(&bytes, token_blob)?)
     }
 }
 
@@ -238,7 +267,7 @@ mod tests {
     use crate::tasks::{CommandMeta, Tasks};
     use seeswitch_domain::graph::testkit::{part, rec};
     use seeswitch_domain::graph::{Command, Modality, Pose, Recording, TaskId};
-    use seeswitch_store::{EventStore, MemoryStore};
+    use seeswitch_store::{EventStore, MemoryStore, SledStore, StoreOptions};
     use seeswitch_switcher::testutil::{frame, shared_embedder};
 
     /// A recording of `len` samples whose frames show scene `class`, stored as blobs.
@@ -332,16 +361,57 @@ mod tests {
             "so does s1 (K = t_d)"
         );
 
-        let (classifier, record) = trainer.retrain(&g, &ds).unwrap();
+        let Retrained {
+            classifier,
+            record,
+            blobs,
+        } = trainer.retrain(&g, &ds).unwrap();
         assert_eq!(record.classifier, classifier.digest());
         assert_eq!(record.backbone, trainer.embedder().model_digest());
+        // The classifier names its examples' tokens by digest instead of copying them: its
+        // own bytes are small, and every token blob it names is stored before it.
+        assert_eq!(blobs[0], record.classifier);
+        assert_eq!(blobs.len(), 1 + set.len());
+        assert!(blobs.iter().all(|d| store.has_blob(d).unwrap()));
+        let own = store.get_blob(&record.classifier).unwrap().unwrap().len();
+        assert!(own < 200 * 1024, "{own} bytes: tokens copied in");
+        // Without its token blobs it does not load, and says which blob is missing.
+        let bare = Arc::new(MemoryStore::default());
+        bare.put_blob(&classifier.to_bytes()).unwrap();
+        let bare = Trainer::new(
+            shared_embedder().clone(),
+            cache.clone(),
+            bare,
+            SwitcherConfig::default(),
+        );
+        let missing = bare.load(&record).err().unwrap().to_string();
+        assert!(missing.contains(&blobs[1].to_hex()), "{missing}");
+        assert_eq!(trainer.load(&record).unwrap(), classifier);
         tasks
             .execute(
                 &task,
                 Command::RecordRetraining(Box::new(record.clone())),
-                &meta("c-retrain"),
+                &CommandMeta {
+                    blob_refs: blobs.clone(),
+                    ..meta("c-retrain")
+                },
             )
             .unwrap();
+
+        // A backup copies every blob the retraining's event references: restored, the
+        // classifier loads there, token blobs and all.
+        let backups = tempfile::tempdir().unwrap();
+        let (copy, restored) = (backups.path().join("b"), backups.path().join("r"));
+        seeswitch_store::backup::backup(store.as_ref(), store.as_ref(), &copy, &mut |_, _| {})
+            .unwrap();
+        seeswitch_store::backup::restore(&copy, &restored, StoreOptions::default()).unwrap();
+        let restored = Trainer::new(
+            shared_embedder().clone(),
+            cache.clone(),
+            Arc::new(SledStore::open(&restored, StoreOptions::default()).unwrap()),
+            SwitcherConfig::default(),
+        );
+        assert_eq!(restored.load(&record).unwrap(), classifier);
 
         // Replay: the record read back from the log rebuilds a bit-identical classifier,
         // from cached embeddings (the backbone does not run again).
@@ -387,7 +457,16 @@ mod tests {
             store.clone(),
             SwitcherConfig::paper(seeswitch_switcher::Method::Attn),
         );
-        let (gray, gray_record) = paper.retrain(&g, &ds).unwrap();
+        let Retrained {
+            classifier: gray,
+            record: gray_record,
+            blobs: gray_blobs,
+        } = paper.retrain(&g, &ds).unwrap();
+        assert_eq!(
+            gray_blobs,
+            vec![gray_record.classifier],
+            "no token blobs but contrast's"
+        );
         assert_eq!(gray.config().input, seeswitch_switcher::Input::Gray);
         assert!(
             gray_record.config.contains("Gray"),

@@ -1021,14 +1021,18 @@ impl Engine {
     pub fn retrain(&self, task: &TaskId, ds: &DsId) -> Result<Digest, ExecError> {
         let started = Instant::now();
         let g = self.tasks.projection().graph(task.as_str(), AsOf::Latest)?;
-        let (_, record) = self.trainer.retrain(&g, ds)?;
+        let retrained = self.trainer.retrain(&g, ds)?;
+        let (record, blobs) = (retrained.record, retrained.blobs);
         let digest = record.classifier;
         // Event ids are global: the task is part of the id, as two tasks may both have a `ds1`.
-        let meta = cmd_meta(
-            format!("retrain-{task}-{ds}-v{}", g.version()),
-            SWITCHER_ACTOR,
-            "",
-        );
+        let meta = CommandMeta {
+            blob_refs: blobs,
+            ..cmd_meta(
+                format!("retrain-{task}-{ds}-v{}", g.version()),
+                SWITCHER_ACTOR,
+                "",
+            )
+        };
         self.tasks
             .execute(task, Command::RecordRetraining(Box::new(record)), &meta)?;
         tracing::info!(task = %task, ds = %ds, classifier = %digest, ms = started.elapsed().as_millis() as u64, "switcher retrained");

@@ -79,6 +79,15 @@ pub enum SwitcherError {
     /// Bytes that are not a serialised classifier.
     #[error("not a serialised Switcher classifier: {0}")]
     Corrupt(String),
+    /// A token blob a `contrast` classifier names that could not be had or is not the one
+    /// named.
+    #[error("token blob {digest} of a contrast classifier: {reason}; the store that holds the classifier must hold its token blobs (`seeswitch store verify` lists what is missing)")]
+    TokenBlob {
+        /// The blob's digest, as the classifier names it.
+        digest: seeswitch_digest::Digest,
+        /// Why it could not be used.
+        reason: String,
+    },
     /// A query whose shapes do not match the embedding the classifier was trained in.
     #[error("query embedding does not match: {0}")]
     BadQuery(String),

@@ -4,6 +4,9 @@
 //! private `bytes` module.
 
 mod bytes;
+mod token_blob;
+
+pub use token_blob::TOKEN_BLOB_BYTES;
 
 use super::anomaly::{max_similarity, AnomalyDetector, AnomalyRule, AnomalyScores};
 use super::authors;
@@ -14,6 +17,8 @@ use super::heads::{
     all_finite, argmax, checked_representation, class_prototypes, nearest_prototype, prototype,
 };
 use super::mil::MilModel;
+#[cfg(test)]
+use super::PATCHES;
 use super::{Embedding, DIM};
 use seeswitch_digest::Digest;
 
@@ -64,9 +69,29 @@ enum Head {
         layer: TokenLayer,
         /// Per training example, its `PATCHES·DIM` patch tokens of that layer.
         tokens: Vec<Vec<f32>>,
+        /// Where the stored classifier keeps the tokens.
+        storage: TokenStorage,
         /// The head of each class's prototype over the whole window.
         whole: ContrastHead,
     },
+}
+
+/// Where a stored `contrast` classifier keeps its examples' patch tokens.
+#[derive(Clone, Debug, PartialEq)]
+enum TokenStorage {
+    /// In its own bytes: classifiers recorded before token blobs (384 KiB an example, copied
+    /// again by every retraining).
+    Inline,
+    /// Each example's in a token blob, named in the classifier's bytes by these digests
+    /// (parallel to the examples): what training gives now.
+    Blobs(Vec<Digest>),
+}
+
+impl TokenStorage {
+    /// Token blobs for these tokens.
+    fn blobs_of(tokens: &[Vec<f32>]) -> Self {
+        TokenStorage::Blobs(tokens.iter().map(|t| token_blob::digest(t)).collect())
+    }
 }
 
 /// Which patch tokens a `contrast` head compares. Training always takes
@@ -75,28 +100,13 @@ enum Head {
 /// a past version gives the decisions that version gave.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum TokenLayer {
-    /// The last layer's ([`Embedding::patches`]; stored head byte 2).
+    /// The last layer's ([`Embedding::patches`]).
     Last,
-    /// Block [`LOCAL_LAYER`](super::embed::LOCAL_LAYER)'s ([`Embedding::local`]; head byte 3).
+    /// Block [`LOCAL_LAYER`](super::embed::LOCAL_LAYER)'s ([`Embedding::local`]).
     Local,
 }
 
 impl TokenLayer {
-    /// The head byte a `contrast` classifier of this layer is stored with.
-    fn head_byte(self) -> u8 {
-        match self {
-            TokenLayer::Last => 2,
-            TokenLayer::Local => 3,
-        }
-    }
-
-    /// The layer a stored head byte names; `None` for a head that is not `contrast`.
-    fn of_head_byte(byte: u8) -> Option<Self> {
-        [TokenLayer::Last, TokenLayer::Local]
-            .into_iter()
-            .find(|l| l.head_byte() == byte)
-    }
-
     /// The tokens of `e` this layer names.
     fn of(self, e: &Embedding) -> &[f32] {
         match self {
@@ -283,12 +293,13 @@ fn train_head(
         }
         Method::Contrast => {
             let layer = TokenLayer::Local;
-            let tokens = ordered
+            let tokens: Vec<Vec<f32>> = ordered
                 .iter()
                 .map(|(_, _, e)| layer.of(e).to_vec())
                 .collect();
+            let storage = TokenStorage::blobs_of(&tokens);
             (
-                contrast_head(layer, tokens, reps, &classes, n_classes),
+                contrast_head((layer, storage), tokens, reps, &classes, n_classes),
                 None,
             )
         }
@@ -480,17 +491,83 @@ impl TrainedClassifier {
         bytes::encode(self)
     }
 
-    /// Parses [`TrainedClassifier::to_bytes`]; anything else is a typed error.
+    /// Parses [`TrainedClassifier::to_bytes`] of a classifier that names no token blobs
+    /// (every head but `contrast`, and `contrast` classifiers recorded before token blobs);
+    /// anything else is a typed error. A classifier as stored: [`from_stored`](Self::from_stored).
     pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
-        bytes::decode(bytes)
+        Self::from_stored(bytes, |digest| {
+            Err(SwitcherError::TokenBlob {
+                digest: *digest,
+                reason:
+                    "this classifier names token blobs: load it with from_stored, from its store"
+                        .into(),
+            })
+        })
+    }
+
+    /// Parses [`TrainedClassifier::to_bytes`], taking the bytes of each token blob it names
+    /// from `token_blob` (a blob store's `get_blob`). Each blob is checked against the
+    /// digest it is named by.
+    pub fn from_stored(
+        bytes: &[u8],
+        mut token_blob: impl FnMut(&Digest) -> Result<Vec<u8>>,
+    ) -> Result<Self> {
+        bytes::decode(bytes, &mut token_blob)
+    }
+
+    /// The digests of the token blobs its bytes name, in example order (empty but for
+    /// `contrast` classifiers trained since token blobs): with the classifier's own digest,
+    /// every blob an event that records it references.
+    pub fn token_blob_digests(&self) -> &[Digest] {
+        match &self.head {
+            Head::Contrast {
+                storage: TokenStorage::Blobs(d),
+                ..
+            } => d,
+            _ => &[],
+        }
+    }
+
+    /// This classifier with its tokens kept as `recorded` keeps them: inline (as recorded
+    /// before token blobs) or in token blobs. So training again on a record's inputs gives
+    /// the recorded bytes in either form; nothing it decides on changes.
+    pub fn keeping_tokens_as(mut self, recorded: &TrainedClassifier) -> Self {
+        if let (
+            Head::Contrast {
+                tokens, storage, ..
+            },
+            Head::Contrast {
+                storage: theirs, ..
+            },
+        ) = (&mut self.head, &recorded.head)
+        {
+            *storage = match theirs {
+                TokenStorage::Inline => TokenStorage::Inline,
+                TokenStorage::Blobs(_) => TokenStorage::blobs_of(tokens),
+            };
+        }
+        self
+    }
+
+    /// The token blobs its bytes name, each with its digest, one at a time (384 KiB each):
+    /// to be stored before the classifier's bytes.
+    pub fn token_blobs(&self) -> impl Iterator<Item = (Digest, Vec<u8>)> + '_ {
+        let tokens: &[Vec<f32>] = match &self.head {
+            Head::Contrast { tokens, .. } => tokens,
+            _ => &[],
+        };
+        self.token_blob_digests()
+            .iter()
+            .zip(tokens)
+            .map(|(d, t)| (*d, token_blob::encode(t)))
     }
 }
 
-/// The `contrast` head of these examples' patch tokens of `layer` and `attn`
-/// representations (`reps`; `classes[i]`: example `i`'s class): each class's prototypes are
-/// the means of its examples' tokens and representations.
+/// The `contrast` head of these examples' patch tokens of `layer` (kept as `storage` says)
+/// and `attn` representations (`reps`; `classes[i]`: example `i`'s class): each class's
+/// prototypes are the means of its examples' tokens and representations.
 fn contrast_head(
-    layer: TokenLayer,
+    (layer, storage): (TokenLayer, TokenStorage),
     tokens: Vec<Vec<f32>>,
     reps: &[Vec<f32>],
     classes: &[usize],
@@ -504,6 +581,7 @@ fn contrast_head(
     Head::Contrast {
         layer,
         tokens,
+        storage,
         whole,
     }
 }
@@ -540,8 +618,12 @@ mod tests {
         ));
         let query = scene(1, 2);
         assert_eq!(local.classify(&query).unwrap().0, 0);
-        // Stored as head byte 3, read back the same.
-        let back = TrainedClassifier::from_bytes(&local.to_bytes()).unwrap();
+        // Stored as head byte 4 (token blobs), read back the same through its blobs.
+        // Each class's two examples have the same tokens: one blob for both.
+        let blobs: std::collections::HashMap<Digest, Vec<u8>> = local.token_blobs().collect();
+        assert_eq!((local.token_blob_digests().len(), blobs.len()), (4, 2));
+        let back =
+            TrainedClassifier::from_stored(&local.to_bytes(), |d| Ok(blobs[d].clone())).unwrap();
         assert_eq!(back, local);
 
         // A classifier recorded before `local` existed: head byte 2, the last layer's tokens.
@@ -552,7 +634,13 @@ mod tests {
             assert_ne!(*tokens, last);
             let classes: Vec<usize> = recorded.frames.iter().map(|(c, _)| *c).collect();
             let reps: Vec<Vec<f32>> = recorded.anomaly.reps.iter().flatten().cloned().collect();
-            recorded.head = contrast_head(TokenLayer::Last, last, &reps, &classes, 2);
+            recorded.head = contrast_head(
+                (TokenLayer::Last, TokenStorage::Inline),
+                last,
+                &reps,
+                &classes,
+                2,
+            );
         }
         let bytes = recorded.to_bytes();
         let back = TrainedClassifier::from_bytes(&bytes).unwrap();
@@ -560,6 +648,25 @@ mod tests {
         assert_eq!(back.digest(), Digest::of(&bytes));
         // It decides on the last layer's tokens, as when it was recorded.
         assert_eq!(back.classify(&query).unwrap().0, 1);
+        // A `local` classifier recorded before token blobs (head byte 3, inline): training
+        // again gives its bytes once its tokens are kept as it keeps them.
+        let mut inline = local.clone();
+        if let Head::Contrast { storage, .. } = &mut inline.head {
+            *storage = TokenStorage::Inline;
+        }
+        let bytes = inline.to_bytes();
+        assert!(bytes.len() > 4 * PATCHES * DIM * 4, "tokens inline");
+        assert_eq!(TrainedClassifier::from_bytes(&bytes).unwrap(), inline);
+        let again = train(&SwitcherConfig::default(), &ex).unwrap();
+        assert_ne!(again.digest(), inline.digest());
+        assert_eq!(
+            again.keeping_tokens_as(&inline).digest(),
+            Digest::of(&bytes)
+        );
+        assert_eq!(
+            local.clone().keeping_tokens_as(&local).digest(),
+            local.digest()
+        );
         // Both layers' time-aligned decisions read the same tokens as the whole window's.
         let timed: Vec<Example<'_>> = ex.iter().map(|x| x.at(0)).collect();
         let aligned = train(&SwitcherConfig::default(), &timed).unwrap();

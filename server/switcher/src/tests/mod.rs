@@ -25,6 +25,17 @@ fn window(classes: usize, ts: &[f32]) -> Vec<(String, Digest, Embedding)> {
         .collect()
 }
 
+/// Decodes `bytes` as a store would: `c`'s token blobs at hand.
+fn reload(bytes: &[u8], c: &TrainedClassifier) -> Result<TrainedClassifier, SwitcherError> {
+    let blobs: std::collections::HashMap<Digest, Vec<u8>> = c.token_blobs().collect();
+    TrainedClassifier::from_stored(bytes, |d| {
+        blobs.get(d).cloned().ok_or(SwitcherError::TokenBlob {
+            digest: *d,
+            reason: "not at hand".into(),
+        })
+    })
+}
+
 fn examples(w: &[(String, Digest, Embedding)]) -> Vec<Example<'_>> {
     w.iter()
         .map(|(l, d, e)| Example::new(l.as_str(), *d, e))
@@ -138,7 +149,7 @@ fn switcher_training_is_deterministic_and_round_trips() {
         let b = train(&cfg, &reversed).unwrap();
         assert_eq!(a.digest(), b.digest(), "{cfg:?}");
         let bytes = a.to_bytes();
-        let back = TrainedClassifier::from_bytes(&bytes).unwrap();
+        let back = reload(&bytes, &a).unwrap();
         assert_eq!(back.digest(), a.digest());
         assert_eq!(back, a);
         for (_, _, e) in &query {
@@ -151,13 +162,13 @@ fn switcher_training_is_deterministic_and_round_trips() {
         // Every strict prefix is refused with a typed error, never a panic.
         for cut in [0, 7, 8, 40, bytes.len() / 2, bytes.len() - 1] {
             assert!(matches!(
-                TrainedClassifier::from_bytes(&bytes[..cut]),
+                reload(&bytes[..cut], &a),
                 Err(SwitcherError::Corrupt(_))
             ));
         }
         let mut longer = bytes.clone();
         longer.push(0);
-        assert!(TrainedClassifier::from_bytes(&longer).is_err());
+        assert!(reload(&longer, &a).is_err());
     }
     // Another seed gives another MIL head.
     let mil = configs().pop().unwrap();
@@ -415,7 +426,7 @@ fn switcher_time_aligned_decision_follows_the_frames_taken_at_the_same_time() {
     assert_eq!(d.predicted.unwrap().label, "s0b");
     // Times and alignment survive serialisation; without either, the bytes are the
     // version-1 format, so classifiers recorded before alignment still rebuild bit for bit.
-    let back = TrainedClassifier::from_bytes(&c.to_bytes()).unwrap();
+    let back = reload(&c.to_bytes(), &c).unwrap();
     assert_eq!((back.digest(), back.times()), (c.digest(), c.times()));
     let untimed: Vec<Example<'_>> = ex.iter().map(|x| Example { t: None, ..*x }).collect();
     let old = train(
@@ -428,9 +439,7 @@ fn switcher_time_aligned_decision_follows_the_frames_taken_at_the_same_time() {
     .unwrap();
     assert!(old.to_bytes().starts_with(b"SSWCLS01"));
     assert_eq!(
-        TrainedClassifier::from_bytes(&old.to_bytes())
-            .unwrap()
-            .digest(),
+        reload(&old.to_bytes(), &old).unwrap().digest(),
         old.digest()
     );
 }
@@ -478,10 +487,11 @@ fn switcher_training_refuses_a_non_finite_value_the_classifier_is_made_from() {
 }
 
 #[test]
-fn switcher_contrast_classifier_of_a_long_taught_window_is_stored() {
-    // 200 training frames (the windows of seven recordings): every frame's patch tokens are
-    // in the classifier, over the 64 MiB a blob was once allowed, which stopped retraining.
-    let embeddings: Vec<Embedding> = (0..200)
+fn switcher_contrast_classifier_names_its_tokens_by_digest_and_a_retraining_adds_only_new_frames() {
+    // 200 training frames (the windows of seven recordings). Copied in, their patch tokens
+    // were 77 MiB a classifier, once per retraining; named by digest, the classifier's own
+    // bytes are its examples' attn representations and names.
+    let embeddings: Vec<Embedding> = (0..201)
         .map(|i| constructed(|k| (k + i) % DIM, |_, k| (k % 7) as f32))
         .collect();
     let labels = ["s0b", "s1"];
@@ -490,17 +500,58 @@ fn switcher_contrast_classifier_of_a_long_taught_window_is_stored() {
         .enumerate()
         .map(|(i, e)| Example::new(labels[i % 2], Digest::of(&i.to_le_bytes()), e))
         .collect();
-    let c = train(&SwitcherConfig::default(), &ex).unwrap();
-    let bytes = c.to_bytes();
-    assert!(bytes.len() > 64 << 20, "{} bytes", bytes.len());
     let dir = tempfile::tempdir().unwrap();
     let store =
         seeswitch_store::SledStore::open(dir.path(), seeswitch_store::StoreOptions::default())
             .unwrap();
     use seeswitch_store::BlobStore;
-    let digest = store.put_blob(&bytes).unwrap();
-    let back = TrainedClassifier::from_bytes(&store.get_blob(&digest).unwrap().unwrap()).unwrap();
-    assert_eq!(back.digest(), c.digest());
+    let stored = |c: &TrainedClassifier| {
+        let mut new = 0;
+        for (d, blob) in c.token_blobs() {
+            assert_eq!(blob.len(), train::TOKEN_BLOB_BYTES);
+            new += usize::from(!store.has_blob(&d).unwrap());
+            store.put_blob(&blob).unwrap();
+        }
+        (store.put_blob(&c.to_bytes()).unwrap(), new)
+    };
+    let c = train(&SwitcherConfig::default(), &ex[..200]).unwrap();
+    assert!(c.to_bytes().len() < 1 << 20, "{} bytes", c.to_bytes().len());
+    let (digest, new) = stored(&c);
+    assert_eq!((c.token_blob_digests().len(), new), (200, 200));
+    // A retraining with one frame more stores one token blob more.
+    let more = train(&SwitcherConfig::default(), &ex).unwrap();
+    assert_eq!(stored(&more).1, 1);
+    // Loaded through the store, it is the classifier trained, and decides as it does.
+    let load = |d: &Digest| {
+        TrainedClassifier::from_stored(&store.get_blob(d).unwrap().unwrap(), |t| {
+            Ok(store.get_blob(t).unwrap().unwrap())
+        })
+    };
+    let back = load(&digest).unwrap();
+    assert_eq!(back, c);
+    assert_eq!(
+        back.assess(&embeddings[200]).unwrap(),
+        c.assess(&embeddings[200]).unwrap()
+    );
+    // Without its blobs it is refused by name, not decoded into another classifier.
+    assert!(matches!(
+        TrainedClassifier::from_bytes(&c.to_bytes()),
+        Err(SwitcherError::TokenBlob { .. })
+    ));
+    // A blob that is not the one named is refused.
+    let wrong = c.token_blob_digests()[0];
+    let swapped = TrainedClassifier::from_stored(&c.to_bytes(), |d| {
+        let t = if *d == wrong {
+            c.token_blob_digests()[1]
+        } else {
+            *d
+        };
+        Ok(store.get_blob(&t).unwrap().unwrap())
+    });
+    assert!(
+        matches!(swapped, Err(SwitcherError::TokenBlob { digest, .. }) if digest == wrong),
+        "{swapped:?}"
+    );
 }
 
 #[test]

@@ -10,8 +10,12 @@
 //! thresholds; the training accuracy and final loss; in the timed format and after, the
 //! time alignment and the examples' task times; last, in [`MAGIC_INPUT`]'s format only, the
 //! input and recipe bytes.
+//!
+//! A `contrast` head is its byte and its examples' patch tokens: inline (head bytes 2 and 3,
+//! every classifier recorded before token blobs), or the digests of their token blobs (head
+//! bytes 4 and 5, `token_blob`), which the decoder is handed by whoever holds the blobs.
 
-use super::{contrast_head, Head, TokenLayer, TrainedClassifier};
+use super::{contrast_head, token_blob, Head, TokenLayer, TokenStorage, TrainedClassifier};
 use crate::anomaly::{AnomalyDetector, AnomalyRule};
 use crate::config::{AttnConfig, Gating, Input, Method, MilConfig, Recipe, Reduce, SwitcherConfig};
 use crate::error::{Result, SwitcherError};
@@ -67,13 +71,16 @@ pub(super) fn encode(classifier: &TrainedClassifier) -> Vec<u8> {
 }
 
 /// [`TrainedClassifier::from_bytes`].
-pub(super) fn decode(bytes: &[u8]) -> Result<TrainedClassifier> {
+pub(super) fn decode(
+    bytes: &[u8],
+    token_blob: &mut dyn FnMut(&Digest) -> Result<Vec<u8>>,
+) -> Result<TrainedClassifier> {
     let mut r = Reader { buf: bytes, pos: 0 };
     let (timed, inputs) = read_magic(&mut r)?;
     let mut config = read_config(&mut r)?;
     let labels = read_labels(&mut r)?;
     let frames = read_frames(&mut r, labels.len())?;
-    let stored = read_head(&mut r, labels.len(), frames.len())?;
+    let stored = read_head(&mut r, labels.len(), frames.len(), token_blob)?;
     stored.check_fits(config.method)?;
     let reps = read_reps(&mut r, labels.len(), &frames)?;
     let head = stored.build(&reps, &frames, labels.len());
@@ -156,8 +163,8 @@ fn put_frames(w: &mut Vec<u8>, frames: &[(usize, Digest)]) {
     }
 }
 
-/// The head: its byte (0 prototypes, 1 MIL, [`TokenLayer::head_byte`] for `contrast`), then
-/// its parameters.
+/// The head: its byte (0 prototypes, 1 MIL, [`contrast_byte`] for `contrast`), then its
+/// parameters.
 fn put_head(w: &mut Vec<u8>, head: &Head) {
     match head {
         Head::Prototypes(p) => {
@@ -174,10 +181,35 @@ fn put_head(w: &mut Vec<u8>, head: &Head) {
             put_f32s(w, m.params());
         }
         // The prototypes and place weights are functions of the examples: not stored.
-        Head::Contrast { layer, tokens, .. } => {
-            w.push(layer.head_byte());
-            put_matrix(w, tokens);
+        Head::Contrast {
+            layer,
+            tokens,
+            storage,
+            ..
+        } => {
+            w.push(contrast_byte(*layer, storage));
+            match storage {
+                TokenStorage::Inline => put_matrix(w, tokens),
+                TokenStorage::Blobs(digests) => {
+                    put_u32(w, digests.len());
+                    for d in digests {
+                        w.extend_from_slice(d.as_bytes());
+                    }
+                }
+            }
         }
+    }
+}
+
+/// The head byte of a `contrast` head of `layer`'s tokens kept as `storage`: 2 (last layer)
+/// and 3 (`local`) inline, as recorded before token blobs; 4 (`local`) and 5 (last layer) in
+/// token blobs.
+fn contrast_byte(layer: TokenLayer, storage: &TokenStorage) -> u8 {
+    match (layer, storage) {
+        (TokenLayer::Last, TokenStorage::Inline) => 2,
+        (TokenLayer::Local, TokenStorage::Inline) => 3,
+        (TokenLayer::Local, TokenStorage::Blobs(_)) => 4,
+        (TokenLayer::Last, TokenStorage::Blobs(_)) => 5,
     }
 }
 
@@ -328,9 +360,9 @@ fn read_frames(r: &mut Reader<'_>, n_classes: usize) -> Result<Vec<(usize, Diges
 enum StoredHead {
     /// A head complete as read.
     Head(Head),
-    /// A `contrast` head's layer and per-example patch tokens, built once the anomaly
-    /// detector's `attn` representations are read.
-    Contrast(TokenLayer, Vec<Vec<f32>>),
+    /// A `contrast` head's layer and storage and per-example patch tokens, built once the
+    /// anomaly detector's `attn` representations are read.
+    Contrast((TokenLayer, TokenStorage), Vec<Vec<f32>>),
 }
 
 impl StoredHead {
@@ -358,36 +390,60 @@ impl StoredHead {
     fn build(self, reps: &[Vec<Vec<f32>>], frames: &[(usize, Digest)], n_classes: usize) -> Head {
         match self {
             StoredHead::Head(h) => h,
-            StoredHead::Contrast(layer, p) => {
+            StoredHead::Contrast(kept, p) => {
                 let classes: Vec<usize> = frames.iter().map(|(c, _)| *c).collect();
                 let pooled: Vec<Vec<f32>> = reps.iter().flatten().cloned().collect();
-                contrast_head(layer, p, &pooled, &classes, n_classes)
+                contrast_head(kept, p, &pooled, &classes, n_classes)
             }
         }
     }
 }
 
 /// The head as [`put_head`] wrote it, its sizes checked against `n_classes` classes and
-/// `n_frames` examples.
-fn read_head(r: &mut Reader<'_>, n_classes: usize, n_frames: usize) -> Result<StoredHead> {
-    Ok(match r.u8()? {
+/// `n_frames` examples; a `contrast` head's token blobs taken from `token_blob`.
+fn read_head(
+    r: &mut Reader<'_>,
+    n_classes: usize,
+    n_frames: usize,
+    token_blob: &mut dyn FnMut(&Digest) -> Result<Vec<u8>>,
+) -> Result<StoredHead> {
+    let (layer, blobs) = match r.u8()? {
         0 => {
             let p = r.matrix()?;
             if p.len() != n_classes {
                 return Err(corrupt("one prototype per class"));
             }
-            StoredHead::Head(Head::Prototypes(p))
+            return Ok(StoredHead::Head(Head::Prototypes(p)));
         }
-        1 => StoredHead::Head(Head::Mil(read_mil(r, n_classes)?)),
-        h => {
-            let layer = TokenLayer::of_head_byte(h).ok_or_else(|| corrupt(format!("head {h}")))?;
-            let p = r.matrix()?;
-            if p.len() != n_frames || p.iter().any(|r| r.len() != PATCHES * DIM) {
-                return Err(corrupt("one set of patch tokens per training example"));
-            }
-            StoredHead::Contrast(layer, p)
+        1 => return Ok(StoredHead::Head(Head::Mil(read_mil(r, n_classes)?))),
+        2 => (TokenLayer::Last, false),
+        3 => (TokenLayer::Local, false),
+        4 => (TokenLayer::Local, true),
+        5 => (TokenLayer::Last, true),
+        h => return Err(corrupt(format!("head {h}"))),
+    };
+    if !blobs {
+        let p = r.matrix()?;
+        if p.len() != n_frames || p.iter().any(|r| r.len() != PATCHES * DIM) {
+            return Err(corrupt("one set of patch tokens per training example"));
         }
-    })
+        return Ok(StoredHead::Contrast((layer, TokenStorage::Inline), p));
+    }
+    let n = r.count(32)?;
+    if n != n_frames {
+        return Err(corrupt("one token blob per training example"));
+    }
+    let digests: Vec<Digest> = (0..n)
+        .map(|_| r.array::<32>().map(Digest))
+        .collect::<Result<_>>()?;
+    let tokens = digests
+        .iter()
+        .map(|d| token_blob::decode(d, &token_blob(d)?))
+        .collect::<Result<_>>()?;
+    Ok(StoredHead::Contrast(
+        (layer, TokenStorage::Blobs(digests)),
+        tokens,
+    ))
 }
 
 /// The MIL head's sizes and parameters.
