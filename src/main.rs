@@ -8,13 +8,18 @@ mod demo;
 mod doctor;
 mod eval_execution;
 mod export_cmd;
+mod graph_cmd;
+mod graph_view;
+mod history_cmd;
 mod import_cmd;
 mod principal_cmd;
 mod robot_cmd;
 mod serve;
+mod source;
 mod store_cmd;
 mod store_growth;
 mod switcher_files;
+mod teaching_summary;
 
 use clap::{Parser, Subcommand};
 
@@ -43,6 +48,12 @@ enum Command {
     Import(import_cmd::ImportCommand),
     /// The DS-window datasets of every task.
     DsWindows(seeswitch_lab::ds_windows::DsWindowsArgs),
+    /// A task graph as of a version, as DOT, SVG or JSON, with what changed since another
+    /// version coloured in; from a server (--server) or a stopped server's store (--store).
+    Graph(graph_cmd::GraphArgs),
+    /// Who taught what, and when: one line per task event, as a table or JSON lines, from a
+    /// server (--server, --follow tails live) or a stopped server's store (--store).
+    History(history_cmd::HistoryArgs),
     /// Export recorded sessions (MCAP, for Foxglove).
     #[command(subcommand)]
     Export(export_cmd::ExportCommand),
@@ -98,6 +109,8 @@ fn main() -> std::process::ExitCode {
         Command::Cert(c) => cert::run(c),
         Command::Doctor => doctor::run(),
         Command::Robot(c) => robot_cmd::run(c),
+        Command::Graph(a) => graph_cmd::run(a),
+        Command::History(a) => history_cmd::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

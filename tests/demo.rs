@@ -91,10 +91,15 @@ fn the_demo_teaches_meets_an_anomaly_branches_and_then_picks_the_right_branch() 
     }
     assert!(out.path().join("eye-in-hand.png").is_file());
 
+    // The store the demo left verifies: every blob a retraining's event references (its
+    // classifier, the token blobs it names) is there and matches its digest.
+    let store = out.path().join("store");
+    let verify = common::seeswitch(&["store", "verify", "--store", store.to_str().unwrap()]);
+    assert!(verify.contains("OK: no faults"), "{verify}");
+
     // `eval ds-windows` on the store the demo left: one DS window per lesson, its two
     // successors each with a labelled rollout (runs 3 and 4), trained on the demonstrations.
     let eval = out.path().join("eval");
-    let store = out.path().join("store");
     let stdout = common::seeswitch(&[
         "eval",
         "ds-windows",

@@ -86,3 +86,99 @@ async fn read_subscribe_and_errors_over_loopback() {
     drop(sub);
     server.stop().await;
 }
+
+/// `History.Audit`: the task events as people read them — a teacher may read them, a robot
+/// may not — up to the head, or live with `follow`; a filter that cannot match is refused.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn audit_lines_name_who_did_what_follow_live_and_refuse_bad_filters() {
+    use common::{header, samples};
+    use seeswitch_client::TeachClient;
+    use seeswitch_proto::v1::AuditRequest;
+
+    let server = Server::start().await;
+    let mut teach = TeachClient::connect(&server.teacher("alice"))
+        .await
+        .unwrap();
+    teach
+        .create_task("peg", "peg pick", 10, "c0")
+        .await
+        .unwrap();
+    let mut history = HistoryClient::connect(&server.teacher("bob"))
+        .await
+        .unwrap();
+    let of_peg = AuditRequest {
+        task: "peg".into(),
+        ..Default::default()
+    };
+    // Up to the head: the stream ends.
+    let mut lines = history.audit(of_peg.clone()).await.unwrap();
+    let created = lines
+        .message()
+        .await
+        .unwrap()
+        .expect("the task's first event");
+    assert_eq!(
+        (
+            created.kind.as_str(),
+            created.actor.as_str(),
+            created.version
+        ),
+        ("TaskCreated", "teacher:alice", 1)
+    );
+    assert!(created.what.contains("peg pick"), "{}", created.what);
+    assert!(lines.message().await.unwrap().is_none());
+
+    // Live: a demonstration recorded after asking arrives, with its modality.
+    let mut live = history
+        .audit(AuditRequest {
+            follow: true,
+            kinds: vec!["DemonstrationRecorded".into()],
+            ..of_peg.clone()
+        })
+        .await
+        .unwrap();
+    teach
+        .record_demonstration(header("peg", "c1", "d0", "s0"), samples(20, 3))
+        .await
+        .unwrap();
+    let demo = tokio::time::timeout(std::time::Duration::from_secs(30), live.message())
+        .await
+        .expect("the demonstration arrives live")
+        .unwrap()
+        .unwrap();
+    assert_eq!(
+        (demo.kind.as_str(), demo.modality.as_str(), demo.version),
+        ("DemonstrationRecorded", "kinesthetic", 2)
+    );
+
+    let refused = |r: Result<_, ClientError>| match r {
+        Err(ClientError::Status(s)) => (s.code(), s.message().to_string()),
+        Ok(_) => panic!("accepted"),
+        Err(e) => panic!("{e}"),
+    };
+    let (code, message) = refused(
+        history
+            .audit(AuditRequest {
+                kinds: vec!["Demonstration".into()],
+                ..Default::default()
+            })
+            .await,
+    );
+    assert_eq!(code, tonic::Code::InvalidArgument);
+    assert!(message.contains("DemonstrationRecorded"), "{message}");
+    let (code, _) = refused(
+        history
+            .audit(AuditRequest {
+                since_us: 10,
+                until_us: 10,
+                ..Default::default()
+            })
+            .await,
+    );
+    assert_eq!(code, tonic::Code::InvalidArgument);
+    let mut robot = HistoryClient::connect(&server.robot("arm")).await.unwrap();
+    let (code, _) = refused(robot.audit(of_peg).await);
+    assert_eq!(code, tonic::Code::PermissionDenied);
+    drop(live);
+    server.stop().await;
+}

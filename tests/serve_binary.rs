@@ -559,7 +559,117 @@ async fn a_paper_head_served_with_head_attn_trains_on_gray_frames_and_picks_each
     );
     assert!(dismissed.len() <= 2, "{dismissed:?}");
 
+    // An auditor draws the graph over gRPC, coloured with what changed since the
+    // demonstration (version 2); the stopped server's store draws the same.
+    let url = format!("http://127.0.0.1:{port}");
+    let graph = |from: [&str; 4], extra: &[&str]| -> serde_json::Value {
+        let out = run_ok(
+            Command::new(bin())
+                .args(["graph", "--task", "peg", "--format", "json"])
+                .args(from)
+                .args(extra),
+        );
+        serde_json::from_str(&out).unwrap()
+    };
+    let server_at = ["--server", url.as_str(), "--token", auditor.as_str()];
+    let latest = graph(server_at, &[])["version"]
+        .as_u64()
+        .unwrap()
+        .to_string();
+    let since_demo = ["--as-of", "2", "--diff", latest.as_str()];
+    let served = graph(server_at, &since_demo);
+    let d1 = &served["decision_states"][0];
+    assert_eq!(
+        (&d1["id"], &d1["change"]),
+        (&"d1".into(), &"added".into()),
+        "{served}"
+    );
+    assert_eq!(d1["window"], serde_json::json!([t, t + 10]), "{served}");
+    assert_eq!(
+        d1["successors"],
+        serde_json::json!(["s0b", "s1"]),
+        "{served}"
+    );
+    let changes = served["changes"].as_array().unwrap();
+    assert!(
+        changes.iter().any(|c| c["actor"] == "teacher:alice"),
+        "who taught the recovery: {served}"
+    );
+    let svg = dir.path().join("peg.svg");
+    run_ok(
+        Command::new(bin())
+            .args(["graph", "--task", "peg", "--format", "svg", "--out"])
+            .arg(&svg)
+            .args(server_at)
+            .args(since_demo),
+    );
+    let drawn = std::fs::read_to_string(&svg).unwrap();
+    assert!(drawn.contains("<svg") && drawn.contains("d1"), "{drawn}");
+
+    // Who taught what: the teacher for the demonstration and the recovery, the robot for
+    // every rollout, one line per event with the version it made. A robot may not read it.
+    let history = |from: &[&str]| -> Vec<serde_json::Value> {
+        run_ok(
+            Command::new(bin())
+                .args(["history", "--task", "peg", "--json"])
+                .args(from),
+        )
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+    };
+    let told = history(&server_at);
+    let of = |kind: &str| -> Vec<&serde_json::Value> {
+        told.iter().filter(|l| l["kind"] == kind).collect()
+    };
+    for kind in ["DemonstrationRecorded", "BranchAdded"] {
+        assert_eq!(of(kind).len(), 1, "{told:?}");
+        assert!(
+            of(kind).iter().all(|l| l["actor"] == "teacher:alice"),
+            "{told:?}"
+        );
+    }
+    let rollouts = of("RolloutRecorded");
+    assert!(rollouts.len() >= 3, "{told:?}");
+    assert!(
+        rollouts
+            .iter()
+            .all(|l| l["actor"].as_str().unwrap().starts_with("robot:fr3")),
+        "{rollouts:?}"
+    );
+    for (i, line) in told.iter().enumerate() {
+        assert_eq!(line["version"], i as u64 + 1, "{line}");
+    }
+    let denied = Command::new(bin())
+        .args([
+            "history",
+            "--task",
+            "peg",
+            "--server",
+            &url,
+            "--token",
+            &robot_token,
+        ])
+        .output()
+        .unwrap();
+    assert!(!denied.status.success());
+    let summary = run_ok(
+        Command::new(bin())
+            .args(["history", "--summary", "--json"])
+            .args(server_at),
+    );
+    let summary: serde_json::Value = serde_json::from_str(summary.trim()).unwrap();
+    assert_eq!(summary["task"], "peg");
+    assert_eq!(summary["decision_states"], 1, "{summary}");
+    assert!(summary["retrainings"].as_u64().unwrap() >= 1, "{summary}");
+
     assert!(server.terminate().success());
+    assert_eq!(history(&["--store", store.to_str().unwrap()]), told);
+    let offline = graph(
+        ["--store", store.to_str().unwrap(), "--as-of", "2"],
+        &["--diff", latest.as_str()],
+    );
+    assert_eq!(offline, served);
     let verify = run_ok(
         Command::new(bin())
             .args(["store", "verify", "--store"])

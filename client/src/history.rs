@@ -2,9 +2,12 @@
 
 use crate::{ClientError, Connection, Endpoint};
 use seeswitch_proto::v1::history_client::HistoryClient as Raw;
-use seeswitch_proto::v1::{ReadAllRequest, ReadStreamRequest, StoredEvent, SubscribeRequest};
+use seeswitch_proto::v1::{
+    AuditEntry, AuditRequest, ReadAllRequest, ReadStreamRequest, StoredEvent, SubscribeRequest,
+};
 
-/// A connected History client (the principal needs the auditor or admin role).
+/// A connected History client (the principal needs the auditor or admin role; a teacher may
+/// read [`audit`](Self::audit)).
 #[derive(Clone)]
 pub struct HistoryClient {
     raw: Raw<Connection>,
@@ -70,5 +73,14 @@ impl HistoryClient {
             })
             .await?
             .into_inner())
+    }
+
+    /// The task events as people read them, filtered as `request` asks: up to the head, or
+    /// live with `follow`.
+    pub async fn audit(
+        &mut self,
+        request: AuditRequest,
+    ) -> Result<tonic::Streaming<AuditEntry>, ClientError> {
+        Ok(self.raw.audit(request).await?.into_inner())
     }
 }

@@ -5,6 +5,7 @@
 //! `import` (the authors' recordings), `principals` (identity and roles, as events), `metrics`,
 //! `api` (gRPC services).
 pub mod api;
+pub mod audit;
 pub mod codec;
 pub mod command_ids;
 pub mod execution;

@@ -297,16 +297,10 @@ impl Projection {
 /// What the domain sees of an event's envelope. The modality is the recording's, where the
 /// event carries one: who taught it, and how.
 fn meta_of(e: &EventView<'_>, event: &TaskEvent) -> EventMeta {
-    let modality = match event {
-        TaskEvent::DemonstrationRecorded { recording, .. }
-        | TaskEvent::RolloutRecorded { recording, .. }
-        | TaskEvent::BranchAdded { recording, .. } => Some(recording.modality),
-        _ => None,
-    };
     EventMeta {
         version: e.version,
         actor: e.actor.to_string(),
-        modality,
+        modality: event.modality(),
         recorded_at_us: e.recorded_at_us,
     }
 }

@@ -39,6 +39,7 @@ pub fn allowed(path: &str) -> Option<&'static [Role]> {
         ("Teaching", "RecordRollout" | "RaiseAnomaly") => &[Robot, Teacher],
         ("Execution", "Execute") => &[Robot],
         ("History", "ReadAll" | "ReadStream" | "Subscribe") => &[Auditor, Admin],
+        ("History", "Audit") => &[Auditor, Admin, Teacher],
         ("Principals", _) | ("Admin", "Backup") => &[Admin],
         _ => return None,
     })
@@ -557,6 +558,7 @@ mod tests {
             "/seeswitch.v1.History/ReadAll",
             "/seeswitch.v1.History/ReadStream",
             "/seeswitch.v1.History/Subscribe",
+            "/seeswitch.v1.History/Audit",
             "/seeswitch.v1.Principals/AddPrincipal",
             "/seeswitch.v1.Admin/Backup",
         ] {

@@ -119,10 +119,7 @@ pub fn diff_to_pb(d: &GraphDiff) -> pb::GraphDiff {
         c.as_ref().map(|m| pb::ChangeBy {
             version: m.version,
             actor: m.actor.clone(),
-            modality: m
-                .modality
-                .map(|x| format!("{x:?}").to_lowercase())
-                .unwrap_or_default(),
+            modality: m.modality.map(|x| x.name().to_string()).unwrap_or_default(),
             recorded_at_us: m.recorded_at_us,
         })
     }

@@ -3,13 +3,15 @@
 use std::sync::Arc;
 
 use seeswitch_proto::v1::{
-    history_server::History, ReadAllRequest, ReadAllResponse, ReadStreamRequest, StoredEvent,
-    SubscribeRequest,
+    history_server::History, AuditEntry, AuditRequest, ReadAllRequest, ReadAllResponse,
+    ReadStreamRequest, StoredEvent, SubscribeRequest,
 };
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status};
 
 use super::status::store_status;
+use crate::audit::{line_of, AuditFilter, AuditLine};
+use seeswitch_migrations::Schema;
 use seeswitch_store::{
     event_bytes, read_all_within, read_stream_within, Direction, EventStore, Subscription,
     SubscriptionFilter,
@@ -152,5 +154,94 @@ impl History for HistoryService {
         // The permit is released as the event leaves the buffer for the connection.
         let stream = ReceiverStream::new(rx).map(|(item, _permit)| item);
         Ok(Response::new(Box::pin(stream)))
+    }
+
+    type AuditStream =
+        std::pin::Pin<Box<dyn tokio_stream::Stream<Item = Result<AuditEntry, Status>> + Send>>;
+
+    async fn audit(
+        &self,
+        req: Request<AuditRequest>,
+    ) -> Result<Response<Self::AuditStream>, Status> {
+        let r = req.into_inner();
+        let filter = audit_filter(&r)?;
+        // Up to the head as asked, or on: every event of the log passes, so the stream sees
+        // the head go by whatever the filter keeps.
+        let until = (!r.follow).then(|| self.store.head());
+        let mut sub =
+            Subscription::new(self.store.clone(), SubscriptionFilter::All, r.from_position);
+        let (tx, rx) = tokio::sync::mpsc::channel(SUBSCRIBER_BUFFER);
+        let mut closing = self.closing.clone();
+        let schema = Schema::seeswitch();
+        tokio::spawn(async move {
+            let mut next_position = r.from_position;
+            while until.is_none_or(|head| next_position < head) {
+                let next = tokio::select! {
+                    next = sub.next() => next,
+                    _ = closing.wait_for(|c| *c) => break,
+                };
+                let item = match next {
+                    Ok(e) => {
+                        next_position = e.position + 1;
+                        match line_of(&schema, &filter, &e) {
+                            Ok(None) => continue,
+                            Ok(Some(line)) => Ok(entry(line)),
+                            Err(err) => Err(Status::data_loss(format!(
+                                "the event at position {} does not decode: {err}",
+                                e.position
+                            ))),
+                        }
+                    }
+                    Err(err) => Err(store_status(err)),
+                };
+                let failed = item.is_err();
+                if tx.send(item).await.is_err() || failed {
+                    break;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+}
+
+/// The filter an audit request asks for; kinds this build does not know and an empty time
+/// range are the caller's mistake.
+fn audit_filter(r: &AuditRequest) -> Result<AuditFilter, Status> {
+    let given = |s: &str| (!s.is_empty()).then(|| s.to_string());
+    let bound = |us: i64| (us != 0).then_some(us);
+    let filter = AuditFilter {
+        task: given(&r.task),
+        principal: given(&r.principal),
+        kinds: r.kinds.clone(),
+        since_us: bound(r.since_us),
+        until_us: bound(r.until_us),
+    };
+    let unknown = filter.unknown_kinds();
+    if !unknown.is_empty() {
+        return Err(Status::invalid_argument(format!(
+            "unknown kinds {unknown:?}: a kind is an event type, one of {}",
+            crate::codec::EVENT_TYPES.join(", ")
+        )));
+    }
+    if let (Some(since), Some(until)) = (filter.since_us, filter.until_us) {
+        if until <= since {
+            return Err(Status::invalid_argument(format!(
+                "until ({until} µs) is not after since ({since} µs): nothing could match"
+            )));
+        }
+    }
+    Ok(filter)
+}
+
+fn entry(l: AuditLine) -> AuditEntry {
+    AuditEntry {
+        position: l.position,
+        time_us: l.time_us,
+        actor: l.actor,
+        modality: l.modality,
+        kind: l.kind,
+        task: l.task,
+        version: l.version,
+        what: l.what,
     }
 }

@@ -16,7 +16,7 @@ mod teaching;
 pub use admin::AdminService;
 pub use auth::{AuthLayer, CallLimits};
 use background::Background;
-pub use convert::graph_to_pb;
+pub use convert::{diff_to_pb, graph_to_pb};
 pub use execution::ExecutionService;
 pub use history::HistoryService;
 pub use principals::{principal_status, PrincipalsService};

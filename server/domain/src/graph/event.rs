@@ -1,6 +1,6 @@
 //! Domain events: the only way a [`TaskGraph`](super::TaskGraph) changes.
 
-use super::{AnomalyId, DsId, PartId, Recording, RecordingId};
+use super::{AnomalyId, DsId, Modality, PartId, Recording, RecordingId};
 
 /// One fact in a task's history. Applied in order by [`TaskGraph::apply`](super::TaskGraph::apply).
 #[derive(Debug, Clone, PartialEq)]
@@ -103,6 +103,79 @@ impl TaskEvent {
             TaskEvent::BranchAdded { .. } => "BranchAdded",
             TaskEvent::RolloutAggregated { .. } => "RolloutAggregated",
             TaskEvent::SwitcherRetrained(_) => "SwitcherRetrained",
+        }
+    }
+
+    /// The modality of the recording the event carries, if it carries one: how it was
+    /// taught (or `Scripted`, a program's).
+    pub fn modality(&self) -> Option<Modality> {
+        match self {
+            TaskEvent::DemonstrationRecorded { recording, .. }
+            | TaskEvent::RolloutRecorded { recording, .. }
+            | TaskEvent::BranchAdded { recording, .. } => Some(recording.modality),
+            _ => None,
+        }
+    }
+
+    /// What the event did, in a line a person reads in the task's history.
+    pub fn describe(&self) -> String {
+        let samples = |r: &Recording| format!("{} ({} samples)", r.id, r.len);
+        match self {
+            TaskEvent::TaskCreated {
+                name,
+                context_window,
+            } => format!("task '{name}' created, context window {context_window}"),
+            TaskEvent::DemonstrationRecorded { recording, part } => {
+                format!("demonstration {} as root part {part}", samples(recording))
+            }
+            TaskEvent::RolloutRecorded { recording, part } => {
+                format!("rollout {} of part {part}", samples(recording))
+            }
+            TaskEvent::AnomalyRaised {
+                anomaly,
+                part,
+                t,
+                score,
+                ..
+            } => format!("anomaly {anomaly} raised on part {part} at t={t} (score {score:.3})"),
+            TaskEvent::AnomalyConfirmed { anomaly } => {
+                format!("anomaly {anomaly} confirmed: a recovery follows")
+            }
+            TaskEvent::AnomalyDismissed { anomaly } => {
+                format!("anomaly {anomaly} dismissed: continue (Refine)")
+            }
+            TaskEvent::DecisionStateInserted { ds, t, split, tail } => {
+                format!(
+                    "decision state {ds} inserted at t={t}: part {split} cut, its rest is {tail}"
+                )
+            }
+            TaskEvent::BranchAdded {
+                ds,
+                part,
+                recording,
+                anomaly,
+                offset,
+            } => format!(
+                "recovery {} as part {part} from {ds} at t={offset}, resolving {anomaly}",
+                samples(recording)
+            ),
+            TaskEvent::RolloutAggregated {
+                ds,
+                part,
+                recording,
+            } => match ds {
+                Some(ds) => {
+                    format!("rollout {recording} joins part {part}'s training set ({ds} retrains)")
+                }
+                None => format!("rollout {recording} joins part {part}'s training set"),
+            },
+            TaskEvent::SwitcherRetrained(r) => format!(
+                "switcher of {} retrained: {}, {} examples, train accuracy {:.2}",
+                r.ds,
+                r.method,
+                r.examples.len(),
+                r.train_accuracy
+            ),
         }
     }
 }

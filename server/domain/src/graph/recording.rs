@@ -16,6 +16,18 @@ pub enum Modality {
     Scripted,
 }
 
+impl Modality {
+    /// Its name, lower case (`kinesthetic`, `joystick`, `gesture`, `scripted`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Modality::Kinesthetic => "kinesthetic",
+            Modality::Joystick => "joystick",
+            Modality::Gesture => "gesture",
+            Modality::Scripted => "scripted",
+        }
+    }
+}
+
 /// One demonstration or rollout: its samples live in the blob store under `trajectory`.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Recording {
