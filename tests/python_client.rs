@@ -1,0 +1,87 @@
+//! The Python client (`client/python`) against the deployable server: `seeswitch serve` as its
+//! own process over TLS, a task taught and executed once through the Rust clients, then the
+//! client's pytest suite (`client/python/tests`) run in the venv `.ci/setup.sh` installs it
+//! into (`.deps/pyclient`), with the server's address, its CA and the principals' tokens.
+
+mod common;
+
+use std::path::Path;
+use std::process::Command;
+
+use common::kinematic::{header, open, robot, samples};
+use common::process::{add_principal, bin, certificates, free_port, Running};
+use seeswitch_client::{ClientTls, Endpoint, Executor, TeachClient};
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_python_client_reads_tasks_graphs_history_and_sessions_from_the_served_binary() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let python = root.join(".deps/pyclient/bin/python");
+    assert!(
+        python.is_file(),
+        "{} is missing: run .ci/setup.sh (it installs the Python client)",
+        python.display()
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let (certs, store) = (dir.path().join("certs"), dir.path().join("store"));
+    certificates(&certs);
+    let teacher = add_principal(&store, "teacher:alice", &["teacher"]);
+    let robot_token = add_principal(&store, "robot:fr3", &["robot"]);
+    let auditor = add_principal(&store, "auditor:ann", &["auditor"]);
+    let port = free_port();
+    let mut server = Running(
+        Command::new(bin())
+            .args(["serve", "--store"])
+            .arg(&store)
+            .args(["--listen", &format!("127.0.0.1:{port}"), "--tls-cert"])
+            .arg(certs.join("server.pem"))
+            .arg("--tls-key")
+            .arg(certs.join("server-key.pem"))
+            .env("RUST_LOG", "warn")
+            .spawn()
+            .unwrap(),
+    );
+    server.wait_listening(port);
+    let tls = ClientTls {
+        ca_pem: std::fs::read(certs.join("ca.pem")).unwrap(),
+        domain: Some("localhost".into()),
+        identity: None,
+    };
+    let at = |token: &str| {
+        Endpoint::new(format!("https://127.0.0.1:{port}"), token).with_tls(tls.clone())
+    };
+    let mut teach = TeachClient::connect(&at(&teacher)).await.unwrap();
+    teach
+        .create_task("peg", "peg pick", 10, "c0")
+        .await
+        .unwrap();
+    teach
+        .record_demonstration(header("c1", "d0", "s0"), samples(0, 0, 40))
+        .await
+        .unwrap();
+    let mut exec = Executor::connect(&at(&robot_token)).await.unwrap();
+    let run = exec.run(open("run-1"), &mut robot(0), 200).await.unwrap();
+    assert!(run.done, "{run:?}");
+
+    let out = Command::new(&python)
+        .args(["-m", "pytest", "-q", "-p", "no:cacheprovider"])
+        .arg(root.join("client/python/tests"))
+        .env("SEESWITCH_ADDR", format!("127.0.0.1:{port}"))
+        .env("SEESWITCH_CA", certs.join("ca.pem"))
+        .env("SEESWITCH_TEACHER_TOKEN", &teacher)
+        .env("SEESWITCH_AUDITOR_TOKEN", &auditor)
+        .env("SEESWITCH_ROBOT_TOKEN", &robot_token)
+        .env("SEESWITCH_SESSION", "run-1")
+        .output()
+        .unwrap();
+    let said = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        out.status.success(),
+        "the Python client's tests failed:\n{said}"
+    );
+    assert!(said.contains("4 passed"), "{said}");
+    assert!(server.terminate().success());
+}
