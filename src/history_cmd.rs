@@ -6,6 +6,7 @@ use std::path::Path;
 
 use anyhow::Context;
 use seeswitch_client::HistoryClient;
+use seeswitch_domain::graph::TeachingMetrics;
 use seeswitch_migrations::Schema;
 use seeswitch_proto::v1 as pb;
 use seeswitch_server::audit::{line_of, AuditFilter, AuditLine};
@@ -126,11 +127,16 @@ impl Printer {
             return;
         }
         if self.json {
-            let j = serde_json::json!({
+            let mut j = serde_json::json!({
                 "time": format_time(l.time_us), "time_us": l.time_us, "actor": l.actor,
                 "modality": l.modality, "kind": l.kind, "task": l.task, "version": l.version,
                 "what": l.what, "position": l.position,
             });
+            if let Some(m) = &l.metrics {
+                j["duration_s"] = m.duration_s.into();
+                j["path_length_m"] = m.path_length_m.into();
+                j["sparc"] = m.sparc.into();
+            }
             println!("{j}");
             return;
         }
@@ -155,6 +161,13 @@ impl Printer {
             l.version,
             l.what
         );
+        if let Some(m) = &l.metrics {
+            let sparc = m.sparc.map_or("-".into(), |s| format!("{s:.1}"));
+            println!(
+                "{:>104}{:.1} s, {:.2} m, SPARC {sparc}",
+                "", m.duration_s, m.path_length_m
+            );
+        }
     }
 }
 
@@ -167,7 +180,7 @@ fn read_store(dir: &Path, filter: &AuditFilter, print: &mut Printer) -> anyhow::
         let Some(last) = page.last() else { break };
         from = last.position + 1;
         for e in &page {
-            let line = line_of(&schema, filter, e)
+            let line = line_of(&schema, &store, filter, e)
                 .with_context(|| format!("decoding the event at position {}", e.position))?;
             if let Some(l) = line {
                 print.line(&l);
@@ -202,6 +215,14 @@ fn read_server(a: &HistoryArgs, server: &str, print: &mut Printer) -> anyhow::Re
                 task: e.task,
                 version: e.version,
                 what: e.what,
+                metrics: e
+                    .duration_s
+                    .zip(e.path_length_m)
+                    .map(|(duration_s, path_length_m)| TeachingMetrics {
+                        duration_s,
+                        path_length_m,
+                        sparc: e.sparc,
+                    }),
             });
         }
         anyhow::Ok(())

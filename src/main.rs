@@ -7,6 +7,7 @@ mod child_server;
 mod demo;
 mod doctor;
 mod eval_execution;
+mod eval_teaching;
 mod export_cmd;
 mod graph_cmd;
 mod graph_view;
@@ -84,6 +85,9 @@ enum EvalCli {
     /// right-branch rate, false alarms per run, changed-scene detection, decision and
     /// session-start times, store growth per retraining (`--out`/execution.json and .png).
     Execution(eval_execution::ExecutionArgs),
+    /// Teaching effort per modality, as the paper's Table II: duration, path length and SPARC
+    /// smoothness of a stopped store's demonstrations (`--out`/teaching.json and a table).
+    Teaching(eval_teaching::TeachingArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -105,6 +109,7 @@ fn main() -> std::process::ExitCode {
         Command::Export(c) => export_cmd::run(c),
         Command::Eval(EvalCli::Lab(c)) => seeswitch_lab::eval::run(c, &lab_host()),
         Command::Eval(EvalCli::Execution(a)) => eval_execution::run(a),
+        Command::Eval(EvalCli::Teaching(a)) => eval_teaching::run(a),
         Command::Principal(c) => principal_cmd::run(c),
         Command::Cert(c) => cert::run(c),
         Command::Doctor => doctor::run(),

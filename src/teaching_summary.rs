@@ -110,6 +110,7 @@ mod tests {
             task: "peg".into(),
             version: 1,
             what: format!("{kind} by {actor}"),
+            metrics: None,
         }
     }
 

@@ -97,6 +97,31 @@ fn the_demo_teaches_meets_an_anomaly_branches_and_then_picks_the_right_branch() 
     let verify = common::seeswitch(&["store", "verify", "--store", store.to_str().unwrap()]);
     assert!(verify.contains("OK: no faults"), "{verify}");
 
+    // `eval teaching` on it: each lesson's first demonstration and recovery, with their
+    // duration, path length and SPARC, per modality.
+    let teaching = out.path().join("teaching");
+    common::seeswitch(&[
+        "eval",
+        "teaching",
+        "--store",
+        store.to_str().unwrap(),
+        "--out",
+        teaching.to_str().unwrap(),
+    ]);
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(teaching.join("teaching.json")).unwrap()).unwrap();
+    let all: u64 = report["per_modality"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|m| m["demonstrations"].as_u64().unwrap())
+        .sum();
+    assert_eq!(all, 4, "two demonstrations per lesson: {report}");
+    for m in report["per_modality"].as_object().unwrap().values() {
+        assert!(m["duration_s"]["mean"].as_f64().unwrap() > 1.0, "{m}");
+        assert!(m["sparc"]["mean"].as_f64().unwrap() < 0.0, "{m}");
+    }
+
     // `eval ds-windows` on the store the demo left: one DS window per lesson, its two
     // successors each with a labelled rollout (runs 3 and 4), trained on the demonstrations.
     let eval = out.path().join("eval");

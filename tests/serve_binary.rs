@@ -629,6 +629,10 @@ async fn a_paper_head_served_with_head_attn_trains_on_gray_frames_and_picks_each
             "{told:?}"
         );
     }
+    // Each demonstration's line carries its teaching metrics: 40 samples at 20 Hz.
+    let demo = of("DemonstrationRecorded")[0];
+    assert_eq!(demo["duration_s"], 1.95, "{demo}");
+    assert!(demo["path_length_m"].as_f64().unwrap() > 0.0, "{demo}");
     let rollouts = of("RolloutRecorded");
     assert!(rollouts.len() >= 3, "{told:?}");
     assert!(

@@ -2,17 +2,18 @@
 //! event — when, who, through which modality, what it did, the graph version it made —
 //! filtered by task, principal, kind and time.
 //!
-//! Architecture Invariant: a line is made from the stored event alone (its envelope and its
-//! payload, old schema versions through the upcasters), so the history a server streams and
-//! the one read from its stopped store are the same lines.
+//! Architecture Invariant: a line is made from the stored event (its envelope and its payload,
+//! old schema versions through the upcasters) and the trajectory blob a demonstration names,
+//! so the history a server streams and the one read from its stopped store are the same lines.
 
+use seeswitch_domain::graph::{TaskEvent, TeachingMetrics};
 use seeswitch_migrations::Schema;
-use seeswitch_store::RecordedEvent;
+use seeswitch_store::{BlobStore, RecordedEvent};
 
 use crate::codec::{self, CodecError};
 
 /// One task event, as a person reads it.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct AuditLine {
     /// Its global position in the log.
     pub position: u64,
@@ -31,6 +32,8 @@ pub struct AuditLine {
     pub version: u64,
     /// What it did.
     pub what: String,
+    /// A demonstration's or recovery's teaching metrics, from its trajectory.
+    pub metrics: Option<TeachingMetrics>,
 }
 
 /// Which lines to keep: every set field must match.
@@ -69,13 +72,33 @@ impl AuditFilter {
     }
 }
 
-/// The line of `e` if `filter` admits it; an event that does not decode is an error (the
-/// log is damaged or newer than this build).
+/// Why a line could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum AuditError {
+    /// The event, or a demonstration's trajectory, does not decode.
+    #[error(transparent)]
+    Codec(#[from] CodecError),
+    /// The store failed, or lacks a trajectory an event names.
+    #[error("the trajectory {digest} of the event at position {position}: {reason}")]
+    Trajectory {
+        /// The event's position.
+        position: u64,
+        /// The trajectory blob.
+        digest: seeswitch_digest::Digest,
+        /// What went wrong.
+        reason: String,
+    },
+}
+
+/// The line of `e` if `filter` admits it, a demonstration's metrics read from its trajectory
+/// in `blobs`; an event that does not decode is an error (the log is damaged or newer than
+/// this build).
 pub fn line_of(
     schema: &Schema,
+    blobs: &dyn BlobStore,
     filter: &AuditFilter,
     e: &RecordedEvent,
-) -> Result<Option<AuditLine>, CodecError> {
+) -> Result<Option<AuditLine>, AuditError> {
     if !filter.admits(e) {
         return Ok(None);
     }
@@ -97,14 +120,41 @@ pub fn line_of(
         task: e.stream.clone(),
         version: e.version + 1,
         what: event.describe(),
+        metrics: teaching_metrics(blobs, e.position, &event)?,
     }))
+}
+
+/// The teaching metrics of a demonstration or recovery, from its trajectory blob.
+fn teaching_metrics(
+    blobs: &dyn BlobStore,
+    position: u64,
+    event: &TaskEvent,
+) -> Result<Option<TeachingMetrics>, AuditError> {
+    let recording = match event {
+        TaskEvent::DemonstrationRecorded { recording, .. }
+        | TaskEvent::BranchAdded { recording, .. } => recording,
+        _ => return Ok(None),
+    };
+    let digest = recording.trajectory;
+    let failed = |reason: String| AuditError::Trajectory {
+        position,
+        digest,
+        reason,
+    };
+    let bytes = blobs
+        .get_blob(&digest)
+        .map_err(|e| failed(e.to_string()))?
+        .ok_or_else(|| failed("missing from the store".into()))?;
+    Ok(Some(TeachingMetrics::of(&codec::decode_trajectory(
+        &bytes,
+    )?)))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use seeswitch_domain::graph::TaskEvent;
-    use seeswitch_store::NewEvent;
+    use seeswitch_store::{BlobStore, NewEvent};
 
     fn recorded(stream: &str, actor: &str, at: i64, event: &TaskEvent) -> RecordedEvent {
         let (event_type, payload) = codec::encode(event);
@@ -132,10 +182,37 @@ mod tests {
             recording: recording("d0", 40),
             part: part("s0"),
         };
+        let blobs = seeswitch_store::MemoryStore::default();
+        let demo = match demo {
+            TaskEvent::DemonstrationRecorded {
+                mut recording,
+                part,
+            } => {
+                let samples: Vec<_> = (0..41)
+                    .map(|t| seeswitch_domain::graph::Sample {
+                        t,
+                        pose: seeswitch_domain::graph::Pose {
+                            position: [0.4 + 0.01 * f64::from(t), 0.0, 0.3],
+                            orientation: [1.0, 0.0, 0.0, 0.0],
+                        },
+                        gripper: 0.0,
+                        frame: seeswitch_digest::Digest::of(b"f"),
+                    })
+                    .collect();
+                recording.trajectory = blobs.put_blob(&codec::encode_trajectory(&samples)).unwrap();
+                TaskEvent::DemonstrationRecorded { recording, part }
+            }
+            _ => unreachable!(),
+        };
         let e = recorded("peg", "teacher:alice", 100, &demo);
-        let line = line_of(&Schema::seeswitch(), &AuditFilter::default(), &e)
+        let line = line_of(&Schema::seeswitch(), &blobs, &AuditFilter::default(), &e)
             .unwrap()
             .unwrap();
+        let m = line.metrics.expect("a demonstration's metrics");
+        assert!(
+            (m.duration_s - 2.0).abs() < 1e-9 && (m.path_length_m - 0.4).abs() < 1e-9,
+            "{m:?}"
+        );
         assert_eq!(
             (line.actor.as_str(), line.kind.as_str(), line.task.as_str()),
             ("teacher:alice", "DemonstrationRecorded", "peg")
@@ -144,7 +221,11 @@ mod tests {
         assert!(line.what.contains("d0 (40 samples)"), "{}", line.what);
         assert!(!line.modality.is_empty());
 
-        let only = |f: AuditFilter| line_of(&Schema::seeswitch(), &f, &e).unwrap().is_some();
+        let only = |f: AuditFilter| {
+            line_of(&Schema::seeswitch(), &blobs, &f, &e)
+                .unwrap()
+                .is_some()
+        };
         assert!(only(AuditFilter {
             principal: Some("teacher:alice".into()),
             since_us: Some(100),
@@ -165,11 +246,14 @@ mod tests {
         // A session's or a principal's event is not a task's line.
         let mut session = e.clone();
         session.event.event_type = "ExecutionStarted".into();
-        assert!(
-            line_of(&Schema::seeswitch(), &AuditFilter::default(), &session)
-                .unwrap()
-                .is_none()
-        );
+        assert!(line_of(
+            &Schema::seeswitch(),
+            &blobs,
+            &AuditFilter::default(),
+            &session
+        )
+        .unwrap()
+        .is_none());
         let f = AuditFilter {
             kinds: vec!["BranchAdded".into(), "Nonsense".into()],
             ..Default::default()

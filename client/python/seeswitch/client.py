@@ -38,6 +38,15 @@ class AuditEntry:
     task: str
     version: int
     what: str
+    # A demonstration's or recovery's teaching metrics: seconds, metres of end-effector path,
+    # SPARC smoothness (None for other events, and SPARC for a recording that never moves).
+    duration_s: Optional[float] = None
+    path_length_m: Optional[float] = None
+    sparc: Optional[float] = None
+
+
+def _optional(message, field: str) -> Optional[float]:
+    return getattr(message, field) if message.HasField(field) else None
 
 
 @dataclass(frozen=True)
@@ -152,6 +161,9 @@ class Client:
                 task=e.task,
                 version=e.version,
                 what=e.what,
+                duration_s=_optional(e, "duration_s"),
+                path_length_m=_optional(e, "path_length_m"),
+                sparc=_optional(e, "sparc"),
             )
             for e in call
         )

@@ -48,6 +48,10 @@ def test_history_names_who_taught_what_and_follows_live():
             ("DemonstrationRecorded", "teacher:alice", 2),
         ]
         assert lines[1].modality == "scripted", "the test's demonstrator is a program"
+        # The demonstration's teaching metrics: 40 samples at 20 Hz, a straight reach.
+        assert abs(lines[1].duration_s - 39 / 20) < 1e-9, lines[1]
+        assert lines[1].path_length_m > 0 and lines[1].sparc is not None, lines[1]
+        assert lines[0].duration_s is None
         rollouts = [l for l in lines if l.kind == "RolloutRecorded"]
         assert rollouts and all(l.actor.startswith("robot:fr3") for l in rollouts)
         # Follow: a task made after the call started arrives.

@@ -32,13 +32,24 @@ const SUBSCRIBER_BYTES: usize = 512 << 10;
 /// Serves `seeswitch.v1.History` over any event store.
 pub struct HistoryService {
     store: Arc<dyn EventStore>,
+    /// Where demonstrations' trajectories are, for their teaching metrics.
+    blobs: Arc<dyn seeswitch_store::BlobStore>,
     closing: tokio::sync::watch::Receiver<bool>,
 }
 
 impl HistoryService {
-    /// A history service reading `store`; its subscriptions end when `closing` turns true.
-    pub fn new(store: Arc<dyn EventStore>, closing: tokio::sync::watch::Receiver<bool>) -> Self {
-        HistoryService { store, closing }
+    /// A history service reading `store` (and `blobs`, for demonstrations' teaching
+    /// metrics); its subscriptions end when `closing` turns true.
+    pub fn new(
+        store: Arc<dyn EventStore>,
+        blobs: Arc<dyn seeswitch_store::BlobStore>,
+        closing: tokio::sync::watch::Receiver<bool>,
+    ) -> Self {
+        HistoryService {
+            store,
+            blobs,
+            closing,
+        }
     }
 
     /// Runs a blocking store read off the async executor.
@@ -173,6 +184,7 @@ impl History for HistoryService {
         let (tx, rx) = tokio::sync::mpsc::channel(SUBSCRIBER_BUFFER);
         let mut closing = self.closing.clone();
         let schema = Schema::seeswitch();
+        let blobs = self.blobs.clone();
         tokio::spawn(async move {
             let mut next_position = r.from_position;
             while until.is_none_or(|head| next_position < head) {
@@ -183,7 +195,7 @@ impl History for HistoryService {
                 let item = match next {
                     Ok(e) => {
                         next_position = e.position + 1;
-                        match line_of(&schema, &filter, &e) {
+                        match line_of(&schema, &*blobs, &filter, &e) {
                             Ok(None) => continue,
                             Ok(Some(line)) => Ok(entry(line)),
                             Err(err) => Err(Status::data_loss(format!(
@@ -243,5 +255,8 @@ fn entry(l: AuditLine) -> AuditEntry {
         task: l.task,
         version: l.version,
         what: l.what,
+        duration_s: l.metrics.map(|m| m.duration_s),
+        path_length_m: l.metrics.map(|m| m.path_length_m),
+        sparc: l.metrics.and_then(|m| m.sparc),
     }
 }

@@ -249,7 +249,11 @@ pub async fn serve_with(
     let closing = state.closing.clone();
     let background = state.background.clone();
     let engine = state.engine.clone();
-    let history = HistoryService::new(state.store.clone(), closing.subscribe());
+    let history = HistoryService::new(
+        state.store.clone(),
+        state.blobs.clone(),
+        closing.subscribe(),
+    );
     let auth = AuthLayer::new(
         state.principals.clone(),
         state.metrics.clone(),

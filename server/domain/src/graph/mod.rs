@@ -20,6 +20,7 @@ mod recording;
 mod retraining;
 mod sample;
 mod task;
+mod teaching_metrics;
 mod variant;
 pub mod windows;
 
@@ -45,4 +46,5 @@ pub use recording::{Modality, Recording};
 pub use retraining::{stale_classifiers, Retraining};
 pub use sample::{validate_samples, validate_samples_within, Sample};
 pub use task::TaskGraph;
+pub use teaching_metrics::{sparc, TeachingMetrics, SAMPLE_RATE_HZ};
 pub use variant::{SkillVariant, TracePoint};
