@@ -59,11 +59,16 @@ fn parse_time(text: &str) -> Result<i64, String> {
     i64::try_from(t.unix_timestamp_nanos() / 1000).map_err(|_| format!("{text:?} is out of range"))
 }
 
-/// RFC 3339 of µs since the Unix epoch, to the millisecond.
+/// RFC 3339 of µs since the Unix epoch in UTC, to the millisecond (a fixed width, so the
+/// table's columns line up).
 fn format_time(us: i64) -> String {
+    let layout = time::format_description::parse(
+        "[year]-[month]-[day]T[hour]:[minute]:[second].[subsecond digits:3]Z",
+    );
     OffsetDateTime::from_unix_timestamp_nanos(i128::from(us) * 1000)
         .ok()
-        .and_then(|t| t.format(&Rfc3339).ok())
+        .zip(layout.ok())
+        .and_then(|(t, layout)| t.format(&layout).ok())
         .unwrap_or_else(|| format!("{us} µs"))
 }
 
@@ -164,7 +169,7 @@ impl Printer {
         if let Some(m) = &l.metrics {
             let sparc = m.sparc.map_or("-".into(), |s| format!("{s:.1}"));
             println!(
-                "{:>104}{:.1} s, {:.2} m, SPARC {sparc}",
+                "{:>105}{:.1} s, {:.2} m, SPARC {sparc}",
                 "", m.duration_s, m.path_length_m
             );
         }
@@ -237,7 +242,8 @@ mod tests {
     fn times_are_rfc3339_both_ways() {
         let us = parse_time("2026-12-22T08:00:00.250Z").unwrap();
         assert_eq!(us % 1_000_000, 250_000);
-        assert_eq!(format_time(us), "2026-12-22T08:00:00.25Z");
+        assert_eq!(format_time(us), "2026-12-22T08:00:00.250Z");
+        assert_eq!(format_time(us + 1_000_000), "2026-12-22T08:00:01.250Z");
         assert!(parse_time("yesterday").unwrap_err().contains("RFC 3339"));
     }
 }

@@ -9,8 +9,8 @@ use std::path::Path;
 use std::process::Command;
 
 use common::kinematic::{header, open, robot, samples};
-use common::process::{add_principal, bin, certificates, free_port, Running};
-use seeswitch_client::{ClientTls, Endpoint, Executor, TeachClient};
+use common::process::{add_principal, bin, certificates, client_tls, free_port, with_tls, Running};
+use seeswitch_client::{Endpoint, Executor, TeachClient};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_python_client_reads_tasks_graphs_history_and_sessions_from_the_served_binary() {
@@ -29,23 +29,15 @@ async fn the_python_client_reads_tasks_graphs_history_and_sessions_from_the_serv
     let auditor = add_principal(&store, "auditor:ann", &["auditor"]);
     let port = free_port();
     let mut server = Running(
-        Command::new(bin())
-            .args(["serve", "--store"])
+        with_tls(Command::new(bin()).args(["serve", "--store"]), &certs)
             .arg(&store)
-            .args(["--listen", &format!("127.0.0.1:{port}"), "--tls-cert"])
-            .arg(certs.join("server.pem"))
-            .arg("--tls-key")
-            .arg(certs.join("server-key.pem"))
+            .args(["--listen", &format!("127.0.0.1:{port}")])
             .env("RUST_LOG", "warn")
             .spawn()
             .unwrap(),
     );
     server.wait_listening(port);
-    let tls = ClientTls {
-        ca_pem: std::fs::read(certs.join("ca.pem")).unwrap(),
-        domain: Some("localhost".into()),
-        identity: None,
-    };
+    let tls = client_tls(&certs);
     let at = |token: &str| {
         Endpoint::new(format!("https://127.0.0.1:{port}"), token).with_tls(tls.clone())
     };

@@ -8,8 +8,10 @@ mod common;
 use std::process::Command;
 
 use common::kinematic::{header, open, robot, samples};
-use common::process::{add_principal, bin, certificates, free_port, run_ok, Running};
-use seeswitch_client::{Answer, ClientTls, Endpoint, Executor, Supervisor, TeachClient};
+use common::process::{
+    add_principal, bin, certificates, client_tls, free_port, run_ok, with_tls, Running,
+};
+use seeswitch_client::{Answer, Endpoint, Executor, Supervisor, TeachClient};
 
 /// The variables cargo sets for its tests that a deployed binary would not have.
 const CARGO_ONLY: [&str; 4] = [
@@ -85,21 +87,17 @@ async fn a_robot_executes_a_taught_task_through_the_served_binary_over_tls() {
     let robot_token = add_principal(&store, "robot:fr3", &["robot"]);
     let port = free_port();
     let mut server = Running(
-        outside_cargo(Command::new(bin()).args(["serve", "--store"]))
-            .arg(&store)
-            .args(["--listen", &format!("127.0.0.1:{port}"), "--tls-cert"])
-            .arg(certs.join("server.pem"))
-            .arg("--tls-key")
-            .arg(certs.join("server-key.pem"))
-            .spawn()
-            .unwrap(),
+        with_tls(
+            outside_cargo(Command::new(bin()).args(["serve", "--store"])),
+            &certs,
+        )
+        .arg(&store)
+        .args(["--listen", &format!("127.0.0.1:{port}")])
+        .spawn()
+        .unwrap(),
     );
     server.wait_listening(port);
-    let tls = ClientTls {
-        ca_pem: std::fs::read(certs.join("ca.pem")).unwrap(),
-        domain: Some("localhost".into()),
-        identity: None,
-    };
+    let tls = client_tls(&certs);
     let at = |token: &str| {
         Endpoint::new(format!("https://127.0.0.1:{port}"), token).with_tls(tls.clone())
     };

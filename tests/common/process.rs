@@ -87,3 +87,22 @@ pub fn add_principal(store: &Path, name: &str, roles: &[&str]) -> String {
 pub fn certificates(dir: &Path) {
     run_ok(Command::new(bin()).args(["cert", "init", "--dir"]).arg(dir));
 }
+
+/// `serve`'s TLS flags for the certificate [`certificates`] made in `dir`.
+pub fn with_tls<'a>(serve: &'a mut Command, dir: &Path) -> &'a mut Command {
+    serve
+        .arg("--tls-cert")
+        .arg(dir.join("server.pem"))
+        .arg("--tls-key")
+        .arg(dir.join("server-key.pem"))
+}
+
+/// A client's TLS settings trusting the CA [`certificates`] made in `dir` (its server
+/// certificate names `localhost`).
+pub fn client_tls(dir: &Path) -> seeswitch_client::ClientTls {
+    seeswitch_client::ClientTls {
+        ca_pem: std::fs::read(dir.join("ca.pem")).unwrap(),
+        domain: Some("localhost".into()),
+        identity: None,
+    }
+}
