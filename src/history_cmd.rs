@@ -62,7 +62,7 @@ fn parse_time(text: &str) -> Result<i64, String> {
 /// RFC 3339 of µs since the Unix epoch in UTC, to the millisecond (a fixed width, so the
 /// table's columns line up).
 fn format_time(us: i64) -> String {
-    let layout = time::format_description::parse(
+    let layout = time::format_description::parse_borrowed::<2>(
         "[year]-[month]-[day]T[hour]:[minute]:[second].[subsecond digits:3]Z",
     );
     OffsetDateTime::from_unix_timestamp_nanos(i128::from(us) * 1000)
