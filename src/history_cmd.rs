@@ -178,6 +178,11 @@ impl Printer {
 
 fn read_store(dir: &Path, filter: &AuditFilter, print: &mut Printer) -> anyhow::Result<()> {
     let store = crate::store_cmd::open_existing(dir)?;
+    if let Some(task) = &filter.task {
+        store
+            .read_stream(task, 0, seeswitch_store::Direction::Forward, 1)
+            .with_context(|| format!("no task '{task}' in {}", dir.display()))?;
+    }
     let schema = Schema::seeswitch();
     let mut from = 0;
     loop {

@@ -176,6 +176,15 @@ async fn audit_lines_name_who_did_what_follow_live_and_refuse_bad_filters() {
             .await,
     );
     assert_eq!(code, tonic::Code::InvalidArgument);
+    let (code, message) = refused(
+        history
+            .audit(AuditRequest {
+                task: "pge".into(),
+                ..Default::default()
+            })
+            .await,
+    );
+    assert_eq!(code, tonic::Code::NotFound, "a typo of a task: {message}");
     let mut robot = HistoryClient::connect(&server.robot("arm")).await.unwrap();
     let (code, _) = refused(robot.audit(of_peg).await);
     assert_eq!(code, tonic::Code::PermissionDenied);

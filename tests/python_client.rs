@@ -29,12 +29,14 @@ async fn the_python_client_reads_tasks_graphs_history_and_sessions_from_the_serv
     let auditor = add_principal(&store, "auditor:ann", &["auditor"]);
     let port = free_port();
     let mut server = Running(
-        with_tls(Command::new(bin()).args(["serve", "--store"]), &certs)
-            .arg(&store)
-            .args(["--listen", &format!("127.0.0.1:{port}")])
-            .env("RUST_LOG", "warn")
-            .spawn()
-            .unwrap(),
+        with_tls(
+            Command::new(bin()).args(["serve", "--store"]).arg(&store),
+            &certs,
+        )
+        .args(["--listen", &format!("127.0.0.1:{port}")])
+        .env("RUST_LOG", "warn")
+        .spawn()
+        .unwrap(),
     );
     server.wait_listening(port);
     let tls = client_tls(&certs);

@@ -88,10 +88,9 @@ async fn a_robot_executes_a_taught_task_through_the_served_binary_over_tls() {
     let port = free_port();
     let mut server = Running(
         with_tls(
-            outside_cargo(Command::new(bin()).args(["serve", "--store"])),
+            outside_cargo(Command::new(bin()).args(["serve", "--store"])).arg(&store),
             &certs,
         )
-        .arg(&store)
         .args(["--listen", &format!("127.0.0.1:{port}")])
         .spawn()
         .unwrap(),

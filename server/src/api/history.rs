@@ -176,6 +176,12 @@ impl History for HistoryService {
     ) -> Result<Response<Self::AuditStream>, Status> {
         let r = req.into_inner();
         let filter = audit_filter(&r)?;
+        // Up to the head, a task that does not exist is a typo, not an empty history; with
+        // `follow` it may be created later.
+        if let (Some(task), false) = (filter.task.clone(), r.follow) {
+            self.blocking(move |s| s.read_stream(&task, 0, Direction::Forward, 1).map(|_| ()))
+                .await?;
+        }
         // Up to the head as asked, or on: every event of the log passes, so the stream sees
         // the head go by whatever the filter keeps.
         let until = (!r.follow).then(|| self.store.head());
@@ -228,6 +234,13 @@ fn audit_filter(r: &AuditRequest) -> Result<AuditFilter, Status> {
         since_us: bound(r.since_us),
         until_us: bound(r.until_us),
     };
+    if r.kinds.len() > crate::codec::EVENT_TYPES.len() {
+        return Err(Status::invalid_argument(format!(
+            "{} kinds asked: there are {} event types, name each once",
+            r.kinds.len(),
+            crate::codec::EVENT_TYPES.len()
+        )));
+    }
     let unknown = filter.unknown_kinds();
     if !unknown.is_empty() {
         return Err(Status::invalid_argument(format!(
