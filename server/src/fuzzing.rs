@@ -37,7 +37,7 @@ pub fn request(bytes: &[u8]) {
     let Some((which, message)) = bytes.split_first() else {
         return;
     };
-    let decoders: [fn(&[u8]); 21] = [
+    let decoders: [fn(&[u8]); 22] = [
         decode_as::<pb::AddPrincipalRequest>,
         decode_as::<pb::AnomalyRequest>,
         decode_as::<pb::AnswerAnomalyRequest>,
@@ -59,6 +59,7 @@ pub fn request(bytes: &[u8]) {
         decode_as::<pb::RoleRequest>,
         decode_as::<pb::SubscribeRequest>,
         decode_as::<pb::WatchAnomaliesRequest>,
+        decode_as::<pb::AuditRequest>,
     ];
     decoders[usize::from(*which) % decoders.len()](message);
 }
