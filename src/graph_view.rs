@@ -500,4 +500,40 @@ mod tests {
         assert_eq!(removed, vec!["s0b", "s1"]);
         assert!(json(&new, None)["parts"][0]["change"].is_null());
     }
+
+    /// Undoes [`quoted`]: the text between the quotes with its escapes read back.
+    fn unquoted(literal: &str) -> Option<String> {
+        let inner = literal.strip_prefix('"')?.strip_suffix('"')?;
+        let mut out = String::new();
+        let mut chars = inner.chars();
+        while let Some(c) = chars.next() {
+            match c {
+                '\\' => match chars.next()? {
+                    'n' => out.push('\n'),
+                    other => out.push(other),
+                },
+                '"' => return None,
+                c => out.push(c),
+            }
+        }
+        Some(out)
+    }
+
+    proptest::proptest! {
+        /// Any id or name, quotes, backslashes and line breaks included, becomes one DOT
+        /// string literal that reads back as itself; so a graph's DOT has an even number of
+        /// unescaped quotes on every line, whatever its ids.
+        #[test]
+        fn every_text_is_one_dot_literal_that_reads_back(text in "(\\PC|\\n)*", id in "[a-z\"\\\\ ]{1,8}") {
+            proptest::prop_assert_eq!(unquoted(&quoted(&text)), Some(text.clone()));
+            let mut g = after();
+            g.name = text;
+            g.parts[1].id = id.clone();
+            g.decision_states[0].successors[0] = id;
+            for line in dot(&g, None).lines() {
+                let bare = line.replace("\\\\", "").replace("\\\"", "");
+                proptest::prop_assert!(bare.matches('"').count() % 2 == 0, "{}", line);
+            }
+        }
+    }
 }

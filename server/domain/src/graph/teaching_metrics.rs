@@ -180,4 +180,31 @@ mod tests {
         assert_eq!(TeachingMetrics::of(&still).sparc, None);
         assert_eq!(TeachingMetrics::of(&still[..1]).duration_s, 0.0);
     }
+
+    proptest::proptest! {
+        /// Whatever the path: its length is at least the distance from start to end, its
+        /// duration is its samples' span at 20 Hz, and a SPARC, where there is one, is at most
+        /// zero (minus an arc length).
+        #[test]
+        fn metrics_are_bounded_for_any_path(
+            steps in proptest::collection::vec((-0.01f64..0.01, -0.01f64..0.01, -0.01f64..0.01), 1..300)
+        ) {
+            let mut at = [0.4, 0.0, 0.3];
+            let mut samples = vec![reach(0.0, 1.0)[0].clone()];
+            for (i, (dx, dy, dz)) in steps.iter().enumerate() {
+                at = [at[0] + dx, at[1] + dy, at[2] + dz];
+                let mut s = samples[0].clone();
+                s.t = i as u32 + 1;
+                s.pose.position = at;
+                samples.push(s);
+            }
+            let m = TeachingMetrics::of(&samples);
+            let straight = distance(samples[0].pose.position, at);
+            proptest::prop_assert!(m.path_length_m >= straight - 1e-12);
+            proptest::prop_assert!((m.duration_s - steps.len() as f64 / SAMPLE_RATE_HZ).abs() < 1e-9);
+            if let Some(s) = m.sparc {
+                proptest::prop_assert!(s <= 0.0, "{}", s);
+            }
+        }
+    }
 }
