@@ -11,9 +11,9 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use seeswitch_domain::graph::{RecordingId, TeachingMetrics};
-use seeswitch_server::codec;
 use seeswitch_server::projection::{AsOf, Projection};
-use seeswitch_store::{BlobStore, EventStore};
+use seeswitch_server::recording_blobs::read_samples;
+use seeswitch_store::EventStore;
 
 /// `seeswitch eval teaching`.
 #[derive(Clone, Debug, clap::Args)]
@@ -99,10 +99,9 @@ pub fn run(a: TeachingArgs) -> anyhow::Result<()> {
         let taught: BTreeSet<&RecordingId> = g.parts().values().map(|p| &p.recording).collect();
         for id in taught {
             let r = &g.recordings()[id];
-            let bytes = store
-                .get_blob(&r.trajectory)?
-                .with_context(|| format!("the trajectory of {id} ({}) is missing", r.trajectory))?;
-            let m = TeachingMetrics::of(&codec::decode_trajectory(&bytes)?);
+            let samples = read_samples(&*store, &r.trajectory)
+                .with_context(|| format!("reading the demonstration {id} of {task}"))?;
+            let m = TeachingMetrics::of(&samples);
             let modality = r.modality.name().to_string();
             per_task
                 .entry((task.clone(), modality.clone()))

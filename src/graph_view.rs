@@ -73,17 +73,51 @@ fn quoted(text: &str) -> String {
     q
 }
 
-/// The parts of a graph by id.
-fn parts(g: &pb::Graph) -> BTreeMap<&str, &pb::SkillPart> {
-    g.parts.iter().map(|p| (p.id.as_str(), p)).collect()
+/// Each of `now` (the rendered graph's parts or decision states, by id) with its mark against
+/// `older`'s (`Same` for all when there is no older version), then those only `older` has,
+/// marked removed.
+fn marked<'a, T: PartialEq>(
+    now: &'a [T],
+    older: Option<&'a [T]>,
+    id: fn(&T) -> &str,
+) -> Vec<(&'a T, Mark)> {
+    let by_id =
+        |items: &'a [T]| -> BTreeMap<&'a str, &'a T> { items.iter().map(|x| (id(x), x)).collect() };
+    let now = by_id(now);
+    let Some(older) = older.map(by_id) else {
+        return now.into_values().map(|x| (x, Mark::Same)).collect();
+    };
+    let mut out: Vec<_> = now
+        .iter()
+        .map(|(k, x)| (*x, Mark::of(older.get(k), Some(x))))
+        .collect();
+    out.extend(
+        older
+            .iter()
+            .filter(|(k, _)| !now.contains_key(*k))
+            .map(|(_, x)| (*x, Mark::Removed)),
+    );
+    out
 }
 
-/// The decision states of a graph by id.
-fn decision_states(g: &pb::Graph) -> BTreeMap<&str, &pb::DecisionState> {
-    g.decision_states
-        .iter()
-        .map(|d| (d.id.as_str(), d))
-        .collect()
+/// `marked` over the parts.
+fn marked_parts<'a>(
+    g: &'a pb::Graph,
+    older: Option<&'a pb::Graph>,
+) -> Vec<(&'a pb::SkillPart, Mark)> {
+    marked(&g.parts, older.map(|o| o.parts.as_slice()), |p| &p.id)
+}
+
+/// `marked` over the decision states.
+fn marked_decision_states<'a>(
+    g: &'a pb::Graph,
+    older: Option<&'a pb::Graph>,
+) -> Vec<(&'a pb::DecisionState, Mark)> {
+    marked(
+        &g.decision_states,
+        older.map(|o| o.decision_states.as_slice()),
+        |d| &d.id,
+    )
 }
 
 /// The edges of a graph as (from node, to node): incoming part → DS → each successor, and
@@ -179,51 +213,28 @@ pub fn dot(g: &pb::Graph, changes: Option<&Changes<'_>>) -> String {
 
 /// The part, DS and end nodes of `g`, and those only `older` has, marked.
 fn write_nodes(w: &mut String, g: &pb::Graph, older: Option<&pb::Graph>) {
-    let mark = |m: Mark| if older.is_some() { m } else { Mark::Same };
-    let (now_parts, now_ds) = (parts(g), decision_states(g));
-    let (old_parts, old_ds) =
-        older.map_or_else(Default::default, |o| (parts(o), decision_states(o)));
-    let root = |id: &str| if id == g.root { ", peripheries=2" } else { "" };
-    for (id, p) in &now_parts {
-        let m = mark(Mark::of(old_parts.get(id), Some(p)));
+    for (p, m) in marked_parts(g, older) {
+        // A removed part is drawn dashed, not rounded; the root is drawn double.
+        let (shape, root) = match m {
+            Mark::Removed => ("shape=box", ""),
+            _ if p.id == g.root => ("shape=box, style=rounded", ", peripheries=2"),
+            _ => ("shape=box, style=rounded", ""),
+        };
         let _ = writeln!(
             w,
-            "  {} [shape=box, style=rounded, label={}{}{}];",
-            quoted(&part_node(id)),
+            "  {} [{shape}, label={}{root}{}];",
+            quoted(&part_node(&p.id)),
             quoted(&part_label(p)),
-            root(id),
             m.attributes()
         );
     }
-    for (id, p) in old_parts
-        .iter()
-        .filter(|(id, _)| !now_parts.contains_key(*id))
-    {
-        let _ = writeln!(
-            w,
-            "  {} [shape=box, label={}{}];",
-            quoted(&part_node(id)),
-            quoted(&part_label(p)),
-            Mark::Removed.attributes()
-        );
-    }
-    for (id, d) in &now_ds {
-        let m = mark(Mark::of(old_ds.get(id), Some(d)));
+    for (d, m) in marked_decision_states(g, older) {
         let _ = writeln!(
             w,
             "  {} [shape=diamond, label={}{}];",
-            quoted(&ds_node(id)),
+            quoted(&ds_node(&d.id)),
             quoted(&ds_label(d)),
             m.attributes()
-        );
-    }
-    for (id, d) in old_ds.iter().filter(|(id, _)| !now_ds.contains_key(*id)) {
-        let _ = writeln!(
-            w,
-            "  {} [shape=diamond, label={}{}];",
-            quoted(&ds_node(id)),
-            quoted(&ds_label(d)),
-            Mark::Removed.attributes()
         );
     }
     let _ = writeln!(
@@ -289,42 +300,26 @@ fn edge_attributes(m: Mark) -> String {
 /// with who made them.
 pub fn json(g: &pb::Graph, changes: Option<&Changes<'_>>) -> serde_json::Value {
     let older = changes.map(|c| c.older);
-    let (old_parts, old_ds) =
-        older.map_or_else(Default::default, |o| (parts(o), decision_states(o)));
-    let marked = |m: Mark| changes.map(|_| m.name());
-    let part_json = |p: &pb::SkillPart, m: Mark| {
-        serde_json::json!({
-            "id": p.id, "recording": p.recording, "start": p.start, "end": p.end,
-            "offset": p.offset, "rollouts": p.rollouts, "change": marked(m),
+    let change = |m: Mark| changes.map(|_| m.name());
+    let part_list: Vec<_> = marked_parts(g, older)
+        .into_iter()
+        .map(|(p, m)| {
+            serde_json::json!({
+                "id": p.id, "recording": p.recording, "start": p.start, "end": p.end,
+                "offset": p.offset, "rollouts": p.rollouts, "change": change(m),
+            })
         })
-    };
-    let ds_json = |d: &pb::DecisionState, m: Mark| {
-        serde_json::json!({
-            "id": d.id, "t": d.t, "window": [d.t, d.t.saturating_add(d.window)], "incoming": d.incoming,
-            "successors": d.successors, "classifier": d.classifier, "change": marked(m),
+        .collect();
+    let ds_list: Vec<_> = marked_decision_states(g, older)
+        .into_iter()
+        .map(|(d, m)| {
+            serde_json::json!({
+                "id": d.id, "t": d.t, "window": [d.t, d.t.saturating_add(d.window)],
+                "incoming": d.incoming, "successors": d.successors, "classifier": d.classifier,
+                "change": change(m),
+            })
         })
-    };
-    let (now_parts, now_ds) = (parts(g), decision_states(g));
-    let mut part_list: Vec<_> = now_parts
-        .iter()
-        .map(|(id, p)| part_json(p, Mark::of(old_parts.get(id), Some(p))))
         .collect();
-    part_list.extend(
-        old_parts
-            .iter()
-            .filter(|(id, _)| !now_parts.contains_key(*id))
-            .map(|(_, p)| part_json(p, Mark::Removed)),
-    );
-    let mut ds_list: Vec<_> = now_ds
-        .iter()
-        .map(|(id, d)| ds_json(d, Mark::of(old_ds.get(id), Some(d))))
-        .collect();
-    ds_list.extend(
-        old_ds
-            .iter()
-            .filter(|(id, _)| !now_ds.contains_key(*id))
-            .map(|(_, d)| ds_json(d, Mark::Removed)),
-    );
     let edges: Vec<_> = edges(g)
         .into_iter()
         .map(|(from, to)| serde_json::json!({"from": from, "to": to}))

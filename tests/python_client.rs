@@ -8,9 +8,9 @@ mod common;
 use std::path::Path;
 use std::process::Command;
 
-use common::kinematic::{header, open, robot, samples};
+use common::kinematic::{open, robot, teach_peg};
 use common::process::{add_principal, bin, certificates, client_tls, free_port, with_tls, Running};
-use seeswitch_client::{Endpoint, Executor, TeachClient};
+use seeswitch_client::{Endpoint, Executor};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_python_client_reads_tasks_graphs_history_and_sessions_from_the_served_binary() {
@@ -43,15 +43,7 @@ async fn the_python_client_reads_tasks_graphs_history_and_sessions_from_the_serv
     let at = |token: &str| {
         Endpoint::new(format!("https://127.0.0.1:{port}"), token).with_tls(tls.clone())
     };
-    let mut teach = TeachClient::connect(&at(&teacher)).await.unwrap();
-    teach
-        .create_task("peg", "peg pick", 10, "c0")
-        .await
-        .unwrap();
-    teach
-        .record_demonstration(header("c1", "d0", "s0"), samples(0, 0, 40))
-        .await
-        .unwrap();
+    teach_peg(&at(&teacher)).await;
     let mut exec = Executor::connect(&at(&robot_token)).await.unwrap();
     let run = exec.run(open("run-1"), &mut robot(0), 200).await.unwrap();
     assert!(run.done, "{run:?}");

@@ -28,19 +28,6 @@ fn outside_cargo(cmd: &mut Command) -> &mut Command {
     cmd
 }
 
-/// Task "peg", taught with a 40-sample demonstration of scene 0, as `teacher`.
-async fn teach_peg(teacher: &Endpoint) {
-    let mut teach = TeachClient::connect(teacher).await.unwrap();
-    teach
-        .create_task("peg", "peg pick", 10, "c0")
-        .await
-        .unwrap();
-    teach
-        .record_demonstration(header("c1", "d0", "s0"), samples(0, 0, 40))
-        .await
-        .unwrap();
-}
-
 #[test]
 fn doctor_finds_every_file_outside_cargo() {
     let report = run_ok(outside_cargo(Command::new(bin()).arg("doctor")));
@@ -101,7 +88,7 @@ async fn a_robot_executes_a_taught_task_through_the_served_binary_over_tls() {
         Endpoint::new(format!("https://127.0.0.1:{port}"), token).with_tls(tls.clone())
     };
 
-    teach_peg(&at(&teacher)).await;
+    common::kinematic::teach_peg(&at(&teacher)).await;
     let mut exec = Executor::connect(&at(&robot_token))
         .await
         .unwrap()
@@ -277,7 +264,7 @@ async fn a_session_survives_kill_9_of_the_server_and_is_closed_with_what_it_exec
     let port = free_port();
     let mut server = serve(port);
     let at = |port: u16, token: &str| Endpoint::new(format!("http://127.0.0.1:{port}"), token);
-    teach_peg(&at(port, &teacher)).await;
+    common::kinematic::teach_peg(&at(port, &teacher)).await;
 
     let connect = |port: u16| {
         let endpoint = at(port, &robot_token);
@@ -503,7 +490,7 @@ async fn a_paper_head_served_with_head_attn_trains_on_gray_frames_and_picks_each
     );
     server.wait_listening(port);
     let at = |token: &str| Endpoint::new(format!("http://127.0.0.1:{port}"), token);
-    teach_peg(&at(&teacher)).await;
+    common::kinematic::teach_peg(&at(&teacher)).await;
     let mut exec = Executor::connect(&at(&robot_token))
         .await
         .unwrap()

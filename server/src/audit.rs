@@ -11,6 +11,7 @@ use seeswitch_migrations::Schema;
 use seeswitch_store::{BlobStore, RecordedEvent};
 
 use crate::codec::{self, CodecError};
+use crate::recording_blobs::{read_samples, ReadError};
 
 /// One task event, as a person reads it.
 #[derive(Clone, Debug, PartialEq)]
@@ -75,18 +76,16 @@ impl AuditFilter {
 /// Why a line could not be made.
 #[derive(Debug, thiserror::Error)]
 pub enum AuditError {
-    /// The event, or a demonstration's trajectory, does not decode.
+    /// The event does not decode.
     #[error(transparent)]
     Codec(#[from] CodecError),
-    /// The store failed, or lacks a trajectory an event names.
-    #[error("the trajectory {digest} of the event at position {position}: {reason}")]
+    /// A demonstration's trajectory could not be read.
+    #[error("the trajectory of the demonstration at position {position}: {source}")]
     Trajectory {
         /// The event's position.
         position: u64,
-        /// The trajectory blob.
-        digest: seeswitch_digest::Digest,
-        /// What went wrong.
-        reason: String,
+        /// Why.
+        source: ReadError,
     },
 }
 
@@ -135,19 +134,9 @@ fn teaching_metrics(
         | TaskEvent::BranchAdded { recording, .. } => recording,
         _ => return Ok(None),
     };
-    let digest = recording.trajectory;
-    let failed = |reason: String| AuditError::Trajectory {
-        position,
-        digest,
-        reason,
-    };
-    let bytes = blobs
-        .get_blob(&digest)
-        .map_err(|e| failed(e.to_string()))?
-        .ok_or_else(|| failed("missing from the store".into()))?;
-    Ok(Some(TeachingMetrics::of(&codec::decode_trajectory(
-        &bytes,
-    )?)))
+    let samples = read_samples(blobs, &recording.trajectory)
+        .map_err(|source| AuditError::Trajectory { position, source })?;
+    Ok(Some(TeachingMetrics::of(&samples)))
 }
 
 #[cfg(test)]

@@ -7,7 +7,29 @@ use seeswitch_digest::Digest;
 use seeswitch_domain::graph::{Modality, Recording, RecordingId, Sample};
 use seeswitch_store::{BlobStore, StoreError};
 
-use crate::codec;
+use crate::codec::{self, CodecError};
+
+/// Why a stored recording's samples could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    /// The store failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// The log names a trajectory the store lacks.
+    #[error("trajectory blob {0} is missing from the store: run `seeswitch store verify`")]
+    Missing(Digest),
+    /// The trajectory does not decode.
+    #[error(transparent)]
+    Codec(#[from] CodecError),
+}
+
+/// The samples of the stored trajectory `trajectory` (a recording's).
+pub fn read_samples(blobs: &dyn BlobStore, trajectory: &Digest) -> Result<Vec<Sample>, ReadError> {
+    let bytes = blobs
+        .get_blob(trajectory)?
+        .ok_or(ReadError::Missing(*trajectory))?;
+    Ok(codec::decode_trajectory(&bytes)?)
+}
 
 /// A recording whose blobs are stored.
 #[derive(Debug, Clone, PartialEq)]

@@ -177,3 +177,16 @@ pub async fn taught(len: u32) -> (Server, TeachClient) {
         .unwrap();
     (server, teacher)
 }
+
+/// Task "peg", taught with a 40-sample demonstration of scene 0, as `teacher`.
+pub async fn teach_peg(teacher: &Endpoint) {
+    let mut teach = TeachClient::connect(teacher).await.unwrap();
+    teach
+        .create_task("peg", "peg pick", 10, "c0")
+        .await
+        .unwrap();
+    teach
+        .record_demonstration(header("c1", "d0", "s0"), samples(0, 0, 40))
+        .await
+        .unwrap();
+}

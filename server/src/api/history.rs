@@ -205,7 +205,7 @@ impl History for HistoryService {
                             Ok(None) => continue,
                             Ok(Some(line)) => Ok(entry(line)),
                             Err(err) => Err(Status::data_loss(format!(
-                                "the event at position {} does not decode: {err}",
+                                "the history cannot be read on at position {}: {err}",
                                 e.position
                             ))),
                         }

@@ -30,9 +30,18 @@ pub(crate) fn encode(tokens: &[f32]) -> Vec<u8> {
     w
 }
 
-/// The digest a classifier names `tokens` by: that of their blob.
+/// The digest a classifier names `tokens` by: that of their blob, hashed as it would be
+/// written, without building it.
 pub(crate) fn digest(tokens: &[f32]) -> Digest {
-    Digest::of(&encode(tokens))
+    let mut hasher = blake3::Hasher::new();
+    hasher.update(MAGIC);
+    let mut chunk = Vec::with_capacity(4 * 4096);
+    for part in tokens.chunks(4096) {
+        chunk.clear();
+        chunk.extend(part.iter().flat_map(|x| x.to_le_bytes()));
+        hasher.update(&chunk);
+    }
+    Digest(*hasher.finalize().as_bytes())
 }
 
 /// The tokens of the blob `digest` names; refuses bytes that are not a token blob or are not
