@@ -52,7 +52,7 @@ pub struct HistoryArgs {
 }
 
 /// Microseconds since the Unix epoch of an RFC 3339 time.
-fn parse_time(text: &str) -> Result<i64, String> {
+pub(crate) fn parse_time(text: &str) -> Result<i64, String> {
     let t = OffsetDateTime::parse(text, &Rfc3339).map_err(|e| {
         format!("{text:?} is not an RFC 3339 time (e.g. 2026-12-22T08:00:00Z): {e}")
     })?;

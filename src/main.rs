@@ -14,6 +14,7 @@ mod graph_view;
 mod history_cmd;
 mod import_cmd;
 mod principal_cmd;
+mod replay_cmd;
 mod robot_cmd;
 mod serve;
 mod source;
@@ -55,6 +56,10 @@ enum Command {
     /// Who taught what, and when: one line per task event, as a table or JSON lines, from a
     /// server (--server, --follow tails live) or a stopped server's store (--store).
     History(history_cmd::HistoryArgs),
+    /// A recorded session decided again through the policy and the Switcher as of a graph
+    /// version (default: its own): the steps whose decision changes, and a summary; from a
+    /// server (--server) or a stopped server's store (--store).
+    Replay(replay_cmd::ReplayArgs),
     /// Export recorded sessions (MCAP, for Foxglove).
     #[command(subcommand)]
     Export(export_cmd::ExportCommand),
@@ -116,6 +121,7 @@ fn main() -> std::process::ExitCode {
         Command::Robot(c) => robot_cmd::run(c),
         Command::Graph(a) => graph_cmd::run(a),
         Command::History(a) => history_cmd::run(a),
+        Command::Replay(a) => replay_cmd::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

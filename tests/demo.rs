@@ -97,6 +97,43 @@ fn the_demo_teaches_meets_an_anomaly_branches_and_then_picks_the_right_branch() 
     let verify = common::seeswitch(&["store", "verify", "--store", store.to_str().unwrap()]);
     assert!(verify.contains("OK: no faults"), "{verify}");
 
+    // Every session the demo recorded replays offline bit for bit at its own version; the
+    // changed scene's run that took the recovery, replayed as of the graph its anomaly was
+    // met on (before the recovery was taught), meets the anomaly again.
+    let replay = |args: &[&str]| -> Vec<serde_json::Value> {
+        let mut all = vec!["replay", "--json", "--store", store.to_str().unwrap()];
+        all.extend_from_slice(args);
+        common::seeswitch(&all)
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    };
+    for (task, novel) in [("peg-pick", "lB"), ("probe-measure", "door-closed")] {
+        let lines = replay(&["--all-sessions", "--task", task]);
+        let total = lines.last().unwrap();
+        assert_eq!(total["sessions"], 4, "{total}");
+        assert_eq!(total["changed_decisions"], 0, "{total}");
+        assert_eq!(total["identical_steps"], total["steps"], "{total}");
+        let session = |name: String| {
+            lines
+                .iter()
+                .find(|l| l["session"] == name && l["steps"].is_u64())
+                .unwrap_or_else(|| panic!("no replay of {name}: {lines:?}"))
+                .clone()
+        };
+        let met = session(format!("{task}-2-{novel}"));
+        let before = met["recorded_version"].to_string();
+        let name = format!("{task}-4-{novel}");
+        let then = replay(&["--session", &name, "--as-of", &before]);
+        let then = then.last().unwrap();
+        assert_eq!(then["course_changed"], true, "{then}");
+        let course = then["replayed_course"].as_array().unwrap();
+        assert!(
+            course[0].as_str().unwrap().starts_with("anomaly on s0"),
+            "{name} as of v{before}: {then}"
+        );
+    }
+
     // `eval teaching` on it: each lesson's first demonstration and recovery, with their
     // duration, path length and SPARC, per modality.
     let teaching = out.path().join("teaching");

@@ -155,6 +155,21 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     );
     assert!(after.version > before.version);
 
+    // A pause in the stream holds the robot; the record keeps it, and every session replays.
+    let mut paused = vec![req(Msg::Open(open("run-7")))];
+    paused.extend((0..6).map(obs));
+    paused.push(command(UserCommandKind::Pause));
+    paused.extend((6..9).map(obs));
+    paused.push(command(UserCommandKind::Continue));
+    paused.extend((9..45).map(obs));
+    let answers = exchange(&server.robot("arm-1"), paused).await;
+    assert!(answers.iter().all(Result::is_ok), "{answers:?}");
+    every_session_replays(
+        &server,
+        &["run-1", "run-2", "run-3", "run-4", "run-5", "run-7"],
+    )
+    .await;
+
     // One more Refine, and the server stops at once: a stopping server waits for the
     // retraining it started, so its classifier is in the log when `stop` returns (without
     // `Background::drain` in `serve_with`, this count is one short).
@@ -176,6 +191,98 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     );
     server.stop().await;
     assert_eq!(retrainings(&store), before_run + 1);
+}
+
+/// Replays `session` through `History.ReplaySession` (as of `as_of`, else its own version).
+async fn replay(
+    history: &mut HistoryClient,
+    session: &str,
+    as_of_version: Option<u64>,
+) -> (
+    Vec<seeswitch_proto::v1::ReplayedStep>,
+    seeswitch_proto::v1::ReplaySummary,
+) {
+    use seeswitch_proto::v1::{replay_entry::Entry, ReplayRequest};
+    let request = ReplayRequest {
+        session: session.into(),
+        as_of_version,
+        as_of_time_us: None,
+    };
+    let mut entries = history.replay_session(request).await.unwrap();
+    let mut steps = Vec::new();
+    while let Some(e) = entries.message().await.unwrap() {
+        match e.entry.unwrap() {
+            Entry::Step(s) => steps.push(s),
+            Entry::Summary(s) => return (steps, s),
+        }
+    }
+    panic!("the replay of {session} ended without its summary")
+}
+
+/// Every session replays at its own version bit for bit; the changed-scene run that took the
+/// recovery, replayed as of the version before the recovery was taught, meets the anomaly
+/// again where run-2 met it.
+async fn every_session_replays(server: &common::Server, sessions: &[&str]) {
+    let mut history = HistoryClient::connect(&server.auditor()).await.unwrap();
+    let page = history.list_sessions("peg", "").await.unwrap();
+    let listed: Vec<&str> = page.sessions.iter().map(|s| s.session.as_str()).collect();
+    for s in sessions {
+        assert!(listed.contains(s), "{s} not in {listed:?}");
+    }
+    let head = seeswitch_store::EventStore::head(&*server.store);
+    let mut before_recovery = 0;
+    for session in sessions {
+        let (steps, summary) = replay(&mut history, session, None).await;
+        assert!(
+            summary.steps > 0 && summary.steps == steps.len() as u64,
+            "{summary:?}"
+        );
+        assert_eq!(
+            summary.identical_steps, summary.steps,
+            "{session}: {summary:?}"
+        );
+        assert_eq!(
+            (summary.changed_decisions, summary.max_score_diff),
+            (0, 0.0)
+        );
+        assert!(!summary.course_changed, "{summary:?}");
+        if *session == "run-2" {
+            before_recovery = summary.recorded_version;
+        }
+    }
+    let (_, own) = replay(&mut history, "run-4", None).await;
+    assert_eq!(own.recorded_course.len(), 1, "{own:?}");
+    assert!(
+        own.recorded_course[0].starts_with("switch s0b→s1"),
+        "{own:?}"
+    );
+    let (steps, then) = replay(&mut history, "run-4", Some(before_recovery)).await;
+    assert_eq!(then.as_of_version, before_recovery);
+    assert!(
+        then.course_changed && then.changed_decisions > 0,
+        "{then:?}"
+    );
+    let (_, run2) = replay(&mut history, "run-2", None).await;
+    assert_eq!(then.replayed_course, run2.recorded_course, "{then:?}");
+    let changed = steps.iter().filter(|s| s.changed).count() as u64;
+    assert_eq!(changed, then.changed_decisions);
+    // A replay writes nothing: no record, no anomaly, no rollout.
+    assert_eq!(seeswitch_store::EventStore::head(&*server.store), head);
+
+    // A session the log does not hold is named as such.
+    let request = seeswitch_proto::v1::ReplayRequest {
+        session: "no-such-run".into(),
+        ..Default::default()
+    };
+    let Err(seeswitch_client::ClientError::Status(err)) = history.replay_session(request).await
+    else {
+        panic!("a replay of a session the log does not hold is refused");
+    };
+    assert_eq!(err.code(), tonic::Code::NotFound, "{err:?}");
+    assert!(
+        err.message().contains("no session 'no-such-run'"),
+        "{err:?}"
+    );
 }
 
 /// Streams `requests` into one session and collects what comes back (directives or errors).

@@ -68,6 +68,6 @@ async fn the_python_client_reads_tasks_graphs_history_and_sessions_from_the_serv
         out.status.success(),
         "the Python client's tests failed:\n{said}"
     );
-    assert!(said.contains("4 passed"), "{said}");
+    assert!(said.contains("5 passed"), "{said}");
     assert!(server.terminate().success());
 }

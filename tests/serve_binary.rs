@@ -651,7 +651,36 @@ async fn a_paper_head_served_with_head_attn_trains_on_gray_frames_and_picks_each
     assert_eq!(summary["decision_states"], 1, "{summary}");
     assert!(summary["retrainings"].as_u64().unwrap() >= 1, "{summary}");
 
+    // Every session, replayed through the served binary by the auditor, reproduces every
+    // recorded decision bit for bit (the gray input and the authors' gate included); run-3,
+    // replayed as of the demonstration alone, meets the anomaly run-1 met.
+    let replay = |from: &[&str], extra: &[&str]| -> Vec<serde_json::Value> {
+        run_ok(
+            Command::new(bin())
+                .args(["replay", "--json"])
+                .args(from)
+                .args(extra),
+        )
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+    };
+    let every = ["--all-sessions", "--task", "peg"];
+    let replayed = replay(&server_at, &every);
+    let total = replayed.last().unwrap();
+    assert_eq!(total["sessions"], 3, "{total}");
+    assert_eq!(total["changed_decisions"], 0, "{total}");
+    assert_eq!(total["identical_steps"], total["steps"], "{total}");
+    let then = replay(&server_at, &["--session", "run-3", "--as-of", "2"]);
+    let then = then.last().unwrap();
+    assert_eq!(then["course_changed"], true, "{then}");
+    assert!(then["changed_decisions"].as_u64().unwrap() > 0, "{then}");
+    let run1 = replayed.iter().find(|l| l["session"] == "run-1").unwrap();
+    assert_eq!(then["replayed_course"], run1["recorded_course"], "{then}");
+
     assert!(server.terminate().success());
+    let offline = replay(&["--store", store.to_str().unwrap()], &every);
+    assert_eq!(offline.last(), replayed.last());
     assert_eq!(history(&["--store", store.to_str().unwrap()]), told);
     let offline = graph(
         ["--store", store.to_str().unwrap(), "--as-of", "2"],

@@ -83,4 +83,28 @@ impl HistoryClient {
     ) -> Result<tonic::Streaming<AuditEntry>, ClientError> {
         Ok(self.raw.audit(request).await?.into_inner())
     }
+
+    /// Replays session `request.session` through the policy and the Switcher as of a graph
+    /// version: one entry per recorded step as it is decided, then the summary.
+    pub async fn replay_session(
+        &mut self,
+        request: seeswitch_proto::v1::ReplayRequest,
+    ) -> Result<tonic::Streaming<seeswitch_proto::v1::ReplayEntry>, ClientError> {
+        Ok(self.raw.replay_session(request).await?.into_inner())
+    }
+
+    /// One page of the recorded sessions of `task` (empty: every task's) whose ids sort
+    /// after `after`.
+    pub async fn list_sessions(
+        &mut self,
+        task: &str,
+        after: &str,
+    ) -> Result<seeswitch_proto::v1::ListSessionsResponse, ClientError> {
+        let request = seeswitch_proto::v1::ListSessionsRequest {
+            task: task.to_string(),
+            after: after.to_string(),
+            max: 0,
+        };
+        Ok(self.raw.list_sessions(request).await?.into_inner())
+    }
 }

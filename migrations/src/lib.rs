@@ -83,6 +83,7 @@ pub const CURRENT: &[(&str, u32)] = &[
     ("ExecutionFinished", 1),
     ("StepsRecorded", 1),
     ("AnomalyAnswered", 1),
+    ("UserCommanded", 1),
     ("PrincipalAdded", 1),
     ("RoleGranted", 1),
     ("RoleRevoked", 1),

@@ -128,6 +128,11 @@ fn session_json(e: &SessionEvent) -> serde_json::Value {
             next_seq,
         } => json!({"anomaly": anomaly.as_str(), "answer": kind.name(), "teacher": teacher,
                     "next_seq": next_seq}),
+        SessionEvent::UserCommanded {
+            command,
+            by,
+            next_seq,
+        } => json!({"command": command.name(), "by": by, "next_seq": next_seq}),
     }
 }
 

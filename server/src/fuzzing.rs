@@ -37,7 +37,7 @@ pub fn request(bytes: &[u8]) {
     let Some((which, message)) = bytes.split_first() else {
         return;
     };
-    let decoders: [fn(&[u8]); 22] = [
+    let decoders: [fn(&[u8]); 24] = [
         decode_as::<pb::AddPrincipalRequest>,
         decode_as::<pb::AnomalyRequest>,
         decode_as::<pb::AnswerAnomalyRequest>,
@@ -60,6 +60,8 @@ pub fn request(bytes: &[u8]) {
         decode_as::<pb::SubscribeRequest>,
         decode_as::<pb::WatchAnomaliesRequest>,
         decode_as::<pb::AuditRequest>,
+        decode_as::<pb::ReplayRequest>,
+        decode_as::<pb::ListSessionsRequest>,
     ];
     decoders[usize::from(*which) % decoders.len()](message);
 }

@@ -1,6 +1,6 @@
 """A thin typed wrapper over the service's gRPC API: connect with TLS and a bearer token,
-list tasks, read a graph as of a version, read and follow the teaching history, and read a
-session's record step by step."""
+list tasks, read a graph as of a version, read and follow the teaching history, read a
+session's record step by step, list sessions and replay one as of a graph version."""
 
 from __future__ import annotations
 
@@ -22,6 +22,7 @@ SESSION_EVENTS = {
     "SwitchDecided": events_pb2.SwitchDecided,
     "StepsRecorded": events_pb2.StepsRecorded,
     "AnomalyAnswered": events_pb2.AnomalyAnswered,
+    "UserCommanded": events_pb2.UserCommanded,
     "ExecutionFinished": events_pb2.ExecutionFinished,
 }
 
@@ -58,6 +59,17 @@ class SessionEvent:
     actor: str
     time_us: int
     message: object
+
+
+@dataclass(frozen=True)
+class Replay:
+    """A session decided again (`History.ReplaySession`): each recorded step beside its
+    replay (`history_pb2.ReplayedStep`: `recorded`, `replayed`, `changed`, `identical`,
+    `score_diff`), and the summary (`history_pb2.ReplaySummary`: `steps`,
+    `changed_decisions`, `identical_steps`, `max_score_diff`, the two courses)."""
+
+    steps: List[history_pb2.ReplayedStep]
+    summary: history_pb2.ReplaySummary
 
 
 class _Token(grpc.AuthMetadataPlugin):
@@ -191,3 +203,40 @@ class Client:
                 )
             if len(page) == 0:
                 return out
+
+    def sessions(self, task: str = "") -> List[history_pb2.SessionInfo]:
+        """The recorded sessions of `task` (every task's if empty), in id order: who ran
+        each, on which graph version, when, and how it ended."""
+        out: List[history_pb2.SessionInfo] = []
+        after = ""
+        while True:
+            req = history_pb2.ListSessionsRequest(task=task, after=after)
+            page = self.history_stub.ListSessions(req, metadata=self._metadata)
+            out.extend(page.sessions)
+            if not page.more or not page.sessions:
+                return out
+            after = page.sessions[-1].session
+
+    def replay(
+        self,
+        session: str,
+        as_of_version: Optional[int] = None,
+        as_of_time_us: Optional[int] = None,
+        timeout: Optional[float] = None,
+    ) -> Replay:
+        """Re-runs `session`'s frames, poses, commands and answers through the policy and the
+        Switcher as of a graph version or time (default: the version it executed). At its
+        own version every step comes back identical; at another, `changed` marks each step
+        whose decision differs."""
+        req = history_pb2.ReplayRequest(session=session)
+        if as_of_version is not None:
+            req.as_of_version = as_of_version
+        if as_of_time_us is not None:
+            req.as_of_time_us = as_of_time_us
+        steps: List[history_pb2.ReplayedStep] = []
+        for entry in self.history_stub.ReplaySession(req, metadata=self._metadata, timeout=timeout):
+            if entry.HasField("step"):
+                steps.append(entry.step)
+            else:
+                return Replay(steps=steps, summary=entry.summary)
+        raise RuntimeError(f"the replay of {session} ended without its summary")

@@ -75,6 +75,24 @@ def test_a_session_record_reads_step_by_step():
     assert [s.seq for s in steps] == sorted(s.seq for s in steps)
 
 
+def test_a_session_replays_bit_for_bit_at_its_own_version():
+    session = env("SEESWITCH_SESSION")
+    with client("SEESWITCH_TEACHER_TOKEN") as c:
+        listed = {s.session: s for s in c.sessions(task="peg")}
+        assert session in listed, listed
+        assert listed[session].robot.startswith("robot:fr3")
+        own = c.replay(session, timeout=300)
+        # As of the graph before the demonstration was recorded, nothing can be executed.
+        with pytest.raises(grpc.RpcError) as refused:
+            c.replay(session, as_of_version=1, timeout=60)
+    s = own.summary
+    assert s.steps == len(own.steps) >= 40, s
+    assert (s.identical_steps, s.changed_decisions, s.max_score_diff) == (s.steps, 0, 0.0), s
+    assert s.recorded_version == listed[session].graph_version
+    assert all(step.identical and not step.changed for step in own.steps)
+    assert refused.value.code() == grpc.StatusCode.FAILED_PRECONDITION, refused.value
+
+
 def test_a_robot_may_not_read_the_history():
     with client("SEESWITCH_ROBOT_TOKEN") as c:
         with pytest.raises(grpc.RpcError) as refused:

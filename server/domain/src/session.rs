@@ -33,6 +33,33 @@ impl AnswerKind {
     }
 }
 
+/// A command given in the robot's stream, beside its observations (the wire's
+/// `UserCommandKind`, less the answers: an Approve or Branch of a pending anomaly is a
+/// teacher's answer, [`SessionEvent::AnomalyAnswered`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum UserCommand {
+    /// Hold: the Switcher does not judge until `Continue`.
+    Pause,
+    /// Go on after a pause.
+    Continue,
+    /// The user flags an anomaly the Switcher missed; it awaits a teacher.
+    Flag,
+    /// Approve with no anomaly pending: go on (it ends a pause).
+    Approve,
+}
+
+impl UserCommand {
+    /// Lower-case name, for logs and messages.
+    pub fn name(self) -> &'static str {
+        match self {
+            UserCommand::Pause => "pause",
+            UserCommand::Continue => "continue",
+            UserCommand::Flag => "flag",
+            UserCommand::Approve => "approve",
+        }
+    }
+}
+
 /// How a session ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SessionOutcome {
@@ -189,6 +216,15 @@ pub enum SessionEvent {
         /// The session's next observation when it arrived.
         next_seq: u64,
     },
+    /// A user command in the robot's stream reached the session.
+    UserCommanded {
+        /// The command.
+        command: UserCommand,
+        /// The principal of the stream that gave it.
+        by: String,
+        /// The session's next observation when it arrived.
+        next_seq: u64,
+    },
     /// The session ended.
     ExecutionFinished {
         /// How.
@@ -217,6 +253,7 @@ impl SessionEvent {
             SessionEvent::SwitchDecided { .. } => "SwitchDecided",
             SessionEvent::StepsRecorded { .. } => "StepsRecorded",
             SessionEvent::AnomalyAnswered { .. } => "AnomalyAnswered",
+            SessionEvent::UserCommanded { .. } => "UserCommanded",
             SessionEvent::ExecutionFinished { .. } => "ExecutionFinished",
         }
     }

@@ -39,7 +39,7 @@ pub fn allowed(path: &str) -> Option<&'static [Role]> {
         ("Teaching", "RecordRollout" | "RaiseAnomaly") => &[Robot, Teacher],
         ("Execution", "Execute") => &[Robot],
         ("History", "ReadAll" | "ReadStream" | "Subscribe") => &[Auditor, Admin],
-        ("History", "Audit") => &[Auditor, Admin, Teacher],
+        ("History", "Audit" | "ReplaySession" | "ListSessions") => &[Auditor, Admin, Teacher],
         ("Principals", _) | ("Admin", "Backup") => &[Admin],
         _ => return None,
     })
@@ -559,6 +559,8 @@ mod tests {
             "/seeswitch.v1.History/ReadStream",
             "/seeswitch.v1.History/Subscribe",
             "/seeswitch.v1.History/Audit",
+            "/seeswitch.v1.History/ReplaySession",
+            "/seeswitch.v1.History/ListSessions",
             "/seeswitch.v1.Principals/AddPrincipal",
             "/seeswitch.v1.Admin/Backup",
         ] {

@@ -23,7 +23,7 @@ use crate::metrics::Metrics;
 use crate::principals::Principal;
 use seeswitch_domain::graph::{AnomalyId, DsId, TaskId};
 use seeswitch_domain::policy::{PolicyConfig, Verdict};
-use seeswitch_domain::session::SessionOutcome;
+use seeswitch_domain::session::{SessionOutcome, UserCommand};
 
 /// Directives buffered per session before the server waits for the robot to read them.
 const DIRECTIVE_BUFFER: usize = 16;
@@ -40,7 +40,7 @@ impl ExecutionService {
     }
 }
 
-fn exec_status(e: ExecError) -> Status {
+pub(super) fn exec_status(e: ExecError) -> Status {
     match e {
         ExecError::Policy(p) => Status::failed_precondition(p.to_string()),
         ExecError::Projection(p) => super::projection_status(p),
@@ -53,7 +53,8 @@ fn exec_status(e: ExecError) -> Status {
         ExecError::Store(s) => super::store_status(s),
         ExecError::SessionExists(_) => Status::already_exists(e.to_string()),
         ExecError::SessionFinished { .. } => Status::failed_precondition(e.to_string()),
-        ExecError::NoSuchSession(_) => Status::not_found(e.to_string()),
+        ExecError::NoSuchSession(_) | ExecError::NotRecorded(_) => Status::not_found(e.to_string()),
+        ExecError::MissingFrame { .. } => Status::data_loss(e.to_string()),
         ExecError::SessionBusy(_) => Status::aborted(e.to_string()),
         ExecError::SessionMismatch { .. } => Status::permission_denied(e.to_string()),
         ExecError::Retrain(_) | ExecError::Switcher(_) | ExecError::Codec(_) => {
@@ -378,7 +379,7 @@ impl Run {
         if let Err(status) = authorize_in_stream(&self.principal, kind) {
             return Flow::End(SessionOutcome::Failed, Some(status));
         }
-        let (engine, by) = (self.engine.clone(), self.principal.name.clone());
+        let by = self.principal.name.clone();
         let pending = self.session().pending_anomaly().cloned();
         match (kind, pending) {
             // A teacher's answer given in the stream itself: the same as through Teaching.
@@ -400,20 +401,24 @@ impl Run {
                     Err(status) => return Flow::End(SessionOutcome::Failed, Some(status)),
                 }
             }
-            (UserCommandKind::Approve, None) => engine.approve(self.session(), &by),
             (UserCommandKind::Branch, None) => return Flow::End(SessionOutcome::Branched, None),
-            (UserCommandKind::Pause, _) => engine.set_paused(self.session(), true),
-            (UserCommandKind::Continue, _) => engine.set_paused(self.session(), false),
-            (UserCommandKind::Anomaly, _) => {
-                let r = self
-                    .with_session(|e, s| e.flag(s).map_err(exec_status))
-                    .await;
-                if let Err(status) = r {
-                    return Flow::End(SessionOutcome::Failed, Some(status));
-                }
-                self.register_waiting();
-            }
             (UserCommandKind::Unspecified, _) => unreachable!("refused above"),
+            (kind, _) => {
+                let command = match kind {
+                    UserCommandKind::Pause => UserCommand::Pause,
+                    UserCommandKind::Continue => UserCommand::Continue,
+                    UserCommandKind::Anomaly => UserCommand::Flag,
+                    _ => UserCommand::Approve,
+                };
+                let r = self
+                    .with_session(move |e, s| e.command(s, command, &by).map_err(exec_status))
+                    .await;
+                match r {
+                    Ok(Some(_flagged)) => self.register_waiting(),
+                    Ok(None) => {}
+                    Err(status) => return Flow::End(SessionOutcome::Failed, Some(status)),
+                }
+            }
         }
         Flow::Go
     }

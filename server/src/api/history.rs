@@ -3,8 +3,9 @@
 use std::sync::Arc;
 
 use seeswitch_proto::v1::{
-    history_server::History, AuditEntry, AuditRequest, ReadAllRequest, ReadAllResponse,
-    ReadStreamRequest, StoredEvent, SubscribeRequest,
+    history_server::History, AuditEntry, AuditRequest, ListSessionsRequest, ListSessionsResponse,
+    ReadAllRequest, ReadAllResponse, ReadStreamRequest, ReplayRequest, StoredEvent,
+    SubscribeRequest,
 };
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status};
@@ -35,6 +36,8 @@ pub struct HistoryService {
     /// Where demonstrations' trajectories are, for their teaching metrics.
     blobs: Arc<dyn seeswitch_store::BlobStore>,
     closing: tokio::sync::watch::Receiver<bool>,
+    /// Execution's engine, which replays sessions; `None` without execution.
+    engine: Option<Arc<crate::execution::Engine>>,
 }
 
 impl HistoryService {
@@ -49,7 +52,15 @@ impl HistoryService {
             store,
             blobs,
             closing,
+            engine: None,
         }
+    }
+
+    /// The same service, replaying sessions with `engine` (none: `ReplaySession` answers
+    /// UNAVAILABLE).
+    pub fn with_engine(mut self, engine: Option<Arc<crate::execution::Engine>>) -> Self {
+        self.engine = engine;
+        self
     }
 
     /// Runs a blocking store read off the async executor.
@@ -219,6 +230,31 @@ impl History for HistoryService {
             }
         });
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    async fn list_sessions(
+        &self,
+        req: Request<ListSessionsRequest>,
+    ) -> Result<Response<ListSessionsResponse>, Status> {
+        let r = req.into_inner();
+        let store = self.store.clone();
+        let page = super::blocking(move || super::replay::list_sessions(&*store, r)).await?;
+        Ok(Response::new(page))
+    }
+
+    type ReplaySessionStream = super::replay::ReplayStream;
+
+    async fn replay_session(
+        &self,
+        req: Request<ReplayRequest>,
+    ) -> Result<Response<Self::ReplaySessionStream>, Status> {
+        let stream = super::replay::replay_session(
+            self.engine.clone(),
+            req.into_inner(),
+            self.closing.clone(),
+        )
+        .await?;
+        Ok(Response::new(stream))
     }
 }
 

@@ -9,6 +9,7 @@ mod convert;
 mod execution;
 mod history;
 mod principals;
+mod replay;
 mod status;
 mod tasks;
 mod teaching;
@@ -253,7 +254,8 @@ pub async fn serve_with(
         state.store.clone(),
         state.blobs.clone(),
         closing.subscribe(),
-    );
+    )
+    .with_engine(engine.clone());
     let auth = AuthLayer::new(
         state.principals.clone(),
         state.metrics.clone(),

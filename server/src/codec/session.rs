@@ -9,17 +9,18 @@ use super::{id, CodecError, Envelope};
 use crate::execution::AnswerKind;
 use seeswitch_digest::Digest;
 use seeswitch_domain::graph::{AnomalyId, DsId, PartId, RecordingId, TaskId};
-use seeswitch_domain::session::{SessionEvent, SessionOutcome, Step, StepVerdict};
+use seeswitch_domain::session::{SessionEvent, SessionOutcome, Step, StepVerdict, UserCommand};
 use seeswitch_store::NewEvent;
 
 /// Every session event type this build can decode.
-pub const SESSION_EVENT_TYPES: [&str; 6] = [
+pub const SESSION_EVENT_TYPES: [&str; 7] = [
     "ExecutionStarted",
     "ExecutionResumed",
     "SwitchDecided",
     "ExecutionFinished",
     "StepsRecorded",
     "AnomalyAnswered",
+    "UserCommanded",
 ];
 
 fn verdict_to_pb(v: StepVerdict) -> pb::DecisionKind {
@@ -56,7 +57,27 @@ fn answer_from_pb(v: i32) -> Option<AnswerKind> {
     })
 }
 
-fn step_to_pb(s: Step) -> pb::SessionStep {
+fn command_to_pb(c: UserCommand) -> pb::UserCommandKind {
+    match c {
+        UserCommand::Pause => pb::UserCommandKind::Pause,
+        UserCommand::Continue => pb::UserCommandKind::Continue,
+        UserCommand::Flag => pb::UserCommandKind::Anomaly,
+        UserCommand::Approve => pb::UserCommandKind::Approve,
+    }
+}
+
+fn command_from_pb(v: i32) -> Option<UserCommand> {
+    Some(match pb::UserCommandKind::try_from(v).ok()? {
+        pb::UserCommandKind::Pause => UserCommand::Pause,
+        pb::UserCommandKind::Continue => UserCommand::Continue,
+        pb::UserCommandKind::Anomaly => UserCommand::Flag,
+        pb::UserCommandKind::Approve => UserCommand::Approve,
+        pb::UserCommandKind::Branch | pb::UserCommandKind::Unspecified => return None,
+    })
+}
+
+/// A recorded step on the wire (a replay's report carries them).
+pub fn step_to_pb(s: Step) -> pb::SessionStep {
     pb::SessionStep {
         seq: s.seq,
         frame: s.frame.as_bytes().to_vec(),
@@ -115,7 +136,8 @@ fn step_from_pb(ty: &'static str, m: pb::SessionStep) -> Result<Step, CodecError
     })
 }
 
-fn outcome_to_pb(o: SessionOutcome) -> pb::ExecutionOutcome {
+/// A session's outcome on the wire.
+pub fn outcome_to_pb(o: SessionOutcome) -> pb::ExecutionOutcome {
     match o {
         SessionOutcome::Done => pb::ExecutionOutcome::Done,
         SessionOutcome::Branched => pb::ExecutionOutcome::Branched,
@@ -192,6 +214,16 @@ pub fn encode_session(event: &SessionEvent) -> (&'static str, Vec<u8>) {
             anomaly: anomaly.to_string(),
             kind: answer_to_pb(kind) as i32,
             teacher,
+            next_seq,
+        }
+        .encode_to_vec(),
+        SessionEvent::UserCommanded {
+            command,
+            by,
+            next_seq,
+        } => pb::UserCommanded {
+            kind: command_to_pb(command) as i32,
+            by,
             next_seq,
         }
         .encode_to_vec(),
@@ -285,6 +317,17 @@ pub fn decode_session(event_type: &str, payload: &[u8]) -> Result<SessionEvent, 
                 next_seq: m.next_seq,
             }
         }
+        "UserCommanded" => {
+            let m = pb::UserCommanded::decode(payload).map_err(undecodable)?;
+            SessionEvent::UserCommanded {
+                command: command_from_pb(m.kind).ok_or(CodecError::Missing {
+                    event_type: ty,
+                    field: "kind (pause, continue, anomaly or approve)",
+                })?,
+                by: m.by,
+                next_seq: m.next_seq,
+            }
+        }
         // `ty` is one of SESSION_EVENT_TYPES, so this is ExecutionFinished.
         _ => {
             let m = pb::ExecutionFinished::decode(payload).map_err(undecodable)?;
@@ -322,6 +365,34 @@ pub fn session_to_new_event(
 ) -> Result<NewEvent, CodecError> {
     let (event_type, payload) = encode_session(event);
     super::enveloped(schema, event_type, payload, meta)
+}
+
+/// A replayed step on the wire.
+pub fn replayed_step_to_pb(s: &crate::execution::ReplayedStep) -> pb::ReplayedStep {
+    pb::ReplayedStep {
+        recorded: Some(step_to_pb(s.recorded.clone())),
+        replayed: s.replayed.clone().map(step_to_pb),
+        changed: s.changed(),
+        identical: s.identical(),
+        score_diff: s.score_diff(),
+    }
+}
+
+/// A replay's summary on the wire.
+pub fn replay_summary_to_pb(s: crate::execution::ReplaySummary) -> pb::ReplaySummary {
+    pb::ReplaySummary {
+        course_changed: s.course_changed(),
+        session: s.session,
+        task: s.task.to_string(),
+        recorded_version: s.recorded_version,
+        as_of_version: s.as_of_version,
+        steps: s.steps,
+        changed_decisions: s.changed_decisions,
+        identical_steps: s.identical_steps,
+        max_score_diff: s.max_score_diff,
+        recorded_course: s.recorded_course,
+        replayed_course: s.replayed_course,
+    }
 }
 
 /// Whether a stored event of any kind (task or session) decodes: what `store verify` checks.
@@ -437,6 +508,11 @@ mod tests {
                 kind: AnswerKind::Approve,
                 teacher: "teacher:alice".into(),
                 next_seq: 7,
+            },
+            SessionEvent::UserCommanded {
+                command: UserCommand::Flag,
+                by: "robot:arm-1".into(),
+                next_seq: 9,
             },
         ]
     }

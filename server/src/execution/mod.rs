@@ -16,11 +16,15 @@ mod answers;
 mod monitors;
 mod persistence;
 mod progress;
+mod replay;
 mod resume;
+mod sessions;
 
 pub use answers::{AnswerError, AnswerKind, Answers, TeacherAnswer, WaitingAnomaly};
 pub use persistence::PERSISTENCE;
+pub use replay::{ReplaySummary, ReplayedStep};
 pub use resume::RESUME_GRACE;
+pub use sessions::{list_sessions, SessionInfo};
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};
@@ -40,7 +44,9 @@ use seeswitch_domain::graph::{
     Sample, TaskGraph, TaskId,
 };
 use seeswitch_domain::policy::{Policy, PolicyConfig, PolicyError, Tracking, Verdict};
-use seeswitch_domain::session::{session_stream, SessionEvent, SessionOutcome, SessionRecord};
+use seeswitch_domain::session::{
+    session_stream, SessionEvent, SessionOutcome, SessionRecord, UserCommand,
+};
 use seeswitch_store::{BlobStore, Direction, EventStore, ExpectedVersion, StoreError};
 use seeswitch_switcher::frame::{check_frame, FrameError};
 use seeswitch_switcher::{Embedding, Input, Monitor, Recipe, Switcher, SwitcherError};
@@ -132,6 +138,17 @@ pub enum ExecError {
     /// Resuming a session that never started.
     #[error("no session '{0}' to resume: open it without resume")]
     NoSuchSession(String),
+    /// Replaying a session the log has no record of.
+    #[error("no session '{0}' in the log: name a recorded session (its record is the stream $session-<id>)")]
+    NotRecorded(String),
+    /// A recorded step whose frame is not in the blob store.
+    #[error("observation {seq} of the record names frame {frame}, which the blob store does not hold: restore the store's blobs from a backup")]
+    MissingFrame {
+        /// The observation.
+        seq: u64,
+        /// Its frame's digest.
+        frame: Digest,
+    },
     /// Resuming a session that is still attached to a live stream.
     #[error(
         "session '{0}' is still attached to another stream: retry once that stream has dropped"
@@ -241,9 +258,46 @@ pub struct Session {
     switches: u32,
     /// Times resumed (event ids `<session>/resumed-<n>`).
     resumes: u32,
+    /// A replay of a recorded session ([`Engine::replay`]): it decides as a live session does
+    /// and writes nothing — no record, no anomaly, no rollout.
+    replaying: bool,
 }
 
 impl Session {
+    /// A session of `robot` on `task` that has taken no observation yet.
+    fn new(
+        task: &TaskId,
+        id: &str,
+        robot: &str,
+        policy: Policy,
+        frame_size: Option<(u32, u32)>,
+    ) -> Self {
+        Session {
+            task: task.clone(),
+            id: id.to_string(),
+            robot: robot.to_string(),
+            policy,
+            next_seq: 0,
+            rollout: Vec::new(),
+            frames: BTreeMap::new(),
+            pending: None,
+            waiting: None,
+            approved: Vec::new(),
+            dismissed: 0,
+            quiet: Vec::new(),
+            paused: false,
+            anomalies: 0,
+            unfamiliar: persistence::Persistence::default(),
+            frame_size,
+            logged: 0,
+            unlogged: Vec::new(),
+            chunk_since: None,
+            switches: 0,
+            resumes: 0,
+            replaying: false,
+        }
+    }
+
     /// The session id.
     pub fn id(&self) -> &str {
         &self.id
@@ -380,6 +434,10 @@ impl Engine {
         event: SessionEvent,
         blobs: Vec<Digest>,
     ) -> Result<(), ExecError> {
+        if s.replaying {
+            s.logged += 1;
+            return Ok(());
+        }
         let at = RecordAt {
             session: &s.id,
             actor: &s.robot,
@@ -434,44 +492,10 @@ impl Engine {
         config: PolicyConfig,
     ) -> Result<Session, ExecError> {
         let as_of = version.map_or(AsOf::Latest, AsOf::Version);
-        let graph = self.tasks.projection().graph(task.as_str(), as_of)?;
-        let mut trajectories = HashMap::new();
-        for p in graph.parts().values() {
-            if !trajectories.contains_key(&p.recording) {
-                let r = &graph.recordings()[&p.recording];
-                trajectories.insert(
-                    p.recording.clone(),
-                    Arc::new(self.trainer.trajectory(&r.trajectory)?),
-                );
-            }
-        }
         let epsilon = config.epsilon;
-        let frame_size = self.frame_size(&graph, &trajectories)?;
-        let policy = Policy::new(graph, trajectories, config)?;
+        let (policy, frame_size) = self.policy_for(task, as_of, config)?;
         self.attach_new(session)?;
-        let mut s = Session {
-            task: task.clone(),
-            id: session.to_string(),
-            robot: robot.to_string(),
-            policy,
-            next_seq: 0,
-            rollout: Vec::new(),
-            frames: BTreeMap::new(),
-            pending: None,
-            waiting: None,
-            approved: Vec::new(),
-            dismissed: 0,
-            quiet: Vec::new(),
-            paused: false,
-            anomalies: 0,
-            unfamiliar: persistence::Persistence::default(),
-            frame_size,
-            logged: 0,
-            unlogged: Vec::new(),
-            chunk_since: None,
-            switches: 0,
-            resumes: 0,
-        };
+        let mut s = Session::new(task, session, robot, policy, frame_size);
         let started = SessionEvent::ExecutionStarted {
             task: task.clone(),
             robot: robot.to_string(),
@@ -489,6 +513,29 @@ impl Engine {
         }
         tracing::info!(task = %task, session, robot, version = s.graph_version(), "session opened");
         Ok(s)
+    }
+
+    /// Algorithm 1 over the graph of `task` as of `as_of`, with every part's trajectory, and
+    /// the size of the frames the task was taught with.
+    fn policy_for(
+        &self,
+        task: &TaskId,
+        as_of: AsOf,
+        config: PolicyConfig,
+    ) -> Result<(Policy, Option<(u32, u32)>), ExecError> {
+        let graph = self.tasks.projection().graph(task.as_str(), as_of)?;
+        let mut trajectories = HashMap::new();
+        for p in graph.parts().values() {
+            if !trajectories.contains_key(&p.recording) {
+                let r = &graph.recordings()[&p.recording];
+                trajectories.insert(
+                    p.recording.clone(),
+                    Arc::new(self.trainer.trajectory(&r.trajectory)?),
+                );
+            }
+        }
+        let frame_size = self.frame_size(&graph, &trajectories)?;
+        Ok((Policy::new(graph, trajectories, config)?, frame_size))
     }
 
     /// The Switcher of DS `d` for its classifier `record`, loaded from its blob once.
@@ -622,7 +669,9 @@ impl Engine {
         self.log_switch(s, &tracking, &judgement, t, o.seq)?;
         if tracking.t > t || tracking.done {
             let frame = Digest::of(&o.frame);
-            self.remember_sample(frame, &embedding, input);
+            if !s.replaying {
+                self.remember_sample(frame, &embedding, input);
+            }
             take_sample(s, frame, o);
         }
         Ok(StepOutcome {
@@ -686,16 +735,15 @@ impl Engine {
             return Ok(None);
         }
         // The Switcher decodes under the boundary's limits.
-        let embedded = self
-            .trainer
-            .embedder()
-            .embed(&[&o.frame], input)
-            .map_err(|e| match e {
-                SwitcherError::Undecodable(why) => {
-                    frame_error(FrameError::Pixels(info.format, why))
-                }
-                e => e.into(),
-            })?;
+        let embedded = if s.replaying {
+            self.replayed_embedding(o, input).map(|e| vec![e])
+        } else {
+            self.trainer.embedder().embed(&[&o.frame], input)
+        };
+        let embedded = embedded.map_err(|e| match e {
+            SwitcherError::Undecodable(why) => frame_error(FrameError::Pixels(info.format, why)),
+            e => e.into(),
+        })?;
         Ok(embedded.into_iter().next())
     }
 
@@ -852,7 +900,9 @@ impl Engine {
             anomaly,
             rollout: None,
         };
-        self.tasks.execute(&s.task, cmd, &meta)?;
+        if !s.replaying {
+            self.tasks.execute(&s.task, cmd, &meta)?;
+        }
         s.pending = None;
         s.waiting = None;
         s.quiet.push(s.policy.active().clone());
@@ -879,14 +929,40 @@ impl Engine {
         Ok(false)
     }
 
-    /// Pause or resume (the robot holds while paused).
-    pub fn set_paused(&self, s: &mut Session, paused: bool) {
-        s.paused = paused;
+    /// A user command given in the robot's stream by its principal `by`: recorded after the
+    /// steps before it (so a replay applies it where it was given), then applied. The id of
+    /// the anomaly a flag raised.
+    pub fn command(
+        &self,
+        s: &mut Session,
+        command: UserCommand,
+        by: &str,
+    ) -> Result<Option<AnomalyId>, ExecError> {
+        self.flush(s)?;
+        let event = SessionEvent::UserCommanded {
+            command,
+            by: by.to_string(),
+            next_seq: s.next_seq,
+        };
+        self.log(s, format!("{}/command-{}", s.id, s.logged), event)?;
+        self.apply_command(s, command, by)
     }
 
-    /// The user flagged an anomaly the Switcher missed.
-    pub fn flag(&self, s: &mut Session) -> Result<AnomalyId, ExecError> {
-        self.raise(s, f32::NAN, f32::NAN)
+    /// What a user command does: pause or go on (the robot holds while paused), approve with
+    /// nothing pending (go on), or flag an anomaly the Switcher missed (it awaits a teacher).
+    fn apply_command(
+        &self,
+        s: &mut Session,
+        command: UserCommand,
+        by: &str,
+    ) -> Result<Option<AnomalyId>, ExecError> {
+        match command {
+            UserCommand::Pause => s.paused = true,
+            UserCommand::Continue => s.paused = false,
+            UserCommand::Approve => self.approve(s, by),
+            UserCommand::Flag => return self.raise(s, f32::NAN, f32::NAN).map(Some),
+        }
+        Ok(None)
     }
 
     /// Raises an anomaly at the session's current part and time; it awaits a teacher.
@@ -902,7 +978,9 @@ impl Engine {
             rollout: None,
         };
         let meta = cmd_meta(format!("{}-raise-{}", s.id, s.anomalies), &s.robot, &s.id);
-        self.tasks.execute(&s.task, cmd, &meta)?;
+        if !s.replaying {
+            self.tasks.execute(&s.task, cmd, &meta)?;
+        }
         s.pending = Some(id.clone());
         s.waiting = Some(WaitingAnomaly {
             task: s.task.clone(),
@@ -1077,7 +1155,10 @@ fn may_raise(s: &Session, o: &Observed) -> bool {
 
 /// The view at `t` was reached: it is the rollout's sample at task time `t`.
 fn take_sample(s: &mut Session, frame: Digest, o: Observed) {
-    s.frames.entry(frame).or_insert(o.frame);
+    if !s.replaying {
+        // A replay stores no rollout: it keeps no frames for one.
+        s.frames.entry(frame).or_insert(o.frame);
+    }
     s.rollout.push(Sample {
         t: s.rollout.len() as u32,
         pose: o.pose,

@@ -16,11 +16,42 @@ use std::time::{Duration, Instant};
 
 use super::{Engine, ExecError, RecordAt, Rollout, Session, StepOutcome, TeacherAnswer};
 use crate::projection::AsOf;
+use seeswitch_digest::Digest;
 use seeswitch_domain::graph::{PartId, Pose, Sample};
 use seeswitch_domain::session::{
     session_stream, SessionEvent, SessionOutcome, SessionRecord, Step, StepVerdict,
     SESSION_STREAM_PREFIX,
 };
+
+/// The record of one step: the observation (seq, frame digest, pose, gripper), the task time
+/// and part before it, and what was decided on it.
+pub(super) fn step_of(
+    (t, part): (u32, PartId),
+    (seq, frame, pose, gripper): (u64, Digest, Pose, f64),
+    out: &StepOutcome,
+) -> Step {
+    let d = &out.tracking;
+    Step {
+        seq,
+        frame,
+        pose,
+        gripper,
+        t,
+        part,
+        next_t: d.t,
+        next_part: d.active.clone(),
+        verdict: StepVerdict::of(&out.judgement.verdict),
+        sampled: d.t > t || d.done,
+        ds: out.judgement.ds.clone(),
+        labels: out.judgement.labels.clone(),
+        scores: out.judgement.scores.clone(),
+        anomaly_score: out.judgement.anomaly_score,
+        threshold: out.judgement.threshold,
+        anomaly: out.judgement.anomaly.clone(),
+        latency_us: out.latency_us,
+        done: d.done,
+    }
+}
 
 /// Most steps held before they are appended.
 pub const STEP_CHUNK: usize = 16;
@@ -39,31 +70,11 @@ impl Engine {
     pub(super) fn record_step(
         &self,
         s: &mut Session,
-        (t, part): (u32, PartId),
+        before: (u32, PartId),
         (seq, frame, pose, gripper): (u64, Vec<u8>, Pose, f64),
         out: &StepOutcome,
     ) -> Result<(), ExecError> {
-        let d = &out.tracking;
-        let step = Step {
-            seq,
-            frame: seeswitch_digest::Digest::of(&frame),
-            pose,
-            gripper,
-            t,
-            part,
-            next_t: d.t,
-            next_part: d.active.clone(),
-            verdict: StepVerdict::of(&out.judgement.verdict),
-            sampled: d.t > t || d.done,
-            ds: out.judgement.ds.clone(),
-            labels: out.judgement.labels.clone(),
-            scores: out.judgement.scores.clone(),
-            anomaly_score: out.judgement.anomaly_score,
-            threshold: out.judgement.threshold,
-            anomaly: out.judgement.anomaly.clone(),
-            latency_us: out.latency_us,
-            done: d.done,
-        };
+        let step = step_of(before, (seq, Digest::of(&frame), pose, gripper), out);
         s.unlogged.push((step, frame));
         s.chunk_since.get_or_insert_with(Instant::now);
         if s.unlogged.len() >= STEP_CHUNK || s.flush_due().is_some_and(|due| due <= Instant::now())

@@ -43,7 +43,7 @@ const TASK: &str = "peg-pick";
 /// The monitor's half-width, as the server's (`execution::MONITOR_K`).
 const K: u64 = seeswitch_server::execution::MONITOR_K;
 
-fn percentile(v: &[u64], p: f64) -> u64 {
+pub(super) fn percentile(v: &[u64], p: f64) -> u64 {
     if v.is_empty() {
         return 0;
     }
@@ -53,16 +53,16 @@ fn percentile(v: &[u64], p: f64) -> u64 {
 }
 
 /// What one robot measured.
-struct RobotRun {
+pub(super) struct RobotRun {
     steps: usize,
     wall_s: f64,
     round_trip_us: Vec<u64>,
-    decision_us: Vec<u64>,
-    frames: Vec<Vec<u8>>,
+    pub(super) decision_us: Vec<u64>,
+    pub(super) frames: Vec<Vec<u8>>,
 }
 
 /// One robot in its own thread: its own simulator and runtime, like a separate machine.
-fn robot(
+pub(super) fn robot(
     endpoint: Endpoint,
     session: String,
     seed: u64,
@@ -153,17 +153,17 @@ pub fn run(a: ExecBenchArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
 }
 
 /// The bench's principals' bearer tokens.
-struct Tokens {
+pub(super) struct Tokens {
     /// The teacher's.
-    teacher: String,
+    pub(super) teacher: String,
     /// One per simulated arm.
-    robots: Vec<String>,
+    pub(super) robots: Vec<String>,
 }
 
 impl Tokens {
     /// Principals: one teacher, and one robot per simulated arm (`most`, the most any run
     /// uses).
-    fn ensure(state: &AppState, most: usize) -> anyhow::Result<Self> {
+    pub(super) fn ensure(state: &AppState, most: usize) -> anyhow::Result<Self> {
         let token = |name: &str, role: Role| {
             state
                 .principals
@@ -180,11 +180,11 @@ impl Tokens {
 
 /// Teaches the task once, a scripted peg pick in the simulator, with a supervisor that
 /// approves every anomaly; the demonstration's frames and the supervisor.
-fn teach(
+pub(super) fn teach(
     rt: &tokio::runtime::Runtime,
     teacher_at: &Endpoint,
 ) -> anyhow::Result<(Vec<Vec<u8>>, Supervisor)> {
-    eprintln!("bench exec: teaching {TASK}…");
+    eprintln!("bench: teaching {TASK}…");
     let board = BoardState {
         door_open: false,
         peg: Some(Slot::A),
@@ -314,12 +314,12 @@ fn summarise(n: usize, runs: &[RobotRun]) -> (serde_json::Value, f64) {
 /// The bare Switcher on `frames` (those robot 0 of the first run streamed): embed + monitor
 /// built on the demonstration, as the server does per observation, without gRPC, tokio or
 /// the store; the time of each, in µs.
-fn bare_switcher(
+pub(super) fn bare_switcher(
     embedder: &seeswitch_switcher::Embedder,
     demo_frames: &[Vec<u8>],
     frames: &[Vec<u8>],
 ) -> anyhow::Result<Vec<u64>> {
-    eprintln!("bench exec: bare Switcher on {} frames…", frames.len());
+    eprintln!("bench: the bare Switcher on {} frames…", frames.len());
     let refs: Vec<&[u8]> = demo_frames.iter().map(Vec::as_slice).collect();
     let input = SwitcherConfig::default().input;
     let embedded = embedder.embed(&refs, input)?;

@@ -3,6 +3,7 @@
 
 pub mod exec;
 pub mod graph;
+pub mod replay;
 pub mod sim;
 pub mod store;
 pub mod switcher;
@@ -21,6 +22,9 @@ pub enum BenchCommand {
     /// N simulated robots executing at once over gRPC: decision latency against the bare
     /// Switcher, the most robots sustained at a rate.
     Exec(exec::ExecBenchArgs),
+    /// A recorded session decided again: replayed steps/s, embedding cache cold and warm,
+    /// against the bare decide on the same frames.
+    Replay(replay::ReplayBenchArgs),
     /// The MuJoCo task board: ms per eye-in-hand frame, physics steps/s, a demo episode's wall time.
     Sim(sim::SimBenchArgs),
 }
@@ -33,5 +37,6 @@ pub fn run(cmd: BenchCommand, host: &crate::Host<'_>) -> anyhow::Result<()> {
         BenchCommand::Graph(a) => graph::run(a),
         BenchCommand::Sim(a) => sim::run(a),
         BenchCommand::Exec(a) => exec::run(a, host),
+        BenchCommand::Replay(a) => replay::run(a, host),
     }
 }
