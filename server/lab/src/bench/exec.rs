@@ -11,10 +11,11 @@ use anyhow::Context;
 use seeswitch_client::{Answer, Endpoint, Executor, Supervisor, TeachClient};
 use seeswitch_proto::v1::{ExecuteOpen, RecordingHeader, TeachingModality};
 use seeswitch_server::api::{serve, AppState};
+use seeswitch_server::execution::Engine;
 use seeswitch_server::principals::Role;
 use seeswitch_sim::{BoardState, Demonstrator, NoiseConfig, SceneConfig, Sim, Slot};
 use seeswitch_store::{SledStore, StoreOptions};
-use seeswitch_switcher::{Monitor, SwitcherConfig};
+use seeswitch_switcher::{Embedder, Monitor, SwitcherConfig};
 use serde_json::json;
 
 use seeswitch_sim::robot::{samples, SimRobot};
@@ -104,47 +105,99 @@ pub(super) fn robot(
     })
 }
 
+/// A bench's server: a sled store in a temporary directory with the Switcher, its
+/// principals (one teacher, `robots` robots), served on loopback.
+pub(super) struct BenchServer {
+    pub(super) embedder: Arc<Embedder>,
+    /// The engine the server executes with (and a replay can run on).
+    pub(super) engine: Arc<Engine>,
+    pub(super) tokens: Tokens,
+    /// `http://127.0.0.1:PORT`.
+    pub(super) addr: String,
+    pub(super) rt: tokio::runtime::Runtime,
+    stop: tokio::sync::oneshot::Sender<()>,
+    server: tokio::task::JoinHandle<Result<(), seeswitch_server::api::ServeError>>,
+    _dir: tempfile::TempDir,
+}
+
+impl BenchServer {
+    /// Starts it, the embedder with `threads` intra-op threads; `bench` names the benchmark
+    /// in errors.
+    pub(super) fn start(
+        host: &crate::Host<'_>,
+        threads: usize,
+        robots: usize,
+        bench: &str,
+    ) -> anyhow::Result<Self> {
+        let dir = tempfile::tempdir()?;
+        let embedder = Arc::new(
+            (host.load_embedder)(threads)
+                .with_context(|| format!("bench {bench} needs the model: run .ci/setup.sh"))?,
+        );
+        let store = Arc::new(SledStore::open(
+            dir.path().join("store"),
+            StoreOptions::default(),
+        )?);
+        let state = AppState::new(store).with_switcher(
+            embedder.clone(),
+            &dir.path().join("embeddings"),
+            SwitcherConfig::default(),
+        )?;
+        let engine = state
+            .engine
+            .clone()
+            .context("a state with the Switcher has an engine")?;
+        let tokens = Tokens::ensure(&state, robots)?;
+        let rt = tokio::runtime::Runtime::new()?;
+        let listener = rt.block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))?;
+        let addr = format!("http://{}", listener.local_addr()?);
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let server = rt.spawn(serve(state, listener, async {
+            let _ = stopped.await;
+        }));
+        Ok(BenchServer {
+            embedder,
+            engine,
+            tokens,
+            addr,
+            rt,
+            stop,
+            server,
+            _dir: dir,
+        })
+    }
+
+    /// The teacher's endpoint.
+    pub(super) fn teacher(&self) -> Endpoint {
+        Endpoint::new(self.addr.clone(), &self.tokens.teacher)
+    }
+
+    /// Robot `i`'s endpoint.
+    pub(super) fn robot(&self, i: usize) -> Endpoint {
+        Endpoint::new(self.addr.clone(), &self.tokens.robots[i])
+    }
+
+    /// Stops the server, waiting for what it runs in the background; the engine stays usable.
+    pub(super) fn stop(self) -> anyhow::Result<(Arc<Embedder>, Arc<Engine>)> {
+        let _ = self.stop.send(());
+        self.rt.block_on(self.server)??;
+        Ok((self.embedder, self.engine))
+    }
+}
+
 /// Runs the benchmark.
 pub fn run(a: ExecBenchArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
-    let dir = tempfile::tempdir()?;
-    let embedder = Arc::new(
-        (host.load_embedder)(a.threads).context("bench exec needs the model: run .ci/setup.sh")?,
-    );
-    let store = Arc::new(SledStore::open(
-        dir.path().join("store"),
-        StoreOptions::default(),
-    )?);
-    let state = AppState::new(store).with_switcher(
-        embedder.clone(),
-        &dir.path().join("embeddings"),
-        SwitcherConfig::default(),
-    )?;
     let most = a.robots.iter().copied().max().unwrap_or(1);
-    let tokens = Tokens::ensure(&state, most)?;
-    let rt = tokio::runtime::Runtime::new()?;
-    let listener = rt.block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))?;
-    let addr = format!("http://{}", listener.local_addr()?);
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let server = rt.spawn(serve(state, listener, async {
-        let _ = stopped.await;
-    }));
-
-    let (demo_frames, supervisor) = teach(&rt, &Endpoint::new(addr.clone(), &tokens.teacher))?;
+    let served = BenchServer::start(host, a.threads, most, "exec")?;
+    let (demo_frames, supervisor) = teach(&served.rt, &served.teacher())?;
     // One short session first: the server builds the part's anomaly monitor (embedding
     // every demonstration frame once) when the first session opens; the runs measure steady
     // execution, not that.
     eprintln!("bench exec: warming up (the first session builds the monitor)…");
-    robot(
-        Endpoint::new(addr.clone(), &tokens.robots[0]),
-        "bench-warm-up".into(),
-        9,
-        0.0,
-        2,
-    )?;
-    let counts = run_counts(&a, &addr, &tokens.robots)?;
-    rt.block_on(supervisor.stop())?;
-    let _ = stop.send(());
-    rt.block_on(server)??;
+    robot(served.robot(0), "bench-warm-up".into(), 9, 0.0, 2)?;
+    let counts = run_counts(&a, &served.addr, &served.tokens.robots)?;
+    served.rt.block_on(supervisor.stop())?;
+    let (embedder, _) = served.stop()?;
 
     let first = counts.first.context("no robot ran")?;
     let bare = bare_switcher(&embedder, &demo_frames, &first.frames)?;

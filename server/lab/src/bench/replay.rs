@@ -5,18 +5,12 @@
 //! `bench exec` measures it) on the same frames, in the same run. It also reports how many
 //! steps the replay reproduced bit for bit (all of them, or the log is incomplete).
 
-use std::sync::Arc;
 use std::time::Instant;
 
-use anyhow::Context;
-use seeswitch_client::Endpoint;
-use seeswitch_server::api::{serve, AppState};
 use seeswitch_server::execution::{Engine, ReplaySummary};
-use seeswitch_store::{SledStore, StoreOptions};
-use seeswitch_switcher::SwitcherConfig;
 use serde_json::json;
 
-use super::exec::{bare_switcher, percentile, robot, teach, Tokens};
+use super::exec::{bare_switcher, percentile, robot, teach, BenchServer};
 
 /// Options of `bench replay`.
 #[derive(clap::Args)]
@@ -59,39 +53,12 @@ fn replay_once(engine: &Engine) -> anyhow::Result<Timed> {
 
 /// Runs the benchmark.
 pub fn run(a: ReplayBenchArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
-    let dir = tempfile::tempdir()?;
-    let embedder = Arc::new(
-        (host.load_embedder)(a.threads)
-            .context("bench replay needs the model: run .ci/setup.sh")?,
-    );
-    let store = Arc::new(SledStore::open(
-        dir.path().join("store"),
-        StoreOptions::default(),
-    )?);
-    let state = AppState::new(store).with_switcher(
-        embedder.clone(),
-        &dir.path().join("embeddings"),
-        SwitcherConfig::default(),
-    )?;
-    let engine = state
-        .engine
-        .clone()
-        .context("a state with the Switcher has an engine")?;
-    let tokens = Tokens::ensure(&state, 1)?;
-    let rt = tokio::runtime::Runtime::new()?;
-    let listener = rt.block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))?;
-    let addr = format!("http://{}", listener.local_addr()?);
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let server = rt.spawn(serve(state, listener, async {
-        let _ = stopped.await;
-    }));
-    let (demo_frames, supervisor) = teach(&rt, &Endpoint::new(addr.clone(), &tokens.teacher))?;
+    let served = BenchServer::start(host, a.threads, 1, "replay")?;
+    let (demo_frames, supervisor) = teach(&served.rt, &served.teacher())?;
     eprintln!("bench replay: recording a session of {} steps…", a.steps);
-    let endpoint = Endpoint::new(addr, &tokens.robots[0]);
-    let live = robot(endpoint, SESSION.into(), 10, 0.0, a.steps)?;
-    rt.block_on(supervisor.stop())?;
-    let _ = stop.send(());
-    rt.block_on(server)??;
+    let live = robot(served.robot(0), SESSION.into(), 10, 0.0, a.steps)?;
+    served.rt.block_on(supervisor.stop())?;
+    let (embedder, engine) = served.stop()?;
 
     eprintln!("bench replay: replaying, cache cold then warm…");
     let cold = replay_once(&engine)?;
