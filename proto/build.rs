@@ -1,5 +1,6 @@
-//! Compiles every `.proto` under `proto/seeswitch/v1/` with a vendored protoc, so a fresh
-//! machine needs no system protoc.
+//! Compiles every `.proto` under `proto/seeswitch/v1/`, and the Foxglove schemas MCAP
+//! export writes (`proto/foxglove/`), with a vendored protoc, so a fresh machine needs no
+//! system protoc.
 use std::path::PathBuf;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -25,5 +26,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // Malformed messages are INVALID_ARGUMENT, not prost's INTERNAL (src/codec.rs).
         .codec_path("crate::codec::CheckedCodec")
         .compile_protos(&files, &[PathBuf::from("proto")])?;
+    // The Foxglove schemas, with their own descriptor set (google/protobuf/timestamp.proto
+    // included): an MCAP file carries it as each foxglove.* channel's schema.
+    let foxglove = PathBuf::from("proto/foxglove/foxglove.proto");
+    println!("cargo:rerun-if-changed={}", foxglove.display());
+    let include = protoc_bin_vendored::include_path()?;
+    tonic_prost_build::configure()
+        .file_descriptor_set_path(
+            PathBuf::from(std::env::var("OUT_DIR")?).join("foxglove_descriptor.bin"),
+        )
+        .build_server(false)
+        .build_client(false)
+        .compile_protos(&[foxglove], &[PathBuf::from("proto"), include])?;
     Ok(())
 }

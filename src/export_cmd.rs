@@ -1,4 +1,5 @@
-//! `seeswitch export mcap`: a recorded session as an MCAP file for Foxglove.
+//! `seeswitch export mcap`: a recorded session as an MCAP file for Foxglove, Rerun or any
+//! MCAP reader.
 
 use std::path::PathBuf;
 
@@ -8,7 +9,8 @@ use seeswitch_server::export::session_to_mcap;
 /// What to export.
 #[derive(clap::Subcommand)]
 pub enum ExportCommand {
-    /// One execution session (its rollout frames, poses, decisions) as MCAP.
+    /// One execution session as MCAP: every observation's frame, pose and transform, the
+    /// gripper, each decision as a log line, on one clock, in zstd chunks.
     Mcap {
         /// Store directory (the server must not be running on it).
         #[arg(long)]

@@ -124,7 +124,8 @@ async fn a_dropped_connection_resumes_the_session_with_nothing_lost_or_twice() {
         .collect();
     assert_eq!(ts, (0..30).collect::<Vec<u32>>());
 
-    // The session as MCAP: every rollout frame and pose once, on the task timeline.
+    // The session as MCAP: every observation's frame and pose once, across both drops, on
+    // one clock (when the server received each), in log-time order.
     let mut file = std::io::Cursor::new(Vec::new());
     let n = seeswitch_server::export::session_to_mcap(
         &*server.store,
@@ -133,23 +134,33 @@ async fn a_dropped_connection_resumes_the_session_with_nothing_lost_or_twice() {
         &mut file,
     )
     .unwrap();
-    assert_eq!(n.frames, 30);
+    assert_eq!(n.frames, seqs.len() as u64);
     let bytes = file.into_inner();
     let mut per_topic = std::collections::BTreeMap::<String, Vec<u64>>::new();
+    let mut in_file_order = Vec::new();
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
+        in_file_order.push(m.log_time);
         per_topic
             .entry(m.channel.topic.clone())
             .or_default()
             .push(m.log_time);
     }
-    assert_eq!(per_topic["/eye_in_hand/image"].len(), 30);
-    assert_eq!(per_topic["/robot/pose"].len(), 30);
+    assert!(in_file_order.windows(2).all(|w| w[0] <= w[1]));
+    for topic in [
+        "/eye_in_hand/image",
+        "/robot/pose",
+        "/tf",
+        "/seeswitch/decisions",
+    ] {
+        assert_eq!(per_topic[topic].len(), seqs.len(), "{topic}");
+    }
+    // Started, resumed twice, finished.
     assert_eq!(per_topic["/seeswitch/session"].len(), 4);
-    let image_times = &per_topic["/eye_in_hand/image"];
-    assert!(image_times
-        .windows(2)
-        .all(|w| w[1] - w[0] == seeswitch_server::export::TASK_PERIOD_NS));
+    let session = &per_topic["/seeswitch/session"];
+    let images = &per_topic["/eye_in_hand/image"];
+    assert!(images.windows(2).all(|w| w[0] < w[1]));
+    assert!(session[0] <= images[0] && images[images.len() - 1] <= session[3]);
 
     // A finished session cannot be resumed, and its id cannot be reused.
     let again = exec

@@ -11,6 +11,17 @@ pub mod v1 {
     tonic::include_proto!("seeswitch.v1");
 }
 
+/// Package `foxglove`: the Foxglove schemas MCAP export writes (`proto/foxglove/`).
+pub mod foxglove {
+    #![allow(missing_docs, clippy::all, clippy::pedantic)]
+    tonic::include_proto!("foxglove");
+}
+
+/// The encoded `FileDescriptorSet` of the Foxglove schemas and the files they import: the
+/// schema of every `foxglove.*` channel an MCAP export writes.
+pub const FOXGLOVE_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/foxglove_descriptor.bin"));
+
 /// The encoded `FileDescriptorSet` of every `seeswitch.v1` file, served by gRPC reflection.
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/seeswitch_descriptor.bin"));

@@ -156,6 +156,9 @@ pub struct Step {
     pub anomaly: Option<AnomalyId>,
     /// Time to decide, µs.
     pub latency_us: u64,
+    /// When the server received the observation, µs since the Unix epoch (0 in records
+    /// written before steps carried it).
+    pub received_us: u64,
     /// The task was complete after this step.
     pub done: bool,
 }

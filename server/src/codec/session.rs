@@ -98,6 +98,7 @@ pub fn step_to_pb(s: Step) -> pb::SessionStep {
         anomaly: s.anomaly.map(|a| a.to_string()).unwrap_or_default(),
         latency_us: s.latency_us,
         done: s.done,
+        received_us: s.received_us,
     }
 }
 
@@ -133,6 +134,7 @@ fn step_from_pb(ty: &'static str, m: pb::SessionStep) -> Result<Step, CodecError
             .transpose()?,
         latency_us: m.latency_us,
         done: m.done,
+        received_us: m.received_us,
     })
 }
 
@@ -476,6 +478,7 @@ mod tests {
                         threshold: 0.25,
                         anomaly: None,
                         latency_us: 120_000,
+                        received_us: 1_766_400_000_000_000,
                         done: false,
                     },
                     Step {
@@ -499,6 +502,7 @@ mod tests {
                         threshold: f32::NAN,
                         anomaly: Some(AnomalyId::new("run-a1").unwrap()),
                         latency_us: 90_000,
+                        received_us: 1_766_400_000_050_000,
                         done: false,
                     },
                 ],

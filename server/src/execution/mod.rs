@@ -626,10 +626,11 @@ impl Engine {
     /// One step: the Switcher's verdict on the frame at `t`, then Algorithm 1; the step is
     /// recorded for the session's durable progress ([`Engine::flush`]).
     pub fn observe(&self, s: &mut Session, o: Observed) -> Result<StepOutcome, ExecError> {
+        let received_us = now_us().max(0) as u64;
         let before = (s.policy.t(), s.policy.active().clone());
         let seen = (o.seq, o.frame.clone(), o.pose, o.gripper);
         let out = self.decide(s, o)?;
-        self.record_step(s, before, seen, &out)?;
+        self.record_step(s, before, seen, &out, received_us)?;
         Ok(out)
     }
 

@@ -29,6 +29,7 @@ pub(super) fn step_of(
     (t, part): (u32, PartId),
     (seq, frame, pose, gripper): (u64, Digest, Pose, f64),
     out: &StepOutcome,
+    received_us: u64,
 ) -> Step {
     let d = &out.tracking;
     Step {
@@ -50,6 +51,7 @@ pub(super) fn step_of(
         anomaly: out.judgement.anomaly.clone(),
         latency_us: out.latency_us,
         done: d.done,
+        received_us,
     }
 }
 
@@ -73,8 +75,10 @@ impl Engine {
         before: (u32, PartId),
         (seq, frame, pose, gripper): (u64, Vec<u8>, Pose, f64),
         out: &StepOutcome,
+        received_us: u64,
     ) -> Result<(), ExecError> {
-        let step = step_of(before, (seq, Digest::of(&frame), pose, gripper), out);
+        let seen = (seq, Digest::of(&frame), pose, gripper);
+        let step = step_of(before, seen, out, received_us);
         s.unlogged.push((step, frame));
         s.chunk_since.get_or_insert_with(Instant::now);
         if s.unlogged.len() >= STEP_CHUNK || s.flush_due().is_some_and(|due| due <= Instant::now())

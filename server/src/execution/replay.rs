@@ -71,7 +71,7 @@ fn same_bits(a: &Step, b: &Step) -> bool {
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     let scalar = |s: &Step| {
         (
-            s.seq,
+            (s.seq, s.received_us),
             s.frame,
             s.pose.position.map(f64::to_bits),
             s.pose.orientation.map(f64::to_bits),
@@ -272,7 +272,12 @@ impl Engine {
         };
         let seen = (o.seq, recorded.frame, o.pose, o.gripper);
         let out = self.decide(s, o)?;
-        Ok(super::progress::step_of(before, seen, &out))
+        Ok(super::progress::step_of(
+            before,
+            seen,
+            &out,
+            recorded.received_us,
+        ))
     }
 
     /// The embedding of a replayed frame: from the cache, else the backbone's on the frame
@@ -340,6 +345,7 @@ mod tests {
                 anomaly: None,
                 latency_us,
                 done: false,
+                received_us: 1_766_400_000_000_000 + seq * 50_000,
             }
         }
     }

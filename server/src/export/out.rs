@@ -1,0 +1,238 @@
+//! The MCAP file an export writes: its schemas and channels, and each item as the messages
+//! it makes, in zstd chunks.
+
+use std::collections::BTreeMap;
+use std::io::{Seek, Write};
+
+use prost::Message;
+use prost_types::Timestamp;
+use seeswitch_proto::foxglove::{self as fg, log::Level};
+
+use super::plan::{Item, Planned};
+use super::{text, ExportError};
+use seeswitch_domain::session::Step;
+use seeswitch_store::BlobStore;
+
+/// What an export wrote.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Exported {
+    /// Frames written (one per recorded observation).
+    pub frames: u64,
+    /// Messages written on all topics.
+    pub messages: u64,
+}
+
+/// The robot's base frame, its end effector's, and the eye-in-hand camera's.
+const BASE: &str = "base";
+const END_EFFECTOR: &str = "end_effector";
+const CAMERA: &str = "eye_in_hand";
+
+/// The topics of an export.
+#[derive(Clone, Copy)]
+struct Channels {
+    image: u16,
+    pose: u16,
+    tf: u16,
+    gripper: u16,
+    steps: u16,
+    decisions: u16,
+    session: u16,
+    anomalies: u16,
+}
+
+/// An MCAP file being written.
+pub(super) struct McapOut<W: Write + Seek> {
+    writer: mcap::Writer<W>,
+    channels: Channels,
+    sequence: u32,
+    /// The camera's place on the end effector is written once, with the first frame.
+    camera_mounted: bool,
+    exported: Exported,
+}
+
+fn stamp(ns: u64) -> Option<Timestamp> {
+    Some(Timestamp {
+        seconds: (ns / 1_000_000_000) as i64,
+        nanos: (ns % 1_000_000_000) as i32,
+    })
+}
+
+impl<W: Write + Seek> McapOut<W> {
+    /// Starts the file: `metadata`, then every schema and channel.
+    pub(super) fn create(out: W, metadata: BTreeMap<String, String>) -> Result<Self, ExportError> {
+        let mut writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .profile("")
+            .create(out)?;
+        writer.write_metadata(&mcap::records::Metadata {
+            name: "seeswitch.session".into(),
+            metadata,
+        })?;
+        let none = BTreeMap::new();
+        let mut channel = |topic: &str, name: &str, descriptors: &[u8]| {
+            let id = writer.add_schema(name, "protobuf", descriptors)?;
+            writer.add_channel(id, topic, "protobuf", &none)
+        };
+        let (fox, ours) = (
+            seeswitch_proto::FOXGLOVE_DESCRIPTOR_SET,
+            seeswitch_proto::FILE_DESCRIPTOR_SET,
+        );
+        let channels = Channels {
+            image: channel("/eye_in_hand/image", "foxglove.CompressedImage", fox)?,
+            pose: channel("/robot/pose", "foxglove.PoseInFrame", fox)?,
+            tf: channel("/tf", "foxglove.FrameTransforms", fox)?,
+            gripper: channel("/robot/gripper", "foxglove.JointStates", fox)?,
+            steps: channel("/seeswitch/steps", "seeswitch.v1.SessionStep", ours)?,
+            decisions: channel("/seeswitch/decisions", "foxglove.Log", fox)?,
+            session: channel("/seeswitch/session", "foxglove.Log", fox)?,
+            anomalies: channel("/seeswitch/anomalies", "foxglove.Log", fox)?,
+        };
+        Ok(McapOut {
+            writer,
+            channels,
+            sequence: 0,
+            camera_mounted: false,
+            exported: Exported::default(),
+        })
+    }
+
+    /// Writes `message` on `channel` at `ns`.
+    fn write(&mut self, channel: u16, ns: u64, message: &impl Message) -> Result<(), ExportError> {
+        self.sequence += 1;
+        self.exported.messages += 1;
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: self.sequence,
+            log_time: ns,
+            publish_time: ns,
+        };
+        self.writer
+            .write_to_known_channel(&header, &message.encode_to_vec())?;
+        Ok(())
+    }
+
+    /// A line of `name` at `ns` on `channel`.
+    fn log(
+        &mut self,
+        channel: u16,
+        ns: u64,
+        level: Level,
+        name: &str,
+        line: String,
+    ) -> Result<(), ExportError> {
+        let log = fg::Log {
+            timestamp: stamp(ns),
+            level: level as i32,
+            message: line,
+            name: name.to_string(),
+            file: String::new(),
+            line: 0,
+        };
+        self.write(channel, ns, &log)
+    }
+
+    /// Writes what `p` makes.
+    pub(super) fn put(&mut self, blobs: &dyn BlobStore, p: &Planned) -> Result<(), ExportError> {
+        match &p.item {
+            Item::Step(s) => self.put_step(blobs, p.ns, s),
+            Item::Event(e) => {
+                let ch = self.channels.session;
+                self.log(ch, p.ns, Level::Info, "session", text::event_line(e))
+            }
+            Item::Anomaly(a) => {
+                let line = format!(
+                    "anomaly {} raised on {} at t={} (score {:.3})",
+                    a.anomaly, a.part, a.t, a.score
+                );
+                let ch = self.channels.anomalies;
+                self.log(ch, p.ns, Level::Warning, "switcher", line)
+            }
+        }
+    }
+
+    /// One observation: its frame, the arm's pose and transform, the gripper, the step whole
+    /// and its decision as a line.
+    fn put_step(&mut self, blobs: &dyn BlobStore, ns: u64, s: &Step) -> Result<(), ExportError> {
+        let frame = blobs
+            .get_blob(&s.frame)?
+            .ok_or(ExportError::MissingBlob(s.frame))?;
+        let format = if frame.starts_with(b"\x89PNG") {
+            "png"
+        } else {
+            "jpeg"
+        };
+        let image = fg::CompressedImage {
+            timestamp: stamp(ns),
+            frame_id: CAMERA.into(),
+            data: frame,
+            format: format.into(),
+        };
+        self.write(self.channels.image, ns, &image)?;
+        self.exported.frames += 1;
+        self.put_pose(ns, s)?;
+        let gripper = fg::JointStates {
+            timestamp: stamp(ns),
+            joints: vec![fg::JointState {
+                name: "gripper".into(),
+                position: s.gripper,
+            }],
+        };
+        self.write(self.channels.gripper, ns, &gripper)?;
+        let step = crate::codec::session::step_to_pb(s.clone());
+        self.write(self.channels.steps, ns, &step)?;
+        let (line, raised) = text::step_line(s);
+        let level = if raised { Level::Warning } else { Level::Info };
+        self.log(self.channels.decisions, ns, level, "switcher", line)
+    }
+
+    /// The arm's pose in the base frame, and the same as the transform base → end effector
+    /// (with, the first time, end effector → camera).
+    fn put_pose(&mut self, ns: u64, s: &Step) -> Result<(), ExportError> {
+        let [x, y, z] = s.pose.position;
+        let [qw, qx, qy, qz] = s.pose.orientation;
+        let translation = Some(fg::Vector3 { x, y, z });
+        let rotation = Some(fg::Quaternion {
+            x: qx,
+            y: qy,
+            z: qz,
+            w: qw,
+        });
+        let pose = fg::PoseInFrame {
+            timestamp: stamp(ns),
+            frame_id: BASE.into(),
+            pose: Some(fg::Pose {
+                position: translation,
+                orientation: rotation,
+            }),
+        };
+        self.write(self.channels.pose, ns, &pose)?;
+        let mut transforms = vec![fg::FrameTransform {
+            timestamp: stamp(ns),
+            parent_frame_id: BASE.into(),
+            child_frame_id: END_EFFECTOR.into(),
+            translation,
+            rotation,
+        }];
+        if !self.camera_mounted {
+            // The camera rides on the end effector; its offset is not recorded, so identity.
+            transforms.push(fg::FrameTransform {
+                timestamp: stamp(ns),
+                parent_frame_id: END_EFFECTOR.into(),
+                child_frame_id: CAMERA.into(),
+                translation: Some(fg::Vector3::default()),
+                rotation: Some(fg::Quaternion {
+                    w: 1.0,
+                    ..Default::default()
+                }),
+            });
+            self.camera_mounted = true;
+        }
+        self.write(self.channels.tf, ns, &fg::FrameTransforms { transforms })
+    }
+
+    /// Ends the file; what was written.
+    pub(super) fn finish(mut self) -> Result<Exported, ExportError> {
+        self.writer.finish()?;
+        Ok(self.exported)
+    }
+}

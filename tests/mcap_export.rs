@@ -1,0 +1,93 @@
+//! MCAP as other tools read it: a session executed through the served binary, exported by
+//! `seeswitch export mcap` from the stopped store, then read by the official Python `mcap`
+//! reader, Foxglove's protobuf schemas and Rerun (`tests/mcap/check_export.py`, in the venv
+//! `.ci/setup.sh` installs them into, `.deps/mcaptools`).
+
+mod common;
+
+use std::path::Path;
+use std::process::Command;
+
+use common::kinematic::{open, robot, teach_peg};
+use common::process::{add_principal, bin, free_port, run_ok, Running};
+use seeswitch_client::{Answer, Endpoint, Executor, Supervisor};
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_exported_session_reads_as_images_poses_transforms_and_logs_on_one_clock() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let tools = root.join(".deps/mcaptools/bin");
+    assert!(
+        tools.join("python").is_file(),
+        "{} is missing: run .ci/setup.sh (it installs the MCAP readers)",
+        tools.display()
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let teacher = add_principal(&store, "teacher:alice", &["teacher"]);
+    let robot_token = add_principal(&store, "robot:fr3", &["robot"]);
+    let port = free_port();
+    let mut server = Running(
+        Command::new(bin())
+            .args(["serve", "--store"])
+            .arg(&store)
+            .args(["--listen", &format!("127.0.0.1:{port}")])
+            .env("RUST_LOG", "warn")
+            .spawn()
+            .unwrap(),
+    );
+    server.wait_listening(port);
+    let at = |token: &str| Endpoint::new(format!("http://127.0.0.1:{port}"), token);
+    teach_peg(&at(&teacher)).await;
+    // A scene it was not taught: an anomaly, which the teacher answers with a Branch.
+    let supervisor = Supervisor::start(&at(&teacher), "peg", |_: &_| Answer::Branch)
+        .await
+        .unwrap();
+    let mut exec = Executor::connect(&at(&robot_token)).await.unwrap();
+    let run = exec.run(open("run-1"), &mut robot(1), 200).await.unwrap();
+    supervisor.stop().await.unwrap();
+    let raised = run.anomaly.clone().expect("the new scene is an anomaly");
+    assert!(server.terminate().success());
+
+    let mcap = dir.path().join("run-1.mcap");
+    let said = run_ok(
+        Command::new(bin())
+            .args(["export", "mcap", "--session", "run-1", "--store"])
+            .arg(&store)
+            .arg("--out")
+            .arg(&mcap),
+    );
+    assert!(said.contains("frames"), "{said}");
+    let out = Command::new(tools.join("python"))
+        .arg(root.join("tests/mcap/check_export.py"))
+        .arg(&mcap)
+        .arg(tools.join("rerun"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "the MCAP readers refused it:\n{stderr}"
+    );
+    let found: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
+    let topics = &found["per_topic"];
+    let steps = topics["/seeswitch/steps"].as_u64().unwrap();
+    assert!(steps > raised.1 as u64, "{found}");
+    for topic in [
+        "/eye_in_hand/image",
+        "/robot/pose",
+        "/tf",
+        "/robot/gripper",
+        "/seeswitch/decisions",
+    ] {
+        assert_eq!(topics[topic], steps, "{topic}: {found}");
+    }
+    assert_eq!(topics["/seeswitch/anomalies"], 1, "{found}");
+    assert_eq!(
+        found["schemas"]["/eye_in_hand/image"],
+        "foxglove.CompressedImage"
+    );
+    // Rerun shows the image topic as an image (the checker has refused raw blobs already).
+    let image = found["rerun"]["/eye_in_hand/image"].as_array().unwrap();
+    assert!(image.contains(&"EncodedImage:blob".into()), "{found}");
+}
