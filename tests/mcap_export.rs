@@ -1,5 +1,6 @@
 //! MCAP as other tools read it: a session executed through the served binary, exported by
-//! `seeswitch export mcap` from the stopped store, then read by the official Python `mcap`
+//! `seeswitch export mcap` from the stopped store (the session, then the whole task), then
+//! read by the official Python `mcap`
 //! reader, Foxglove's protobuf schemas and Rerun (`tests/mcap/check_export.py`, in the venv
 //! `.ci/setup.sh` installs them into, `.deps/mcaptools`).
 
@@ -13,7 +14,7 @@ use common::process::{add_principal, bin, free_port, run_ok, Running};
 use seeswitch_client::{Answer, Endpoint, Executor, Supervisor};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn an_exported_session_reads_as_images_poses_transforms_and_logs_on_one_clock() {
+async fn an_exported_session_and_task_read_as_images_poses_transforms_and_logs_on_one_clock() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let tools = root.join(".deps/mcaptools/bin");
     assert!(
@@ -48,18 +49,61 @@ async fn an_exported_session_reads_as_images_poses_transforms_and_logs_on_one_cl
     let raised = run.anomaly.clone().expect("the new scene is an anomaly");
     assert!(server.terminate().success());
 
-    let mcap = dir.path().join("run-1.mcap");
+    // The session alone, then the whole task: its events, the demonstration's 40 samples
+    // on the teaching topics, and the session.
+    let session = check(
+        &store,
+        &["--session", "run-1"],
+        &dir.path().join("run-1.mcap"),
+    );
+    let topics = &session["per_topic"];
+    let steps = topics["/seeswitch/steps"].as_u64().unwrap();
+    assert!(steps > raised.1 as u64, "{session}");
+    for topic in [
+        "/eye_in_hand/image",
+        "/robot/pose",
+        "/tf",
+        "/robot/gripper",
+        "/seeswitch/decisions",
+    ] {
+        assert_eq!(topics[topic], steps, "{topic}: {session}");
+    }
+    assert_eq!(topics["/seeswitch/anomalies"], 1, "{session}");
+    assert!(topics.get("/teaching/image").is_none(), "{session}");
+    assert_eq!(
+        session["schemas"]["/eye_in_hand/image"],
+        "foxglove.CompressedImage"
+    );
+    // Rerun shows the image topic as an image (the checker has refused raw blobs already).
+    let image = session["rerun"]["/eye_in_hand/image"].as_array().unwrap();
+    assert!(image.contains(&"EncodedImage:blob".into()), "{session}");
+
+    let task = check(&store, &["--task", "peg"], &dir.path().join("peg.mcap"));
+    let topics = &task["per_topic"];
+    assert_eq!(topics["/teaching/image"], 40, "{task}");
+    assert_eq!(topics["/teaching/pose"], 40, "{task}");
+    assert_eq!(topics["/eye_in_hand/image"], steps, "{task}");
+    // Created, demonstrated, the anomaly raised, the rollout recorded.
+    assert!(topics["/seeswitch/task"].as_u64().unwrap() >= 4, "{task}");
+}
+
+/// Exports `what` (`--session S` or `--task T`) of the stopped `store` to `mcap` with the
+/// binary, and what the MCAP readers found in it (`tests/mcap/check_export.py`).
+fn check(store: &Path, what: &[&str], mcap: &Path) -> serde_json::Value {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let tools = root.join(".deps/mcaptools/bin");
     let said = run_ok(
         Command::new(bin())
-            .args(["export", "mcap", "--session", "run-1", "--store"])
-            .arg(&store)
+            .args(["export", "mcap", "--store"])
+            .arg(store)
+            .args(what)
             .arg("--out")
-            .arg(&mcap),
+            .arg(mcap),
     );
     assert!(said.contains("frames"), "{said}");
     let out = Command::new(tools.join("python"))
         .arg(root.join("tests/mcap/check_export.py"))
-        .arg(&mcap)
+        .arg(mcap)
         .arg(tools.join("rerun"))
         .output()
         .unwrap();
@@ -68,26 +112,5 @@ async fn an_exported_session_reads_as_images_poses_transforms_and_logs_on_one_cl
         out.status.success(),
         "the MCAP readers refused it:\n{stderr}"
     );
-    let found: serde_json::Value =
-        serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
-    let topics = &found["per_topic"];
-    let steps = topics["/seeswitch/steps"].as_u64().unwrap();
-    assert!(steps > raised.1 as u64, "{found}");
-    for topic in [
-        "/eye_in_hand/image",
-        "/robot/pose",
-        "/tf",
-        "/robot/gripper",
-        "/seeswitch/decisions",
-    ] {
-        assert_eq!(topics[topic], steps, "{topic}: {found}");
-    }
-    assert_eq!(topics["/seeswitch/anomalies"], 1, "{found}");
-    assert_eq!(
-        found["schemas"]["/eye_in_hand/image"],
-        "foxglove.CompressedImage"
-    );
-    // Rerun shows the image topic as an image (the checker has refused raw blobs already).
-    let image = found["rerun"]["/eye_in_hand/image"].as_array().unwrap();
-    assert!(image.contains(&"EncodedImage:blob".into()), "{found}");
+    serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap()
 }

@@ -3,7 +3,11 @@
 //! (`foxglove.PoseInFrame`) and its transform on `/tf` (`foxglove.FrameTransforms`), the
 //! gripper (`foxglove.JointStates`), one `foxglove.Log` per decision, per record event and
 //! per anomaly, and every step whole (`seeswitch.v1.SessionStep`). Messages are protobuf; a
-//! channel's schema is the `FileDescriptorSet` its message is defined in.
+//! channel's schema is the `FileDescriptorSet` its message is defined in. A whole task
+//! ([`task_to_mcap`]) adds its events (`/seeswitch/task`) and its demonstrations' and
+//! recoveries' samples (`/teaching/image`, `/teaching/pose`, `/teaching/gripper`; a
+//! recording's last sample at its event's time, each before it one 20 Hz period earlier) to
+//! every session of the task.
 //!
 //! Invariant: one clock. A step is stamped when the server received its observation
 //! (`Step::received_us`; in records written before steps carried it, when its chunk was
@@ -31,6 +35,9 @@ pub enum ExportError {
     /// No such session in the store.
     #[error("no session '{0}' in this store: `seeswitch replay --all-sessions --task T` and `History.ListSessions` list them")]
     NoSession(String),
+    /// No such task in the store.
+    #[error("no task '{0}' in this store: `seeswitch history --summary` lists the tasks")]
+    NoTask(String),
     /// The session's record or task could not be read.
     #[error(transparent)]
     Exec(#[from] ExecError),
@@ -69,8 +76,36 @@ pub fn session_to_mcap<W: Write + Seek>(
     meta.insert("task".to_string(), task.to_string());
     meta.insert("robot".to_string(), robot.to_string());
     meta.insert("graph_version".to_string(), graph_version.to_string());
-    let mut mcap = out::McapOut::create(out, meta)?;
-    for p in &planned {
+    write(out, meta, blobs, &planned)
+}
+
+/// Writes every event, demonstration and session of task `task` as MCAP to `out`.
+pub fn task_to_mcap<W: Write + Seek>(
+    store: &dyn EventStore,
+    blobs: &dyn BlobStore,
+    task: &str,
+    out: W,
+) -> Result<Exported, ExportError> {
+    let schema = Schema::seeswitch();
+    let id = seeswitch_domain::graph::TaskId::new(task.to_string())
+        .map_err(|_| ExportError::NoTask(task.to_string()))?;
+    if store.stream_version(task)?.is_none() {
+        return Err(ExportError::NoTask(task.to_string()));
+    }
+    let planned = plan::task_plan(store, blobs, &schema, &id)?;
+    let meta = BTreeMap::from([("task".to_string(), task.to_string())]);
+    write(out, meta, blobs, &planned)
+}
+
+/// The file: `metadata`, then what `planned` makes, in its order.
+fn write<W: Write + Seek>(
+    out: W,
+    metadata: BTreeMap<String, String>,
+    blobs: &dyn BlobStore,
+    planned: &[plan::Planned],
+) -> Result<Exported, ExportError> {
+    let mut mcap = out::McapOut::create(out, metadata)?;
+    for p in planned {
         mcap.put(blobs, p)?;
     }
     mcap.finish()

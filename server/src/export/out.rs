@@ -10,13 +10,15 @@ use seeswitch_proto::foxglove::{self as fg, log::Level};
 
 use super::plan::{Item, Planned};
 use super::{text, ExportError};
+use seeswitch_digest::Digest;
+use seeswitch_domain::graph::{Pose, Sample};
 use seeswitch_domain::session::Step;
 use seeswitch_store::BlobStore;
 
 /// What an export wrote.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Exported {
-    /// Frames written (one per recorded observation).
+    /// Frames written (one per recorded observation and per demonstration sample).
     pub frames: u64,
     /// Messages written on all topics.
     pub messages: u64,
@@ -38,6 +40,11 @@ struct Channels {
     decisions: u16,
     session: u16,
     anomalies: u16,
+    /// A task's demonstrations and recoveries, and its events.
+    taught_image: u16,
+    taught_pose: u16,
+    taught_gripper: u16,
+    task: u16,
 }
 
 /// An MCAP file being written.
@@ -48,6 +55,25 @@ pub(super) struct McapOut<W: Write + Seek> {
     /// The camera's place on the end effector is written once, with the first frame.
     camera_mounted: bool,
     exported: Exported,
+}
+
+/// `pose` (`w x y z` quaternion) as Foxglove's pose in the base frame.
+fn pose_in_base(ns: u64, pose: Pose) -> fg::PoseInFrame {
+    let [x, y, z] = pose.position;
+    let [w, qx, qy, qz] = pose.orientation;
+    fg::PoseInFrame {
+        timestamp: stamp(ns),
+        frame_id: BASE.into(),
+        pose: Some(fg::Pose {
+            position: Some(fg::Vector3 { x, y, z }),
+            orientation: Some(fg::Quaternion {
+                x: qx,
+                y: qy,
+                z: qz,
+                w,
+            }),
+        }),
+    }
 }
 
 fn stamp(ns: u64) -> Option<Timestamp> {
@@ -65,7 +91,7 @@ impl<W: Write + Seek> McapOut<W> {
             .profile("")
             .create(out)?;
         writer.write_metadata(&mcap::records::Metadata {
-            name: "seeswitch.session".into(),
+            name: "seeswitch.export".into(),
             metadata,
         })?;
         let none = BTreeMap::new();
@@ -86,6 +112,10 @@ impl<W: Write + Seek> McapOut<W> {
             decisions: channel("/seeswitch/decisions", "foxglove.Log", fox)?,
             session: channel("/seeswitch/session", "foxglove.Log", fox)?,
             anomalies: channel("/seeswitch/anomalies", "foxglove.Log", fox)?,
+            taught_image: channel("/teaching/image", "foxglove.CompressedImage", fox)?,
+            taught_pose: channel("/teaching/pose", "foxglove.PoseInFrame", fox)?,
+            taught_gripper: channel("/teaching/gripper", "foxglove.JointStates", fox)?,
+            task: channel("/seeswitch/task", "foxglove.Log", fox)?,
         };
         Ok(McapOut {
             writer,
@@ -133,11 +163,17 @@ impl<W: Write + Seek> McapOut<W> {
 
     /// Writes what `p` makes.
     pub(super) fn put(&mut self, blobs: &dyn BlobStore, p: &Planned) -> Result<(), ExportError> {
+        let (ns, source) = (p.ns, &*p.source);
         match &p.item {
-            Item::Step(s) => self.put_step(blobs, p.ns, s),
+            Item::Step(s) => self.put_step(blobs, ns, s, source),
+            Item::Taught(s) => self.put_taught(blobs, ns, s),
             Item::Event(e) => {
                 let ch = self.channels.session;
-                self.log(ch, p.ns, Level::Info, "session", text::event_line(e))
+                self.log(ch, ns, Level::Info, source, text::event_line(e))
+            }
+            Item::TaskEvent(line) => {
+                let ch = self.channels.task;
+                self.log(ch, ns, Level::Info, source, line.clone())
             }
             Item::Anomaly(a) => {
                 let line = format!(
@@ -145,17 +181,54 @@ impl<W: Write + Seek> McapOut<W> {
                     a.anomaly, a.part, a.t, a.score
                 );
                 let ch = self.channels.anomalies;
-                self.log(ch, p.ns, Level::Warning, "switcher", line)
+                self.log(ch, ns, Level::Warning, source, line)
             }
         }
     }
 
     /// One observation: its frame, the arm's pose and transform, the gripper, the step whole
     /// and its decision as a line.
-    fn put_step(&mut self, blobs: &dyn BlobStore, ns: u64, s: &Step) -> Result<(), ExportError> {
+    fn put_step(
+        &mut self,
+        blobs: &dyn BlobStore,
+        ns: u64,
+        s: &Step,
+        session: &str,
+    ) -> Result<(), ExportError> {
+        self.put_frame(blobs, self.channels.image, ns, s.frame)?;
+        self.put_pose(ns, s.pose)?;
+        self.put_gripper(self.channels.gripper, ns, s.gripper)?;
+        let step = crate::codec::session::step_to_pb(s.clone());
+        self.write(self.channels.steps, ns, &step)?;
+        let (line, raised) = text::step_line(s);
+        let level = if raised { Level::Warning } else { Level::Info };
+        self.log(self.channels.decisions, ns, level, session, line)
+    }
+
+    /// One sample of a demonstration: its frame, pose and gripper, on the teaching topics.
+    fn put_taught(
+        &mut self,
+        blobs: &dyn BlobStore,
+        ns: u64,
+        s: &Sample,
+    ) -> Result<(), ExportError> {
+        self.put_frame(blobs, self.channels.taught_image, ns, s.frame)?;
+        let pose = pose_in_base(ns, s.pose);
+        self.write(self.channels.taught_pose, ns, &pose)?;
+        self.put_gripper(self.channels.taught_gripper, ns, s.gripper)
+    }
+
+    /// The frame `digest`, read from the blob store now, on `channel`.
+    fn put_frame(
+        &mut self,
+        blobs: &dyn BlobStore,
+        channel: u16,
+        ns: u64,
+        digest: Digest,
+    ) -> Result<(), ExportError> {
         let frame = blobs
-            .get_blob(&s.frame)?
-            .ok_or(ExportError::MissingBlob(s.frame))?;
+            .get_blob(&digest)?
+            .ok_or(ExportError::MissingBlob(digest))?;
         let format = if frame.starts_with(b"\x89PNG") {
             "png"
         } else {
@@ -167,45 +240,32 @@ impl<W: Write + Seek> McapOut<W> {
             data: frame,
             format: format.into(),
         };
-        self.write(self.channels.image, ns, &image)?;
+        self.write(channel, ns, &image)?;
         self.exported.frames += 1;
-        self.put_pose(ns, s)?;
-        let gripper = fg::JointStates {
+        Ok(())
+    }
+
+    /// The gripper's state on `channel`.
+    fn put_gripper(&mut self, channel: u16, ns: u64, gripper: f64) -> Result<(), ExportError> {
+        let joints = fg::JointStates {
             timestamp: stamp(ns),
             joints: vec![fg::JointState {
                 name: "gripper".into(),
-                position: s.gripper,
+                position: gripper,
             }],
         };
-        self.write(self.channels.gripper, ns, &gripper)?;
-        let step = crate::codec::session::step_to_pb(s.clone());
-        self.write(self.channels.steps, ns, &step)?;
-        let (line, raised) = text::step_line(s);
-        let level = if raised { Level::Warning } else { Level::Info };
-        self.log(self.channels.decisions, ns, level, "switcher", line)
+        self.write(channel, ns, &joints)
     }
 
     /// The arm's pose in the base frame, and the same as the transform base → end effector
     /// (with, the first time, end effector → camera).
-    fn put_pose(&mut self, ns: u64, s: &Step) -> Result<(), ExportError> {
-        let [x, y, z] = s.pose.position;
-        let [qw, qx, qy, qz] = s.pose.orientation;
-        let translation = Some(fg::Vector3 { x, y, z });
-        let rotation = Some(fg::Quaternion {
-            x: qx,
-            y: qy,
-            z: qz,
-            w: qw,
-        });
-        let pose = fg::PoseInFrame {
-            timestamp: stamp(ns),
-            frame_id: BASE.into(),
-            pose: Some(fg::Pose {
-                position: translation,
-                orientation: rotation,
-            }),
-        };
-        self.write(self.channels.pose, ns, &pose)?;
+    fn put_pose(&mut self, ns: u64, pose: Pose) -> Result<(), ExportError> {
+        let in_base = pose_in_base(ns, pose);
+        self.write(self.channels.pose, ns, &in_base)?;
+        let (translation, rotation) = in_base
+            .pose
+            .map(|p| (p.position, p.orientation))
+            .unwrap_or_default();
         let mut transforms = vec![fg::FrameTransform {
             timestamp: stamp(ns),
             parent_frame_id: BASE.into(),
