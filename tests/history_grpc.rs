@@ -191,3 +191,49 @@ async fn audit_lines_name_who_did_what_follow_live_and_refuse_bad_filters() {
     drop(live);
     server.stop().await;
 }
+
+/// `History.ReplaySession` and `ListSessions` on a server without execution: the list is
+/// readable (empty here) by a teacher, not by a robot; a replay is UNAVAILABLE with what to do
+/// instead, and a request that names no session or two versions is the caller's mistake.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn replays_need_execution_and_a_session_and_lists_need_a_reading_role() {
+    use seeswitch_proto::v1::ReplayRequest;
+
+    let server = Server::start().await;
+    let mut teacher = HistoryClient::connect(&server.teacher("alice"))
+        .await
+        .unwrap();
+    let page = teacher.list_sessions("", "").await.unwrap();
+    assert!(page.sessions.is_empty() && !page.more, "{page:?}");
+    let mut robot = HistoryClient::connect(&server.robot("arm-1"))
+        .await
+        .unwrap();
+    match robot.list_sessions("", "").await {
+        Err(ClientError::Status(s)) => assert_eq!(s.code(), tonic::Code::PermissionDenied),
+        other => panic!("a robot listed sessions: {other:?}"),
+    }
+    let code = |r: Result<_, ClientError>| match r {
+        Err(ClientError::Status(s)) => (s.code(), s.message().to_string()),
+        Ok(_) => panic!("a replay started without execution"),
+        Err(e) => panic!("{e}"),
+    };
+    let request = ReplayRequest {
+        session: "run-1".into(),
+        ..Default::default()
+    };
+    let (status, message) = code(teacher.replay_session(request.clone()).await);
+    assert_eq!(status, tonic::Code::Unavailable);
+    assert!(message.contains("seeswitch replay --store"), "{message}");
+    let unnamed = ReplayRequest::default();
+    let (status, message) = code(teacher.replay_session(unnamed).await);
+    assert_eq!(status, tonic::Code::InvalidArgument, "{message}");
+    let twice = ReplayRequest {
+        as_of_version: Some(3),
+        as_of_time_us: Some(1),
+        ..request
+    };
+    let (status, message) = code(teacher.replay_session(twice).await);
+    assert_eq!(status, tonic::Code::InvalidArgument);
+    assert!(message.contains("not both"), "{message}");
+    server.stop().await;
+}

@@ -78,16 +78,16 @@ pub(super) async fn replay_session(
     r: ReplayRequest,
     closing: tokio::sync::watch::Receiver<bool>,
 ) -> Result<ReplayStream, Status> {
+    if r.session.is_empty() {
+        return Err(Status::invalid_argument("name the session to replay"));
+    }
+    let as_of = as_of(&r)?;
     let engine = engine.ok_or_else(|| {
         Status::unavailable(
             "this server runs without execution (--no-execution), and a replay needs the \
              Switcher: replay on a server with execution, or offline with `seeswitch replay --store`",
         )
     })?;
-    if r.session.is_empty() {
-        return Err(Status::invalid_argument("name the session to replay"));
-    }
-    let as_of = as_of(&r)?;
     let (e, session) = (engine.clone(), r.session.clone());
     let record = super::blocking(move || e.recorded_session(&session).map_err(exec_status)).await?;
     let (tx, rx) = tokio::sync::mpsc::channel(REPLAY_BUFFER);
