@@ -10,7 +10,7 @@ use std::path::Path;
 use std::process::Command;
 
 use common::kinematic::{open, robot, teach_peg};
-use common::process::{add_principal, bin, free_port, run_ok, Running};
+use common::process::{add_principal, bin, free_port, run_ok, serve};
 use seeswitch_client::{Answer, Endpoint, Executor, Supervisor};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -27,16 +27,7 @@ async fn an_exported_session_and_task_read_as_images_poses_transforms_and_logs_o
     let teacher = add_principal(&store, "teacher:alice", &["teacher"]);
     let robot_token = add_principal(&store, "robot:fr3", &["robot"]);
     let port = free_port();
-    let mut server = Running(
-        Command::new(bin())
-            .args(["serve", "--store"])
-            .arg(&store)
-            .args(["--listen", &format!("127.0.0.1:{port}")])
-            .env("RUST_LOG", "warn")
-            .spawn()
-            .unwrap(),
-    );
-    server.wait_listening(port);
+    let mut server = serve(&store, port, &[]);
     let at = |token: &str| Endpoint::new(format!("http://127.0.0.1:{port}"), token);
     teach_peg(&at(&teacher)).await;
     // A scene it was not taught: an anomaly, which the teacher answers with a Branch.

@@ -415,19 +415,7 @@ async fn a_retried_principals_call_appends_nothing_even_across_a_restart() {
     let dir = tempfile::tempdir().unwrap();
     let store = dir.path().join("store");
     let admin = add_principal(&store, "admin:root", &["admin", "auditor"]);
-    let serve = |port: u16| {
-        let mut server = Running(
-            Command::new(bin())
-                .args(["serve", "--no-execution", "--store"])
-                .arg(&store)
-                .args(["--listen", &format!("127.0.0.1:{port}")])
-                .env("RUST_LOG", "warn")
-                .spawn()
-                .unwrap(),
-        );
-        server.wait_listening(port);
-        server
-    };
+    let serve = |port: u16| common::process::serve(&store, port, &["--no-execution"]);
     let add = pb::AddPrincipalRequest {
         name: "robot:arm-9".into(),
         roles: vec![pb::Role::Robot as i32],

@@ -30,6 +30,24 @@ pub fn free_port() -> u16 {
         .port()
 }
 
+/// `seeswitch serve` with `flags` on `store`, plaintext on 127.0.0.1:`port`, logging warnings
+/// only; returned once it listens.
+pub fn serve(store: &Path, port: u16, flags: &[&str]) -> Running {
+    let mut server = Running(
+        Command::new(bin())
+            .arg("serve")
+            .args(flags)
+            .arg("--store")
+            .arg(store)
+            .args(["--listen", &format!("127.0.0.1:{port}")])
+            .env("RUST_LOG", "warn")
+            .spawn()
+            .unwrap(),
+    );
+    server.wait_listening(port);
+    server
+}
+
 /// A child process, killed if the test fails half-way.
 pub struct Running(pub Child);
 
