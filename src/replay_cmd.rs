@@ -228,7 +228,14 @@ impl Printer {
             return;
         }
         let Some(rec) = &s.recorded else { return };
-        let replayed = s.replayed.as_ref().map(decision);
+        // Where the replay stands elsewhere than the record, say where.
+        let replayed = s.replayed.as_ref().map(|r| {
+            if r.part == rec.part {
+                decision(r)
+            } else {
+                format!("{} on {} at t={}", decision(r), r.part, r.t)
+            }
+        });
         if self.json {
             let line = serde_json::json!({
                 "session": session, "seq": rec.seq, "t": rec.t, "part": rec.part,
@@ -327,6 +334,33 @@ fn course(events: &[String]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_decision_reads_as_its_verdict_target_and_best_score() {
+        let step = |verdict: pb::DecisionKind, anomaly: &str| pb::SessionStep {
+            verdict: verdict as i32,
+            next_part: "s1".into(),
+            labels: vec!["s0b".into(), "s1".into()],
+            scores: vec![0.1, 0.9],
+            anomaly: anomaly.into(),
+            anomaly_score: 0.4,
+            threshold: 0.6,
+            ..Default::default()
+        };
+        assert_eq!(
+            decision(&step(pb::DecisionKind::Switch, "")),
+            "switch→s1 (s1 0.900)"
+        );
+        assert_eq!(
+            decision(&step(pb::DecisionKind::Anomaly, "run-a1")),
+            "anomaly (score 0.400, threshold 0.600)"
+        );
+        assert_eq!(decision(&step(pb::DecisionKind::Anomaly, "")), "hold");
+        assert_eq!(
+            decision(&step(pb::DecisionKind::Continue, "")),
+            "continue (s1 0.900)"
+        );
+    }
 
     #[test]
     fn as_of_is_a_version_or_a_time() {

@@ -33,10 +33,13 @@ pub struct ReplayedStep {
 }
 
 impl ReplayedStep {
-    /// Whether the decision differs: continue, switch or anomaly, or the part it leads to.
+    /// Whether the decision differs: continue, switch or anomaly, or, for a switch, the part
+    /// it switches to. (Where the two graphs name parts differently — a part split at a later
+    /// DS — a continue into either is the same decision.)
     pub fn changed(&self) -> bool {
         self.replayed.as_ref().is_none_or(|r| {
-            r.verdict != self.recorded.verdict || r.next_part != self.recorded.next_part
+            let switch = r.verdict == StepVerdict::Switch;
+            r.verdict != self.recorded.verdict || (switch && r.next_part != self.recorded.next_part)
         })
     }
 
@@ -105,7 +108,7 @@ pub struct ReplaySummary {
     pub as_of_version: u64,
     /// Recorded steps.
     pub steps: u64,
-    /// Steps whose decision (continue, switch, anomaly, or its target) differs.
+    /// Steps whose decision (continue, switch or anomaly, or a switch's target) differs.
     pub changed_decisions: u64,
     /// Steps reproduced bit for bit.
     pub identical_steps: u64,
