@@ -309,6 +309,14 @@ impl SessionRecord {
         })
     }
 
+    /// ε the session executed with, from `ExecutionStarted`.
+    pub fn epsilon(&self) -> Option<f64> {
+        self.events.iter().find_map(|(_, e)| match e {
+            SessionEvent::ExecutionStarted { epsilon, .. } => Some(*epsilon),
+            _ => None,
+        })
+    }
+
     /// The outcome and rollout, once the session has ended.
     pub fn finished(&self) -> Option<(SessionOutcome, Option<&RecordingId>)> {
         self.events.iter().find_map(|(_, e)| match e {

@@ -7,11 +7,13 @@
 
 use std::sync::Arc;
 
+use prost::Message;
 use seeswitch_proto::v1::{
     replay_entry, ListSessionsRequest, ListSessionsResponse, ReplayEntry, ReplayRequest,
     SessionInfo as PbInfo,
 };
 use tokio_stream::wrappers::ReceiverStream;
+use tokio_stream::StreamExt;
 use tonic::Status;
 
 use super::execution::exec_status;
@@ -53,8 +55,11 @@ pub(super) fn list_sessions(
     Ok(ListSessionsResponse { sessions, more })
 }
 
-/// Entries buffered per replay before it waits for the client (a step is well under 4 KiB).
+/// Entries buffered per replay before it waits for the client.
 const REPLAY_BUFFER: usize = 32;
+/// KiB of entries buffered per replay (at least one entry) before it waits: a step carries
+/// its DS's labels and scores twice, so its size grows with the successors.
+const REPLAY_KIB: u32 = 256;
 
 /// The stream of a replay.
 pub type ReplayStream =
@@ -90,21 +95,31 @@ pub(super) async fn replay_session(
     })?;
     let (e, session) = (engine.clone(), r.session.clone());
     let record = super::blocking(move || e.recorded_session(&session).map_err(exec_status)).await?;
+    // Bounded in entries and in bytes: each buffered entry holds permits for its size (KiB)
+    // until it leaves for the connection; a slow client makes the replay wait.
     let (tx, rx) = tokio::sync::mpsc::channel(REPLAY_BUFFER);
+    let budget = Arc::new(tokio::sync::Semaphore::new(REPLAY_KIB as usize));
+    let runtime = tokio::runtime::Handle::current();
     tokio::task::spawn_blocking(move || {
+        let send = |item: Result<ReplayEntry, Status>| {
+            let kib = item
+                .as_ref()
+                .map_or(1, |e| (e.encoded_len() >> 10).max(1) as u32);
+            let permit = runtime.block_on(budget.clone().acquire_many_owned(kib.min(REPLAY_KIB)));
+            permit.is_ok_and(|p| tx.blocking_send((item, p)).is_ok())
+        };
         let replayed = engine.replay(&record, as_of, |step| {
             let entry = replay_entry::Entry::Step(replayed_step_to_pb(step));
-            !*closing.borrow()
-                && tx
-                    .blocking_send(Ok(ReplayEntry { entry: Some(entry) }))
-                    .is_ok()
+            !*closing.borrow() && send(Ok(ReplayEntry { entry: Some(entry) }))
         });
-        let last = replayed
-            .map(|s| ReplayEntry {
-                entry: Some(replay_entry::Entry::Summary(replay_summary_to_pb(s))),
-            })
-            .map_err(exec_status);
-        let _ = tx.blocking_send(last);
+        send(
+            replayed
+                .map(|s| ReplayEntry {
+                    entry: Some(replay_entry::Entry::Summary(replay_summary_to_pb(s))),
+                })
+                .map_err(exec_status),
+        );
     });
-    Ok(Box::pin(ReceiverStream::new(rx)))
+    let stream = ReceiverStream::new(rx).map(|(item, _permit)| item);
+    Ok(Box::pin(stream))
 }

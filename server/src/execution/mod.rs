@@ -901,9 +901,7 @@ impl Engine {
             anomaly,
             rollout: None,
         };
-        if !s.replaying {
-            self.tasks.execute(&s.task, cmd, &meta)?;
-        }
+        self.execute_for(s, cmd, &meta)?;
         s.pending = None;
         s.waiting = None;
         s.quiet.push(s.policy.active().clone());
@@ -966,6 +964,15 @@ impl Engine {
         Ok(None)
     }
 
+    /// Runs a task command session `s` causes (an anomaly raised or dismissed); a replay runs
+    /// none, as it appends nothing.
+    fn execute_for(&self, s: &Session, cmd: Command, meta: &CommandMeta) -> Result<(), ExecError> {
+        if !s.replaying {
+            self.tasks.execute(&s.task, cmd, meta)?;
+        }
+        Ok(())
+    }
+
     /// Raises an anomaly at the session's current part and time; it awaits a teacher.
     fn raise(&self, s: &mut Session, score: f32, threshold: f32) -> Result<AnomalyId, ExecError> {
         s.anomalies += 1;
@@ -979,9 +986,7 @@ impl Engine {
             rollout: None,
         };
         let meta = cmd_meta(format!("{}-raise-{}", s.id, s.anomalies), &s.robot, &s.id);
-        if !s.replaying {
-            self.tasks.execute(&s.task, cmd, &meta)?;
-        }
+        self.execute_for(s, cmd, &meta)?;
         s.pending = Some(id.clone());
         s.waiting = Some(WaitingAnomaly {
             task: s.task.clone(),

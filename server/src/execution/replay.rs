@@ -20,7 +20,7 @@ use crate::projection::AsOf;
 use seeswitch_domain::graph::TaskId;
 use seeswitch_domain::policy::PolicyConfig;
 use seeswitch_domain::session::{SessionEvent, SessionRecord, Step, StepVerdict};
-use seeswitch_switcher::{cache, Embedding, Input, SwitcherError};
+use seeswitch_switcher::{Embedding, Input, SwitcherError};
 
 /// One recorded step beside its replay.
 #[derive(Debug, Clone)]
@@ -136,14 +136,10 @@ fn course_of(step: &Step) -> Option<String> {
         .then(|| format!("switch {}→{} at t={}", step.part, step.next_part, step.t))
 }
 
-/// The running tally of a replay.
-struct Tally {
-    summary: ReplaySummary,
-}
-
-impl Tally {
+impl ReplaySummary {
+    /// Counts one more step.
     fn add(&mut self, step: &ReplayedStep) {
-        let s = &mut self.summary;
+        let s = self;
         s.steps += 1;
         s.changed_decisions += u64::from(step.changed());
         s.identical_steps += u64::from(step.identical());
@@ -178,37 +174,35 @@ impl Engine {
             .ok_or_else(|| ExecError::NotRecorded(session.to_string()))?;
         let as_of = as_of.unwrap_or(AsOf::Version(recorded_version));
         let config = PolicyConfig {
-            epsilon: epsilon_of(record).unwrap_or(PolicyConfig::default().epsilon),
+            epsilon: record.epsilon().unwrap_or(PolicyConfig::default().epsilon),
             ..PolicyConfig::default()
         };
         let (policy, frame_size) = self.policy_for(task, as_of, config)?;
         let mut s = Session::new(task, session, robot, policy, frame_size);
         s.replaying = true;
-        let mut tally = Tally {
-            summary: ReplaySummary {
-                session: session.to_string(),
-                task: task.clone(),
-                recorded_version,
-                as_of_version: s.graph_version(),
-                steps: 0,
-                changed_decisions: 0,
-                identical_steps: 0,
-                max_score_diff: 0.0,
-                recorded_course: Vec::new(),
-                replayed_course: Vec::new(),
-            },
+        let mut summary = ReplaySummary {
+            session: session.to_string(),
+            task: task.clone(),
+            recorded_version,
+            as_of_version: s.graph_version(),
+            steps: 0,
+            changed_decisions: 0,
+            identical_steps: 0,
+            max_score_diff: 0.0,
+            recorded_course: Vec::new(),
+            replayed_course: Vec::new(),
         };
         let mut ended = false;
         for (_, event) in &record.events {
             let go_on = self.replay_event(&mut s, event, &mut ended, &mut |step| {
-                tally.add(step);
+                summary.add(step);
                 each(step)
             })?;
             if !go_on {
                 break;
             }
         }
-        Ok(tally.summary)
+        Ok(summary)
     }
 
     /// Applies one recorded event to the replay `s`; `false` when the caller stopped it.
@@ -291,24 +285,12 @@ impl Engine {
         input: Input,
     ) -> Result<Embedding, SwitcherError> {
         let embedder = self.trainer.embedder();
-        let space = cache::space(embedder.model_digest(), input);
-        let frame = seeswitch_digest::Digest::of(&o.frame);
-        let store = self.trainer.cache();
-        if let Some(e) = store.get(space, frame)? {
-            return Ok(Arc::unwrap_or_clone(e));
-        }
-        let e = embedder.embed(&[&o.frame], input)?.remove(0);
-        store.insert(space, frame, e.clone())?;
-        Ok(e)
+        let mut embedded = self
+            .trainer
+            .cache()
+            .embed_frames(embedder, &[&o.frame], input)?;
+        Ok(Arc::unwrap_or_clone(embedded.remove(0)))
     }
-}
-
-/// ε the session executed with.
-fn epsilon_of(record: &SessionRecord) -> Option<f64> {
-    record.events.iter().find_map(|(_, e)| match e {
-        SessionEvent::ExecutionStarted { epsilon, .. } => Some(*epsilon),
-        _ => None,
-    })
 }
 
 #[cfg(test)]
