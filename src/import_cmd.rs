@@ -1,4 +1,6 @@
-//! `seeswitch import npz DIR --store DIR`: the authors' recordings as task graphs.
+//! `seeswitch import npz DIR --store DIR`: the authors' recordings as task graphs;
+//! `seeswitch import mcap FILE --task T`: a demonstration recorded elsewhere (a ROS 2 bag, a
+//! Foxglove recording), into a stopped server's store or through a running server.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -23,6 +25,12 @@ pub enum ImportCommand {
         #[arg(long)]
         store: PathBuf,
     },
+    /// Import a demonstration recorded elsewhere: a ROS 2 bag in MCAP (CDR
+    /// `sensor_msgs/msg/CompressedImage` or `Image`, `geometry_msgs/msg/PoseStamped`,
+    /// `sensor_msgs/msg/JointState`) or a Foxglove recording (protobuf `foxglove.*`),
+    /// resampled to 20 Hz, as a task's initial demonstration (the task is created if new).
+    /// Re-running it writes nothing new.
+    Mcap(Box<crate::import_mcap::McapArgs>),
 }
 
 /// Snapshot interval of the import's projection: each command re-reads its task's latest
@@ -33,6 +41,7 @@ const SNAPSHOT_EVERY: u64 = 16;
 pub fn run(c: ImportCommand) -> anyhow::Result<()> {
     match c {
         ImportCommand::Npz { dir, store } => import_npz(&dir, &store),
+        ImportCommand::Mcap(args) => crate::import_mcap::run(*args),
     }
 }
 

@@ -13,6 +13,7 @@ mod graph_cmd;
 mod graph_view;
 mod history_cmd;
 mod import_cmd;
+mod import_mcap;
 mod principal_cmd;
 mod replay_cmd;
 mod robot_cmd;

@@ -1,5 +1,5 @@
-//! Where a reading command (`graph`, `history`) reads from: a running server, as a principal
-//! with a token, or a stopped server's store.
+//! Where a command (`graph`, `history`, `replay`, `import mcap`) reads or writes: a running
+//! server, as a principal with a token, or a stopped server's store.
 
 use std::path::PathBuf;
 
@@ -15,8 +15,8 @@ pub struct Source {
     /// A running server, e.g. https://lab-server:50051.
     #[arg(long)]
     pub server: Option<String>,
-    /// The bearer token of a principal allowed to read (graphs: any role; history: an
-    /// auditor, admin or teacher).
+    /// The bearer token of the principal the command acts as (reading graphs: any role;
+    /// history: an auditor, admin or teacher; importing a demonstration: a teacher).
     #[arg(long, env = "SEESWITCH_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
     /// CA certificate (PEM) of the server's TLS certificate.

@@ -22,6 +22,7 @@ pub const TARGETS: &[(&str, Entry)] = &[
     ("frame", frame),
     ("trajectory", trajectory),
     ("request", request),
+    ("bag_message", bag_message),
 ];
 
 /// Decodes `bytes` as `T` the way every service does (`seeswitch_proto::codec`): it may
@@ -146,6 +147,31 @@ pub fn frame(bytes: &[u8]) {
     }
 }
 
+/// A message of an imported MCAP file (`seeswitch import mcap`): the first byte picks the
+/// schema (ROS 2 CDR or Foxglove protobuf), the rest is the message, decoded as the importer
+/// decodes each of its stream's messages (raw pixels encoded as PNG).
+pub fn bag_message(bytes: &[u8]) {
+    use crate::import::bag::messages::{self, GripperJoints, Schema};
+    let Some((which, message)) = bytes.split_first() else {
+        return;
+    };
+    let schemas = [
+        Schema::RosCompressedImage,
+        Schema::RosImage,
+        Schema::RosPoseStamped,
+        Schema::RosJointState,
+        Schema::FoxgloveCompressedImage,
+        Schema::FoxgloveRawImage,
+        Schema::FoxglovePoseInFrame,
+        Schema::FoxgloveJointStates,
+    ];
+    let schema = schemas[usize::from(*which) % schemas.len()];
+    let _ = messages::stamp(schema, message);
+    let _ = messages::frame(schema, message);
+    let _ = messages::pose(schema, message);
+    let _ = messages::gripper(schema, message, &GripperJoints::Auto);
+}
+
 /// A trajectory blob as stored.
 pub fn trajectory(bytes: &[u8]) {
     let _ = crate::codec::decode_trajectory(bytes);
@@ -255,7 +281,7 @@ mod tests {
                 crate::import::npz::encode_npz(&rec, crate::import::npz::Compression::Deflated)
                     .unwrap(),
             ),
-            ("frame", png),
+            ("frame", png.clone()),
             ("frame", jpeg),
             ("trajectory", crate::codec::encode_trajectory(&traj)),
             // `request`: selector byte 4 (CreateTaskRequest), 13 (ReadAllRequest), 2
@@ -285,6 +311,41 @@ mod tests {
                 [vec![2], answer.encode_to_vec()].concat()
             }),
             ("request", vec![4, 0x0a, 0x7f, b'p']),
+            // `bag_message`: selector 0 (a ROS 2 CompressedImage with a PNG), 2 (PoseStamped),
+            // 3 (JointState), 5 (a Foxglove RawImage).
+            ("bag_message", {
+                let mut w = crate::import::bag::cdr::testing::Writer::new();
+                w.header(1, 2, "camera").string("png").bytes(&png);
+                [vec![0], w.0].concat()
+            }),
+            ("bag_message", {
+                let mut w = crate::import::bag::cdr::testing::Writer::new();
+                w.header(1, 2, "base");
+                for v in [0.4, 0.0, 0.3, 0.0, 0.0, 0.0, 1.0] {
+                    w.f64(v);
+                }
+                [vec![2], w.0].concat()
+            }),
+            ("bag_message", {
+                let mut w = crate::import::bag::cdr::testing::Writer::new();
+                w.header(1, 2, "")
+                    .u32(2)
+                    .string("finger_1")
+                    .string("finger_2");
+                w.u32(2).f64(0.02).f64(0.02).u32(0).u32(0);
+                [vec![3], w.0].concat()
+            }),
+            ("bag_message", {
+                let raw = seeswitch_proto::foxglove::RawImage {
+                    width: 16,
+                    height: 16,
+                    encoding: "mono8".into(),
+                    step: 16,
+                    data: vec![9; 256],
+                    ..Default::default()
+                };
+                [vec![5], raw.encode_to_vec()].concat()
+            }),
         ]
     }
 
@@ -310,6 +371,20 @@ mod tests {
                     .into_iter()
                     .all(|input| seeswitch_switcher::embed::preprocess(&bytes, input).is_ok())),
                 "trajectory" => assert!(crate::codec::decode_trajectory(&bytes).is_ok()),
+                "bag_message" => {
+                    use crate::import::bag::messages::{self, GripperJoints, Schema};
+                    let (which, message) = bytes.split_first().unwrap();
+                    let ok = match which {
+                        0 => messages::frame(Schema::RosCompressedImage, message).is_ok(),
+                        2 => messages::pose(Schema::RosPoseStamped, message).is_ok(),
+                        3 => {
+                            messages::gripper(Schema::RosJointState, message, &GripperJoints::Auto)
+                                .is_ok()
+                        }
+                        _ => messages::frame(Schema::FoxgloveRawImage, message).is_ok(),
+                    };
+                    assert!(ok, "seed {which}");
+                }
                 _ => {}
             }
         }

@@ -15,15 +15,20 @@ const MAX_NAME_LEN: usize = 128;
 /// The actor of the events the server appends by itself (retrained classifiers).
 pub const SWITCHER_ACTOR: &str = "switcher";
 
-/// The actor of every event `seeswitch import` writes.
+/// The actor of every event `seeswitch import npz` writes.
 pub const IMPORT_ACTOR: &str = "import:npz";
+
+/// The actor of a demonstration `seeswitch import mcap` writes into a stopped server's store
+/// (against a running server, the token's principal is the actor).
+pub const IMPORT_MCAP_ACTOR: &str = "import:mcap";
 
 /// The actor of changes made with `seeswitch principal …` on a stopped server's store.
 pub const LOCAL_ACTOR: &str = "local:cli";
 
 /// Actor names the server and its tools write events as themselves: no principal may take
 /// one, or its events would pass for theirs.
-pub const RESERVED_NAMES: [&str; 3] = [SWITCHER_ACTOR, IMPORT_ACTOR, LOCAL_ACTOR];
+pub const RESERVED_NAMES: [&str; 4] =
+    [SWITCHER_ACTOR, IMPORT_ACTOR, IMPORT_MCAP_ACTOR, LOCAL_ACTOR];
 
 /// What a principal may do.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]

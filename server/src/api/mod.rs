@@ -23,7 +23,7 @@ pub use history::HistoryService;
 pub use principals::{principal_status, PrincipalsService};
 pub use status::{graph_status, projection_status, store_status, task_status};
 pub use tasks::TasksService;
-pub use teaching::TeachingService;
+pub use teaching::{TeachingService, MAX_RECORDING_BYTES, MAX_SAMPLES};
 
 use std::sync::Arc;
 
