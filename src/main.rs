@@ -60,7 +60,7 @@ enum Command {
     /// version (default: its own): the steps whose decision changes, and a summary; from a
     /// server (--server) or a stopped server's store (--store).
     Replay(replay_cmd::ReplayArgs),
-    /// Export recorded sessions (MCAP, for Foxglove).
+    /// Export recorded sessions and tasks (MCAP, for Foxglove; LeRobot datasets).
     #[command(subcommand)]
     Export(export_cmd::ExportCommand),
     /// The paper's experiments: JSON, PNG plots and a table in `--out`.

@@ -13,7 +13,10 @@
 //! (`Step::received_us`; in records written before steps carried it, when its chunk was
 //! appended), an event with its log time; messages are written in that order, in zstd chunks.
 //! Frames are read from the blob store as they are written, never all at once.
+//!
+//! [`lerobot`] writes a task's recordings as a LeRobot v3.0 dataset instead.
 
+pub mod lerobot;
 mod out;
 mod plan;
 mod text;
