@@ -1,7 +1,8 @@
 //! The main job end to end: `seeswitch demo` as a user runs it — server on an embedded store,
 //! the MuJoCo arm, the real Switcher, gRPC on loopback — for both lessons, peg pick (`l_A`,
 //! then `l_B`) and probe measure (door open, then closed). Asserts the branch taken in every
-//! run, task success, and the session MCAPs it writes; then `eval ds-windows` on its store.
+//! run, task success, and the session MCAPs it writes; then, on its store, each task as a
+//! LeRobot dataset (read back by pyarrow) and `eval ds-windows`.
 
 mod common;
 
@@ -96,6 +97,22 @@ fn the_demo_teaches_meets_an_anomaly_branches_and_then_picks_the_right_branch() 
     let store = out.path().join("store");
     let verify = common::seeswitch(&["store", "verify", "--store", store.to_str().unwrap()]);
     assert!(verify.contains("OK: no faults"), "{verify}");
+
+    // Each lesson's task as a LeRobot dataset, read back by pyarrow: an episode per
+    // recording of the store (demonstration, recovery, every run's rollout), frame for frame.
+    for task in ["peg-pick", "probe-measure"] {
+        let dataset = out.path().join(format!("lerobot-{task}"));
+        let summary = common::lerobot::export_and_check(&store, task, &dataset);
+        common::lerobot::assert_matches_store(&summary, &store, task);
+        let kinds: Vec<&str> = summary["episodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| e["kind"].as_str().unwrap())
+            .collect();
+        assert!(kinds.contains(&"recovery"), "{task}: {summary}");
+        assert!(kinds.contains(&"rollout"), "{task}: {summary}");
+    }
 
     // Every session the demo recorded replays offline bit for bit at its own version; the
     // changed scene's run that took the recovery, replayed as of the graph its anomaly was

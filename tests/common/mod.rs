@@ -3,6 +3,7 @@
 #![allow(dead_code)] // each test binary uses a different subset
 
 pub mod kinematic;
+pub mod lerobot;
 pub mod process;
 pub mod proxy;
 
