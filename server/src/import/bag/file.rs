@@ -74,6 +74,12 @@ impl McapFile {
         self.summary.channels.values()
     }
 
+    /// How many messages channel `id` has, if the file's statistics say.
+    pub fn message_count(&self, id: u16) -> Option<u64> {
+        let stats = self.summary.stats.as_ref()?;
+        Some(stats.channel_message_counts.get(&id).copied().unwrap_or(0))
+    }
+
     /// Calls `on_message` with each message of `topics`, in log-time order.
     pub fn for_each(
         &mut self,

@@ -333,8 +333,11 @@ fn choose_topics(
     file: &McapFile,
     options: &BagOptions,
 ) -> Result<BTreeMap<Stream, (String, Schema)>, BagError> {
-    let mut channels: Vec<&mcap::Channel<'static>> = file.channels().map(|c| &**c).collect();
-    channels.sort_by(|a, b| a.topic.cmp(&b.topic));
+    let mut channels: Vec<_> = file
+        .channels()
+        .map(|c| (&**c, file.message_count(c.id) != Some(0)))
+        .collect();
+    channels.sort_by(|a, b| a.0.topic.cmp(&b.0.topic));
     let channels = Channels(channels);
     let mut chosen = BTreeMap::new();
     for (stream, flag) in [
@@ -351,8 +354,9 @@ fn choose_topics(
     Ok(chosen)
 }
 
-/// A file's channels, by topic.
-struct Channels<'a>(Vec<&'a mcap::Channel<'static>>);
+/// A file's channels, by topic, each with whether it may have messages (a channel the file's
+/// statistics count none on is never a default).
+struct Channels<'a>(Vec<(&'a mcap::Channel<'static>, bool)>);
 
 impl Channels<'_> {
     /// The channel of `topic`, which must carry `stream` in a schema the importer reads.
@@ -360,6 +364,7 @@ impl Channels<'_> {
         let c = self
             .0
             .iter()
+            .map(|(c, _)| c)
             .find(|c| c.topic == topic)
             .ok_or_else(|| BagError::NoSuchTopic {
                 topic: topic.to_string(),
@@ -381,10 +386,11 @@ impl Channels<'_> {
         let candidates: Vec<_> = self
             .0
             .iter()
-            .filter_map(|c| {
+            .filter(|(_, has_messages)| *has_messages)
+            .filter_map(|(c, _)| {
                 schema_of(c)
                     .filter(|s| s.stream() == stream)
-                    .map(|s| (c, s))
+                    .map(|s| (*c, s))
             })
             .collect();
         match candidates.as_slice() {
@@ -409,7 +415,7 @@ impl Channels<'_> {
         if self.0.is_empty() {
             return "no topics".to_string();
         }
-        let all: Vec<String> = self.0.iter().map(|c| describe(c)).collect();
+        let all: Vec<String> = self.0.iter().map(|(c, _)| describe(c)).collect();
         all.join(", ")
     }
 }

@@ -50,15 +50,15 @@ pub enum ResampleError {
     },
     /// A hole too long to bridge.
     #[error(
-        "the {stream} topic has no message for {gap_ms} ms before {at_ns} ns (at most {} ms \
-         is bridged): record it without the hole, or cut the recording there",
+        "the {stream} topic has a hole of {gap_ms} ms at {at_s:.2} s into the recording (at \
+         most {} ms is bridged): record it without the hole, or cut the recording there",
         MAX_GAP_NS / 1_000_000
     )]
     Gap {
         /// Which stream.
         stream: &'static str,
-        /// The tick that falls in the hole.
-        at_ns: i64,
+        /// The first tick that falls in the hole, s after the first sample.
+        at_s: f64,
         /// The hole's length, ms.
         gap_ms: i64,
     },
@@ -122,17 +122,17 @@ pub fn resample(
         });
     }
     (0..count as i64)
-        .map(|k| tick(streams, start + k * period_ns))
+        .map(|k| tick(streams, start, start + k * period_ns))
         .collect()
 }
 
-/// The sample at `at_ns`, which lies within every stream's span.
-fn tick(streams: &Streams<'_>, at_ns: i64) -> Result<Tick, ResampleError> {
+/// The sample at `at_ns`, which lies within every stream's span (which start at `start`).
+fn tick(streams: &Streams<'_>, start: i64, at_ns: i64) -> Result<Tick, ResampleError> {
     let gap = |stream, from: i64, to: i64| {
         if to - from > MAX_GAP_NS {
             Err(ResampleError::Gap {
                 stream,
-                at_ns,
+                at_s: (at_ns - start) as f64 / 1e9,
                 gap_ms: (to - from) / 1_000_000,
             })
         } else {
