@@ -24,3 +24,5 @@ forbid seeswitch-switcher seeswitch-domain seeswitch-store tonic sled
 forbid seeswitch-store seeswitch-domain seeswitch-switcher ort image
 # The service never links the research code.
 forbid seeswitch-server seeswitch-lab plotters rusqlite
+# The console is a front end of the service, never of the research code.
+forbid seeswitch-console seeswitch-lab plotters rusqlite

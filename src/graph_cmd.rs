@@ -4,7 +4,6 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
 use std::sync::Arc;
 
 use anyhow::Context;
@@ -14,8 +13,8 @@ use seeswitch_server::api::{diff_to_pb, graph_to_pb};
 use seeswitch_server::projection::{AsOf, Projection};
 use seeswitch_store::EventStore;
 
-use crate::graph_view::{self, Changes};
 use crate::source::Source;
+use seeswitch_client::graph_view::{self, Changes};
 
 /// What `graph` writes.
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -70,7 +69,7 @@ pub fn run(a: GraphArgs) -> anyhow::Result<()> {
         .map(|(older, changes)| Changes { older, changes });
     let bytes = match a.format {
         Format::Dot => graph_view::dot(&read.shown, changes.as_ref()).into_bytes(),
-        Format::Svg => svg(&graph_view::dot(&read.shown, changes.as_ref()))?,
+        Format::Svg => graph_view::svg(&graph_view::dot(&read.shown, changes.as_ref()))?,
         Format::Json => {
             let mut j =
                 serde_json::to_vec_pretty(&graph_view::json(&read.shown, changes.as_ref()))?;
@@ -139,27 +138,4 @@ fn read_server(endpoint: &Endpoint, a: &GraphArgs) -> anyhow::Result<Read> {
             older,
         })
     })
-}
-
-/// `dot` laid out and drawn as SVG by Graphviz.
-fn svg(dot: &str) -> anyhow::Result<Vec<u8>> {
-    let mut child = Command::new("dot")
-        .arg("-Tsvg")
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .context("running Graphviz's `dot` for SVG: install it (`.ci/setup.sh` does, or `apt install graphviz`), or write --format dot")?;
-    child
-        .stdin
-        .take()
-        .context("dot's standard input")?
-        .write_all(dot.as_bytes())?;
-    let out = child.wait_with_output()?;
-    anyhow::ensure!(
-        out.status.success(),
-        "Graphviz's dot refused the graph: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    Ok(out.stdout)
 }

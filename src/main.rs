@@ -10,7 +10,6 @@ mod eval_execution;
 mod eval_teaching;
 mod export_cmd;
 mod graph_cmd;
-mod graph_view;
 mod history_cmd;
 mod import_cmd;
 mod import_mcap;

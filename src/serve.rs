@@ -30,6 +30,10 @@ pub struct ServeArgs {
     /// Address of the Prometheus metrics endpoint (`GET /metrics`); none unless set.
     #[arg(long, env = "SEESWITCH_METRICS_LISTEN")]
     pub metrics_listen: Option<SocketAddr>,
+    /// Address of the web console (teachers answer anomalies, auditors read the history);
+    /// none unless set. Served over TLS with the server's certificate when it has one.
+    #[arg(long, env = "SEESWITCH_WEB")]
+    pub web: Option<SocketAddr>,
     /// The server's certificate chain (PEM); with --tls-key, the server speaks only TLS.
     #[arg(long, env = "SEESWITCH_TLS_CERT")]
     pub tls_cert: Option<PathBuf>,
@@ -87,6 +91,7 @@ struct FileConfig {
     store: Option<PathBuf>,
     listen: Option<SocketAddr>,
     metrics_listen: Option<SocketAddr>,
+    web: Option<SocketAddr>,
     backup_dir: Option<PathBuf>,
     tls: Option<FileTls>,
     limits: Option<FileLimits>,
@@ -150,6 +155,7 @@ struct Settings {
     store: PathBuf,
     listen: SocketAddr,
     metrics_listen: Option<SocketAddr>,
+    web: Option<SocketAddr>,
     options: ServeOptions,
     /// What taught and sensed values must lie in.
     limits: Limits,
@@ -234,6 +240,7 @@ impl ServeArgs {
                 .or(file.listen)
                 .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 50051))),
             metrics_listen: self.metrics_listen.or(file.metrics_listen),
+            web: self.web.or(file.web),
             options: ServeOptions {
                 tls,
                 limits,
@@ -367,6 +374,9 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
                 },
             ));
         }
+        if let Some(addr) = s.web {
+            start_console(addr, &state, s.options.tls.as_ref()).await?;
+        }
         tracing::info!(
             addr = %s.listen,
             tls = s.options.tls.is_some(),
@@ -381,6 +391,34 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
         tracing::info!("stopped: in-flight calls finished");
         anyhow::Ok(())
     })
+}
+
+/// Binds the console on `addr` and serves it until the server begins to shut down.
+async fn start_console(
+    addr: SocketAddr,
+    state: &AppState,
+    tls: Option<&TlsFiles>,
+) -> anyhow::Result<()> {
+    let listener = tokio::net::TcpListener::bind(addr)
+        .await
+        .with_context(|| format!("cannot listen for the console on {addr}"))?;
+    let router = seeswitch_console::router(state.clone(), tls.is_some());
+    let tls = tls.map(|t| seeswitch_console::ConsoleTls {
+        cert_pem: t.cert_pem.clone(),
+        key_pem: t.key_pem.clone(),
+    });
+    let scheme = if tls.is_some() { "https" } else { "http" };
+    tracing::info!(%addr, "console at {scheme}://{addr}/");
+    let mut closing = state.closing();
+    tokio::spawn(async move {
+        let stop = async move {
+            let _ = closing.wait_for(|c| *c).await;
+        };
+        if let Err(e) = seeswitch_console::serve(listener, router, tls, stop).await {
+            tracing::error!(error = %e, "the console stopped");
+        }
+    });
+    Ok(())
 }
 
 /// Resolves on Ctrl-C or SIGTERM.

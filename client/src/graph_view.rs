@@ -353,7 +353,6 @@ pub fn json(g: &pb::Graph, changes: Option<&Changes<'_>>) -> serde_json::Value {
     out
 }
 
-
 /// Why Graphviz could not draw a graph.
 #[derive(Debug, thiserror::Error)]
 pub enum SvgError {

@@ -6,6 +6,7 @@
 //! mutual-TLS server, the connection's client certificate names the principal.
 
 pub mod execute;
+pub mod graph_view;
 pub mod history;
 pub mod supervise;
 pub mod teach;

@@ -40,7 +40,7 @@ fn to_pb(w: &WaitingAnomaly) -> Pb {
 }
 
 /// Delivers a teacher's answer to the session waiting on the anomaly.
-pub(super) fn answer(
+pub fn answer(
     state: &AppState,
     teacher: &str,
     req: AnswerAnomalyRequest,

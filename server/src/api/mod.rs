@@ -2,7 +2,7 @@
 //! other way round. Each service is a small struct over the shared [`AppState`].
 
 mod admin;
-mod answers;
+pub mod answers;
 pub mod auth;
 mod background;
 mod convert;
@@ -93,6 +93,12 @@ impl AppState {
             closing: tokio::sync::watch::channel(false).0,
             background: Background::default(),
         }
+    }
+
+    /// Turns `true` when the server begins to shut down: long-lived streams and other
+    /// front ends (the console) end on it.
+    pub fn closing(&self) -> tokio::sync::watch::Receiver<bool> {
+        self.closing.subscribe()
     }
 
     /// Checks taught and sensed values against `limits` (call before
