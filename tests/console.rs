@@ -99,6 +99,26 @@ async fn console_a_teacher_branches_an_anomaly_and_an_auditor_reads_how() {
     );
     browser.wait_css(".anomaly img", 10).await;
     browser.screenshot("inbox").await;
+    // The running session, with its last frame and decision.
+    browser
+        .client
+        .goto(&format!("{console}/sessions"))
+        .await
+        .unwrap();
+    let live = browser
+        .wait_css("#live tr.live", 10)
+        .await
+        .text()
+        .await
+        .unwrap();
+    assert!(live.contains("run-1") && live.contains("anomaly"), "{live}");
+    browser.wait_css("#live img.thumb", 10).await;
+    browser
+        .client
+        .goto(&format!("{console}/inbox"))
+        .await
+        .unwrap();
+    browser.wait_css(".anomaly", 10).await;
     browser
         .client
         .find(Locator::Css(".anomaly button.branch"))
@@ -171,6 +191,42 @@ async fn console_a_teacher_branches_an_anomaly_and_an_auditor_reads_how() {
             "{kind}: {by_teacher:?}"
         );
     }
+
+    // The sessions: the branched one with its anomaly marked, the one that went on along the
+    // recovery with its switch; each downloads as MCAP.
+    browser
+        .client
+        .goto(&format!("{console}/sessions/run-1"))
+        .await
+        .unwrap();
+    browser.wait_css(".filmstrip .step.anomaly", 10).await;
+    browser
+        .client
+        .goto(&format!("{console}/sessions/run-2"))
+        .await
+        .unwrap();
+    let switch = browser
+        .wait_css("#steps tr.step.switch", 10)
+        .await
+        .text()
+        .await
+        .unwrap();
+    assert!(switch.contains("switch to s1"), "{switch}");
+    browser.screenshot("session").await;
+    let magic = browser
+        .client
+        .execute_async(
+            "const done = arguments[arguments.length - 1]; \
+             fetch('/sessions/run-2/mcap').then(r => r.arrayBuffer()).then(b => \
+             done(Array.from(new Uint8Array(b.slice(0, 8)))));",
+            vec![],
+        )
+        .await
+        .unwrap();
+    assert_eq!(
+        magic,
+        serde_json::json!([0x89, b'M', b'C', b'A', b'P', b'0', b'\r', b'\n'])
+    );
 
     // The graph, then the slider moved back to version 2 (created, demonstrated): the older
     // graph, without the recovery's part.

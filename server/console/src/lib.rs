@@ -6,6 +6,8 @@
 //! * [`inbox`]: the anomalies sessions wait on, and the answers (Approve, Branch, Dismiss);
 //! * [`history`]: the teaching history, filtered;
 //! * [`graph`]: tasks and their graphs as of a version or a time, with a diff;
+//! * [`sessions`]: the sessions running now and recorded, a session's frames and decisions,
+//!   its MCAP;
 //! * [`frames`]: frames from the blob store;
 //! * [`page`]: the HTML every page shares; [`serve`]: plaintext or TLS.
 //!
@@ -22,6 +24,7 @@ pub mod history;
 pub mod inbox;
 pub mod page;
 pub mod serve;
+pub mod sessions;
 pub mod signin;
 
 use std::sync::Arc;
@@ -64,6 +67,9 @@ pub fn router(state: AppState, tls: bool) -> Router {
         .route("/history", get(history::page))
         .route("/tasks", get(graph::tasks))
         .route("/tasks/{task}", get(graph::task))
+        .route("/sessions", get(sessions::list))
+        .route("/sessions/{id}", get(sessions::session))
+        .route("/sessions/{id}/mcap", get(sessions::mcap))
         .route("/frames/{digest}", get(frames::frame))
         .layer(axum::extract::DefaultBodyLimit::max(MAX_FORM_BYTES))
         .layer(axum::middleware::map_response(page::security_headers))

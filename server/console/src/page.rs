@@ -58,7 +58,7 @@ pub fn layout(title: &str, person: Option<&Person>, body: &str) -> Html<String> 
         None => String::new(),
         Some(p) => format!(
             "<nav><a href=\"/inbox\">Anomalies</a> <a href=\"/tasks\">Tasks</a> \
-             <a href=\"/history\">History</a><span class=\"who\">{}</span>\
+             <a href=\"/sessions\">Sessions</a> <a href=\"/history\">History</a><span class=\"who\">{}</span>\
              <form method=\"post\" action=\"/signout\" class=\"inline\">\
              <input type=\"hidden\" name=\"csrf\" value=\"{}\">\
              <button type=\"submit\">Sign out</button></form></nav>",

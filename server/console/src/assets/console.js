@@ -1,6 +1,7 @@
 // The console's one script (the content security policy allows no inline script).
 // * The anomaly inbox reloads when the anomalies waiting change (server-sent events).
-// * A task's version slider and date picker navigate to that version of the graph.
+// * The sessions page reloads every few seconds while a session runs.
+// * A task's version slider navigates to that version of the graph.
 "use strict";
 document.addEventListener("DOMContentLoaded", () => {
   const live = document.querySelector("[data-live]");
@@ -10,6 +11,10 @@ document.addEventListener("DOMContentLoaded", () => {
       events.close();
       window.location.reload();
     });
+  }
+  const refresh = document.querySelector("[data-refresh]");
+  if (refresh) {
+    window.setTimeout(() => window.location.reload(), 1000 * Number(refresh.dataset.refresh));
   }
   const slider = document.getElementById("version");
   if (slider) {
