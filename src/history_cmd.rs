@@ -222,6 +222,7 @@ fn read_server(a: &HistoryArgs, server: &str, print: &mut Printer) -> anyhow::Re
                 actor: e.actor,
                 modality: e.modality,
                 kind: e.kind,
+                recording: String::new(),
                 task: e.task,
                 version: e.version,
                 what: e.what,

@@ -107,6 +107,7 @@ mod tests {
             actor: actor.into(),
             modality: modality.into(),
             kind: kind.into(),
+            recording: String::new(),
             task: "peg".into(),
             version: 1,
             what: format!("{kind} by {actor}"),

@@ -27,6 +27,8 @@ pub struct AuditLine {
     pub modality: String,
     /// Its type (`DemonstrationRecorded`, …).
     pub kind: String,
+    /// The id of the recording it carries; empty when it carries none.
+    pub recording: String,
     /// The task.
     pub task: String,
     /// The graph version it made: the task's event count with it.
@@ -116,6 +118,10 @@ pub fn line_of(
             .map(|m| m.name().to_string())
             .unwrap_or_default(),
         kind: e.event.event_type.clone(),
+        recording: event
+            .recording()
+            .map(|r| r.id.to_string())
+            .unwrap_or_default(),
         task: e.stream.clone(),
         version: e.version + 1,
         what: event.describe(),

@@ -201,11 +201,20 @@ fn row(l: &AuditLine) -> String {
             )
         })
         .unwrap_or_default();
+    let frames = if l.recording.is_empty() {
+        String::new()
+    } else {
+        format!(
+            " <a class=\"frames\" href=\"/tasks/{}/recordings/{}\">frames</a>",
+            query_value(&l.task),
+            query_value(&l.recording)
+        )
+    };
     format!(
         "<tr class=\"line\" data-kind=\"{kind}\"><td>{time}</td><td class=\"actor\">{actor}</td>\
          <td>{modality}</td><td>{kind}</td><td>{task}</td>\
          <td><a href=\"/tasks/{task_q}?version={version}\">{version}</a></td>\
-         <td>{what}{metrics}</td></tr>",
+         <td>{what}{metrics}{frames}</td></tr>",
         time = page::time(l.time_us),
         actor = escape(&l.actor),
         modality = escape(&l.modality),

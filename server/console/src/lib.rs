@@ -8,6 +8,7 @@
 //! * [`graph`]: tasks and their graphs as of a version or a time, with a diff;
 //! * [`sessions`]: the sessions running now and recorded, a session's frames and decisions,
 //!   its MCAP;
+//! * [`recordings`]: a demonstration's, recovery's or rollout's frames and metrics;
 //! * [`frames`]: frames from the blob store;
 //! * [`page`]: the HTML every page shares; [`serve`]: plaintext or TLS.
 //!
@@ -23,6 +24,7 @@ pub mod graph;
 pub mod history;
 pub mod inbox;
 pub mod page;
+pub mod recordings;
 pub mod serve;
 pub mod sessions;
 pub mod signin;
@@ -67,6 +69,10 @@ pub fn router(state: AppState, tls: bool) -> Router {
         .route("/history", get(history::page))
         .route("/tasks", get(graph::tasks))
         .route("/tasks/{task}", get(graph::task))
+        .route(
+            "/tasks/{task}/recordings/{recording}",
+            get(recordings::recording),
+        )
         .route("/sessions", get(sessions::list))
         .route("/sessions/{id}", get(sessions::session))
         .route("/sessions/{id}/mcap", get(sessions::mcap))

@@ -11,7 +11,7 @@ use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 use seeswitch_domain::session::{SessionRecord, Step, StepVerdict};
 use seeswitch_migrations::Schema;
-use seeswitch_server::execution::{list_sessions, read_session, SessionInfo};
+use seeswitch_server::execution::{list_sessions, read_session, SessionInfo, WaitingAnomaly};
 use seeswitch_server::export::session_to_mcap;
 use seeswitch_store::EventStore;
 use serde::Deserialize;
@@ -52,6 +52,12 @@ pub async fn list(
     }
     let store = console.state.store.clone();
     let (task, after) = (q.task.clone(), q.after.clone());
+    let waiting = console
+        .state
+        .engine
+        .as_ref()
+        .map(|e| e.answers().waiting(None))
+        .unwrap_or_default();
     let read = tokio::task::spawn_blocking(move || {
         let task = (!task.is_empty()).then_some(task.as_str());
         let sessions = list_sessions(&*store, task, &after, PAGE_SESSIONS)?;
@@ -86,7 +92,7 @@ pub async fn list(
         .unwrap_or_default();
     let body = format!(
         "<h1>Sessions</h1><div{refresh}><h2>Running now</h2>{}</div><h2>All</h2>{}{next}",
-        live_table(&live),
+        live_table(&live, &waiting),
         session_table(&sessions)
     );
     page::layout("Sessions", Some(&person), &body).into_response()
@@ -115,14 +121,16 @@ fn live(store: &dyn EventStore, sessions: &[SessionInfo]) -> Vec<Live> {
         .collect()
 }
 
-fn live_table(live: &[Live]) -> String {
+/// The running sessions; one that waits on a teacher says so (its record's last chunk may
+/// not hold the step that raised the anomaly yet).
+fn live_table(live: &[Live], waiting: &[WaitingAnomaly]) -> String {
     if live.is_empty() {
         return "<p id=\"no-live\">No session runs.</p>".into();
     }
     let rows: String = live
         .iter()
         .map(|l| {
-            let (frame, at, decision) = match &l.last {
+            let (frame, mut at, mut decision) = match &l.last {
                 Some(s) => (
                     format!("<img class=\"thumb\" src=\"/frames/{}\" alt=\"\">", s.frame),
                     format!("{}, t = {}", escape(s.part.as_str()), s.t),
@@ -130,6 +138,13 @@ fn live_table(live: &[Live]) -> String {
                 ),
                 None => (String::new(), "starting".into(), String::new()),
             };
+            if let Some(w) = waiting.iter().find(|w| w.session == l.info.session) {
+                at = format!("{}, t = {}", escape(w.part.as_str()), w.t);
+                decision = format!(
+                    "anomaly <a href=\"/inbox\">{}</a>: waiting on a teacher",
+                    escape(w.anomaly.as_str())
+                );
+            }
             format!(
                 "<tr class=\"live\"><td><a href=\"/sessions/{q}\">{id}</a></td><td>{robot}</td>\
                  <td>{task}</td><td>{at}</td><td>{frame}</td><td>{decision}</td></tr>",

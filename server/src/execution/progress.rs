@@ -1,7 +1,8 @@
 //! Durable session progress: every observation a session receives and every decision it
 //! makes go into its record as it runs, in chunks ([`SessionEvent::StepsRecorded`]) of at most
-//! [`STEP_CHUNK`] steps or [`CHUNK_WINDOW`], so a crash loses at most the last chunk; teachers'
-//! answers go in as they arrive ([`SessionEvent::AnomalyAnswered`]). A server that starts over
+//! [`STEP_CHUNK`] steps or [`CHUNK_WINDOW`] (and at once with a step that raised an anomaly),
+//! so a crash loses at most the last chunk; teachers' answers go in as they arrive
+//! ([`SessionEvent::AnomalyAnswered`]). A server that starts over
 //! a log closes every session a crash left open with what its record holds
 //! ([`Engine::close_interrupted`]): its rollout, its Refines, and `ExecutionFinished` with
 //! [`SessionOutcome::Interrupted`].
@@ -68,7 +69,9 @@ impl Session {
 }
 
 impl Engine {
-    /// Holds the step just decided; appends the chunk once it is full or old enough.
+    /// Holds the step just decided; appends the chunk once it is full or old enough, or at
+    /// once when the step raised an anomaly (the session then waits on a teacher, who sees
+    /// the frame that raised it; and the raising step is in the log whatever happens next).
     pub(super) fn record_step(
         &self,
         s: &mut Session,
@@ -79,9 +82,12 @@ impl Engine {
     ) -> Result<(), ExecError> {
         let seen = (seq, Digest::of(&frame), pose, gripper);
         let step = step_of(before, seen, out, received_us);
+        let raised = step.anomaly.is_some();
         s.unlogged.push((step, frame));
         s.chunk_since.get_or_insert_with(Instant::now);
-        if s.unlogged.len() >= STEP_CHUNK || s.flush_due().is_some_and(|due| due <= Instant::now())
+        if raised
+            || s.unlogged.len() >= STEP_CHUNK
+            || s.flush_due().is_some_and(|due| due <= Instant::now())
         {
             self.flush(s)?;
         }

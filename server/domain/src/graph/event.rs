@@ -106,15 +106,20 @@ impl TaskEvent {
         }
     }
 
-    /// The modality of the recording the event carries, if it carries one: how it was
-    /// taught (or `Scripted`, a program's).
-    pub fn modality(&self) -> Option<Modality> {
+    /// The recording the event carries, if it carries one.
+    pub fn recording(&self) -> Option<&Recording> {
         match self {
             TaskEvent::DemonstrationRecorded { recording, .. }
             | TaskEvent::RolloutRecorded { recording, .. }
-            | TaskEvent::BranchAdded { recording, .. } => Some(recording.modality),
+            | TaskEvent::BranchAdded { recording, .. } => Some(recording),
             _ => None,
         }
+    }
+
+    /// The modality of the recording the event carries, if it carries one: how it was
+    /// taught (or `Scripted`, a program's).
+    pub fn modality(&self) -> Option<Modality> {
+        self.recording().map(|r| r.modality)
     }
 
     /// What the event did, in a line a person reads in the task's history.
