@@ -986,6 +986,7 @@ async fn execute(
         task: lesson.task.into(),
         robot: "fr3-sim".into(),
         session: session.into(),
+        camera: Some(crate::robot_cmd::sim_camera()),
         ..Default::default()
     };
     let mut robot = SimRobot::new(sim, 400);

@@ -90,6 +90,7 @@ pub fn run(c: RobotCommand) -> anyhow::Result<()> {
         task: a.task.clone(),
         robot: "fr3-sim".into(),
         session: session.clone(),
+        camera: Some(sim_camera()),
         ..Default::default()
     };
     let rt = tokio::runtime::Runtime::new()?;
@@ -134,4 +135,15 @@ fn uuid_like() -> String {
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_micros());
     format!("{us:x}-{}", std::process::id())
+}
+
+/// The simulated arm's eye-in-hand camera (MuJoCo's pinhole: square pixels, centred).
+pub fn sim_camera() -> seeswitch_proto::v1::CameraIntrinsics {
+    use seeswitch_sim::scene::{EYE_FOVY_DEG, EYE_SIZE};
+    let c = seeswitch_domain::session::CameraIntrinsics::from_fovy(
+        EYE_SIZE as u32,
+        EYE_SIZE as u32,
+        EYE_FOVY_DEG,
+    );
+    seeswitch_server::codec::session::camera_to_pb(c)
 }

@@ -9,33 +9,41 @@ mod common;
 use std::path::Path;
 use std::process::Command;
 
-use common::kinematic::{open, robot, teach_peg, teach_recovery};
+use common::branched::branched_session;
+use common::kinematic::teach_recovery;
 use common::lerobot::{assert_matches_store, check, export_and_check};
-use common::process::{add_principal, bin, free_port, serve};
-use seeswitch_client::{Answer, Endpoint, Executor, Supervisor, TeachClient};
+use common::process::{bin, run_ok};
+use seeswitch_client::TeachClient;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_exported_task_reads_back_with_the_stores_episodes_frames_and_shapes() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = dir.path().join("store");
-    let teacher = add_principal(&store, "teacher:alice", &["teacher"]);
-    let robot_token = add_principal(&store, "robot:fr3", &["robot"]);
-    let port = free_port();
-    let mut server = serve(&store, port, &[]);
-    let at = |token: &str| Endpoint::new(format!("http://127.0.0.1:{port}"), token);
-    teach_peg(&at(&teacher)).await;
-    // A scene it was not taught: an anomaly, which the teacher answers with a Branch.
-    let supervisor = Supervisor::start(&at(&teacher), "peg", |_: &_| Answer::Branch)
-        .await
-        .unwrap();
-    let mut exec = Executor::connect(&at(&robot_token)).await.unwrap();
-    let run = exec.run(open("run-1"), &mut robot(1), 200).await.unwrap();
-    supervisor.stop().await.unwrap();
-    let (anomaly, t, ..) = run.anomaly.expect("the new scene is an anomaly");
+    let mut b = branched_session().await;
+    let (anomaly, t, ..) = b.run.anomaly.clone().unwrap();
     // The recovery, demonstrated from where the robot stood.
-    let mut teach = TeachClient::connect(&at(&teacher)).await.unwrap();
+    let mut teach = TeachClient::connect(&b.at(&b.teacher)).await.unwrap();
     teach_recovery(&mut teach, anomaly, t).await;
-    assert!(server.terminate().success());
+    // Through the running server (History.Export), as the teacher.
+    let served = b.dir.path().join("peg-served");
+    let said = run_ok(
+        Command::new(bin())
+            .args([
+                "export",
+                "lerobot",
+                "--task",
+                "peg",
+                "--server",
+                &b.url(),
+                "--token",
+            ])
+            .arg(&b.teacher)
+            .arg("--out")
+            .arg(&served),
+    );
+    assert!(said.contains("files"), "{said}");
+    assert!(b.server.terminate().success());
+    let (dir, store) = (&b.dir, b.store.clone());
+    let from_server = check(&served);
+    assert_matches_store(&from_server, &store, "peg");
 
     let out = dir.path().join("peg-lerobot");
     let summary = export_and_check(&store, "peg", &out);
@@ -59,6 +67,7 @@ async fn an_exported_task_reads_back_with_the_stores_episodes_frames_and_shapes(
     assert_eq!(episodes[2]["part"], "s1", "{summary}");
     assert_eq!(summary["image_shape"].as_array().unwrap().len(), 3);
     assert_eq!(summary["tasks"].as_array().unwrap().len(), 1, "{summary}");
+    assert_eq!(from_server["episodes"], summary["episodes"]);
 
     // Again into the same directory: the earlier export of the task is replaced.
     let again = export_and_check(&store, "peg", &out);

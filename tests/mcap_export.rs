@@ -9,9 +9,8 @@ mod common;
 use std::path::Path;
 use std::process::Command;
 
-use common::kinematic::{open, robot, teach_peg};
-use common::process::{add_principal, bin, free_port, run_ok, serve};
-use seeswitch_client::{Answer, Endpoint, Executor, Supervisor};
+use common::branched::branched_session;
+use common::process::{bin, run_ok};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_exported_session_and_task_read_as_images_poses_transforms_and_logs_on_one_clock() {
@@ -22,30 +21,43 @@ async fn an_exported_session_and_task_read_as_images_poses_transforms_and_logs_o
         "{} is missing: run .ci/setup.sh (it installs the MCAP readers)",
         tools.display()
     );
-    let dir = tempfile::tempdir().unwrap();
-    let store = dir.path().join("store");
-    let teacher = add_principal(&store, "teacher:alice", &["teacher"]);
-    let robot_token = add_principal(&store, "robot:fr3", &["robot"]);
-    let port = free_port();
-    let mut server = serve(&store, port, &[]);
-    let at = |token: &str| Endpoint::new(format!("http://127.0.0.1:{port}"), token);
-    teach_peg(&at(&teacher)).await;
-    // A scene it was not taught: an anomaly, which the teacher answers with a Branch.
-    let supervisor = Supervisor::start(&at(&teacher), "peg", |_: &_| Answer::Branch)
-        .await
+    let mut b = branched_session().await;
+    let raised = b.run.anomaly.clone().unwrap();
+    // Through the running server (History.Export) as a teacher; a robot may not.
+    let served = b.dir.path().join("run-1-served.mcap");
+    let from_server = ["--server", &b.url(), "--token", &b.teacher];
+    fetched(
+        &[&["--session", "run-1"], &from_server[..]].concat(),
+        &served,
+    );
+    let refused = Command::new(bin())
+        .args([
+            "export",
+            "mcap",
+            "--session",
+            "run-1",
+            "--server",
+            &b.url(),
+            "--token",
+            &b.robot,
+        ])
+        .arg("--out")
+        .arg(b.dir.path().join("refused.mcap"))
+        .output()
         .unwrap();
-    let mut exec = Executor::connect(&at(&robot_token)).await.unwrap();
-    let run = exec.run(open("run-1"), &mut robot(1), 200).await.unwrap();
-    supervisor.stop().await.unwrap();
-    let raised = run.anomaly.clone().expect("the new scene is an anomaly");
-    assert!(server.terminate().success());
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("may not call"));
+    assert!(b.server.terminate().success());
+    let (dir, store) = (&b.dir, &b.store);
 
     // The session alone, then the whole task: its events, the demonstration's 40 samples
     // on the teaching topics, and the session.
-    let session = check(
-        &store,
-        &["--session", "run-1"],
-        &dir.path().join("run-1.mcap"),
+    let offline = dir.path().join("run-1.mcap");
+    let session = check(store, &["--session", "run-1"], &offline);
+    // The server wrote the same file.
+    assert_eq!(
+        std::fs::read(&served).unwrap(),
+        std::fs::read(&offline).unwrap()
     );
     let topics = &session["per_topic"];
     let steps = topics["/seeswitch/steps"].as_u64().unwrap();
@@ -60,6 +72,12 @@ async fn an_exported_session_and_task_read_as_images_poses_transforms_and_logs_o
         assert_eq!(topics[topic], steps, "{topic}: {session}");
     }
     assert_eq!(topics["/seeswitch/anomalies"], 1, "{session}");
+    // The camera's intrinsics, once, as the robot opened the session with them.
+    assert_eq!(topics["/eye_in_hand/calibration"], 1, "{session}");
+    assert_eq!(
+        session["schemas"]["/eye_in_hand/calibration"],
+        "foxglove.CameraCalibration"
+    );
     assert!(topics.get("/teaching/image").is_none(), "{session}");
     assert_eq!(
         session["schemas"]["/eye_in_hand/image"],
@@ -69,13 +87,25 @@ async fn an_exported_session_and_task_read_as_images_poses_transforms_and_logs_o
     let image = session["rerun"]["/eye_in_hand/image"].as_array().unwrap();
     assert!(image.contains(&"EncodedImage:blob".into()), "{session}");
 
-    let task = check(&store, &["--task", "peg"], &dir.path().join("peg.mcap"));
+    let task = check(store, &["--task", "peg"], &dir.path().join("peg.mcap"));
     let topics = &task["per_topic"];
     assert_eq!(topics["/teaching/image"], 40, "{task}");
     assert_eq!(topics["/teaching/pose"], 40, "{task}");
     assert_eq!(topics["/eye_in_hand/image"], steps, "{task}");
     // Created, demonstrated, the anomaly raised, the rollout recorded.
     assert!(topics["/seeswitch/task"].as_u64().unwrap() >= 4, "{task}");
+}
+
+/// `export mcap` with `args` (what, and where from) to `out`, which the binary must write.
+fn fetched(args: &[&str], out: &Path) {
+    let said = run_ok(
+        Command::new(bin())
+            .args(["export", "mcap"])
+            .args(args)
+            .arg("--out")
+            .arg(out),
+    );
+    assert!(said.contains("files"), "{said}");
 }
 
 /// Exports `what` (`--session S` or `--task T`) of the stopped `store` to `mcap` with the

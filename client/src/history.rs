@@ -3,7 +3,8 @@
 use crate::{ClientError, Connection, Endpoint};
 use seeswitch_proto::v1::history_client::HistoryClient as Raw;
 use seeswitch_proto::v1::{
-    AuditEntry, AuditRequest, ReadAllRequest, ReadStreamRequest, StoredEvent, SubscribeRequest,
+    AuditEntry, AuditRequest, ExportChunk, ExportRequest, ReadAllRequest, ReadStreamRequest,
+    StoredEvent, SubscribeRequest,
 };
 
 /// A connected History client (the principal needs the auditor or admin role; a teacher may
@@ -36,6 +37,14 @@ impl HistoryClient {
             .await?
             .into_inner();
         Ok((r.events, r.head))
+    }
+
+    /// A session or task exported by the server, file by file (`History.Export`).
+    pub async fn export(
+        &mut self,
+        req: ExportRequest,
+    ) -> Result<tonic::Streaming<ExportChunk>, ClientError> {
+        Ok(self.raw.export(req).await?.into_inner())
     }
 
     /// Up to `max` events of `stream` from version `from`.

@@ -38,7 +38,7 @@ pub fn request(bytes: &[u8]) {
     let Some((which, message)) = bytes.split_first() else {
         return;
     };
-    let decoders: [fn(&[u8]); 24] = [
+    let decoders: [fn(&[u8]); 25] = [
         decode_as::<pb::AddPrincipalRequest>,
         decode_as::<pb::AnomalyRequest>,
         decode_as::<pb::AnswerAnomalyRequest>,
@@ -63,6 +63,7 @@ pub fn request(bytes: &[u8]) {
         decode_as::<pb::AuditRequest>,
         decode_as::<pb::ReplayRequest>,
         decode_as::<pb::ListSessionsRequest>,
+        decode_as::<pb::ExportRequest>,
     ];
     decoders[usize::from(*which) % decoders.len()](message);
 }
@@ -106,6 +107,9 @@ pub fn execute_request(bytes: &[u8]) {
     match req.msg {
         Some(pb::execute_request::Msg::Open(o)) => {
             let _ = TaskId::new(o.task);
+            if let Some(c) = &o.camera {
+                let _ = crate::codec::session::camera_from_pb(c).check();
+            }
         }
         Some(pb::execute_request::Msg::Observation(o)) => {
             let _ = crate::codec::pose_from_wire(o.position, o.orientation);

@@ -56,6 +56,9 @@ pub const DOOR_HALF: [f64; 3] = [0.045, 0.045, 0.006];
 pub const DOOR_OPEN_ANGLE: f64 = std::f64::consts::FRAC_PI_2;
 /// Eye-in-hand image size (square), as the Switcher consumes it.
 pub const EYE_SIZE: usize = 224;
+/// The eye-in-hand camera's vertical field of view, degrees (square pixels: the same
+/// horizontally at [`EYE_SIZE`] × [`EYE_SIZE`]).
+pub const EYE_FOVY_DEG: f64 = 58.0;
 /// Overview image size (width, height).
 pub const OVERVIEW_SIZE: (usize, usize) = (320, 240);
 /// Geom group of the peg's geoms (rendered; toggled for visibility checks).
@@ -313,7 +316,7 @@ fn splice(fr3: &str, dir: &Path, a: &Appearance, cable: bool) -> Result<String, 
     let q = eye_camera_quat(a.eye_rotation);
     let o = a.eye_offset;
     let hand_extra = format!(
-        "\n<camera name=\"eye\" pos=\"{:.5} {:.5} {:.5}\" quat=\"{:.6} {:.6} {:.6} {:.6}\" fovy=\"58\"/>\
+        "\n<camera name=\"eye\" pos=\"{:.5} {:.5} {:.5}\" quat=\"{:.6} {:.6} {:.6} {:.6}\" fovy=\"{EYE_FOVY_DEG}\"/>\
          \n<site name=\"tcp\" pos=\"0 0 {TCP_OFFSET}\" size=\"0.004\" group=\"4\"/>\
          \n<geom name=\"eye_housing\" type=\"box\" size=\"0.012 0.045 0.012\" pos=\"0.07 0 0.025\" rgba=\"0.1 0.1 0.1 1\" group=\"2\" contype=\"0\" conaffinity=\"0\"/>",
         0.07 + o[0],

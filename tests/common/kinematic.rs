@@ -147,6 +147,15 @@ pub fn open(session: &str) -> ExecuteOpen {
         task: "peg".into(),
         robot: "arm-1".into(),
         session: session.into(),
+        // Its 224 × 224 frames through a 60° lens.
+        camera: Some(seeswitch_proto::v1::CameraIntrinsics {
+            width: 224,
+            height: 224,
+            fx: 194.0,
+            fy: 194.0,
+            cx: 112.0,
+            cy: 112.0,
+        }),
         ..Default::default()
     }
 }

@@ -2,6 +2,7 @@
 //! real principals and bearer tokens (and real TLS where a test asks for it).
 #![allow(dead_code)] // each test binary uses a different subset
 
+pub mod branched;
 pub mod browser;
 pub mod kinematic;
 pub mod lerobot;

@@ -163,6 +163,64 @@ pub struct Step {
     pub done: bool,
 }
 
+/// A pinhole camera without distortion, in pixels (x right, y down): what a viewer needs to
+/// draw what the eye-in-hand camera sees in 3D.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraIntrinsics {
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Focal length along x.
+    pub fx: f64,
+    /// Focal length along y.
+    pub fy: f64,
+    /// Principal point, x.
+    pub cx: f64,
+    /// Principal point, y.
+    pub cy: f64,
+}
+
+impl CameraIntrinsics {
+    /// The intrinsics of a camera of `width` × `height` pixels with vertical field of view
+    /// `fovy_deg` and square pixels, its principal point at the centre (MuJoCo's cameras).
+    pub fn from_fovy(width: u32, height: u32, fovy_deg: f64) -> Self {
+        let f = f64::from(height) / 2.0 / (fovy_deg.to_radians() / 2.0).tan();
+        CameraIntrinsics {
+            width,
+            height,
+            fx: f,
+            fy: f,
+            cx: f64::from(width) / 2.0,
+            cy: f64::from(height) / 2.0,
+        }
+    }
+
+    /// Refuses a camera no lens makes: a side outside 1..=8192 pixels, a focal length not
+    /// positive and finite, a principal point outside the image.
+    pub fn check(&self) -> Result<(), String> {
+        let sides = (1..=8192).contains(&self.width) && (1..=8192).contains(&self.height);
+        let focal = [self.fx, self.fy].iter().all(|f| f.is_finite() && *f > 0.0);
+        let inside = (0.0..=f64::from(self.width)).contains(&self.cx)
+            && (0.0..=f64::from(self.height)).contains(&self.cy);
+        match (sides, focal, inside) {
+            (false, _, _) => Err(format!(
+                "camera: {}×{} pixels; each side must be 1..=8192",
+                self.width, self.height
+            )),
+            (_, false, _) => Err(format!(
+                "camera: focal lengths {} and {} must be positive pixels",
+                self.fx, self.fy
+            )),
+            (_, _, false) => Err(format!(
+                "camera: principal point ({}, {}) lies outside the {}×{} image",
+                self.cx, self.cy, self.width, self.height
+            )),
+            _ => Ok(()),
+        }
+    }
+}
+
 /// One fact of a session's record.
 #[derive(Debug, Clone, PartialEq)]
 pub enum SessionEvent {
@@ -176,6 +234,8 @@ pub enum SessionEvent {
         graph_version: u64,
         /// ε of Algorithm 1, metres.
         epsilon: f64,
+        /// The eye-in-hand camera's intrinsics, if the robot gave them.
+        camera: Option<CameraIntrinsics>,
     },
     /// The robot resumed after a dropped connection.
     ExecutionResumed {
@@ -309,6 +369,14 @@ impl SessionRecord {
         })
     }
 
+    /// The eye-in-hand camera's intrinsics, if the robot gave them at the start.
+    pub fn camera(&self) -> Option<CameraIntrinsics> {
+        self.events.iter().find_map(|(_, e)| match e {
+            SessionEvent::ExecutionStarted { camera, .. } => *camera,
+            _ => None,
+        })
+    }
+
     /// ε the session executed with, from `ExecutionStarted`.
     pub fn epsilon(&self) -> Option<f64> {
         self.events.iter().find_map(|(_, e)| match e {
@@ -325,5 +393,28 @@ impl SessionRecord {
             } => Some((*outcome, rollout.as_ref())),
             _ => None,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_pinhole_from_its_field_of_view_and_cameras_no_lens_makes_are_refused() {
+        // 90° over 200 pixels: the focal length is half the side.
+        let c = CameraIntrinsics::from_fovy(200, 200, 90.0);
+        assert!((c.fx - 100.0).abs() < 1e-9 && (c.cy - 100.0).abs() < 1e-12);
+        assert!(c.check().is_ok());
+        let bad = [
+            CameraIntrinsics { width: 0, ..c },
+            CameraIntrinsics { fx: 0.0, ..c },
+            CameraIntrinsics { fy: f64::NAN, ..c },
+            CameraIntrinsics { cx: 201.0, ..c },
+            CameraIntrinsics { cy: -1.0, ..c },
+        ];
+        for b in bad {
+            assert!(b.check().is_err(), "{b:?}");
+        }
     }
 }

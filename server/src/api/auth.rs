@@ -39,7 +39,9 @@ pub fn allowed(path: &str) -> Option<&'static [Role]> {
         ("Teaching", "RecordRollout" | "RaiseAnomaly") => &[Robot, Teacher],
         ("Execution", "Execute") => &[Robot],
         ("History", "ReadAll" | "ReadStream" | "Subscribe") => &[Auditor, Admin],
-        ("History", "Audit" | "ReplaySession" | "ListSessions") => &[Auditor, Admin, Teacher],
+        ("History", "Audit" | "ReplaySession" | "ListSessions" | "Export") => {
+            &[Auditor, Admin, Teacher]
+        }
         ("Principals", _) | ("Admin", "Backup") => &[Admin],
         _ => return None,
     })

@@ -627,10 +627,17 @@ async fn open_session(
         config.epsilon = open.epsilon;
     }
     let version = (open.graph_version > 0).then_some(open.graph_version);
+    let camera = open
+        .camera
+        .as_ref()
+        .map(crate::codec::session::camera_from_pb);
+    if let Some(c) = &camera {
+        c.check().map_err(Status::invalid_argument)?;
+    }
     let (e, t, sid) = (engine.clone(), task.clone(), session_id.to_string());
     let s = blocking(move || {
         let s = e
-            .open(&t, version, &sid, &robot, config)
+            .open(&t, version, &sid, (&robot, camera), config)
             .map_err(exec_status)?;
         if let Err(err) = e.warm_up(&s) {
             let why = err.to_string();

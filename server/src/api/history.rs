@@ -3,9 +3,9 @@
 use std::sync::Arc;
 
 use seeswitch_proto::v1::{
-    history_server::History, AuditEntry, AuditRequest, ListSessionsRequest, ListSessionsResponse,
-    ReadAllRequest, ReadAllResponse, ReadStreamRequest, ReplayRequest, StoredEvent,
-    SubscribeRequest,
+    history_server::History, AuditEntry, AuditRequest, ExportRequest, ListSessionsRequest,
+    ListSessionsResponse, ReadAllRequest, ReadAllResponse, ReadStreamRequest, ReplayRequest,
+    StoredEvent, SubscribeRequest,
 };
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status};
@@ -230,6 +230,17 @@ impl History for HistoryService {
             }
         });
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    type ExportStream = super::export::ExportStream;
+
+    async fn export(
+        &self,
+        req: Request<ExportRequest>,
+    ) -> Result<Response<Self::ExportStream>, Status> {
+        let stream =
+            super::export::export(self.store.clone(), self.blobs.clone(), req.into_inner()).await?;
+        Ok(Response::new(stream))
     }
 
     async fn list_sessions(

@@ -9,7 +9,9 @@ use super::{id, CodecError, Envelope};
 use crate::execution::AnswerKind;
 use seeswitch_digest::Digest;
 use seeswitch_domain::graph::{AnomalyId, DsId, PartId, RecordingId, TaskId};
-use seeswitch_domain::session::{SessionEvent, SessionOutcome, Step, StepVerdict, UserCommand};
+use seeswitch_domain::session::{
+    CameraIntrinsics, SessionEvent, SessionOutcome, Step, StepVerdict, UserCommand,
+};
 use seeswitch_store::NewEvent;
 
 /// Every session event type this build can decode.
@@ -164,6 +166,30 @@ fn outcome_from_pb(v: i32) -> Option<SessionOutcome> {
     })
 }
 
+/// A camera's intrinsics on the wire.
+pub fn camera_to_pb(c: CameraIntrinsics) -> pb::CameraIntrinsics {
+    pb::CameraIntrinsics {
+        width: c.width,
+        height: c.height,
+        fx: c.fx,
+        fy: c.fy,
+        cx: c.cx,
+        cy: c.cy,
+    }
+}
+
+/// A camera's intrinsics from the wire (unchecked: see [`CameraIntrinsics::check`]).
+pub fn camera_from_pb(c: &pb::CameraIntrinsics) -> CameraIntrinsics {
+    CameraIntrinsics {
+        width: c.width,
+        height: c.height,
+        fx: c.fx,
+        fy: c.fy,
+        cx: c.cx,
+        cy: c.cy,
+    }
+}
+
 /// The stored type name and payload bytes of `event`.
 pub fn encode_session(event: &SessionEvent) -> (&'static str, Vec<u8>) {
     let bytes = match event.clone() {
@@ -172,11 +198,13 @@ pub fn encode_session(event: &SessionEvent) -> (&'static str, Vec<u8>) {
             robot,
             graph_version,
             epsilon,
+            camera,
         } => pb::ExecutionStarted {
             task: task.to_string(),
             robot,
             graph_version,
             epsilon,
+            camera: camera.map(camera_to_pb),
         }
         .encode_to_vec(),
         SessionEvent::ExecutionResumed { next_seq, t, part } => pb::ExecutionResumed {
@@ -287,6 +315,7 @@ pub fn decode_session(event_type: &str, payload: &[u8]) -> Result<SessionEvent, 
                 robot: m.robot,
                 graph_version: m.graph_version,
                 epsilon: m.epsilon,
+                camera: m.camera.as_ref().map(camera_from_pb),
             }
         }
         "ExecutionResumed" => {
@@ -422,6 +451,14 @@ mod tests {
                 robot: "robot:fr3/arm-1".into(),
                 graph_version: 7,
                 epsilon: 0.01,
+                camera: Some(CameraIntrinsics::from_fovy(224, 224, 58.0)),
+            },
+            SessionEvent::ExecutionStarted {
+                task: TaskId::new("peg").unwrap(),
+                robot: "robot:fr3/arm-1".into(),
+                graph_version: 7,
+                epsilon: 0.01,
+                camera: None,
             },
             SessionEvent::ExecutionResumed {
                 next_seq: 42,

@@ -45,7 +45,7 @@ use seeswitch_domain::graph::{
 };
 use seeswitch_domain::policy::{Policy, PolicyConfig, PolicyError, Tracking, Verdict};
 use seeswitch_domain::session::{
-    session_stream, SessionEvent, SessionOutcome, SessionRecord, UserCommand,
+    session_stream, CameraIntrinsics, SessionEvent, SessionOutcome, SessionRecord, UserCommand,
 };
 use seeswitch_store::{BlobStore, Direction, EventStore, ExpectedVersion, StoreError};
 use seeswitch_switcher::frame::{check_frame, FrameError};
@@ -482,13 +482,14 @@ impl Engine {
         &self.trainer
     }
 
-    /// Opens a session on the graph of `task` as of `version` (latest if `None`).
+    /// Opens a session on the graph of `task` as of `version` (latest if `None`), executed by
+    /// `robot` whose eye-in-hand camera is `camera` (if it said).
     pub fn open(
         &self,
         task: &TaskId,
         version: Option<u64>,
         session: &str,
-        robot: &str,
+        (robot, camera): (&str, Option<CameraIntrinsics>),
         config: PolicyConfig,
     ) -> Result<Session, ExecError> {
         let as_of = version.map_or(AsOf::Latest, AsOf::Version);
@@ -501,6 +502,7 @@ impl Engine {
             robot: robot.to_string(),
             graph_version: s.graph_version(),
             epsilon,
+            camera,
         };
         if let Err(e) = self.log(&mut s, format!("{session}/started"), started) {
             self.detach(session);

@@ -12,7 +12,7 @@ use super::plan::{Item, Planned};
 use super::{text, ExportError};
 use seeswitch_digest::Digest;
 use seeswitch_domain::graph::{Pose, Sample};
-use seeswitch_domain::session::Step;
+use seeswitch_domain::session::{CameraIntrinsics, SessionEvent, Step};
 use seeswitch_store::BlobStore;
 
 /// What an export wrote.
@@ -33,6 +33,8 @@ const CAMERA: &str = "eye_in_hand";
 #[derive(Clone, Copy)]
 struct Channels {
     image: u16,
+    /// The camera's intrinsics, once per session that gave them.
+    calibration: u16,
     pose: u16,
     tf: u16,
     gripper: u16,
@@ -55,6 +57,24 @@ pub(super) struct McapOut<W: Write + Seek> {
     /// The camera's place on the end effector is written once, with the first frame.
     camera_mounted: bool,
     exported: Exported,
+}
+
+/// The eye-in-hand camera's intrinsics as Foxglove's calibration: no distortion, `K` the
+/// pinhole matrix, `R` the identity, `P` = `K` with a zero fourth column.
+fn calibration(ns: u64, c: &CameraIntrinsics) -> fg::CameraCalibration {
+    fg::CameraCalibration {
+        timestamp: stamp(ns),
+        frame_id: CAMERA.into(),
+        width: c.width,
+        height: c.height,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: vec![c.fx, 0.0, c.cx, 0.0, c.fy, c.cy, 0.0, 0.0, 1.0],
+        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: vec![
+            c.fx, 0.0, c.cx, 0.0, 0.0, c.fy, c.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ],
+    }
 }
 
 /// `pose` (`w x y z` quaternion) as Foxglove's pose in the base frame.
@@ -105,6 +125,11 @@ impl<W: Write + Seek> McapOut<W> {
         );
         let channels = Channels {
             image: channel("/eye_in_hand/image", "foxglove.CompressedImage", fox)?,
+            calibration: channel(
+                "/eye_in_hand/calibration",
+                "foxglove.CameraCalibration",
+                fox,
+            )?,
             pose: channel("/robot/pose", "foxglove.PoseInFrame", fox)?,
             tf: channel("/tf", "foxglove.FrameTransforms", fox)?,
             gripper: channel("/robot/gripper", "foxglove.JointStates", fox)?,
@@ -168,6 +193,12 @@ impl<W: Write + Seek> McapOut<W> {
             Item::Step(s) => self.put_step(blobs, ns, s, source),
             Item::Taught(s) => self.put_taught(blobs, ns, s),
             Item::Event(e) => {
+                if let SessionEvent::ExecutionStarted {
+                    camera: Some(c), ..
+                } = e
+                {
+                    self.write(self.channels.calibration, ns, &calibration(ns, c))?;
+                }
                 let ch = self.channels.session;
                 self.log(ch, ns, Level::Info, source, text::event_line(e))
             }

@@ -48,6 +48,7 @@ pub(super) fn event_line(e: &SessionEvent) -> String {
             robot,
             graph_version,
             epsilon,
+            ..
         } => {
             format!("{robot} started task {task} at graph version {graph_version} (ε {epsilon} m)")
         }
