@@ -57,25 +57,7 @@ async fn console_a_teacher_branches_an_anomaly_and_an_auditor_reads_how() {
 
     let browser = Browser::start().await;
     // A robot's token does not sign in.
-    browser
-        .client
-        .goto(&format!("{console}/signin"))
-        .await
-        .unwrap();
-    browser
-        .wait_css("#token", 10)
-        .await
-        .send_keys(&robot_token)
-        .await
-        .unwrap();
-    browser
-        .client
-        .find(Locator::Css("#signin"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    browser.submit_token(&console, &robot_token).await;
     let refused = browser.text(".error").await;
     assert!(
         refused.contains("robots cannot use the console"),
@@ -119,14 +101,7 @@ async fn console_a_teacher_branches_an_anomaly_and_an_auditor_reads_how() {
         .await
         .unwrap();
     browser.wait_css(".anomaly", 10).await;
-    browser
-        .client
-        .find(Locator::Css(".anomaly button.branch"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    browser.click(".anomaly button.branch").await;
     let (mut exec, r) = tokio::time::timeout(Duration::from_secs(60), run)
         .await
         .expect("the answer reaches the robot")
@@ -156,14 +131,7 @@ async fn console_a_teacher_branches_an_anomaly_and_an_auditor_reads_how() {
 
     // Signed out, then in as the auditor: the history names the teacher as the actor of the
     // confirmation and of the recovery.
-    browser
-        .client
-        .find(Locator::Css("nav button"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    browser.click("nav button").await;
     browser.wait_css("#token", 10).await;
     assert_eq!(browser.sign_in(&console, &auditor).await, "/history");
     let lines = browser
@@ -191,6 +159,12 @@ async fn console_a_teacher_branches_an_anomaly_and_an_auditor_reads_how() {
             "{kind}: {by_teacher:?}"
         );
     }
+    // The recovery's line links to its frames.
+    browser
+        .click("#history tr.line[data-kind=BranchAdded] a.frames")
+        .await;
+    browser.wait_css("#frames img", 10).await;
+    assert!(browser.text("h1").await.contains("r1"));
 
     // The sessions: the branched one with its anomaly marked, the one that went on along the
     // recovery with its switch; each downloads as MCAP.

@@ -87,21 +87,31 @@ impl Browser {
             .unwrap()
     }
 
-    /// Signs in at `console` with `token`; returns the page it lands on.
-    pub async fn sign_in(&self, console: &str, token: &str) -> String {
+    /// Clicks the element matching CSS `selector`.
+    pub async fn click(&self, selector: &str) {
+        self.client
+            .find(Locator::Css(selector))
+            .await
+            .unwrap_or_else(|e| panic!("no {selector}: {e}"))
+            .click()
+            .await
+            .unwrap();
+    }
+
+    /// Types `token` into the sign-in form at `console` and sends it.
+    pub async fn submit_token(&self, console: &str, token: &str) {
         self.client
             .goto(&format!("{console}/signin"))
             .await
             .unwrap();
         let field = self.wait_css("#token", 10).await;
         field.send_keys(token).await.unwrap();
-        self.client
-            .find(Locator::Css("#signin"))
-            .await
-            .unwrap()
-            .click()
-            .await
-            .unwrap();
+        self.click("#signin").await;
+    }
+
+    /// Signs in at `console` with `token`; returns the page it lands on.
+    pub async fn sign_in(&self, console: &str, token: &str) -> String {
+        self.submit_token(console, token).await;
         self.wait_css("nav .who", 10).await;
         self.client.current_url().await.unwrap().path().to_string()
     }
