@@ -86,6 +86,14 @@ async fn an_exported_session_and_task_read_as_images_poses_transforms_and_logs_o
     // Rerun shows the image topic as an image (the checker has refused raw blobs already).
     let image = session["rerun"]["/eye_in_hand/image"].as_array().unwrap();
     assert!(image.contains(&"EncodedImage:blob".into()), "{session}");
+    // ... and the calibration as the camera's pinhole.
+    let pinhole = session["rerun"]["/eye_in_hand/calibration"]
+        .as_array()
+        .unwrap();
+    assert!(
+        pinhole.contains(&"Pinhole:image_from_camera".into()),
+        "{session}"
+    );
 
     let task = check(store, &["--task", "peg"], &dir.path().join("peg.mcap"));
     let topics = &task["per_topic"];
