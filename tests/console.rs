@@ -6,7 +6,6 @@
 
 mod common;
 
-use std::path::Path;
 use std::time::Duration;
 
 use common::browser::Browser;
@@ -252,5 +251,4 @@ async fn console_a_teacher_branches_an_anomaly_and_an_auditor_reads_how() {
 
     browser.client.clone().close().await.unwrap();
     assert!(server.terminate().success());
-    let _ = Path::new(&store);
 }

@@ -15,7 +15,7 @@ use seeswitch_migrations::Schema;
 use seeswitch_proto::v1::{AnswerAnomalyRequest, AnswerKind};
 use seeswitch_server::execution::{read_session, WaitingAnomaly};
 use serde::Deserialize;
-use tokio_stream::wrappers::WatchStream;
+use tokio_stream::wrappers::{IntervalStream, WatchStream};
 use tokio_stream::{Stream, StreamExt};
 
 use crate::page::{self, escape, query_value};
@@ -26,6 +26,8 @@ use crate::Console;
 const WATCH: &str = "/seeswitch.v1.Teaching/WatchAnomalies";
 /// The gRPC method whose roles may answer.
 const ANSWER: &str = "/seeswitch.v1.Teaching/AnswerAnomaly";
+/// How often an open event stream checks that its person is still signed in.
+const REVALIDATE: std::time::Duration = std::time::Duration::from_secs(10);
 /// Readers of the history (auditors, admins) may look at the inbox too.
 const AUDIT: &str = "/seeswitch.v1.History/Audit";
 
@@ -44,11 +46,12 @@ pub async fn page(State(console): State<Arc<Console>>, person: Person) -> Respon
     let mut waiting = engine.answers().waiting(None);
     waiting.sort_by_key(|w| std::cmp::Reverse(w.raised_at_us));
     let store = console.state.store.clone();
+    let csrf = escape(&person.csrf);
     let cards = tokio::task::spawn_blocking(move || {
         let schema = Schema::seeswitch();
         waiting
             .iter()
-            .map(|w| card(w, raising_frame(&*store, &schema, w)))
+            .map(|w| card(w, raising_frame(&*store, &schema, w), &csrf))
             .collect::<Vec<_>>()
     })
     .await
@@ -61,10 +64,7 @@ pub async fn page(State(console): State<Arc<Console>>, person: Person) -> Respon
     let list = if cards.is_empty() {
         "<p id=\"empty\">No robot waits on an answer.</p>".to_string()
     } else {
-        cards
-            .iter()
-            .map(|c| c.replace("{csrf}", &escape(&person.csrf)))
-            .collect()
+        cards.concat()
     };
     let body = format!(
         "<h1>Anomalies robots wait on</h1>{note}<div id=\"inbox\" data-live=\"/inbox/events\">\
@@ -88,8 +88,8 @@ fn raising_frame(
     Some(last.frame.to_string())
 }
 
-/// One anomaly's card; `{csrf}` stands for the viewer's CSRF token.
-fn card(w: &WaitingAnomaly, frame: Option<String>) -> String {
+/// One anomaly's card, its answer form carrying the viewer's (escaped) CSRF token.
+fn card(w: &WaitingAnomaly, frame: Option<String>, csrf: &str) -> String {
     let image = frame
         .map(|d| format!("<img src=\"/frames/{d}\" alt=\"the frame that raised it\">"))
         .unwrap_or_else(|| "<p class=\"note\">(frame not recorded yet)</p>".into());
@@ -120,7 +120,7 @@ fn card(w: &WaitingAnomaly, frame: Option<String>) -> String {
          <tr><th>score</th><td>{score}</td></tr>\
          <tr><th>session</th><td>{session}</td></tr></table>\
          <form method=\"post\" action=\"/inbox/answer\" class=\"answers\">\
-         <input type=\"hidden\" name=\"csrf\" value=\"{{csrf}}\">\
+         <input type=\"hidden\" name=\"csrf\" value=\"{csrf}\">\
          <input type=\"hidden\" name=\"task\" value=\"{task}\">\
          <input type=\"hidden\" name=\"anomaly\" value=\"{id}\">{approve}{branch}{dismiss}\
          </form></div></div>",
@@ -154,22 +154,27 @@ pub async fn events(
     })?;
     enum Tick {
         Changed(u64),
+        Check,
         Closing,
     }
     // The first value is the state the page was drawn from: skip it. The stream ends when
-    // the server shuts down, so it never holds the shutdown open.
+    // the server shuts down (it never holds the shutdown open), and when the person's
+    // session ends or their token or principal is revoked (checked at every change and at
+    // least every REVALIDATE).
     let changes = WatchStream::new(engine.answers().changes())
         .skip(1)
         .map(Tick::Changed);
+    let checks = IntervalStream::new(tokio::time::interval(REVALIDATE)).map(|_| Tick::Check);
     let closing = WatchStream::new(console.state.closing())
         .filter(|c| *c)
         .map(|_| Tick::Closing);
     let events = changes
+        .merge(checks)
         .merge(closing)
-        .take_while(|t| !matches!(t, Tick::Closing))
-        .map(|t| {
-            let n = if let Tick::Changed(n) = t { n } else { 0 };
-            Ok(Event::default().event("changed").data(n.to_string()))
+        .take_while(move |t| !matches!(t, Tick::Closing) && person.still_signed_in(&console))
+        .filter_map(|t| match t {
+            Tick::Changed(n) => Some(Ok(Event::default().event("changed").data(n.to_string()))),
+            _ => None,
         });
     Ok(Sse::new(events).keep_alive(KeepAlive::default()))
 }

@@ -1,15 +1,11 @@
 //! What every page shares: the layout, HTML escaping, times, refusals, the stylesheet and
 //! the one script, and the security headers of every response.
 
-use std::sync::Arc;
-
-use axum::extract::State;
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{Html, IntoResponse, Redirect, Response};
 use seeswitch_server::principals::{Principal, Role};
 
 use crate::signin::Person;
-use crate::Console;
 
 /// `text` safe inside HTML text and attribute values.
 pub fn escape(text: &str) -> String {
@@ -96,7 +92,7 @@ pub fn home_of(p: &Principal) -> &'static str {
 }
 
 /// `GET /`.
-pub async fn home(_: State<Arc<Console>>, person: Person) -> Redirect {
+pub async fn home(person: Person) -> Redirect {
     Redirect::to(home_of(&person.principal))
 }
 

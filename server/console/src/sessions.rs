@@ -3,18 +3,20 @@
 //! over time and the part and decision at each step, switches and anomalies marked, with a
 //! download of the session as MCAP (the same file `seeswitch export mcap` writes).
 
-use std::io::Cursor;
 use std::sync::Arc;
 
+use axum::body::Body;
 use axum::extract::{Path, Query, State};
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 use seeswitch_domain::session::{SessionRecord, Step, StepVerdict};
 use seeswitch_migrations::Schema;
+use seeswitch_proto::v1::{export_request::What, ExportFormat, ExportRequest};
+use seeswitch_server::api::export::export;
 use seeswitch_server::execution::{list_sessions, read_session, SessionInfo, WaitingAnomaly};
-use seeswitch_server::export::session_to_mcap;
 use seeswitch_store::EventStore;
 use serde::Deserialize;
+use tokio_stream::StreamExt;
 
 use crate::page::{self, escape, query_value};
 use crate::signin::Person;
@@ -28,9 +30,6 @@ pub const PAGE_SESSIONS: usize = 200;
 pub const MAX_STEP_ROWS: usize = 2000;
 /// Frames shown over time, evenly spaced, besides every switch and anomaly.
 pub const FILMSTRIP: usize = 36;
-/// The longest session downloaded as MCAP from the console (about 17 minutes at 20 Hz);
-/// longer ones: `seeswitch export mcap`.
-pub const MAX_DOWNLOAD_STEPS: usize = 20_000;
 
 /// The list's filters.
 #[derive(Deserialize, Default)]
@@ -332,7 +331,8 @@ fn step_row(s: &Step) -> String {
     )
 }
 
-/// `GET /sessions/{id}/mcap`: the session as MCAP.
+/// `GET /sessions/{id}/mcap`: the session as MCAP, made and streamed by the same export as
+/// `History.Export` (a temporary file on the server, sent in bounded chunks).
 pub async fn mcap(
     State(console): State<Arc<Console>>,
     person: Person,
@@ -341,59 +341,42 @@ pub async fn mcap(
     if let Err(refused) = person.require(SESSIONS, "read execution sessions") {
         return refused;
     }
+    let request = ExportRequest {
+        what: Some(What::Session(id.clone())),
+        format: ExportFormat::Mcap as i32,
+    };
     let (store, blobs) = (console.state.store.clone(), console.state.blobs.clone());
-    let sid = id.clone();
-    let written = tokio::task::spawn_blocking(move || {
-        let steps = read_session(&*store, &Schema::seeswitch(), &sid)
-            .map_err(|e| (StatusCode::SERVICE_UNAVAILABLE, e.to_string()))?
-            .ok_or_else(|| {
-                (
-                    StatusCode::NOT_FOUND,
-                    format!("no session {sid:?} is recorded"),
-                )
-            })?
-            .steps()
-            .count();
-        if steps > MAX_DOWNLOAD_STEPS {
-            return Err((
-                StatusCode::PAYLOAD_TOO_LARGE,
-                format!(
-                    "{steps} steps: the console downloads sessions of up to \
-                     {MAX_DOWNLOAD_STEPS}; use `seeswitch export mcap --session {sid}`"
-                ),
-            ));
+    let chunks = match export(store, blobs, request).await {
+        Ok(chunks) => chunks,
+        Err(status) => {
+            let code = match status.code() {
+                tonic::Code::NotFound => StatusCode::NOT_FOUND,
+                tonic::Code::InvalidArgument => StatusCode::BAD_REQUEST,
+                _ => StatusCode::SERVICE_UNAVAILABLE,
+            };
+            return page::refusal(code, status.message());
         }
-        let mut out = Cursor::new(Vec::new());
-        session_to_mcap(&*store, &*blobs, &sid, &mut out)
-            .map_err(|e| (StatusCode::SERVICE_UNAVAILABLE, e.to_string()))?;
-        Ok(out.into_inner())
-    })
-    .await;
-    match written {
-        Ok(Ok(bytes)) => {
-            let name: String = id
-                .chars()
-                .map(|c| {
-                    if c.is_ascii_alphanumeric() || "-_.".contains(c) {
-                        c
-                    } else {
-                        '_'
-                    }
-                })
-                .collect();
+    };
+    let name: String = id
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    let body = Body::from_stream(chunks.map(|c| c.map(|c| c.data)));
+    (
+        [
+            (header::CONTENT_TYPE, "application/octet-stream".to_string()),
             (
-                [
-                    (header::CONTENT_TYPE, "application/octet-stream".to_string()),
-                    (
-                        header::CONTENT_DISPOSITION,
-                        format!("attachment; filename=\"{name}.mcap\""),
-                    ),
-                ],
-                bytes,
-            )
-                .into_response()
-        }
-        Ok(Err((status, why))) => page::refusal(status, &why),
-        Err(_) => page::refusal(StatusCode::SERVICE_UNAVAILABLE, "the export failed"),
-    }
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{name}.mcap\""),
+            ),
+        ],
+        body,
+    )
+        .into_response()
 }

@@ -133,6 +133,21 @@ pub struct Person {
 }
 
 impl Person {
+    /// Whether the session this person came with is still live and its token still
+    /// authenticates a person (not revoked): what a long-lived stream checks as it goes.
+    pub fn still_signed_in(&self, console: &Console) -> bool {
+        console
+            .sessions
+            .touch(&self.session)
+            .is_some_and(|(token, _)| {
+                console
+                    .state
+                    .principals
+                    .authenticate(&token)
+                    .is_ok_and(|p| is_person(&p))
+            })
+    }
+
     /// The principal's name.
     pub fn name(&self) -> &str {
         &self.principal.name

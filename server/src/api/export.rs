@@ -15,10 +15,9 @@ use seeswitch_store::{BlobStore, EventStore};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::Status;
 
-use super::convert::{parse_id, task_id};
+use super::convert::{command_id, task_id};
 use crate::export::lerobot::{task_to_lerobot, LerobotError};
 use crate::export::{session_to_mcap, task_to_mcap, ExportError};
-use seeswitch_domain::graph::RecordingId;
 
 /// Bytes of a file in one chunk.
 pub const CHUNK_BYTES: usize = 1 << 20;
@@ -44,11 +43,8 @@ fn asked(req: ExportRequest) -> Result<Asked, Status> {
         (None, _) => Err(Status::invalid_argument(
             "name a session or a task to export",
         )),
-        (Some(What::Session(s)), ExportFormat::Mcap) => {
-            // Session ids follow the rules of ids.
-            parse_id("session", s.clone(), RecordingId::new)?;
-            Ok(Asked::SessionMcap(s))
-        }
+        // A session id follows the rules Execution opened it by.
+        (Some(What::Session(s)), ExportFormat::Mcap) => Ok(Asked::SessionMcap(command_id(s)?)),
         (Some(What::Session(_)), ExportFormat::Lerobot) => Err(Status::invalid_argument(
             "a LeRobot dataset is a task's: name a task (a session exports as MCAP)",
         )),
@@ -63,7 +59,7 @@ fn asked(req: ExportRequest) -> Result<Asked, Status> {
 }
 
 /// Starts the export `req` asks for.
-pub(super) async fn export(
+pub async fn export(
     store: Arc<dyn EventStore>,
     blobs: Arc<dyn BlobStore>,
     req: ExportRequest,

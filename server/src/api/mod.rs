@@ -7,7 +7,7 @@ pub mod auth;
 mod background;
 mod convert;
 mod execution;
-mod export;
+pub mod export;
 mod history;
 mod principals;
 mod replay;
