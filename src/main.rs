@@ -36,7 +36,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Run the gRPC server on an embedded store.
-    Serve(serve::ServeArgs),
+    Serve(Box<serve::ServeArgs>),
     /// The main job, end to end against a real server on loopback.
     Demo(demo::DemoArgs),
     /// Inspect and check a store.
@@ -105,7 +105,7 @@ fn main() -> std::process::ExitCode {
         .init();
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Serve(a) => serve::run(a),
+        Command::Serve(a) => serve::run(*a),
         Command::Demo(a) => demo::run(a),
         Command::Store(c) => store_cmd::run(c),
         Command::Bench(c) => seeswitch_lab::bench::run(c, &lab_host()),

@@ -82,6 +82,10 @@ pub struct ServeArgs {
     /// input, their maths, `attn` keeping 0.4). Recorded classifiers keep their own.
     #[arg(long, env = "SEESWITCH_HEAD")]
     pub head: Option<String>,
+    /// Seconds a session whose robot dropped waits for it to resume (also after a restart,
+    /// for a session waiting on a teacher) before it is finished as abandoned [default: 30].
+    #[arg(long, env = "SEESWITCH_RESUME_GRACE")]
+    pub resume_grace: Option<f64>,
 }
 
 /// The settings file: every field optional, the same names as the flags.
@@ -93,6 +97,8 @@ struct FileConfig {
     metrics_listen: Option<SocketAddr>,
     web: Option<SocketAddr>,
     backup_dir: Option<PathBuf>,
+    /// Seconds; the same as `--resume-grace`.
+    resume_grace: Option<f64>,
     tls: Option<FileTls>,
     limits: Option<FileLimits>,
     switcher: Option<FileSwitcher>,
@@ -159,6 +165,8 @@ struct Settings {
     options: ServeOptions,
     /// What taught and sensed values must lie in.
     limits: Limits,
+    /// How long a session whose robot dropped waits for it.
+    resume_grace: std::time::Duration,
     /// `None`: no execution (`--no-execution`).
     switcher: Option<SwitcherSettings>,
 }
@@ -241,6 +249,7 @@ impl ServeArgs {
                 .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 50051))),
             metrics_listen: self.metrics_listen.or(file.metrics_listen),
             web: self.web.or(file.web),
+            resume_grace: resume_grace(self.resume_grace.or(file.resume_grace))?,
             options: ServeOptions {
                 tls,
                 limits,
@@ -287,14 +296,29 @@ fn switcher_settings(
     }))
 }
 
+/// The resume grace of `seconds` (30 if unset); refused unless finite and positive.
+fn resume_grace(seconds: Option<f64>) -> anyhow::Result<std::time::Duration> {
+    let Some(seconds) = seconds else {
+        return Ok(seeswitch_server::execution::RESUME_GRACE);
+    };
+    std::time::Duration::try_from_secs_f64(seconds)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .with_context(|| {
+            format!("resume grace {seconds}: give a positive number of seconds, e.g. 30")
+        })
+}
+
 /// The state over the store, with the Switcher unless execution is off. Loads the model
 /// before the server binds, so a missing or wrong one stops it at start-up.
 fn app_state(
     store: Arc<SledStore>,
-    limits: Limits,
+    (limits, resume_grace): (Limits, std::time::Duration),
     switcher: Option<&SwitcherSettings>,
 ) -> anyhow::Result<AppState> {
-    let state = AppState::new(store).with_limits(limits);
+    let state = AppState::new(store)
+        .with_limits(limits)
+        .with_resume_grace(resume_grace);
     let Some(s) = switcher else {
         tracing::warn!("started with --no-execution: Execution answers UNAVAILABLE");
         return Ok(state);
@@ -326,16 +350,11 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
         SledStore::open(&s.store, StoreOptions::default())
             .with_context(|| format!("opening the store in {}", s.store.display()))?,
     );
-    let state = app_state(store.clone(), s.limits, s.switcher.as_ref())?;
-    if let Some(engine) = &state.engine {
-        // Sessions a crash left open are closed before any robot can reach them.
-        let closed = engine
-            .close_interrupted()
-            .context("closing the sessions a crash left open")?;
-        if !closed.is_empty() {
-            tracing::warn!(sessions = ?closed, "closed sessions the last server left open (outcome interrupted)");
-        }
-    }
+    let state = app_state(
+        store.clone(),
+        (s.limits, s.resume_grace),
+        s.switcher.as_ref(),
+    )?;
     let sized = store.clone();
     state
         .metrics
@@ -350,6 +369,17 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
     }
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async move {
+        // Sessions the last server left open are taken over before any robot can reach them.
+        let recovered = state
+            .recover_sessions()
+            .context("taking over the sessions the last server left open")?;
+        if !recovered.closed.is_empty() {
+            tracing::warn!(sessions = ?recovered.closed, "closed sessions the last server left open (outcome interrupted)");
+        }
+        if !recovered.parked.is_empty() {
+            let parked: Vec<&str> = recovered.parked.iter().map(|r| r.session.as_str()).collect();
+            tracing::warn!(sessions = ?parked, grace_s = s.resume_grace.as_secs_f64(), "sessions the last server left waiting on a teacher wait for their robots to resume");
+        }
         let listener = tokio::net::TcpListener::bind(s.listen)
             .await
             .with_context(|| {
@@ -406,6 +436,7 @@ async fn start_console(
     let tls = tls.map(|t| seeswitch_console::ConsoleTls {
         cert_pem: t.cert_pem.clone(),
         key_pem: t.key_pem.clone(),
+        client_ca_pem: t.client_ca_pem.clone(),
     });
     let scheme = if tls.is_some() { "https" } else { "http" };
     tracing::info!(%addr, "console at {scheme}://{addr}/");
@@ -428,5 +459,29 @@ pub async fn shutdown_signal() {
     tokio::select! {
         _ = tokio::signal::ctrl_c() => {},
         _ = term.recv() => {},
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_resume_grace_is_positive_seconds_from_the_file_or_flag() {
+        let file: FileConfig = toml::from_str("resume_grace = 45").unwrap();
+        let grace = resume_grace(file.resume_grace).unwrap();
+        assert_eq!(grace, std::time::Duration::from_secs(45));
+        assert_eq!(
+            resume_grace(Some(0.5)).unwrap(),
+            std::time::Duration::from_millis(500)
+        );
+        assert_eq!(
+            resume_grace(None).unwrap(),
+            seeswitch_server::execution::RESUME_GRACE
+        );
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let e = resume_grace(Some(bad)).unwrap_err().to_string();
+            assert!(e.contains("positive number of seconds"), "{e}");
+        }
     }
 }

@@ -79,6 +79,16 @@ async fn console_a_teacher_branches_an_anomaly_and_an_auditor_reads_how() {
         "{shown}"
     );
     browser.wait_css(".anomaly img", 10).await;
+    // Beside it, the taught frame of the part it stands on nearest to the view, and the
+    // view's match with it against the part's threshold.
+    browser
+        .wait_css(".anomaly .nearest figure[data-part=s0] img", 10)
+        .await;
+    let compared = browser.text(".anomaly .nearest figure[data-part=s0]").await;
+    assert!(
+        compared.starts_with("s0: ") && compared.contains(" / "),
+        "{compared}"
+    );
     browser.screenshot("inbox").await;
     // The running session, with its last frame and decision.
     browser
@@ -250,5 +260,109 @@ async fn console_a_teacher_branches_an_anomaly_and_an_auditor_reads_how() {
     assert!(refused.contains("CSRF"), "{refused}");
 
     browser.client.clone().close().await.unwrap();
+    assert!(server.terminate().success());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn console_a_person_signs_in_with_a_client_certificate_and_a_robot_cannot() {
+    use common::process::{certificates, run_ok, with_tls, Running};
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    add_principal(&store, "teacher:alice", &["teacher"]);
+    add_principal(&store, "robot:arm-1", &["robot"]);
+    let certs = dir.path().join("certs");
+    certificates(&certs);
+    for name in ["teacher:alice", "robot:arm-1"] {
+        run_ok(
+            std::process::Command::new(common::process::bin())
+                .args(["cert", "client", "--dir"])
+                .arg(&certs)
+                .args(["--name", name]),
+        );
+    }
+    let identity = |name: &str| {
+        let file = name.replace(':', "-");
+        let read = |f: String| std::fs::read(certs.join(f)).unwrap();
+        Some((
+            read(format!("client-{file}.pem")),
+            read(format!("client-{file}-key.pem")),
+        ))
+    };
+    let ca = std::fs::read(certs.join("ca.pem")).unwrap();
+    let (port, web) = (free_port(), free_port());
+    let mut serve = std::process::Command::new(common::process::bin());
+    serve.arg("serve").arg("--store").arg(&store);
+    with_tls(&mut serve, &certs)
+        .arg("--client-ca")
+        .arg(certs.join("ca.pem"))
+        .args(["--listen", &format!("127.0.0.1:{port}")])
+        .args(["--web", &format!("127.0.0.1:{web}")])
+        .env("RUST_LOG", "warn");
+    let mut server = Running(serve.spawn().unwrap());
+    server.wait_listening(web);
+
+    use common::http::{get, post, tls};
+    // The sign-in page offers the certificate's principal; its form carries the nonce.
+    let sign_in_as = |name: &'static str| {
+        let ca = ca.clone();
+        let identity = identity(name);
+        async move {
+            let form = tls(web, &ca, identity.clone(), &get("/signin", "")).await;
+            assert_eq!(form.status, 200, "{form:?}");
+            let offer = format!("Sign in as {name} with your certificate");
+            assert!(form.body.contains(&offer), "{form:?}");
+            let nonce = form.cookie("seeswitch_signin").expect("the form's cookie");
+            let cookie = format!("seeswitch_signin={nonce}");
+            let sent = post("/signin/certificate", &cookie, &format!("nonce={nonce}"));
+            tls(web, &ca, identity, &sent).await
+        }
+    };
+    let signed_in = sign_in_as("teacher:alice").await;
+    assert_eq!(signed_in.status, 303, "{signed_in:?}");
+    let head = &signed_in.head;
+    assert!(head.contains("location: /inbox"), "{head}");
+    for attribute in ["HttpOnly", "SameSite=Strict", "Secure"] {
+        assert!(head.contains(attribute), "{head}");
+    }
+    let session = signed_in.cookie("seeswitch_session").expect("a session");
+    let cookie = format!("seeswitch_session={session}");
+    let inbox = tls(web, &ca, identity("teacher:alice"), &get("/inbox", &cookie)).await;
+    assert_eq!(inbox.status, 200);
+    assert!(
+        inbox.body.contains("teacher:alice") && inbox.body.contains("Anomalies"),
+        "{inbox:?}"
+    );
+    // The session is good only where the certificate is presented.
+    for other in [None, identity("robot:arm-1")] {
+        let elsewhere = tls(web, &ca, other, &get("/inbox", &cookie)).await;
+        assert_eq!(elsewhere.status, 303, "{elsewhere:?}");
+        assert!(
+            elsewhere.head.contains("location: /signin"),
+            "{elsewhere:?}"
+        );
+    }
+
+    // Without a certificate there is nothing to sign in with but a token.
+    let form = tls(web, &ca, None, &get("/signin", "")).await;
+    assert!(!form.body.contains("with your certificate"), "{form:?}");
+    let nonce = form.cookie("seeswitch_signin").unwrap();
+    let cookie = format!("seeswitch_signin={nonce}");
+    let sent = post("/signin/certificate", &cookie, &format!("nonce={nonce}"));
+    let refused = tls(web, &ca, None, &sent).await;
+    assert_eq!(refused.status, 401);
+    assert!(
+        refused
+            .body
+            .contains("no client certificate naming a principal"),
+        "{refused:?}"
+    );
+
+    // A robot's certificate names a principal, which is not a person.
+    let robot = sign_in_as("robot:arm-1").await;
+    assert_eq!(robot.status, 403);
+    assert!(
+        robot.body.contains("robots cannot use the console"),
+        "{robot:?}"
+    );
     assert!(server.terminate().success());
 }

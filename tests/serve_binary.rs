@@ -682,3 +682,270 @@ async fn a_paper_head_served_with_head_attn_trains_on_gray_frames_and_picks_each
     );
     assert!(verify.contains("OK: no faults"), "{verify}");
 }
+
+/// A robot on a raw execution stream that reaches every reference exactly.
+struct StreamRobot {
+    tx: tokio::sync::mpsc::Sender<seeswitch_proto::v1::ExecuteRequest>,
+    directives: tonic::Streaming<seeswitch_proto::v1::Directive>,
+    robot: common::kinematic::Kinematic,
+    seq: u64,
+}
+
+impl StreamRobot {
+    /// Opens (or, `resume`, resumes) session `session` on the server at `port`; returns the
+    /// robot and the first directive of a resume.
+    async fn open(
+        port: u16,
+        token: &str,
+        session: &str,
+        resume: bool,
+    ) -> (Self, Option<seeswitch_proto::v1::Directive>) {
+        use seeswitch_proto::v1::{execute_request::Msg, ExecuteOpen, ExecuteRequest};
+        let endpoint = Endpoint::new(format!("http://127.0.0.1:{port}"), token);
+        let mut client = seeswitch_proto::v1::execution_client::ExecutionClient::new(
+            seeswitch_client::connect(&endpoint).await.unwrap(),
+        );
+        let (tx, rx) = tokio::sync::mpsc::channel(4);
+        let open = ExecuteRequest {
+            msg: Some(Msg::Open(ExecuteOpen {
+                resume,
+                ..open(session)
+            })),
+        };
+        tx.send(open).await.unwrap();
+        let directives = client
+            .execute(tokio_stream::wrappers::ReceiverStream::new(rx))
+            .await
+            .unwrap()
+            .into_inner();
+        let mut robot = StreamRobot {
+            tx,
+            directives,
+            robot: robot(1),
+            seq: 0,
+        };
+        let first = if resume {
+            let d = robot.next().await;
+            assert!(d.resumed, "{d:?}");
+            robot.seq = d.next_seq;
+            robot.track(&d);
+            Some(d)
+        } else {
+            None
+        };
+        (robot, first)
+    }
+
+    async fn next(&mut self) -> seeswitch_proto::v1::Directive {
+        self.directives
+            .message()
+            .await
+            .unwrap()
+            .expect("a directive")
+    }
+
+    fn track(&mut self, d: &seeswitch_proto::v1::Directive) {
+        use seeswitch_client::Robot;
+        if let Ok(p) = <[f64; 3]>::try_from(d.reference_position.as_slice()) {
+            self.robot
+                .command(p, [0.0, 1.0, 0.0, 0.0], d.gripper)
+                .unwrap();
+        }
+    }
+
+    /// Senses, sends the observation, tracks the directive it gets.
+    async fn step(&mut self) -> seeswitch_proto::v1::Directive {
+        use seeswitch_client::Robot;
+        use seeswitch_proto::v1::{execute_request::Msg, ExecuteRequest, Observation};
+        let sensed = self.robot.sense().unwrap();
+        let obs = Observation {
+            seq: self.seq,
+            frame: sensed.frame,
+            position: sensed.position.to_vec(),
+            orientation: sensed.orientation.to_vec(),
+            gripper: sensed.gripper,
+        };
+        let req = ExecuteRequest {
+            msg: Some(Msg::Observation(obs)),
+        };
+        self.tx.send(req).await.unwrap();
+        let d = self.next().await;
+        assert_eq!(d.seq, self.seq, "{d:?}");
+        self.seq += 1;
+        self.track(&d);
+        d
+    }
+
+    /// Steps until a directive raises an anomaly; its id.
+    async fn until_anomaly(&mut self) -> String {
+        for _ in 0..100 {
+            let d = self.step().await;
+            if !d.anomaly.is_empty() {
+                return d.anomaly;
+            }
+        }
+        panic!("no anomaly in 100 steps of a scene the task was not taught");
+    }
+
+    /// Steps until the task is done.
+    async fn until_done(&mut self) {
+        for _ in 0..200 {
+            let d = self.step().await;
+            assert!(d.anomaly.is_empty(), "answered, no new anomaly: {d:?}");
+            if d.done {
+                return;
+            }
+        }
+        panic!("not done in 200 steps");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_session_waiting_on_a_teacher_survives_kill_9_and_the_answer_reaches_its_robot() {
+    use seeswitch_domain::session::{AnswerKind, SessionEvent, SessionOutcome};
+    use seeswitch_migrations::Schema;
+    use seeswitch_proto::v1::AnswerKind as Kind;
+    use seeswitch_store::SledStore;
+
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let teacher = add_principal(&store, "teacher:alice", &["teacher"]);
+    let robot_token = add_principal(&store, "robot:fr3", &["robot"]);
+    let serve = |port: u16, web: u16| {
+        let mut s = Running(
+            Command::new(bin())
+                .args(["serve", "--resume-grace", "120", "--store"])
+                .arg(&store)
+                .args(["--listen", &format!("127.0.0.1:{port}")])
+                .args(["--web", &format!("127.0.0.1:{web}")])
+                .env("RUST_LOG", "warn")
+                .spawn()
+                .unwrap(),
+        );
+        s.wait_listening(port);
+        s
+    };
+    let port = free_port();
+    let mut server = serve(port, free_port());
+    let as_teacher = |port: u16| Endpoint::new(format!("http://127.0.0.1:{port}"), &teacher);
+    common::kinematic::teach_peg(&as_teacher(port)).await;
+
+    // Two robots see a scene the task was not taught; each waits on a teacher.
+    let (mut a, _) = StreamRobot::open(port, &robot_token, "waits-a", false).await;
+    let (mut b, _) = StreamRobot::open(port, &robot_token, "waits-b", false).await;
+    let anomaly_a = a.until_anomaly().await;
+    let anomaly_b = b.until_anomaly().await;
+    server.0.kill().unwrap();
+    server.0.wait().unwrap();
+    drop((a, b));
+
+    // The next server shows both anomalies to teachers, with their sessions and robots: in
+    // the console's inbox, and to WatchAnomalies.
+    let (port, web) = (free_port(), free_port());
+    let mut server = serve(port, web);
+    server.wait_listening(web);
+    let cookie = common::http::sign_in(web, &teacher).await;
+    let inbox = common::http::plain(web, &common::http::get("/inbox", &cookie)).await;
+    assert_eq!(inbox.status, 200, "{inbox:?}");
+    for anomaly in [&anomaly_a, &anomaly_b] {
+        assert!(
+            inbox.body.contains(&format!("id=\"anomaly-{anomaly}\"")),
+            "{inbox:?}"
+        );
+    }
+    assert_eq!(
+        inbox.body.matches("robot disconnected").count(),
+        2,
+        "{inbox:?}"
+    );
+    let mut teach = TeachClient::connect(&as_teacher(port)).await.unwrap();
+    let mut watch = teach.watch_anomalies("peg").await.unwrap();
+    let mut shown = Vec::new();
+    for _ in 0..2 {
+        let w = watch.message().await.unwrap().expect("a waiting anomaly");
+        assert_eq!(w.robot, "robot:fr3/arm-1");
+        assert!(w.robot_away, "{w:?}");
+        // The frame that raised it, and the part's taught frame nearest to it.
+        assert_eq!(w.frame.len(), 64, "{w:?}");
+        let nearest: Vec<_> = w.nearest.iter().map(|n| n.part.as_str()).collect();
+        assert_eq!(nearest, ["s0"], "{w:?}");
+        assert_eq!(w.nearest[0].frame.len(), 64, "{w:?}");
+        assert!(w.nearest[0].score < w.nearest[0].threshold, "{w:?}");
+        shown.push((w.anomaly, w.session));
+    }
+    shown.sort();
+    assert_eq!(
+        shown,
+        [
+            (anomaly_a.clone(), "waits-a".to_string()),
+            (anomaly_b.clone(), "waits-b".to_string())
+        ]
+    );
+
+    // A teacher answers A while its robot is still away: its resume carries the answer.
+    let answered = teach
+        .answer_anomaly("peg", &anomaly_a, Kind::Approve)
+        .await
+        .unwrap();
+    assert_eq!(answered.session, "waits-a");
+    let (mut a, first) = StreamRobot::open(port, &robot_token, "waits-a", true).await;
+    let first = first.unwrap();
+    assert_eq!(
+        (
+            first.anomaly.as_str(),
+            first.answer,
+            first.answered_by.as_str()
+        ),
+        (anomaly_a.as_str(), Kind::Approve as i32, "teacher:alice")
+    );
+    a.until_done().await;
+
+    // B resumes first, still waiting; the answer then reaches its stream.
+    let (mut b, first) = StreamRobot::open(port, &robot_token, "waits-b", true).await;
+    let first = first.unwrap();
+    assert_eq!(
+        (first.anomaly.as_str(), first.answer),
+        (anomaly_b.as_str(), Kind::Unspecified as i32)
+    );
+    teach
+        .answer_anomaly("peg", &anomaly_b, Kind::Dismiss)
+        .await
+        .unwrap();
+    let told = b.next().await;
+    assert_eq!(
+        (
+            told.anomaly.as_str(),
+            told.answer,
+            told.answered_by.as_str()
+        ),
+        (anomaly_b.as_str(), Kind::Dismiss as i32, "teacher:alice")
+    );
+    b.track(&told);
+    b.until_done().await;
+    drop((a, b));
+    assert!(server.terminate().success());
+
+    let store = SledStore::open(&store, Default::default()).unwrap();
+    for (session, kind) in [
+        ("waits-a", AnswerKind::Approve),
+        ("waits-b", AnswerKind::Dismiss),
+    ] {
+        let record =
+            seeswitch_server::execution::read_session(&store, &Schema::seeswitch(), session)
+                .unwrap()
+                .unwrap();
+        let answers: Vec<_> = record
+            .events
+            .iter()
+            .filter_map(|(_, e)| match e {
+                SessionEvent::AnomalyAnswered { kind, teacher, .. } => {
+                    Some((*kind, teacher.clone()))
+                }
+                _ => None,
+            })
+            .collect();
+        assert_eq!(answers, [(kind, "teacher:alice".to_string())], "{session}");
+        let (outcome, _) = record.finished().expect("finished");
+        assert_eq!(outcome, SessionOutcome::Done, "{session}");
+    }
+}

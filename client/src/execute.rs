@@ -288,9 +288,13 @@ impl Executor {
                 Ok(None) => return Ok(Waited::Ended),
                 Err(s) if dropped(&s) => {
                     tracing::warn!(session = open.session, status = %s, "connection dropped while waiting on a teacher; resuming");
-                    let (resumed, _) = self.resume(open).await?;
+                    let (resumed, d) = self.resume(open).await?;
                     *stream = resumed;
                     report.resumed += 1;
+                    if Answer::of(&d).is_some() {
+                        // A teacher answered while the robot was away.
+                        return Ok(Waited::Answer(Box::new(d)));
+                    }
                 }
                 Err(s) => return Err(s.into()),
             }
@@ -403,7 +407,14 @@ impl Executor {
         let (resumed, d) = self.resume(s.open).await?;
         s.stream = resumed;
         s.report.resumed += 1;
-        if !d.anomaly.is_empty() {
+        if let Some(answer) = Answer::of(&d) {
+            // A teacher answered while the robot was away: the resume carries the answer.
+            s.report.answer = Some(answer);
+            s.report.answered_by = d.answered_by.clone();
+            if answer == Answer::Branch {
+                return Ok(Step::Stop { finished: true });
+            }
+        } else if !d.anomaly.is_empty() {
             // It still waits on a teacher.
             return self.answered(s).await;
         }

@@ -4,6 +4,7 @@
 
 pub mod branched;
 pub mod browser;
+pub mod http;
 pub mod kinematic;
 pub mod lerobot;
 pub mod process;

@@ -1,5 +1,6 @@
 //! The anomaly inbox: every anomaly a robot's session waits on, newest first, with the frame
-//! that raised it and its score against the threshold; a teacher answers Approve (Refine),
+//! that raised it, its score against the threshold, and for each part the robot could go on
+//! with, that part's taught frame nearest to the view; a teacher answers Approve (Refine),
 //! Branch (the robot's teacher then teaches the recovery) or Dismiss, through the same
 //! mechanism as `Teaching.AnswerAnomaly`. The page reloads itself when the list changes.
 
@@ -73,12 +74,16 @@ pub async fn page(State(console): State<Arc<Console>>, person: Person) -> Respon
     page::layout("Anomalies", Some(&person), &body).into_response()
 }
 
-/// The digest of the frame whose step raised `w`, from its session's record.
+/// The digest of the frame that raised `w`: its own, or for an anomaly the robot flagged,
+/// the last frame its session's record holds.
 fn raising_frame(
     store: &dyn seeswitch_store::EventStore,
     schema: &Schema,
     w: &WaitingAnomaly,
 ) -> Option<String> {
+    if let Some(frame) = w.frame {
+        return Some(frame.to_string());
+    }
     let record = read_session(store, schema, &w.session).ok()??;
     let last = record
         .steps()
@@ -86,6 +91,41 @@ fn raising_frame(
         .last()
         .or_else(|| record.steps().last())?;
     Some(last.frame.to_string())
+}
+
+/// Each part the robot could go on with, by its taught frame nearest to the view that raised
+/// `w` and the view's match with it.
+fn nearest(w: &WaitingAnomaly) -> String {
+    if w.nearest.is_empty() {
+        return String::new();
+    }
+    let figures: String = w
+        .nearest
+        .iter()
+        .map(|n| {
+            let image = n.frame.map_or_else(
+                || "<p class=\"note\">no taught frame near this time</p>".to_string(),
+                |d| format!("<img src=\"/frames/{d}\" alt=\"the nearest frame of {}\">", escape(n.part.as_str())),
+            );
+            let score = if n.score.is_nan() {
+                String::new()
+            } else {
+                let below = if n.score < n.threshold { " below" } else { "" };
+                format!(
+                    ": <span class=\"score{below}\">{:.3}</span> / {:.3}",
+                    n.score, n.threshold
+                )
+            };
+            format!(
+                "<figure class=\"nearest-frame\" data-part=\"{part}\">{image}<figcaption>{part}{score}</figcaption></figure>",
+                part = escape(n.part.as_str()),
+            )
+        })
+        .collect();
+    format!(
+        "<p class=\"note\">Nearest taught frame of each part it could go on with (match / \
+         threshold):</p><div class=\"nearest\">{figures}</div>"
+    )
 }
 
 /// One anomaly's card, its answer form carrying the viewer's (escaped) CSRF token.
@@ -118,7 +158,7 @@ fn card(w: &WaitingAnomaly, frame: Option<String>, csrf: &str) -> String {
          <tr><th>part, time</th><td>{part}, t = {t}</td></tr>\
          <tr><th>raised</th><td>{raised}</td></tr>\
          <tr><th>score</th><td>{score}</td></tr>\
-         <tr><th>session</th><td>{session}</td></tr></table>\
+         <tr><th>session</th><td>{session}{away}</td></tr></table>{nearest}\
          <form method=\"post\" action=\"/inbox/answer\" class=\"answers\">\
          <input type=\"hidden\" name=\"csrf\" value=\"{csrf}\">\
          <input type=\"hidden\" name=\"task\" value=\"{task}\">\
@@ -132,6 +172,13 @@ fn card(w: &WaitingAnomaly, frame: Option<String>, csrf: &str) -> String {
         t = w.t,
         raised = page::time(w.raised_at_us),
         session = escape(&w.session),
+        away = if w.robot_away {
+            " <span class=\"away\">(robot disconnected: the answer is told to it when it \
+             resumes)</span>"
+        } else {
+            ""
+        },
+        nearest = nearest(w),
         approve = button("approve", "Approve", "Refine: this is the task; learn it"),
         branch = button("branch", "Branch", "teach a recovery from here"),
         dismiss = button("dismiss", "Dismiss", "a false alarm: go on"),
@@ -217,7 +264,7 @@ pub async fn answer(
         anomaly: f.anomaly.clone(),
         kind: kind as i32,
     };
-    match seeswitch_server::api::answers::answer(&console.state, person.name(), req) {
+    match seeswitch_server::api::answers::answer(&console.state, person.name(), req).await {
         Ok(_) => {
             tracing::info!(teacher = person.name(), anomaly = %f.anomaly, answer = f.kind, "answered in the console");
             Redirect::to(&format!("/inbox?answered={}", query_value(&f.anomaly))).into_response()

@@ -3,6 +3,7 @@
 //! how a task was taught and look at its graph as of any version.
 //!
 //! * [`signin`]: people sign in with their token; sessions, cookies, CSRF;
+//! * [`certificate`]: or with a client certificate naming their principal (mutual TLS);
 //! * [`inbox`]: the anomalies sessions wait on, and the answers (Approve, Branch, Dismiss);
 //! * [`history`]: the teaching history, filtered;
 //! * [`graph`]: tasks and their graphs as of a version or a time, with a diff;
@@ -13,12 +14,13 @@
 //! * [`page`]: the HTML every page shares; [`serve`]: plaintext or TLS.
 //!
 //! Architecture Invariant: a console request acts as the signed-in person's principal,
-//! re-authenticated from its token on every request (a revoked token ends its sessions at
-//! once), and is authorised by the role the equivalent gRPC method needs in
+//! re-authenticated from its token (or its connection's client certificate) on every request
+//! (a revoked token or principal ends its sessions at once), and is authorised by the role the equivalent gRPC method needs in
 //! `seeswitch_server::api::auth::allowed` — one table of roles for both. Robots cannot sign
 //! in. Every form carries the session's CSRF token; cookies are `HttpOnly`,
 //! `SameSite=Strict`, and `Secure` under TLS.
 
+pub mod certificate;
 pub mod frames;
 pub mod graph;
 pub mod history;
@@ -62,6 +64,7 @@ pub fn router(state: AppState, tls: bool) -> Router {
         .route("/console.css", get(page::css))
         .route("/console.js", get(page::script))
         .route("/signin", get(signin::form).post(signin::sign_in))
+        .route("/signin/certificate", post(certificate::sign_in))
         .route("/signout", post(signin::sign_out))
         .route("/inbox", get(inbox::page))
         .route("/inbox/events", get(inbox::events))

@@ -1,5 +1,8 @@
 //! Serving the console on its own listener: plaintext (loopback development), or TLS with the
-//! gRPC server's certificate and key (then its cookies are `Secure`).
+//! gRPC server's certificate and key (then its cookies are `Secure`). On a mutual-TLS server
+//! the console asks browsers for a client certificate signed by the same CA, without
+//! requiring one: a person whose certificate names a principal may sign in with it
+//! ([`crate::certificate`]), everyone else with their token.
 
 use std::future::Future;
 use std::sync::Arc;
@@ -10,8 +13,11 @@ use hyper_util::service::TowerToHyperService;
 use tokio::net::TcpListener;
 use tokio_rustls::rustls::pki_types::pem::PemObject;
 use tokio_rustls::rustls::pki_types::{CertificateDer, PrivateKeyDer};
-use tokio_rustls::rustls::ServerConfig;
+use tokio_rustls::rustls::server::WebPkiClientVerifier;
+use tokio_rustls::rustls::{RootCertStore, ServerConfig};
 use tokio_rustls::TlsAcceptor;
+
+use crate::certificate::ClientCertificate;
 
 /// The certificate chain and key the console serves TLS with (PEM).
 pub struct ConsoleTls {
@@ -19,6 +25,8 @@ pub struct ConsoleTls {
     pub cert_pem: Vec<u8>,
     /// Its private key.
     pub key_pem: Vec<u8>,
+    /// The CA whose client certificates sign people in (the gRPC server's mutual-TLS CA).
+    pub client_ca_pem: Option<Vec<u8>>,
 }
 
 /// Why the console could not be served.
@@ -61,7 +69,9 @@ pub async fn serve(
                     return;
                 }
             };
-            let service = TowerToHyperService::new(router);
+            // Every request of the connection carries the principal its certificate names.
+            let named = ClientCertificate::of_connection(stream.get_ref().1.peer_certificates());
+            let service = TowerToHyperService::new(router.layer(axum::Extension(named)));
             let served = hyper_util::server::conn::auto::Builder::new(TokioExecutor::new())
                 .serve_connection(TokioIo::new(stream), service)
                 .await;
@@ -78,8 +88,24 @@ fn server_config(tls: &ConsoleTls) -> Result<ServerConfig, ConsoleError> {
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| bad(&e))?;
     let key = PrivateKeyDer::from_pem_slice(&tls.key_pem).map_err(|e| bad(&e))?;
-    ServerConfig::builder()
-        .with_no_client_auth()
+    let builder = ServerConfig::builder();
+    let Some(ca) = &tls.client_ca_pem else {
+        return builder
+            .with_no_client_auth()
+            .with_single_cert(certs, key)
+            .map_err(|e| bad(&e));
+    };
+    let mut roots = RootCertStore::empty();
+    for c in CertificateDer::pem_slice_iter(ca) {
+        roots.add(c.map_err(|e| bad(&e))?).map_err(|e| bad(&e))?;
+    }
+    // Asked for, not required: a person without a certificate signs in with a token.
+    let verifier = WebPkiClientVerifier::builder(Arc::new(roots))
+        .allow_unauthenticated()
+        .build()
+        .map_err(|e| bad(&e))?;
+    builder
+        .with_client_cert_verifier(verifier)
         .with_single_cert(certs, key)
         .map_err(|e| bad(&e))
 }

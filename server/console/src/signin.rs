@@ -1,6 +1,7 @@
-//! Signing in: a person gives their bearer token once; the console keeps it server-side in a
-//! session named by a random cookie, and re-authenticates it on every request, so a revoked
-//! token or principal is signed out at once. Each session has its own CSRF token, which
+//! Signing in: a person gives their bearer token once (or their client certificate names
+//! them, [`crate::certificate`]); the console keeps the credential server-side in a session
+//! named by a random cookie, and re-authenticates it on every request, so a revoked token or
+//! principal is signed out at once. Each session has its own CSRF token, which
 //! every form carries and every POST must return; the sign-in form itself is protected by a
 //! double-submitted pre-session value.
 
@@ -12,10 +13,12 @@ use axum::extract::{Form, FromRequestParts, State};
 use axum::http::request::Parts;
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Redirect, Response};
+use axum::Extension;
 use seeswitch_server::api::auth::allowed;
 use seeswitch_server::principals::{Principal, Role};
 use serde::Deserialize;
 
+use crate::certificate::ClientCertificate;
 use crate::page::{self, escape};
 use crate::Console;
 
@@ -28,9 +31,36 @@ pub const IDLE: Duration = Duration::from_secs(8 * 3600);
 /// Most sessions kept at once; the longest idle goes first.
 pub const MAX_SESSIONS: usize = 10_000;
 
+/// What a person signed in with.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Credential {
+    /// Their bearer token.
+    Token(String),
+    /// Their client certificate, naming this principal.
+    Certificate(String),
+}
+
+impl Credential {
+    /// The principal it authenticates now, on a connection whose certificate names
+    /// `connection`: a token anywhere, a certificate only on a connection presenting it.
+    fn authenticate(&self, console: &Console, connection: Option<&str>) -> Option<Principal> {
+        let principals = &console.state.principals;
+        let found = match self {
+            Credential::Token(token) => principals.authenticate(token),
+            Credential::Certificate(name) if connection == Some(name.as_str()) => {
+                principals.authenticate_certificate(name)
+            }
+            Credential::Certificate(_) => return None,
+        };
+        found
+            .map_err(|e| tracing::info!(error = %e, "a console credential no longer authenticates"))
+            .ok()
+    }
+}
+
 /// One signed-in person.
 struct WebSession {
-    token: String,
+    credential: Credential,
     csrf: String,
     last_seen: Instant,
 }
@@ -59,8 +89,8 @@ impl Sessions {
         self.map.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    /// A new session for `token`: its id and CSRF token.
-    fn open(&self, token: String) -> String {
+    /// A new session for `credential`: its id.
+    fn open(&self, credential: Credential) -> String {
         let mut map = self.lock();
         map.retain(|_, s| s.last_seen.elapsed() < IDLE);
         if map.len() >= MAX_SESSIONS {
@@ -74,7 +104,7 @@ impl Sessions {
         }
         let id = random_id();
         let session = WebSession {
-            token,
+            credential,
             csrf: random_id(),
             last_seen: Instant::now(),
         };
@@ -82,8 +112,8 @@ impl Sessions {
         id
     }
 
-    /// The token and CSRF token of live session `id`.
-    fn touch(&self, id: &str) -> Option<(String, String)> {
+    /// The credential and CSRF token of live session `id`.
+    fn touch(&self, id: &str) -> Option<(Credential, String)> {
         let mut map = self.lock();
         let s = map.get_mut(id)?;
         if s.last_seen.elapsed() >= IDLE {
@@ -91,7 +121,7 @@ impl Sessions {
             return None;
         }
         s.last_seen = Instant::now();
-        Some((s.token.clone(), s.csrf.clone()))
+        Some((s.credential.clone(), s.csrf.clone()))
     }
 
     fn close(&self, id: &str) {
@@ -130,22 +160,21 @@ pub struct Person {
     /// The session's CSRF token, for the forms a page writes.
     pub csrf: String,
     session: String,
+    /// The principal the connection's certificate named when this person came.
+    connection: Option<String>,
 }
 
 impl Person {
-    /// Whether the session this person came with is still live and its token still
+    /// Whether the session this person came with is still live and its credential still
     /// authenticates a person (not revoked): what a long-lived stream checks as it goes.
     pub fn still_signed_in(&self, console: &Console) -> bool {
         console
             .sessions
             .touch(&self.session)
-            .is_some_and(|(token, _)| {
-                console
-                    .state
-                    .principals
-                    .authenticate(&token)
-                    .is_ok_and(|p| is_person(&p))
+            .and_then(|(credential, _)| {
+                credential.authenticate(console, self.connection.as_deref())
             })
+            .is_some_and(|p| is_person(&p))
     }
 
     /// The principal's name.
@@ -213,12 +242,18 @@ impl FromRequestParts<Arc<Console>> for Person {
     ) -> Result<Self, Self::Rejection> {
         let to_sign_in = || Redirect::to("/signin").into_response();
         let id = cookie(&parts.headers, SESSION_COOKIE).ok_or_else(to_sign_in)?;
-        let (token, csrf) = console.sessions.touch(id).ok_or_else(to_sign_in)?;
-        match console.state.principals.authenticate(&token) {
-            Ok(principal) if is_person(&principal) => Ok(Person {
+        let (credential, csrf) = console.sessions.touch(id).ok_or_else(to_sign_in)?;
+        let connection = parts
+            .extensions
+            .get::<ClientCertificate>()
+            .and_then(ClientCertificate::named)
+            .map(str::to_string);
+        match credential.authenticate(console, connection.as_deref()) {
+            Some(principal) if is_person(&principal) => Ok(Person {
                 principal,
                 csrf,
                 session: id.to_string(),
+                connection,
             }),
             _ => {
                 console.sessions.close(id);
@@ -229,17 +264,50 @@ impl FromRequestParts<Arc<Console>> for Person {
 }
 
 /// `GET /signin`: the form, with a fresh double-submit value.
-pub async fn form(State(console): State<Arc<Console>>) -> Response {
-    signin_page(&console, None, StatusCode::OK)
+pub async fn form(
+    State(console): State<Arc<Console>>,
+    certificate: Option<Extension<ClientCertificate>>,
+) -> Response {
+    signin_page(&console, certificate.as_ref(), None, StatusCode::OK)
 }
 
-fn signin_page(console: &Console, error: Option<&str>, status: StatusCode) -> Response {
+/// The sign-in page again, saying why the last try was refused.
+pub fn refused(
+    console: &Console,
+    certificate: Option<&Extension<ClientCertificate>>,
+    why: &str,
+    status: StatusCode,
+) -> Response {
+    signin_page(console, certificate, Some(why), status)
+}
+
+/// The form to sign in as the principal the connection's certificate names, if it names one.
+fn certificate_form(certificate: Option<&Extension<ClientCertificate>>, nonce: &str) -> String {
+    let Some(name) = ClientCertificate::of(certificate) else {
+        return String::new();
+    };
+    format!(
+        "<form method=\"post\" action=\"/signin/certificate\" class=\"signin\">\
+         <input type=\"hidden\" name=\"nonce\" value=\"{nonce}\">\
+         <button type=\"submit\" id=\"signin-certificate\">Sign in as {} with your \
+         certificate</button></form><p>or with a token:</p>",
+        escape(name)
+    )
+}
+
+fn signin_page(
+    console: &Console,
+    certificate: Option<&Extension<ClientCertificate>>,
+    error: Option<&str>,
+    status: StatusCode,
+) -> Response {
     let nonce = random_id();
     let error = error
         .map(|e| format!("<p class=\"error\">{}</p>", escape(e)))
         .unwrap_or_default();
+    let by_certificate = certificate_form(certificate, &nonce);
     let body = format!(
-        "<h1>Sign in</h1>{error}<form method=\"post\" action=\"/signin\" class=\"signin\">\
+        "<h1>Sign in</h1>{error}{by_certificate}<form method=\"post\" action=\"/signin\" class=\"signin\">\
          <input type=\"hidden\" name=\"nonce\" value=\"{nonce}\">\
          <label>Token <input type=\"password\" name=\"token\" id=\"token\" autocomplete=\"off\" \
          required></label> <button type=\"submit\" id=\"signin\">Sign in</button></form>\
@@ -266,37 +334,51 @@ pub struct SignIn {
 /// `POST /signin`: a person's token becomes a session.
 pub async fn sign_in(
     State(console): State<Arc<Console>>,
+    certificate: Option<Extension<ClientCertificate>>,
     headers: HeaderMap,
     Form(f): Form<SignIn>,
 ) -> Response {
-    let sent = cookie(&headers, SIGNIN_COOKIE).unwrap_or("");
-    if f.nonce.is_empty() || !same(sent, &f.nonce) {
-        return signin_page(
-            &console,
-            Some("the sign-in form expired or came from elsewhere: sign in again"),
+    let credential = Credential::Token(f.token.trim().to_string());
+    open_session(
+        &console,
+        (&headers, &f.nonce, certificate.as_ref()),
+        credential,
+    )
+}
+
+/// Opens a session for `credential`, sent with the sign-in form's `nonce` on a request with
+/// `headers` over a connection with `certificate`: refused unless the nonce is the form's,
+/// the credential authenticates, and its principal is a person.
+pub fn open_session(
+    console: &Console,
+    (headers, nonce, certificate): (&HeaderMap, &str, Option<&Extension<ClientCertificate>>),
+    credential: Credential,
+) -> Response {
+    let again = |why: &str, status| refused(console, certificate, why, status);
+    let sent = cookie(headers, SIGNIN_COOKIE).unwrap_or("");
+    if nonce.is_empty() || !same(sent, nonce) {
+        return again(
+            "the sign-in form expired or came from elsewhere: sign in again",
             StatusCode::FORBIDDEN,
         );
     }
-    let principal = match console.state.principals.authenticate(f.token.trim()) {
-        Ok(p) => p,
-        Err(e) => {
-            tracing::info!(error = %e, "console sign-in refused");
-            return signin_page(
-                &console,
-                Some("that token is not valid (revoked, or mistyped)"),
-                StatusCode::UNAUTHORIZED,
-            );
-        }
+    let connection = ClientCertificate::of(certificate);
+    let Some(principal) = credential.authenticate(console, connection) else {
+        let why = match credential {
+            Credential::Token(_) => "that token is not valid (revoked, or mistyped)",
+            Credential::Certificate(_) => "your certificate's principal may not act (revoked)",
+        };
+        return again(why, StatusCode::UNAUTHORIZED);
     };
     if !is_person(&principal) {
         let why = format!(
             "{} is a robot: robots cannot use the console",
             principal.name
         );
-        return signin_page(&console, Some(&why), StatusCode::FORBIDDEN);
+        return again(&why, StatusCode::FORBIDDEN);
     }
-    tracing::info!(principal = %principal.name, "signed in to the console");
-    let id = console.sessions.open(f.token.trim().to_string());
+    tracing::info!(principal = %principal.name, by = match credential { Credential::Token(_) => "token", Credential::Certificate(_) => "certificate" }, "signed in to the console");
+    let id = console.sessions.open(credential);
     let cookie = set_cookie(SESSION_COOKIE, &id, console.tls, None);
     (
         [(header::SET_COOKIE, cookie)],
@@ -347,9 +429,9 @@ mod tests {
     #[test]
     fn sessions_expire_when_closed_and_tokens_compare_whole() {
         let s = Sessions::default();
-        let id = s.open("sst_t".into());
-        let (token, csrf) = s.touch(&id).unwrap();
-        assert_eq!(token, "sst_t");
+        let id = s.open(Credential::Token("sst_t".into()));
+        let (credential, csrf) = s.touch(&id).unwrap();
+        assert_eq!(credential, Credential::Token("sst_t".into()));
         assert_eq!(csrf.len(), 64);
         s.close(&id);
         assert!(s.touch(&id).is_none());

@@ -36,11 +36,24 @@ fn to_pb(w: &WaitingAnomaly) -> Pb {
         score: w.score,
         threshold: w.threshold,
         raised_at_us: w.raised_at_us,
+        frame: w.frame.map(|d| d.to_string()).unwrap_or_default(),
+        nearest: w
+            .nearest
+            .iter()
+            .map(|n| seeswitch_proto::v1::NearestFrame {
+                part: n.part.to_string(),
+                frame: n.frame.map(|d| d.to_string()).unwrap_or_default(),
+                score: n.score,
+                threshold: n.threshold,
+            })
+            .collect(),
+        robot_away: w.robot_away,
     }
 }
 
-/// Delivers a teacher's answer to the session waiting on the anomaly.
-pub fn answer(
+/// Delivers a teacher's answer to the session waiting on the anomaly (recorded at once when
+/// the session is parked for its robot).
+pub async fn answer(
     state: &AppState,
     teacher: &str,
     req: AnswerAnomalyRequest,
@@ -56,12 +69,16 @@ pub fn answer(
             "kind: answer APPROVE (Refine), BRANCH (teach a recovery) or DISMISS (a false alarm)",
         )),
     };
-    let waiting = engine
-        .answers()
-        .answer(&task, &anomaly, kind, teacher)
-        .map_err(|e| match e {
-            AnswerError::NotWaiting { .. } => Status::failed_precondition(e.to_string()),
-        })?;
+    let teacher = teacher.to_string();
+    let waiting = super::blocking(move || {
+        engine
+            .answer(&task, &anomaly, kind, &teacher)
+            .map_err(|e| match e {
+                AnswerError::NotWaiting { .. } => Status::failed_precondition(e.to_string()),
+                AnswerError::NotRecorded { .. } => Status::unavailable(e.to_string()),
+            })
+    })
+    .await?;
     Ok(AnswerAnomalyResponse {
         session: waiting.session,
         robot: waiting.robot,

@@ -17,7 +17,7 @@ use super::auth::authorize_in_stream;
 use super::convert::{command_id, principal_of, task_id};
 use super::{blocking, AppState, Background};
 use crate::execution::{
-    AnswerKind, Engine, ExecError, Observed, Session, StepOutcome, TeacherAnswer, RESUME_GRACE,
+    Abandon, AnswerKind, Engine, ExecError, Observed, Restored, Session, StepOutcome, TeacherAnswer,
 };
 use crate::metrics::Metrics;
 use crate::principals::Principal;
@@ -145,22 +145,32 @@ fn resumed(s: &Session) -> Directive {
 /// session (HTTP/2 notices a reset connection quickly; a silent one takes a keep-alive).
 const RESUME_WAIT: std::time::Duration = std::time::Duration::from_secs(10);
 
-/// Takes the parked session back, waiting while its old stream is still attached.
+/// The first directive of a resumed session that a teacher answered while its robot was
+/// away: where it stands, and the answer.
+fn resumed_answered(s: &Session, a: &TeacherAnswer) -> Directive {
+    Directive {
+        resumed: true,
+        ..answered(s, a)
+    }
+}
+
+/// Takes the parked session back, waiting while its old stream is still attached; answers to
+/// its anomalies go to `answers` from then on.
 async fn resume_session(
     engine: &Arc<Engine>,
-    task: &TaskId,
-    session: &str,
-    robot: &str,
+    (task, session, robot): (&TaskId, &str, &str),
+    answers: &tokio::sync::mpsc::Sender<TeacherAnswer>,
 ) -> Result<Session, Status> {
     let deadline = tokio::time::Instant::now() + RESUME_WAIT;
     loop {
-        let (e, t, sid, r) = (
+        let (e, t, sid, r, to) = (
             engine.clone(),
             task.clone(),
             session.to_string(),
             robot.to_string(),
+            answers.clone(),
         );
-        match blocking(move || Ok(e.resume(&t, &sid, &r))).await? {
+        match blocking(move || Ok(e.resume(&t, &sid, &r, to))).await? {
             Ok(s) => return Ok(s),
             Err(ExecError::SessionBusy(_)) if tokio::time::Instant::now() < deadline => {
                 tokio::time::sleep(std::time::Duration::from_millis(100)).await;
@@ -170,31 +180,101 @@ async fn resume_session(
     }
 }
 
-/// Parks a session whose stream dropped; finishes it as abandoned if its robot does not
-/// resume within [`RESUME_GRACE`] (or the server shuts down first).
-fn park(
+/// What a parked session's wait for its robot needs.
+struct Parked {
     engine: Arc<Engine>,
     metrics: Arc<Metrics>,
     background: Background,
+    closing: tokio::sync::watch::Receiver<bool>,
+}
+
+impl Parked {
+    fn of(state: &AppState, engine: Arc<Engine>) -> Self {
+        Parked {
+            engine,
+            metrics: state.metrics.clone(),
+            background: state.background.clone(),
+            closing: state.closing.subscribe(),
+        }
+    }
+
+    /// Finishes parked `restored` as abandoned if its robot does not resume within the
+    /// engine's grace (or the server shuts down first): as branched if a teacher answered
+    /// Branch meanwhile.
+    fn await_robot(self, restored: Restored) {
+        let Parked {
+            engine,
+            metrics,
+            background,
+            mut closing,
+        } = self;
+        let Restored {
+            session: id,
+            task,
+            generation,
+        } = restored;
+        background.clone().spawn(async move {
+            let mut outcome = tokio::select! {
+                _ = tokio::time::sleep(engine.resume_grace()) => SessionOutcome::Abandoned,
+                _ = closing.wait_for(|c| *c) => SessionOutcome::Shutdown,
+            };
+            let session = loop {
+                match engine.abandon(&id, generation) {
+                    Abandon::Taken(session) => break *session,
+                    Abandon::Gone => return, // resumed, or finished
+                    Abandon::Busy => tokio::time::sleep(std::time::Duration::from_millis(50)).await,
+                }
+            };
+            if session.branched() {
+                outcome = SessionOutcome::Branched;
+            }
+            let why = "the connection dropped and the robot did not resume";
+            if let Err(status) =
+                finish(engine, metrics, &background, task, session, outcome, why).await
+            {
+                tracing::error!(session = id, %status, "storing an abandoned session failed");
+            }
+        });
+    }
+}
+
+/// Waits for the robots of sessions a restart parked again ([`Engine::recover`]).
+pub fn await_restored(state: &AppState, engine: &Arc<Engine>, restored: Vec<Restored>) {
+    for r in restored {
+        Parked::of(state, engine.clone()).await_robot(r);
+    }
+}
+
+/// Answers waiting in a stream's channel now.
+fn untaken(answers: &mut tokio::sync::mpsc::Receiver<TeacherAnswer>) -> Vec<TeacherAnswer> {
+    let mut untaken = Vec::new();
+    while let Ok(a) = answers.try_recv() {
+        untaken.push(a);
+    }
+    untaken
+}
+
+/// Parks a session whose stream dropped (its steps recorded, the answers its stream held
+/// applied), applies those that reached the stream while it parked, and waits for its robot.
+async fn park(
+    parked: Parked,
     task: TaskId,
     session: Session,
-    mut closing: tokio::sync::watch::Receiver<bool>,
+    mut answers: tokio::sync::mpsc::Receiver<TeacherAnswer>,
 ) {
     let id = session.id().to_string();
-    let generation = engine.park(session);
-    background.clone().spawn(async move {
-        let outcome = tokio::select! {
-            _ = tokio::time::sleep(RESUME_GRACE) => SessionOutcome::Abandoned,
-            _ = closing.wait_for(|c| *c) => SessionOutcome::Shutdown,
-        };
-        let Some(session) = engine.abandon(&id, generation) else {
-            return; // resumed
-        };
-        let why = "the connection dropped and the robot did not resume";
-        if let Err(status) = finish(engine, metrics, &background, task, session, outcome, why).await
-        {
-            tracing::error!(session = id, %status, "storing an abandoned session failed");
-        }
+    let generation = parked.engine.park(session);
+    // Parked, the session takes its answers directly: the stream's channel holds all it
+    // will ever hold.
+    let late = untaken(&mut answers);
+    if !late.is_empty() {
+        let (engine, sid) = (parked.engine.clone(), id.clone());
+        let _ = tokio::task::spawn_blocking(move || engine.answer_parked(&sid, late)).await;
+    }
+    parked.await_robot(Restored {
+        session: id,
+        task,
+        generation,
     });
 }
 
@@ -313,7 +393,7 @@ impl Run {
         }
         let w = w.clone();
         self.registered = Some(w.anomaly.clone());
-        self.engine.answers().wait(w, self.answers.0.clone());
+        self.engine.answers().wait(w, Some(self.answers.0.clone()));
     }
 
     async fn on_observation(&mut self, o: seeswitch_proto::v1::Observation) -> Flow {
@@ -532,23 +612,38 @@ async fn drive(
             Flow::Go => continue,
             Flow::End(outcome, failure) => break (outcome, failure),
             Flow::Park => {
-                // What the robot did so far is in the record before the session waits.
-                if let Err(status) = run
-                    .with_session(|e, s| e.flush(s).map_err(exec_status))
-                    .await
-                {
+                // What the robot did so far is in the record before the session waits, and
+                // so are the answers that reached its stream and were not taken yet.
+                let held = untaken(&mut run.answers.1);
+                let recorded = run
+                    .with_session(move |e, s| {
+                        e.flush(s)
+                            .and_then(|()| {
+                                held.into_iter().try_for_each(|a| e.tell_on_resume(s, a))
+                            })
+                            .map_err(exec_status)
+                    })
+                    .await;
+                if let Err(status) = recorded {
                     tracing::error!(%status, "recording a dropped session's steps failed");
                 }
                 let Run {
                     engine,
                     session: Some(session),
+                    answers: (_, answers),
                     metrics,
                     ..
                 } = run
                 else {
                     return;
                 };
-                park(engine, metrics, background, task, session, closing_rx);
+                let parked = Parked {
+                    engine,
+                    metrics,
+                    background,
+                    closing: closing_rx,
+                };
+                park(parked, task, session, answers).await;
                 return;
             }
         }
@@ -609,17 +704,20 @@ async fn end(
     }
 }
 
-/// The session a stream's `open` asks for: resumed after a drop, or opened and warmed up.
+/// The session a stream's `open` asks for: resumed after a drop (its answers going to
+/// `answers` from then on), or opened and warmed up.
 async fn open_session(
     engine: &Arc<Engine>,
     open: &ExecuteOpen,
-    task: &TaskId,
-    session_id: &str,
-    robot: String,
+    (task, session_id, robot): (&TaskId, &str, String),
+    answers: &tokio::sync::mpsc::Sender<TeacherAnswer>,
 ) -> Result<(Session, Option<Directive>), Status> {
     if open.resume {
-        let s = resume_session(engine, task, session_id, &robot).await?;
-        let first = resumed(&s);
+        let mut s = resume_session(engine, (task, session_id, &robot), answers).await?;
+        let first = match s.take_told() {
+            Some(answer) => resumed_answered(&s, &answer),
+            None => resumed(&s),
+        };
         return Ok((s, Some(first)));
     }
     let mut config = PolicyConfig::default();
@@ -683,22 +781,28 @@ impl execution_server::Execution for ExecutionService {
         } else {
             format!("{}/{}", principal.name, open.robot)
         };
-        let (session, first) = open_session(&engine, &open, &task, &session_id, robot).await?;
+        let answers = tokio::sync::mpsc::channel(ANSWER_BUFFER);
+        let (session, first) =
+            open_session(&engine, &open, (&task, &session_id, robot), &answers.0).await?;
         let (tx, rx) = tokio::sync::mpsc::channel(DIRECTIVE_BUFFER);
         if let Some(d) = first {
             // Cannot fail: the receiver is returned below, and the buffer is empty.
             let _ = tx.try_send(Ok(d));
         }
-        let mut run = Run {
+        // A teacher answered Branch while the robot was away: told so, the session ends.
+        let branched = session.branched();
+        // A resumed session's anomaly waits before teachers still, its answer routed to
+        // this stream by the resume.
+        let registered = session.pending_anomaly().cloned();
+        let run = Run {
             engine,
             session: Some(session),
             principal,
             tx,
-            answers: tokio::sync::mpsc::channel(ANSWER_BUFFER),
-            registered: None,
+            answers,
+            registered,
             metrics: self.state.metrics.clone(),
         };
-        run.register_waiting(); // a resumed session may still wait on a teacher
         let active = self.state.metrics.session();
         let (background, closing) = (
             self.state.background.clone(),
@@ -706,6 +810,10 @@ impl execution_server::Execution for ExecutionService {
         );
         self.state.background.spawn(async move {
             let _active = active;
+            if branched {
+                end(run, task, &background, SessionOutcome::Branched, None).await;
+                return;
+            }
             drive(run, inbound, task, background, closing).await;
         });
         Ok(Response::new(ReceiverStream::new(rx)))

@@ -35,7 +35,7 @@ use seeswitch_proto::v1::{
 };
 use tonic::Status;
 
-use crate::execution::Engine;
+use crate::execution::{Engine, ExecError};
 use crate::metrics::{MeteredStore, Metrics};
 use crate::principals::Principals;
 use crate::projection::Projection;
@@ -68,6 +68,8 @@ pub struct AppState {
     pub metrics: Arc<Metrics>,
     /// What taught and sensed values must lie in.
     pub limits: seeswitch_domain::graph::Limits,
+    /// How long a session whose robot dropped waits for it.
+    pub resume_grace: std::time::Duration,
     /// Flips to `true` when the server shuts down, so long-lived streams (subscriptions,
     /// execution sessions) end cleanly instead of holding the shutdown open.
     closing: tokio::sync::watch::Sender<bool>,
@@ -91,6 +93,7 @@ impl AppState {
             blobs: store,
             engine: None,
             limits: seeswitch_domain::graph::Limits::default(),
+            resume_grace: crate::execution::RESUME_GRACE,
             closing: tokio::sync::watch::channel(false).0,
             background: Background::default(),
         }
@@ -109,6 +112,26 @@ impl AppState {
         self
     }
 
+    /// Parked sessions wait `grace` for their robots (call before
+    /// [`AppState::with_switcher`]).
+    pub fn with_resume_grace(mut self, grace: std::time::Duration) -> Self {
+        self.resume_grace = grace;
+        self
+    }
+
+    /// Takes over the sessions the last server over this log left open (call once, in the
+    /// runtime, before serving): each waiting on a teacher is parked again — its anomaly
+    /// before teachers, its robot given the resume grace from now — and every other one is
+    /// closed with what its record holds. Nothing to do without execution.
+    pub fn recover_sessions(&self) -> Result<crate::execution::Recovered, ExecError> {
+        let Some(engine) = &self.engine else {
+            return Ok(Default::default());
+        };
+        let recovered = engine.recover()?;
+        execution::await_restored(self, engine, recovered.parked.clone());
+        Ok(recovered)
+    }
+
     /// Adds the Switcher: the embedder, its cache in `cache_dir` (derived data beside the
     /// store), and the configuration new classifiers are trained with.
     pub fn with_switcher(
@@ -121,7 +144,10 @@ impl AppState {
         let cache = Arc::new(EmbeddingCache::open(cache_dir, 2048)?);
         let trainer = Arc::new(Trainer::new(embedder, cache, self.blobs.clone(), config));
         let engine = Engine::new(self.tasks.clone(), trainer, self.blobs.clone());
-        self.engine = Some(Arc::new(engine.with_limits(self.limits)));
+        let engine = engine
+            .with_limits(self.limits)
+            .with_resume_grace(self.resume_grace);
+        self.engine = Some(Arc::new(engine));
         Ok(self)
     }
 }

@@ -217,7 +217,9 @@ impl teaching_server::Teaching for TeachingService {
         req: Request<AnswerAnomalyRequest>,
     ) -> Result<Response<AnswerAnomalyResponse>, Status> {
         let teacher = actor_of(&req)?;
-        super::answers::answer(&self.state, &teacher, req.into_inner()).map(Response::new)
+        super::answers::answer(&self.state, &teacher, req.into_inner())
+            .await
+            .map(Response::new)
     }
 
     async fn watch_anomalies(

@@ -17,13 +17,15 @@ mod monitors;
 mod persistence;
 mod progress;
 mod replay;
+mod restore;
 mod resume;
 mod sessions;
 
-pub use answers::{AnswerError, AnswerKind, Answers, TeacherAnswer, WaitingAnomaly};
+pub use answers::{AnswerError, AnswerKind, Answers, NearestFrame, TeacherAnswer, WaitingAnomaly};
 pub use persistence::PERSISTENCE;
 pub use replay::{ReplaySummary, ReplayedStep};
-pub use resume::RESUME_GRACE;
+pub use restore::{Recovered, Restored};
+pub use resume::{Abandon, RESUME_GRACE};
 pub use sessions::{list_sessions, SessionInfo};
 
 use std::collections::{BTreeMap, HashMap};
@@ -49,7 +51,7 @@ use seeswitch_domain::session::{
 };
 use seeswitch_store::{BlobStore, Direction, EventStore, ExpectedVersion, StoreError};
 use seeswitch_switcher::frame::{check_frame, FrameError};
-use seeswitch_switcher::{Embedding, Input, Monitor, Recipe, Switcher, SwitcherError};
+use seeswitch_switcher::{Embedding, Input, Recipe, Switcher, SwitcherError};
 
 pub use seeswitch_domain::principal::SWITCHER_ACTOR;
 
@@ -258,6 +260,10 @@ pub struct Session {
     switches: u32,
     /// Times resumed (event ids `<session>/resumed-<n>`).
     resumes: u32,
+    /// A teacher's answer applied while the robot was away, to tell it when it resumes.
+    told: Option<TeacherAnswer>,
+    /// A teacher answered Branch while the robot was away: the session ends once it is told.
+    branched: bool,
     /// A replay of a recorded session ([`Engine::replay`]): it decides as a live session does
     /// and writes nothing — no record, no anomaly, no rollout.
     replaying: bool,
@@ -294,6 +300,8 @@ impl Session {
             chunk_since: None,
             switches: 0,
             resumes: 0,
+            told: None,
+            branched: false,
             replaying: false,
         }
     }
@@ -313,6 +321,14 @@ impl Session {
     /// The pending anomaly as a teacher sees it.
     pub fn waiting(&self) -> Option<&WaitingAnomaly> {
         self.waiting.as_ref()
+    }
+    /// The answer a teacher gave while the robot was away, once: to tell it as it resumes.
+    pub fn take_told(&mut self) -> Option<TeacherAnswer> {
+        self.told.take()
+    }
+    /// Whether a teacher answered Branch while the robot was away (the session ends).
+    pub fn branched(&self) -> bool {
+        self.branched
     }
     /// Whether the task is complete.
     pub fn done(&self) -> bool {
@@ -374,10 +390,12 @@ pub struct Engine {
     schema: Schema,
     /// Sessions alive on this server: attached to a stream, or parked awaiting resumption.
     sessions: Mutex<HashMap<String, resume::Slot>>,
-    /// The anomalies attached sessions wait on, for teachers to answer.
+    /// The anomalies live sessions wait on, for teachers to answer.
     answers: Answers,
     /// What observations must lie in.
     limits: seeswitch_domain::graph::Limits,
+    /// How long a parked session waits for its robot.
+    resume_grace: std::time::Duration,
 }
 
 fn cmd_meta(command_id: String, actor: &str, session: &str) -> CommandMeta {
@@ -403,7 +421,19 @@ impl Engine {
             sessions: Mutex::default(),
             answers: Answers::default(),
             limits: seeswitch_domain::graph::Limits::default(),
+            resume_grace: RESUME_GRACE,
         }
+    }
+
+    /// The same engine, parked sessions waiting `grace` for their robots.
+    pub fn with_resume_grace(mut self, grace: std::time::Duration) -> Self {
+        self.resume_grace = grace;
+        self
+    }
+
+    /// How long a parked session waits for its robot before it is finished as abandoned.
+    pub fn resume_grace(&self) -> std::time::Duration {
+        self.resume_grace
     }
 
     /// The same engine, checking observations against `limits`.
@@ -565,7 +595,11 @@ impl Engine {
 
     /// The monitor of `part` (built now unless built before, in the background or by
     /// another session).
-    fn monitor(&self, g: &TaskGraph, part: &PartId) -> Result<Arc<Monitor>, ExecError> {
+    fn monitor(
+        &self,
+        g: &TaskGraph,
+        part: &PartId,
+    ) -> Result<Arc<monitors::PartMonitor>, ExecError> {
         self.monitors
             .get(&self.trainer, self.blobs.as_ref(), g, part)
     }
@@ -664,6 +698,7 @@ impl Engine {
             let id = self.raise(s, judgement.anomaly_score, judgement.threshold)?;
             tracing::info!(session = s.id, anomaly = %id, t, part = %s.policy.active(), score = judgement.anomaly_score, threshold = judgement.threshold, "anomaly");
             judgement.anomaly = Some(id);
+            self.show_raising_frame(s, &o.frame, Some((&embedding, input)));
         }
         let tracking = s.policy.step(&o.pose, &judgement.verdict);
         if tracking.switched_from.is_some() {
@@ -1000,6 +1035,9 @@ impl Engine {
             score,
             threshold,
             raised_at_us: now_us(),
+            frame: None,
+            nearest: Vec::new(),
+            robot_away: false,
             order: 0,
         });
         Ok(id)

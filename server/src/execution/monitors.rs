@@ -19,9 +19,9 @@ use seeswitch_domain::graph::{PartId, SkillPart, TaskGraph};
 use seeswitch_store::BlobStore;
 use seeswitch_switcher::augment::CAMERA_VIEWS;
 use seeswitch_switcher::patch_grid::PatchGrid;
-use seeswitch_switcher::{Embedding, Monitor, Reference, Seen};
+use seeswitch_switcher::{Embedding, Input, Monitor, Reference, Seen};
 
-use super::{ExecError, MONITOR_K};
+use super::{Engine, ExecError, NearestFrame, Session, MONITOR_K};
 use crate::retrain::{RetrainError, Trainer};
 
 /// What a part's monitor is made of: the part's place on its demonstration and the rollouts
@@ -53,7 +53,30 @@ impl MonitorKey {
     }
 }
 
-type MonitorSlot = Arc<Mutex<Option<Arc<Monitor>>>>;
+/// A part's monitor, and the frames it was made of: the frame a verdict matched best.
+pub struct PartMonitor {
+    monitor: Monitor,
+    /// Each reference frame's digest, in the order the monitor was given them.
+    frames: Vec<Digest>,
+}
+
+impl PartMonitor {
+    /// The verdict for the view `query` at task time `t`.
+    pub fn check(
+        &self,
+        query: &Embedding,
+        t: u64,
+    ) -> Result<seeswitch_switcher::MonitorVerdict, seeswitch_switcher::SwitcherError> {
+        self.monitor.check(query, t)
+    }
+
+    /// The reference frame `verdict` (of this monitor) matched best.
+    pub fn nearest_frame(&self, verdict: &seeswitch_switcher::MonitorVerdict) -> Option<Digest> {
+        verdict.nearest.and_then(|i| self.frames.get(i).copied())
+    }
+}
+
+type MonitorSlot = Arc<Mutex<Option<Arc<PartMonitor>>>>;
 
 /// Frames embedded between two looks at whether the server is stopping.
 const EMBED_CHUNK: usize = 32;
@@ -89,7 +112,7 @@ impl Monitors {
         blobs: &dyn BlobStore,
         g: &TaskGraph,
         part: &PartId,
-    ) -> Result<Arc<Monitor>, ExecError> {
+    ) -> Result<Arc<PartMonitor>, ExecError> {
         let built = self.get_or_build(trainer, blobs, g, part, None)?;
         Ok(built.expect("a build that cannot stop returns its monitor"))
     }
@@ -102,7 +125,7 @@ impl Monitors {
         g: &TaskGraph,
         part: &PartId,
         stop: Option<&AtomicBool>,
-    ) -> Result<Option<Arc<Monitor>>, ExecError> {
+    ) -> Result<Option<Arc<PartMonitor>>, ExecError> {
         let p = g.part(part).expect("the part is in the graph");
         let slot = self
             .slots
@@ -224,7 +247,7 @@ fn build(
     g: &TaskGraph,
     p: &SkillPart,
     stop: Option<&AtomicBool>,
-) -> Result<Option<Monitor>, ExecError> {
+) -> Result<Option<PartMonitor>, ExecError> {
     let started = Instant::now();
     let refs = reference_frames(trainer, g, p)?;
     let mut looked: Vec<Looked> = Vec::with_capacity(refs.len());
@@ -240,9 +263,10 @@ fn build(
         .map(|((t, recording, _), l)| l.reference(*t, *recording))
         .collect();
     let config = trainer.config().monitor();
-    let m = Monitor::of_recordings(&config, &references, MONITOR_K)?;
+    let monitor = Monitor::of_recordings(&config, &references, MONITOR_K)?;
     tracing::info!(part = %p.id, frames = refs.len(), recordings = 1 + p.rollouts.len(), ms = started.elapsed().as_millis() as u64, "monitor built");
-    Ok(Some(m))
+    let frames = refs.iter().map(|(_, _, d)| *d).collect();
+    Ok(Some(PartMonitor { monitor, frames }))
 }
 
 /// A chunk of reference frames as the monitor reads them (ours whatever the classifiers'
@@ -288,4 +312,86 @@ fn look_at(
         looked[i] = Some(Looked::Embedded(e, v));
     }
     Ok(looked.into_iter().flatten().collect())
+}
+
+impl Engine {
+    /// Shows teachers the view that raised `s`'s pending anomaly: its frame (a blob once its
+    /// step is recorded), and each part the robot could go on with, by its taught frame
+    /// nearest to the view. `embedded`: the view's embedding and the input it was embedded
+    /// from, where at hand; else (or fed otherwise than the monitors read) it is embedded
+    /// through the cache.
+    pub(super) fn show_raising_frame(
+        &self,
+        s: &mut Session,
+        frame: &[u8],
+        embedded: Option<(&Embedding, Input)>,
+    ) {
+        let Some((part, t)) = s.waiting.as_ref().map(|w| (w.part.clone(), w.t)) else {
+            return;
+        };
+        let input = self.trainer.config().monitor().input;
+        let again;
+        let view = match embedded {
+            Some((e, i)) if i == input => e,
+            _ => match self
+                .trainer
+                .cache()
+                .embed_frames(self.trainer.embedder(), &[frame], input)
+            {
+                Ok(mut e) => {
+                    again = e.remove(0);
+                    &*again
+                }
+                Err(e) => {
+                    tracing::warn!(session = s.id, error = %e, "the raising view could not be embedded for the teacher's comparison");
+                    return;
+                }
+            },
+        };
+        let nearest = self.nearest_frames(s.policy.graph(), &part, t, view);
+        if let Some(w) = s.waiting.as_mut() {
+            w.frame = Some(Digest::of(frame));
+            w.nearest = nearest;
+        }
+    }
+
+    /// For each part the robot could go on with from `part` at `t` (the successors of the
+    /// DS there, else `part` itself), its frame nearest to `view`, by its monitor.
+    fn nearest_frames(
+        &self,
+        g: &TaskGraph,
+        part: &PartId,
+        t: u32,
+        view: &Embedding,
+    ) -> Vec<NearestFrame> {
+        let candidates = match g.active_ds(part, t) {
+            Some(d) => d.successors.clone(),
+            None => vec![part.clone()],
+        };
+        let nearest = |p: &PartId| -> Result<NearestFrame, ExecError> {
+            let m = self.monitor(g, p)?;
+            let v = m.check(view, t as u64)?;
+            Ok(NearestFrame {
+                part: p.clone(),
+                frame: m.nearest_frame(&v),
+                score: v.score,
+                threshold: v.threshold,
+            })
+        };
+        candidates
+            .iter()
+            .filter(|p| g.part(p).is_some())
+            .map(|p| {
+                nearest(p).unwrap_or_else(|e| {
+                    tracing::warn!(part = %p, error = %e, "no nearest frame for the teacher's comparison");
+                    NearestFrame {
+                        part: p.clone(),
+                        frame: None,
+                        score: f32::NAN,
+                        threshold: f32::NAN,
+                    }
+                })
+            })
+            .collect()
+    }
 }

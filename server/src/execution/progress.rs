@@ -3,9 +3,9 @@
 //! [`STEP_CHUNK`] steps or [`CHUNK_WINDOW`] (and at once with a step that raised an anomaly),
 //! so a crash loses at most the last chunk; teachers' answers go in as they arrive
 //! ([`SessionEvent::AnomalyAnswered`]). A server that starts over
-//! a log closes every session a crash left open with what its record holds
-//! ([`Engine::close_interrupted`]): its rollout, its Refines, and `ExecutionFinished` with
-//! [`SessionOutcome::Interrupted`].
+//! a log ([`Engine::recover`]) parks again each session a crash left waiting on a teacher,
+//! and closes every other one it left open with what its record holds: its rollout, its
+//! Refines, and `ExecutionFinished` with [`SessionOutcome::Interrupted`].
 //!
 //! Invariant: a chunk's frames are blobs before the chunk is appended, and chunk ids derive
 //! from the session id and the first seq, so a retried flush writes nothing twice.
@@ -21,7 +21,6 @@ use seeswitch_digest::Digest;
 use seeswitch_domain::graph::{PartId, Pose, Sample};
 use seeswitch_domain::session::{
     session_stream, SessionEvent, SessionOutcome, SessionRecord, Step, StepVerdict,
-    SESSION_STREAM_PREFIX,
 };
 
 /// The record of one step: the observation (seq, frame digest, pose, gripper), the task time
@@ -130,29 +129,8 @@ impl Engine {
         self.log(s, id, event)
     }
 
-    /// Closes every session whose record a crash left open (no `ExecutionFinished`), with
-    /// what the record holds. Returns the sessions closed. Sessions alive on this server are
-    /// never among them: call it before serving.
-    pub fn close_interrupted(&self) -> Result<Vec<String>, ExecError> {
-        let mut closed = Vec::new();
-        for (stream, _) in self.store().streams()? {
-            let Some(session) = stream.strip_prefix(SESSION_STREAM_PREFIX) else {
-                continue;
-            };
-            let Some(record) = self.session_record(session)? else {
-                continue;
-            };
-            if record.finished().is_some() {
-                continue;
-            }
-            self.close_from_record(&record)?;
-            closed.push(session.to_string());
-        }
-        Ok(closed)
-    }
-
     /// Stores the rollout of an interrupted session's record and finishes the record.
-    fn close_from_record(&self, record: &SessionRecord) -> Result<(), ExecError> {
+    pub(super) fn close_from_record(&self, record: &SessionRecord) -> Result<(), ExecError> {
         let Some((task, robot, version, _)) = record.started() else {
             return Ok(()); // nothing started: nothing to close
         };

@@ -1,18 +1,29 @@
 //! Sessions that outlive their connection. A robot whose stream drops mid-execution is
-//! *parked*: its session (policy state, rollout so far) waits [`RESUME_GRACE`] for the robot
-//! to open again with `resume`; then it goes on at the next observation, so the rollout has
-//! every reached timestep once. A session nobody resumes is finished as `Abandoned`.
+//! *parked*: its session (policy state, rollout so far) waits the engine's resume grace
+//! ([`RESUME_GRACE`] unless configured) for the robot to open again with `resume`; then it
+//! goes on at the next observation, so the rollout has every reached timestep once. A session
+//! nobody resumes is finished as `Abandoned`.
+//!
+//! A parked session still waits on its teacher: its anomaly stays before teachers, and an
+//! answer given meanwhile is applied to it at once (recorded before the teacher is told it
+//! went through) and told to the robot in the first directive of its resume.
 //!
 //! Invariant: a session id is in at most one place — attached to one stream, or parked — so
-//! two streams never step the same session.
+//! two streams never step the same session, and an answer is applied by whoever holds it.
+//! Invariant: where an anomaly's answer goes (a stream, or the parked session) changes only
+//! under the sessions' lock, so an answer is never sent to a stream that has let go.
 
+use std::collections::HashMap;
 use std::time::Duration;
 
-use super::{Engine, ExecError, Session};
-use seeswitch_domain::graph::TaskId;
+use tokio::sync::mpsc;
+
+use super::answers::{AnswerError, Deliver, TeacherAnswer, WaitingAnomaly};
+use super::{AnswerKind, Engine, ExecError, Session};
+use seeswitch_domain::graph::{AnomalyId, TaskId};
 use seeswitch_domain::session::SessionEvent;
 
-/// How long a dropped session waits for its robot.
+/// How long a dropped session waits for its robot, unless the server is configured otherwise.
 pub const RESUME_GRACE: Duration = Duration::from_secs(30);
 
 /// Where a live session is.
@@ -24,10 +35,39 @@ pub(super) enum Slot {
         session: Box<Session>,
         generation: u32,
     },
+    /// Parked, and taken out for a moment to apply a teacher's answer.
+    Answering { generation: u32 },
+}
+
+/// What [`Engine::abandon`] found.
+pub enum Abandon {
+    /// The session, still parked since that generation: finish it.
+    Taken(Box<Session>),
+    /// A teacher's answer is being applied to it: ask again shortly.
+    Busy,
+    /// Resumed or finished since.
+    Gone,
+}
+
+/// Swaps parked `session` out of `slots` (marking it answering, so a resume or an abandon
+/// meanwhile is told to retry), with its generation.
+fn take_parked(slots: &mut HashMap<String, Slot>, session: &str) -> Option<(Session, u32)> {
+    match slots.get(session) {
+        Some(Slot::Parked { .. }) => {}
+        _ => return None,
+    }
+    let generation = match slots.get(session) {
+        Some(Slot::Parked { generation, .. }) => *generation,
+        _ => unreachable!("checked above"),
+    };
+    match slots.insert(session.to_string(), Slot::Answering { generation }) {
+        Some(Slot::Parked { session, .. }) => Some((*session, generation)),
+        _ => unreachable!("checked above"),
+    }
 }
 
 impl Engine {
-    fn slots(&self) -> std::sync::MutexGuard<'_, std::collections::HashMap<String, Slot>> {
+    fn slots(&self) -> std::sync::MutexGuard<'_, HashMap<String, Slot>> {
         self.sessions.lock().unwrap_or_else(|p| p.into_inner())
     }
 
@@ -46,51 +86,140 @@ impl Engine {
 
     /// Forgets `session`: it has finished (or never started).
     pub(super) fn detach(&self, session: &str) {
+        let mut slots = self.slots();
         self.answers.withdraw(session);
-        self.slots().remove(session);
+        slots.remove(session);
     }
 
     /// Parks `s` after its stream dropped; returns the generation to pass to
-    /// [`Engine::abandon`] once [`RESUME_GRACE`] has passed.
+    /// [`Engine::abandon`] once the resume grace has passed. Its anomaly goes on waiting.
     pub fn park(&self, s: Session) -> u32 {
         let generation = s.resumes;
-        self.answers.withdraw(&s.id);
         tracing::info!(
             session = s.id,
             next_seq = s.next_seq,
             "session parked, awaiting resume"
         );
-        self.slots().insert(
-            s.id.clone(),
-            Slot::Parked {
-                session: Box::new(s),
-                generation,
-            },
-        );
+        self.repark(s, generation);
         generation
     }
 
+    /// Puts `s` (back) in its parked slot of `generation`; its anomaly's answer comes here.
+    fn repark(&self, s: Session, generation: u32) {
+        let mut slots = self.slots();
+        self.answers.park(&s.id);
+        let id = s.id.clone();
+        let session = Box::new(s);
+        slots.insert(
+            id,
+            Slot::Parked {
+                session,
+                generation,
+            },
+        );
+    }
+
+    /// Delivers `kind` by `teacher` to the session waiting on `anomaly` of `task`: sent to
+    /// the stream it is attached to, or — parked — applied to it now (in its record before
+    /// this returns) and told to its robot when it resumes. What waited is returned.
+    pub fn answer(
+        &self,
+        task: &TaskId,
+        anomaly: &AnomalyId,
+        kind: AnswerKind,
+        teacher: &str,
+    ) -> Result<WaitingAnomaly, AnswerError> {
+        let answer = TeacherAnswer {
+            anomaly: anomaly.clone(),
+            kind,
+            teacher: teacher.to_string(),
+        };
+        let (waiting, mut s, generation) = {
+            let mut slots = self.slots();
+            let (waiting, deliver) = self.answers.take(task, anomaly)?;
+            if let Deliver::Stream(to) = deliver {
+                // A stream holds few answers at once (one per anomaly it raised); a closed
+                // channel is a session that ended as the answer came.
+                return match to.try_send(answer) {
+                    Ok(()) => Ok(waiting),
+                    Err(_) => Err(AnswerError::not_waiting(task, anomaly)),
+                };
+            }
+            let Some((s, generation)) = take_parked(&mut slots, &waiting.session) else {
+                return Err(AnswerError::not_waiting(task, anomaly));
+            };
+            (waiting, s, generation)
+        };
+        let applied = self.tell_on_resume(&mut s, answer);
+        if applied.is_err() {
+            self.answers.put_back(waiting.clone(), None);
+        }
+        self.repark(s, generation);
+        applied
+            .map(|()| waiting)
+            .map_err(|e| AnswerError::NotRecorded {
+                anomaly: anomaly.to_string(),
+                why: e.to_string(),
+            })
+    }
+
+    /// Applies `answer`, which reached `s` while its robot is away, and keeps it to tell the
+    /// robot when it resumes.
+    pub fn tell_on_resume(&self, s: &mut Session, answer: TeacherAnswer) -> Result<(), ExecError> {
+        let ends = self.apply_answer(s, &answer)?;
+        s.branched |= ends;
+        s.told = Some(answer);
+        Ok(())
+    }
+
+    /// Applies answers that reached `session`'s stream after its last step and before it
+    /// parked (drained from that stream's channel once the session is parked).
+    pub fn answer_parked(&self, session: &str, answers: Vec<TeacherAnswer>) {
+        if answers.is_empty() {
+            return;
+        }
+        let Some((mut s, generation)) = take_parked(&mut self.slots(), session) else {
+            return;
+        };
+        for answer in answers {
+            if let Err(e) = self.tell_on_resume(&mut s, answer) {
+                tracing::error!(session, error = %e, "recording an answer to a parked session failed");
+            }
+        }
+        self.repark(s, generation);
+    }
+
     /// Finishes `session` as abandoned if it is still parked since `generation`.
-    pub fn abandon(&self, session: &str, generation: u32) -> Option<Session> {
+    pub fn abandon(&self, session: &str, generation: u32) -> Abandon {
         let mut slots = self.slots();
         match slots.get(session) {
             Some(Slot::Parked { generation: g, .. }) if *g == generation => {}
-            _ => return None,
+            Some(Slot::Answering { generation: g }) if *g == generation => return Abandon::Busy,
+            _ => return Abandon::Gone,
         }
         match slots.insert(session.to_string(), Slot::Attached) {
-            Some(Slot::Parked { session, .. }) => Some(*session),
+            Some(Slot::Parked { session, .. }) => Abandon::Taken(session),
             _ => unreachable!("checked above"),
         }
     }
 
     /// Takes parked `session` back for the robot `robot` on `task`, recording
-    /// `ExecutionResumed`. A session still attached (its old stream has not noticed the drop
-    /// yet) answers [`ExecError::SessionBusy`]: retry shortly.
-    pub fn resume(&self, task: &TaskId, session: &str, robot: &str) -> Result<Session, ExecError> {
+    /// `ExecutionResumed`; answers to its anomalies go to `answers` from now on. A session
+    /// still attached (its old stream has not noticed the drop yet) answers
+    /// [`ExecError::SessionBusy`]: retry shortly.
+    pub fn resume(
+        &self,
+        task: &TaskId,
+        session: &str,
+        robot: &str,
+        answers: mpsc::Sender<TeacherAnswer>,
+    ) -> Result<Session, ExecError> {
         let mut s = {
             let mut slots = self.slots();
             match slots.get(session) {
-                Some(Slot::Attached) => return Err(ExecError::SessionBusy(session.to_string())),
+                Some(Slot::Attached | Slot::Answering { .. }) => {
+                    return Err(ExecError::SessionBusy(session.to_string()))
+                }
                 Some(Slot::Parked { session: s, .. }) => {
                     let why = if &s.task != task {
                         Some(format!("executes task '{}', not '{task}'", s.task))
@@ -123,6 +252,7 @@ impl Engine {
                     );
                 }
             }
+            self.answers.attach(session, answers);
             match slots.insert(session.to_string(), Slot::Attached) {
                 Some(Slot::Parked { session, .. }) => *session,
                 _ => unreachable!("checked above"),
@@ -136,6 +266,7 @@ impl Engine {
             part: s.policy.active().clone(),
         };
         if let Err(e) = self.log(&mut s, id, event) {
+            s.resumes -= 1;
             self.park(s);
             return Err(e);
         }
@@ -149,7 +280,7 @@ impl Engine {
             .iter()
             .filter_map(|(id, slot)| match slot {
                 Slot::Parked { generation, .. } => Some((id.clone(), *generation)),
-                Slot::Attached => None,
+                Slot::Attached | Slot::Answering { .. } => None,
             })
             .collect()
     }

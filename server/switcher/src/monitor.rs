@@ -55,6 +55,9 @@ pub struct MonitorVerdict {
     pub threshold: f32,
     /// How many reference frames lay within the window.
     pub references: usize,
+    /// The reference frame the view matched best (its index among those the monitor was
+    /// made of); `None` when the monitor is not active at `t`.
+    pub nearest: Option<usize>,
 }
 
 /// One reference frame of a part: a recorded view at its task time.
@@ -84,6 +87,8 @@ pub enum Seen<'a> {
 /// A reference frame as the monitor keeps it.
 #[derive(Clone, Debug)]
 struct Kept {
+    /// Its index among the references given.
+    index: usize,
     t: u64,
     recording: usize,
     grid: PatchGrid,
@@ -121,13 +126,14 @@ impl Monitor {
         config.validate()?;
         let mut kept: Vec<(Kept, Vec<PatchGrid>)> = Vec::with_capacity(refs.len());
         // Checked as a query is: what the grid is made from must be finite.
-        for r in refs {
+        for (index, r) in refs.iter().enumerate() {
             let grid = match r.seen {
                 Seen::Embedding(e) => PatchGrid::of(e)?,
                 Seen::Grid(g) => g.clone(),
             };
             let views = r.views.iter().map(|v| PatchGrid::of(v));
             let frame = Kept {
+                index,
                 t: r.t,
                 recording: r.recording,
                 grid,
@@ -176,15 +182,26 @@ impl Monitor {
                 score: f32::NAN,
                 threshold: f32::NAN,
                 references: near.len(),
+                nearest: None,
             });
         };
-        let score = best_match(&q, near.iter().map(|f| &f.grid));
+        let (nearest, score) = near.iter().map(|f| (f.index, f.grid.matched(&q))).fold(
+            (None, -1.0),
+            |best, (i, m)| {
+                if m > best.1 {
+                    (Some(i), m)
+                } else {
+                    best
+                }
+            },
+        );
         Ok(MonitorVerdict {
             active: true,
             anomaly: score < threshold,
             score,
             threshold,
             references: near.len(),
+            nearest,
         })
     }
 }
@@ -250,6 +267,7 @@ mod tests {
 
     fn kept(t: u64, recording: usize, angle: f32) -> Kept {
         Kept {
+            index: 0,
             t,
             recording,
             grid: PatchGrid::of(&at_angle(angle)).unwrap(),
@@ -316,5 +334,21 @@ mod tests {
         assert!(v.active && v.anomaly, "{v:?}");
         // No frames near: no verdict.
         assert!(!m.check(&at_angle(0.5), 40).unwrap().active);
+    }
+
+    #[test]
+    fn the_verdict_names_the_reference_the_view_matched_best() {
+        // Given out of time order: the index is the one given, not the sorted place.
+        let frames: Vec<(u64, Embedding)> = (0..10)
+            .rev()
+            .map(|t| (t, at_angle(t as f32 * 0.1)))
+            .collect();
+        let refs: Vec<(u64, &Embedding)> = frames.iter().map(|(t, e)| (*t, e)).collect();
+        let m = Monitor::new(&SwitcherConfig::default(), &refs, 3).unwrap();
+        let v = m.check(&at_angle(0.61), 5).unwrap();
+        // The frame at t = 6 (angle 0.6) is the nearest; it was given at index 3.
+        assert_eq!(v.nearest, Some(3), "{v:?}");
+        assert!(close(v.score, (0.01f32).cos()), "{v:?}");
+        assert_eq!(m.check(&at_angle(0.5), 40).unwrap().nearest, None);
     }
 }
