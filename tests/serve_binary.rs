@@ -801,7 +801,7 @@ impl StreamRobot {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_session_waiting_on_a_teacher_survives_kill_9_and_the_answer_reaches_its_robot() {
+async fn a_session_waiting_on_a_teacher_survives_kill_9_and_restarts_and_the_answer_reaches_its_robot() {
     use seeswitch_domain::session::{AnswerKind, SessionEvent, SessionOutcome};
     use seeswitch_migrations::Schema;
     use seeswitch_proto::v1::AnswerKind as Kind;
@@ -900,6 +900,38 @@ async fn a_session_waiting_on_a_teacher_survives_kill_9_and_the_answer_reaches_i
     );
     a.until_done().await;
 
+    drop(a);
+
+    // B waits across a clean restart too, its robot away at the time; and across another,
+    // its robot connected and told to resume.
+    assert!(server.terminate().success());
+    let (port, web) = (free_port(), free_port());
+    let mut server = serve(port, web);
+    let mut teach = TeachClient::connect(&as_teacher(port)).await.unwrap();
+    let w = teach
+        .watch_anomalies("peg")
+        .await
+        .unwrap()
+        .message()
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(
+        (w.anomaly.as_str(), w.robot_away),
+        (anomaly_b.as_str(), true)
+    );
+    let (mut b, _) = StreamRobot::open(port, &robot_token, "waits-b", true).await;
+    assert!(server.terminate().success());
+    let ended = b.directives.message().await.unwrap_err();
+    assert_eq!(ended.code(), tonic::Code::Unavailable, "{ended:?}");
+    assert!(
+        ended.message().contains("still waits on its teacher"),
+        "{ended:?}"
+    );
+    let (port, web) = (free_port(), free_port());
+    let mut server = serve(port, web);
+    let mut teach = TeachClient::connect(&as_teacher(port)).await.unwrap();
+
     // B resumes first, still waiting; the answer then reaches its stream.
     let (mut b, first) = StreamRobot::open(port, &robot_token, "waits-b", true).await;
     let first = first.unwrap();
@@ -922,7 +954,7 @@ async fn a_session_waiting_on_a_teacher_survives_kill_9_and_the_answer_reaches_i
     );
     b.track(&told);
     b.until_done().await;
-    drop((a, b));
+    drop(b);
     assert!(server.terminate().success());
 
     let store = SledStore::open(&store, Default::default()).unwrap();

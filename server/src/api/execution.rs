@@ -225,6 +225,14 @@ impl Parked {
                     Abandon::Busy => tokio::time::sleep(std::time::Duration::from_millis(50)).await,
                 }
             };
+            if outcome == SessionOutcome::Shutdown && session.waits_on_teacher() {
+                // Its record stays open: the next server parks it again.
+                tracing::info!(
+                    session = id,
+                    "the server stops; the parked session waits on its teacher for the next server"
+                );
+                return;
+            }
             if session.branched() {
                 outcome = SessionOutcome::Branched;
             }
@@ -345,6 +353,9 @@ enum Flow {
     End(SessionOutcome, Option<Status>),
     /// The robot is gone: park the session for a resume.
     Park,
+    /// The server stops while the session waits on a teacher: its record stays open, and the
+    /// next server over the log parks it again for its robot ([`Engine::recover`]).
+    Leave,
 }
 
 /// What woke a stream's loop.
@@ -605,12 +616,14 @@ async fn drive(
                 Ok(()) => Flow::Go,
                 Err(status) => Flow::End(SessionOutcome::Failed, Some(status)),
             },
+            Event::Closing if run.session().waits_on_teacher() => Flow::Leave,
             // The server is shutting down: store the rollout so far and end the session.
             Event::Closing => Flow::End(SessionOutcome::Shutdown, None),
         };
         match flow {
             Flow::Go => continue,
             Flow::End(outcome, failure) => break (outcome, failure),
+            Flow::Leave => return leave(run).await,
             Flow::Park => {
                 // What the robot did so far is in the record before the session waits, and
                 // so are the answers that reached its stream and were not taken yet.
@@ -649,6 +662,23 @@ async fn drive(
         }
     };
     end(run, task, &background, outcome, failure).await;
+}
+
+/// Leaves a session waiting on a teacher to the next server (its steps recorded), and tells
+/// the robot to resume it there.
+async fn leave(mut run: Run) {
+    if let Err(status) = run
+        .with_session(|e, s| e.flush(s).map_err(exec_status))
+        .await
+    {
+        tracing::error!(%status, "recording the steps of a session left to the next server failed");
+    }
+    tracing::info!(
+        session = run.session().id(),
+        "the server stops; the session waits on its teacher for the next server"
+    );
+    let why = "the server is restarting; this session still waits on its teacher: resume it                once the server is back";
+    let _ = run.tx.send(Err(Status::unavailable(why))).await;
 }
 
 /// Stores the session's rollout and record, then tells the robot where it went.

@@ -326,6 +326,10 @@ impl Session {
     pub fn take_told(&mut self) -> Option<TeacherAnswer> {
         self.told.take()
     }
+    /// Whether the session waits on a teacher's answer (and no Branch ended it).
+    pub fn waits_on_teacher(&self) -> bool {
+        self.pending.is_some() && !self.branched
+    }
     /// Whether a teacher answered Branch while the robot was away (the session ends).
     pub fn branched(&self) -> bool {
         self.branched
