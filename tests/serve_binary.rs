@@ -801,7 +801,8 @@ impl StreamRobot {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_session_waiting_on_a_teacher_survives_kill_9_and_restarts_and_the_answer_reaches_its_robot() {
+async fn a_session_waiting_on_a_teacher_survives_kill_9_and_restarts_and_the_answer_reaches_its_robot(
+) {
     use seeswitch_domain::session::{AnswerKind, SessionEvent, SessionOutcome};
     use seeswitch_migrations::Schema;
     use seeswitch_proto::v1::AnswerKind as Kind;

@@ -7,7 +7,10 @@
 //! figure by figure, so that drift on a shared machine hits both alike.
 
 mod crash;
+mod disk;
 mod sqlite;
+
+use disk::DiskRates;
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -129,6 +132,12 @@ struct Figure {
 impl Figure {
     fn ratio(&self) -> f64 {
         self.sled / self.sqlite
+    }
+
+    /// For an append rate, sled's rate over the disk's `fdatasync` rate `anchor`: 1 is one
+    /// synchronous writer's limit, above it group commit shares syncs.
+    fn disk_ratio(&self, anchor: f64) -> Option<f64> {
+        (self.unit == "appends/s").then(|| self.sled / anchor)
     }
 }
 
@@ -271,27 +280,6 @@ fn blob_phase(
     Ok((put, t1.elapsed()))
 }
 
-/// Raw `fdatasync`s per second of 4 KiB overwrites in `dir`: the disk's durable-write rate,
-/// measured before and after the run because on a shared machine it drifts a lot, and every
-/// append figure above is bounded by it.
-fn fdatasync_rate(dir: &Path) -> anyhow::Result<f64> {
-    use std::os::unix::fs::FileExt as _;
-    const N: u32 = 200;
-    let path = dir.join("fdatasync-probe");
-    let f = std::fs::File::create(&path)?;
-    let block = vec![0xa5u8; 4096];
-    f.write_all_at(&block, 0)?;
-    f.sync_all()?;
-    let t0 = Instant::now();
-    for _ in 0..N {
-        f.write_all_at(&block, 0)?;
-        f.sync_data()?;
-    }
-    let rate = N as f64 / t0.elapsed().as_secs_f64();
-    std::fs::remove_file(&path)?;
-    Ok(rate)
-}
-
 /// Runs the store benchmark and prints its table (and, with `--json`, the JSON line last).
 pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
     let plan = Plan::new(args.quick);
@@ -299,7 +287,7 @@ pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
     let sled = SledStore::open(dir.path().join("sled"), StoreOptions::default())
         .context("cannot open the sled store")?;
     let sqlite = sqlite::SqliteStore::create(&dir.path().join("sqlite.db"))?;
-    let disk_before = fdatasync_rate(dir.path())?;
+    let disk_before = DiskRates::measure(dir.path())?;
     let backends: Backends<'_> = [("sled", &sled), ("sqlite", &sqlite)];
     let mut figures = Vec::new();
     let written = append_figures(&plan, &backends, &mut figures)?;
@@ -314,7 +302,7 @@ pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
         None
     };
 
-    let disk = [disk_before, fdatasync_rate(dir.path())?];
+    let disk = [disk_before, DiskRates::measure(dir.path())?];
     print!("{}", table(&figures, crash.as_ref(), disk));
     if args.json {
         println!("{}", json(&figures, crash.as_ref(), disk));
@@ -454,22 +442,27 @@ fn blob_figures(plan: &Plan, backends: &Backends<'_>) -> anyhow::Result<[Figure;
 }
 
 /// Renders the figures as an aligned text table, with the notes a reader needs.
-fn table(figures: &[Figure], crash: Option<&CrashReport>, disk: [f64; 2]) -> String {
+fn table(figures: &[Figure], crash: Option<&CrashReport>, disk: [DiskRates; 2]) -> String {
     let mut out = String::new();
+    let anchor = DiskRates::lower(disk[0], disk[1]).fdatasync;
     let w = figures.iter().map(|f| f.key.len()).max().unwrap_or(0);
     let _ = writeln!(
         out,
-        "{:w$}  {:>12}  {:>12}  {:>11}  {:<10}  what",
-        "figure", "sled", "sqlite", "sled/sqlite", "unit"
+        "{:w$}  {:>12}  {:>12}  {:>11}  {:>9}  {:<10}  what",
+        "figure", "sled", "sqlite", "sled/sqlite", "sled/disk", "unit"
     );
     for f in figures {
+        let to_disk = f
+            .disk_ratio(anchor)
+            .map_or_else(|| "".to_string(), |r| format!("{r:.2}×"));
         let _ = writeln!(
             out,
-            "{:w$}  {:>12.1}  {:>12.1}  {:>10.2}×  {:<10}  {}",
+            "{:w$}  {:>12.1}  {:>12.1}  {:>10.2}×  {:>9}  {:<10}  {}",
             f.key,
             f.sled,
             f.sqlite,
             f.ratio(),
+            to_disk,
             f.unit,
             f.what
         );
@@ -483,8 +476,16 @@ fn table(figures: &[Figure], crash: Option<&CrashReport>, disk: [f64; 2]) -> Str
     }
     let _ = writeln!(
         out,
-        "disk: {:.0} raw fdatasync/s before the run, {:.0} after (4 KiB overwrites)",
-        disk[0], disk[1]
+        "disk, durable 4 KiB writes/s before the run and after (sled/disk is to the lower \
+         fdatasync rate): overwrite + fdatasync {:.0} / {:.0}; append + fdatasync (the file \
+         grows: its size is committed too) {:.0} / {:.0}; one sled flush (two appends each \
+         waited by sync_file_range, then fdatasync: sled's floor) {:.0} / {:.0}",
+        disk[0].fdatasync,
+        disk[1].fdatasync,
+        disk[0].growing,
+        disk[1].growing,
+        disk[0].sled_flush,
+        disk[1].sled_flush
     );
     let _ = writeln!(
         out,
@@ -500,7 +501,7 @@ fn table(figures: &[Figure], crash: Option<&CrashReport>, disk: [f64; 2]) -> Str
     out
 }
 
-fn json(figures: &[Figure], crash: Option<&CrashReport>, disk: [f64; 2]) -> String {
+fn json(figures: &[Figure], crash: Option<&CrashReport>, disk: [DiskRates; 2]) -> String {
     let finite = |x: f64| {
         if x.is_finite() {
             serde_json::json!(x)
@@ -508,17 +509,19 @@ fn json(figures: &[Figure], crash: Option<&CrashReport>, disk: [f64; 2]) -> Stri
             serde_json::Value::Null
         }
     };
+    let anchor = DiskRates::lower(disk[0], disk[1]);
     let mut obj = serde_json::Map::new();
     for f in figures {
-        obj.insert(
-            f.key.clone(),
-            serde_json::json!({
-                "sled": finite(f.sled),
-                "sqlite": finite(f.sqlite),
-                "ratio": finite(f.ratio()),
-                "unit": f.unit,
-            }),
-        );
+        let mut figure = serde_json::json!({
+            "sled": finite(f.sled),
+            "sqlite": finite(f.sqlite),
+            "ratio": finite(f.ratio()),
+            "unit": f.unit,
+        });
+        if let Some(r) = f.disk_ratio(anchor.fdatasync) {
+            figure["disk_ratio"] = finite(r);
+        }
+        obj.insert(f.key.clone(), figure);
     }
     if let Some(c) = crash {
         obj.insert(
@@ -528,8 +531,34 @@ fn json(figures: &[Figure], crash: Option<&CrashReport>, disk: [f64; 2]) -> Stri
     }
     obj.insert(
         "disk_fdatasync_per_s".into(),
-        serde_json::json!({ "before": finite(disk[0]), "after": finite(disk[1]) }),
+        serde_json::json!({
+            "before": finite(disk[0].fdatasync),
+            "after": finite(disk[1].fdatasync),
+            "lower": finite(anchor.fdatasync),
+        }),
     );
+    let rates = [
+        (
+            "disk_append_fdatasync_per_s",
+            disk.map(|d| d.growing),
+            anchor.growing,
+        ),
+        (
+            "disk_sled_flush_per_s",
+            disk.map(|d| d.sled_flush),
+            anchor.sled_flush,
+        ),
+    ];
+    for (key, [before, after], lower) in rates {
+        obj.insert(
+            key.into(),
+            serde_json::json!({
+                "before": finite(before),
+                "after": finite(after),
+                "lower": finite(lower),
+            }),
+        );
+    }
     serde_json::Value::Object(obj).to_string()
 }
 
