@@ -11,7 +11,6 @@ use axum::extract::{Form, State};
 use axum::http::{HeaderMap, StatusCode};
 use axum::response::Response;
 use axum::Extension;
-use serde::Deserialize;
 use tokio_rustls::rustls::pki_types::CertificateDer;
 
 use crate::signin::{self, Credential};
@@ -48,19 +47,13 @@ impl ClientCertificate {
     }
 }
 
-/// The certificate sign-in form's fields.
-#[derive(Deserialize)]
-pub struct CertificateSignIn {
-    #[serde(default)]
-    nonce: String,
-}
-
-/// `POST /signin/certificate`: the connection's certificate becomes a session.
+/// `POST /signin/certificate`: the connection's certificate becomes a session (the form's
+/// token, if any, is not read).
 pub async fn sign_in(
     State(console): State<Arc<Console>>,
     certificate: Option<Extension<ClientCertificate>>,
     headers: HeaderMap,
-    Form(f): Form<CertificateSignIn>,
+    Form(form): Form<signin::SignIn>,
 ) -> Response {
     let Some(name) = ClientCertificate::of(certificate.as_ref()) else {
         return signin::refused(
@@ -74,7 +67,7 @@ pub async fn sign_in(
     };
     signin::open_session(
         &console,
-        (&headers, &f.nonce, certificate.as_ref()),
+        (&headers, &form.nonce, certificate.as_ref()),
         Credential::Certificate(name.to_string()),
     )
 }

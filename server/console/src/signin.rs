@@ -323,12 +323,14 @@ fn signin_page(
         .into_response()
 }
 
-/// The sign-in form's fields.
+/// The sign-in forms' fields (the certificate's form has no token).
 #[derive(Deserialize)]
 pub struct SignIn {
-    token: String,
     #[serde(default)]
-    nonce: String,
+    token: String,
+    /// The form's double-submit value.
+    #[serde(default)]
+    pub nonce: String,
 }
 
 /// `POST /signin`: a person's token becomes a session.
