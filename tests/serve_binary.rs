@@ -860,13 +860,27 @@ async fn a_session_waiting_on_a_teacher_survives_kill_9_and_restarts_and_the_ans
         "{inbox:?}"
     );
     let mut teach = TeachClient::connect(&as_teacher(port)).await.unwrap();
-    let mut watch = teach.watch_anomalies("peg").await.unwrap();
+    // Both, with the frame that raised each and, once the server found it in the background,
+    // the part's taught frame nearest to it.
+    let waiting = tokio::time::timeout(std::time::Duration::from_secs(120), async {
+        loop {
+            let mut watch = teach.watch_anomalies("peg").await.unwrap();
+            let mut listed = Vec::new();
+            for _ in 0..2 {
+                listed.push(watch.message().await.unwrap().expect("a waiting anomaly"));
+            }
+            if listed.iter().all(|w| !w.nearest.is_empty()) {
+                return listed;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+        }
+    })
+    .await
+    .expect("the nearest frames are found within 2 minutes");
     let mut shown = Vec::new();
-    for _ in 0..2 {
-        let w = watch.message().await.unwrap().expect("a waiting anomaly");
+    for w in waiting {
         assert_eq!(w.robot, "robot:fr3/arm-1");
         assert!(w.robot_away, "{w:?}");
-        // The frame that raised it, and the part's taught frame nearest to it.
         assert_eq!(w.frame.len(), 64, "{w:?}");
         let nearest: Vec<_> = w.nearest.iter().map(|n| n.part.as_str()).collect();
         assert_eq!(nearest, ["s0"], "{w:?}");

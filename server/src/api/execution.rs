@@ -198,21 +198,17 @@ impl Parked {
         }
     }
 
-    /// Finishes parked `restored` as abandoned if its robot does not resume within the
-    /// engine's grace (or the server shuts down first): as branched if a teacher answered
-    /// Branch meanwhile.
-    fn await_robot(self, restored: Restored) {
+    /// Finishes session `id` of `task`, parked since `generation`, as abandoned if its robot
+    /// does not resume within the engine's grace: as branched if a teacher answered Branch
+    /// meanwhile; left open for the next server if the server stops while it waits on a
+    /// teacher, else ended as shutdown.
+    fn await_robot(self, id: String, task: TaskId, generation: u32) {
         let Parked {
             engine,
             metrics,
             background,
             mut closing,
         } = self;
-        let Restored {
-            session: id,
-            task,
-            generation,
-        } = restored;
         background.clone().spawn(async move {
             let mut outcome = tokio::select! {
                 _ = tokio::time::sleep(engine.resume_grace()) => SessionOutcome::Abandoned,
@@ -246,10 +242,17 @@ impl Parked {
     }
 }
 
-/// Waits for the robots of sessions a restart parked again ([`Engine::recover`]).
+/// Waits for the robots of sessions a restart parked again ([`Engine::recover`]), and finds
+/// the nearest taught frames of their anomalies in the background.
 pub fn await_restored(state: &AppState, engine: &Arc<Engine>, restored: Vec<Restored>) {
     for r in restored {
-        Parked::of(state, engine.clone()).await_robot(r);
+        let (e, shown) = (engine.clone(), r.clone());
+        state.background.spawn_blocking(move || {
+            if let Err(err) = e.show_restored(&shown) {
+                tracing::warn!(session = shown.session, error = %err, "no nearest frames for a restored session's anomaly");
+            }
+        });
+        Parked::of(state, engine.clone()).await_robot(r.session, r.task, r.generation);
     }
 }
 
@@ -279,11 +282,7 @@ async fn park(
         let (engine, sid) = (parked.engine.clone(), id.clone());
         let _ = tokio::task::spawn_blocking(move || engine.answer_parked(&sid, late)).await;
     }
-    parked.await_robot(Restored {
-        session: id,
-        task,
-        generation,
-    });
+    parked.await_robot(id, task, generation);
 }
 
 /// Stores the session's rollout and record, and starts the retraining it calls for, in the

@@ -212,6 +212,16 @@ impl Answers {
         self.entries().insert(anomaly, Entry { waiting, to });
     }
 
+    /// Adds the nearest taught frames to waiting `anomaly` (found after it was registered);
+    /// watchers are woken.
+    pub fn show_nearest(&self, anomaly: &AnomalyId, nearest: Vec<NearestFrame>) {
+        let mut entries = self.entries();
+        if let Some(e) = entries.get_mut(anomaly) {
+            e.waiting.nearest = nearest;
+            self.changed.send_modify(|_| {});
+        }
+    }
+
     /// `session`'s anomalies go on waiting, their answers held for the session (it parked).
     pub fn park(&self, session: &str) {
         self.route(session, None);

@@ -22,6 +22,7 @@ use seeswitch_switcher::patch_grid::PatchGrid;
 use seeswitch_switcher::{Embedding, Input, Monitor, Reference, Seen};
 
 use super::{Engine, ExecError, NearestFrame, Session, MONITOR_K};
+use crate::projection::AsOf;
 use crate::retrain::{RetrainError, Trainer};
 
 /// What a part's monitor is made of: the part's place on its demonstration and the rollouts
@@ -329,6 +330,48 @@ impl Engine {
         let Some((part, t)) = s.waiting.as_ref().map(|w| (w.part.clone(), w.t)) else {
             return;
         };
+        let nearest = self.nearest_to_view(s.policy.graph(), (&part, t), frame, embedded);
+        if let Some(w) = s.waiting.as_mut() {
+            w.frame = Some(Digest::of(frame));
+            w.nearest = nearest.unwrap_or_default();
+        }
+    }
+
+    /// Shows teachers the nearest taught frames of a session a restart parked again, once
+    /// serving (its part's monitors may have to be built, which must not hold the start-up).
+    pub fn show_restored(&self, restored: &super::Restored) -> Result<(), ExecError> {
+        let Some(w) = self
+            .answers
+            .waiting(Some(&restored.task))
+            .into_iter()
+            .find(|w| w.session == restored.session)
+        else {
+            return Ok(()); // answered meanwhile
+        };
+        let Some(bytes) = w.frame.and_then(|d| self.blobs.get_blob(&d).transpose()) else {
+            return Ok(());
+        };
+        let g = self.tasks.projection().graph(
+            restored.task.as_str(),
+            AsOf::Version(restored.graph_version),
+        )?;
+        if let Some(nearest) = self.nearest_to_view(&g, (&w.part, w.t), &bytes?, None) {
+            self.answers.show_nearest(&w.anomaly, nearest);
+        }
+        Ok(())
+    }
+
+    /// The nearest taught frames ([`Engine::nearest_frames`]) to the view `frame` at `part`
+    /// and `t`; `embedded`: its embedding and the input it was embedded from, where at hand
+    /// (else, or fed otherwise than the monitors read, it is embedded through the cache).
+    /// `None` where it cannot be embedded.
+    fn nearest_to_view(
+        &self,
+        g: &TaskGraph,
+        (part, t): (&PartId, u32),
+        frame: &[u8],
+        embedded: Option<(&Embedding, Input)>,
+    ) -> Option<Vec<NearestFrame>> {
         let input = self.trainer.config().monitor().input;
         let again;
         let view = match embedded {
@@ -343,16 +386,12 @@ impl Engine {
                     &*again
                 }
                 Err(e) => {
-                    tracing::warn!(session = s.id, error = %e, "the raising view could not be embedded for the teacher's comparison");
-                    return;
+                    tracing::warn!(error = %e, "a raising view could not be embedded for the teacher's comparison");
+                    return None;
                 }
             },
         };
-        let nearest = self.nearest_frames(s.policy.graph(), &part, t, view);
-        if let Some(w) = s.waiting.as_mut() {
-            w.frame = Some(Digest::of(frame));
-            w.nearest = nearest;
-        }
+        Some(self.nearest_frames(g, part, t, view))
     }
 
     /// For each part the robot could go on with from `part` at `t` (the successors of the

@@ -31,6 +31,8 @@ pub struct Restored {
     pub task: TaskId,
     /// The generation to pass to [`Engine::abandon`] once the grace has passed.
     pub generation: u32,
+    /// The graph version it executes.
+    pub graph_version: u64,
 }
 
 /// What a server found open in the log as it started.
@@ -80,13 +82,14 @@ impl Engine {
             .clone()
             .expect("rebuilt sessions wait on a teacher");
         self.answers.wait(waiting, None);
-        let (session, task) = (s.id.clone(), s.task.clone());
+        let (session, task, graph_version) = (s.id.clone(), s.task.clone(), s.graph_version());
         tracing::info!(session, task = %task, anomaly = ?s.pending, "a session waiting on a teacher was parked again after a restart");
         let generation = self.park(s);
         Restored {
             session,
             task,
             generation,
+            graph_version,
         }
     }
 
@@ -118,10 +121,6 @@ impl Engine {
         }
         s.replaying = false;
         s.logged = record.events.len() as u64;
-        let raising = s.waiting.as_ref().and_then(|w| w.frame);
-        if let Some(bytes) = raising.and_then(|d| self.blobs.get_blob(&d).ok().flatten()) {
-            self.show_raising_frame(&mut s, &bytes, None);
-        }
         Ok(Some(s))
     }
 
