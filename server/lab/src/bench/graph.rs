@@ -87,11 +87,61 @@ pub fn run(a: GraphBenchArgs) -> anyhow::Result<()> {
     let plain = Projection::new(events.clone(), 0);
     let replay = Replay::measure(&plain, &*events, &log)?;
     let travel = TimeTravel::measure(&plain, &events, &log.tasks, versions, a.snapshot_every)?;
+    let size = Size {
+        logical: log.logical_bytes,
+        after_write: log.disk_bytes,
+        at_end: store.size_on_disk()?,
+    };
     print_figures(&a, &log, &replay, &travel);
+    println!("{}", size.line());
     if a.json {
-        println!("{}", figures_json(&a, &log, &replay, &travel));
+        let mut figures = figures_json(&a, &log, &replay, &travel);
+        size.add_to(&mut figures);
+        println!("{figures}");
     }
     Ok(())
+}
+
+/// Bytes on disk against the logical bytes of what was stored: every event's id, type,
+/// actor, correlation id, payload and blob references (32 bytes each), and the blobs.
+struct Size {
+    logical: u64,
+    /// Bytes on disk right after writing the log.
+    after_write: u64,
+    /// At the end of the run (sled having had the replays' and time travel's time to
+    /// compact).
+    at_end: u64,
+}
+
+impl Size {
+    fn ratio(&self, disk: u64) -> f64 {
+        disk as f64 / self.logical as f64
+    }
+
+    fn line(&self) -> String {
+        format!(
+            "  size: {:.1} MB on disk for {:.1} MB of events and blobs: {:.2}× after writing, \
+             {:.2}× at the end (goal ≤ 1.5×)",
+            self.after_write as f64 / 1e6,
+            self.logical as f64 / 1e6,
+            self.ratio(self.after_write),
+            self.ratio(self.at_end)
+        )
+    }
+
+    fn add_to(&self, figures: &mut serde_json::Value) {
+        figures["logical_bytes"] = self.logical.into();
+        figures["disk_bytes_after_write"] = self.after_write.into();
+        figures["disk_bytes_at_end"] = self.at_end.into();
+        figures["disk_per_logical_byte_after_write"] = self.ratio(self.after_write).into();
+        figures["disk_per_logical_byte_at_end"] = self.ratio(self.at_end).into();
+    }
+}
+
+/// The logical bytes of `e` ([`Size`]).
+fn logical_bytes(e: &NewEvent) -> u64 {
+    let strings = e.id.len() + e.event_type.len() + e.actor.len() + e.correlation_id.len();
+    (strings + e.payload.len() + 32 * e.blob_refs.len()) as u64
 }
 
 /// The log as written.
@@ -104,6 +154,10 @@ struct Log {
     write_s: f64,
     /// Every stream with its last version.
     tasks: Vec<(String, u64)>,
+    /// The logical bytes written ([`Size`]).
+    logical_bytes: u64,
+    /// The store's bytes on disk after writing.
+    disk_bytes: u64,
 }
 
 impl Log {
@@ -112,8 +166,10 @@ impl Log {
         let session = teaching_session(a.stream_events as usize)?;
         let streams = total.div_ceil(a.stream_events) as usize;
         let t = Instant::now();
-        let written = write_log(store, &session, streams, total, a.append_events)?;
+        let (written, logical_bytes) =
+            write_log(store, &session, streams, total, a.append_events)?;
         let write_s = t.elapsed().as_secs_f64();
+        let disk_bytes = store.size_on_disk()?;
         let tasks: Vec<(String, u64)> = store.streams()?;
         eprintln!(
             "wrote {written} events in {streams} streams in {write_s:.1} s ({:.0} events/s)",
@@ -124,6 +180,8 @@ impl Log {
             streams,
             write_s,
             tasks,
+            logical_bytes,
+            disk_bytes,
         })
     }
 }
@@ -445,9 +503,11 @@ fn write_log(
     streams: usize,
     total: u64,
     append_events: usize,
-) -> anyhow::Result<u64> {
+) -> anyhow::Result<(u64, u64)> {
     let schema = Schema::seeswitch();
-    let blob = store.put_blob(b"trajectory")?;
+    let blob_bytes = b"trajectory";
+    let blob = store.put_blob(blob_bytes)?;
+    let mut logical = blob_bytes.len() as u64;
     let templates: Vec<NewEvent> = session
         .iter()
         .map(|e| {
@@ -483,12 +543,13 @@ fn write_log(
                     ..e.clone()
                 })
                 .collect();
+            logical += batch.iter().map(logical_bytes).sum::<u64>();
             let expected = version.map_or(ExpectedVersion::NoStream, ExpectedVersion::Exact);
             version = Some(store.append(&task, expected, batch)?.last_version);
         }
         written += n as u64;
     }
-    Ok(written)
+    Ok((written, logical))
 }
 
 /// Seconds spent in each stage of a replay of every stream: the store's visit alone (read
