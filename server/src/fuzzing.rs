@@ -23,6 +23,7 @@ pub const TARGETS: &[(&str, Entry)] = &[
     ("trajectory", trajectory),
     ("request", request),
     ("bag_message", bag_message),
+    ("client_certificate", client_certificate),
 ];
 
 /// Decodes `bytes` as `T` the way every service does (`seeswitch_proto::codec`): it may
@@ -149,6 +150,13 @@ pub fn frame(bytes: &[u8]) {
             let _ = seeswitch_switcher::embed::preprocess(bytes, input);
         }
     }
+}
+
+/// A client certificate (DER) a TLS connection presented: the principal it names, as the
+/// gRPC server and the console read it. The handshake has checked its signature, but its
+/// contents are the holder's.
+pub fn client_certificate(bytes: &[u8]) {
+    let _ = crate::principals::certificate_principal(bytes);
 }
 
 /// A message of an imported MCAP file (`seeswitch import mcap`): the first byte picks the
@@ -350,6 +358,15 @@ mod tests {
                 };
                 [vec![5], raw.encode_to_vec()].concat()
             }),
+            // `client_certificate`: one naming `teacher:alice`, as `seeswitch cert client`
+            // makes them.
+            ("client_certificate", {
+                let uri = crate::principals::certificate_uri("teacher:alice");
+                let mut p = rcgen::CertificateParams::default();
+                p.subject_alt_names = vec![rcgen::SanType::URI(uri.as_str().try_into().unwrap())];
+                let key = rcgen::KeyPair::generate().unwrap();
+                p.self_signed(&key).unwrap().der().to_vec()
+            }),
         ]
     }
 
@@ -375,6 +392,10 @@ mod tests {
                     .into_iter()
                     .all(|input| seeswitch_switcher::embed::preprocess(&bytes, input).is_ok())),
                 "trajectory" => assert!(crate::codec::decode_trajectory(&bytes).is_ok()),
+                "client_certificate" => assert_eq!(
+                    crate::principals::certificate_principal(&bytes).unwrap(),
+                    Some("teacher:alice".into())
+                ),
                 "bag_message" => {
                     use crate::import::bag::messages::{self, GripperJoints, Schema};
                     let (which, message) = bytes.split_first().unwrap();

@@ -166,8 +166,7 @@ impl Log {
         let session = teaching_session(a.stream_events as usize)?;
         let streams = total.div_ceil(a.stream_events) as usize;
         let t = Instant::now();
-        let (written, logical_bytes) =
-            write_log(store, &session, streams, total, a.append_events)?;
+        let (written, logical_bytes) = write_log(store, &session, streams, total, a.append_events)?;
         let write_s = t.elapsed().as_secs_f64();
         let disk_bytes = store.size_on_disk()?;
         let tasks: Vec<(String, u64)> = store.streams()?;
