@@ -6,6 +6,14 @@
 //! cee7e9c: colour input, this project's pooling, floor K, leave-one-out anomaly scores);
 //! its configs are today's [`Recipe::Ours`] on [`Input::Colour`], so rerunning it rewrites
 //! the same bytes.
+//!
+//! Bit for bit holds where the backbone gives the recording machine's bits: ONNX Runtime's
+//! kernels differ between CPUs (an AMD EPYC with AVX-512 moves DINOv2's outputs by a few
+//! ULPs from the recording's), and the frames are embedded anew by each run. Where the loaded
+//! classifiers' scores on today's query embeddings are not the recorded bits, the backbone
+//! differs here: decisions must then still be the recorded classes and anomaly flags with
+//! every score within [`SCORE_TOLERANCE`], and the rebuilt classifiers decide the same way
+//! (their bytes, made from other embeddings, cannot be the recorded ones).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -198,6 +206,41 @@ fn train_all(dir: &Path) -> (Vec<(&'static str, TrainedClassifier)>, Vec<Embeddi
     (all, queries)
 }
 
+/// How far a score may move where this CPU's backbone differs from the recording's in the
+/// last bits (a few ULPs of the embeddings make a few ULPs of a score, about 1e-7).
+const SCORE_TOLERANCE: f32 = 1e-5;
+
+/// Checks that `got` decides as `want` (lines of [`decisions`]): equal, or — unless `exact`
+/// — the same classes and anomaly flags with every score within [`SCORE_TOLERANCE`].
+fn assert_decides_as(got: &str, want: &str, exact: bool, what: &str) {
+    if exact || got == want {
+        assert_eq!(got, want, "{what}");
+        return;
+    }
+    let scores = |field: &str| -> Vec<f32> {
+        field
+            .split(',')
+            .filter(|h| !h.is_empty())
+            .map(|h| f32::from_bits(u32::from_str_radix(h, 16).unwrap()))
+            .collect()
+    };
+    assert_eq!(got.lines().count(), want.lines().count(), "{what}");
+    for (g, w) in got.lines().zip(want.lines()) {
+        for (a, b) in g.split(' ').zip(w.split(' ')) {
+            match (a.split_once('='), b.split_once('=')) {
+                (Some((k, x)), Some((_, y))) if k.ends_with("scores") => {
+                    let (x, y) = (scores(x), scores(y));
+                    assert_eq!(x.len(), y.len(), "{what}: {g} / {w}");
+                    for (x, y) in x.iter().zip(&y) {
+                        assert!((x - y).abs() <= SCORE_TOLERANCE, "{what}: {g} / {w}");
+                    }
+                }
+                _ => assert_eq!(a, b, "{what}: {g} / {w}"),
+            }
+        }
+    }
+}
+
 /// The lines of `decisions.txt` of the classifier `name`.
 fn recorded_decisions(expected: &str, name: &str) -> String {
     expected
@@ -215,6 +258,8 @@ fn switcher_classifiers_recorded_before_the_authors_recipe_rebuild_bit_for_bit_a
     let expected = std::fs::read_to_string(dir.join("decisions.txt")).unwrap();
     let (frames, queries) = embedded(&dir, Input::Colour);
     let mut checked = 0;
+    // Whether today's backbone gives the recorded bits: set by the first loaded classifier.
+    let mut exact: Option<bool> = None;
     for (line, (name, today)) in digests.lines().zip(recorded_configs()) {
         let (recorded_name, digest) = line.split_once(' ').unwrap();
         assert_eq!(recorded_name, name);
@@ -226,7 +271,9 @@ fn switcher_classifiers_recorded_before_the_authors_recipe_rebuild_bit_for_bit_a
                 let loaded = TrainedClassifier::from_bytes(&bytes).unwrap();
                 assert_eq!(loaded.to_bytes(), bytes, "{name}: re-encoded");
                 let want = recorded_decisions(&expected, name);
-                assert_eq!(decisions(name, &loaded, &queries), want, "{name}: loaded");
+                let got = decisions(name, &loaded, &queries);
+                let same_bits = *exact.get_or_insert(got == want);
+                assert_decides_as(&got, &want, same_bits, &format!("{name}: loaded"));
                 *loaded.config()
             }
             // Too large to keep (concat): its config is today's of the same name.
@@ -238,13 +285,21 @@ fn switcher_classifiers_recorded_before_the_authors_recipe_rebuild_bit_for_bit_a
             "{name}"
         );
         let rebuilt = trained(&config, &frames);
-        assert_eq!(rebuilt.digest().to_hex(), digest, "{name}: rebuilt");
+        let same_bits = exact.expect("the first recorded classifier has its bytes");
+        if same_bits {
+            assert_eq!(rebuilt.digest().to_hex(), digest, "{name}: rebuilt");
+        }
         let want = recorded_decisions(&expected, name);
-        assert_eq!(decisions(name, &rebuilt, &queries), want, "{name}: rebuilt");
+        let got = decisions(name, &rebuilt, &queries);
+        assert_decides_as(&got, &want, same_bits, &format!("{name}: rebuilt"));
         checked += 1;
     }
     assert_eq!(checked, recorded_configs().len());
-    eprintln!("recorded classifiers: {checked} rebuilt bit for bit, decisions as recorded");
+    if exact == Some(true) {
+        eprintln!("recorded classifiers: {checked} rebuilt bit for bit, decisions as recorded");
+    } else {
+        eprintln!("recorded classifiers: this CPU's backbone differs from the recording's in the last bits; {checked} decide as recorded, scores within {SCORE_TOLERANCE}");
+    }
 }
 
 /// Writes the fixture: frames, each classifier's digest (and its bytes, where small), and
