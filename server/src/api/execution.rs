@@ -676,7 +676,8 @@ async fn leave(mut run: Run) {
         session = run.session().id(),
         "the server stops; the session waits on its teacher for the next server"
     );
-    let why = "the server is restarting; this session still waits on its teacher: resume it                once the server is back";
+    let why = "the server is restarting; this session still waits on its teacher: resume it once \
+               the server is back";
     let _ = run.tx.send(Err(Status::unavailable(why))).await;
 }
 

@@ -702,7 +702,10 @@ impl Engine {
             let id = self.raise(s, judgement.anomaly_score, judgement.threshold)?;
             tracing::info!(session = s.id, anomaly = %id, t, part = %s.policy.active(), score = judgement.anomaly_score, threshold = judgement.threshold, "anomaly");
             judgement.anomaly = Some(id);
-            self.show_raising_frame(s, &o.frame, Some((&embedding, input)));
+            if !s.replaying {
+                // A replay puts nothing before teachers.
+                self.show_raising_frame(s, &o.frame, Some((&embedding, input)));
+            }
         }
         let tracking = s.policy.step(&o.pose, &judgement.verdict);
         if tracking.switched_from.is_some() {

@@ -52,13 +52,9 @@ pub enum Abandon {
 /// Swaps parked `session` out of `slots` (marking it answering, so a resume or an abandon
 /// meanwhile is told to retry), with its generation.
 fn take_parked(slots: &mut HashMap<String, Slot>, session: &str) -> Option<(Session, u32)> {
-    match slots.get(session) {
-        Some(Slot::Parked { .. }) => {}
-        _ => return None,
-    }
     let generation = match slots.get(session) {
         Some(Slot::Parked { generation, .. }) => *generation,
-        _ => unreachable!("checked above"),
+        _ => return None,
     };
     match slots.insert(session.to_string(), Slot::Answering { generation }) {
         Some(Slot::Parked { session, .. }) => Some((*session, generation)),
