@@ -25,6 +25,14 @@ mod teaching_summary;
 
 use clap::{Parser, Subcommand};
 
+/// mimalloc, not glibc's malloc: with glibc, a thread that has appended a million events to
+/// the store (sled's pages and caches, freed and reallocated as it goes) leaves its arena so
+/// fragmented that folding task graphs on that thread afterwards ran 3–5× slower
+/// (`bench graph`: `apply` 2.98 s after writing on the same thread, 0.55 s after writing on
+/// another; docs/performance.md).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// See & Switch: interactive robot-skill programming with vision-based branching.
 #[derive(Parser)]
 #[command(name = "seeswitch", version, about)]

@@ -319,21 +319,33 @@ fn append_loop(dir: &Path, count: u64) -> anyhow::Result<()> {
         let mut frame = vec![0u8; len];
         rng.fill(&mut frame[..]);
         let digest = store.put_blob(&frame)?;
-        let id = format!("probe-{run:016x}-{i}");
-        let rollout = TaskEvent::RolloutRecorded {
-            recording: probe_recording(&id, digest)?,
-            part: part.clone(),
+        // Every third append is of three rollouts (`ID.0`..`ID.2`), all or none of which a
+        // crash may keep.
+        let ids: Vec<String> = match i % 3 {
+            2 => (0..3)
+                .map(|k| format!("probe-{run:016x}-{i}.{k}"))
+                .collect(),
+            _ => vec![format!("probe-{run:016x}-{i}")],
         };
-        let meta = Envelope {
-            id: &id,
-            actor: "crash-test",
-            correlation_id: &correlation,
-            blob_refs: vec![digest],
-        };
-        let event = codec::to_new_event(&schema, &rollout, meta)?;
-        let r = store.append(CRASH_STREAM, ExpectedVersion::Any, vec![event])?;
-        // Printed only after append returned, i.e. after the flush: this line is the ack.
-        writeln!(out, "ACK {} {id} {digest}", r.first_position)?;
+        let mut events = Vec::with_capacity(ids.len());
+        for id in &ids {
+            let rollout = TaskEvent::RolloutRecorded {
+                recording: probe_recording(id, digest)?,
+                part: part.clone(),
+            };
+            let meta = Envelope {
+                id,
+                actor: "crash-test",
+                correlation_id: &correlation,
+                blob_refs: vec![digest],
+            };
+            events.push(codec::to_new_event(&schema, &rollout, meta)?);
+        }
+        let r = store.append(CRASH_STREAM, ExpectedVersion::Any, events)?;
+        // Printed only after append returned, i.e. once durable: these lines are the ack.
+        for (position, id) in (r.first_position..).zip(&ids) {
+            writeln!(out, "ACK {position} {id} {digest}")?;
+        }
         out.flush()?;
     }
     Ok(())

@@ -55,16 +55,45 @@ fn run_and_kill(store: &std::path::Path, after: Duration) -> Vec<Ack> {
     reader.join().unwrap()
 }
 
+/// Every append of three rollouts (ids `ID.0`..`ID.2`) is in the log whole or not at all,
+/// acknowledged or not.
+fn assert_appends_whole(store: &SledStore, cycle: usize) {
+    let mut parts: std::collections::HashMap<String, Vec<u64>> = Default::default();
+    let mut from = 0;
+    while from < store.head() {
+        let page = store.read_all(from, 1000).unwrap();
+        from += page.len() as u64;
+        for e in page {
+            if let Some((append, _)) = e.event.id.rsplit_once('.') {
+                parts
+                    .entry(append.to_string())
+                    .or_default()
+                    .push(e.position);
+            }
+        }
+    }
+    for (append, positions) in &parts {
+        assert_eq!(
+            positions.len(),
+            3,
+            "cycle {cycle}: append {append} is in the log in part, at {positions:?}"
+        );
+        assert_eq!(positions[2] - positions[0], 2, "cycle {cycle}: {append}");
+    }
+}
+
 #[test]
 fn acknowledged_appends_survive_sigkill() {
     let dir = tempfile::tempdir().unwrap();
     let mut rng = rand::rngs::StdRng::seed_from_u64(0x5eed);
     let mut all_acks: Vec<Ack> = Vec::new();
+    let mut from_journal = 0;
     for cycle in 0..CYCLES {
         let acks = run_and_kill(dir.path(), Duration::from_millis(rng.gen_range(60..400)));
         all_acks.extend(acks);
         let store =
             SledStore::open(dir.path(), StoreOptions::default()).expect("reopen after kill");
+        from_journal += store.journal_applied();
         assert!(store.head() >= all_acks.len() as u64);
         for ack in &all_acks {
             let e = store.read_all(ack.position, 1).unwrap();
@@ -86,10 +115,17 @@ fn acknowledged_appends_survive_sigkill() {
                 .expect("blob of an acknowledged event");
             assert_eq!(Digest::of(&blob), ack.blob);
         }
+        assert_appends_whole(&store, cycle);
         // Stream reads (through packs) agree with the log after every kill.
         let report = verify(&store, &store, &|_| Ok(()));
         assert!(report.ok(), "cycle {cycle}: {:?}", report.faults);
     }
+    // sled is flushed at checkpoints and every half second; a kill before either leaves the
+    // acknowledged appends in the journal alone.
+    assert!(
+        from_journal > 0,
+        "no kill left an acknowledged append that sled had not flushed"
+    );
     assert!(
         all_acks.len() > CYCLES,
         "the child acknowledged only {} appends",
@@ -102,7 +138,7 @@ fn acknowledged_appends_survive_sigkill() {
         "the stream holds {longest:?} events: no pack was written"
     );
     eprintln!(
-        "{} acknowledged appends over {CYCLES} kills; the stream holds {longest:?} events",
+        "{} acknowledged appends over {CYCLES} kills, {from_journal} recovered from the journal; the stream holds {longest:?} events",
         all_acks.len()
     );
     drop(store);

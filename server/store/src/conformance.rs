@@ -42,6 +42,24 @@ pub(super) fn sled_packed() -> Backend<SledStore> {
     })
 }
 
+/// The sled store with a journal that fills every few appends, so that most groups of appends
+/// in the suite are made durable by a checkpoint (a flush of sled) rather than the journal,
+/// and blobs and appends fall on both sides of one.
+pub(super) fn sled_small_journal() -> Backend<SledStore> {
+    sled_with(StoreOptions {
+        journal_bytes: 1500,
+        ..StoreOptions::default()
+    })
+}
+
+/// The sled store without a journal: every group of appends flushes sled.
+pub(super) fn sled_no_journal() -> Backend<SledStore> {
+    sled_with(StoreOptions {
+        journal_bytes: 0,
+        ..StoreOptions::default()
+    })
+}
+
 fn sled_with(options: StoreOptions) -> Backend<SledStore> {
     let dir = tempfile::tempdir().unwrap();
     let opts = StoreOptions {
@@ -676,6 +694,8 @@ suite!(memory_store, memory);
 suite!(sled_store, sled);
 suite!(sled_store_blob_files, sled_blob_files);
 suite!(sled_store_packed, sled_packed);
+suite!(sled_store_small_journal, sled_small_journal);
+suite!(sled_store_no_journal, sled_no_journal);
 
 /// Every version range of `stream`, read both ways, is its events of the log in order.
 fn assert_stream_reads_match_the_log(s: &SledStore, stream: &str) {

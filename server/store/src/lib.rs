@@ -18,6 +18,7 @@ mod blob;
 mod blob_files;
 #[cfg(test)]
 mod conformance;
+mod journal;
 mod memory;
 mod page;
 mod sled;

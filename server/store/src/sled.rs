@@ -24,26 +24,34 @@
 //! and blobs in the tree `blobs`, keyed by digest; blobs over
 //! [`StoreOptions::large_blob_bytes`] are files instead (`blob_files`, which says why).
 //!
-//! Writes go through one writer thread that takes every append waiting in its queue, applies
-//! them one by one and then flushes once for the whole group (group commit): N concurrent
-//! appenders share one fsync instead of paying N.
+//! Writes are group commits without a writer thread: an appender that finds no other
+//! writing becomes the **leader**, takes every append waiting (its own first), applies them
+//! one by one to sled and makes the whole group durable at once, then answers the others
+//! and hands the lead to the first appender that queued meanwhile. N concurrent appenders
+//! share one `fdatasync` instead of paying N, and a lone appender pays no hand-off between
+//! threads. Durable means written to
+//! the **journal** (`journal.rs`) and `fdatasync`ed: one overwrite of a pre-written file, the
+//! disk's own rate. sled itself is flushed only at checkpoints (when the journal is full, and
+//! on close); on open, what the journal holds past what sled recovered is applied again.
+//! With [`StoreOptions::journal_bytes`] 0 there is no journal and every group flushes sled.
 //!
-//! Invariant: an append's reply is sent only after the flush that made it durable; `durable`
-//! (and so every reader) moves only after that flush.
+//! Invariant: an append's reply is sent only after the `fdatasync` (or flush) that made it
+//! durable; `durable` (and so every reader) moves only after it.
 //!
-//! Why a flush is sled's flush *plus* `fdatasync` of sled's log file: on Linux sled 0.34
-//! writes its log with `sync_file_range`, which neither flushes the drive's write cache nor
-//! the file's size, so alone it survives kill -9 but not a power cut. One `fdatasync` per
-//! group commit closes that gap.
-//! Invariant: a blob is inserted before any event that references it is planned, and sled
-//! recovers a prefix of its single log, so a recovered event's blobs are recovered too (a
-//! large blob's file is on disk before `put_blob` returns).
+//! Why a flush of sled is sled's flush *plus* `fdatasync` of sled's log file: on Linux sled
+//! 0.34 writes its log with `sync_file_range`, which neither flushes the drive's write cache
+//! nor the file's size, so alone it survives kill -9 but not a power cut.
+//!
+//! Invariant: a small blob is inserted into sled and written to the journal under the
+//! journal's lock, before any event that references it is planned (a put that finds it
+//! present knows its record is written), and both sled and the journal recover a prefix of
+//! what they were given, so a recovered event's blobs are recovered too (a large blob's file
+//! is on disk before `put_blob` returns).
 
 use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
 
 use prost::Message;
 use seeswitch_proto::v1::StoredEvent;
@@ -51,6 +59,7 @@ use tokio::sync::watch;
 
 use super::append::{self, LogView, Plan};
 use super::blob_files::BlobFiles;
+use super::journal::{self, Journal};
 use super::{
     blob, AppendResult, BlobStore, Direction, EventStore, EventView, ExpectedVersion, Limits,
     NewEvent, RecordedEvent, StoreError,
@@ -86,6 +95,9 @@ pub struct StoreOptions {
     pub large_blob_bytes: usize,
     /// Versions of a stream per pack (see the module doc); 0 writes no packs.
     pub pack_events: u64,
+    /// Size of the journal file that makes appends durable between flushes of sled (see the
+    /// module doc); 0 keeps none and flushes sled for every group of appends.
+    pub journal_bytes: u64,
 }
 
 impl Default for StoreOptions {
@@ -99,6 +111,8 @@ impl Default for StoreOptions {
             // 64 records of ~250 bytes: one sled entry well under the size sled writes
             // outside its log buffers (128 KiB), and a replay reads one entry per 64 events.
             pack_events: 64,
+            // ~30 000 small appends or ~100 frames between two flushes of sled.
+            journal_bytes: 8 << 20,
         }
     }
 }
@@ -107,13 +121,45 @@ struct Request {
     stream: String,
     expected: ExpectedVersion,
     events: Vec<NewEvent>,
-    reply: mpsc::SyncSender<Result<AppendResult, StoreError>>,
+    reply: mpsc::SyncSender<Reply>,
+}
+
+/// What an appender waiting in the queue is told, once.
+enum Reply {
+    /// A leader wrote its append (or failed to).
+    Done(Result<AppendResult, StoreError>),
+    /// It leads now: its request is first in the queue.
+    Lead,
+}
+
+/// The appends waiting, and whether a leader is writing.
+#[derive(Default)]
+struct Queue {
+    waiting: std::collections::VecDeque<Request>,
+    leading: bool,
+}
+
+/// Where the next append goes; only the leader touches it.
+struct Cursor {
+    next: u64,
+    last_us: i64,
 }
 
 struct Shared {
     db: sled::Db,
     /// sled's log file, kept open to `fdatasync` it after each flush.
     log_file: std::fs::File,
+    /// The journal, and a handle on its file to `fdatasync` without holding it; none when
+    /// every group flushes sled.
+    journal: Option<(Mutex<Journal>, std::fs::File)>,
+    /// Checkpoints since open.
+    checkpoints: AtomicU64,
+    /// One past the last position the writer has applied to sled (durable or not).
+    applied: AtomicU64,
+    queue: Mutex<Queue>,
+    cursor: Mutex<Cursor>,
+    /// Most appends that share one `fdatasync`.
+    max_group: usize,
     blobs: Blobs,
     limits: Limits,
     pack_events: u64,
@@ -127,8 +173,8 @@ struct Shared {
 /// The sled-backed event and blob store. Cheap to share behind an `Arc`.
 pub struct SledStore {
     shared: Arc<Shared>,
-    queue: Option<mpsc::Sender<Request>>,
-    writer: Option<JoinHandle<()>>,
+    /// Events the open applied from the journal because sled had not recovered them.
+    journal_applied: u64,
 }
 
 fn backend(e: sled::Error) -> StoreError {
@@ -279,21 +325,42 @@ impl From<&RecordedEvent> for StoredEvent {
     }
 }
 
+/// How [`write_records`] hands its writes to sled.
+#[derive(Clone, Copy, PartialEq)]
+enum Atomicity {
+    /// As one `apply_batch`: all or nothing after a crash. sled 0.34 writes out and waits
+    /// for its log buffers before and after every batch (`pin_log`, two `sync_file_range`s):
+    /// most of what a durable append cost before the journal.
+    Batch,
+    /// One insert after the other, in order: for each event its record, then its stream and
+    /// id index entries, then the packs. After a crash sled holds a prefix of them; the
+    /// journal decides what stays (`apply_journal`).
+    InOrder,
+}
+
 /// Writes recorded events, their index entries and the packs they complete (every
-/// `pack_events` versions of a stream) as one atomic batch. The earlier versions of a
-/// completed pack come from this batch or, when written before it, from `db`.
+/// `pack_events` versions of a stream). The earlier versions of a completed pack come from
+/// `recorded` or, when written before, from `db`.
 fn write_records(
     db: &sled::Db,
     recorded: &[RecordedEvent],
     pack_events: u64,
-) -> Result<(), StoreError> {
+    atomicity: Atomicity,
+) -> Result<Vec<Vec<u8>>, StoreError> {
     let mut batch = sled::Batch::default();
+    let mut insert = |key: &[u8], value: &[u8]| -> Result<(), StoreError> {
+        match atomicity {
+            Atomicity::Batch => batch.insert(key, value),
+            Atomicity::InOrder => drop(db.insert(key, value).map_err(backend)?),
+        }
+        Ok(())
+    };
     let encoded: Vec<Vec<u8>> = recorded.iter().map(encode_record).collect();
     for (e, record) in recorded.iter().zip(&encoded) {
         let pos = be(e.position);
-        batch.insert(&event_key(e.position)[..], record.as_slice());
-        batch.insert(stream_key(&e.stream, e.version), &pos[..]);
-        batch.insert(id_key(&e.event.id), &pos[..]);
+        insert(&event_key(e.position)[..], record.as_slice())?;
+        insert(&stream_key(&e.stream, e.version), &pos[..])?;
+        insert(&id_key(&e.event.id), &pos[..])?;
     }
     let completing: Vec<&RecordedEvent> = recorded
         .iter()
@@ -307,26 +374,31 @@ fn write_records(
             .collect();
         for e in completing {
             let mut pack = Vec::new();
-            let mut push = |position: u64, record: &[u8]| {
-                pack.extend_from_slice(&be(position));
-                pack.extend_from_slice(&(record.len() as u32).to_le_bytes());
-                pack.extend_from_slice(record);
-            };
             for version in e.version + 1 - pack_events..=e.version {
                 match in_batch.get(&(e.stream.as_str(), version)) {
-                    Some(&i) => push(recorded[i].position, &encoded[i]),
+                    Some(&i) => push_record(&mut pack, recorded[i].position, &encoded[i]),
                     None => {
                         let position = position_of(db, &e.stream, version)?;
-                        push(position, &record_at(db, position)?);
+                        push_record(&mut pack, position, &record_at(db, position)?);
                     }
                 }
             }
             if pack.len() <= MAX_PACK_BYTES {
-                batch.insert(pack_key(&e.stream, e.version + 1 - pack_events), pack);
+                insert(&pack_key(&e.stream, e.version + 1 - pack_events), &pack)?;
             }
         }
     }
-    db.apply_batch(batch).map_err(backend)
+    if atomicity == Atomicity::Batch {
+        db.apply_batch(batch).map_err(backend)?;
+    }
+    Ok(encoded)
+}
+
+/// Adds (position, stored record) to a pack or a journal record, as [`pack_records`] reads it.
+fn push_record(out: &mut Vec<u8>, position: u64, record: &[u8]) {
+    out.extend_from_slice(&be(position));
+    out.extend_from_slice(&(record.len() as u32).to_le_bytes());
+    out.extend_from_slice(record);
 }
 
 /// The stored record at `position`, which must exist.
@@ -402,15 +474,27 @@ struct Blobs {
 }
 
 impl Blobs {
-    /// Stores `bytes` (not flushed: see the module's invariant) and returns their digest.
+    /// Stores `bytes` (large ones as files) and returns their digest; not durable until
+    /// sled is flushed.
     fn put(&self, bytes: &[u8]) -> Result<Digest, StoreError> {
         let d = Digest::of(bytes);
         if bytes.len() > self.large_bytes {
             self.files.put(&d, bytes)?;
-        } else if !self.tree.contains_key(d.as_bytes()).map_err(backend)? {
-            self.tree.insert(d.as_bytes(), bytes).map_err(backend)?;
+        } else {
+            self.put_small(&d, bytes)?;
         }
         Ok(d)
+    }
+
+    /// Inserts a small blob into sled unless it is there; whether it was inserted.
+    fn put_small(&self, digest: &Digest, bytes: &[u8]) -> Result<bool, StoreError> {
+        if self.tree.contains_key(digest.as_bytes()).map_err(backend)? {
+            return Ok(false);
+        }
+        self.tree
+            .insert(digest.as_bytes(), bytes)
+            .map_err(backend)?;
+        Ok(true)
     }
 
     fn get(&self, digest: &Digest) -> Result<Option<Vec<u8>>, StoreError> {
@@ -728,8 +812,105 @@ impl Shared {
         Ok(None)
     }
 
-    fn write(&self, recorded: &[RecordedEvent]) -> Result<(), StoreError> {
-        write_records(&self.db, recorded, self.pack_events)
+    /// Applies `recorded` to sled and adds their records to `journal_body` (see
+    /// [`journal::Kind::Events`]).
+    fn write(
+        &self,
+        recorded: &[RecordedEvent],
+        journal_body: &mut Vec<u8>,
+    ) -> Result<(), StoreError> {
+        let atomicity = match self.journal {
+            Some(_) => Atomicity::InOrder,
+            None => Atomicity::Batch,
+        };
+        let encoded = match write_records(&self.db, recorded, self.pack_events, atomicity) {
+            Ok(encoded) => encoded,
+            Err(e) => {
+                // In order, a part of the group may be in sled, and its index entries would
+                // be taken for the next group's.
+                if atomicity == Atomicity::InOrder {
+                    self.fail(&e.to_string());
+                }
+                return Err(e);
+            }
+        };
+        if let Some(last) = recorded.last() {
+            self.applied.store(last.position + 1, Ordering::Release);
+        }
+        if self.journal.is_some() {
+            for (e, record) in recorded.iter().zip(&encoded) {
+                push_record(journal_body, e.position, record);
+            }
+        }
+        Ok(())
+    }
+
+    /// Starts making the group of records `journal_body` (applied to sled) durable: writes
+    /// it to the journal, or when the journal is full (or there is none) makes it durable at
+    /// once by a checkpoint (a flush of sled). Whether a [`Shared::sync_journal`] must follow.
+    fn journal_group(&self, journal_body: &[u8]) -> Result<bool, StoreError> {
+        let Some((journal, _)) = &self.journal else {
+            self.flush_sled()?;
+            return Ok(false);
+        };
+        let mut j = lock(journal);
+        if !j.append(journal::Kind::Events, journal_body)? {
+            self.checkpoint(&mut j)?;
+            return Ok(false);
+        }
+        Ok(true)
+    }
+
+    /// `fdatasync` of the journal: everything written to it before is durable after.
+    fn sync_journal(&self) -> Result<(), StoreError> {
+        let Some((_, sync)) = &self.journal else {
+            return Ok(());
+        };
+        sync.sync_data()
+            .map_err(|e| StoreError::Backend(format!("fdatasync of the journal: {e}")))
+    }
+
+    /// Flushes sled: everything applied to it is durable in its own log.
+    fn flush_sled(&self) -> Result<(), StoreError> {
+        self.db.flush().map_err(backend)?;
+        self.log_file
+            .sync_data()
+            .map_err(|e| StoreError::Backend(format!("fdatasync of the log: {e}")))
+    }
+
+    /// Flushes sled and starts the journal's next epoch, empty.
+    fn checkpoint(&self, journal: &mut Journal) -> Result<(), StoreError> {
+        // Read before the flush: every event below it is in sled when the flush starts.
+        let base = self.applied.load(Ordering::Acquire);
+        self.flush_sled()?;
+        journal.restart(base)?;
+        self.checkpoints.fetch_add(1, Ordering::Relaxed);
+        Ok(())
+    }
+
+    /// Stores a blob: a large one as a file, a small one in sled and the journal (see the
+    /// module's invariant). Made durable by the next append's `fdatasync` or checkpoint.
+    fn put_blob(&self, bytes: &[u8]) -> Result<Digest, StoreError> {
+        let digest = Digest::of(bytes);
+        if bytes.len() > self.blobs.large_bytes {
+            self.blobs.files.put(&digest, bytes)?;
+            return Ok(digest);
+        }
+        let Some((journal, _)) = &self.journal else {
+            self.blobs.put_small(&digest, bytes)?;
+            return Ok(digest);
+        };
+        let mut j = journal.lock().unwrap_or_else(|p| p.into_inner());
+        if self.blobs.put_small(&digest, bytes)? && !j.append(journal::Kind::Blob, bytes)? {
+            self.checkpoint(&mut j)?;
+        }
+        Ok(digest)
+    }
+
+    /// Stops further writes after a failure that may have left the log and sled apart.
+    fn fail(&self, why: &str) {
+        tracing::error!(error = %why, "a write failed; the store refuses further writes");
+        *self.failed.lock().unwrap_or_else(|p| p.into_inner()) = Some(why.to_string());
     }
 
     fn check_writable(&self) -> Result<(), StoreError> {
@@ -742,72 +923,269 @@ impl Shared {
     }
 }
 
-fn writer_loop(shared: Arc<Shared>, queue: mpsc::Receiver<Request>, max_group: usize) {
-    let mut next = shared.durable.load(Ordering::Acquire);
-    let mut last_us = match next.checked_sub(1).map(|p| shared.event_at(p)) {
-        Some(Ok(e)) => e.recorded_at_us,
-        _ => 0,
-    };
-    while let Ok(first) = queue.recv() {
-        let mut group = vec![first];
-        while group.len() < max_group {
-            match queue.try_recv() {
-                Ok(r) => group.push(r),
-                Err(_) => break,
+impl Shared {
+    /// Appends as one of a group commit (see the module doc): queued, then either answered
+    /// by a leader or made the leader.
+    fn append(
+        &self,
+        request: Request,
+        reply: mpsc::Receiver<Reply>,
+    ) -> Result<AppendResult, StoreError> {
+        let lead = {
+            let mut queue = lock(&self.queue);
+            queue.waiting.push_back(request);
+            !std::mem::replace(&mut queue.leading, true)
+        };
+        if !lead {
+            let gone = || StoreError::Backend("the store's writer stopped".into());
+            match reply.recv().map_err(|_| gone())? {
+                Reply::Done(result) => return result,
+                Reply::Lead => {}
             }
         }
-        let mut replies = Vec::with_capacity(group.len());
+        self.lead()
+    }
+
+    /// Writes the group at the head of the queue, whose first request is the caller's; hands
+    /// the lead on before waiting for the group's `fdatasync`, so the next group is applied
+    /// to sled while the disk syncs this one; returns the caller's result.
+    fn lead(&self) -> Result<AppendResult, StoreError> {
+        let mut unwinding = Abdicate(Some(self));
+        let mut group: Vec<Request> = {
+            let mut queue = lock(&self.queue);
+            let n = queue.waiting.len().min(self.max_group);
+            queue.waiting.drain(..n).collect()
+        };
+        let mut written = self.write_group(&mut group);
+        {
+            let mut queue = lock(&self.queue);
+            match queue.waiting.front() {
+                Some(next) => {
+                    let _ = next.reply.send(Reply::Lead);
+                }
+                None => queue.leading = false,
+            }
+        }
+        unwinding.0 = None;
+        if let Some(end) = written.sync {
+            // A sync covers every byte written to the journal before it started, so the
+            // durable head only grows, whichever leader's sync ends first.
+            match self.sync_journal() {
+                Ok(()) => self.publish_durable(end),
+                Err(e) => written.fail(self, e),
+            }
+        }
+        let mut results = written.results.into_iter();
+        let own = results
+            .next()
+            .expect("the leader's request is in its group");
+        for (request, result) in group.iter().skip(1).zip(results) {
+            // The appender may have given up waiting; its events are durable regardless.
+            let _ = request.reply.send(Reply::Done(result));
+        }
+        own
+    }
+
+    /// Plans and applies each request of `group` in turn, then writes the group to the
+    /// journal (or makes it durable by a checkpoint).
+    fn write_group(&self, group: &mut [Request]) -> Written {
+        let mut cursor = lock(&self.cursor);
+        let mut journal_body = Vec::new();
         let mut wrote = false;
-        for req in group {
-            let result = shared.check_writable().and_then(|()| {
-                let now = append::stamp(last_us);
-                let view = WriterView(&shared);
-                match append::plan(
-                    &view,
-                    &shared.limits,
-                    &req.stream,
-                    req.expected,
-                    req.events,
-                    next,
+        let results: Vec<_> = group
+            .iter_mut()
+            .map(|request| {
+                self.check_writable()?;
+                let now = append::stamp(cursor.last_us);
+                let planned = append::plan(
+                    &WriterView(self),
+                    &self.limits,
+                    &request.stream,
+                    request.expected,
+                    std::mem::take(&mut request.events),
+                    cursor.next,
                     now,
-                )? {
+                )?;
+                match planned {
                     Plan::AlreadyAppended(r) => Ok(r),
                     Plan::Write(recorded, r) => {
-                        shared.write(&recorded)?;
-                        next += r.count;
-                        last_us = now;
-                        wrote = true;
+                        self.write(&recorded, &mut journal_body)?;
+                        (cursor.next, cursor.last_us, wrote) = (cursor.next + r.count, now, true);
                         Ok(r)
                     }
                 }
-            });
-            replies.push((req.reply, result));
-        }
+            })
+            .collect();
+        let mut written = Written {
+            results,
+            sync: None,
+        };
         if wrote {
-            if let Err(e) = shared.db.flush().map_err(backend).and_then(|_| {
-                shared
-                    .log_file
-                    .sync_data()
-                    .map_err(|e| StoreError::Backend(format!("fdatasync of the log: {e}")))
-            }) {
-                let why = e.to_string();
-                tracing::error!(error = %why, "flush failed; the store refuses further writes");
-                *shared.failed.lock().unwrap_or_else(|p| p.into_inner()) = Some(why.clone());
-                for (_, r) in &mut replies {
-                    if r.is_ok() {
-                        *r = Err(StoreError::Backend(format!("flush failed: {why}")));
-                    }
-                }
-            } else {
-                shared.durable.store(next, Ordering::Release);
-                shared.head.send_replace(next);
+            match self.journal_group(&journal_body) {
+                Ok(true) => written.sync = Some(cursor.next),
+                Ok(false) => self.publish_durable(cursor.next),
+                Err(e) => written.fail(self, e),
             }
         }
-        for (reply, result) in replies {
-            // The appender may have given up waiting; its events are durable regardless.
-            let _ = reply.send(result);
+        written
+    }
+
+    /// Moves the durable head up to `end` (never down).
+    fn publish_durable(&self, end: u64) {
+        let durable = self.durable.fetch_max(end, Ordering::AcqRel).max(end);
+        self.head.send_if_modified(|head| {
+            let moved = *head < durable;
+            *head = durable.max(*head);
+            moved
+        });
+    }
+}
+
+/// A group applied to sled: each request's result, and the head its journal `fdatasync`
+/// makes durable, if one is due.
+struct Written {
+    results: Vec<Result<AppendResult, StoreError>>,
+    sync: Option<u64>,
+}
+
+impl Written {
+    /// The group was not made durable: the store refuses further writes, and each append
+    /// that was applied fails.
+    fn fail(&mut self, shared: &Shared, e: StoreError) {
+        let why = e.to_string();
+        shared.fail(&why);
+        for r in self.results.iter_mut().filter(|r| r.is_ok()) {
+            *r = Err(StoreError::Backend(format!("flush failed: {why}")));
+        }
+        self.sync = None;
+    }
+}
+
+/// Held by the leader until it hands the lead on: if it panics, the store refuses further
+/// writes and the appenders waiting are answered, rather than left waiting for a lead that
+/// never comes.
+struct Abdicate<'a>(Option<&'a Shared>);
+
+impl Drop for Abdicate<'_> {
+    fn drop(&mut self) {
+        let Some(shared) = self.0.filter(|_| std::thread::panicking()) else {
+            return;
+        };
+        shared.fail("an appender panicked while writing its group");
+        let mut queue = lock(&shared.queue);
+        queue.leading = false;
+        for request in queue.waiting.drain(..) {
+            let failed = StoreError::Backend("an appender panicked while writing".into());
+            let _ = request.reply.send(Reply::Done(Err(failed)));
         }
     }
+}
+
+fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    mutex.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// Makes sled agree with the journal after an open, and flushes it: sled holds a prefix of
+/// what it was given, everything below the journal's base among it. Every small blob the
+/// journal holds is put again, and its events from the base on are applied again (in sled
+/// already, wholly or in part, or not at all). Events sled holds past the journal's last
+/// were never acknowledged — their group's record is not in the journal — and may be a
+/// part of one append: they are removed, with their index entries and packs. Returns the
+/// journal (none when the store keeps none; a journal file left from an earlier open with
+/// one is applied and removed) and the log's head.
+fn apply_journal(
+    path: &std::path::Path,
+    db: &sled::Db,
+    blobs: &Blobs,
+    options: &StoreOptions,
+    sled_head: u64,
+) -> Result<(Option<Journal>, u64), StoreError> {
+    let journal_path = path.join("journal");
+    if options.journal_bytes == 0 && !journal_path.exists() {
+        return Ok((None, sled_head));
+    }
+    let (mut journal, records) = Journal::open(&journal_path, options.journal_bytes, sled_head)?;
+    let corrupt = |reason: String| StoreError::Corrupt {
+        location: journal_path.display().to_string(),
+        reason,
+    };
+    let base = journal.base();
+    if base > sled_head {
+        return Err(corrupt(format!(
+            "the journal begins at log position {base}, but sled's log ends at {sled_head}: sled lost events it had flushed; {RESTORE_ADVICE}"
+        )));
+    }
+    let mut head = base;
+    for (kind, body) in records {
+        if kind == journal::Kind::Blob {
+            blobs.put(&body)?;
+            continue;
+        }
+        let mut group = Vec::new();
+        for entry in pack_records(&body) {
+            let (position, record) = entry.map_err(&corrupt)?;
+            if position < head {
+                continue; // applied before the base was taken
+            }
+            if position != head + group.len() as u64 {
+                return Err(corrupt(format!(
+                    "holds the event at log position {position} after {}",
+                    head + group.len() as u64
+                )));
+            }
+            group.push(decode_record(position, record)?);
+        }
+        write_records(db, &group, options.pack_events, Atomicity::InOrder)?;
+        head += group.len() as u64;
+    }
+    let torn = remove_unacknowledged(db, head, sled_head, options.pack_events)?;
+    if head > sled_head || torn > 0 {
+        tracing::info!(path = %path.display(), sled_head, head, unacknowledged = torn, "sled made to agree with the journal");
+    }
+    db.flush().map_err(backend)?;
+    if options.journal_bytes == 0 {
+        drop(journal);
+        std::fs::remove_file(&journal_path).map_err(|e| {
+            StoreError::Backend(format!("cannot remove {}: {e}", journal_path.display()))
+        })?;
+        return Ok((None, head));
+    }
+    journal.restart(head)?;
+    Ok((Some(journal), head))
+}
+
+/// Removes the events at positions `from..to` from sled (some may be missing), with the
+/// stream and id index entries that point at them and the packs that hold them; returns how
+/// many records it removed.
+fn remove_unacknowledged(
+    db: &sled::Db,
+    from: u64,
+    to: u64,
+    pack_events: u64,
+) -> Result<u64, StoreError> {
+    let mut removed = 0;
+    for position in from..to {
+        let Some(record) = db.get(event_key(position)).map_err(backend)? else {
+            continue;
+        };
+        if let Ok(e) = decode_record(position, &record) {
+            let pointing_here = |key: &[u8]| -> Result<bool, StoreError> {
+                Ok(db.get(key).map_err(backend)?.as_deref() == Some(&be(position)[..]))
+            };
+            for key in [stream_key(&e.stream, e.version), id_key(&e.event.id)] {
+                if pointing_here(&key)? {
+                    db.remove(key).map_err(backend)?;
+                }
+            }
+            if pack_events > 0 {
+                let first = e.version - e.version % pack_events;
+                db.remove(pack_key(&e.stream, first)).map_err(backend)?;
+            }
+        }
+        db.remove(event_key(position)).map_err(backend)?;
+        removed += 1;
+    }
+    Ok(removed)
 }
 
 impl SledStore {
@@ -817,35 +1195,52 @@ impl SledStore {
         options: StoreOptions,
     ) -> Result<Self, StoreError> {
         let (db, blobs, log_file) = open_db(path.as_ref(), &options)?;
-        let head = match db.scan_prefix([EVENT]).next_back() {
+        let sled_head = match db.scan_prefix([EVENT]).next_back() {
             Some(entry) => {
                 let (k, _) = entry.map_err(backend)?;
                 read_u64(&k[1..], "last event key")? + 1
             }
             None => 0,
         };
+        let mut head = sled_head;
+        let (journal, recovered) = apply_journal(path.as_ref(), &db, &blobs, &options, head)?;
+        log_file
+            .sync_data()
+            .map_err(|e| StoreError::Backend(format!("fdatasync of the log: {e}")))?;
+        head = recovered;
+        let journal = match journal {
+            Some(journal) => {
+                let sync = journal.sync_handle()?;
+                Some((Mutex::new(journal), sync))
+            }
+            None => None,
+        };
         let shared = Arc::new(Shared {
             db,
             log_file,
+            journal,
+            checkpoints: AtomicU64::new(0),
+            applied: AtomicU64::new(head),
             blobs,
             limits: options.limits,
             pack_events: options.pack_events,
             durable: AtomicU64::new(head),
             head: watch::channel(head).0,
             failed: Mutex::new(None),
+            queue: Mutex::new(Queue::default()),
+            cursor: Mutex::new(Cursor {
+                next: head,
+                last_us: 0,
+            }),
+            max_group: options.max_group.max(1),
         });
-        let (queue, rx) = mpsc::channel();
-        let writer_shared = shared.clone();
-        let max_group = options.max_group.max(1);
-        let writer = std::thread::Builder::new()
-            .name("seeswitch-store-writer".into())
-            .spawn(move || writer_loop(writer_shared, rx, max_group))
-            .map_err(|e| StoreError::Backend(format!("cannot start the writer thread: {e}")))?;
+        if let Some(last) = head.checked_sub(1) {
+            lock(&shared.cursor).last_us = shared.event_at(last)?.recorded_at_us;
+        }
         tracing::debug!(path = %path.as_ref().display(), head, "opened sled store");
         Ok(SledStore {
             shared,
-            queue: Some(queue),
-            writer: Some(writer),
+            journal_applied: head.saturating_sub(sled_head),
         })
     }
 
@@ -897,11 +1292,11 @@ impl SledStore {
             (next, last_us, *version) = (next + 1, e.recorded_at_us, *version + 1);
             batch.push(e);
             if batch.len() == 1024 {
-                write_records(&db, &batch, options.pack_events)?;
+                write_records(&db, &batch, options.pack_events, Atomicity::Batch)?;
                 batch.clear();
             }
         }
-        write_records(&db, &batch, options.pack_events)?;
+        write_records(&db, &batch, options.pack_events, Atomicity::Batch)?;
         db.flush().map_err(backend)?;
         log_file
             .sync_data()
@@ -909,9 +1304,27 @@ impl SledStore {
         Ok(next)
     }
 
-    /// Bytes the store occupies on disk: sled's files and the large blobs beside them.
+    /// How many events this open applied from the journal, past what sled had recovered
+    /// (after a crash; 0 after a clean close).
+    pub fn journal_applied(&self) -> u64 {
+        self.journal_applied
+    }
+
+    /// Checkpoints (flushes of sled when the journal was full) since this open.
+    pub fn checkpoints(&self) -> u64 {
+        self.shared.checkpoints.load(Ordering::Relaxed)
+    }
+
+    /// Bytes the store occupies on disk: sled's files, the large blobs beside them and the
+    /// journal.
     pub fn size_on_disk(&self) -> Result<u64, StoreError> {
-        Ok(self.shared.db.size_on_disk().map_err(backend)? + self.shared.blobs.files.bytes()?)
+        let journal = match &self.shared.journal {
+            Some((j, _)) => j.lock().unwrap_or_else(|p| p.into_inner()).capacity(),
+            None => 0,
+        };
+        Ok(self.shared.db.size_on_disk().map_err(backend)?
+            + self.shared.blobs.files.bytes()?
+            + journal)
     }
 
     /// Overwrites the stored record at `position` with `bytes`, bypassing every check: only for
@@ -950,10 +1363,13 @@ impl SledStore {
 
 impl Drop for SledStore {
     fn drop(&mut self) {
-        // Closing the queue ends the writer after it has flushed what it took.
-        drop(self.queue.take());
-        if let Some(w) = self.writer.take() {
-            let _ = w.join();
+        // Closing: a checkpoint leaves the next open nothing to apply again. No append is
+        // under way: each holds the store.
+        let shared = &self.shared;
+        if let (Some((journal, _)), Ok(())) = (&shared.journal, shared.check_writable()) {
+            if let Err(e) = shared.checkpoint(&mut lock(journal)) {
+                tracing::warn!(error = %e, "the closing checkpoint failed; the next open applies the journal");
+            }
         }
     }
 }
@@ -977,19 +1393,13 @@ impl EventStore for SledStore {
         events: Vec<NewEvent>,
     ) -> Result<AppendResult, StoreError> {
         let (reply, rx) = mpsc::sync_channel(1);
-        let req = Request {
+        let request = Request {
             stream: stream.to_string(),
             expected,
             events,
             reply,
         };
-        let closed = || StoreError::Backend("the store's writer has stopped".into());
-        self.queue
-            .as_ref()
-            .ok_or_else(closed)?
-            .send(req)
-            .map_err(|_| closed())?;
-        rx.recv().map_err(|_| closed())?
+        self.shared.append(request, rx)
     }
 
     fn read_stream(
@@ -1136,8 +1546,8 @@ impl BlobStore for SledStore {
                 limit,
             });
         }
-        // Not flushed here: the flush of the first event that references it makes it durable.
-        self.shared.blobs.put(bytes)
+        // Not durable here: the first append that references it makes it durable.
+        self.shared.put_blob(bytes)
     }
 
     fn get_blob(&self, digest: &Digest) -> Result<Option<Vec<u8>>, StoreError> {
@@ -1152,7 +1562,7 @@ impl BlobStore for SledStore {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{EventStore, ExpectedVersion, NewEvent};
+    use crate::{Direction, EventStore, ExpectedVersion, NewEvent};
 
     /// A closed store of a few events.
     fn small_store() -> tempfile::TempDir {
@@ -1174,6 +1584,61 @@ mod tests {
         // Reopened (it waits for sled's lock) and closed: the files are at rest.
         drop(SledStore::open(dir.path(), StoreOptions::default()).unwrap());
         dir
+    }
+
+    fn rollout(id: &str) -> NewEvent {
+        NewEvent {
+            id: id.into(),
+            event_type: "X".into(),
+            schema_version: 1,
+            actor: "robot:a".into(),
+            correlation_id: String::new(),
+            payload: vec![1; 10],
+            blob_refs: vec![],
+        }
+    }
+
+    #[test]
+    fn events_sled_kept_past_the_journal_are_removed_on_open_with_their_index_and_packs() {
+        let dir = tempfile::tempdir().unwrap();
+        let options = StoreOptions {
+            pack_events: 4,
+            ..StoreOptions::default()
+        };
+        let store = SledStore::open(dir.path(), options).unwrap();
+        let first: Vec<NewEvent> = (0..3).map(|i| rollout(&format!("a{i}"))).collect();
+        store.append("t", ExpectedVersion::NoStream, first).unwrap();
+        // What a crash can leave: the first two events of an append of three (the second
+        // completing a pack) in sled, and no record of them in the journal.
+        let torn: Vec<RecordedEvent> = (0..2)
+            .map(|i| RecordedEvent {
+                position: 3 + i,
+                stream: "t".into(),
+                version: 3 + i,
+                recorded_at_us: 1,
+                event: rollout(&format!("torn{i}")),
+            })
+            .collect();
+        let db = store.shared.db.clone();
+        drop(store);
+        write_records(&db, &torn, 4, Atomicity::InOrder).unwrap();
+        assert!(db.get(pack_key("t", 0)).unwrap().is_some());
+        db.flush().unwrap();
+        drop(db);
+
+        let store = SledStore::open(dir.path(), options).unwrap();
+        assert_eq!(store.head(), 3);
+        assert_eq!(store.stream_version("t").unwrap(), Some(2));
+        assert!(store.pack_for_test("t", 0).is_none());
+        // The torn ids are free again: appended, they land as new events.
+        let again = vec![rollout("torn0"), rollout("torn1"), rollout("b")];
+        let r = store.append("t", ExpectedVersion::Exact(2), again).unwrap();
+        assert_eq!((r.first_position, r.last_version, r.count), (3, 5, 3));
+        assert!(store.pack_for_test("t", 0).is_some());
+        let events = store.read_stream("t", 0, Direction::Forward, 10).unwrap();
+        let ids: Vec<&str> = events.iter().map(|e| e.event.id.as_str()).collect();
+        assert_eq!(ids, ["a0", "a1", "a2", "torn0", "torn1", "b"]);
+        assert!(crate::verify(&store, &store, &|_| Ok(())).ok());
     }
 
     /// A copy of the store in `src` with one byte of `file` XORed with `mask`.

@@ -141,6 +141,14 @@ impl Figure {
     }
 }
 
+/// How the sled store's journal was used over the run: its size and how often it filled,
+/// each time a checkpoint (a flush of sled) inside one of the appends or puts timed.
+struct JournalUse {
+    bytes: u64,
+    checkpoints: u64,
+    events: u64,
+}
+
 /// Outcome of the kill -9 cycles.
 struct CrashReport {
     cycles: u32,
@@ -293,6 +301,11 @@ pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
     let written = append_figures(&plan, &backends, &mut figures)?;
     figures.push(read_figure(&backends, written)?);
     figures.extend(blob_figures(&plan, &backends)?);
+    let journal = JournalUse {
+        bytes: StoreOptions::default().journal_bytes,
+        checkpoints: sled.checkpoints(),
+        events: written,
+    };
     drop(sled);
 
     // 5. Kill -9 cycles (sled only: it is the store whose claim is tested).
@@ -303,9 +316,9 @@ pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
     };
 
     let disk = [disk_before, DiskRates::measure(dir.path())?];
-    print!("{}", table(&figures, crash.as_ref(), disk));
+    print!("{}", table(&figures, crash.as_ref(), disk, &journal));
     if args.json {
-        println!("{}", json(&figures, crash.as_ref(), disk));
+        println!("{}", json(&figures, crash.as_ref(), disk, &journal));
     }
     Ok(())
 }
@@ -442,7 +455,12 @@ fn blob_figures(plan: &Plan, backends: &Backends<'_>) -> anyhow::Result<[Figure;
 }
 
 /// Renders the figures as an aligned text table, with the notes a reader needs.
-fn table(figures: &[Figure], crash: Option<&CrashReport>, disk: [DiskRates; 2]) -> String {
+fn table(
+    figures: &[Figure],
+    crash: Option<&CrashReport>,
+    disk: [DiskRates; 2],
+    journal: &JournalUse,
+) -> String {
     let mut out = String::new();
     let anchor = DiskRates::lower(disk[0], disk[1]).fdatasync;
     let w = figures.iter().map(|f| f.key.len()).max().unwrap_or(0);
@@ -467,6 +485,13 @@ fn table(figures: &[Figure], crash: Option<&CrashReport>, disk: [DiskRates; 2]) 
             f.what
         );
     }
+    let _ = writeln!(
+        out,
+        "sled's journal: {} MiB, {} checkpoints (flushes of sled) over {} events and the blobs",
+        journal.bytes >> 20,
+        journal.checkpoints,
+        journal.events
+    );
     if let Some(c) = crash {
         let _ = writeln!(
             out,
@@ -490,9 +515,9 @@ fn table(figures: &[Figure], crash: Option<&CrashReport>, disk: [DiskRates; 2]) 
     let _ = writeln!(
         out,
         "notes: every append is acknowledged only after its store's sync (sled: after the \
-         group-commit flush: sled's own sync_file_range plus an fdatasync of its log file, \
-         once per group; SQLite: WAL, synchronous=FULL, i.e. fsync per commit, BEGIN \
-         IMMEDIATE, one connection per writer, busy timeout).\n\
+         group commit's fdatasync of the store's journal, once per group, or the checkpoint \
+         that flushed sled when the journal was full; SQLite: WAL, synchronous=FULL, i.e. \
+         fsync per commit, BEGIN IMMEDIATE, one connection per writer, busy timeout).\n\
          Blob puts are durable only with the next durable event (sled's BlobStore contract), so \
          blob_put times the puts plus one final durable append referencing them; SQLite puts \
          commit with synchronous=NORMAL, which the following FULL commit of that append makes \
@@ -501,7 +526,12 @@ fn table(figures: &[Figure], crash: Option<&CrashReport>, disk: [DiskRates; 2]) 
     out
 }
 
-fn json(figures: &[Figure], crash: Option<&CrashReport>, disk: [DiskRates; 2]) -> String {
+fn json(
+    figures: &[Figure],
+    crash: Option<&CrashReport>,
+    disk: [DiskRates; 2],
+    journal: &JournalUse,
+) -> String {
     let finite = |x: f64| {
         if x.is_finite() {
             serde_json::json!(x)
@@ -523,6 +553,14 @@ fn json(figures: &[Figure], crash: Option<&CrashReport>, disk: [DiskRates; 2]) -
         }
         obj.insert(f.key.clone(), figure);
     }
+    obj.insert(
+        "sled_journal".into(),
+        serde_json::json!({
+            "bytes": journal.bytes,
+            "checkpoints": journal.checkpoints,
+            "events": journal.events,
+        }),
+    );
     if let Some(c) = crash {
         obj.insert(
             "crash".into(),
