@@ -143,7 +143,17 @@ struct Queue {
 struct Cursor {
     next: u64,
     last_us: i64,
+    /// The last version of each stream written since open, applied or not: what the
+    /// writer's view would find by a reverse scan of the stream index (about a fifth of a
+    /// lone append's time in sled), known without one.
+    versions: LastVersions,
 }
+
+/// Streams' last versions, at most [`LAST_VERSIONS_MAX`] of them.
+type LastVersions = std::collections::HashMap<String, u64>;
+
+/// Streams whose last version the writer keeps; past it, it forgets them all and starts over.
+const LAST_VERSIONS_MAX: usize = 100_000;
 
 struct Shared {
     db: sled::Db,
@@ -622,11 +632,14 @@ fn open_db(
 }
 
 /// The writer's view: everything applied so far, flushed or not.
-struct WriterView<'a>(&'a Shared);
+struct WriterView<'a>(&'a Shared, &'a LastVersions);
 
 impl LogView for WriterView<'_> {
     fn stream_version(&self, stream: &str) -> Result<Option<u64>, StoreError> {
-        self.0.last_stream_version(stream, u64::MAX)
+        match self.1.get(stream) {
+            Some(&version) => Ok(Some(version)),
+            None => self.0.last_stream_version(stream, u64::MAX),
+        }
     }
     fn position_of_id(&self, id: &str) -> Result<Option<u64>, StoreError> {
         match self.0.db.get(id_key(id)).map_err(backend)? {
@@ -998,7 +1011,7 @@ impl Shared {
                 self.check_writable()?;
                 let now = append::stamp(cursor.last_us);
                 let planned = append::plan(
-                    &WriterView(self),
+                    &WriterView(self, &cursor.versions),
                     &self.limits,
                     &request.stream,
                     request.expected,
@@ -1011,6 +1024,12 @@ impl Shared {
                     Plan::Write(recorded, r) => {
                         self.write(&recorded, &mut journal_body)?;
                         (cursor.next, cursor.last_us, wrote) = (cursor.next + r.count, now, true);
+                        if cursor.versions.len() >= LAST_VERSIONS_MAX {
+                            cursor.versions.clear();
+                        }
+                        cursor
+                            .versions
+                            .insert(request.stream.clone(), r.last_version);
                         Ok(r)
                     }
                 }
@@ -1231,6 +1250,7 @@ impl SledStore {
             cursor: Mutex::new(Cursor {
                 next: head,
                 last_us: 0,
+                versions: LastVersions::new(),
             }),
             max_group: options.max_group.max(1),
         });
