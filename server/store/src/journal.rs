@@ -353,6 +353,53 @@ mod tests {
         assert!(records_of(&path).is_empty());
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 64, ..Default::default() })]
+        /// Whatever a crash leaves of the bytes after the last `fdatasync` — any tail cut,
+        /// overwritten with zeros or garbage, or left from an earlier epoch — the records read
+        /// back are the synced ones and then a prefix of the rest, in order.
+        #[test]
+        fn what_is_read_back_is_the_synced_records_then_a_prefix_of_the_rest(
+            earlier in proptest::collection::vec(proptest::collection::vec(0u8..=255, 0..40), 0..8),
+            synced in proptest::collection::vec(proptest::collection::vec(0u8..=255, 0..40), 0..8),
+            unsynced in proptest::collection::vec(proptest::collection::vec(0u8..=255, 0..40), 0..8),
+            damage_at in 0usize..2048,
+            damage in proptest::collection::vec(0u8..=255, 0..64),
+        ) {
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("journal");
+            let mut j = new_journal(&path, 2048);
+            // An earlier epoch's records, further on in the file than this epoch's may reach.
+            for body in &earlier {
+                j.append(Kind::Blob, body).unwrap();
+            }
+            j.restart(1).unwrap();
+            let mut written = Vec::new();
+            for body in synced.iter().chain(&unsynced) {
+                if j.append(Kind::Events, body).unwrap() {
+                    written.push(body.clone());
+                }
+            }
+            drop(j);
+            let kept = synced.len().min(written.len());
+            let synced_end = HEADER_BYTES as usize
+                + written[..kept].iter().map(|b| RECORD_HEADER_BYTES + b.len()).sum::<usize>();
+            // Damage only what was not synced.
+            let mut bytes = std::fs::read(&path).unwrap();
+            let at = synced_end + damage_at.min(bytes.len() - synced_end);
+            let end = (at + damage.len()).min(bytes.len());
+            bytes[at..end].copy_from_slice(&damage[..end - at]);
+            std::fs::write(&path, &bytes).unwrap();
+
+            let read: Vec<Vec<u8>> = records_of(&path).into_iter().map(|(kind, body)| {
+                assert_eq!(kind, Kind::Events);
+                body
+            }).collect();
+            proptest::prop_assert!(read.len() >= kept, "lost a synced record");
+            proptest::prop_assert_eq!(&read[..], &written[..read.len()]);
+        }
+    }
+
     #[test]
     fn a_damaged_header_is_corruption_and_a_journal_of_another_size_is_written_anew() {
         let dir = tempfile::tempdir().unwrap();
