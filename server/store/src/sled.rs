@@ -914,8 +914,19 @@ impl Shared {
             return Ok(digest);
         };
         let mut j = journal.lock().unwrap_or_else(|p| p.into_inner());
-        if self.blobs.put_small(&digest, bytes)? && !j.append(journal::Kind::Blob, bytes)? {
-            self.checkpoint(&mut j)?;
+        if !self.blobs.put_small(&digest, bytes)? {
+            return Ok(digest);
+        }
+        let journaled = match j.append(journal::Kind::Blob, bytes) {
+            Ok(true) => Ok(()),
+            Ok(false) => self.checkpoint(&mut j),
+            Err(e) => Err(e),
+        };
+        if let Err(e) = journaled {
+            // The blob is in sled but in no journal: a put of it again would find it there
+            // and an append referencing it could be acknowledged without it being durable.
+            self.fail(&e.to_string());
+            return Err(e);
         }
         Ok(digest)
     }
