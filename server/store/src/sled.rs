@@ -155,6 +155,18 @@ type LastVersions = std::collections::HashMap<String, u64>;
 /// Streams whose last version the writer keeps; past it, it forgets them all and starts over.
 const LAST_VERSIONS_MAX: usize = 100_000;
 
+/// Records `version` as `stream`'s last, allocating the stream's name only the first time.
+fn remember_version(versions: &mut LastVersions, stream: &str, version: u64) {
+    if let Some(last) = versions.get_mut(stream) {
+        *last = version;
+        return;
+    }
+    if versions.len() >= LAST_VERSIONS_MAX {
+        versions.clear();
+    }
+    versions.insert(stream.to_string(), version);
+}
+
 struct Shared {
     db: sled::Db,
     /// sled's log file, kept open to `fdatasync` it after each flush.
@@ -561,7 +573,7 @@ fn catch_quietly<T>(f: impl FnOnce() -> T) -> Result<T, String> {
     thread_local! {
         static QUIET: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
     }
-    let _swap = HOOK_SWAP.lock().unwrap_or_else(|p| p.into_inner());
+    let _swap = lock(&HOOK_SWAP);
     let previous: Arc<Hook> = Arc::new(std::panic::take_hook());
     let forward = previous.clone();
     std::panic::set_hook(Box::new(move |info| {
@@ -913,7 +925,7 @@ impl Shared {
             self.blobs.put_small(&digest, bytes)?;
             return Ok(digest);
         };
-        let mut j = journal.lock().unwrap_or_else(|p| p.into_inner());
+        let mut j = lock(journal);
         if !self.blobs.put_small(&digest, bytes)? {
             return Ok(digest);
         }
@@ -934,11 +946,11 @@ impl Shared {
     /// Stops further writes after a failure that may have left the log and sled apart.
     fn fail(&self, why: &str) {
         tracing::error!(error = %why, "a write failed; the store refuses further writes");
-        *self.failed.lock().unwrap_or_else(|p| p.into_inner()) = Some(why.to_string());
+        *lock(&self.failed) = Some(why.to_string());
     }
 
     fn check_writable(&self) -> Result<(), StoreError> {
-        match &*self.failed.lock().unwrap_or_else(|p| p.into_inner()) {
+        match &*lock(&self.failed) {
             Some(why) => Err(StoreError::Backend(format!(
                 "an earlier flush failed ({why}); reopen the store"
             ))),
@@ -1035,12 +1047,7 @@ impl Shared {
                     Plan::Write(recorded, r) => {
                         self.write(&recorded, &mut journal_body)?;
                         (cursor.next, cursor.last_us, wrote) = (cursor.next + r.count, now, true);
-                        if cursor.versions.len() >= LAST_VERSIONS_MAX {
-                            cursor.versions.clear();
-                        }
-                        cursor
-                            .versions
-                            .insert(request.stream.clone(), r.last_version);
+                        remember_version(&mut cursor.versions, &request.stream, r.last_version);
                         Ok(r)
                     }
                 }
@@ -1350,7 +1357,7 @@ impl SledStore {
     /// journal.
     pub fn size_on_disk(&self) -> Result<u64, StoreError> {
         let journal = match &self.shared.journal {
-            Some((j, _)) => j.lock().unwrap_or_else(|p| p.into_inner()).capacity(),
+            Some((j, _)) => lock(j).capacity(),
             None => 0,
         };
         Ok(self.shared.db.size_on_disk().map_err(backend)?
