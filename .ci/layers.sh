@@ -22,6 +22,8 @@ forbid seeswitch-domain tonic prost sled ort image seeswitch-store seeswitch-swi
 forbid seeswitch-switcher seeswitch-domain seeswitch-store tonic sled
 # The store knows nothing of the domain or the Switcher.
 forbid seeswitch-store seeswitch-domain seeswitch-switcher ort image
+# A backend of the store is a store: nothing of the domain, the Switcher or another backend.
+forbid seeswitch-store-nats seeswitch-domain seeswitch-switcher ort image
 # The service never links the research code.
 forbid seeswitch-server seeswitch-lab plotters rusqlite
 # The console is a front end of the service, never of the research code.

@@ -1,4 +1,5 @@
-//! Append planning shared by every backend: validation, optimistic concurrency and idempotent
+//! Append planning shared by every backend (public, so that a backend in its own crate decides
+//! by the same rules): validation, optimistic concurrency and idempotent
 //! retries are decided here once, against a read-only view of the log, so that all backends
 //! agree on them by construction.
 
@@ -6,7 +7,7 @@ use super::{AppendResult, ExpectedVersion, Limits, NewEvent, RecordedEvent, Stor
 use seeswitch_digest::Digest;
 
 /// What a backend must answer for an append to be planned.
-pub(crate) trait LogView {
+pub trait LogView {
     /// Last version of `stream`, if any.
     fn stream_version(&self, stream: &str) -> Result<Option<u64>, StoreError>;
     /// Global position of the event with this id, if any.
@@ -19,7 +20,7 @@ pub(crate) trait LogView {
 
 /// The outcome of planning an append.
 #[derive(Debug)]
-pub(crate) enum Plan {
+pub enum Plan {
     /// An idempotent retry of an append that is already in the log: write nothing.
     AlreadyAppended(AppendResult),
     /// New events to write, positioned and versioned.
@@ -39,7 +40,7 @@ fn check_name(what: &str, s: &str) -> Result<(), StoreError> {
 }
 
 /// Validates a stream name (also used by readers).
-pub(crate) fn check_stream(stream: &str) -> Result<(), StoreError> {
+pub fn check_stream(stream: &str) -> Result<(), StoreError> {
     check_name("a stream name", stream)
 }
 
@@ -56,7 +57,7 @@ fn same_content(a: &NewEvent, b: &NewEvent) -> bool {
 /// The rules run in this order, each decided here once: the append's own shape
 /// (`check_append`), an idempotent retry (`idempotent_retry`), the expected version
 /// (`check_expected`), then the blobs it references (`check_blobs`).
-pub(crate) fn plan(
+pub fn plan(
     view: &impl LogView,
     limits: &Limits,
     stream: &str,
@@ -78,7 +79,7 @@ pub(crate) fn plan(
 
 /// The checks that need no log: a valid stream name, one to `max_events_per_append`
 /// events, each with a valid id and type, ids distinct, payloads within the limit.
-fn check_append(limits: &Limits, stream: &str, events: &[NewEvent]) -> Result<(), StoreError> {
+pub fn check_append(limits: &Limits, stream: &str, events: &[NewEvent]) -> Result<(), StoreError> {
     check_stream(stream)?;
     if events.is_empty() {
         return Err(StoreError::Invalid(
@@ -264,7 +265,7 @@ fn conflict(id: &str, reason: &str) -> StoreError {
 
 /// Wall-clock microseconds, never below `floor` (timestamps never decrease along the log, so
 /// "the graph as of time T" is one prefix of the log).
-pub(crate) fn stamp(floor: i64) -> i64 {
+pub fn stamp(floor: i64) -> i64 {
     let now = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_micros() as i64)

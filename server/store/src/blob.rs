@@ -17,7 +17,7 @@ pub trait BlobStore: Send + Sync + 'static {
 }
 
 /// Checks that bytes read back for `digest` still hash to it.
-pub(crate) fn check_blob(digest: &Digest, bytes: Vec<u8>) -> Result<Vec<u8>, StoreError> {
+pub fn check_blob(digest: &Digest, bytes: Vec<u8>) -> Result<Vec<u8>, StoreError> {
     if Digest::of(&bytes) == *digest {
         Ok(bytes)
     } else {

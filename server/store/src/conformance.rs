@@ -1,32 +1,53 @@
 //! The one conformance suite every [`EventStore`] + [`BlobStore`] implementation must pass.
-//! `suite!` instantiates it for a backend; the bottom of this file runs it for each.
+//! [`conformance_suite!`](crate::conformance_suite) instantiates it for a backend; the
+//! bottom of this file runs it for this crate's backends, and a backend in its own crate runs
+//! it from its tests with this module's feature `conformance`:
+//!
+//! ```ignore
+//! seeswitch_store::conformance_suite!(nats_store, crate::tests::backend);
+//! ```
+//!
+//! where `backend()` returns a fresh, empty [`Backend`] with [`small_limits`].
 
 use std::collections::HashMap;
 use std::sync::Arc;
 
+pub use proptest;
 use proptest::prelude::*;
 
 use super::*;
 
-/// A backend under test, with whatever keeps it alive (a temp dir).
-pub(super) struct Backend<S> {
+/// A backend under test, with whatever keeps it alive (a temp dir, a stream to delete), which
+/// is dropped after the store.
+pub struct Backend<S> {
+    /// The store, fresh and empty.
     pub store: Arc<S>,
-    _guard: Option<tempfile::TempDir>,
+    _guard: Option<Box<dyn std::any::Any>>,
 }
 
-pub(super) fn memory() -> Backend<MemoryStore> {
+impl<S> Backend<S> {
+    /// `store`, kept alive with `guard`.
+    pub fn new(store: Arc<S>, guard: impl std::any::Any) -> Self {
+        Backend {
+            store,
+            _guard: Some(Box::new(guard)),
+        }
+    }
+}
+
+pub fn memory() -> Backend<MemoryStore> {
     Backend {
         store: Arc::new(MemoryStore::new(small_limits())),
         _guard: None,
     }
 }
 
-pub(super) fn sled() -> Backend<SledStore> {
+pub fn sled() -> Backend<SledStore> {
     sled_with(StoreOptions::default())
 }
 
 /// The sled store with every blob but the empty one a file beside its log.
-pub(super) fn sled_blob_files() -> Backend<SledStore> {
+pub fn sled_blob_files() -> Backend<SledStore> {
     sled_with(StoreOptions {
         large_blob_bytes: 0,
         ..StoreOptions::default()
@@ -35,7 +56,7 @@ pub(super) fn sled_blob_files() -> Backend<SledStore> {
 
 /// The sled store with a pack every 3 versions of a stream, so that most stream reads in the
 /// suite go through packs, starting and ending inside them.
-pub(super) fn sled_packed() -> Backend<SledStore> {
+pub fn sled_packed() -> Backend<SledStore> {
     sled_with(StoreOptions {
         pack_events: 3,
         ..StoreOptions::default()
@@ -45,7 +66,7 @@ pub(super) fn sled_packed() -> Backend<SledStore> {
 /// The sled store with a journal that fills every few appends, so that most groups of appends
 /// in the suite are made durable by a checkpoint (a flush of sled) rather than the journal,
 /// and blobs and appends fall on both sides of one.
-pub(super) fn sled_small_journal() -> Backend<SledStore> {
+pub fn sled_small_journal() -> Backend<SledStore> {
     sled_with(StoreOptions {
         journal_bytes: 1500,
         ..StoreOptions::default()
@@ -53,7 +74,7 @@ pub(super) fn sled_small_journal() -> Backend<SledStore> {
 }
 
 /// The sled store without a journal: every group of appends flushes sled.
-pub(super) fn sled_no_journal() -> Backend<SledStore> {
+pub fn sled_no_journal() -> Backend<SledStore> {
     sled_with(StoreOptions {
         journal_bytes: 0,
         ..StoreOptions::default()
@@ -67,13 +88,11 @@ fn sled_with(options: StoreOptions) -> Backend<SledStore> {
         cache_bytes: 16 << 20,
         ..options
     };
-    Backend {
-        store: Arc::new(SledStore::open(dir.path(), opts).unwrap()),
-        _guard: Some(dir),
-    }
+    Backend::new(Arc::new(SledStore::open(dir.path(), opts).unwrap()), dir)
 }
 
-fn small_limits() -> Limits {
+/// The limits every backend runs the suite with: small, so that the bad-input cases are cheap.
+pub fn small_limits() -> Limits {
     Limits {
         max_payload_bytes: 1024,
         max_events_per_append: 64,
@@ -81,7 +100,7 @@ fn small_limits() -> Limits {
     }
 }
 
-pub(super) fn ev(id: &str, payload: &[u8]) -> NewEvent {
+pub fn ev(id: &str, payload: &[u8]) -> NewEvent {
     NewEvent {
         id: id.to_string(),
         event_type: "Test".into(),
@@ -97,7 +116,7 @@ fn ids(events: &[RecordedEvent]) -> Vec<&str> {
     events.iter().map(|e| e.event.id.as_str()).collect()
 }
 
-pub(super) fn append_and_read<S: EventStore>(s: &S) {
+pub fn append_and_read<S: EventStore>(s: &S) {
     let r = s
         .append(
             "task-a",
@@ -157,7 +176,7 @@ pub(super) fn append_and_read<S: EventStore>(s: &S) {
     );
 }
 
-pub(super) fn optimistic_concurrency<S: EventStore>(s: &S) {
+pub fn optimistic_concurrency<S: EventStore>(s: &S) {
     s.append("t", ExpectedVersion::NoStream, vec![ev("e0", b"")])
         .unwrap();
     match s.append("t", ExpectedVersion::NoStream, vec![ev("e1", b"")]) {
@@ -184,7 +203,7 @@ pub(super) fn optimistic_concurrency<S: EventStore>(s: &S) {
     assert_eq!(s.stream_version("t").unwrap(), Some(1));
 }
 
-pub(super) fn idempotent_retries<S: EventStore>(s: &S) {
+pub fn idempotent_retries<S: EventStore>(s: &S) {
     let first = s
         .append(
             "t",
@@ -253,7 +272,7 @@ pub(super) fn idempotent_retries<S: EventStore>(s: &S) {
     ));
 }
 
-pub(super) fn bad_input<S: EventStore + BlobStore>(s: &S) {
+pub fn bad_input<S: EventStore + BlobStore>(s: &S) {
     s.append("t", ExpectedVersion::Any, vec![ev("ok", b"")])
         .unwrap();
     let big = vec![0u8; 2048];
@@ -291,7 +310,7 @@ pub(super) fn bad_input<S: EventStore + BlobStore>(s: &S) {
     assert_eq!(s.read_all(0, 10).unwrap().len(), 1);
 }
 
-pub(super) fn blobs<S: EventStore + BlobStore>(s: &S) {
+pub fn blobs<S: EventStore + BlobStore>(s: &S) {
     let d = s.put_blob(b"frame-bytes").unwrap();
     assert_eq!(d, seeswitch_digest::Digest::of(b"frame-bytes"));
     assert_eq!(s.put_blob(b"frame-bytes").unwrap(), d);
@@ -306,7 +325,7 @@ pub(super) fn blobs<S: EventStore + BlobStore>(s: &S) {
     assert_eq!(s.read_all(0, 1).unwrap()[0].event.blob_refs, vec![d]);
 }
 
-pub(super) fn subscriptions<S: EventStore>(s: Arc<S>) {
+pub fn subscriptions<S: EventStore>(s: Arc<S>) {
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -360,7 +379,7 @@ pub(super) fn subscriptions<S: EventStore>(s: Arc<S>) {
     assert!(all.try_next().unwrap().is_none());
 }
 
-pub(super) fn concurrent_appenders<S: EventStore>(s: Arc<S>) {
+pub fn concurrent_appenders<S: EventStore>(s: Arc<S>) {
     let threads: Vec<_> = (0..8)
         .map(|t| {
             let s = s.clone();
@@ -387,7 +406,7 @@ pub(super) fn concurrent_appenders<S: EventStore>(s: Arc<S>) {
 }
 
 /// The invariants every log must keep, whatever happened to it.
-pub(super) fn check_log_invariants<S: EventStore + ?Sized>(s: &S) {
+pub fn check_log_invariants<S: EventStore + ?Sized>(s: &S) {
     let all = s.read_all(0, usize::MAX).unwrap();
     assert_eq!(all.len() as u64, s.head());
     let mut versions: HashMap<&str, u64> = HashMap::new();
@@ -408,15 +427,16 @@ pub(super) fn check_log_invariants<S: EventStore + ?Sized>(s: &S) {
     }
 }
 
+#[allow(missing_docs)]
 /// One step of a random history: append to stream `stream` with an expected version picked
 /// from the model's truth or deliberately wrong, possibly retrying an earlier append.
 #[derive(Debug, Clone)]
-pub(super) enum Op {
+pub enum Op {
     Append { stream: u8, n: u8, expect: u8 },
     Retry { which: usize },
 }
 
-pub(super) fn op() -> impl Strategy<Value = Op> {
+pub fn op() -> impl Strategy<Value = Op> {
     prop_oneof![
         4 => (0u8..4, 1u8..4, 0u8..4).prop_map(|(stream, n, expect)| Op::Append { stream, n, expect }),
         1 => any::<usize>().prop_map(|which| Op::Retry { which }),
@@ -424,7 +444,7 @@ pub(super) fn op() -> impl Strategy<Value = Op> {
 }
 
 /// Runs `ops` against the store and against a plain model; they must agree at every step.
-pub(super) fn model_check<S: EventStore>(s: &S, ops: &[Op]) {
+pub fn model_check<S: EventStore>(s: &S, ops: &[Op]) {
     let mut model: Vec<(String, String)> = Vec::new(); // (stream, id) in log order
     let mut done: Vec<(String, ExpectedVersion, Vec<NewEvent>, AppendResult)> = Vec::new();
     for (k, op) in ops.iter().enumerate() {
@@ -488,7 +508,7 @@ pub(super) fn model_check<S: EventStore>(s: &S, ops: &[Op]) {
 /// Random concurrent appenders and a subscriber: afterwards the log has every acknowledged
 /// event exactly once, in an order consistent with each appender's own order, and the
 /// subscriber saw exactly the log.
-pub(super) fn concurrent_model<S: EventStore>(s: Arc<S>, scripts: &[Vec<(u8, u8)>]) {
+pub fn concurrent_model<S: EventStore>(s: Arc<S>, scripts: &[Vec<(u8, u8)>]) {
     let store: Arc<dyn EventStore> = s.clone();
     let mut sub = Subscription::new(store, SubscriptionFilter::All, 0);
     let handles: Vec<_> = scripts
@@ -544,7 +564,7 @@ pub(super) fn concurrent_model<S: EventStore>(s: Arc<S>, scripts: &[Vec<(u8, u8)
 /// Reads of streams whose events lie in runs of every length in the log (alone, interleaved
 /// one by one, in long appends), forwards and backwards from every version, and the same
 /// through `visit_stream`, which must lend exactly what `read_stream` returns.
-pub(super) fn interleaved_runs<S: EventStore>(s: &S) {
+pub fn interleaved_runs<S: EventStore>(s: &S) {
     let mut want: HashMap<&str, Vec<String>> = HashMap::new();
     let mut n = 0u32;
     // Chunk sizes per round: long runs, single events, odd lengths, so that version ranges
@@ -636,263 +656,275 @@ pub(super) fn interleaved_runs<S: EventStore>(s: &S) {
     ));
 }
 
-macro_rules! suite {
+/// Instantiates the conformance suite as test module `$name` for the backend `$make()`
+/// returns (a path to a function giving a fresh [`Backend`]).
+#[macro_export]
+macro_rules! conformance_suite {
     ($name:ident, $make:path) => {
         mod $name {
+            #[allow(unused_imports)]
             use super::*;
             #[test]
             fn append_and_read() {
-                super::append_and_read(&*$make().store)
+                $crate::conformance::append_and_read(&*$make().store)
             }
             #[test]
             fn optimistic_concurrency() {
-                super::optimistic_concurrency(&*$make().store)
+                $crate::conformance::optimistic_concurrency(&*$make().store)
             }
             #[test]
             fn idempotent_retries() {
-                super::idempotent_retries(&*$make().store)
+                $crate::conformance::idempotent_retries(&*$make().store)
             }
             #[test]
             fn bad_input() {
-                super::bad_input(&*$make().store)
+                $crate::conformance::bad_input(&*$make().store)
             }
             #[test]
             fn blobs() {
-                super::blobs(&*$make().store)
+                $crate::conformance::blobs(&*$make().store)
             }
             #[test]
             fn subscriptions() {
-                super::subscriptions($make().store)
+                $crate::conformance::subscriptions($make().store)
             }
             #[test]
             fn interleaved_runs() {
-                super::interleaved_runs(&*$make().store)
+                $crate::conformance::interleaved_runs(&*$make().store)
             }
             #[test]
             fn concurrent_appenders() {
-                super::concurrent_appenders($make().store)
+                $crate::conformance::concurrent_appenders($make().store)
             }
-            proptest! {
-                #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+            $crate::conformance::proptest::proptest! {
+                #![proptest_config($crate::conformance::proptest::prelude::ProptestConfig { cases: 48, ..$crate::conformance::proptest::prelude::ProptestConfig::default() })]
                 #[test]
-                fn matches_the_model(ops in proptest::collection::vec(op(), 1..40)) {
-                    super::model_check(&*$make().store, &ops)
+                fn matches_the_model(ops in $crate::conformance::proptest::collection::vec($crate::conformance::op(), 1..40)) {
+                    $crate::conformance::model_check(&*$make().store, &ops)
                 }
                 #[test]
                 fn concurrent_writers_keep_invariants(
-                    scripts in proptest::collection::vec(
-                        proptest::collection::vec((0u8..3, 1u8..4), 1..15), 1..5)
+                    scripts in $crate::conformance::proptest::collection::vec(
+                        $crate::conformance::proptest::collection::vec((0u8..3, 1u8..4), 1..15), 1..5)
                 ) {
-                    super::concurrent_model($make().store, &scripts)
+                    $crate::conformance::concurrent_model($make().store, &scripts)
                 }
             }
         }
     };
 }
 
-suite!(memory_store, memory);
-suite!(sled_store, sled);
-suite!(sled_store_blob_files, sled_blob_files);
-suite!(sled_store_packed, sled_packed);
-suite!(sled_store_small_journal, sled_small_journal);
-suite!(sled_store_no_journal, sled_no_journal);
+#[cfg(test)]
+mod this_crate {
+    use super::*;
 
-/// Every version range of `stream`, read both ways, is its events of the log in order.
-fn assert_stream_reads_match_the_log(s: &SledStore, stream: &str) {
-    let log: Vec<RecordedEvent> = s
-        .read_all(0, usize::MAX)
-        .unwrap()
-        .into_iter()
-        .filter(|e| e.stream == stream)
-        .collect();
-    for lo in 0..log.len() {
-        for hi in lo..log.len() {
-            let n = hi - lo + 1;
-            let read = s
-                .read_stream(stream, lo as u64, Direction::Forward, n)
-                .unwrap();
-            assert_eq!(read, log[lo..=hi], "read_stream {lo}..={hi}");
-            let mut visited = Vec::new();
-            s.visit_stream(stream, lo as u64, hi as u64 + 1, &mut |e| {
-                visited.push(e.position);
-                std::ops::ControlFlow::Continue(())
-            })
-            .unwrap();
-            let want: Vec<u64> = log[lo..=hi].iter().map(|e| e.position).collect();
-            assert_eq!(visited, want, "visit_stream {lo}..={hi}");
-        }
-    }
-}
+    conformance_suite!(memory_store, memory);
+    conformance_suite!(sled_store, sled);
+    conformance_suite!(sled_store_blob_files, sled_blob_files);
+    conformance_suite!(sled_store_packed, sled_packed);
+    conformance_suite!(sled_store_small_journal, sled_small_journal);
+    conformance_suite!(sled_store_no_journal, sled_no_journal);
 
-/// That `verify` finds exactly one fault in `s`, and that it names `what`.
-fn assert_one_fault(s: &SledStore, what: &str) {
-    let report = verify(s, s, &|_| Ok(()));
-    assert_eq!(report.faults.len(), 1, "{:?}", report.faults);
-    assert!(report.faults[0].contains(what), "{:?}", report.faults);
-}
-
-#[test]
-fn sled_reads_a_stream_written_partly_before_packs() {
-    let dir = tempfile::tempdir().unwrap();
-    let with_packs = |pack_events| StoreOptions {
-        pack_events,
-        ..StoreOptions::default()
-    };
-    let mut n = 0;
-    let mut append = |s: &SledStore, stream: &str, k: usize| {
-        let events = (0..k)
-            .map(|_| {
-                n += 1;
-                ev(&format!("e{n}"), b"x")
-            })
+    /// Every version range of `stream`, read both ways, is its events of the log in order.
+    fn assert_stream_reads_match_the_log(s: &SledStore, stream: &str) {
+        let log: Vec<RecordedEvent> = s
+            .read_all(0, usize::MAX)
+            .unwrap()
+            .into_iter()
+            .filter(|e| e.stream == stream)
             .collect();
-        s.append(stream, ExpectedVersion::Any, events).unwrap();
-    };
-    {
-        let s = SledStore::open(dir.path(), with_packs(0)).unwrap();
-        for k in [1, 3, 2, 5] {
-            append(&s, "t", k);
-            append(&s, "u", 1);
+        for lo in 0..log.len() {
+            for hi in lo..log.len() {
+                let n = hi - lo + 1;
+                let read = s
+                    .read_stream(stream, lo as u64, Direction::Forward, n)
+                    .unwrap();
+                assert_eq!(read, log[lo..=hi], "read_stream {lo}..={hi}");
+                let mut visited = Vec::new();
+                s.visit_stream(stream, lo as u64, hi as u64 + 1, &mut |e| {
+                    visited.push(e.position);
+                    std::ops::ControlFlow::Continue(())
+                })
+                .unwrap();
+                let want: Vec<u64> = log[lo..=hi].iter().map(|e| e.position).collect();
+                assert_eq!(visited, want, "visit_stream {lo}..={hi}");
+            }
         }
     }
-    let s = SledStore::open(dir.path(), with_packs(4)).unwrap();
-    for k in [2, 1, 6, 3] {
-        append(&s, "t", k);
-        append(&s, "u", 2);
+
+    /// That `verify` finds exactly one fault in `s`, and that it names `what`.
+    fn assert_one_fault(s: &SledStore, what: &str) {
+        let report = verify(s, s, &|_| Ok(()));
+        assert_eq!(report.faults.len(), 1, "{:?}", report.faults);
+        assert!(report.faults[0].contains(what), "{:?}", report.faults);
     }
-    // "t": versions 0..7 have no pack (due while packs were off), 8..19 are in packs (the
-    // first completed from records written before), 20..22 are the unpacked tail; "u": 0..3
-    // without, 4..11 in packs.
-    assert_stream_reads_match_the_log(&s, "t");
-    assert_stream_reads_match_the_log(&s, "u");
-    assert!(verify(&s, &s, &|_| Ok(())).ok());
-}
 
-/// A sled store in a new temporary directory (returned with it) with a pack every 4
-/// versions and the default limits.
-fn sled_packed_by_four() -> (tempfile::TempDir, SledStore) {
-    let dir = tempfile::tempdir().unwrap();
-    let options = StoreOptions {
-        pack_events: 4,
-        ..StoreOptions::default()
-    };
-    let store = SledStore::open(dir.path(), options).unwrap();
-    (dir, store)
-}
+    #[test]
+    fn sled_reads_a_stream_written_partly_before_packs() {
+        let dir = tempfile::tempdir().unwrap();
+        let with_packs = |pack_events| StoreOptions {
+            pack_events,
+            ..StoreOptions::default()
+        };
+        let mut n = 0;
+        let mut append = |s: &SledStore, stream: &str, k: usize| {
+            let events = (0..k)
+                .map(|_| {
+                    n += 1;
+                    ev(&format!("e{n}"), b"x")
+                })
+                .collect();
+            s.append(stream, ExpectedVersion::Any, events).unwrap();
+        };
+        {
+            let s = SledStore::open(dir.path(), with_packs(0)).unwrap();
+            for k in [1, 3, 2, 5] {
+                append(&s, "t", k);
+                append(&s, "u", 1);
+            }
+        }
+        let s = SledStore::open(dir.path(), with_packs(4)).unwrap();
+        for k in [2, 1, 6, 3] {
+            append(&s, "t", k);
+            append(&s, "u", 2);
+        }
+        // "t": versions 0..7 have no pack (due while packs were off), 8..19 are in packs (the
+        // first completed from records written before), 20..22 are the unpacked tail; "u": 0..3
+        // without, 4..11 in packs.
+        assert_stream_reads_match_the_log(&s, "t");
+        assert_stream_reads_match_the_log(&s, "u");
+        assert!(verify(&s, &s, &|_| Ok(())).ok());
+    }
 
-#[test]
-fn sled_writes_no_pack_over_the_size_limit_and_reads_its_versions_all_the_same() {
-    let (_dir, s) = sled_packed_by_four();
-    let small = (0..4).map(|i| ev(&format!("s{i}"), b"x")).collect();
-    s.append("t", ExpectedVersion::NoStream, small).unwrap();
-    // Four 40 KiB payloads: 160 KiB of records, over the largest pack.
-    let big = (0..4)
-        .map(|i| ev(&format!("b{i}"), &vec![7u8; 40 << 10]))
-        .collect();
-    s.append("t", ExpectedVersion::Exact(3), big).unwrap();
-    assert!(s.pack_for_test("t", 0).is_some());
-    assert!(s.pack_for_test("t", 4).is_none());
-    assert_stream_reads_match_the_log(&s, "t");
-    assert!(verify(&s, &s, &|_| Ok(())).ok());
-}
+    /// A sled store in a new temporary directory (returned with it) with a pack every 4
+    /// versions and the default limits.
+    fn sled_packed_by_four() -> (tempfile::TempDir, SledStore) {
+        let dir = tempfile::tempdir().unwrap();
+        let options = StoreOptions {
+            pack_events: 4,
+            ..StoreOptions::default()
+        };
+        let store = SledStore::open(dir.path(), options).unwrap();
+        (dir, store)
+    }
 
-#[test]
-fn sled_verify_finds_a_pack_that_differs_from_the_log() {
-    let (_dir, s) = sled_packed_by_four();
-    let events = (0..8).map(|i| ev(&format!("e{i}"), b"x")).collect();
-    s.append("t", ExpectedVersion::NoStream, events).unwrap();
-    assert!(verify(&s, &s, &|_| Ok(())).ok());
-    // A flipped byte in the pack's last record: its checksum fails.
-    s.overwrite_pack_for_test("t", 4, |mut pack| {
-        let last = pack.len() - 1;
-        pack[last] ^= 0xff;
-        pack
-    });
-    assert!(matches!(
-        s.read_stream("t", 5, Direction::Forward, 10),
-        Err(StoreError::Corrupt { .. })
-    ));
-    assert_one_fault(&s, "stream 't'");
-    // The pack of versions 0..3 holding 4..7: records of the stream, at the wrong versions.
-    let second = s.pack_for_test("t", 4).unwrap();
-    s.overwrite_pack_for_test("t", 0, |_| second);
-    assert!(matches!(
-        s.read_stream("t", 0, Direction::Forward, 1),
-        Err(StoreError::Corrupt { .. })
-    ));
-    // A pack cut short, inside a header and inside a record.
-    for cut in [5, 20] {
-        s.overwrite_pack_for_test("t", 0, |_| s.pack_for_test("t", 4).unwrap()[..cut].to_vec());
+    #[test]
+    fn sled_writes_no_pack_over_the_size_limit_and_reads_its_versions_all_the_same() {
+        let (_dir, s) = sled_packed_by_four();
+        let small = (0..4).map(|i| ev(&format!("s{i}"), b"x")).collect();
+        s.append("t", ExpectedVersion::NoStream, small).unwrap();
+        // Four 40 KiB payloads: 160 KiB of records, over the largest pack.
+        let big = (0..4)
+            .map(|i| ev(&format!("b{i}"), &vec![7u8; 40 << 10]))
+            .collect();
+        s.append("t", ExpectedVersion::Exact(3), big).unwrap();
+        assert!(s.pack_for_test("t", 0).is_some());
+        assert!(s.pack_for_test("t", 4).is_none());
+        assert_stream_reads_match_the_log(&s, "t");
+        assert!(verify(&s, &s, &|_| Ok(())).ok());
+    }
+
+    #[test]
+    fn sled_verify_finds_a_pack_that_differs_from_the_log() {
+        let (_dir, s) = sled_packed_by_four();
+        let events = (0..8).map(|i| ev(&format!("e{i}"), b"x")).collect();
+        s.append("t", ExpectedVersion::NoStream, events).unwrap();
+        assert!(verify(&s, &s, &|_| Ok(())).ok());
+        // A flipped byte in the pack's last record: its checksum fails.
+        s.overwrite_pack_for_test("t", 4, |mut pack| {
+            let last = pack.len() - 1;
+            pack[last] ^= 0xff;
+            pack
+        });
         assert!(matches!(
-            s.read_stream("t", 0, Direction::Forward, 8),
+            s.read_stream("t", 5, Direction::Forward, 10),
             Err(StoreError::Corrupt { .. })
         ));
+        assert_one_fault(&s, "stream 't'");
+        // The pack of versions 0..3 holding 4..7: records of the stream, at the wrong versions.
+        let second = s.pack_for_test("t", 4).unwrap();
+        s.overwrite_pack_for_test("t", 0, |_| second);
+        assert!(matches!(
+            s.read_stream("t", 0, Direction::Forward, 1),
+            Err(StoreError::Corrupt { .. })
+        ));
+        // A pack cut short, inside a header and inside a record.
+        for cut in [5, 20] {
+            s.overwrite_pack_for_test("t", 0, |_| s.pack_for_test("t", 4).unwrap()[..cut].to_vec());
+            assert!(matches!(
+                s.read_stream("t", 0, Direction::Forward, 8),
+                Err(StoreError::Corrupt { .. })
+            ));
+        }
+        // The log itself is intact.
+        assert_eq!(s.read_all(0, 10).unwrap().len(), 8);
     }
-    // The log itself is intact.
-    assert_eq!(s.read_all(0, 10).unwrap().len(), 8);
-}
 
-#[test]
-fn sled_detects_corrupt_records_and_survives_reopen() {
-    let dir = tempfile::tempdir().unwrap();
-    {
+    #[test]
+    fn sled_detects_corrupt_records_and_survives_reopen() {
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let s = SledStore::open(dir.path(), StoreOptions::default()).unwrap();
+            s.append(
+                "t",
+                ExpectedVersion::Any,
+                vec![ev("a", b"1"), ev("b", b"2"), ev("c", b"3")],
+            )
+            .unwrap();
+            let mut bytes = sled::encode_record(&s.read_all(1, 1).unwrap()[0]);
+            let last = bytes.len() - 1;
+            bytes[last] ^= 0xff;
+            s.overwrite_record_for_test(1, &bytes);
+            assert!(matches!(s.read_all(0, 10), Err(StoreError::Corrupt { .. })));
+            assert_one_fault(&s, "position 1");
+            s.overwrite_record_for_test(1, b"\x01");
+            assert!(matches!(s.read_all(1, 1), Err(StoreError::Corrupt { .. })));
+        }
         let s = SledStore::open(dir.path(), StoreOptions::default()).unwrap();
-        s.append(
-            "t",
-            ExpectedVersion::Any,
-            vec![ev("a", b"1"), ev("b", b"2"), ev("c", b"3")],
-        )
-        .unwrap();
-        let mut bytes = sled::encode_record(&s.read_all(1, 1).unwrap()[0]);
-        let last = bytes.len() - 1;
-        bytes[last] ^= 0xff;
-        s.overwrite_record_for_test(1, &bytes);
-        assert!(matches!(s.read_all(0, 10), Err(StoreError::Corrupt { .. })));
-        assert_one_fault(&s, "position 1");
-        s.overwrite_record_for_test(1, b"\x01");
-        assert!(matches!(s.read_all(1, 1), Err(StoreError::Corrupt { .. })));
+        assert_eq!(s.head(), 3, "reopen finds the head");
+        assert_eq!(s.read_all(2, 1).unwrap()[0].event.id, "c");
+        s.append("t", ExpectedVersion::Exact(2), vec![ev("d", b"4")])
+            .unwrap();
     }
-    let s = SledStore::open(dir.path(), StoreOptions::default()).unwrap();
-    assert_eq!(s.head(), 3, "reopen finds the head");
-    assert_eq!(s.read_all(2, 1).unwrap()[0].event.id, "c");
-    s.append("t", ExpectedVersion::Exact(2), vec![ev("d", b"4")])
-        .unwrap();
-}
 
-#[test]
-fn sled_open_waits_for_a_lock_being_released_and_names_one_still_held() {
-    let dir = tempfile::tempdir().unwrap();
-    let first = SledStore::open(dir.path(), StoreOptions::default()).unwrap();
-    match SledStore::open(dir.path(), StoreOptions::default()) {
-        Err(StoreError::Backend(why)) => assert!(why.contains("open in another process"), "{why}"),
-        other => panic!("a second open of a held store: {:?}", other.map(|_| ())),
+    #[test]
+    fn sled_open_waits_for_a_lock_being_released_and_names_one_still_held() {
+        let dir = tempfile::tempdir().unwrap();
+        let first = SledStore::open(dir.path(), StoreOptions::default()).unwrap();
+        match SledStore::open(dir.path(), StoreOptions::default()) {
+            Err(StoreError::Backend(why)) => {
+                assert!(why.contains("open in another process"), "{why}")
+            }
+            other => panic!("a second open of a held store: {:?}", other.map(|_| ())),
+        }
+        let closer = std::thread::spawn(move || {
+            std::thread::sleep(std::time::Duration::from_millis(200));
+            drop(first);
+        });
+        SledStore::open(dir.path(), StoreOptions::default())
+            .expect("opens once the lock is released");
+        closer.join().unwrap();
     }
-    let closer = std::thread::spawn(move || {
-        std::thread::sleep(std::time::Duration::from_millis(200));
-        drop(first);
-    });
-    SledStore::open(dir.path(), StoreOptions::default()).expect("opens once the lock is released");
-    closer.join().unwrap();
-}
 
-#[test]
-fn sled_state_survives_reopen() {
-    let dir = tempfile::tempdir().unwrap();
-    let first = {
+    #[test]
+    fn sled_state_survives_reopen() {
+        let dir = tempfile::tempdir().unwrap();
+        let first = {
+            let s = SledStore::open(dir.path(), StoreOptions::default()).unwrap();
+            let d = s.put_blob(b"blob").unwrap();
+            let mut e = ev("x", b"1");
+            e.blob_refs = vec![d];
+            s.append("t", ExpectedVersion::NoStream, vec![e.clone()])
+                .unwrap()
+        };
         let s = SledStore::open(dir.path(), StoreOptions::default()).unwrap();
-        let d = s.put_blob(b"blob").unwrap();
         let mut e = ev("x", b"1");
-        e.blob_refs = vec![d];
-        s.append("t", ExpectedVersion::NoStream, vec![e.clone()])
-            .unwrap()
-    };
-    let s = SledStore::open(dir.path(), StoreOptions::default()).unwrap();
-    let mut e = ev("x", b"1");
-    e.blob_refs = vec![seeswitch_digest::Digest::of(b"blob")];
-    assert_eq!(
-        s.append("t", ExpectedVersion::NoStream, vec![e]).unwrap(),
-        first,
-        "ids survive reopen"
-    );
-    assert!(verify(&s, &s, &|_| Ok(())).ok());
+        e.blob_refs = vec![seeswitch_digest::Digest::of(b"blob")];
+        assert_eq!(
+            s.append("t", ExpectedVersion::NoStream, vec![e]).unwrap(),
+            first,
+            "ids survive reopen"
+        );
+        assert!(verify(&s, &s, &|_| Ok(())).ok());
+    }
 }

@@ -12,21 +12,24 @@
 //! Architecture Invariant: stored bytes are never rewritten. Old schema versions are upcast on
 //! read (crate `seeswitch-migrations`), not migrated in place.
 
-mod append;
+pub mod append;
 pub mod backup;
 mod blob;
 mod blob_files;
-#[cfg(test)]
-mod conformance;
+#[cfg(any(test, feature = "conformance"))]
+pub mod conformance;
 mod journal;
 mod memory;
+mod memory_log;
 mod page;
 mod sled;
 mod subscription;
 mod verify;
+pub mod wire;
 
-pub use blob::BlobStore;
+pub use blob::{check_blob, BlobStore};
 pub use memory::MemoryStore;
+pub use memory_log::MemoryLog;
 pub use page::{event_bytes, read_all_within, read_stream_within};
 pub use sled::{SledStore, StoreOptions};
 pub use subscription::{Subscription, SubscriptionFilter};

@@ -2,36 +2,37 @@
 //! and services' tests, and as the second implementation the conformance suite holds the
 //! sled store against.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 use std::sync::Mutex;
 
 use tokio::sync::watch;
 
 use super::append::{self, LogView, Plan};
 use super::{
-    blob, AppendResult, BlobStore, Direction, EventStore, ExpectedVersion, Limits, NewEvent,
-    RecordedEvent, StoreError,
+    blob, AppendResult, BlobStore, Direction, EventStore, ExpectedVersion, Limits, MemoryLog,
+    NewEvent, RecordedEvent, StoreError,
 };
 use seeswitch_digest::Digest;
 
 #[derive(Default)]
 struct Inner {
-    events: Vec<RecordedEvent>,
-    streams: BTreeMap<String, Vec<u64>>,
-    ids: HashMap<String, u64>,
+    log: MemoryLog,
     blobs: HashMap<Digest, Vec<u8>>,
-    last_us: i64,
 }
 
 impl LogView for Inner {
     fn stream_version(&self, stream: &str) -> Result<Option<u64>, StoreError> {
-        Ok(self.streams.get(stream).map(|v| v.len() as u64 - 1))
+        Ok(self.log.stream_version(stream))
     }
     fn position_of_id(&self, id: &str) -> Result<Option<u64>, StoreError> {
-        Ok(self.ids.get(id).copied())
+        Ok(self.log.position_of_id(id))
     }
     fn event_at(&self, position: u64) -> Result<RecordedEvent, StoreError> {
-        Ok(self.events[position as usize].clone())
+        Ok(self
+            .log
+            .event(position)
+            .expect("a position the log gave")
+            .clone())
     }
     fn has_blob(&self, digest: &Digest) -> Result<bool, StoreError> {
         Ok(self.blobs.contains_key(digest))
@@ -76,22 +77,15 @@ impl EventStore for MemoryStore {
         events: Vec<NewEvent>,
     ) -> Result<AppendResult, StoreError> {
         let mut inner = self.lock();
-        let next = inner.events.len() as u64;
-        let now = append::stamp(inner.last_us);
+        let next = inner.log.len();
+        let now = append::stamp(inner.log.last_recorded_at_us());
         match append::plan(&*inner, &self.limits, stream, expected, events, next, now)? {
             Plan::AlreadyAppended(r) => Ok(r),
             Plan::Write(recorded, result) => {
-                inner.last_us = now;
                 for e in recorded {
-                    inner.ids.insert(e.event.id.clone(), e.position);
-                    inner
-                        .streams
-                        .entry(e.stream.clone())
-                        .or_default()
-                        .push(e.position);
-                    inner.events.push(e);
+                    inner.log.push(e)?;
                 }
-                let head = inner.events.len() as u64;
+                let head = inner.log.len();
                 drop(inner);
                 // Appends that race publish their heads in any order once the lock is
                 // dropped; keeping the largest makes the head only move forwards, so it
@@ -116,35 +110,11 @@ impl EventStore for MemoryStore {
         max: usize,
     ) -> Result<Vec<RecordedEvent>, StoreError> {
         append::check_stream(stream)?;
-        let inner = self.lock();
-        let positions = inner
-            .streams
-            .get(stream)
-            .ok_or_else(|| StoreError::StreamNotFound(stream.to_string()))?;
-        let pick = |p: &u64| inner.events[*p as usize].clone();
-        Ok(match direction {
-            Direction::Forward => positions
-                .iter()
-                .skip(from as usize)
-                .take(max)
-                .map(pick)
-                .collect(),
-            Direction::Backward => {
-                let end = (from as usize + 1).min(positions.len());
-                positions[..end].iter().rev().take(max).map(pick).collect()
-            }
-        })
+        self.lock().log.read_stream(stream, from, direction, max)
     }
 
     fn read_all(&self, from: u64, max: usize) -> Result<Vec<RecordedEvent>, StoreError> {
-        let inner = self.lock();
-        Ok(inner
-            .events
-            .iter()
-            .skip(from as usize)
-            .take(max)
-            .cloned()
-            .collect())
+        Ok(self.lock().log.read_all(from, max))
     }
 
     fn stream_version(&self, stream: &str) -> Result<Option<u64>, StoreError> {
@@ -152,12 +122,7 @@ impl EventStore for MemoryStore {
     }
 
     fn streams(&self) -> Result<Vec<(String, u64)>, StoreError> {
-        Ok(self
-            .lock()
-            .streams
-            .iter()
-            .map(|(s, v)| (s.clone(), v.len() as u64 - 1))
-            .collect())
+        Ok(self.lock().log.streams())
     }
 
     fn head(&self) -> u64 {

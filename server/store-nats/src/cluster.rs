@@ -1,0 +1,174 @@
+//! A JetStream cluster of nats-server processes on loopback, for tests and benchmarks: each
+//! node with its `server_name`, a store directory, routes to all, and `sync_interval: always`
+//! (an acknowledged append is on disk on every replica that acknowledged it).
+//!
+//! The binary is `$SEESWITCH_NATS_SERVER`, else `.deps/bin/nats-server` of this checkout
+//! (`.ci/setup.sh` puts it there), else `nats-server` on the `PATH`.
+
+use std::net::TcpListener;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Why a cluster could not be started.
+#[derive(Debug, thiserror::Error)]
+pub enum ClusterError {
+    /// Starting a node or writing its configuration failed.
+    #[error("cannot start nats-server {binary}: {source} (run .ci/setup.sh, or set SEESWITCH_NATS_SERVER)")]
+    Spawn {
+        /// The binary tried.
+        binary: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The nodes did not form a cluster with JetStream in time.
+    #[error("the nats-server cluster was not ready after {0:?}; its logs are in {1}")]
+    NotReady(Duration, PathBuf),
+}
+
+/// Running nodes; each is killed when this is dropped (and when the process that started
+/// them dies, so a test that panics leaves none behind).
+pub struct LocalCluster {
+    nodes: Vec<Child>,
+    /// Client URLs of the nodes, in order.
+    pub urls: Vec<String>,
+    dir: PathBuf,
+}
+
+impl LocalCluster {
+    /// Starts `size` nodes with their store directories and logs under `dir`, and waits until
+    /// JetStream answers on every one.
+    pub fn start(dir: &Path, size: usize) -> Result<Self, ClusterError> {
+        let binary = binary();
+        let client_ports: Vec<u16> = (0..size).map(|_| free_port()).collect();
+        let route_ports: Vec<u16> = (0..size).map(|_| free_port()).collect();
+        let routes: Vec<String> = route_ports
+            .iter()
+            .map(|p| format!("nats-route://127.0.0.1:{p}"))
+            .collect();
+        let mut cluster = LocalCluster {
+            nodes: Vec::new(),
+            urls: client_ports
+                .iter()
+                .map(|p| format!("nats://127.0.0.1:{p}"))
+                .collect(),
+            dir: dir.to_path_buf(),
+        };
+        for node in 0..size {
+            let config = node_config(dir, node, client_ports[node], route_ports[node], &routes);
+            let spawn = |source| ClusterError::Spawn {
+                binary: binary.clone(),
+                source,
+            };
+            let path = dir.join(format!("n{node}.conf"));
+            std::fs::create_dir_all(dir).map_err(spawn)?;
+            std::fs::write(&path, config).map_err(spawn)?;
+            let log = std::fs::File::create(dir.join(format!("n{node}.log"))).map_err(spawn)?;
+            let mut command = Command::new(&binary);
+            command
+                .arg("-c")
+                .arg(&path)
+                .stdout(Stdio::null())
+                .stderr(log);
+            // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+            unsafe {
+                command.pre_exec(|| {
+                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                    Ok(())
+                });
+            }
+            cluster.nodes.push(command.spawn().map_err(spawn)?);
+        }
+        cluster.wait_ready(Duration::from_secs(60))?;
+        Ok(cluster)
+    }
+
+    /// The client URL of every node, comma-separated, as [`NatsOptions::url`](crate::NatsOptions) takes it.
+    pub fn url(&self) -> String {
+        self.urls.join(",")
+    }
+
+    /// Kills node `node` with SIGKILL (a crash, not a shutdown).
+    pub fn kill(&mut self, node: usize) {
+        let _ = self.nodes[node].kill();
+        let _ = self.nodes[node].wait();
+    }
+
+    fn wait_ready(&self, limit: Duration) -> Result<(), ClusterError> {
+        let start = Instant::now();
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(|source| ClusterError::Spawn {
+                binary: binary(),
+                source,
+            })?;
+        for url in &self.urls {
+            while !runtime.block_on(jetstream_answers(url)) {
+                if start.elapsed() > limit {
+                    return Err(ClusterError::NotReady(limit, self.dir.clone()));
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Drop for LocalCluster {
+    fn drop(&mut self) {
+        for node in &mut self.nodes {
+            let _ = node.kill();
+            let _ = node.wait();
+        }
+    }
+}
+
+/// Whether JetStream on `url` has a meta leader (account info succeeds).
+async fn jetstream_answers(url: &str) -> bool {
+    let Ok(Ok(client)) =
+        tokio::time::timeout(Duration::from_secs(2), async_nats::connect(url)).await
+    else {
+        return false;
+    };
+    let js = async_nats::jetstream::new(client);
+    matches!(
+        tokio::time::timeout(Duration::from_secs(2), js.query_account()).await,
+        Ok(Ok(_))
+    )
+}
+
+fn node_config(dir: &Path, node: usize, port: u16, route_port: u16, routes: &[String]) -> String {
+    let store = dir.join(format!("n{node}"));
+    let routes = routes
+        .iter()
+        .map(|r| format!("    {r}"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    format!(
+        "server_name: n{node}\nlisten: 127.0.0.1:{port}\nmax_payload: 8MB\n\
+         jetstream {{\n  store_dir: \"{}\"\n  sync_interval: always\n}}\n\
+         cluster {{\n  name: seeswitch\n  listen: 127.0.0.1:{route_port}\n  routes: [\n{routes}\n  ]\n}}\n",
+        store.display()
+    )
+}
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .unwrap_or(0)
+}
+
+/// The nats-server binary to run.
+pub fn binary() -> PathBuf {
+    if let Some(path) = std::env::var_os("SEESWITCH_NATS_SERVER") {
+        return PathBuf::from(path);
+    }
+    let deps = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.deps/bin/nats-server");
+    if deps.exists() {
+        return deps;
+    }
+    PathBuf::from("nats-server")
+}

@@ -1,0 +1,43 @@
+//! The event log and blob store on a NATS JetStream cluster: [`NatsStore`] implements
+//! seeswitch-store's [`EventStore`](seeswitch_store::EventStore) and
+//! [`BlobStore`](seeswitch_store::BlobStore) and is held to the same conformance suite as
+//! the sled store.
+//!
+//! The mapping (ARCHITECTURE.md, "The JetStream backend", says why):
+//!
+//! - **One JetStream stream for the whole log** (`NatsOptions::stream`, replicated
+//!   `NatsOptions::replicas` times, file storage), one subject per task stream
+//!   (`<prefix>.ev.<hex of the stream name>`). The global position is the JetStream sequence
+//!   minus one: gap-free because nothing is ever deleted (the stream denies delete and purge)
+//!   and a rejected append stores nothing.
+//! - **Versions and timestamps are derived**, not stored: a stream's version is the count of
+//!   its subject's earlier messages; `recorded_at_us` is the time JetStream stored the message,
+//!   raised to the previous event's where clocks disagree. Every replica derives the same.
+//! - **Every append is a compare-and-append**: its first message carries
+//!   `Nats-Expected-Last-Subject-Sequence`, the sequence of the stream's last event in this
+//!   server's replica after catching up with the log (0: no event). `ExpectedVersion` is
+//!   checked against the caught-up replica by the shared append rules; a concurrent append to
+//!   the same stream makes JetStream refuse ours (err 10071) and it is planned again.
+//! - **An append of several events is one atomic batch** (`Nats-Batch-Id`, ADR-50): all or
+//!   none are stored, contiguous. Servers older than 2.12 ignore those headers, so they are
+//!   refused at open.
+//! - **Idempotent ids**: the append rules find a retried id in the caught-up replica, at any
+//!   age. Two retries racing each other on different servers are caught by the
+//!   compare-and-append when they go to the same stream, and by JetStream's duplicate window
+//!   (`Nats-Msg-Id`, a digest of the event id) when one goes elsewhere.
+//! - **Blobs** are objects of a JetStream object store (`<stream>_blobs`, same replicas),
+//!   named by their digest; a put of a stored digest writes nothing.
+//! - **The replica** (`replica.rs`) follows the stream with an ordered consumer from sequence
+//!   1 and serves every read; `head()` is what it has applied. An append returns once the
+//!   replica has applied it, so a writer reads its own writes.
+//!
+//! Architecture Invariant: nothing here decides an append rule; `seeswitch_store::append`
+//! does, against the replica.
+
+mod blobs;
+pub mod cluster;
+mod publish;
+mod replica;
+mod store;
+
+pub use store::{NatsOptions, NatsStore};

@@ -1,0 +1,414 @@
+//! [`NatsStore`]: the traits over a JetStream stream, an object store and this server's
+//! replica of the log.
+
+use std::collections::HashSet;
+use std::future::Future;
+use std::sync::Arc;
+use std::time::Duration;
+
+use async_nats::jetstream::{self, object_store::ObjectStore, stream};
+use seeswitch_digest::Digest;
+use seeswitch_store::append::{self, LogView, Plan};
+use seeswitch_store::{
+    AppendResult, BlobStore, Direction, EventStore, ExpectedVersion, Limits, MemoryLog, NewEvent,
+    RecordedEvent, StoreError,
+};
+use tokio::sync::watch;
+
+use crate::blobs;
+use crate::publish::{self, backend, Published};
+use crate::replica::{self, Replica};
+
+/// The oldest nats-server that stores atomic batches (older ones ignore the headers and
+/// store part of a batch).
+const MIN_SERVER: (u64, u64) = (2, 12);
+/// Most messages in one atomic batch nats-server accepts by default.
+const MAX_BATCH: usize = 1000;
+/// Room for a message's headers and envelope beyond its payload.
+const MESSAGE_OVERHEAD: usize = 64 << 10;
+/// How often an append is planned again when concurrent appends to its stream keep winning.
+const MAX_ATTEMPTS: u32 = 200;
+
+/// Where the log is and how it is kept.
+#[derive(Debug, Clone)]
+pub struct NatsOptions {
+    /// Server URLs, comma-separated (`nats://127.0.0.1:4222,nats://…`).
+    pub url: String,
+    /// The JetStream stream holding the log; the blobs are in `<stream>_blobs`.
+    pub stream: String,
+    /// Replicas of each (3: survives the loss of one server of three).
+    pub replicas: usize,
+    /// Size limits, as for every store.
+    pub limits: Limits,
+    /// How long a request to JetStream may take.
+    pub request_timeout: Duration,
+}
+
+impl NatsOptions {
+    /// The log `SEESWITCH` at `url`, three replicas, default limits.
+    pub fn new(url: &str) -> Self {
+        NatsOptions {
+            url: url.to_string(),
+            stream: "SEESWITCH".into(),
+            replicas: 3,
+            limits: Limits::default(),
+            request_timeout: Duration::from_secs(10),
+        }
+    }
+}
+
+/// The JetStream-backed store. Its methods block the calling thread (as the sled store's
+/// do) while its own runtime talks to the cluster.
+pub struct NatsStore {
+    runtime: Option<tokio::runtime::Runtime>,
+    shared: Arc<Shared>,
+}
+
+struct Shared {
+    client: async_nats::Client,
+    stream: stream::Stream,
+    objects: ObjectStore,
+    prefix: String,
+    replica: Arc<Replica>,
+    limits: Limits,
+}
+
+impl NatsStore {
+    /// Connects, creates the stream and object store if they do not exist, and catches this
+    /// server's replica up with the log.
+    pub fn open(options: NatsOptions) -> Result<Self, StoreError> {
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .thread_name("nats-store")
+            .enable_all()
+            .build()
+            .map_err(|e| backend("runtime", e))?;
+        let shared = runtime.block_on(connect(options))?;
+        runtime.spawn(replica::follow(
+            shared.stream.clone(),
+            shared.replica.clone(),
+        ));
+        let store = NatsStore {
+            runtime: Some(runtime),
+            shared,
+        };
+        let shared = store.shared.clone();
+        store.call(async move { shared.catch_up().await })?;
+        Ok(store)
+    }
+
+    /// Runs `work` on the store's runtime and waits for it; callable from any thread,
+    /// including a runtime's worker.
+    fn call<T: Send + 'static>(
+        &self,
+        work: impl Future<Output = Result<T, StoreError>> + Send + 'static,
+    ) -> Result<T, StoreError> {
+        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        let runtime = self.runtime.as_ref().expect("present until drop");
+        runtime.spawn(async move {
+            let _ = tx.send(work.await);
+        });
+        rx.recv()
+            .map_err(|_| StoreError::Backend("the NATS store's runtime stopped".into()))?
+    }
+}
+
+impl Drop for NatsStore {
+    fn drop(&mut self) {
+        // Dropping a runtime waits for its tasks, which a runtime's worker may not do.
+        if let Some(runtime) = self.runtime.take() {
+            runtime.shutdown_background();
+        }
+    }
+}
+
+async fn connect(options: NatsOptions) -> Result<Arc<Shared>, StoreError> {
+    let servers = options
+        .url
+        .split(',')
+        .map(|url| url.trim().parse::<async_nats::ServerAddr>())
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| StoreError::Invalid(format!("NATS URL {:?}: {e}", options.url)))?;
+    let client = async_nats::ConnectOptions::new()
+        .request_timeout(Some(options.request_timeout))
+        .connect(servers)
+        .await
+        .map_err(|e| backend(&format!("connect to {}", options.url), e))?;
+    let limits = check_server(&client, options.limits)?;
+    let js = jetstream::new(client.clone());
+    let prefix = format!("ssw.{}", options.stream);
+    let stream = js
+        .get_or_create_stream(stream::Config {
+            name: options.stream.clone(),
+            subjects: vec![format!("{prefix}.ev.>")],
+            storage: stream::StorageType::File,
+            num_replicas: options.replicas,
+            allow_atomic_publish: true,
+            deny_delete: true,
+            deny_purge: true,
+            duplicate_window: Duration::from_secs(120),
+            ..stream::Config::default()
+        })
+        .await
+        .map_err(|e| backend(&format!("create stream {}", options.stream), e))?;
+    if !stream.cached_info().config.allow_atomic_publish {
+        return Err(StoreError::Backend(format!(
+            "JetStream stream {} does not allow atomic batches: an append of several events \
+             could be stored in part; set allow_atomic on it",
+            options.stream
+        )));
+    }
+    let objects = object_store(&js, &options).await?;
+    Ok(Arc::new(Shared {
+        client,
+        stream,
+        objects,
+        prefix,
+        replica: Replica::new(),
+        limits,
+    }))
+}
+
+async fn object_store(
+    js: &jetstream::Context,
+    options: &NatsOptions,
+) -> Result<ObjectStore, StoreError> {
+    let bucket = format!("{}_blobs", options.stream);
+    if let Ok(objects) = js.get_object_store(&bucket).await {
+        return Ok(objects);
+    }
+    js.create_object_store(jetstream::object_store::Config {
+        bucket: bucket.clone(),
+        storage: stream::StorageType::File,
+        num_replicas: options.replicas,
+        ..Default::default()
+    })
+    .await
+    .map_err(|e| backend(&format!("create object store {bucket}"), e))
+}
+
+/// Refuses a server too old for atomic batches, and narrows `limits` to what the server
+/// carries: a payload must fit its `max_payload`, an append one batch.
+fn check_server(client: &async_nats::Client, limits: Limits) -> Result<Limits, StoreError> {
+    let info = client.server_info();
+    let version: Vec<u64> = info
+        .version
+        .split(['.', '-'])
+        .take(2)
+        .map(|p| p.parse().unwrap_or(0))
+        .collect();
+    if (version[0], *version.get(1).unwrap_or(&0)) < MIN_SERVER {
+        return Err(StoreError::Backend(format!(
+            "nats-server {} ignores atomic batch publish (an append of several events could \
+             be stored in part): use {}.{} or newer (.ci/setup.sh installs one)",
+            info.version, MIN_SERVER.0, MIN_SERVER.1
+        )));
+    }
+    let room = info.max_payload.saturating_sub(MESSAGE_OVERHEAD);
+    Ok(Limits {
+        max_payload_bytes: limits.max_payload_bytes.min(room),
+        max_events_per_append: limits.max_events_per_append.min(MAX_BATCH),
+        ..limits
+    })
+}
+
+/// The append rules' view: the replica, and which of the append's blobs are stored.
+struct View<'a> {
+    log: &'a MemoryLog,
+    blobs: &'a HashSet<Digest>,
+}
+
+impl LogView for View<'_> {
+    fn stream_version(&self, stream: &str) -> Result<Option<u64>, StoreError> {
+        Ok(self.log.stream_version(stream))
+    }
+    fn position_of_id(&self, id: &str) -> Result<Option<u64>, StoreError> {
+        Ok(self.log.position_of_id(id))
+    }
+    fn event_at(&self, position: u64) -> Result<RecordedEvent, StoreError> {
+        self.log
+            .event(position)
+            .cloned()
+            .ok_or_else(|| StoreError::Corrupt {
+                location: format!("event position {position}"),
+                reason: "an id names a position the replica does not have".into(),
+            })
+    }
+    fn has_blob(&self, digest: &Digest) -> Result<bool, StoreError> {
+        Ok(self.blobs.contains(digest))
+    }
+}
+
+impl Shared {
+    /// Waits until the replica holds every message the stream had when this was called.
+    async fn catch_up(&self) -> Result<(), StoreError> {
+        self.replica.check()?;
+        let info = self
+            .stream
+            .get_info()
+            .await
+            .map_err(|e| backend("stream info", e))?;
+        self.replica.wait_for(info.state.last_sequence).await
+    }
+
+    async fn append(
+        &self,
+        stream: String,
+        expected: ExpectedVersion,
+        events: Vec<NewEvent>,
+    ) -> Result<AppendResult, StoreError> {
+        append::check_append(&self.limits, &stream, &events)?;
+        let mut stored = HashSet::new();
+        for digest in events.iter().flat_map(|e| &e.blob_refs) {
+            if !stored.contains(digest) && blobs::has(&self.objects, digest).await? {
+                stored.insert(*digest);
+            }
+        }
+        let subject = publish::subject(&self.prefix, &stream);
+        for attempt in 0..MAX_ATTEMPTS {
+            self.catch_up().await?;
+            let expect = {
+                let log = self.replica.lock();
+                let view = View {
+                    log: &log,
+                    blobs: &stored,
+                };
+                let next = log.len();
+                match append::plan(
+                    &view,
+                    &self.limits,
+                    &stream,
+                    expected,
+                    events.clone(),
+                    next,
+                    0,
+                )? {
+                    Plan::AlreadyAppended(result) => return Ok(result),
+                    Plan::Write(..) => log.last_position(&stream).map_or(0, |p| p + 1),
+                }
+            };
+            match publish::publish(&self.client, subject.clone(), &stream, &events, expect).await? {
+                Published::Stored { last_sequence } => {
+                    self.replica.wait_for(last_sequence).await?;
+                    return self.result_of(&events, last_sequence);
+                }
+                Published::Stale | Published::Duplicate => {
+                    if attempt > 2 {
+                        let jitter = rand::random::<u64>() % (1 + u64::from(attempt.min(20)));
+                        tokio::time::sleep(Duration::from_millis(jitter)).await;
+                    }
+                }
+            }
+        }
+        Err(StoreError::Backend(format!(
+            "stream '{stream}' changed under {MAX_ATTEMPTS} attempts in a row to append to it: \
+             too many writers on one stream; retry"
+        )))
+    }
+
+    /// What an append whose last message is at `last_sequence` returns, from the replica.
+    fn result_of(
+        &self,
+        events: &[NewEvent],
+        last_sequence: u64,
+    ) -> Result<AppendResult, StoreError> {
+        let log = self.replica.lock();
+        let count = events.len() as u64;
+        let last = log
+            .event(last_sequence - 1)
+            .filter(|e| e.event.id == events[events.len() - 1].id)
+            .ok_or_else(|| StoreError::Corrupt {
+                location: format!("JetStream sequence {last_sequence}"),
+                reason: "the acknowledged message is not the append's last event".into(),
+            })?;
+        Ok(AppendResult {
+            first_position: last.position + 1 - count,
+            last_version: last.version,
+            count,
+        })
+    }
+}
+
+impl EventStore for NatsStore {
+    fn append(
+        &self,
+        stream: &str,
+        expected: ExpectedVersion,
+        events: Vec<NewEvent>,
+    ) -> Result<AppendResult, StoreError> {
+        let shared = self.shared.clone();
+        let stream = stream.to_string();
+        self.call(async move { shared.append(stream, expected, events).await })
+    }
+
+    fn read_stream(
+        &self,
+        stream: &str,
+        from: u64,
+        direction: Direction,
+        max: usize,
+    ) -> Result<Vec<RecordedEvent>, StoreError> {
+        append::check_stream(stream)?;
+        self.shared.replica.check()?;
+        self.shared
+            .replica
+            .lock()
+            .read_stream(stream, from, direction, max)
+    }
+
+    fn read_all(&self, from: u64, max: usize) -> Result<Vec<RecordedEvent>, StoreError> {
+        self.shared.replica.check()?;
+        Ok(self.shared.replica.lock().read_all(from, max))
+    }
+
+    fn stream_version(&self, stream: &str) -> Result<Option<u64>, StoreError> {
+        self.shared.replica.check()?;
+        Ok(self.shared.replica.lock().stream_version(stream))
+    }
+
+    fn streams(&self) -> Result<Vec<(String, u64)>, StoreError> {
+        self.shared.replica.check()?;
+        Ok(self.shared.replica.lock().streams())
+    }
+
+    fn head(&self) -> u64 {
+        self.shared.replica.head()
+    }
+
+    fn watch_head(&self) -> watch::Receiver<u64> {
+        self.shared.replica.watch_head()
+    }
+}
+
+impl BlobStore for NatsStore {
+    fn put_blob(&self, bytes: &[u8]) -> Result<Digest, StoreError> {
+        let limit = self.shared.limits.max_blob_bytes;
+        if bytes.len() > limit {
+            return Err(StoreError::TooLarge {
+                what: "a blob".into(),
+                size: bytes.len(),
+                limit,
+            });
+        }
+        let digest = Digest::of(bytes);
+        let shared = self.shared.clone();
+        let bytes = bytes.to_vec();
+        self.call(async move { blobs::put(&shared.objects, &digest, &bytes).await })?;
+        Ok(digest)
+    }
+
+    fn get_blob(&self, digest: &Digest) -> Result<Option<Vec<u8>>, StoreError> {
+        let shared = self.shared.clone();
+        let digest = *digest;
+        let bytes = self.call(async move { blobs::get(&shared.objects, &digest).await })?;
+        bytes
+            .map(|b| seeswitch_store::check_blob(&digest, b))
+            .transpose()
+    }
+
+    fn has_blob(&self, digest: &Digest) -> Result<bool, StoreError> {
+        let shared = self.shared.clone();
+        let digest = *digest;
+        self.call(async move { blobs::has(&shared.objects, &digest).await })
+    }
+}

@@ -1,0 +1,132 @@
+//! Two stores on one JetStream log, as two `seeswitch serve` processes would be: each decides
+//! appends against the log, not against its own replica, and both replicas end the same.
+
+mod common;
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use seeswitch_store::conformance::{check_log_invariants, ev, small_limits};
+use seeswitch_store::{EventStore, ExpectedVersion, NewEvent, StoreError};
+use seeswitch_store_nats::NatsStore;
+
+fn two_servers() -> (Arc<NatsStore>, Arc<NatsStore>, common::Cleanup) {
+    let stream = common::fresh_stream();
+    let a = Arc::new(common::open(&stream, small_limits()));
+    let b = Arc::new(common::open(&stream, small_limits()));
+    (a, b, common::cleanup(&stream))
+}
+
+/// Waits until `store`'s replica has `head` events.
+fn wait_head(store: &NatsStore, head: u64) {
+    let start = Instant::now();
+    while store.head() < head {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "replica stuck at {}",
+            store.head()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+#[test]
+fn an_expected_version_is_decided_against_the_log_not_the_replica() {
+    let (a, b, _cleanup) = two_servers();
+    a.append("t", ExpectedVersion::NoStream, vec![ev("a0", b"")])
+        .unwrap();
+    // B's replica may not have a0 yet; B must still refuse a second first event.
+    match b.append("t", ExpectedVersion::NoStream, vec![ev("b0", b"")]) {
+        Err(StoreError::WrongExpectedVersion {
+            actual: Some(0), ..
+        }) => {}
+        other => panic!("expected a version conflict, got {other:?}"),
+    }
+    let r = b
+        .append(
+            "t",
+            ExpectedVersion::Exact(0),
+            vec![ev("b1", b""), ev("b2", b"")],
+        )
+        .unwrap();
+    assert_eq!((r.first_position, r.last_version), (1, 2));
+    assert!(matches!(
+        a.append("t", ExpectedVersion::Exact(0), vec![ev("a1", b"")]),
+        Err(StoreError::WrongExpectedVersion {
+            actual: Some(2),
+            ..
+        })
+    ));
+}
+
+#[test]
+fn a_retry_through_another_server_is_the_same_append() {
+    let (a, b, _cleanup) = two_servers();
+    let events = vec![ev("r0", b"p"), ev("r1", b"q"), ev("r2", b"r")];
+    let first = a
+        .append("t", ExpectedVersion::NoStream, events.clone())
+        .unwrap();
+    assert_eq!(
+        b.append("t", ExpectedVersion::NoStream, events).unwrap(),
+        first
+    );
+    assert!(matches!(
+        b.append("u", ExpectedVersion::Any, vec![ev("r1", b"q")]),
+        Err(StoreError::IdempotencyConflict { .. })
+    ));
+    wait_head(&b, 3);
+    assert_eq!(a.head(), 3);
+}
+
+#[test]
+fn writers_on_two_servers_interleave_whole_appends_and_both_replicas_agree() {
+    let (a, b, _cleanup) = two_servers();
+    let writers: Vec<_> = (0..6)
+        .map(|w| {
+            let store = if w % 2 == 0 { a.clone() } else { b.clone() };
+            std::thread::spawn(move || {
+                let mut acked = Vec::new();
+                for i in 0..15 {
+                    // Most writers contend for one stream, as robots of one task do.
+                    let stream = if w < 4 {
+                        "shared".to_string()
+                    } else {
+                        format!("own-{w}")
+                    };
+                    let events: Vec<NewEvent> = (0..1 + (i + w) % 3)
+                        .map(|k| ev(&format!("w{w}-{i}-{k}"), b""))
+                        .collect();
+                    let r = store
+                        .append(&stream, ExpectedVersion::Any, events.clone())
+                        .unwrap();
+                    acked.push((r, events));
+                }
+                acked
+            })
+        })
+        .collect();
+    let acked: Vec<_> = writers
+        .into_iter()
+        .flat_map(|w| w.join().unwrap())
+        .collect();
+    let total: u64 = acked.iter().map(|(r, _)| r.count).sum();
+    wait_head(&a, total);
+    wait_head(&b, total);
+    let log = a.read_all(0, usize::MAX).unwrap();
+    assert_eq!(
+        log,
+        b.read_all(0, usize::MAX).unwrap(),
+        "one log, two replicas"
+    );
+    for (r, events) in &acked {
+        for (i, e) in events.iter().enumerate() {
+            let at = &log[(r.first_position + i as u64) as usize];
+            assert_eq!(
+                at.event.id, e.id,
+                "an acknowledged append is whole and contiguous"
+            );
+        }
+    }
+    check_log_invariants(&*a);
+    check_log_invariants(&*b);
+}
