@@ -20,6 +20,7 @@ mod serve;
 mod source;
 mod store_cmd;
 mod store_growth;
+mod store_location;
 mod switcher_files;
 mod teaching_summary;
 

@@ -2,21 +2,20 @@
 //! the bootstrap path for the first admin (later changes can go through the Principals API).
 
 use std::collections::BTreeSet;
-use std::path::PathBuf;
-use std::sync::Arc;
 
 use anyhow::Context;
 use seeswitch_server::principals::{now_us, PrincipalCommand, Principals, Role, LOCAL_ACTOR};
-use seeswitch_store::{EventStore, SledStore, StoreOptions};
+
+use crate::store_location::{OpenStore, StoreLocation};
 
 /// `principal` subcommands.
 #[derive(clap::Subcommand)]
 pub enum PrincipalCommandArgs {
     /// Add a principal and print its first token (shown once; only its hash is stored).
     Add {
-        /// The store (its server must be stopped).
+        /// The store: a sled directory (its server stopped) or `nats://…` (servers may run).
         #[arg(long)]
-        store: PathBuf,
+        store: String,
         /// e.g. `admin:root`, `robot:fr3-1`, `teacher:alice`.
         #[arg(long)]
         name: String,
@@ -29,9 +28,9 @@ pub enum PrincipalCommandArgs {
     },
     /// Issue another token for a principal.
     Issue {
-        /// The store (its server must be stopped).
+        /// The store: a sled directory (its server stopped) or `nats://…` (servers may run).
         #[arg(long)]
-        store: PathBuf,
+        store: String,
         /// The principal.
         #[arg(long)]
         name: String,
@@ -41,39 +40,35 @@ pub enum PrincipalCommandArgs {
     },
     /// Revoke a token by its id (see `list`).
     RevokeToken {
-        /// The store (its server must be stopped).
+        /// The store: a sled directory (its server stopped) or `nats://…` (servers may run).
         #[arg(long)]
-        store: PathBuf,
+        store: String,
         /// The token's id.
         #[arg(long)]
         id: String,
     },
     /// Revoke a principal: none of its tokens or client certificates authenticates any more.
     Revoke {
-        /// The store (its server must be stopped).
+        /// The store: a sled directory (its server stopped) or `nats://…` (servers may run).
         #[arg(long)]
-        store: PathBuf,
+        store: String,
         /// The principal.
         #[arg(long)]
         name: String,
     },
     /// List principals, roles and token ids.
     List {
-        /// The store (its server must be stopped).
+        /// The store: a sled directory (its server stopped) or `nats://…` (servers may run).
         #[arg(long)]
-        store: PathBuf,
+        store: String,
     },
 }
 
-fn open(dir: &std::path::Path) -> anyhow::Result<Principals> {
-    let store = SledStore::open(dir, StoreOptions::default()).with_context(|| {
-        format!(
-            "opening the store in {} (if a server is running on it, stop it or use the Principals API)",
-            dir.display()
-        )
-    })?;
-    let events: Arc<dyn EventStore> = Arc::new(store);
-    Ok(Principals::new(events))
+fn open(store: &str) -> anyhow::Result<Principals> {
+    let location = StoreLocation::parse(store, std::env::var("SEESWITCH_NATS_STREAM").ok());
+    let store = OpenStore::open(&location)
+        .context("if a server is running on this sled store, stop it or use the Principals API")?;
+    Ok(Principals::new(store.events()))
 }
 
 /// The expiry `--expires-in-days` asks for; on the command line "never" is leaving the flag

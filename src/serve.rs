@@ -1,4 +1,5 @@
-//! `seeswitch serve`: the gRPC server on an embedded sled store, with TLS, metrics and limits.
+//! `seeswitch serve`: the gRPC server on an embedded sled store or a JetStream log, with TLS,
+//! metrics and limits.
 //!
 //! Settings come from, highest first: command-line flags, `SEESWITCH_*` environment
 //! variables, the TOML file of `--config`, then defaults.
@@ -10,9 +11,10 @@ use std::sync::Arc;
 use anyhow::Context;
 use seeswitch_domain::graph::Limits;
 use seeswitch_server::api::{AppState, CallLimits, ServeOptions, TlsFiles};
-use seeswitch_store::{EventStore, SledStore, StoreOptions};
+use seeswitch_store::{BlobStore, EventStore};
 use seeswitch_switcher::{Method, SwitcherConfig};
 
+use crate::store_location::{OpenStore, StoreLocation};
 use crate::switcher_files::{default_threads, Named, SwitcherFiles};
 
 /// Options of `serve`.
@@ -21,9 +23,13 @@ pub struct ServeArgs {
     /// TOML file of settings (the flags and SEESWITCH_* variables override it).
     #[arg(long, env = "SEESWITCH_CONFIG")]
     pub config: Option<PathBuf>,
-    /// Directory of the store (created if missing).
+    /// The store: a directory (`sled:DIR` or DIR, created if missing) or a JetStream
+    /// cluster (`nats://HOST:PORT[,nats://…]`).
     #[arg(long, env = "SEESWITCH_STORE")]
-    pub store: Option<PathBuf>,
+    pub store: Option<String>,
+    /// The JetStream stream of a `nats://` store [default: SEESWITCH].
+    #[arg(long, env = "SEESWITCH_NATS_STREAM")]
+    pub nats_stream: Option<String>,
     /// Address to listen on [default: 127.0.0.1:50051].
     #[arg(long, env = "SEESWITCH_LISTEN")]
     pub listen: Option<SocketAddr>,
@@ -92,7 +98,8 @@ pub struct ServeArgs {
 #[derive(serde::Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 struct FileConfig {
-    store: Option<PathBuf>,
+    store: Option<String>,
+    nats_stream: Option<String>,
     listen: Option<SocketAddr>,
     metrics_listen: Option<SocketAddr>,
     web: Option<SocketAddr>,
@@ -158,7 +165,7 @@ impl FileLimits {
 
 /// The settings after merging flags, environment and file.
 struct Settings {
-    store: PathBuf,
+    store: StoreLocation,
     listen: SocketAddr,
     metrics_listen: Option<SocketAddr>,
     web: Option<SocketAddr>,
@@ -195,8 +202,9 @@ impl ServeArgs {
             None => FileConfig::default(),
         };
         let store = self.store.or(file.store).context(
-            "no store: give --store DIR (or SEESWITCH_STORE, or `store = ...` in the config file)",
+            "no store: give --store DIR or nats://HOST:PORT (or SEESWITCH_STORE, or `store = ...` in the config file)",
         )?;
+        let store = StoreLocation::parse(&store, self.nats_stream.or(file.nats_stream));
         let file_tls = file.tls;
         let cert = self.tls_cert.or(file_tls.as_ref().map(|t| t.cert.clone()));
         let key = self.tls_key.or(file_tls.as_ref().map(|t| t.key.clone()));
@@ -264,7 +272,7 @@ impl ServeArgs {
 
 /// Flags (threads, cache, `--no-execution`, `--head`) over the file's `[switcher]`.
 fn switcher_settings(
-    store: &Path,
+    store: &StoreLocation,
     flags: Named,
     (threads, cache, no_execution): (Option<usize>, Option<PathBuf>, bool),
     head: Option<String>,
@@ -291,7 +299,7 @@ fn switcher_settings(
         threads: threads.or(file.threads).unwrap_or_else(default_threads),
         embedding_cache: cache
             .or(file.embedding_cache)
-            .unwrap_or_else(|| store.with_extension("embeddings")),
+            .unwrap_or_else(|| store.local_name("embeddings")),
         config,
     }))
 }
@@ -311,8 +319,8 @@ fn resume_grace(seconds: Option<f64>) -> anyhow::Result<std::time::Duration> {
 
 /// The state over the store, with the Switcher unless execution is off. Loads the model
 /// before the server binds, so a missing or wrong one stops it at start-up.
-fn app_state(
-    store: Arc<SledStore>,
+fn app_state<S: EventStore + BlobStore>(
+    store: Arc<S>,
     (limits, resume_grace): (Limits, std::time::Duration),
     switcher: Option<&SwitcherSettings>,
 ) -> anyhow::Result<AppState> {
@@ -343,30 +351,62 @@ fn app_state(
         })
 }
 
-/// Runs the server until Ctrl-C or SIGTERM.
+/// Runs the server until Ctrl-C or SIGTERM (or, on a JetStream log, until another server
+/// takes the log's lease).
 pub fn run(a: ServeArgs) -> anyhow::Result<()> {
     let s = a.settings()?;
-    let store = Arc::new(
-        SledStore::open(&s.store, StoreOptions::default())
-            .with_context(|| format!("opening the store in {}", s.store.display()))?,
-    );
+    match OpenStore::open(&s.store)? {
+        OpenStore::Sled(store) => {
+            let sized = store.clone();
+            serve_on(store, s, Box::new(move || sized.size_on_disk().ok()), None)
+        }
+        OpenStore::Nats(store) => {
+            let holder = format!(
+                "pid {} on {}, listening on {}",
+                std::process::id(),
+                hostname(),
+                s.listen
+            );
+            let lease = store
+                .take_lease(
+                    &holder,
+                    seeswitch_store_nats::LEASE_TTL + std::time::Duration::from_secs(2),
+                )
+                .context("taking the JetStream log's lease")?;
+            serve_on(store, s, Box::new(|| None), Some(lease))
+        }
+    }
+}
+
+/// This machine's name, for a person looking for the server that holds a log.
+fn hostname() -> String {
+    std::fs::read_to_string("/etc/hostname")
+        .map(|h| h.trim().to_string())
+        .unwrap_or_else(|_| "this host".into())
+}
+
+/// Serves over `store` until a signal or a lost lease.
+fn serve_on<S: EventStore + BlobStore>(
+    store: Arc<S>,
+    s: Settings,
+    size_on_disk: Box<dyn Fn() -> Option<u64> + Send + Sync>,
+    lease: Option<seeswitch_store_nats::Lease>,
+) -> anyhow::Result<()> {
     let state = app_state(
         store.clone(),
         (s.limits, s.resume_grace),
         s.switcher.as_ref(),
     )?;
-    let sized = store.clone();
-    state
-        .metrics
-        .set_store_size(Box::new(move || sized.size_on_disk().ok()));
+    state.metrics.set_store_size(size_on_disk);
     if state.principals.is_empty()? {
         tracing::warn!(
-            store = %s.store.display(),
+            store = %s.store,
             "no principals yet: every call will be refused; stop the server and run \
              `seeswitch principal add --store {} --name admin:you --role admin`",
-            s.store.display()
+            s.store
         );
     }
+    let lost = lease.as_ref().map(|l| l.lost());
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async move {
         // Sessions the last server left open are taken over before any robot can reach them.
@@ -411,12 +451,13 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
             addr = %s.listen,
             tls = s.options.tls.is_some(),
             mutual_tls = s.options.tls.as_ref().is_some_and(|t| t.client_ca_pem.is_some()),
-            store = %s.store.display(),
+            store = %s.store,
             head = store.head(),
             execution = state.engine.is_some(),
             "serving"
         );
-        seeswitch_server::api::serve_with(state, listener, s.options, shutdown_signal()).await?;
+        seeswitch_server::api::serve_with(state, listener, s.options, stop(lost)).await?;
+        drop(lease);
         let _ = stop_metrics.send(());
         tracing::info!("stopped: in-flight calls finished");
         anyhow::Ok(())
@@ -450,6 +491,24 @@ async fn start_console(
         }
     });
     Ok(())
+}
+
+/// Resolves on a signal, or when `lost` turns `true` (the JetStream log's lease was lost: another
+/// server may be serving the log, and two must not).
+async fn stop(lost: Option<tokio::sync::watch::Receiver<bool>>) {
+    let lost = async move {
+        match lost {
+            Some(mut lost) => {
+                let _ = lost.wait_for(|l| *l).await;
+                tracing::error!("stopping: this server lost the JetStream log's lease");
+            }
+            None => std::future::pending().await,
+        }
+    };
+    tokio::select! {
+        _ = shutdown_signal() => {},
+        _ = lost => {},
+    }
 }
 
 /// Resolves on Ctrl-C or SIGTERM.

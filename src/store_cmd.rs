@@ -1,9 +1,10 @@
-//! `seeswitch store …`: check a store, and the crash test's appending child.
+//! `seeswitch store …`: check, back up, restore and migrate a store (sled or JetStream), and
+//! the crash test's appending child.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -15,6 +16,8 @@ use seeswitch_server::codec::{self, Envelope};
 use seeswitch_server::principals;
 use seeswitch_server::projection::{every_core, Projection};
 use seeswitch_store::backup;
+
+use crate::store_location::{OpenStore, StoreLocation};
 use seeswitch_store::{
     verify, BlobStore, EventStore, ExpectedVersion, RecordedEvent, SledStore, StoreOptions,
 };
@@ -25,17 +28,17 @@ pub enum StoreCommand {
     /// Check a store: every event decodes, positions and versions are contiguous, every
     /// referenced blob exists. Exits non-zero on any fault.
     Verify {
-        /// Directory of the store.
+        /// The store: a directory (its server stopped) or `nats://HOST:PORT[#STREAM]`.
         #[arg(long)]
-        store: PathBuf,
+        store: String,
     },
     /// Back up a store: offline with --store (server stopped) --to DIR, or live with --server
     /// (the running server backs itself up under its --backup-dir as --name, while writers
     /// go on appending).
     Backup {
-        /// A stopped server's store.
+        /// A stopped server's store directory, or a JetStream log (`nats://…`).
         #[arg(long, requires = "to", conflicts_with = "server")]
-        store: Option<PathBuf>,
+        store: Option<String>,
         /// Directory to write the offline backup to (must not exist or be empty).
         #[arg(long)]
         to: Option<PathBuf>,
@@ -68,6 +71,18 @@ pub enum StoreCommand {
         #[arg(long)]
         to: PathBuf,
     },
+    /// Copy a log with every position, event id, time and blob into a new store of either
+    /// backend (`--to` must hold no events), then verify the copy: e.g. `--from sled:DIR
+    /// --to nats://HOST:4222#STREAM`. Stop the servers of both first.
+    Migrate {
+        /// The store to copy: a directory or `nats://…[#STREAM]`.
+        #[arg(long)]
+        from: String,
+        /// The new store: a directory (missing or empty) or `nats://…[#STREAM]` (a stream
+        /// with no events).
+        #[arg(long)]
+        to: String,
+    },
     /// Append in a loop to one task stream, printing `ACK <position> <event id> <blob
     /// digest>` for each durable append: the child process the crash test kills.
     #[command(hide = true)]
@@ -84,7 +99,8 @@ pub enum StoreCommand {
 /// Runs a store subcommand.
 pub fn run(c: StoreCommand) -> anyhow::Result<()> {
     match c {
-        StoreCommand::Verify { store } => run_verify(&store),
+        StoreCommand::Verify { store } => run_verify(&location(&store)),
+        StoreCommand::Migrate { from, to } => migrate(&location(&from), &location(&to)),
         StoreCommand::AppendLoop { store, count } => append_loop(&store, count),
         StoreCommand::Backup {
             store: Some(store),
@@ -107,10 +123,17 @@ pub fn run(c: StoreCommand) -> anyhow::Result<()> {
     }
 }
 
-fn offline_backup(store: &Path, to: &Path) -> anyhow::Result<()> {
-    let s = open_existing(store)?;
-    let bar = indicatif::ProgressBar::new(s.head()).with_message("events backed up");
-    let m = backup::backup(&s, &s, to, &mut |done, _| bar.set_position(done))?;
+/// A store location as the commands take it (`SEESWITCH_NATS_STREAM` names the stream of a
+/// `nats://` one without `#STREAM`).
+fn location(text: &str) -> StoreLocation {
+    StoreLocation::parse(text, std::env::var("SEESWITCH_NATS_STREAM").ok())
+}
+
+fn offline_backup(store: &str, to: &Path) -> anyhow::Result<()> {
+    let s = OpenStore::open_existing(&location(store))?;
+    let (events, blobs) = (s.events(), s.blobs());
+    let bar = indicatif::ProgressBar::new(events.head()).with_message("events backed up");
+    let m = backup::backup(&*events, &*blobs, to, &mut |done, _| bar.set_position(done))?;
     bar.finish_and_clear();
     println!(
         "backed up {} events and {} blobs to {}",
@@ -173,7 +196,88 @@ fn restore(from: &Path, to: &Path) -> anyhow::Result<()> {
         m.blobs,
         to.display()
     );
+    run_verify(&StoreLocation::Sled(to.to_path_buf()))
+}
+
+/// Events read from the source per page while migrating.
+const MIGRATE_PAGE: usize = 1024;
+
+fn migrate(from: &StoreLocation, to: &StoreLocation) -> anyhow::Result<()> {
+    anyhow::ensure!(from != to, "--from and --to are the same store ({from})");
+    let source = OpenStore::open_existing(from)?;
+    let (events, blobs) = (source.events(), source.blobs());
+    let head = events.head();
+    // The blobs first (a copied event may reference only blobs already there): those the
+    // log references, found in a first pass over it.
+    let mut digests = std::collections::BTreeSet::new();
+    for event in source_events(&*events, head) {
+        digests.extend(event?.event.blob_refs);
+    }
+    let blob_bytes = digests.into_iter().map(|d| {
+        blobs
+            .get_blob(&d)?
+            .ok_or_else(|| seeswitch_store::StoreError::Corrupt {
+                location: format!("blob {d}"),
+                reason: "referenced by the log but not stored".into(),
+            })
+    });
+    let copied = match to {
+        StoreLocation::Sled(dir) => {
+            if dir.exists() {
+                anyhow::ensure!(
+                    std::fs::read_dir(dir)?.next().is_none(),
+                    "{} is not empty: migrate into a new directory",
+                    dir.display()
+                );
+            }
+            SledStore::restore_log(
+                dir,
+                StoreOptions::default(),
+                blob_bytes,
+                source_events(&*events, head),
+            )?
+        }
+        StoreLocation::Nats { .. } => {
+            let OpenStore::Nats(dest) = OpenStore::open(to)? else {
+                unreachable!("a nats:// location opens as JetStream")
+            };
+            let bar = indicatif::ProgressBar::new(head).with_message("events copied");
+            let copied =
+                dest.import_log(blob_bytes, source_events(&*events, head), &mut |done| {
+                    bar.set_position(done)
+                })?;
+            bar.finish_and_clear();
+            copied
+        }
+    };
+    println!("copied {copied} events from {from} to {to}");
     run_verify(to)
+}
+
+/// The events `0..head` of `store`, a page at a time.
+fn source_events(
+    store: &dyn EventStore,
+    head: u64,
+) -> impl Iterator<Item = Result<RecordedEvent, seeswitch_store::StoreError>> + '_ {
+    let mut next = 0u64;
+    let mut page = std::collections::VecDeque::new();
+    std::iter::from_fn(move || {
+        if page.is_empty() && next < head {
+            let max = MIGRATE_PAGE.min((head - next) as usize);
+            match seeswitch_store::read_all_within(store, next, max, 4 << 20) {
+                Ok(events) if events.is_empty() => return None,
+                Ok(events) => {
+                    next += events.len() as u64;
+                    page.extend(events);
+                }
+                Err(e) => {
+                    next = head;
+                    return Some(Err(e));
+                }
+            }
+        }
+        page.pop_front().map(Ok)
+    })
 }
 
 /// Opens an existing store, saying what to do when it is missing or in use.
@@ -212,10 +316,11 @@ pub fn decode_check(schema: &Schema, e: &RecordedEvent) -> Result<(), String> {
     .map_err(|err| err.to_string())
 }
 
-fn run_verify(dir: &Path) -> anyhow::Result<()> {
-    let store = Arc::new(open_existing(dir)?);
+fn run_verify(at: &StoreLocation) -> anyhow::Result<()> {
+    let opened = OpenStore::open_existing(at)?;
+    let (store, blobs) = (opened.events(), opened.blobs());
     let schema = Schema::seeswitch();
-    let report = verify(&*store, &*store, &|e| decode_check(&schema, e));
+    let report = verify(&*store, &*blobs, &|e| decode_check(&schema, e));
     // Decoding each event alone does not show that the domain accepts them in order: fold
     // every task too, on every core (no snapshots are kept), with a log line every few
     // seconds on a large store.
@@ -229,7 +334,7 @@ fn run_verify(dir: &Path) -> anyhow::Result<()> {
         }
     };
     let folded = Projection::new(store.clone(), 0).rebuild_all(every_core(), &progress);
-    println!("store {}", dir.display());
+    println!("store {at}");
     println!("  events  {}", report.events);
     println!("  streams {}", report.streams);
     println!(
@@ -256,7 +361,7 @@ fn run_verify(dir: &Path) -> anyhow::Result<()> {
     if let Err(e) = &folded {
         println!("FAULT a task graph does not rebuild: {e}");
     }
-    anyhow::bail!("{faults} fault(s) in {}", dir.display())
+    anyhow::bail!("{faults} fault(s) in {at}")
 }
 
 /// The task stream of `append-loop`, continued run after run: it grows past many multiples

@@ -47,7 +47,7 @@ fn text(b: &[u8]) -> String {
 /// `n` samples; frames repeat every 4 samples (blobs dedupe), positions differ per `seed`,
 /// and every third recording's quaternions are slightly off unit norm, as the authors' are.
 fn tiny(seed: usize, n: usize) -> Recording {
-    let scale = if seed % 3 == 0 { 1.004 } else { 1.0 };
+    let scale = if seed.is_multiple_of(3) { 1.004 } else { 1.0 };
     Recording {
         traj: (0..n)
             .map(|i| [seed as f64 * 1e-3, i as f64 * 1e-3, 0.25])

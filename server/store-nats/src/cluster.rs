@@ -95,17 +95,29 @@ impl LocalCluster {
         let _ = self.nodes[node].wait();
     }
 
+    /// The index of the node leading JetStream stream `stream` (nodes are `n0`, `n1`, …).
+    pub fn stream_leader(&self, stream: &str) -> Option<usize> {
+        on_own_runtime(async {
+            for url in &self.urls {
+                let Ok(client) = async_nats::connect(url.as_str()).await else {
+                    continue;
+                };
+                let js = async_nats::jetstream::new(client);
+                let Ok(info) = js.get_stream(stream).await.ok()?.get_info().await else {
+                    continue;
+                };
+                let leader = info.cluster.and_then(|c| c.leader)?;
+                return leader.trim_start_matches('n').parse().ok();
+            }
+            None
+        })
+        .flatten()
+    }
+
     fn wait_ready(&self, limit: Duration) -> Result<(), ClusterError> {
         let start = Instant::now();
-        let runtime = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .map_err(|source| ClusterError::Spawn {
-                binary: binary(),
-                source,
-            })?;
         for url in &self.urls {
-            while !runtime.block_on(jetstream_answers(url)) {
+            while !on_own_runtime(jetstream_answers(url)).unwrap_or(false) {
                 if start.elapsed() > limit {
                     return Err(ClusterError::NotReady(limit, self.dir.clone()));
                 }
@@ -123,6 +135,24 @@ impl Drop for LocalCluster {
             let _ = node.wait();
         }
     }
+}
+
+/// Runs `work` to completion on a runtime of its own, on a thread of its own: callable from
+/// a test's runtime too. `None` if no runtime could be made.
+fn on_own_runtime<T: Send>(work: impl std::future::Future<Output = T> + Send) -> Option<T> {
+    std::thread::scope(|scope| {
+        scope
+            .spawn(|| {
+                let runtime = tokio::runtime::Builder::new_current_thread()
+                    .enable_all()
+                    .build()
+                    .ok()?;
+                Some(runtime.block_on(work))
+            })
+            .join()
+            .ok()
+            .flatten()
+    })
 }
 
 /// Whether JetStream on `url` has a meta leader (account info succeeds).

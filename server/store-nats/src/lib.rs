@@ -36,8 +36,11 @@
 
 mod blobs;
 pub mod cluster;
+mod import;
+mod lease;
 mod publish;
 mod replica;
 mod store;
 
+pub use lease::{Lease, LEASE_TTL};
 pub use store::{NatsOptions, NatsStore};

@@ -66,7 +66,7 @@ pub(crate) async fn publish(
                 headers.insert(NATS_BATCH_COMMIT, "1");
             }
         }
-        let body = wire::encode_event(stream, event).into();
+        let body = wire::encode_event(stream, event, 0).into();
         if i < last {
             client
                 .publish_with_headers(subject.clone(), headers, body)
@@ -106,7 +106,7 @@ struct ApiError {
 }
 
 /// Reads JetStream's answer to an append's last message.
-fn answer(payload: &[u8]) -> Result<Published, StoreError> {
+pub(crate) fn answer(payload: &[u8]) -> Result<Published, StoreError> {
     let ack: Ack = serde_json::from_slice(payload).map_err(|e| {
         StoreError::Backend(format!(
             "JetStream answered an append with something that is not an ack ({e}): {}",

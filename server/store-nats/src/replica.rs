@@ -50,18 +50,25 @@ impl Replica {
         }
     }
 
-    /// Applies the message at JetStream `sequence`, stored at `stored_us`.
+    /// Applies the message at JetStream `sequence`, stored at `stored_us`. Its time is
+    /// the one it carries if copied from another log, else when JetStream stored it; raised to
+    /// the previous event's, so that time never decreases along the log.
     fn apply(&self, sequence: u64, body: &[u8], stored_us: i64) -> Result<(), StoreError> {
-        let (stream, event) = wire::decode_event(&format!("JetStream sequence {sequence}"), body)?;
+        let wire = wire::decode_event(&format!("JetStream sequence {sequence}"), body)?;
         let mut log = self.lock();
-        let version = log.stream_version(&stream).map_or(0, |v| v + 1);
-        let recorded_at_us = stored_us.max(log.last_recorded_at_us());
+        let version = log.stream_version(&wire.stream).map_or(0, |v| v + 1);
+        let time = if wire.recorded_at_us != 0 {
+            wire.recorded_at_us
+        } else {
+            stored_us
+        }
+        .max(log.last_recorded_at_us());
         log.push(RecordedEvent {
             position: sequence - 1,
-            stream,
+            stream: wire.stream,
             version,
-            recorded_at_us,
-            event,
+            recorded_at_us: time,
+            event: wire.event,
         })?;
         let head = log.len();
         drop(log);

@@ -42,6 +42,8 @@ pub struct NatsOptions {
     pub limits: Limits,
     /// How long a request to JetStream may take.
     pub request_timeout: Duration,
+    /// How long opening waits for a cluster that does not answer yet (electing leaders).
+    pub open_timeout: Duration,
 }
 
 impl NatsOptions {
@@ -53,6 +55,7 @@ impl NatsOptions {
             replicas: 3,
             limits: Limits::default(),
             request_timeout: Duration::from_secs(10),
+            open_timeout: Duration::from_secs(60),
         }
     }
 }
@@ -61,15 +64,15 @@ impl NatsOptions {
 /// do) while its own runtime talks to the cluster.
 pub struct NatsStore {
     runtime: Option<tokio::runtime::Runtime>,
-    shared: Arc<Shared>,
+    pub(crate) shared: Arc<Shared>,
 }
 
-struct Shared {
-    client: async_nats::Client,
-    stream: stream::Stream,
+pub(crate) struct Shared {
+    pub(crate) client: async_nats::Client,
+    pub(crate) stream: stream::Stream,
     objects: ObjectStore,
-    prefix: String,
-    replica: Arc<Replica>,
+    pub(crate) prefix: String,
+    pub(crate) replica: Arc<Replica>,
     limits: Limits,
 }
 
@@ -83,7 +86,14 @@ impl NatsStore {
             .enable_all()
             .build()
             .map_err(|e| backend("runtime", e))?;
-        let shared = runtime.block_on(connect(options))?;
+        // Not `block_on`: the caller may itself be on a runtime's thread.
+        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        runtime.spawn(async move {
+            let _ = tx.send(connect(options).await);
+        });
+        let shared = rx
+            .recv()
+            .map_err(|_| StoreError::Backend("the NATS store's runtime stopped".into()))??;
         runtime.spawn(replica::follow(
             shared.stream.clone(),
             shared.replica.clone(),
@@ -99,7 +109,7 @@ impl NatsStore {
 
     /// Runs `work` on the store's runtime and waits for it; callable from any thread,
     /// including a runtime's worker.
-    fn call<T: Send + 'static>(
+    pub(crate) fn call<T: Send + 'static>(
         &self,
         work: impl Future<Output = Result<T, StoreError>> + Send + 'static,
     ) -> Result<T, StoreError> {
@@ -137,20 +147,21 @@ async fn connect(options: NatsOptions) -> Result<Arc<Shared>, StoreError> {
     let limits = check_server(&client, options.limits)?;
     let js = jetstream::new(client.clone());
     let prefix = format!("ssw.{}", options.stream);
-    let stream = js
-        .get_or_create_stream(stream::Config {
-            name: options.stream.clone(),
-            subjects: vec![format!("{prefix}.ev.>")],
-            storage: stream::StorageType::File,
-            num_replicas: options.replicas,
-            allow_atomic_publish: true,
-            deny_delete: true,
-            deny_purge: true,
-            duplicate_window: Duration::from_secs(120),
-            ..stream::Config::default()
-        })
-        .await
-        .map_err(|e| backend(&format!("create stream {}", options.stream), e))?;
+    let config = stream::Config {
+        name: options.stream.clone(),
+        subjects: vec![format!("{prefix}.ev.>")],
+        storage: stream::StorageType::File,
+        num_replicas: options.replicas,
+        allow_atomic_publish: true,
+        deny_delete: true,
+        deny_purge: true,
+        duplicate_window: Duration::from_secs(120),
+        ..stream::Config::default()
+    };
+    let stream = while_electing(&options, "create stream", || {
+        js.get_or_create_stream(config.clone())
+    })
+    .await?;
     if !stream.cached_info().config.allow_atomic_publish {
         return Err(StoreError::Backend(format!(
             "JetStream stream {} does not allow atomic batches: an append of several events \
@@ -158,7 +169,10 @@ async fn connect(options: NatsOptions) -> Result<Arc<Shared>, StoreError> {
             options.stream
         )));
     }
-    let objects = object_store(&js, &options).await?;
+    let objects = while_electing(&options, "open the object store", || {
+        object_store(&js, &options)
+    })
+    .await?;
     Ok(Arc::new(Shared {
         client,
         stream,
@@ -167,6 +181,27 @@ async fn connect(options: NatsOptions) -> Result<Arc<Shared>, StoreError> {
         replica: Replica::new(),
         limits,
     }))
+}
+
+/// Retries `attempt` for up to [`NatsOptions::open_timeout`]: a cluster that lost a node
+/// answers nothing while it elects new leaders (seconds), and a server started then should
+/// wait for it rather than fail.
+async fn while_electing<T, E: std::fmt::Display, F: Future<Output = Result<T, E>>>(
+    options: &NatsOptions,
+    what: &str,
+    mut attempt: impl FnMut() -> F,
+) -> Result<T, StoreError> {
+    let start = tokio::time::Instant::now();
+    loop {
+        match attempt().await {
+            Ok(done) => return Ok(done),
+            Err(e) if start.elapsed() < options.open_timeout => {
+                tracing::warn!(error = %e, "JetStream did not answer ({what}); retrying");
+                tokio::time::sleep(Duration::from_millis(500)).await;
+            }
+            Err(e) => return Err(backend(&format!("{what} {}", options.stream), e)),
+        }
+    }
 }
 
 async fn object_store(
@@ -241,7 +276,7 @@ impl LogView for View<'_> {
 
 impl Shared {
     /// Waits until the replica holds every message the stream had when this was called.
-    async fn catch_up(&self) -> Result<(), StoreError> {
+    pub(crate) async fn catch_up(&self) -> Result<(), StoreError> {
         self.replica.check()?;
         let info = self
             .stream

@@ -9,26 +9,6 @@ use seeswitch_store::{EventStore, ExpectedVersion, NewEvent};
 use seeswitch_store_nats::cluster::LocalCluster;
 use seeswitch_store_nats::{NatsOptions, NatsStore};
 
-/// The node index of the stream's current leader (nodes are named `n0`, `n1`, …).
-fn leader(url: &str, stream: &str) -> usize {
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    rt.block_on(async {
-        let js = async_nats::jetstream::new(async_nats::connect(url).await.unwrap());
-        let info = js
-            .get_stream(stream)
-            .await
-            .unwrap()
-            .get_info()
-            .await
-            .unwrap();
-        let name = info.cluster.and_then(|c| c.leader).expect("a leader");
-        name.trim_start_matches('n').parse().unwrap()
-    })
-}
-
 /// Appends until it is acknowledged: a retry of an append whose ack was lost is the same
 /// append (the store's idempotent ids), so retrying cannot duplicate it.
 fn append_until_acknowledged(store: &NatsStore, stream: &str, events: Vec<NewEvent>) -> u64 {
@@ -59,7 +39,8 @@ fn acknowledged_appends_survive_killing_the_stream_leader() {
     let mut acked = Vec::new();
     for i in 0..120u32 {
         if i == 40 {
-            cluster.kill(leader(&cluster.urls[0], "FAULTS"));
+            let leader = cluster.stream_leader("FAULTS").expect("a leader");
+            cluster.kill(leader);
         }
         let events: Vec<NewEvent> = (0..1 + i % 3)
             .map(|k| ev(&format!("f{i}-{k}"), &i.to_le_bytes()))

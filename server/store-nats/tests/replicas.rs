@@ -130,3 +130,24 @@ fn writers_on_two_servers_interleave_whole_appends_and_both_replicas_agree() {
     check_log_invariants(&*a);
     check_log_invariants(&*b);
 }
+
+#[test]
+fn one_server_at_a_time_holds_the_log_and_a_lease_given_up_is_free_at_once() {
+    let (a, b, _cleanup) = two_servers();
+    let held = a.take_lease("server-a", Duration::ZERO).unwrap();
+    let refused = b
+        .take_lease("server-b", Duration::from_millis(600))
+        .err()
+        .expect("the log is held");
+    assert!(refused.to_string().contains("server-a"), "{refused}");
+    assert!(!*held.lost().borrow());
+    drop(held);
+    let start = Instant::now();
+    let taken = loop {
+        match b.take_lease("server-b", Duration::ZERO) {
+            Ok(lease) => break lease,
+            Err(e) => assert!(start.elapsed() < Duration::from_secs(3), "{e}"),
+        }
+    };
+    assert!(!*taken.lost().borrow());
+}

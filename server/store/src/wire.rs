@@ -1,7 +1,8 @@
 //! An event as a distributed log carries it: the stream and the [`NewEvent`], without the
-//! position, version and time, which the log assigns by its order (a backend's replica
-//! derives them as it reads). The body is the `StoredEvent` envelope the sled store keeps,
-//! with those three fields unset.
+//! position and version, which the log assigns by its order (a backend's replica derives
+//! them as it reads), and without a time unless the event is copied from another log (a
+//! migration), when it carries the time that log recorded. The body is the `StoredEvent`
+//! envelope the sled store keeps, with those fields unset (0).
 //!
 //! Architecture Invariant: decoding never trusts the bytes: another writer of the same log
 //! may be a different build, or not ours. Bad bytes are `Corrupt`, never a panic.
@@ -12,8 +13,9 @@ use seeswitch_proto::v1::StoredEvent;
 
 use super::{NewEvent, StoreError};
 
-/// The message body for `event` of `stream`.
-pub fn encode_event(stream: &str, event: &NewEvent) -> Vec<u8> {
+/// The message body for `event` of `stream`; `recorded_at_us` is 0 but for an event copied
+/// from another log.
+pub fn encode_event(stream: &str, event: &NewEvent, recorded_at_us: i64) -> Vec<u8> {
     StoredEvent {
         position: 0,
         stream: stream.to_string(),
@@ -21,7 +23,7 @@ pub fn encode_event(stream: &str, event: &NewEvent) -> Vec<u8> {
         id: event.id.clone(),
         event_type: event.event_type.clone(),
         schema_version: event.schema_version,
-        recorded_at_us: 0,
+        recorded_at_us,
         actor: event.actor.clone(),
         correlation_id: event.correlation_id.clone(),
         payload: event.payload.clone(),
@@ -30,8 +32,19 @@ pub fn encode_event(stream: &str, event: &NewEvent) -> Vec<u8> {
     .encode_to_vec()
 }
 
-/// The stream and event a message body carries; `location` names the message in errors.
-pub fn decode_event(location: &str, bytes: &[u8]) -> Result<(String, NewEvent), StoreError> {
+/// What a message body carries.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct WireEvent {
+    /// The task stream.
+    pub stream: String,
+    /// The event.
+    pub event: NewEvent,
+    /// The time another log recorded it (a copied event), else 0.
+    pub recorded_at_us: i64,
+}
+
+/// The event a message body carries; `location` names the message in errors.
+pub fn decode_event(location: &str, bytes: &[u8]) -> Result<WireEvent, StoreError> {
     let corrupt = |reason: String| StoreError::Corrupt {
         location: location.to_string(),
         reason,
@@ -53,7 +66,11 @@ pub fn decode_event(location: &str, bytes: &[u8]) -> Result<(String, NewEvent), 
         payload: stored.payload,
         blob_refs,
     };
-    Ok((stored.stream, event))
+    Ok(WireEvent {
+        stream: stored.stream,
+        event,
+        recorded_at_us: stored.recorded_at_us,
+    })
 }
 
 #[cfg(test)]
@@ -71,10 +88,14 @@ mod tests {
             payload: vec![1, 2, 3],
             blob_refs: vec![Digest::of(b"frame")],
         };
-        let bytes = encode_event("task-1", &event);
+        let bytes = encode_event("task-1", &event, 17);
         assert_eq!(
             decode_event("m", &bytes).unwrap(),
-            ("task-1".to_string(), event)
+            WireEvent {
+                stream: "task-1".to_string(),
+                event,
+                recorded_at_us: 17
+            }
         );
         assert!(matches!(
             decode_event("m", &[0xff, 0xff]),

@@ -50,6 +50,7 @@ impl Drop for Cleanup {
                     let js = async_nats::jetstream::new(client);
                     let _ = js.delete_stream(&stream).await;
                     let _ = js.delete_object_store(format!("{stream}_blobs")).await;
+                    let _ = js.delete_key_value(format!("{stream}_lease")).await;
                 }
             });
         })

@@ -1,0 +1,119 @@
+//! Copying a log recorded elsewhere (a sled store, a backup) into an empty JetStream log,
+//! exactly: every position, version, id and time, and every blob.
+
+use std::collections::{HashMap, HashSet};
+
+use async_nats::header::{HeaderMap, NATS_EXPECTED_LAST_SEQUENCE, NATS_MESSAGE_ID};
+use seeswitch_digest::Digest;
+use seeswitch_store::{wire, BlobStore, EventStore, RecordedEvent, StoreError};
+
+use crate::publish::{self, backend, Published};
+use crate::NatsStore;
+
+impl NatsStore {
+    /// Fills this log, which must hold no events, with `blobs` and then `events` exactly as
+    /// they were recorded, checked as the sled store's `restore_log` checks them: gap-free
+    /// from position 0, contiguous per stream, never earlier in time, referencing only blobs
+    /// present. Each event is published at its position (`Nats-Expected-Last-Sequence`), so a
+    /// writer appending meanwhile stops the copy instead of shifting it. `progress(events)`
+    /// is called every 1 000 events. Returns the number of events.
+    pub fn import_log(
+        &self,
+        blobs: impl IntoIterator<Item = Result<Vec<u8>, StoreError>>,
+        events: impl IntoIterator<Item = Result<RecordedEvent, StoreError>>,
+        progress: &mut dyn FnMut(u64),
+    ) -> Result<u64, StoreError> {
+        let shared = self.shared.clone();
+        self.call(async move { shared.catch_up().await })?;
+        if self.head() != 0 {
+            return Err(StoreError::Invalid(format!(
+                "the JetStream log already holds {} events: copy into a new stream (--nats-stream)",
+                self.head()
+            )));
+        }
+        let mut stored = HashSet::new();
+        for bytes in blobs {
+            stored.insert(self.put_blob(&bytes?)?);
+        }
+        let mut order = Order::default();
+        for event in events {
+            let event = event?;
+            order.check(&event, |d| Ok(stored.contains(d) || self.has_blob(d)?))?;
+            let shared = self.shared.clone();
+            self.call(async move { shared.publish_at(event).await })?;
+            if order.next % 1000 == 0 {
+                progress(order.next);
+            }
+        }
+        let shared = self.shared.clone();
+        let count = order.next;
+        self.call(async move { shared.replica.wait_for(count).await })?;
+        progress(count);
+        Ok(count)
+    }
+}
+
+/// What the next copied event must be.
+#[derive(Default)]
+struct Order {
+    next: u64,
+    versions: HashMap<String, u64>,
+    last_us: i64,
+}
+
+impl Order {
+    fn check(
+        &mut self,
+        e: &RecordedEvent,
+        has_blob: impl Fn(&Digest) -> Result<bool, StoreError>,
+    ) -> Result<(), StoreError> {
+        let bad =
+            |why: String| StoreError::Invalid(format!("event at position {}: {why}", e.position));
+        let version = self.versions.get(&e.stream).copied().unwrap_or(0);
+        if e.position != self.next {
+            return Err(bad(format!("expected position {}", self.next)));
+        }
+        if e.version != version {
+            return Err(bad(format!("expected version {version} of '{}'", e.stream)));
+        }
+        if e.recorded_at_us < self.last_us {
+            return Err(bad("recorded before the event ahead of it".into()));
+        }
+        for d in &e.event.blob_refs {
+            if !has_blob(d)? {
+                return Err(bad(format!("references blob {d}, which is missing")));
+            }
+        }
+        self.next += 1;
+        self.last_us = e.recorded_at_us;
+        self.versions.insert(e.stream.clone(), version + 1);
+        Ok(())
+    }
+}
+
+impl crate::store::Shared {
+    /// Publishes `event` as JetStream sequence `position + 1`, with its time.
+    async fn publish_at(&self, event: RecordedEvent) -> Result<(), StoreError> {
+        let mut headers = HeaderMap::new();
+        headers.insert(
+            NATS_MESSAGE_ID,
+            blake3::hash(event.event.id.as_bytes()).to_hex().as_str(),
+        );
+        headers.insert(NATS_EXPECTED_LAST_SEQUENCE, event.position.to_string());
+        let body = wire::encode_event(&event.stream, &event.event, event.recorded_at_us);
+        let subject = publish::subject(&self.prefix, &event.stream);
+        let reply = self
+            .client
+            .request_with_headers(subject, headers, body.into())
+            .await
+            .map_err(|e| backend("publish", e))?;
+        match publish::answer(&reply.payload)? {
+            Published::Stored { last_sequence } if last_sequence == event.position + 1 => Ok(()),
+            other => Err(StoreError::Invalid(format!(
+                "event at position {} could not be copied to its place ({other:?}): another \
+                 writer is appending to this JetStream log; stop it and copy into a new stream",
+                event.position
+            ))),
+        }
+    }
+}
