@@ -24,6 +24,7 @@ pub const TARGETS: &[(&str, Entry)] = &[
     ("request", request),
     ("bag_message", bag_message),
     ("client_certificate", client_certificate),
+    ("wire_event", wire_event),
 ];
 
 /// Decodes `bytes` as `T` the way every service does (`seeswitch_proto::codec`): it may
@@ -134,6 +135,18 @@ pub fn stored_event(bytes: &[u8]) {
     let version = u32::from(*version % 4);
     if crate::principals::decode_stored(&schema, event_type, version, payload).is_err() {
         let _ = crate::codec::decode_stored(&schema, event_type, version, payload);
+    }
+}
+
+/// A message body of the JetStream log, as a replica decodes what another server (or
+/// anything with write access to the stream) published.
+pub fn wire_event(bytes: &[u8]) {
+    if let Ok(wire) = seeswitch_store::wire::decode_event("fuzz", bytes) {
+        let again =
+            seeswitch_store::wire::encode_event(&wire.stream, &wire.event, wire.recorded_at_us);
+        let back =
+            seeswitch_store::wire::decode_event("fuzz", &again).expect("what was encoded decodes");
+        assert_eq!(back, wire);
     }
 }
 
@@ -367,6 +380,19 @@ mod tests {
                 let key = rcgen::KeyPair::generate().unwrap();
                 p.self_signed(&key).unwrap().der().to_vec()
             }),
+            // `wire_event`: an event with a blob reference, as the JetStream store publishes it.
+            ("wire_event", {
+                let event = seeswitch_store::NewEvent {
+                    id: "e1".into(),
+                    event_type: "DemonstrationRecorded".into(),
+                    schema_version: 2,
+                    actor: "teacher:alice".into(),
+                    correlation_id: "c1".into(),
+                    payload: vec![8, 1],
+                    blob_refs: vec![seeswitch_digest::Digest::of(b"frame")],
+                };
+                seeswitch_store::wire::encode_event("task-1", &event, 0)
+            }),
         ]
     }
 
@@ -392,6 +418,9 @@ mod tests {
                     .into_iter()
                     .all(|input| seeswitch_switcher::embed::preprocess(&bytes, input).is_ok())),
                 "trajectory" => assert!(crate::codec::decode_trajectory(&bytes).is_ok()),
+                "wire_event" => {
+                    assert!(seeswitch_store::wire::decode_event("seed", &bytes).is_ok())
+                }
                 "client_certificate" => assert_eq!(
                     crate::principals::certificate_principal(&bytes).unwrap(),
                     Some("teacher:alice".into())

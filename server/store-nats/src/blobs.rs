@@ -1,55 +1,155 @@
-//! Blobs as objects of a JetStream object store, named by their digest.
+//! Blobs in a JetStream stream of their own (`<STREAM>_BLOBS`), named by digest: a blob that
+//! fits one message is the message `<prefix>.blob.<hex>`; a larger one is chunks
+//! `<prefix>.blob.<hex>.<i>` followed by that head message, empty, whose header says how many
+//! chunks there are. The head is published only after every chunk is acknowledged, so a head
+//! that is there means the whole blob is. Every read goes to the stream's leader (not a
+//! direct get from a replica that may lag), so a blob acknowledged anywhere is found.
+//!
+//! Chosen over the JetStream object store, which creates a consumer for every get: 12 MiB/s
+//! of 64 KiB blobs here, where one request per chunk gives what `bench store` shows.
 
-use async_nats::jetstream::object_store::{GetErrorKind, InfoErrorKind, ObjectStore};
+use async_nats::header::HeaderMap;
+use async_nats::jetstream::stream::{LastRawMessageErrorKind, Stream};
+use async_nats::jetstream::{self, stream};
 use seeswitch_digest::Digest;
 use seeswitch_store::StoreError;
-use tokio::io::AsyncReadExt;
 
-use crate::publish::backend;
+use crate::publish::{backend, Published};
 
-/// Whether `digest` is stored (an object deleted by hand is not).
-pub(crate) async fn has(objects: &ObjectStore, digest: &Digest) -> Result<bool, StoreError> {
-    match objects.info(digest.to_string()).await {
-        Ok(info) => Ok(!info.deleted),
-        Err(e) if e.kind() == InfoErrorKind::NotFound => Ok(false),
-        Err(e) => Err(backend("object info", e)),
-    }
+/// The header of a head message: the number of chunks (absent: the head is the blob).
+const CHUNKS: &str = "Ssw-Chunks";
+
+/// Where the blobs are and how big a message may be.
+pub(crate) struct Blobs {
+    stream: Stream,
+    client: async_nats::Client,
+    prefix: String,
+    chunk_bytes: usize,
 }
 
-/// Stores `bytes` under `digest` unless they are there already.
-pub(crate) async fn put(
-    objects: &ObjectStore,
-    digest: &Digest,
-    bytes: &[u8],
-) -> Result<(), StoreError> {
-    if has(objects, digest).await? {
-        return Ok(());
+impl Blobs {
+    /// The blob stream of log `name` (created if missing), in messages of at most
+    /// `chunk_bytes`.
+    pub(crate) async fn open(
+        js: &jetstream::Context,
+        client: async_nats::Client,
+        name: &str,
+        replicas: usize,
+        chunk_bytes: usize,
+    ) -> Result<Self, async_nats::Error> {
+        let prefix = format!("ssw.{name}.blob");
+        let stream = js
+            .get_or_create_stream(stream::Config {
+                name: format!("{name}_BLOBS"),
+                subjects: vec![format!("{prefix}.>")],
+                storage: stream::StorageType::File,
+                num_replicas: replicas,
+                // A second put of a digest (two servers racing) replaces the first, not adds.
+                max_messages_per_subject: 1,
+                deny_delete: true,
+                deny_purge: true,
+                ..stream::Config::default()
+            })
+            .await?;
+        Ok(Blobs {
+            stream,
+            client,
+            prefix,
+            chunk_bytes,
+        })
     }
-    let mut reader = bytes;
-    objects
-        .put(digest.to_string().as_str(), &mut reader)
-        .await
-        .map_err(|e| backend("object put", e))?;
-    Ok(())
-}
 
-/// The bytes stored under `digest`, unchecked (the caller checks them against it).
-pub(crate) async fn get(
-    objects: &ObjectStore,
-    digest: &Digest,
-) -> Result<Option<Vec<u8>>, StoreError> {
-    let mut object = match objects.get(digest.to_string()).await {
-        Ok(object) => object,
-        Err(e) if e.kind() == GetErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(backend("object get", e)),
-    };
-    if object.info().deleted {
-        return Ok(None);
+    fn head(&self, digest: &Digest) -> String {
+        format!("{}.{}", self.prefix, digest.to_hex())
     }
-    let mut bytes = Vec::with_capacity(object.info().size);
-    object
-        .read_to_end(&mut bytes)
-        .await
-        .map_err(|e| backend("object read", e))?;
-    Ok(Some(bytes))
+
+    /// The head message of `digest`, if stored.
+    async fn head_message(
+        &self,
+        digest: &Digest,
+    ) -> Result<Option<jetstream::message::StreamMessage>, StoreError> {
+        self.last(&self.head(digest)).await
+    }
+
+    async fn last(
+        &self,
+        subject: &str,
+    ) -> Result<Option<jetstream::message::StreamMessage>, StoreError> {
+        match self.stream.get_last_raw_message_by_subject(subject).await {
+            Ok(message) => Ok(Some(message)),
+            Err(e) if e.kind() == LastRawMessageErrorKind::NoMessageFound => Ok(None),
+            Err(e) => Err(backend("blob read", e)),
+        }
+    }
+
+    /// Whether `digest` is stored.
+    pub(crate) async fn has(&self, digest: &Digest) -> Result<bool, StoreError> {
+        Ok(self.head_message(digest).await?.is_some())
+    }
+
+    /// Stores `bytes` under `digest` unless they are there already.
+    pub(crate) async fn put(&self, digest: &Digest, bytes: &[u8]) -> Result<(), StoreError> {
+        if self.has(digest).await? {
+            return Ok(());
+        }
+        let head = self.head(digest);
+        if bytes.len() <= self.chunk_bytes {
+            return self.publish(head, HeaderMap::new(), bytes).await;
+        }
+        let chunks = bytes.chunks(self.chunk_bytes);
+        let count = chunks.len();
+        for (i, chunk) in chunks.enumerate() {
+            self.publish(format!("{head}.{i}"), HeaderMap::new(), chunk)
+                .await?;
+        }
+        let mut headers = HeaderMap::new();
+        headers.insert(CHUNKS, count.to_string());
+        self.publish(head, headers, &[]).await
+    }
+
+    async fn publish(
+        &self,
+        subject: String,
+        headers: HeaderMap,
+        bytes: &[u8],
+    ) -> Result<(), StoreError> {
+        let reply = self
+            .client
+            .request_with_headers(subject, headers, bytes.to_vec().into())
+            .await
+            .map_err(|e| backend("blob put", e))?;
+        match crate::publish::answer(&reply.payload)? {
+            Published::Stored { .. } | Published::Duplicate => Ok(()),
+            Published::Stale => Err(StoreError::Backend(
+                "JetStream refused a blob with a sequence condition it does not carry".into(),
+            )),
+        }
+    }
+
+    /// The bytes stored under `digest`, unchecked (the caller checks them against it).
+    pub(crate) async fn get(&self, digest: &Digest) -> Result<Option<Vec<u8>>, StoreError> {
+        let Some(head) = self.head_message(digest).await? else {
+            return Ok(None);
+        };
+        let Some(count) = head.headers.get(CHUNKS) else {
+            return Ok(Some(head.payload.to_vec()));
+        };
+        let corrupt = |reason: String| StoreError::Corrupt {
+            location: format!("blob {digest}"),
+            reason,
+        };
+        let count: usize = count
+            .as_str()
+            .parse()
+            .map_err(|_| corrupt(format!("chunk count {:?} is not a number", count.as_str())))?;
+        let mut bytes = Vec::with_capacity(count.saturating_mul(self.chunk_bytes).min(1 << 30));
+        for i in 0..count {
+            let chunk = self
+                .last(&format!("{}.{i}", self.head(digest)))
+                .await?
+                .ok_or_else(|| corrupt(format!("chunk {i} of {count} is missing")))?;
+            bytes.extend_from_slice(&chunk.payload);
+        }
+        Ok(Some(bytes))
+    }
 }

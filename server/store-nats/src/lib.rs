@@ -25,8 +25,9 @@
 //!   age. Two retries racing each other on different servers are caught by the
 //!   compare-and-append when they go to the same stream, and by JetStream's duplicate window
 //!   (`Nats-Msg-Id`, a digest of the event id) when one goes elsewhere.
-//! - **Blobs** are objects of a JetStream object store (`<stream>_blobs`, same replicas),
-//!   named by their digest; a put of a stored digest writes nothing.
+//! - **Blobs** are messages of a stream of their own (`<stream>_BLOBS`, same replicas) named
+//!   by digest, in chunks when larger than a message (`blobs.rs`); a put of a stored digest
+//!   writes nothing.
 //! - **The replica** (`replica.rs`) follows the stream with an ordered consumer from sequence
 //!   1 and serves every read; `head()` is what it has applied. An append returns once the
 //!   replica has applied it, so a writer reads its own writes.

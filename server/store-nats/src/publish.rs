@@ -38,13 +38,22 @@ pub(crate) fn subject(prefix: &str, stream: &str) -> String {
     s
 }
 
-/// Publishes `events` of `stream` on `subject`, expecting the subject's last message to be
-/// JetStream sequence `expect` (0: none).
+/// The message bodies of an append of `events` to `stream` at `now_us` (the appending
+/// server's clock; every replica raises it to the previous event's time).
+pub(crate) fn bodies(stream: &str, events: &[NewEvent], now_us: i64) -> Vec<bytes::Bytes> {
+    events
+        .iter()
+        .map(|e| wire::encode_event(stream, e, now_us).into())
+        .collect()
+}
+
+/// Publishes `events` (encoded as `bodies`) on `subject`, expecting the subject's last
+/// message to be JetStream sequence `expect` (0: none).
 pub(crate) async fn publish(
     client: &async_nats::Client,
     subject: String,
-    stream: &str,
     events: &[NewEvent],
+    bodies: &[bytes::Bytes],
     expect: u64,
 ) -> Result<Published, StoreError> {
     let batch = (events.len() > 1).then(batch_id);
@@ -66,7 +75,7 @@ pub(crate) async fn publish(
                 headers.insert(NATS_BATCH_COMMIT, "1");
             }
         }
-        let body = wire::encode_event(stream, event, 0).into();
+        let body = bodies[i].clone();
         if i < last {
             client
                 .publish_with_headers(subject.clone(), headers, body)

@@ -15,7 +15,14 @@ pub(crate) struct Replica {
     /// How many events are applied; closed (with `failed` set) if following stopped.
     head: watch::Sender<u64>,
     failed: Mutex<Option<String>>,
+    /// The latest moment the replica is known to hold every message acknowledged before it.
+    fresh: Mutex<Option<tokio::time::Instant>>,
 }
+
+/// How long the replica counts as current after it was last known to be: well inside
+/// JetStream's duplicate window (2 min), so an id acknowledged elsewhere and not yet here
+/// is still caught there.
+const FRESH_FOR: std::time::Duration = std::time::Duration::from_secs(10);
 
 impl Replica {
     pub(crate) fn new() -> Arc<Self> {
@@ -23,6 +30,7 @@ impl Replica {
             log: Mutex::default(),
             head: watch::channel(0).0,
             failed: Mutex::default(),
+            fresh: Mutex::default(),
         })
     }
 
@@ -40,6 +48,24 @@ impl Replica {
         self.head.subscribe()
     }
 
+    /// The replica holds every message acknowledged before `moment` (it applied the stream's
+    /// last sequence as read at `moment`, or a message this server sent then).
+    pub(crate) fn fresh_as_of(&self, moment: tokio::time::Instant) {
+        let mut fresh = self.fresh.lock().unwrap_or_else(|p| p.into_inner());
+        *fresh = Some(fresh.map_or(moment, |f| f.max(moment)));
+    }
+
+    /// Whether the replica was current within [`FRESH_FOR`]: an append may be planned on
+    /// it without asking the stream for its last sequence first. What it may lack was
+    /// acknowledged less than `FRESH_FOR` ago: a concurrent append to the same task stream
+    /// fails the compare-and-append, and a retried id is in the duplicate window.
+    pub(crate) fn is_fresh(&self) -> bool {
+        self.fresh
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .is_some_and(|f| f.elapsed() < FRESH_FOR)
+    }
+
     /// Why the replica stopped following the log, if it did: then the store is unusable.
     pub(crate) fn check(&self) -> Result<(), StoreError> {
         match &*self.failed.lock().unwrap_or_else(|p| p.into_inner()) {
@@ -50,12 +76,53 @@ impl Replica {
         }
     }
 
-    /// Applies the message at JetStream `sequence`, stored at `stored_us`. Its time is
-    /// the one it carries if copied from another log, else when JetStream stored it; raised to
-    /// the previous event's, so that time never decreases along the log.
+    /// Applies the message at JetStream `sequence` as the consumer delivers it, unless this
+    /// server applied it already from its own append's ack.
     fn apply(&self, sequence: u64, body: &[u8], stored_us: i64) -> Result<(), StoreError> {
-        let wire = wire::decode_event(&format!("JetStream sequence {sequence}"), body)?;
         let mut log = self.lock();
+        if sequence <= log.len() {
+            return Ok(());
+        }
+        Self::push(&mut log, sequence, body, stored_us)?;
+        let head = log.len();
+        drop(log);
+        self.head.send_replace(head);
+        Ok(())
+    }
+
+    /// Applies this server's own append, JetStream sequences `first..` with `bodies`, as soon
+    /// as JetStream acknowledged it — when the replica holds every message before it (else
+    /// the consumer brings them all in order). Saves waiting for the consumer to deliver what
+    /// this server just wrote.
+    pub(crate) fn apply_acknowledged(
+        &self,
+        first: u64,
+        bodies: &[bytes::Bytes],
+    ) -> Result<(), StoreError> {
+        let mut log = self.lock();
+        if log.len() + 1 != first {
+            return Ok(());
+        }
+        for (i, body) in bodies.iter().enumerate() {
+            Self::push(&mut log, first + i as u64, body, 0)?;
+        }
+        let head = log.len();
+        drop(log);
+        self.head.send_replace(head);
+        Ok(())
+    }
+
+    /// Decodes and pushes the message at `sequence`. Its time is the one it carries (the
+    /// appending server's clock, or the original time of a copied event), else `stored_us`
+    /// (when JetStream stored it); raised to the previous event's, so that time never
+    /// decreases along the log.
+    fn push(
+        log: &mut MemoryLog,
+        sequence: u64,
+        body: &[u8],
+        stored_us: i64,
+    ) -> Result<(), StoreError> {
+        let wire = wire::decode_event(&format!("JetStream sequence {sequence}"), body)?;
         let version = log.stream_version(&wire.stream).map_or(0, |v| v + 1);
         let time = if wire.recorded_at_us != 0 {
             wire.recorded_at_us
@@ -69,11 +136,7 @@ impl Replica {
             version,
             recorded_at_us: time,
             event: wire.event,
-        })?;
-        let head = log.len();
-        drop(log);
-        self.head.send_replace(head);
-        Ok(())
+        })
     }
 
     fn fail(&self, why: String) {

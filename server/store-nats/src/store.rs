@@ -6,7 +6,7 @@ use std::future::Future;
 use std::sync::Arc;
 use std::time::Duration;
 
-use async_nats::jetstream::{self, object_store::ObjectStore, stream};
+use async_nats::jetstream::{self, stream};
 use seeswitch_digest::Digest;
 use seeswitch_store::append::{self, LogView, Plan};
 use seeswitch_store::{
@@ -15,7 +15,7 @@ use seeswitch_store::{
 };
 use tokio::sync::watch;
 
-use crate::blobs;
+use crate::blobs::Blobs;
 use crate::publish::{self, backend, Published};
 use crate::replica::{self, Replica};
 
@@ -70,7 +70,7 @@ pub struct NatsStore {
 pub(crate) struct Shared {
     pub(crate) client: async_nats::Client,
     pub(crate) stream: stream::Stream,
-    objects: ObjectStore,
+    blobs: Blobs,
     pub(crate) prefix: String,
     pub(crate) replica: Arc<Replica>,
     limits: Limits,
@@ -169,14 +169,25 @@ async fn connect(options: NatsOptions) -> Result<Arc<Shared>, StoreError> {
             options.stream
         )));
     }
-    let objects = while_electing(&options, "open the object store", || {
-        object_store(&js, &options)
+    let chunk_bytes = client
+        .server_info()
+        .max_payload
+        .saturating_sub(MESSAGE_OVERHEAD)
+        .clamp(64 << 10, 4 << 20);
+    let blobs = while_electing(&options, "open the blob stream", || {
+        Blobs::open(
+            &js,
+            client.clone(),
+            &options.stream,
+            options.replicas,
+            chunk_bytes,
+        )
     })
     .await?;
     Ok(Arc::new(Shared {
         client,
         stream,
-        objects,
+        blobs,
         prefix,
         replica: Replica::new(),
         limits,
@@ -204,24 +215,6 @@ async fn while_electing<T, E: std::fmt::Display, F: Future<Output = Result<T, E>
     }
 }
 
-async fn object_store(
-    js: &jetstream::Context,
-    options: &NatsOptions,
-) -> Result<ObjectStore, StoreError> {
-    let bucket = format!("{}_blobs", options.stream);
-    if let Ok(objects) = js.get_object_store(&bucket).await {
-        return Ok(objects);
-    }
-    js.create_object_store(jetstream::object_store::Config {
-        bucket: bucket.clone(),
-        storage: stream::StorageType::File,
-        num_replicas: options.replicas,
-        ..Default::default()
-    })
-    .await
-    .map_err(|e| backend(&format!("create object store {bucket}"), e))
-}
-
 /// Refuses a server too old for atomic batches, and narrows `limits` to what the server
 /// carries: a payload must fit its `max_payload`, an append one batch.
 fn check_server(client: &async_nats::Client, limits: Limits) -> Result<Limits, StoreError> {
@@ -245,6 +238,14 @@ fn check_server(client: &async_nats::Client, limits: Limits) -> Result<Limits, S
         max_events_per_append: limits.max_events_per_append.min(MAX_BATCH),
         ..limits
     })
+}
+
+/// Why [`Shared::plan`] says not to publish.
+enum Planned {
+    /// The ids are in the log as this append: its result.
+    Already(AppendResult),
+    /// The rules refuse it (against the replica: confirmed after catching up).
+    Refused(StoreError),
 }
 
 /// The append rules' view: the replica, and which of the append's blobs are stored.
@@ -278,12 +279,15 @@ impl Shared {
     /// Waits until the replica holds every message the stream had when this was called.
     pub(crate) async fn catch_up(&self) -> Result<(), StoreError> {
         self.replica.check()?;
+        let asked = tokio::time::Instant::now();
         let info = self
             .stream
             .get_info()
             .await
             .map_err(|e| backend("stream info", e))?;
-        self.replica.wait_for(info.state.last_sequence).await
+        self.replica.wait_for(info.state.last_sequence).await?;
+        self.replica.fresh_as_of(asked);
+        Ok(())
     }
 
     async fn append(
@@ -295,39 +299,43 @@ impl Shared {
         append::check_append(&self.limits, &stream, &events)?;
         let mut stored = HashSet::new();
         for digest in events.iter().flat_map(|e| &e.blob_refs) {
-            if !stored.contains(digest) && blobs::has(&self.objects, digest).await? {
+            if !stored.contains(digest) && self.blobs.has(digest).await? {
                 stored.insert(*digest);
             }
         }
         let subject = publish::subject(&self.prefix, &stream);
-        for attempt in 0..MAX_ATTEMPTS {
+        // Planned against the replica as it is when it is fresh (see `Replica::is_fresh`);
+        // an answer other than "write" is confirmed against the log before it is given.
+        let mut caught_up = false;
+        if !self.replica.is_fresh() {
             self.catch_up().await?;
-            let expect = {
-                let log = self.replica.lock();
-                let view = View {
-                    log: &log,
-                    blobs: &stored,
-                };
-                let next = log.len();
-                match append::plan(
-                    &view,
-                    &self.limits,
-                    &stream,
-                    expected,
-                    events.clone(),
-                    next,
-                    0,
-                )? {
-                    Plan::AlreadyAppended(result) => return Ok(result),
-                    Plan::Write(..) => log.last_position(&stream).map_or(0, |p| p + 1),
+            caught_up = true;
+        }
+        for attempt in 0..MAX_ATTEMPTS {
+            let expect = match self.plan(&stream, expected, &events, &stored) {
+                Ok(expect) => expect,
+                Err(Planned::Already(result)) => return Ok(result),
+                Err(Planned::Refused(_)) if !caught_up => {
+                    self.catch_up().await?;
+                    caught_up = true;
+                    continue;
                 }
+                Err(Planned::Refused(e)) => return Err(e),
             };
-            match publish::publish(&self.client, subject.clone(), &stream, &events, expect).await? {
+            let sent = tokio::time::Instant::now();
+            let now_us = append::stamp(0);
+            let bodies = publish::bodies(&stream, &events, now_us);
+            match publish::publish(&self.client, subject.clone(), &events, &bodies, expect).await? {
                 Published::Stored { last_sequence } => {
+                    let first = last_sequence + 1 - events.len() as u64;
+                    self.replica.apply_acknowledged(first, &bodies)?;
                     self.replica.wait_for(last_sequence).await?;
+                    self.replica.fresh_as_of(sent);
                     return self.result_of(&events, last_sequence);
                 }
                 Published::Stale | Published::Duplicate => {
+                    self.catch_up().await?;
+                    caught_up = true;
                     if attempt > 2 {
                         let jitter = rand::random::<u64>() % (1 + u64::from(attempt.min(20)));
                         tokio::time::sleep(Duration::from_millis(jitter)).await;
@@ -339,6 +347,36 @@ impl Shared {
             "stream '{stream}' changed under {MAX_ATTEMPTS} attempts in a row to append to it: \
              too many writers on one stream; retry"
         )))
+    }
+
+    /// Plans an append against the replica: the JetStream sequence its subject's last message
+    /// must have, or why not to publish.
+    fn plan(
+        &self,
+        stream: &str,
+        expected: ExpectedVersion,
+        events: &[NewEvent],
+        stored: &HashSet<Digest>,
+    ) -> Result<u64, Planned> {
+        let log = self.replica.lock();
+        let view = View {
+            log: &log,
+            blobs: stored,
+        };
+        let next = log.len();
+        match append::plan(
+            &view,
+            &self.limits,
+            stream,
+            expected,
+            events.to_vec(),
+            next,
+            0,
+        ) {
+            Ok(Plan::AlreadyAppended(result)) => Err(Planned::Already(result)),
+            Ok(Plan::Write(..)) => Ok(log.last_position(stream).map_or(0, |p| p + 1)),
+            Err(e) => Err(Planned::Refused(e)),
+        }
     }
 
     /// What an append whose last message is at `last_sequence` returns, from the replica.
@@ -428,14 +466,14 @@ impl BlobStore for NatsStore {
         let digest = Digest::of(bytes);
         let shared = self.shared.clone();
         let bytes = bytes.to_vec();
-        self.call(async move { blobs::put(&shared.objects, &digest, &bytes).await })?;
+        self.call(async move { shared.blobs.put(&digest, &bytes).await })?;
         Ok(digest)
     }
 
     fn get_blob(&self, digest: &Digest) -> Result<Option<Vec<u8>>, StoreError> {
         let shared = self.shared.clone();
         let digest = *digest;
-        let bytes = self.call(async move { blobs::get(&shared.objects, &digest).await })?;
+        let bytes = self.call(async move { shared.blobs.get(&digest).await })?;
         bytes
             .map(|b| seeswitch_store::check_blob(&digest, b))
             .transpose()
@@ -444,6 +482,6 @@ impl BlobStore for NatsStore {
     fn has_blob(&self, digest: &Digest) -> Result<bool, StoreError> {
         let shared = self.shared.clone();
         let digest = *digest;
-        self.call(async move { blobs::has(&shared.objects, &digest).await })
+        self.call(async move { shared.blobs.has(&digest).await })
     }
 }

@@ -151,3 +151,25 @@ fn one_server_at_a_time_holds_the_log_and_a_lease_given_up_is_free_at_once() {
     };
     assert!(!*taken.lost().borrow());
 }
+
+#[test]
+fn a_blob_larger_than_a_message_is_stored_in_chunks_and_read_whole_through_another_server() {
+    use seeswitch_store::BlobStore;
+    let stream = common::fresh_stream();
+    let a = common::open(&stream, seeswitch_store::Limits::default());
+    let b = common::open(&stream, seeswitch_store::Limits::default());
+    let _cleanup = common::cleanup(&stream);
+    // The cluster's messages are 8 MB: this blob is three chunks.
+    let bytes: Vec<u8> = (0..20_000_000u32).map(|i| (i % 251) as u8).collect();
+    let digest = a.put_blob(&bytes).unwrap();
+    assert!(b.has_blob(&digest).unwrap());
+    assert_eq!(b.get_blob(&digest).unwrap().as_deref(), Some(&bytes[..]));
+    assert_eq!(b.put_blob(&bytes).unwrap(), digest, "stored once");
+    let small = b.put_blob(b"frame").unwrap();
+    assert_eq!(a.get_blob(&small).unwrap().as_deref(), Some(&b"frame"[..]));
+    assert_eq!(
+        a.get_blob(&seeswitch_digest::Digest::of(b"absent"))
+            .unwrap(),
+        None
+    );
+}

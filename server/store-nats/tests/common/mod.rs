@@ -49,7 +49,7 @@ impl Drop for Cleanup {
                 if let Ok(client) = async_nats::connect(url.as_str()).await {
                     let js = async_nats::jetstream::new(client);
                     let _ = js.delete_stream(&stream).await;
-                    let _ = js.delete_object_store(format!("{stream}_blobs")).await;
+                    let _ = js.delete_stream(format!("{stream}_BLOBS")).await;
                     let _ = js.delete_key_value(format!("{stream}_lease")).await;
                 }
             });

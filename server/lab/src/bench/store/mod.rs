@@ -1,6 +1,7 @@
 //! `seeswitch bench store`: durable appends, read-all and blobs on the sled store, each figure
 //! measured in the same run, on the same workload, against SQLite (WAL, `synchronous=FULL`)
-//! implementing the same semantics; optionally kill -9 cycles against the sled store.
+//! implementing the same semantics; optionally kill -9 cycles against the sled store, and
+//! (`--backend nats`) the JetStream store beside sled (`nats.rs`).
 //!
 //! The workload is written once against the small [`Backend`]/[`Conn`] pair below, so that both
 //! stores run exactly the same loops. The two backends are opened side by side and alternate
@@ -8,6 +9,7 @@
 
 mod crash;
 mod disk;
+mod nats;
 mod sqlite;
 
 use disk::DiskRates;
@@ -38,6 +40,13 @@ pub struct StoreBenchArgs {
     /// Also run this many kill -9 cycles against the sled store and count lost events.
     #[arg(long, default_value_t = 0)]
     pub crash_cycles: u32,
+    /// `nats`: also measure the JetStream store beside sled (the JSON's `nats` object).
+    #[arg(long, value_parser = ["sled", "nats"], default_value = "sled")]
+    pub backend: String,
+    /// The JetStream cluster for `--backend nats` (comma-separated URLs); without it the
+    /// bench starts a 3-node R3 cluster on loopback (`sync_interval: always`) and stops it.
+    #[arg(long)]
+    pub nats: Option<String>,
 }
 
 /// One writer's connection to a store under test: what the workload needs, no more.
@@ -315,12 +324,168 @@ pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
         None
     };
 
+    let nats = if args.backend == "nats" {
+        Some(nats_figures(
+            &plan,
+            args.nats,
+            &dir.path().join("nats"),
+            &figures,
+        )?)
+    } else {
+        None
+    };
+
     let disk = [disk_before, DiskRates::measure(dir.path())?];
     print!("{}", table(&figures, crash.as_ref(), disk, &journal));
+    if let Some(n) = &nats {
+        print!("{}", n.table());
+    }
     if args.json {
-        println!("{}", json(&figures, crash.as_ref(), disk, &journal));
+        let mut out = json(&figures, crash.as_ref(), disk, &journal);
+        if let (Some(n), serde_json::Value::Object(o)) = (&nats, &mut out) {
+            o.insert("nats".into(), n.json());
+        }
+        println!("{out}");
     }
     Ok(())
+}
+
+/// The JetStream store's figures, each beside sled's of the same key from this run.
+struct NatsFigures {
+    /// (key, unit, nats, sled).
+    rows: Vec<(String, &'static str, f64, f64)>,
+    /// Sequential JetStream publish + ack per second: one writer's floor.
+    publish_ack: f64,
+    lag_ms: (f64, f64),
+    replicas: usize,
+    sync: &'static str,
+}
+
+impl NatsFigures {
+    fn table(&self) -> String {
+        let mut out = String::new();
+        let _ = writeln!(
+            out,
+            "JetStream ({} replicas, sync {}); anchor: one writer's publish + ack {:.0}/s \
+             (append_1w_1e is {:.2}× of it):",
+            self.replicas,
+            self.sync,
+            self.publish_ack,
+            self.rows.first().map_or(f64::NAN, |r| r.2) / self.publish_ack
+        );
+        for (key, unit, nats, sled) in &self.rows {
+            let _ = writeln!(
+                out,
+                "  {key:24}  {nats:>12.1}  sled {sled:>12.1}  {:>7.3}×  {unit}",
+                nats / sled
+            );
+        }
+        let _ = writeln!(
+            out,
+            "  subscription lag on another server's replica: p50 {:.2} ms, p99 {:.2} ms",
+            self.lag_ms.0, self.lag_ms.1
+        );
+        out
+    }
+
+    fn json(&self) -> serde_json::Value {
+        let mut obj = serde_json::Map::new();
+        for (key, unit, nats, sled) in &self.rows {
+            obj.insert(
+                key.clone(),
+                serde_json::json!({ "nats": nats, "sled": sled, "ratio": nats / sled, "unit": unit }),
+            );
+        }
+        obj.insert(
+            "subscription_lag_ms".into(),
+            serde_json::json!({ "p50": self.lag_ms.0, "p99": self.lag_ms.1 }),
+        );
+        obj.insert(
+            "publish_ack_per_s".into(),
+            serde_json::json!({
+                "rate": self.publish_ack,
+                "append_1w_1e_ratio": self.rows.first().map(|r| r.2 / self.publish_ack),
+            }),
+        );
+        obj.insert("replicas".into(), self.replicas.into());
+        obj.insert("sync".into(), self.sync.into());
+        serde_json::Value::Object(obj)
+    }
+}
+
+/// The append cases, read-all and blobs on a JetStream log, then the subscription lag.
+fn nats_figures(
+    plan: &Plan,
+    url: Option<String>,
+    dir: &Path,
+    sled: &[Figure],
+) -> anyhow::Result<NatsFigures> {
+    let nats = nats::Nats::start(url, dir)?;
+    let store = std::sync::Arc::new(nats.open()?);
+    let sled_rate = |key: &str| {
+        sled.iter()
+            .find(|f| f.key == key)
+            .map_or(f64::NAN, |f| f.sled)
+    };
+    let mut rows = Vec::new();
+    let mut written = 0u64;
+    for (writers, batch, appends) in [
+        (1, 1, plan.single_appends / 5),
+        (1, 10, plan.single_appends / 5),
+        (MULTI_WRITERS, 1, plan.multi_appends),
+        (MULTI_WRITERS, 10, plan.multi_appends),
+    ] {
+        let tag = format!("{writers}w{batch}e");
+        let bar = progress((writers * appends) as u64, format!("nats: append {tag}"));
+        let t = append_phase(&*store, &tag, writers, appends, batch, &bar)?;
+        bar.finish_and_clear();
+        written += (writers * appends * batch) as u64;
+        let key = format!("append_{writers}w_{batch}e");
+        let rate = (writers * appends) as f64 / t.as_secs_f64();
+        rows.push((key.clone(), "appends/s", rate, sled_rate(&key)));
+    }
+    let bar = progress(written, "nats: read all".into());
+    let (n, t) = read_phase(&*store, &bar)?;
+    bar.finish_and_clear();
+    rows.push((
+        "read_all".into(),
+        "events/s",
+        n as f64 / t.as_secs_f64(),
+        sled_rate("read_all"),
+    ));
+    let blobs: Vec<Vec<u8>> = (0..plan.blob_count / 4)
+        .map(|_| {
+            let mut b = vec![0u8; BLOB_BYTES];
+            rand::thread_rng().fill_bytes(&mut b);
+            b
+        })
+        .collect();
+    let mib = (blobs.len() * BLOB_BYTES) as f64 / (1 << 20) as f64;
+    let bar = progress(2 * blobs.len() as u64, "nats: blobs put/get".into());
+    let (put, get) = blob_phase(&*store, &blobs, &bar)?;
+    bar.finish_and_clear();
+    rows.push((
+        "blob_put".into(),
+        "MiB/s",
+        mib / put.as_secs_f64(),
+        sled_rate("blob_put"),
+    ));
+    rows.push((
+        "blob_get".into(),
+        "MiB/s",
+        mib / get.as_secs_f64(),
+        sled_rate("blob_get"),
+    ));
+    let other_server = std::sync::Arc::new(nats.open()?);
+    let lag_ms = nats::subscription_lag(&store, other_server)?;
+    let publish_ack = nats.publish_ack_rate(plan.single_appends / 5)?;
+    Ok(NatsFigures {
+        rows,
+        publish_ack,
+        lag_ms,
+        replicas: nats.replicas,
+        sync: nats.sync,
+    })
 }
 
 /// The two stores under test, by name, sled first.
@@ -531,7 +696,7 @@ fn json(
     crash: Option<&CrashReport>,
     disk: [DiskRates; 2],
     journal: &JournalUse,
-) -> String {
+) -> serde_json::Value {
     let finite = |x: f64| {
         if x.is_finite() {
             serde_json::json!(x)
@@ -597,7 +762,7 @@ fn json(
             }),
         );
     }
-    serde_json::Value::Object(obj).to_string()
+    serde_json::Value::Object(obj)
 }
 
 /// Makes sure a store directory is fresh (a crash run reuses one across its cycles).
