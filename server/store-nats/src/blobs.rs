@@ -120,8 +120,8 @@ impl Blobs {
             .map_err(|e| backend("blob put", e))?;
         match crate::publish::answer(&reply.payload)? {
             Published::Stored { .. } | Published::Duplicate => Ok(()),
-            Published::Stale => Err(StoreError::Backend(
-                "JetStream refused a blob with a sequence condition it does not carry".into(),
+            Published::Stale | Published::Unanswered => Err(StoreError::Backend(
+                "JetStream did not take a blob: retry".into(),
             )),
         }
     }

@@ -40,7 +40,6 @@ impl LocalCluster {
     /// Starts `size` nodes with their store directories and logs under `dir`, and waits until
     /// JetStream answers on every one.
     pub fn start(dir: &Path, size: usize) -> Result<Self, ClusterError> {
-        let binary = binary();
         let client_ports: Vec<u16> = (0..size).map(|_| free_port()).collect();
         let route_ports: Vec<u16> = (0..size).map(|_| free_port()).collect();
         let routes: Vec<String> = route_ports
@@ -57,31 +56,45 @@ impl LocalCluster {
         };
         for node in 0..size {
             let config = node_config(dir, node, client_ports[node], route_ports[node], &routes);
-            let spawn = |source| ClusterError::Spawn {
-                binary: binary.clone(),
-                source,
-            };
             let path = dir.join(format!("n{node}.conf"));
-            std::fs::create_dir_all(dir).map_err(spawn)?;
-            std::fs::write(&path, config).map_err(spawn)?;
-            let log = std::fs::File::create(dir.join(format!("n{node}.log"))).map_err(spawn)?;
-            let mut command = Command::new(&binary);
-            command
-                .arg("-c")
-                .arg(&path)
-                .stdout(Stdio::null())
-                .stderr(log);
-            // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
-            unsafe {
-                command.pre_exec(|| {
-                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-                    Ok(())
-                });
-            }
-            cluster.nodes.push(command.spawn().map_err(spawn)?);
+            std::fs::create_dir_all(dir).map_err(spawn_error)?;
+            std::fs::write(&path, config).map_err(spawn_error)?;
+            let child = cluster.spawn(node)?;
+            cluster.nodes.push(child);
         }
         cluster.wait_ready(Duration::from_secs(60))?;
         Ok(cluster)
+    }
+
+    /// Starts node `node` from its configuration (its store directory kept).
+    fn spawn(&self, node: usize) -> Result<Child, ClusterError> {
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.dir.join(format!("n{node}.log")))
+            .map_err(spawn_error)?;
+        let mut command = Command::new(binary());
+        command
+            .arg("-c")
+            .arg(self.dir.join(format!("n{node}.conf")))
+            .stdout(Stdio::null())
+            .stderr(log);
+        // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+        unsafe {
+            command.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                Ok(())
+            });
+        }
+        command.spawn().map_err(spawn_error)
+    }
+
+    /// Starts a killed node `node` again on its store directory (it rejoins the cluster and
+    /// catches up), and waits until JetStream answers on it.
+    pub fn restart(&mut self, node: usize) -> Result<(), ClusterError> {
+        self.kill(node);
+        self.nodes[node] = self.spawn(node)?;
+        self.wait_ready(Duration::from_secs(60))
     }
 
     /// The client URL of every node, comma-separated, as [`NatsOptions::url`](crate::NatsOptions) takes it.
@@ -134,6 +147,13 @@ impl Drop for LocalCluster {
             let _ = node.kill();
             let _ = node.wait();
         }
+    }
+}
+
+fn spawn_error(source: std::io::Error) -> ClusterError {
+    ClusterError::Spawn {
+        binary: binary(),
+        source,
     }
 }
 

@@ -40,14 +40,14 @@ impl NatsStore {
             let event = event?;
             order.check(&event, |d| Ok(stored.contains(d) || self.has_blob(d)?))?;
             let shared = self.shared.clone();
-            self.call(async move { shared.publish_at(event).await })?;
+            self.call(async move { shared.copy(event).await })?;
             if order.next % 1000 == 0 {
                 progress(order.next);
             }
         }
         let shared = self.shared.clone();
         let count = order.next;
-        self.call(async move { shared.replica.wait_for(count).await })?;
+        self.call(async move { shared.replica.wait_applied(count).await })?;
         progress(count);
         Ok(count)
     }
@@ -92,8 +92,31 @@ impl Order {
 }
 
 impl crate::store::Shared {
+    /// Publishes `event` at its position until it is there: a publish left unanswered (a
+    /// leader lost) may have stored it, which the caught-up replica then shows.
+    async fn copy(&self, event: RecordedEvent) -> Result<(), StoreError> {
+        for _ in 0..30 {
+            match self.publish_at(&event).await? {
+                Published::Unanswered => {
+                    self.catch_up().await?;
+                    let replica = self.replica.lock();
+                    if let Some(stored) = replica.event(event.position) {
+                        if stored.event.id == event.event.id {
+                            return Ok(());
+                        }
+                    }
+                }
+                _ => return Ok(()),
+            }
+        }
+        Err(StoreError::Backend(format!(
+            "JetStream did not answer the copy of the event at position {} 30 times",
+            event.position
+        )))
+    }
+
     /// Publishes `event` as JetStream sequence `position + 1`, with its time.
-    async fn publish_at(&self, event: RecordedEvent) -> Result<(), StoreError> {
+    async fn publish_at(&self, event: &RecordedEvent) -> Result<Published, StoreError> {
         let mut headers = HeaderMap::new();
         headers.insert(
             NATS_MESSAGE_ID,
@@ -102,13 +125,21 @@ impl crate::store::Shared {
         headers.insert(NATS_EXPECTED_LAST_SEQUENCE, event.position.to_string());
         let body = wire::encode_event(&event.stream, &event.event, event.recorded_at_us);
         let subject = publish::subject(&self.prefix, &event.stream);
-        let reply = self
-            .client
-            .request_with_headers(subject, headers, body.into())
-            .await
-            .map_err(|e| backend("publish", e))?;
+        let request = async_nats::Request::new()
+            .headers(headers)
+            .payload(body.into())
+            .timeout(Some(std::time::Duration::from_secs(2)));
+        let reply = match self.client.send_request(subject, request).await {
+            Ok(reply) => reply,
+            Err(e) if e.kind() == async_nats::client::RequestErrorKind::TimedOut => {
+                return Ok(Published::Unanswered)
+            }
+            Err(e) => return Err(backend("publish", e)),
+        };
         match publish::answer(&reply.payload)? {
-            Published::Stored { last_sequence } if last_sequence == event.position + 1 => Ok(()),
+            stored @ Published::Stored { last_sequence } if last_sequence == event.position + 1 => {
+                Ok(stored)
+            }
             other => Err(StoreError::Invalid(format!(
                 "event at position {} could not be copied to its place ({other:?}): another \
                  writer is appending to this JetStream log; stop it and copy into a new stream",

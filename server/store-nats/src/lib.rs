@@ -3,7 +3,7 @@
 //! [`BlobStore`](seeswitch_store::BlobStore) and is held to the same conformance suite as
 //! the sled store.
 //!
-//! The mapping (ARCHITECTURE.md, "The JetStream backend", says why):
+//! The mapping (ARCHITECTURE.md, "seeswitch-store-nats", says why):
 //!
 //! - **One JetStream stream for the whole log** (`NatsOptions::stream`, replicated
 //!   `NatsOptions::replicas` times, file storage), one subject per task stream
@@ -11,13 +11,14 @@
 //!   minus one: gap-free because nothing is ever deleted (the stream denies delete and purge)
 //!   and a rejected append stores nothing.
 //! - **Versions and timestamps are derived**, not stored: a stream's version is the count of
-//!   its subject's earlier messages; `recorded_at_us` is the time JetStream stored the message,
-//!   raised to the previous event's where clocks disagree. Every replica derives the same.
+//!   its subject's earlier messages; `recorded_at_us` is the time the message carries (the
+//!   appending server's clock, or a copied event's), raised to the previous event's where
+//!   clocks disagree. Every replica derives the same.
 //! - **Every append is a compare-and-append**: its first message carries
 //!   `Nats-Expected-Last-Subject-Sequence`, the sequence of the stream's last event in this
-//!   server's replica after catching up with the log (0: no event). `ExpectedVersion` is
-//!   checked against the caught-up replica by the shared append rules; a concurrent append to
-//!   the same stream makes JetStream refuse ours (err 10071) and it is planned again.
+//!   server's replica (0: no event), planned on a replica current within 10 s. A concurrent
+//!   append to the same stream makes JetStream refuse ours (err 10071) and it is planned
+//!   again after catching up; a refusal by the append rules is confirmed the same way.
 //! - **An append of several events is one atomic batch** (`Nats-Batch-Id`, ADR-50): all or
 //!   none are stored, contiguous. Servers older than 2.12 ignore those headers, so they are
 //!   refused at open.

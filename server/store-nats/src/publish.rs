@@ -24,7 +24,15 @@ pub(crate) enum Published {
     Stale,
     /// Not stored: an event id is in JetStream's duplicate window (a racing retry).
     Duplicate,
+    /// No answer in time (a leader lost, an election under way): stored or not; the log
+    /// will tell.
+    Unanswered,
 }
+
+/// How long an append's last message waits for JetStream's answer before the append asks
+/// the log whether it was stored: a stream whose leader died answers nothing until it has
+/// a new one, and the request sent to the dead one is lost.
+const ANSWER_WITHIN: std::time::Duration = std::time::Duration::from_secs(2);
 
 /// The subject of a task stream's events: the name hex-encoded, since a stream name may hold
 /// any character but NUL and a subject token may not.
@@ -82,11 +90,17 @@ pub(crate) async fn publish(
                 .await
                 .map_err(|e| backend("publish", e))?;
         } else {
-            let reply = client
-                .request_with_headers(subject.clone(), headers, body)
-                .await
-                .map_err(|e| backend("publish", e))?;
-            return answer(&reply.payload);
+            let request = async_nats::Request::new()
+                .headers(headers)
+                .payload(body)
+                .timeout(Some(ANSWER_WITHIN));
+            return match client.send_request(subject.clone(), request).await {
+                Ok(reply) => answer(&reply.payload),
+                Err(e) if e.kind() == async_nats::client::RequestErrorKind::TimedOut => {
+                    Ok(Published::Unanswered)
+                }
+                Err(e) => Err(backend("publish", e)),
+            };
         }
     }
     unreachable!("an append has at least one event (checked by the append rules)")

@@ -17,6 +17,8 @@ pub(crate) struct Replica {
     failed: Mutex<Option<String>>,
     /// The latest moment the replica is known to hold every message acknowledged before it.
     fresh: Mutex<Option<tokio::time::Instant>>,
+    /// Tells the follower to create its consumer again (it stalled).
+    restart: tokio::sync::Notify,
 }
 
 /// How long the replica counts as current after it was last known to be: well inside
@@ -31,6 +33,7 @@ impl Replica {
             head: watch::channel(0).0,
             failed: Mutex::default(),
             fresh: Mutex::default(),
+            restart: tokio::sync::Notify::new(),
         })
     }
 
@@ -161,37 +164,99 @@ impl Replica {
     }
 }
 
-/// Follows `stream` into `replica` until the connection is dropped or a message is not an
-/// event at the next position; then the replica fails with the reason.
-pub(crate) async fn follow(stream: Stream, replica: Arc<Replica>) {
-    let why = match follow_until_error(stream, &replica).await {
-        Ok(()) => "the JetStream consumer ended".to_string(),
-        Err(why) => why,
-    };
-    replica.fail(why);
+/// How long the replica may stay short of a message this server waits for before its
+/// consumer is created again: an ordered consumer lives on one node (the stream leader's, as
+/// a rule) and, if that node dies, notices only after two missed heartbeats (30 s).
+const STALL: std::time::Duration = std::time::Duration::from_secs(2);
+/// How long a wait for the replica may take in all, consumer re-creations included.
+const WAIT_LIMIT: std::time::Duration = std::time::Duration::from_secs(60);
+
+impl Replica {
+    /// [`wait_for`](Self::wait_for), creating the consumer again whenever the replica stalls
+    /// [`STALL`] short of `count`.
+    pub(crate) async fn wait_applied(&self, count: u64) -> Result<(), StoreError> {
+        let start = tokio::time::Instant::now();
+        loop {
+            match tokio::time::timeout(STALL, self.wait_for(count)).await {
+                Ok(waited) => return waited,
+                Err(_) if start.elapsed() < WAIT_LIMIT => {
+                    tracing::warn!(
+                        applied = self.head(),
+                        waiting_for = count,
+                        "the JetStream replica stalled; following the stream anew"
+                    );
+                    self.restart.notify_one();
+                }
+                Err(_) => {
+                    return Err(StoreError::Backend(format!(
+                        "this server's replica of the log stayed at {} events for {WAIT_LIMIT:?} \
+                         while the log holds {count}: is the JetStream cluster reachable?",
+                        self.head()
+                    )))
+                }
+            }
+        }
+    }
 }
 
-async fn follow_until_error(stream: Stream, replica: &Replica) -> Result<(), String> {
-    let consumer = stream
+/// Why following stopped.
+enum Stop {
+    /// The log holds what is not an event at the next position: the replica fails.
+    Fatal(String),
+    /// The consumer failed or was told to start again: follow anew from the next position.
+    Again(String),
+}
+
+/// Follows `stream` into `replica` for as long as the store lives: an ordered consumer from
+/// the sequence after the replica's last, created again when it fails or stalls; a message
+/// that is not an event at the next position fails the replica.
+pub(crate) async fn follow(stream: Stream, replica: Arc<Replica>) {
+    loop {
+        match follow_once(&stream, &replica).await {
+            Stop::Fatal(why) => return replica.fail(why),
+            Stop::Again(why) => {
+                tracing::debug!(%why, "following the JetStream stream anew");
+                tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+            }
+        }
+    }
+}
+
+async fn follow_once(stream: &Stream, replica: &Replica) -> Stop {
+    let from = replica.head() + 1;
+    let consumer = match stream
         .create_consumer(OrderedConfig {
-            deliver_policy: DeliverPolicy::All,
+            deliver_policy: DeliverPolicy::ByStartSequence {
+                start_sequence: from,
+            },
             ..OrderedConfig::default()
         })
         .await
-        .map_err(|e| format!("cannot create the ordered consumer: {e}"))?;
-    let mut messages = consumer
-        .messages()
-        .await
-        .map_err(|e| format!("cannot consume: {e}"))?;
-    while let Some(message) = messages.next().await {
-        let message = message.map_err(|e| format!("consumer: {e}"))?;
-        let info = message
-            .info()
-            .map_err(|e| format!("a message without JetStream metadata: {e}"))?;
+    {
+        Ok(consumer) => consumer,
+        Err(e) => return Stop::Again(format!("cannot create the ordered consumer: {e}")),
+    };
+    let mut messages = match consumer.messages().await {
+        Ok(messages) => messages,
+        Err(e) => return Stop::Again(format!("cannot consume: {e}")),
+    };
+    loop {
+        let message = tokio::select! {
+            message = messages.next() => message,
+            _ = replica.restart.notified() => return Stop::Again("stalled".into()),
+        };
+        let message = match message {
+            Some(Ok(message)) => message,
+            Some(Err(e)) => return Stop::Again(format!("consumer: {e}")),
+            None => return Stop::Again("the consumer ended".into()),
+        };
+        let info = match message.info() {
+            Ok(info) => info,
+            Err(e) => return Stop::Fatal(format!("a message without JetStream metadata: {e}")),
+        };
         let stored_us = (info.published.unix_timestamp_nanos() / 1_000) as i64;
-        replica
-            .apply(info.stream_sequence, &message.payload, stored_us)
-            .map_err(|e| e.to_string())?;
+        if let Err(e) = replica.apply(info.stream_sequence, &message.payload, stored_us) {
+            return Stop::Fatal(e.to_string());
+        }
     }
-    Ok(())
 }

@@ -28,6 +28,11 @@ const MAX_BATCH: usize = 1000;
 const MESSAGE_OVERHEAD: usize = 64 << 10;
 /// How often an append is planned again when concurrent appends to its stream keep winning.
 const MAX_ATTEMPTS: u32 = 200;
+/// The longest one append (or catch-up) tries before it fails with `Backend` (UNAVAILABLE
+/// to clients, who retry): a cluster electing leaders takes seconds, not a minute.
+const APPEND_LIMIT: Duration = Duration::from_secs(30);
+/// How long a question to JetStream waits for its answer before it is asked again.
+const ANSWER_WITHIN: Duration = Duration::from_secs(2);
 
 /// Where the log is and how it is kept.
 #[derive(Debug, Clone)]
@@ -279,13 +284,26 @@ impl Shared {
     /// Waits until the replica holds every message the stream had when this was called.
     pub(crate) async fn catch_up(&self) -> Result<(), StoreError> {
         self.replica.check()?;
-        let asked = tokio::time::Instant::now();
-        let info = self
-            .stream
-            .get_info()
-            .await
-            .map_err(|e| backend("stream info", e))?;
-        self.replica.wait_for(info.state.last_sequence).await?;
+        let start = tokio::time::Instant::now();
+        // Asked again every 2 s rather than once for the client's 10: a question sent to a
+        // leader that just died is never answered, and its successor is elected in seconds.
+        let (asked, info) = loop {
+            let asked = tokio::time::Instant::now();
+            match tokio::time::timeout(ANSWER_WITHIN, self.stream.get_info()).await {
+                Ok(Ok(info)) => break (asked, info),
+                Ok(Err(e)) if start.elapsed() >= APPEND_LIMIT => {
+                    return Err(backend("stream info", e))
+                }
+                Err(_) if start.elapsed() >= APPEND_LIMIT => {
+                    return Err(StoreError::Backend(format!(
+                        "JetStream did not say where the log ends for {APPEND_LIMIT:?}: is the \
+                         cluster reachable and does it have a quorum?"
+                    )))
+                }
+                _ => tokio::time::sleep(Duration::from_millis(100)).await,
+            }
+        };
+        self.replica.wait_applied(info.state.last_sequence).await?;
         self.replica.fresh_as_of(asked);
         Ok(())
     }
@@ -311,7 +329,14 @@ impl Shared {
             self.catch_up().await?;
             caught_up = true;
         }
+        let start = tokio::time::Instant::now();
         for attempt in 0..MAX_ATTEMPTS {
+            if start.elapsed() >= APPEND_LIMIT {
+                return Err(StoreError::Backend(format!(
+                    "no append to stream '{stream}' was acknowledged for {APPEND_LIMIT:?}: is \
+                     the JetStream cluster reachable and does it have a quorum? Retry"
+                )));
+            }
             let expect = match self.plan(&stream, expected, &events, &stored) {
                 Ok(expect) => expect,
                 Err(Planned::Already(result)) => return Ok(result),
@@ -329,11 +354,13 @@ impl Shared {
                 Published::Stored { last_sequence } => {
                     let first = last_sequence + 1 - events.len() as u64;
                     self.replica.apply_acknowledged(first, &bodies)?;
-                    self.replica.wait_for(last_sequence).await?;
+                    self.replica.wait_applied(last_sequence).await?;
                     self.replica.fresh_as_of(sent);
                     return self.result_of(&events, last_sequence);
                 }
-                Published::Stale | Published::Duplicate => {
+                // Unanswered: stored or not, planning again after catching up tells (a
+                // stored append is then found by its ids and answered as a retry).
+                Published::Stale | Published::Duplicate | Published::Unanswered => {
                     self.catch_up().await?;
                     caught_up = true;
                     if attempt > 2 {

@@ -2,6 +2,7 @@
 //! `--json`, ends with one line holding a JSON object of all its figures.
 
 pub mod exec;
+pub mod faults;
 pub mod graph;
 pub mod replay;
 pub mod sim;
@@ -25,6 +26,9 @@ pub enum BenchCommand {
     /// A recorded session decided again: replayed steps/s, embedding cache cold and warm,
     /// against the bare decide on the same frames.
     Replay(replay::ReplayBenchArgs),
+    /// The JetStream log through kill -9 of its stream's leader, round after round: every
+    /// acknowledged append present once, replicas agreeing, verify clean.
+    Faults(faults::FaultsBenchArgs),
     /// The MuJoCo task board: ms per eye-in-hand frame, physics steps/s, a demo episode's wall time.
     Sim(sim::SimBenchArgs),
 }
@@ -36,6 +40,7 @@ pub fn run(cmd: BenchCommand, host: &crate::Host<'_>) -> anyhow::Result<()> {
         BenchCommand::Switcher(a) => switcher::run(a, host),
         BenchCommand::Graph(a) => graph::run(a),
         BenchCommand::Sim(a) => sim::run(a),
+        BenchCommand::Faults(a) => faults::run(a),
         BenchCommand::Exec(a) => exec::run(a, host),
         BenchCommand::Replay(a) => replay::run(a, host),
     }
