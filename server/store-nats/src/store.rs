@@ -482,14 +482,7 @@ impl EventStore for NatsStore {
 
 impl BlobStore for NatsStore {
     fn put_blob(&self, bytes: &[u8]) -> Result<Digest, StoreError> {
-        let limit = self.shared.limits.max_blob_bytes;
-        if bytes.len() > limit {
-            return Err(StoreError::TooLarge {
-                what: "a blob".into(),
-                size: bytes.len(),
-                limit,
-            });
-        }
+        seeswitch_store::check_blob_size(&self.shared.limits, bytes.len())?;
         let digest = Digest::of(bytes);
         let shared = self.shared.clone();
         let bytes = bytes.to_vec();

@@ -16,6 +16,19 @@ pub trait BlobStore: Send + Sync + 'static {
     fn has_blob(&self, digest: &Digest) -> Result<bool, StoreError>;
 }
 
+/// Refuses a blob of `len` bytes over `limits.max_blob_bytes`: the one check every backend's
+/// `put_blob` makes first.
+pub fn check_blob_size(limits: &super::Limits, len: usize) -> Result<(), StoreError> {
+    if len > limits.max_blob_bytes {
+        return Err(StoreError::TooLarge {
+            what: "a blob".into(),
+            size: len,
+            limit: limits.max_blob_bytes,
+        });
+    }
+    Ok(())
+}
+
 /// Checks that bytes read back for `digest` still hash to it.
 pub fn check_blob(digest: &Digest, bytes: Vec<u8>) -> Result<Vec<u8>, StoreError> {
     if Digest::of(&bytes) == *digest {

@@ -27,7 +27,7 @@ mod subscription;
 mod verify;
 pub mod wire;
 
-pub use blob::{check_blob, BlobStore};
+pub use blob::{check_blob, check_blob_size, BlobStore};
 pub use memory::MemoryStore;
 pub use memory_log::MemoryLog;
 pub use page::{event_bytes, read_all_within, read_stream_within};

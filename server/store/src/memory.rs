@@ -136,13 +136,7 @@ impl EventStore for MemoryStore {
 
 impl BlobStore for MemoryStore {
     fn put_blob(&self, bytes: &[u8]) -> Result<Digest, StoreError> {
-        if bytes.len() > self.limits.max_blob_bytes {
-            return Err(StoreError::TooLarge {
-                what: "a blob".into(),
-                size: bytes.len(),
-                limit: self.limits.max_blob_bytes,
-            });
-        }
+        super::check_blob_size(&self.limits, bytes.len())?;
         let d = Digest::of(bytes);
         self.lock().blobs.entry(d).or_insert_with(|| bytes.to_vec());
         Ok(d)

@@ -1576,14 +1576,7 @@ impl EventStore for SledStore {
 
 impl BlobStore for SledStore {
     fn put_blob(&self, bytes: &[u8]) -> Result<Digest, StoreError> {
-        let limit = self.shared.limits.max_blob_bytes;
-        if bytes.len() > limit {
-            return Err(StoreError::TooLarge {
-                what: "a blob".into(),
-                size: bytes.len(),
-                limit,
-            });
-        }
+        super::check_blob_size(&self.shared.limits, bytes.len())?;
         // Not durable here: the first append that references it makes it durable.
         self.shared.put_blob(bytes)
     }

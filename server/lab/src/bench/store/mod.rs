@@ -24,8 +24,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rand::RngCore as _;
 use seeswitch_digest::Digest;
 use seeswitch_store::{
-    AppendResult, BlobStore as _, EventStore as _, ExpectedVersion, NewEvent, RecordedEvent,
-    SledStore, StoreOptions,
+    AppendResult, BlobStore, EventStore, ExpectedVersion, NewEvent, RecordedEvent, SledStore,
+    StoreOptions,
 };
 
 /// Options of `bench store`.
@@ -75,9 +75,10 @@ trait Backend: Sync {
     fn connect(&self) -> anyhow::Result<Box<dyn Conn + '_>>;
 }
 
-struct SledConn<'a>(&'a SledStore);
+/// A connection to a store of this crate's traits (sled, JetStream): the store itself.
+struct StoreConn<'a, S>(&'a S);
 
-impl Conn for SledConn<'_> {
+impl<S: EventStore + BlobStore> Conn for StoreConn<'_, S> {
     fn append(
         &mut self,
         stream: &str,
@@ -99,7 +100,7 @@ impl Conn for SledConn<'_> {
 
 impl Backend for SledStore {
     fn connect(&self) -> anyhow::Result<Box<dyn Conn + '_>> {
-        Ok(Box::new(SledConn(self)))
+        Ok(Box::new(StoreConn(self)))
     }
 }
 

@@ -8,11 +8,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
-use seeswitch_digest::Digest;
-use seeswitch_store::{
-    AppendResult, BlobStore as _, EventStore, ExpectedVersion, NewEvent, RecordedEvent,
-    Subscription, SubscriptionFilter,
-};
+use seeswitch_store::{EventStore, ExpectedVersion, Subscription, SubscriptionFilter};
 use seeswitch_store_nats::cluster::LocalCluster;
 use seeswitch_store_nats::{NatsOptions, NatsStore};
 
@@ -108,31 +104,9 @@ impl Nats {
     }
 }
 
-struct NatsConn<'a>(&'a NatsStore);
-
-impl Conn for NatsConn<'_> {
-    fn append(
-        &mut self,
-        stream: &str,
-        expected: ExpectedVersion,
-        events: Vec<NewEvent>,
-    ) -> anyhow::Result<AppendResult> {
-        Ok(self.0.append(stream, expected, events)?)
-    }
-    fn read_all(&mut self, from: u64, max: usize) -> anyhow::Result<Vec<RecordedEvent>> {
-        Ok(self.0.read_all(from, max)?)
-    }
-    fn put_blob(&mut self, bytes: &[u8]) -> anyhow::Result<Digest> {
-        Ok(self.0.put_blob(bytes)?)
-    }
-    fn get_blob(&mut self, digest: &Digest) -> anyhow::Result<Option<Vec<u8>>> {
-        Ok(self.0.get_blob(digest)?)
-    }
-}
-
 impl Backend for NatsStore {
     fn connect(&self) -> anyhow::Result<Box<dyn Conn + '_>> {
-        Ok(Box::new(NatsConn(self)))
+        Ok(Box::new(super::StoreConn(self)))
     }
 }
 
