@@ -2,7 +2,8 @@
 //! cluster on loopback. A teacher teaches and a robot executes through it; kill -9 of the
 //! server and of the stream's JetStream leader lose nothing acknowledged; the next server
 //! (after the dead one's lease lapses) closes the session with what it executed; a second
-//! server on a held log refuses to start; `store verify` and `store migrate` work on it.
+//! server on a held log refuses to start; `store verify`, `store migrate` and `store backup`
+//! work on it.
 
 mod common;
 
@@ -135,7 +136,8 @@ async fn a_served_jetstream_log_survives_kill_9_of_the_server_and_of_its_stream_
 }
 
 #[test]
-fn a_sled_store_migrates_to_jetstream_and_back_with_every_position_id_time_and_blob() {
+fn a_sled_store_migrates_to_jetstream_and_back_and_the_jetstream_log_backs_up_with_every_position_id_time_and_blob(
+) {
     let dir = tempfile::tempdir().unwrap();
     let cluster = LocalCluster::start(&dir.path().join("nats"), 3).unwrap();
     let sled = dir.path().join("sled");
@@ -159,6 +161,22 @@ fn a_sled_store_migrates_to_jetstream_and_back_with_every_position_id_time_and_b
             .arg(&back),
     );
     assert!(out.contains("OK: no faults"), "{out}");
+    // An offline backup of the JetStream log restores to the same log.
+    let backup = dir.path().join("backup");
+    run_ok(
+        Command::new(bin())
+            .args(["store", "backup", "--store", &nats, "--to"])
+            .arg(&backup),
+    );
+    let restored = dir.path().join("restored");
+    let out = run_ok(
+        Command::new(bin())
+            .args(["store", "restore", "--from"])
+            .arg(&backup)
+            .arg("--to")
+            .arg(&restored),
+    );
+    assert!(out.contains("OK: no faults"), "{out}");
     // A log that holds events is not a migration's target.
     let again = Command::new(bin())
         .args(["store", "migrate", "--from"])
@@ -179,6 +197,12 @@ fn a_sled_store_migrates_to_jetstream_and_back_with_every_position_id_time_and_b
     );
     let returned = SledStore::open(&back, StoreOptions::default()).unwrap();
     assert_eq!(returned.read_all(0, usize::MAX).unwrap(), log);
+    let restored = SledStore::open(&restored, StoreOptions::default()).unwrap();
+    assert_eq!(
+        restored.read_all(0, usize::MAX).unwrap(),
+        log,
+        "backup of the JetStream log"
+    );
     use seeswitch_store::BlobStore;
     for digest in log.iter().flat_map(|e| &e.event.blob_refs) {
         assert_eq!(
