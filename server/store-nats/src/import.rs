@@ -1,20 +1,17 @@
 //! Copying a log recorded elsewhere (a sled store, a backup) into an empty JetStream log,
 //! exactly: every position, version, id and time, and every blob.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashSet;
 
 use async_nats::header::{HeaderMap, NATS_EXPECTED_LAST_SEQUENCE, NATS_MESSAGE_ID};
-use seeswitch_digest::Digest;
-use seeswitch_store::{wire, BlobStore, EventStore, RecordedEvent, StoreError};
+use seeswitch_store::{wire, BlobStore, CopyOrder, EventStore, RecordedEvent, StoreError};
 
 use crate::publish::{self, backend, Published};
 use crate::NatsStore;
 
 impl NatsStore {
     /// Fills this log, which must hold no events, with `blobs` and then `events` exactly as
-    /// they were recorded, checked as the sled store's `restore_log` checks them: gap-free
-    /// from position 0, contiguous per stream, never earlier in time, referencing only blobs
-    /// present. Each event is published at its position (`Nats-Expected-Last-Sequence`), so a
+    /// they were recorded, checked by [`CopyOrder`] as the sled store's `restore_log` is. Each event is published at its position (`Nats-Expected-Last-Sequence`), so a
     /// writer appending meanwhile stops the copy instead of shifting it. `progress(events)`
     /// is called every 1 000 events. Returns the number of events.
     pub fn import_log(
@@ -35,59 +32,21 @@ impl NatsStore {
         for bytes in blobs {
             stored.insert(self.put_blob(&bytes?)?);
         }
-        let mut order = Order::default();
+        let mut order = CopyOrder::default();
         for event in events {
             let event = event?;
-            order.check(&event, |d| Ok(stored.contains(d) || self.has_blob(d)?))?;
+            order.accept(&event, |d| Ok(stored.contains(d) || self.has_blob(d)?))?;
             let shared = self.shared.clone();
             self.call(async move { shared.copy(event).await })?;
-            if order.next % 1000 == 0 {
-                progress(order.next);
+            if order.next() % 1000 == 0 {
+                progress(order.next());
             }
         }
         let shared = self.shared.clone();
-        let count = order.next;
+        let count = order.next();
         self.call(async move { shared.replica.wait_applied(count).await })?;
         progress(count);
         Ok(count)
-    }
-}
-
-/// What the next copied event must be.
-#[derive(Default)]
-struct Order {
-    next: u64,
-    versions: HashMap<String, u64>,
-    last_us: i64,
-}
-
-impl Order {
-    fn check(
-        &mut self,
-        e: &RecordedEvent,
-        has_blob: impl Fn(&Digest) -> Result<bool, StoreError>,
-    ) -> Result<(), StoreError> {
-        let bad =
-            |why: String| StoreError::Invalid(format!("event at position {}: {why}", e.position));
-        let version = self.versions.get(&e.stream).copied().unwrap_or(0);
-        if e.position != self.next {
-            return Err(bad(format!("expected position {}", self.next)));
-        }
-        if e.version != version {
-            return Err(bad(format!("expected version {version} of '{}'", e.stream)));
-        }
-        if e.recorded_at_us < self.last_us {
-            return Err(bad("recorded before the event ahead of it".into()));
-        }
-        for d in &e.event.blob_refs {
-            if !has_blob(d)? {
-                return Err(bad(format!("references blob {d}, which is missing")));
-            }
-        }
-        self.next += 1;
-        self.last_us = e.recorded_at_us;
-        self.versions.insert(e.stream.clone(), version + 1);
-        Ok(())
     }
 }
 

@@ -18,6 +18,7 @@ mod blob;
 mod blob_files;
 #[cfg(any(test, feature = "conformance"))]
 pub mod conformance;
+mod copy_order;
 mod journal;
 mod memory;
 mod memory_log;
@@ -28,6 +29,7 @@ mod verify;
 pub mod wire;
 
 pub use blob::{check_blob, check_blob_size, BlobStore};
+pub use copy_order::CopyOrder;
 pub use memory::MemoryStore;
 pub use memory_log::MemoryLog;
 pub use page::{event_bytes, read_all_within, read_stream_within};

@@ -1304,30 +1304,11 @@ impl SledStore {
         for b in blobs {
             blob_area.put(&b?)?;
         }
-        let mut next_version: std::collections::HashMap<String, u64> = Default::default();
-        let (mut next, mut last_us) = (0u64, i64::MIN);
+        let mut order = super::CopyOrder::default();
         let mut batch = Vec::new();
         for e in events {
             let e = e?;
-            let version = next_version.entry(e.stream.clone()).or_insert(0);
-            let bad = |why: String| {
-                StoreError::Invalid(format!("event at position {}: {why}", e.position))
-            };
-            if e.position != next {
-                return Err(bad(format!("expected position {next}")));
-            }
-            if e.version != *version {
-                return Err(bad(format!("expected version {version} of '{}'", e.stream)));
-            }
-            if e.recorded_at_us < last_us {
-                return Err(bad("recorded before the event ahead of it".into()));
-            }
-            for d in &e.event.blob_refs {
-                if !blob_area.has(d)? {
-                    return Err(bad(format!("references blob {d}, which is missing")));
-                }
-            }
-            (next, last_us, *version) = (next + 1, e.recorded_at_us, *version + 1);
+            order.accept(&e, |d| blob_area.has(d))?;
             batch.push(e);
             if batch.len() == 1024 {
                 write_records(&db, &batch, options.pack_events, Atomicity::Batch)?;
@@ -1339,7 +1320,7 @@ impl SledStore {
         log_file
             .sync_data()
             .map_err(|e| StoreError::Backend(format!("fdatasync of the log: {e}")))?;
-        Ok(next)
+        Ok(order.next())
     }
 
     /// How many events this open applied from the journal, past what sled had recovered
