@@ -239,7 +239,6 @@ async fn idle_subscribers_and_large_reads_of_large_events_stay_within_a_memory_b
 /// longer stuck.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_session_survives_kill_9_of_the_server_and_is_closed_with_what_it_executed() {
-    use common::kinematic::observation;
     use seeswitch_domain::session::SessionOutcome;
     use seeswitch_migrations::Schema;
     use seeswitch_proto::v1::{execute_request::Msg, ExecuteRequest};
@@ -274,26 +273,15 @@ async fn a_session_survives_kill_9_of_the_server_and_is_closed_with_what_it_exec
             )
         }
     };
-    let (tx, rx) = tokio::sync::mpsc::channel(4);
     let req = |m| ExecuteRequest { msg: Some(m) };
-    tx.send(req(Msg::Open(open("crashy")))).await.unwrap();
-    let mut directives = connect(port)
-        .await
-        .execute(tokio_stream::wrappers::ReceiverStream::new(rx))
-        .await
-        .unwrap()
-        .into_inner();
     let executed = 30u64;
-    for seq in 0..executed {
-        tx.send(observation(0, seq)).await.unwrap();
-        let d = directives.message().await.unwrap().expect("a directive");
-        assert_eq!(d.seq, seq);
-    }
+    let session =
+        common::kinematic::execute_steps(&at(port, &robot_token), "crashy", executed).await;
     // Past the chunk window, then no clean stop at all.
     tokio::time::sleep(std::time::Duration::from_millis(1500)).await;
     server.0.kill().unwrap();
     server.0.wait().unwrap();
-    drop(directives);
+    drop(session);
 
     let port = free_port();
     let mut server = serve(port);

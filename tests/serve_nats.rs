@@ -11,7 +11,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use common::kinematic::{observation, open};
+use common::kinematic::open;
 use common::process::{add_principal, bin, free_port, run_ok, Running};
 use seeswitch_client::Endpoint;
 use seeswitch_proto::v1::{execute_request::Msg, ExecuteOpen, ExecuteRequest};
@@ -19,10 +19,14 @@ use seeswitch_store::{EventStore, SledStore, StoreOptions};
 use seeswitch_store_nats::cluster::LocalCluster;
 use seeswitch_store_nats::{NatsOptions, NatsStore};
 
-fn serve(store: &str, port: u16) -> Running {
+/// `serve` on the JetStream log `store`, its embedding cache in `cache` (by default a
+/// JetStream store's cache goes to the working directory).
+fn serve(store: &str, cache: &Path, port: u16) -> Running {
     let mut s = Running(
         Command::new(bin())
             .args(["serve", "--store", store])
+            .arg("--embedding-cache")
+            .arg(cache)
             .args(["--listen", &format!("127.0.0.1:{port}")])
             .env("RUST_LOG", "warn")
             .spawn()
@@ -48,10 +52,11 @@ async fn a_served_jetstream_log_survives_kill_9_of_the_server_and_of_its_stream_
     let dir = tempfile::tempdir().unwrap();
     let mut cluster = LocalCluster::start(&dir.path().join("nats"), 3).unwrap();
     let store = format!("{}#LAB", cluster.url());
+    let cache = dir.path().join("embeddings");
     let teacher = add_principal(Path::new(&store), "teacher:alice", &["teacher"]);
     let robot_token = add_principal(Path::new(&store), "robot:fr3", &["robot"]);
     let port = free_port();
-    let mut server = serve(&store, port);
+    let mut server = serve(&store, &cache, port);
     let at = |port: u16, token: &str| Endpoint::new(format!("http://127.0.0.1:{port}"), token);
     common::kinematic::teach_peg(&at(port, &teacher)).await;
 
@@ -73,26 +78,15 @@ async fn a_served_jetstream_log_survives_kill_9_of_the_server_and_of_its_stream_
             )
         }
     };
-    let (tx, rx) = tokio::sync::mpsc::channel(4);
     let req = |m| ExecuteRequest { msg: Some(m) };
-    tx.send(req(Msg::Open(open("crashy")))).await.unwrap();
-    let mut directives = connect(port)
-        .await
-        .execute(tokio_stream::wrappers::ReceiverStream::new(rx))
-        .await
-        .unwrap()
-        .into_inner();
     let executed = 30u64;
-    for seq in 0..executed {
-        tx.send(observation(0, seq)).await.unwrap();
-        let d = directives.message().await.unwrap().expect("a directive");
-        assert_eq!(d.seq, seq);
-    }
+    let session =
+        common::kinematic::execute_steps(&at(port, &robot_token), "crashy", executed).await;
     // Past the chunk window; then the server and the log's leader die without a word.
     tokio::time::sleep(Duration::from_millis(1500)).await;
     server.0.kill().unwrap();
     server.0.wait().unwrap();
-    drop(directives);
+    drop(session);
     let leader = cluster
         .stream_leader("LAB")
         .expect("the stream has a leader");
@@ -100,7 +94,7 @@ async fn a_served_jetstream_log_survives_kill_9_of_the_server_and_of_its_stream_
 
     // The next server waits out the dead one's lease, then takes the session over.
     let port = free_port();
-    let mut server = serve(&store, port);
+    let mut server = serve(&store, &cache, port);
     let (tx, rx) = tokio::sync::mpsc::channel(1);
     tx.try_send(req(Msg::Open(ExecuteOpen {
         resume: true,

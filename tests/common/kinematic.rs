@@ -199,3 +199,36 @@ pub async fn teach_peg(teacher: &Endpoint) {
         .await
         .unwrap();
 }
+
+/// An execution stream left open: what the robot sends on, what the server answers.
+pub type OpenSession = (
+    tokio::sync::mpsc::Sender<seeswitch_proto::v1::ExecuteRequest>,
+    tonic::Streaming<seeswitch_proto::v1::Directive>,
+);
+
+/// Opens session `session` (see [`open`]) as the robot `endpoint` names and streams `steps`
+/// observations of scene 0, each answered by the directive of its step; returns the stream
+/// still open, for the test to end as it likes (a kill -9 of the server, a clean stop).
+pub async fn execute_steps(endpoint: &Endpoint, session: &str, steps: u64) -> OpenSession {
+    use seeswitch_proto::v1::{execute_request::Msg, ExecuteRequest};
+    let mut client = seeswitch_proto::v1::execution_client::ExecutionClient::new(
+        seeswitch_client::connect(endpoint).await.unwrap(),
+    );
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    tx.send(ExecuteRequest {
+        msg: Some(Msg::Open(open(session))),
+    })
+    .await
+    .unwrap();
+    let mut directives = client
+        .execute(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .unwrap()
+        .into_inner();
+    for seq in 0..steps {
+        tx.send(observation(0, seq)).await.unwrap();
+        let d = directives.message().await.unwrap().expect("a directive");
+        assert_eq!(d.seq, seq);
+    }
+    (tx, directives)
+}

@@ -16,6 +16,9 @@ use seeswitch_store::StoreError;
 
 use crate::publish::{backend, Published};
 
+/// How long a blob message (up to 4 MiB, synced on every replica) may take to be answered.
+const BLOB_ANSWER_WITHIN: std::time::Duration = std::time::Duration::from_secs(10);
+
 /// The header of a head message: the number of chunks (absent: the head is the blob).
 const CHUNKS: &str = "Ssw-Chunks";
 
@@ -25,17 +28,19 @@ pub(crate) struct Blobs {
     client: async_nats::Client,
     prefix: String,
     chunk_bytes: usize,
+    /// The largest blob a put takes: what a get may hold at most, whatever a head says.
+    max_blob_bytes: usize,
 }
 
 impl Blobs {
     /// The blob stream of log `name` (created if missing), in messages of at most
-    /// `chunk_bytes`.
+    /// `chunk_bytes`, blobs of at most `max_blob_bytes`.
     pub(crate) async fn open(
         js: &jetstream::Context,
         client: async_nats::Client,
         name: &str,
         replicas: usize,
-        chunk_bytes: usize,
+        (chunk_bytes, max_blob_bytes): (usize, usize),
     ) -> Result<Self, async_nats::Error> {
         let prefix = format!("ssw.{name}.blob");
         let stream = js
@@ -56,6 +61,7 @@ impl Blobs {
             client,
             prefix,
             chunk_bytes,
+            max_blob_bytes,
         })
     }
 
@@ -113,12 +119,10 @@ impl Blobs {
         headers: HeaderMap,
         bytes: &[u8],
     ) -> Result<(), StoreError> {
-        let reply = self
-            .client
-            .request_with_headers(subject, headers, bytes.to_vec().into())
-            .await
-            .map_err(|e| backend("blob put", e))?;
-        match crate::publish::answer(&reply.payload)? {
+        let body = bytes.to_vec().into();
+        match crate::publish::request(&self.client, subject, headers, body, BLOB_ANSWER_WITHIN)
+            .await?
+        {
             Published::Stored { .. } | Published::Duplicate => Ok(()),
             Published::Stale | Published::Unanswered => Err(StoreError::Backend(
                 "JetStream did not take a blob: retry".into(),
@@ -142,12 +146,27 @@ impl Blobs {
             .as_str()
             .parse()
             .map_err(|_| corrupt(format!("chunk count {:?} is not a number", count.as_str())))?;
-        let mut bytes = Vec::with_capacity(count.saturating_mul(self.chunk_bytes).min(1 << 30));
+        // A head (written by any client of the stream) cannot make a get hold more than
+        // the largest blob a put takes.
+        let most = count.saturating_mul(self.chunk_bytes);
+        if most > self.max_blob_bytes.saturating_add(self.chunk_bytes) {
+            return Err(corrupt(format!(
+                "its head names {count} chunks, more than a blob of at most {} bytes has",
+                self.max_blob_bytes
+            )));
+        }
+        let mut bytes = Vec::with_capacity(most.min(self.max_blob_bytes));
         for i in 0..count {
             let chunk = self
                 .last(&format!("{}.{i}", self.head(digest)))
                 .await?
                 .ok_or_else(|| corrupt(format!("chunk {i} of {count} is missing")))?;
+            if bytes.len() + chunk.payload.len() > self.max_blob_bytes {
+                return Err(corrupt(format!(
+                    "its chunks hold more than a blob of at most {} bytes",
+                    self.max_blob_bytes
+                )));
+            }
             bytes.extend_from_slice(&chunk.payload);
         }
         Ok(Some(bytes))

@@ -6,7 +6,7 @@ use std::collections::HashSet;
 use async_nats::header::{HeaderMap, NATS_EXPECTED_LAST_SEQUENCE, NATS_MESSAGE_ID};
 use seeswitch_store::{wire, BlobStore, CopyOrder, EventStore, RecordedEvent, StoreError};
 
-use crate::publish::{self, backend, Published};
+use crate::publish::{self, Published};
 use crate::NatsStore;
 
 impl NatsStore {
@@ -77,25 +77,13 @@ impl crate::store::Shared {
     /// Publishes `event` as JetStream sequence `position + 1`, with its time.
     async fn publish_at(&self, event: &RecordedEvent) -> Result<Published, StoreError> {
         let mut headers = HeaderMap::new();
-        headers.insert(
-            NATS_MESSAGE_ID,
-            blake3::hash(event.event.id.as_bytes()).to_hex().as_str(),
-        );
+        headers.insert(NATS_MESSAGE_ID, publish::message_id(&event.event.id));
         headers.insert(NATS_EXPECTED_LAST_SEQUENCE, event.position.to_string());
         let body = wire::encode_event(&event.stream, &event.event, event.recorded_at_us);
         let subject = publish::subject(&self.prefix, &event.stream);
-        let request = async_nats::Request::new()
-            .headers(headers)
-            .payload(body.into())
-            .timeout(Some(std::time::Duration::from_secs(2)));
-        let reply = match self.client.send_request(subject, request).await {
-            Ok(reply) => reply,
-            Err(e) if e.kind() == async_nats::client::RequestErrorKind::TimedOut => {
-                return Ok(Published::Unanswered)
-            }
-            Err(e) => return Err(backend("publish", e)),
-        };
-        match publish::answer(&reply.payload)? {
+        let within = publish::ANSWER_WITHIN;
+        match publish::request(&self.client, subject, headers, body.into(), within).await? {
+            Published::Unanswered => Ok(Published::Unanswered),
             stored @ Published::Stored { last_sequence } if last_sequence == event.position + 1 => {
                 Ok(stored)
             }

@@ -32,7 +32,7 @@ pub(crate) enum Published {
 /// How long an append's last message waits for JetStream's answer before the append asks
 /// the log whether it was stored: a stream whose leader died answers nothing until it has
 /// a new one, and the request sent to the dead one is lost.
-const ANSWER_WITHIN: std::time::Duration = std::time::Duration::from_secs(2);
+pub(crate) const ANSWER_WITHIN: std::time::Duration = std::time::Duration::from_secs(2);
 
 /// The subject of a task stream's events: the name hex-encoded, since a stream name may hold
 /// any character but NUL and a subject token may not.
@@ -68,11 +68,7 @@ pub(crate) async fn publish(
     let last = events.len() - 1;
     for (i, event) in events.iter().enumerate() {
         let mut headers = HeaderMap::new();
-        // A digest: an event id may hold characters a header value cannot.
-        headers.insert(
-            NATS_MESSAGE_ID,
-            blake3::hash(event.id.as_bytes()).to_hex().as_str(),
-        );
+        headers.insert(NATS_MESSAGE_ID, message_id(&event.id));
         if i == 0 {
             headers.insert(NATS_EXPECTED_LAST_SUBJECT_SEQUENCE, expect.to_string());
         }
@@ -90,20 +86,37 @@ pub(crate) async fn publish(
                 .await
                 .map_err(|e| backend("publish", e))?;
         } else {
-            let request = async_nats::Request::new()
-                .headers(headers)
-                .payload(body)
-                .timeout(Some(ANSWER_WITHIN));
-            return match client.send_request(subject.clone(), request).await {
-                Ok(reply) => answer(&reply.payload),
-                Err(e) if e.kind() == async_nats::client::RequestErrorKind::TimedOut => {
-                    Ok(Published::Unanswered)
-                }
-                Err(e) => Err(backend("publish", e)),
-            };
+            return request(client, subject.clone(), headers, body, ANSWER_WITHIN).await;
         }
     }
     unreachable!("an append has at least one event (checked by the append rules)")
+}
+
+/// The `Nats-Msg-Id` of event `id`: a digest, since an event id may hold characters a header
+/// value cannot.
+pub(crate) fn message_id(id: &str) -> String {
+    blake3::hash(id.as_bytes()).to_hex().to_string()
+}
+
+/// Publishes one message and reads JetStream's answer, or `Unanswered` after `within`.
+pub(crate) async fn request(
+    client: &async_nats::Client,
+    subject: String,
+    headers: HeaderMap,
+    body: bytes::Bytes,
+    within: std::time::Duration,
+) -> Result<Published, StoreError> {
+    let request = async_nats::Request::new()
+        .headers(headers)
+        .payload(body)
+        .timeout(Some(within));
+    match client.send_request(subject, request).await {
+        Ok(reply) => answer(&reply.payload),
+        Err(e) if e.kind() == async_nats::client::RequestErrorKind::TimedOut => {
+            Ok(Published::Unanswered)
+        }
+        Err(e) => Err(backend("publish", e)),
+    }
 }
 
 /// A batch id: 128 random bits in hex (JetStream allows up to 64 characters).

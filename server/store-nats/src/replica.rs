@@ -150,7 +150,7 @@ impl Replica {
     }
 
     /// Waits until the replica has applied `count` events (JetStream sequences `1..=count`).
-    pub(crate) async fn wait_for(&self, count: u64) -> Result<(), StoreError> {
+    async fn wait_for(&self, count: u64) -> Result<(), StoreError> {
         let mut head = self.head.subscribe();
         loop {
             self.check()?;

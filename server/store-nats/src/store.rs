@@ -8,9 +8,9 @@ use std::time::Duration;
 
 use async_nats::jetstream::{self, stream};
 use seeswitch_digest::Digest;
-use seeswitch_store::append::{self, LogView, Plan};
+use seeswitch_store::append::{self, Plan};
 use seeswitch_store::{
-    AppendResult, BlobStore, Direction, EventStore, ExpectedVersion, Limits, MemoryLog, NewEvent,
+    AppendResult, BlobStore, Direction, EventStore, ExpectedVersion, Limits, NewEvent,
     RecordedEvent, StoreError,
 };
 use tokio::sync::watch;
@@ -82,8 +82,8 @@ pub(crate) struct Shared {
 }
 
 impl NatsStore {
-    /// Connects, creates the stream and object store if they do not exist, and catches this
-    /// server's replica up with the log.
+    /// Connects, creates the log's stream and blob stream if they do not exist, and catches
+    /// this server's replica up with the log.
     pub fn open(options: NatsOptions) -> Result<Self, StoreError> {
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
@@ -91,14 +91,7 @@ impl NatsStore {
             .enable_all()
             .build()
             .map_err(|e| backend("runtime", e))?;
-        // Not `block_on`: the caller may itself be on a runtime's thread.
-        let (tx, rx) = std::sync::mpsc::sync_channel(1);
-        runtime.spawn(async move {
-            let _ = tx.send(connect(options).await);
-        });
-        let shared = rx
-            .recv()
-            .map_err(|_| StoreError::Backend("the NATS store's runtime stopped".into()))??;
+        let shared = run_on(&runtime, connect(options))?;
         runtime.spawn(replica::follow(
             shared.stream.clone(),
             shared.replica.clone(),
@@ -118,14 +111,22 @@ impl NatsStore {
         &self,
         work: impl Future<Output = Result<T, StoreError>> + Send + 'static,
     ) -> Result<T, StoreError> {
-        let (tx, rx) = std::sync::mpsc::sync_channel(1);
-        let runtime = self.runtime.as_ref().expect("present until drop");
-        runtime.spawn(async move {
-            let _ = tx.send(work.await);
-        });
-        rx.recv()
-            .map_err(|_| StoreError::Backend("the NATS store's runtime stopped".into()))?
+        run_on(self.runtime.as_ref().expect("present until drop"), work)
     }
+}
+
+/// Runs `work` on `runtime` and waits for it on a channel — not `block_on`, which panics on
+/// a thread that is itself a runtime's worker.
+fn run_on<T: Send + 'static>(
+    runtime: &tokio::runtime::Runtime,
+    work: impl Future<Output = Result<T, StoreError>> + Send + 'static,
+) -> Result<T, StoreError> {
+    let (tx, rx) = std::sync::mpsc::sync_channel(1);
+    runtime.spawn(async move {
+        let _ = tx.send(work.await);
+    });
+    rx.recv()
+        .map_err(|_| StoreError::Backend("the NATS store's runtime stopped".into()))?
 }
 
 impl Drop for NatsStore {
@@ -185,7 +186,7 @@ async fn connect(options: NatsOptions) -> Result<Arc<Shared>, StoreError> {
             client.clone(),
             &options.stream,
             options.replicas,
-            chunk_bytes,
+            (chunk_bytes, limits.max_blob_bytes),
         )
     })
     .await?;
@@ -251,33 +252,6 @@ enum Planned {
     Already(AppendResult),
     /// The rules refuse it (against the replica: confirmed after catching up).
     Refused(StoreError),
-}
-
-/// The append rules' view: the replica, and which of the append's blobs are stored.
-struct View<'a> {
-    log: &'a MemoryLog,
-    blobs: &'a HashSet<Digest>,
-}
-
-impl LogView for View<'_> {
-    fn stream_version(&self, stream: &str) -> Result<Option<u64>, StoreError> {
-        Ok(self.log.stream_version(stream))
-    }
-    fn position_of_id(&self, id: &str) -> Result<Option<u64>, StoreError> {
-        Ok(self.log.position_of_id(id))
-    }
-    fn event_at(&self, position: u64) -> Result<RecordedEvent, StoreError> {
-        self.log
-            .event(position)
-            .cloned()
-            .ok_or_else(|| StoreError::Corrupt {
-                location: format!("event position {position}"),
-                reason: "an id names a position the replica does not have".into(),
-            })
-    }
-    fn has_blob(&self, digest: &Digest) -> Result<bool, StoreError> {
-        Ok(self.blobs.contains(digest))
-    }
 }
 
 impl Shared {
@@ -386,10 +360,7 @@ impl Shared {
         stored: &HashSet<Digest>,
     ) -> Result<u64, Planned> {
         let log = self.replica.lock();
-        let view = View {
-            log: &log,
-            blobs: stored,
-        };
+        let view = log.view(|d| stored.contains(d));
         let next = log.len();
         match append::plan(
             &view,

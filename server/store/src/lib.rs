@@ -31,7 +31,7 @@ pub mod wire;
 pub use blob::{check_blob, check_blob_size, BlobStore};
 pub use copy_order::CopyOrder;
 pub use memory::MemoryStore;
-pub use memory_log::MemoryLog;
+pub use memory_log::{MemoryLog, MemoryLogView};
 pub use page::{event_bytes, read_all_within, read_stream_within};
 pub use sled::{SledStore, StoreOptions};
 pub use subscription::{Subscription, SubscriptionFilter};

@@ -7,7 +7,7 @@ use std::sync::Mutex;
 
 use tokio::sync::watch;
 
-use super::append::{self, LogView, Plan};
+use super::append::{self, Plan};
 use super::{
     blob, AppendResult, BlobStore, Direction, EventStore, ExpectedVersion, Limits, MemoryLog,
     NewEvent, RecordedEvent, StoreError,
@@ -18,25 +18,6 @@ use seeswitch_digest::Digest;
 struct Inner {
     log: MemoryLog,
     blobs: HashMap<Digest, Vec<u8>>,
-}
-
-impl LogView for Inner {
-    fn stream_version(&self, stream: &str) -> Result<Option<u64>, StoreError> {
-        Ok(self.log.stream_version(stream))
-    }
-    fn position_of_id(&self, id: &str) -> Result<Option<u64>, StoreError> {
-        Ok(self.log.position_of_id(id))
-    }
-    fn event_at(&self, position: u64) -> Result<RecordedEvent, StoreError> {
-        Ok(self
-            .log
-            .event(position)
-            .expect("a position the log gave")
-            .clone())
-    }
-    fn has_blob(&self, digest: &Digest) -> Result<bool, StoreError> {
-        Ok(self.blobs.contains_key(digest))
-    }
 }
 
 /// The in-memory store.
@@ -79,7 +60,8 @@ impl EventStore for MemoryStore {
         let mut inner = self.lock();
         let next = inner.log.len();
         let now = append::stamp(inner.log.last_recorded_at_us());
-        match append::plan(&*inner, &self.limits, stream, expected, events, next, now)? {
+        let view = inner.log.view(|d| inner.blobs.contains_key(d));
+        match append::plan(&view, &self.limits, stream, expected, events, next, now)? {
             Plan::AlreadyAppended(r) => Ok(r),
             Plan::Write(recorded, result) => {
                 for e in recorded {
@@ -118,7 +100,7 @@ impl EventStore for MemoryStore {
     }
 
     fn stream_version(&self, stream: &str) -> Result<Option<u64>, StoreError> {
-        self.lock().stream_version(stream)
+        Ok(self.lock().log.stream_version(stream))
     }
 
     fn streams(&self) -> Result<Vec<(String, u64)>, StoreError> {

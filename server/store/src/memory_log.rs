@@ -4,6 +4,9 @@
 
 use std::collections::{BTreeMap, HashMap};
 
+use seeswitch_digest::Digest;
+
+use super::append::LogView;
 use super::{Direction, RecordedEvent, StoreError};
 
 /// Events in global order with the indexes a store answers from.
@@ -110,9 +113,44 @@ impl MemoryLog {
         })
     }
 
+    /// This log as the append rules see it, with `has_blob` telling which blobs are stored.
+    pub fn view<F: Fn(&Digest) -> bool>(&self, has_blob: F) -> MemoryLogView<'_, F> {
+        MemoryLogView {
+            log: self,
+            has_blob,
+        }
+    }
+
     /// [`EventStore::read_all`](super::EventStore::read_all) over this log.
     pub fn read_all(&self, from: u64, max: usize) -> Vec<RecordedEvent> {
         let from = usize::try_from(from).unwrap_or(usize::MAX);
         self.events.iter().skip(from).take(max).cloned().collect()
+    }
+}
+
+/// A [`MemoryLog`] and its blobs, as the append rules ([`LogView`]) see them.
+pub struct MemoryLogView<'a, F> {
+    log: &'a MemoryLog,
+    has_blob: F,
+}
+
+impl<F: Fn(&Digest) -> bool> LogView for MemoryLogView<'_, F> {
+    fn stream_version(&self, stream: &str) -> Result<Option<u64>, StoreError> {
+        Ok(self.log.stream_version(stream))
+    }
+    fn position_of_id(&self, id: &str) -> Result<Option<u64>, StoreError> {
+        Ok(self.log.position_of_id(id))
+    }
+    fn event_at(&self, position: u64) -> Result<RecordedEvent, StoreError> {
+        self.log
+            .event(position)
+            .cloned()
+            .ok_or_else(|| StoreError::Corrupt {
+                location: format!("event position {position}"),
+                reason: "an id names a position the log does not have".into(),
+            })
+    }
+    fn has_blob(&self, digest: &Digest) -> Result<bool, StoreError> {
+        Ok((self.has_blob)(digest))
     }
 }
