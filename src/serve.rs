@@ -11,6 +11,7 @@ use std::sync::Arc;
 use anyhow::Context;
 use seeswitch_domain::graph::Limits;
 use seeswitch_server::api::{AppState, CallLimits, ServeOptions, TlsFiles};
+use seeswitch_server::execution::Fleet;
 use seeswitch_store::{BlobStore, EventStore};
 use seeswitch_switcher::{Method, SwitcherConfig};
 
@@ -33,6 +34,10 @@ pub struct ServeArgs {
     /// Address to listen on [default: 127.0.0.1:50051].
     #[arg(long, env = "SEESWITCH_LISTEN")]
     pub listen: Option<SocketAddr>,
+    /// This server's id among the servers over one log, recorded in the sessions it runs
+    /// (1-64 letters, digits, '-', '_') [default: HOSTNAME-PORT].
+    #[arg(long, env = "SEESWITCH_SERVER_ID")]
+    pub server_id: Option<String>,
     /// Address of the Prometheus metrics endpoint (`GET /metrics`); none unless set.
     #[arg(long, env = "SEESWITCH_METRICS_LISTEN")]
     pub metrics_listen: Option<SocketAddr>,
@@ -101,6 +106,7 @@ struct FileConfig {
     store: Option<String>,
     nats_stream: Option<String>,
     listen: Option<SocketAddr>,
+    server_id: Option<String>,
     metrics_listen: Option<SocketAddr>,
     web: Option<SocketAddr>,
     backup_dir: Option<PathBuf>,
@@ -167,6 +173,8 @@ impl FileLimits {
 struct Settings {
     store: StoreLocation,
     listen: SocketAddr,
+    /// This server's id among the servers over the log.
+    server_id: String,
     metrics_listen: Option<SocketAddr>,
     web: Option<SocketAddr>,
     options: ServeOptions,
@@ -249,12 +257,19 @@ impl ServeArgs {
             burst: self.burst.or(fl.burst).unwrap_or(d.burst),
             max_streams: self.max_streams.or(fl.max_streams).unwrap_or(d.max_streams),
         };
+        let listen = self
+            .listen
+            .or(file.listen)
+            .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 50051)));
+        let server_id = self
+            .server_id
+            .or(file.server_id)
+            .unwrap_or_else(|| default_server_id(&hostname(), listen.port()));
+        seeswitch_store_nats::check_server_id(&server_id).context("--server-id")?;
         Ok(Settings {
             store,
-            listen: self
-                .listen
-                .or(file.listen)
-                .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 50051))),
+            listen,
+            server_id,
             metrics_listen: self.metrics_listen.or(file.metrics_listen),
             web: self.web.or(file.web),
             resume_grace: resume_grace(self.resume_grace.or(file.resume_grace))?,
@@ -321,12 +336,14 @@ fn resume_grace(seconds: Option<f64>) -> anyhow::Result<std::time::Duration> {
 /// before the server binds, so a missing or wrong one stops it at start-up.
 fn app_state<S: EventStore + BlobStore>(
     store: Arc<S>,
+    fleet: Fleet,
     (limits, resume_grace): (Limits, std::time::Duration),
     switcher: Option<&SwitcherSettings>,
 ) -> anyhow::Result<AppState> {
     let state = AppState::new(store)
         .with_limits(limits)
-        .with_resume_grace(resume_grace);
+        .with_resume_grace(resume_grace)
+        .with_fleet(fleet);
     let Some(s) = switcher else {
         tracing::warn!("started with --no-execution: Execution answers UNAVAILABLE");
         return Ok(state);
@@ -351,29 +368,25 @@ fn app_state<S: EventStore + BlobStore>(
         })
 }
 
-/// Runs the server until Ctrl-C or SIGTERM (or, on a JetStream log, until another server
-/// takes the log's lease).
+/// Runs the server until Ctrl-C or SIGTERM (or, on a JetStream log, until its presence
+/// among the log's servers lapses).
 pub fn run(a: ServeArgs) -> anyhow::Result<()> {
     let s = a.settings()?;
     match OpenStore::open(&s.store)? {
         OpenStore::Sled(store) => {
             let sized = store.clone();
-            serve_on(store, s, Box::new(move || sized.size_on_disk().ok()), None)
+            let fleet = Fleet::alone(&s.server_id, &s.listen.to_string());
+            let size = Box::new(move || sized.size_on_disk().ok());
+            serve_on(store, s, size, (fleet, None))
         }
         OpenStore::Nats(store) => {
-            let holder = format!(
-                "pid {} on {}, listening on {}",
-                std::process::id(),
-                hostname(),
-                s.listen
-            );
-            let lease = store
-                .take_lease(
-                    &holder,
-                    seeswitch_store_nats::LEASE_TTL + std::time::Duration::from_secs(2),
-                )
-                .context("taking the JetStream log's lease")?;
-            serve_on(store, s, Box::new(|| None), Some(lease))
+            let wait = seeswitch_store_nats::PRESENCE_TTL + std::time::Duration::from_secs(2);
+            let presence = store
+                .join(&s.server_id, &s.listen.to_string(), wait)
+                .context("joining the servers of the JetStream log")?;
+            let fleet = Fleet::new(presence.id(), presence.servers());
+            tracing::info!(server = presence.id(), servers = ?*presence.servers().borrow(), "joined the servers of the JetStream log");
+            serve_on(store, s, Box::new(|| None), (fleet, Some(presence)))
         }
     }
 }
@@ -385,15 +398,29 @@ fn hostname() -> String {
         .unwrap_or_else(|_| "this host".into())
 }
 
-/// Serves over `store` until a signal or a lost lease.
+/// `HOST-PORT`, with what a server id cannot hold replaced by '-' (the host cut to 56).
+fn default_server_id(host: &str, port: u16) -> String {
+    let host: String = host
+        .chars()
+        .map(|c| match c.is_ascii_alphanumeric() || c == '_' {
+            true => c,
+            false => '-',
+        })
+        .take(56)
+        .collect();
+    format!("{host}-{port}")
+}
+
+/// Serves over `store` until a signal or a lapsed presence.
 fn serve_on<S: EventStore + BlobStore>(
     store: Arc<S>,
     s: Settings,
     size_on_disk: Box<dyn Fn() -> Option<u64> + Send + Sync>,
-    lease: Option<seeswitch_store_nats::Lease>,
+    (fleet, presence): (Fleet, Option<seeswitch_store_nats::Presence>),
 ) -> anyhow::Result<()> {
     let state = app_state(
         store.clone(),
+        fleet,
         (s.limits, s.resume_grace),
         s.switcher.as_ref(),
     )?;
@@ -406,7 +433,7 @@ fn serve_on<S: EventStore + BlobStore>(
             s.store
         );
     }
-    let lost = lease.as_ref().map(|l| l.lost());
+    let lost = presence.as_ref().map(|p| p.lost());
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async move {
         // Sessions the last server left open are taken over before any robot can reach them.
@@ -414,12 +441,13 @@ fn serve_on<S: EventStore + BlobStore>(
             .recover_sessions()
             .context("taking over the sessions the last server left open")?;
         if !recovered.closed.is_empty() {
-            tracing::warn!(sessions = ?recovered.closed, "closed sessions the last server left open (outcome interrupted)");
+            tracing::warn!(sessions = ?recovered.closed, "closed sessions left open that could not go on (outcome interrupted)");
         }
         if !recovered.parked.is_empty() {
             let parked: Vec<&str> = recovered.parked.iter().map(|r| r.session.as_str()).collect();
-            tracing::warn!(sessions = ?parked, grace_s = s.resume_grace.as_secs_f64(), "sessions the last server left waiting on a teacher wait for their robots to resume");
+            tracing::warn!(sessions = ?parked, grace_s = s.resume_grace.as_secs_f64(), "sessions left open by a server that stopped wait here for their robots to resume");
         }
+        state.take_over_departed();
         let listener = tokio::net::TcpListener::bind(s.listen)
             .await
             .with_context(|| {
@@ -457,7 +485,7 @@ fn serve_on<S: EventStore + BlobStore>(
             "serving"
         );
         seeswitch_server::api::serve_with(state, listener, s.options, stop(lost)).await?;
-        drop(lease);
+        drop(presence);
         let _ = stop_metrics.send(());
         tracing::info!("stopped: in-flight calls finished");
         anyhow::Ok(())
@@ -493,14 +521,14 @@ async fn start_console(
     Ok(())
 }
 
-/// Resolves on a signal, or when `lost` turns `true` (the JetStream log's lease was lost: another
-/// server may be serving the log, and two must not).
+/// Resolves on a signal, or when `lost` turns `true` (this server's presence over the JetStream
+/// log lapsed: the other servers may have taken over its sessions).
 async fn stop(lost: Option<tokio::sync::watch::Receiver<bool>>) {
     let lost = async move {
         match lost {
             Some(mut lost) => {
                 let _ = lost.wait_for(|l| *l).await;
-                tracing::error!("stopping: this server lost the JetStream log's lease");
+                tracing::error!("stopping: this server's presence over the JetStream log lapsed");
             }
             None => std::future::pending().await,
         }
@@ -524,6 +552,15 @@ pub async fn shutdown_signal() {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_default_server_id_is_the_host_and_port_as_a_bucket_key() {
+        let id = default_server_id("lab.example.org", 50051);
+        assert_eq!(id, "lab-example-org-50051");
+        assert!(seeswitch_store_nats::check_server_id(&id).is_ok());
+        let long = default_server_id(&"h".repeat(200), 65535);
+        assert!(seeswitch_store_nats::check_server_id(&long).is_ok(), "{long}");
+    }
 
     #[test]
     fn the_resume_grace_is_positive_seconds_from_the_file_or_flag() {

@@ -234,11 +234,11 @@ async fn idle_subscribers_and_large_reads_of_large_events_stay_within_a_memory_b
 }
 
 /// kill -9 in the middle of a session: what the robot executed is in the log (a crash loses
-/// at most the last chunk of steps, and this session waited past the chunk's window), and
-/// the next server over the log closes the session with it — its rollout stored, its id no
-/// longer stuck.
+/// at most the last chunk of steps, and this session waited past the chunk's window); the
+/// next server over the log takes the session over from its record, the robot resumes it
+/// where the record ends and executes it to its end — its rollout stored.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_session_survives_kill_9_of_the_server_and_is_closed_with_what_it_executed() {
+async fn a_session_survives_kill_9_of_the_server_and_its_robot_resumes_it_on_the_next() {
     use seeswitch_domain::session::SessionOutcome;
     use seeswitch_migrations::Schema;
     use seeswitch_proto::v1::{execute_request::Msg, ExecuteRequest};
@@ -294,23 +294,20 @@ async fn a_session_survives_kill_9_of_the_server_and_is_closed_with_what_it_exec
         .unwrap();
         tokio_stream::wrappers::ReceiverStream::new(rx)
     };
-    let resumed = connect(port)
-        .await
-        .execute(open_again(true))
-        .await
-        .unwrap_err();
-    assert_eq!(
-        resumed.code(),
-        tonic::Code::FailedPrecondition,
-        "{resumed:?}"
-    );
-    assert!(resumed.message().contains("interrupted"), "{resumed:?}");
     let reopened = connect(port)
         .await
         .execute(open_again(false))
         .await
         .unwrap_err();
     assert_eq!(reopened.code(), tonic::Code::AlreadyExists, "{reopened:?}");
+    let after = common::kinematic::resume_to_end(
+        &at(port, &robot_token),
+        "crashy",
+        executed,
+        std::time::Duration::ZERO,
+    )
+    .await;
+    assert!(after > 0, "the robot went on after the resume");
     assert!(server.terminate().success());
 
     let verify = run_ok(
@@ -323,15 +320,14 @@ async fn a_session_survives_kill_9_of_the_server_and_is_closed_with_what_it_exec
     let record = seeswitch_server::execution::read_session(&store, &Schema::seeswitch(), "crashy")
         .unwrap()
         .expect("the session's record");
+    let seqs: Vec<u64> = record.steps().map(|s| s.seq).collect();
     assert_eq!(
-        record.steps().count() as u64,
-        executed,
-        "every step executed is in the log"
+        seqs,
+        (0..executed + after).collect::<Vec<_>>(),
+        "every step executed is in the log once, before and after the crash"
     );
-    let sampled = record.steps().filter(|s| s.sampled).count();
-    assert!(sampled > 20, "{sampled} samples");
-    let (outcome, rollout) = record.finished().expect("closed by the next server");
-    assert_eq!(outcome, SessionOutcome::Interrupted);
+    let (outcome, rollout) = record.finished().expect("finished on the next server");
+    assert_eq!(outcome, SessionOutcome::Done);
     assert_eq!(rollout.map(|r| r.as_str()), Some("crashy-rollout"));
 }
 

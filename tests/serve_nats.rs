@@ -1,9 +1,9 @@
 //! `seeswitch serve --store nats://…`: the deployable server on a 3-node R3 JetStream
-//! cluster on loopback. A teacher teaches and a robot executes through it; kill -9 of the
-//! server and of the stream's JetStream leader lose nothing acknowledged; the next server
-//! (after the dead one's lease lapses) closes the session with what it executed; a second
-//! server on a held log refuses to start; `store verify`, `store migrate` and `store backup`
-//! work on it.
+//! cluster on loopback. Two servers serve one log: robots execute and a teacher teaches
+//! through both; kill -9 of the stream's JetStream leader and of one server lose nothing
+//! acknowledged, and the other server takes over the dead one's sessions, which their robots
+//! resume there; a second server with a live one's id refuses to start; `store verify`,
+//! `store migrate` and `store backup` work on it.
 
 mod common;
 
@@ -14,27 +14,9 @@ use std::time::Duration;
 use common::kinematic::open;
 use common::process::{add_principal, bin, free_port, run_ok, Running};
 use seeswitch_client::Endpoint;
-use seeswitch_proto::v1::{execute_request::Msg, ExecuteOpen, ExecuteRequest};
 use seeswitch_store::{EventStore, SledStore, StoreOptions};
 use seeswitch_store_nats::cluster::LocalCluster;
 use seeswitch_store_nats::{NatsOptions, NatsStore};
-
-/// `serve` on the JetStream log `store`, its embedding cache in `cache` (by default a
-/// JetStream store's cache goes to the working directory).
-fn serve(store: &str, cache: &Path, port: u16) -> Running {
-    let mut s = Running(
-        Command::new(bin())
-            .args(["serve", "--store", store])
-            .arg("--embedding-cache")
-            .arg(cache)
-            .args(["--listen", &format!("127.0.0.1:{port}")])
-            .env("RUST_LOG", "warn")
-            .spawn()
-            .unwrap(),
-    );
-    s.wait_listening(port);
-    s
-}
 
 fn nats_store(cluster: &LocalCluster, stream: &str) -> NatsStore {
     NatsStore::open(NatsOptions {
@@ -44,89 +26,208 @@ fn nats_store(cluster: &LocalCluster, stream: &str) -> NatsStore {
     .unwrap()
 }
 
+/// What the fault test runs through: the cluster, the log's location, principals, and the
+/// servers' embedding cache.
+struct Lab {
+    _dir: tempfile::TempDir,
+    cluster: LocalCluster,
+    store: String,
+    cache: std::path::PathBuf,
+    teacher: String,
+    robot: String,
+}
+
+impl Lab {
+    fn start() -> Lab {
+        let dir = tempfile::tempdir().unwrap();
+        let cluster = LocalCluster::start(&dir.path().join("nats"), 3).unwrap();
+        let store = format!("{}#LAB", cluster.url());
+        let teacher = add_principal(Path::new(&store), "teacher:alice", &["teacher"]);
+        let robot = add_principal(Path::new(&store), "robot:fr3", &["robot"]);
+        let cache = dir.path().join("embeddings");
+        Lab {
+            _dir: dir,
+            cluster,
+            store,
+            cache,
+            teacher,
+            robot,
+        }
+    }
+
+    /// `serve` as server `id` on the lab's log, at `port`.
+    fn serve(&self, id: &str, port: u16) -> Running {
+        let mut s = Running(
+            Command::new(bin())
+                .args(["serve", "--store", &self.store, "--server-id", id])
+                .arg("--embedding-cache")
+                .arg(&self.cache)
+                .args(["--listen", &format!("127.0.0.1:{port}")])
+                .env("RUST_LOG", "warn")
+                .spawn()
+                .unwrap(),
+        );
+        s.wait_listening(port);
+        s
+    }
+}
+
+fn at(port: u16, token: &str) -> Endpoint {
+    Endpoint::new(format!("http://127.0.0.1:{port}"), token)
+}
+
+/// A robot of the fault test: session `session` on task "peg" at 8 Hz through `first`,
+/// failing over to `then`.
+async fn robot_run(
+    first: Endpoint,
+    then: Endpoint,
+    session: String,
+) -> seeswitch_client::ExecutionReport {
+    let reconnect = seeswitch_client::Reconnect {
+        attempts: 10,
+        backoff: Duration::from_millis(100),
+    };
+    let mut exec = common::kinematic::executor(&first)
+        .await
+        .fallback(&then)
+        .unwrap()
+        .reconnect(reconnect)
+        .rate(8.0);
+    let mut robot = common::kinematic::robot(0);
+    exec.run(open(&session), &mut robot, 200)
+        .await
+        .unwrap_or_else(|e| panic!("session {session}: {e}"))
+}
+
+/// Two servers over one JetStream log: four robots execute and a teacher teaches through
+/// both; the stream's JetStream leader and then one server are killed with -9. Every
+/// acknowledged event is in the log once, the dead server's sessions resume on the other
+/// (their robots fail over to it) and go on to their end, `store verify` passes.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_served_jetstream_log_survives_kill_9_of_the_server_and_of_its_stream_leader() {
-    use seeswitch_domain::session::SessionOutcome;
+async fn two_servers_serve_one_log_and_a_killed_ones_sessions_resume_on_the_other() {
+    use seeswitch_domain::session::{SessionEvent, SessionOutcome};
     use seeswitch_migrations::Schema;
 
-    let dir = tempfile::tempdir().unwrap();
-    let mut cluster = LocalCluster::start(&dir.path().join("nats"), 3).unwrap();
-    let store = format!("{}#LAB", cluster.url());
-    let cache = dir.path().join("embeddings");
-    let teacher = add_principal(Path::new(&store), "teacher:alice", &["teacher"]);
-    let robot_token = add_principal(Path::new(&store), "robot:fr3", &["robot"]);
-    let port = free_port();
-    let mut server = serve(&store, &cache, port);
-    let at = |port: u16, token: &str| Endpoint::new(format!("http://127.0.0.1:{port}"), token);
-    common::kinematic::teach_peg(&at(port, &teacher)).await;
+    let mut lab = Lab::start();
+    let (port_a, port_b) = (free_port(), free_port());
+    let mut a = lab.serve("lab-a", port_a);
+    let mut b = lab.serve("lab-b", port_b);
+    common::kinematic::teach_peg(&at(port_a, &lab.teacher)).await;
 
-    // A second server on the held log refuses, naming the holder.
-    let second = Command::new(bin())
-        .args(["serve", "--store", &store, "--no-execution"])
-        .args(["--listen", &format!("127.0.0.1:{}", free_port())])
+    // One id is one live server.
+    let twin = Command::new(bin())
+        .args(["serve", "--store", &lab.store, "--server-id", "lab-a"])
+        .args([
+            "--no-execution",
+            "--listen",
+            &format!("127.0.0.1:{}", free_port()),
+        ])
         .output()
         .unwrap();
-    assert!(!second.status.success());
-    let said = String::from_utf8_lossy(&second.stderr);
-    assert!(said.contains("holds this JetStream log"), "{said}");
+    assert!(!twin.status.success());
+    let said = String::from_utf8_lossy(&twin.stderr);
+    assert!(said.contains(&format!("127.0.0.1:{port_a}")), "{said}");
 
-    let connect = |port: u16| {
-        let endpoint = at(port, &robot_token);
-        async move {
-            seeswitch_proto::v1::execution_client::ExecutionClient::new(
-                seeswitch_client::connect(&endpoint).await.unwrap(),
-            )
-        }
+    let (ea, eb) = (at(port_a, &lab.robot), at(port_b, &lab.robot));
+    let mut robots = Vec::new();
+    for i in 0..4 {
+        let (first, then) = match i % 2 {
+            0 => (ea.clone(), eb.clone()),
+            _ => (eb.clone(), ea.clone()),
+        };
+        robots.push(tokio::spawn(robot_run(first, then, format!("fleet-{i}"))));
+    }
+    // The teacher teaches through the other server meanwhile.
+    let mut teach = seeswitch_client::TeachClient::connect(&at(port_b, &lab.teacher))
+        .await
+        .unwrap();
+    teach.create_task("bolt", "bolt", 10, "b0").await.unwrap();
+    use common::kinematic::{header, samples};
+    let demo = |c: &str, r: &str| seeswitch_proto::v1::RecordingHeader {
+        task: "bolt".into(),
+        ..header(c, r, "s0")
     };
-    let req = |m| ExecuteRequest { msg: Some(m) };
-    let executed = 30u64;
-    let session =
-        common::kinematic::execute_steps(&at(port, &robot_token), "crashy", executed).await;
-    // Past the chunk window; then the server and the log's leader die without a word.
-    tokio::time::sleep(Duration::from_millis(1500)).await;
-    server.0.kill().unwrap();
-    server.0.wait().unwrap();
-    drop(session);
-    let leader = cluster
-        .stream_leader("LAB")
-        .expect("the stream has a leader");
-    cluster.kill(leader);
+    teach
+        .record_demonstration(demo("b1", "bolt-d0"), samples(0, 0, 20))
+        .await
+        .unwrap();
 
-    // The next server waits out the dead one's lease, then takes the session over.
-    let port = free_port();
-    let mut server = serve(&store, &cache, port);
-    let (tx, rx) = tokio::sync::mpsc::channel(1);
-    tx.try_send(req(Msg::Open(ExecuteOpen {
-        resume: true,
-        ..open("crashy")
-    })))
-    .unwrap();
-    let resumed = connect(port)
+    tokio::time::sleep(Duration::from_millis(2500)).await;
+    let leader = lab.cluster.stream_leader("LAB").expect("a stream leader");
+    lab.cluster.kill(leader);
+    a.0.kill().unwrap();
+    a.0.wait().unwrap();
+    teach.create_task("nut", "nut", 10, "n0").await.unwrap();
+    let nut = seeswitch_proto::v1::RecordingHeader {
+        task: "nut".into(),
+        ..header("n1", "nut-d0", "s0")
+    };
+    teach
+        .record_demonstration(nut, samples(0, 0, 20))
         .await
-        .execute(tokio_stream::wrappers::ReceiverStream::new(rx))
-        .await
-        .unwrap_err();
-    assert_eq!(
-        resumed.code(),
-        tonic::Code::FailedPrecondition,
-        "{resumed:?}"
+        .unwrap();
+
+    let mut reports = Vec::new();
+    for r in robots {
+        reports.push(r.await.unwrap());
+    }
+    for (i, r) in reports.iter().enumerate() {
+        assert!(r.done, "fleet-{i} went on to its end: {r:?}");
+    }
+    assert!(
+        reports[0].resumed > 0 && reports[2].resumed > 0,
+        "the killed server's robots resumed elsewhere"
     );
-    assert!(resumed.message().contains("interrupted"), "{resumed:?}");
-    assert!(server.terminate().success());
+    assert!(b.terminate().success());
 
-    let verify = run_ok(Command::new(bin()).args(["store", "verify", "--store", &store]));
+    let verify = run_ok(Command::new(bin()).args(["store", "verify", "--store", &lab.store]));
     assert!(verify.contains("OK: no faults"), "{verify}");
-    let log = nats_store(&cluster, "LAB");
-    let record = seeswitch_server::execution::read_session(&log, &Schema::seeswitch(), "crashy")
-        .unwrap()
-        .expect("the session's record");
-    assert_eq!(
-        record.steps().count() as u64,
-        executed,
-        "every executed step"
-    );
-    let (outcome, _) = record.finished().expect("closed by the next server");
-    assert_eq!(outcome, SessionOutcome::Interrupted);
+    let log = nats_store(&lab.cluster, "LAB");
+    let mut ids = Vec::new();
+    loop {
+        let page = log.read_all(ids.len() as u64, 1000).unwrap();
+        if page.is_empty() {
+            break;
+        }
+        ids.extend(page.into_iter().map(|e| e.event.id));
+    }
+    let mut once = ids.clone();
+    once.sort_unstable();
+    once.dedup();
+    assert_eq!(once.len(), ids.len(), "every event once");
+    for command in ["b1/", "n1/"] {
+        assert!(
+            ids.iter().any(|i| i.starts_with(command)),
+            "{command}: acknowledged teaching is in the log"
+        );
+    }
+    for i in 0..4 {
+        let session = format!("fleet-{i}");
+        let record =
+            seeswitch_server::execution::read_session(&log, &Schema::seeswitch(), &session)
+                .unwrap()
+                .expect("a record");
+        let seqs: Vec<u64> = record.steps().map(|s| s.seq).collect();
+        assert_eq!(
+            seqs,
+            (0..seqs.len() as u64).collect::<Vec<_>>(),
+            "{session}: each step once"
+        );
+        assert_eq!(
+            record.finished().map(|f| f.0),
+            Some(SessionOutcome::Done),
+            "{session}"
+        );
+        let taken = record
+            .events
+            .iter()
+            .any(|(_, e)| matches!(e, SessionEvent::ExecutionTakenOver { server, from } if server == "lab-b" && from == "lab-a"));
+        assert_eq!(
+            taken,
+            i % 2 == 0,
+            "{session}: taken over from lab-a by lab-b"
+        );
+    }
 }
 
 #[test]

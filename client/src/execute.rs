@@ -100,7 +100,9 @@ pub struct ExecutionReport {
 
 /// A connected executor acting as one robot principal.
 pub struct Executor {
-    client: ExecutionClient<crate::Connection>,
+    /// The server first connected to, then the fallbacks; `at` is the one in use.
+    clients: Vec<ExecutionClient<crate::Connection>>,
+    at: usize,
     period: Option<std::time::Duration>,
     reconnect: Reconnect,
     /// How long to hold for a teacher's answer; `None`: as long as it takes.
@@ -167,11 +169,22 @@ impl Executor {
     pub async fn connect(endpoint: &crate::Endpoint) -> Result<Self, ClientError> {
         let channel = crate::connect(endpoint).await?;
         Ok(Executor {
-            client: ExecutionClient::new(channel).max_encoding_message_size(16 << 20),
+            clients: vec![ExecutionClient::new(channel).max_encoding_message_size(16 << 20)],
+            at: 0,
             period: None,
             reconnect: Reconnect::default(),
             answer_timeout: None,
         })
+    }
+
+    /// Adds another server over the same log (`endpoint`, as the same principal) to resume
+    /// on when the one in use drops: each failed resume tries the next server, so a session
+    /// whose server died is resumed where another took it over.
+    pub fn fallback(mut self, endpoint: &crate::Endpoint) -> Result<Self, ClientError> {
+        let channel = crate::connect_lazy(endpoint)?;
+        self.clients
+            .push(ExecutionClient::new(channel).max_encoding_message_size(16 << 20));
+        Ok(self)
     }
 
     /// Streams observations at `hz` at most (the robot's control rate); unpaced by default.
@@ -200,7 +213,7 @@ impl Executor {
             .await
             .map_err(|_| Status::cancelled("request stream closed"))?;
         let req = Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
-        let directives = self.client.execute(req).await?.into_inner();
+        let directives = self.clients[self.at].execute(req).await?.into_inner();
         Ok(Stream { tx, directives })
     }
 
@@ -226,6 +239,7 @@ impl Executor {
             if !dropped(&status) {
                 return Err(status.into());
             }
+            self.at = (self.at + 1) % self.clients.len();
             tracing::warn!(session = open.session, attempt, %status, "resuming failed; retrying");
             last = Some(status);
         }

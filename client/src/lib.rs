@@ -124,6 +124,37 @@ pub type Connection =
 /// Connects to `endpoint`: TLS if configured, every call authenticated with its token (or by
 /// its client certificate alone).
 pub async fn connect(endpoint: &Endpoint) -> Result<Connection, ClientError> {
+    let (e, bearer) = transport(endpoint)?;
+    let channel = e.connect().await.map_err(|source| ClientError::Connect {
+        addr: endpoint.addr.clone(),
+        source,
+    })?;
+    Ok(tonic::service::interceptor::InterceptedService::new(
+        channel,
+        Credentials(bearer),
+    ))
+}
+
+/// Like [`connect`], but connects on first use (and again after a drop): for a server that
+/// may be down now, such as another server over the same log to fail over to.
+pub fn connect_lazy(endpoint: &Endpoint) -> Result<Connection, ClientError> {
+    let (e, bearer) = transport(endpoint)?;
+    Ok(tonic::service::interceptor::InterceptedService::new(
+        e.connect_lazy(),
+        Credentials(bearer),
+    ))
+}
+
+/// The transport endpoint of `endpoint` (TLS if configured) and its bearer header.
+fn transport(
+    endpoint: &Endpoint,
+) -> Result<
+    (
+        tonic::transport::Endpoint,
+        Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>,
+    ),
+    ClientError,
+> {
     let addr = endpoint.addr.clone();
     let mut e = tonic::transport::Channel::from_shared(addr.clone())
         .map_err(|e| ClientError::Invalid(format!("address {addr:?}: {e}")))?;
@@ -149,12 +180,5 @@ pub async fn connect(endpoint: &Endpoint) -> Result<Connection, ClientError> {
         .map(|t| format!("Bearer {t}").parse())
         .transpose()
         .map_err(|_| ClientError::Invalid("the token must be printable ASCII".into()))?;
-    let channel = e
-        .connect()
-        .await
-        .map_err(|source| ClientError::Connect { addr, source })?;
-    Ok(tonic::service::interceptor::InterceptedService::new(
-        channel,
-        Credentials(bearer),
-    ))
+    Ok((e, bearer))
 }

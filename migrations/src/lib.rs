@@ -79,6 +79,7 @@ pub const CURRENT: &[(&str, u32)] = &[
     ("SwitcherRetrained", 1),
     ("ExecutionStarted", 1),
     ("ExecutionResumed", 1),
+    ("ExecutionTakenOver", 1),
     ("SwitchDecided", 1),
     ("ExecutionFinished", 1),
     ("StepsRecorded", 1),

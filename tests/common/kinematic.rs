@@ -232,3 +232,66 @@ pub async fn execute_steps(endpoint: &Endpoint, session: &str, steps: u64) -> Op
     }
     (tx, directives)
 }
+
+/// Resumes session `session` as the robot `endpoint` names, retrying while no server has it
+/// yet (UNAVAILABLE: its server died and the takeover is under way) for up to `within`; the
+/// resume must go on at observation `next_seq`. Then streams scene 0 from there until the
+/// server ends the session; returns the observations it answered after the resume.
+pub async fn resume_to_end(
+    endpoint: &Endpoint,
+    session: &str,
+    next_seq: u64,
+    within: std::time::Duration,
+) -> u64 {
+    use seeswitch_proto::v1::{execute_request::Msg, ExecuteRequest};
+    let started = std::time::Instant::now();
+    let (tx, mut directives) = loop {
+        let mut client = seeswitch_proto::v1::execution_client::ExecutionClient::new(
+            seeswitch_client::connect(endpoint).await.unwrap(),
+        );
+        let (tx, rx) = tokio::sync::mpsc::channel(4);
+        let resume = ExecuteOpen {
+            resume: true,
+            ..open(session)
+        };
+        tx.send(ExecuteRequest {
+            msg: Some(Msg::Open(resume)),
+        })
+        .await
+        .unwrap();
+        let answered = client
+            .execute(tokio_stream::wrappers::ReceiverStream::new(rx))
+            .await;
+        match answered {
+            Ok(stream) => break (tx, stream.into_inner()),
+            Err(s) if s.code() == tonic::Code::Unavailable && started.elapsed() < within => {
+                tokio::time::sleep(std::time::Duration::from_millis(250)).await;
+            }
+            Err(s) => panic!("resuming {session}: {s:?}"),
+        }
+    };
+    let first = directives
+        .message()
+        .await
+        .unwrap()
+        .expect("the resume's directive");
+    assert!(first.resumed, "{first:?}");
+    assert_eq!(
+        first.next_seq, next_seq,
+        "the resume goes on where the record ends"
+    );
+    let mut answered = 0;
+    for seq in next_seq..next_seq + 1000 {
+        if tx.send(observation(0, seq)).await.is_err() {
+            break;
+        }
+        match directives.message().await.unwrap() {
+            // The last word, after the last step: where the rollout went.
+            Some(d) if d.decision.is_none() => break,
+            Some(d) => assert_eq!(d.seq, seq),
+            None => break,
+        }
+        answered += 1;
+    }
+    answered
+}

@@ -75,8 +75,8 @@ pub enum SessionOutcome {
     Failed,
     /// The server shut down.
     Shutdown,
-    /// The server stopped without finishing it (crash, kill -9, power loss); closed by the
-    /// next server over the log with what its record holds.
+    /// The server stopped without finishing it (crash, kill -9, power loss) and it could not
+    /// go on from its record; closed by the server that took it over with what it holds.
     Interrupted,
 }
 
@@ -236,6 +236,9 @@ pub enum SessionEvent {
         epsilon: f64,
         /// The eye-in-hand camera's intrinsics, if the robot gave them.
         camera: Option<CameraIntrinsics>,
+        /// The server that opened it, where it lives (empty in records from before servers
+        /// had ids: the one server of the log).
+        server: String,
     },
     /// The robot resumed after a dropped connection.
     ExecutionResumed {
@@ -245,6 +248,16 @@ pub enum SessionEvent {
         t: u32,
         /// Active part when resuming.
         part: PartId,
+        /// The server it was resumed on, where it lives from now (empty: as before).
+        server: String,
+    },
+    /// The server it lived on died, and another took it over: rebuilt from this record, it
+    /// waits there for its robot to resume it.
+    ExecutionTakenOver {
+        /// The server that took it over, where it lives from now.
+        server: String,
+        /// The server it lived on.
+        from: String,
     },
     /// The Switcher chose a successor.
     SwitchDecided {
@@ -313,6 +326,7 @@ impl SessionEvent {
         match self {
             SessionEvent::ExecutionStarted { .. } => "ExecutionStarted",
             SessionEvent::ExecutionResumed { .. } => "ExecutionResumed",
+            SessionEvent::ExecutionTakenOver { .. } => "ExecutionTakenOver",
             SessionEvent::SwitchDecided { .. } => "SwitchDecided",
             SessionEvent::StepsRecorded { .. } => "StepsRecorded",
             SessionEvent::AnomalyAnswered { .. } => "AnomalyAnswered",
@@ -367,6 +381,21 @@ impl SessionRecord {
             } => Some((task, robot.as_str(), *graph_version, *ts)),
             _ => None,
         })
+    }
+
+    /// The server the session lives on: the last to open, resume or take it over (empty in
+    /// records from before servers had ids).
+    pub fn server(&self) -> &str {
+        self.events
+            .iter()
+            .rev()
+            .find_map(|(_, e)| match e {
+                SessionEvent::ExecutionStarted { server, .. }
+                | SessionEvent::ExecutionResumed { server, .. }
+                | SessionEvent::ExecutionTakenOver { server, .. } => Some(server.as_str()),
+                _ => None,
+            })
+            .unwrap_or("")
     }
 
     /// The eye-in-hand camera's intrinsics, if the robot gave them at the start.

@@ -56,6 +56,8 @@ pub(super) fn exec_status(e: ExecError) -> Status {
         ExecError::NoSuchSession(_) | ExecError::NotRecorded(_) => Status::not_found(e.to_string()),
         ExecError::MissingFrame { .. } => Status::data_loss(e.to_string()),
         ExecError::SessionBusy(_) => Status::aborted(e.to_string()),
+        // Retried by robots: the server it lives on answers, or its successor soon will.
+        ExecError::LivesElsewhere { .. } => Status::unavailable(e.to_string()),
         ExecError::SessionMismatch { .. } => Status::permission_denied(e.to_string()),
         ExecError::Retrain(_) | ExecError::Switcher(_) | ExecError::Codec(_) => {
             Status::internal(e.to_string())
@@ -242,16 +244,19 @@ impl Parked {
     }
 }
 
-/// Waits for the robots of sessions a restart parked again ([`Engine::recover`]), and finds
+/// Waits for the robots of sessions a takeover parked ([`Engine::recover`],
+/// [`Engine::take_over`]), and finds
 /// the nearest taught frames of their anomalies in the background.
 pub fn await_restored(state: &AppState, engine: &Arc<Engine>, restored: Vec<Restored>) {
     for r in restored {
         let (e, shown) = (engine.clone(), r.clone());
-        state.background.spawn_blocking(move || {
-            if let Err(err) = e.show_restored(&shown) {
-                tracing::warn!(session = shown.session, error = %err, "no nearest frames for a restored session's anomaly");
-            }
-        });
+        if r.waits_on_teacher {
+            state.background.spawn_blocking(move || {
+                if let Err(err) = e.show_restored(&shown) {
+                    tracing::warn!(session = shown.session, error = %err, "no nearest frames for a restored session's anomaly");
+                }
+            });
+        }
         Parked::of(state, engine.clone()).await_robot(r.session, r.task, r.generation);
     }
 }

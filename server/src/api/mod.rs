@@ -70,6 +70,8 @@ pub struct AppState {
     pub limits: seeswitch_domain::graph::Limits,
     /// How long a session whose robot dropped waits for it.
     pub resume_grace: std::time::Duration,
+    /// This server among the servers over the log.
+    pub fleet: crate::execution::Fleet,
     /// Flips to `true` when the server shuts down, so long-lived streams (subscriptions,
     /// execution sessions) end cleanly instead of holding the shutdown open.
     closing: tokio::sync::watch::Sender<bool>,
@@ -94,6 +96,7 @@ impl AppState {
             engine: None,
             limits: seeswitch_domain::graph::Limits::default(),
             resume_grace: crate::execution::RESUME_GRACE,
+            fleet: Default::default(),
             closing: tokio::sync::watch::channel(false).0,
             background: Background::default(),
         }
@@ -119,10 +122,18 @@ impl AppState {
         self
     }
 
-    /// Takes over the sessions the last server over this log left open (call once, in the
-    /// runtime, before serving): each waiting on a teacher is parked again — its anomaly
-    /// before teachers, its robot given the resume grace from now — and every other one is
-    /// closed with what its record holds. Nothing to do without execution.
+    /// Serves as `fleet.server()` among the servers over the log (call before
+    /// [`AppState::with_switcher`]).
+    pub fn with_fleet(mut self, fleet: crate::execution::Fleet) -> Self {
+        self.fleet = fleet;
+        self
+    }
+
+    /// Takes over the sessions this server left open when it last stopped and those of
+    /// servers no longer alive (call once, in the runtime, before serving): each is rebuilt
+    /// from its record and parked — its anomaly, if any, before teachers, its robot given the
+    /// resume grace from now — or, where it cannot go on, closed with what its record holds.
+    /// Nothing to do without execution.
     pub fn recover_sessions(&self) -> Result<crate::execution::Recovered, ExecError> {
         let Some(engine) = &self.engine else {
             return Ok(Default::default());
@@ -130,6 +141,45 @@ impl AppState {
         let recovered = engine.recover()?;
         execution::await_restored(self, engine, recovered.parked.clone());
         Ok(recovered)
+    }
+
+    /// While serving, takes over the sessions of each server over the log that dies (seen
+    /// as its leaving the servers alive), until the server stops.
+    pub fn take_over_departed(&self) {
+        let Some(engine) = self.engine.clone() else {
+            return;
+        };
+        let (state, mut changes) = (self.clone(), engine.fleet().changes());
+        let mut closing = self.closing();
+        tokio::spawn(async move {
+            let mut known = changes.borrow_and_update().clone();
+            loop {
+                tokio::select! {
+                    changed = changes.changed() => if changed.is_err() { return },
+                    _ = closing.wait_for(|c| *c) => return,
+                }
+                let now = changes.borrow_and_update().clone();
+                let gone: Vec<String> = known
+                    .keys()
+                    .filter(|k| !now.contains_key(*k))
+                    .cloned()
+                    .collect();
+                known = now;
+                if gone.is_empty() {
+                    continue;
+                }
+                tracing::warn!(servers = ?gone, "servers over this log are gone; taking over their sessions");
+                let e = engine.clone();
+                match tokio::task::spawn_blocking(move || e.take_over()).await {
+                    Ok(Ok(taken)) => {
+                        tracing::info!(parked = taken.parked.len(), closed = ?taken.closed, "took over the sessions of servers that died");
+                        execution::await_restored(&state, &engine, taken.parked);
+                    }
+                    Ok(Err(e)) => tracing::error!(error = %e, "taking over sessions failed"),
+                    Err(e) => tracing::error!(error = %e, "taking over sessions panicked"),
+                }
+            }
+        });
     }
 
     /// Adds the Switcher: the embedder, its cache in `cache_dir` (derived data beside the
@@ -146,7 +196,8 @@ impl AppState {
         let engine = Engine::new(self.tasks.clone(), trainer, self.blobs.clone());
         let engine = engine
             .with_limits(self.limits)
-            .with_resume_grace(self.resume_grace);
+            .with_resume_grace(self.resume_grace)
+            .with_fleet(self.fleet.clone());
         self.engine = Some(Arc::new(engine));
         Ok(self)
     }

@@ -15,9 +15,10 @@ use seeswitch_domain::session::{
 use seeswitch_store::NewEvent;
 
 /// Every session event type this build can decode.
-pub const SESSION_EVENT_TYPES: [&str; 7] = [
+pub const SESSION_EVENT_TYPES: [&str; 8] = [
     "ExecutionStarted",
     "ExecutionResumed",
+    "ExecutionTakenOver",
     "SwitchDecided",
     "ExecutionFinished",
     "StepsRecorded",
@@ -199,18 +200,31 @@ pub fn encode_session(event: &SessionEvent) -> (&'static str, Vec<u8>) {
             graph_version,
             epsilon,
             camera,
+            server,
         } => pb::ExecutionStarted {
             task: task.to_string(),
             robot,
             graph_version,
             epsilon,
             camera: camera.map(camera_to_pb),
+            server,
         }
         .encode_to_vec(),
-        SessionEvent::ExecutionResumed { next_seq, t, part } => pb::ExecutionResumed {
+        SessionEvent::ExecutionResumed {
+            next_seq,
+            t,
+            part,
+            server,
+        } => pb::ExecutionResumed {
             next_seq,
             t,
             part: part.to_string(),
+            server,
+        }
+        .encode_to_vec(),
+        SessionEvent::ExecutionTakenOver { server, from } => pb::ExecutionTakenOver {
+            server,
+            from_server: from,
         }
         .encode_to_vec(),
         SessionEvent::SwitchDecided {
@@ -316,6 +330,7 @@ pub fn decode_session(event_type: &str, payload: &[u8]) -> Result<SessionEvent, 
                 graph_version: m.graph_version,
                 epsilon: m.epsilon,
                 camera: m.camera.as_ref().map(camera_from_pb),
+                server: m.server,
             }
         }
         "ExecutionResumed" => {
@@ -324,6 +339,14 @@ pub fn decode_session(event_type: &str, payload: &[u8]) -> Result<SessionEvent, 
                 next_seq: m.next_seq,
                 t: m.t,
                 part: part(m.part)?,
+                server: m.server,
+            }
+        }
+        "ExecutionTakenOver" => {
+            let m = pb::ExecutionTakenOver::decode(payload).map_err(undecodable)?;
+            SessionEvent::ExecutionTakenOver {
+                server: m.server,
+                from: m.from_server,
             }
         }
         "SwitchDecided" => {
@@ -452,6 +475,7 @@ mod tests {
                 graph_version: 7,
                 epsilon: 0.01,
                 camera: Some(CameraIntrinsics::from_fovy(224, 224, 58.0)),
+                server: "lab-1".into(),
             },
             SessionEvent::ExecutionStarted {
                 task: TaskId::new("peg").unwrap(),
@@ -459,11 +483,17 @@ mod tests {
                 graph_version: 7,
                 epsilon: 0.01,
                 camera: None,
+                server: String::new(),
             },
             SessionEvent::ExecutionResumed {
                 next_seq: 42,
                 t: 17,
                 part: PartId::new("s0").unwrap(),
+                server: "lab-2".into(),
+            },
+            SessionEvent::ExecutionTakenOver {
+                server: "lab-2".into(),
+                from: "lab-1".into(),
             },
             SessionEvent::SwitchDecided {
                 t: 20,

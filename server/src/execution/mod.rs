@@ -13,6 +13,7 @@
 //! event ids derive from the session id, so a retried write is a no-op, never a duplicate.
 
 mod answers;
+mod fleet;
 mod monitors;
 mod persistence;
 mod progress;
@@ -22,6 +23,7 @@ mod resume;
 mod sessions;
 
 pub use answers::{AnswerError, AnswerKind, Answers, NearestFrame, TeacherAnswer, WaitingAnomaly};
+pub use fleet::{Fleet, Servers};
 pub use persistence::PERSISTENCE;
 pub use replay::{ReplaySummary, ReplayedStep};
 pub use restore::{Recovered, Restored};
@@ -136,6 +138,19 @@ pub enum ExecError {
         session: String,
         /// How it ended.
         outcome: &'static str,
+    },
+    /// Resuming a session that lives on another server.
+    #[error("session '{session}' lives on server '{server}'{}", match address {
+        Some(address) => format!(" (at {address}): resume it there"),
+        None => " which has stopped: a live server takes it over within seconds; retry the resume".into(),
+    })]
+    LivesElsewhere {
+        /// The session.
+        session: String,
+        /// The server its record says it lives on.
+        server: String,
+        /// Where that server is reached; `None` when it is not alive.
+        address: Option<String>,
     },
     /// Resuming a session that never started.
     #[error("no session '{0}' to resume: open it without resume")]
@@ -400,6 +415,8 @@ pub struct Engine {
     limits: seeswitch_domain::graph::Limits,
     /// How long a parked session waits for its robot.
     resume_grace: std::time::Duration,
+    /// This server among the servers over the log: where sessions live.
+    fleet: Fleet,
 }
 
 fn cmd_meta(command_id: String, actor: &str, session: &str) -> CommandMeta {
@@ -426,7 +443,19 @@ impl Engine {
             answers: Answers::default(),
             limits: seeswitch_domain::graph::Limits::default(),
             resume_grace: RESUME_GRACE,
+            fleet: Fleet::default(),
         }
+    }
+
+    /// The same engine, as server `fleet.server()` among the servers over the log.
+    pub fn with_fleet(mut self, fleet: Fleet) -> Self {
+        self.fleet = fleet;
+        self
+    }
+
+    /// This server among the servers over the log.
+    pub fn fleet(&self) -> &Fleet {
+        &self.fleet
     }
 
     /// The same engine, parked sessions waiting `grace` for their robots.
@@ -537,6 +566,7 @@ impl Engine {
             graph_version: s.graph_version(),
             epsilon,
             camera,
+            server: self.fleet.server().to_string(),
         };
         if let Err(e) = self.log(&mut s, format!("{session}/started"), started) {
             self.detach(session);

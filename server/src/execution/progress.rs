@@ -2,10 +2,10 @@
 //! makes go into its record as it runs, in chunks ([`SessionEvent::StepsRecorded`]) of at most
 //! [`STEP_CHUNK`] steps or [`CHUNK_WINDOW`] (and at once with a step that raised an anomaly),
 //! so a crash loses at most the last chunk; teachers' answers go in as they arrive
-//! ([`SessionEvent::AnomalyAnswered`]). A server that starts over
-//! a log ([`Engine::recover`]) parks again each session a crash left waiting on a teacher,
-//! and closes every other one it left open with what its record holds: its rollout, its
-//! Refines, and `ExecutionFinished` with [`SessionOutcome::Interrupted`].
+//! ([`SessionEvent::AnomalyAnswered`]). The server that takes over a session a crash left
+//! open ([`Engine::recover`], [`Engine::take_over`]) rebuilds it from this record and parks
+//! it for its robot; one that cannot go on is closed with what its record holds: its
+//! rollout, its Refines, and `ExecutionFinished` with [`SessionOutcome::Interrupted`].
 //!
 //! Invariant: a chunk's frames are blobs before the chunk is appended, and chunk ids derive
 //! from the session id and the first seq, so a retried flush writes nothing twice.

@@ -1,9 +1,16 @@
-//! Sessions that outlive their server. A server that starts over a log finds the sessions
-//! the last one left open (no `ExecutionFinished`: a crash, kill -9, power loss). One that
-//! waits on a teacher — its last anomaly raised and not answered — is rebuilt from its record
-//! and parked, as if its robot had just dropped: its anomaly is before teachers again, an
-//! answer is applied to it, and its robot resumes it within the resume grace (counted from
-//! this start). Every other one is closed with what its record holds (`Interrupted`).
+//! Sessions that outlive their server. A session lives on the server its record names
+//! ([`SessionRecord::server`]); when that server dies (a crash, kill -9, power loss) the
+//! session is left open (no `ExecutionFinished`). A server takes it over — at its own start
+//! when it was the one that died and restarts, or as soon as another server over the same
+//! log sees it gone — and rebuilds it from its record: parked, as if its robot had just
+//! dropped, waiting the resume grace (counted from the takeover) for the robot to resume it
+//! there; its anomaly, if it waits on a teacher, before teachers again. A session that cannot
+//! be rebuilt, or whose policy had reached its end, is closed with what its record holds
+//! (`Interrupted`).
+//!
+//! A takeover by another server is claimed in the record (`ExecutionTakenOver`, appended at
+//! the record's next version): of servers racing for one session, one claim is stored and
+//! the others are refused by the log, so a session is rebuilt on one server only.
 //!
 //! Rebuilding runs no model: Algorithm 1 is stepped on each recorded step's pose and verdict,
 //! and the commands and answers are applied where they were recorded, with the bookkeeping of
@@ -18,6 +25,7 @@ use seeswitch_domain::policy::{PolicyConfig, Verdict};
 use seeswitch_domain::session::{
     SessionEvent, SessionRecord, Step, StepVerdict, SESSION_STREAM_PREFIX,
 };
+use seeswitch_store::StoreError;
 
 use super::{take_sample, Engine, ExecError, Observed, Session, TeacherAnswer};
 use crate::projection::AsOf;
@@ -33,22 +41,38 @@ pub struct Restored {
     pub generation: u32,
     /// The graph version it executes.
     pub graph_version: u64,
+    /// Whether it waits on a teacher.
+    pub waits_on_teacher: bool,
+    /// The server it lived on.
+    pub from: String,
 }
 
-/// What a server found open in the log as it started.
+/// The sessions a server took over.
 #[derive(Debug, Default)]
 pub struct Recovered {
-    /// Sessions waiting on a teacher, parked again.
+    /// Sessions rebuilt and parked for their robots.
     pub parked: Vec<Restored>,
     /// Sessions closed with what their record holds (outcome `interrupted`).
     pub closed: Vec<String>,
 }
 
 impl Engine {
-    /// Parks again every session the last server left waiting on a teacher, and closes every
-    /// other one it left open. Sessions alive on this server are never among them: call it
-    /// before serving.
+    /// At start-up: takes over every session this server left open when it last stopped, and
+    /// those of servers that are no longer alive. Sessions alive on this server are never
+    /// among them: call it before serving.
     pub fn recover(&self) -> Result<Recovered, ExecError> {
+        let me = self.fleet.server().to_string();
+        self.take_over_where(|server| server == me || !self.fleet.is_alive(server))
+    }
+
+    /// While serving: takes over the open sessions of servers that are no longer alive (call
+    /// it when one goes).
+    pub fn take_over(&self) -> Result<Recovered, ExecError> {
+        self.take_over_where(|server| !self.fleet.is_alive(server))
+    }
+
+    /// Takes over each open session whose server `dead` says is gone.
+    fn take_over_where(&self, dead: impl Fn(&str) -> bool) -> Result<Recovered, ExecError> {
         let mut found = Recovered::default();
         for (stream, _) in self.store().streams()? {
             let Some(session) = stream.strip_prefix(SESSION_STREAM_PREFIX) else {
@@ -57,15 +81,19 @@ impl Engine {
             let Some(record) = self.session_record(session)? else {
                 continue;
             };
-            if record.finished().is_some() {
+            if record.finished().is_some() || !dead(record.server()) {
                 continue;
             }
-            let rebuilt = self.rebuild_waiting(&record).unwrap_or_else(|e| {
-                tracing::warn!(session, error = %e, "a session waiting on a teacher could not be rebuilt; closing it");
+            let Some(record) = self.claim(record)? else {
+                continue; // another server took it over first
+            };
+            let from = record_from(&record);
+            let rebuilt = self.rebuild_open(&record).unwrap_or_else(|e| {
+                tracing::warn!(session, error = %e, "an open session could not be rebuilt; closing it");
                 None
             });
             match rebuilt {
-                Some(s) => found.parked.push(self.park_restored(s)),
+                Some(s) => found.parked.push(self.park_restored(s, from)),
                 None => {
                     self.close_from_record(&record)?;
                     found.closed.push(session.to_string());
@@ -75,27 +103,86 @@ impl Engine {
         Ok(found)
     }
 
-    /// Parks rebuilt `s` with its anomaly before teachers.
-    fn park_restored(&self, s: Session) -> Restored {
-        let waiting = s
-            .waiting
-            .clone()
-            .expect("rebuilt sessions wait on a teacher");
-        self.answers.wait(waiting, None);
+    /// The session `session` rebuilt from its record and claimed for this server (with the
+    /// server it lived on), if it is
+    /// open and no live server has it (it lived here, or on a server that died): for a robot
+    /// resuming it before a takeover got to it. `None` where it is not so, or where it could
+    /// not go on (then it is closed).
+    pub(super) fn adopt(&self, session: &str) -> Result<Option<(Session, String)>, ExecError> {
+        let Some(record) = self.session_record(session)? else {
+            return Ok(None);
+        };
+        let server = record.server();
+        let alive_elsewhere = server != self.fleet.server() && self.fleet.is_alive(server);
+        if record.finished().is_some() || alive_elsewhere {
+            return Ok(None);
+        }
+        let Some(record) = self.claim(record)? else {
+            return Ok(None);
+        };
+        if let Some(s) = self.rebuild_open(&record)? {
+            return Ok(Some((s, record_from(&record))));
+        }
+        self.close_from_record(&record)?;
+        Ok(None)
+    }
+
+    /// Claims `record`'s session for this server: the record read again with the claim, or `None` if another server claimed it (or it moved on) first.
+    fn claim(&self, record: SessionRecord) -> Result<Option<SessionRecord>, ExecError> {
+        // Claimed even by the server it lived on, restarted: another may be taking it over.
+        let (me, from) = (self.fleet.server(), record.server().to_string());
+        let Some((_, robot, _, _)) = record.started() else {
+            return Ok(Some(record)); // nothing started: closed as it is
+        };
+        let at = super::RecordAt {
+            session: &record.session,
+            actor: robot,
+            logged: record.events.len() as u64,
+        };
+        let id = format!("{}/taken-over-{}", record.session, record.events.len());
+        let event = SessionEvent::ExecutionTakenOver {
+            server: me.to_string(),
+            from: from.clone(),
+        };
+        match self.append_record(&at, &id, &event, Vec::new()) {
+            Ok(()) => {
+                tracing::info!(
+                    session = record.session,
+                    from,
+                    "took over a session of a server that died"
+                );
+                self.session_record(&record.session)
+            }
+            Err(ExecError::Store(
+                StoreError::WrongExpectedVersion { .. } | StoreError::IdempotencyConflict { .. },
+            )) => Ok(None),
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Parks rebuilt `s` for its robot, with its anomaly (if any) before teachers.
+    pub(super) fn park_restored(&self, s: Session, from: String) -> Restored {
+        let waits_on_teacher = s.pending.is_some();
+        if let Some(waiting) = s.waiting.clone().filter(|_| waits_on_teacher) {
+            self.answers.wait(waiting, None);
+        }
         let (session, task, graph_version) = (s.id.clone(), s.task.clone(), s.graph_version());
-        tracing::info!(session, task = %task, anomaly = ?s.pending, "a session waiting on a teacher was parked again after a restart");
+        tracing::info!(session, task = %task, from, anomaly = ?s.pending, next_seq = s.next_seq, "a session was rebuilt from its record and parked for its robot");
         let generation = self.park(s);
         Restored {
             session,
             task,
             generation,
             graph_version,
+            waits_on_teacher,
+            from,
         }
     }
 
-    /// The session of `record` as it stood at its last recorded event, if it waits on a
-    /// teacher there; `None` if it does not, or if its record and the policy disagree.
-    fn rebuild_waiting(&self, record: &SessionRecord) -> Result<Option<Session>, ExecError> {
+    /// The session of `record` as it stood at its last recorded event; `None` if it had
+    /// ended there (a Branch answered, the policy done), or if its record and the policy
+    /// disagree.
+    fn rebuild_open(&self, record: &SessionRecord) -> Result<Option<Session>, ExecError> {
         let Some((task, robot, version, _)) = record.started() else {
             return Ok(None);
         };
@@ -116,7 +203,7 @@ impl Engine {
                 return Ok(None);
             }
         }
-        if ended || s.pending.is_none() || s.policy.done() {
+        if ended || s.policy.done() {
             return Ok(None);
         }
         s.replaying = false;
@@ -171,6 +258,8 @@ impl Engine {
                 s.resumes += 1;
                 s.next_seq = s.next_seq.max(*next_seq);
             }
+            // A takeover is a drop the robot resumes from: its generation moves on.
+            SessionEvent::ExecutionTakenOver { .. } => s.resumes += 1,
             _ => {}
         }
         Ok(true)
@@ -217,4 +306,17 @@ fn observed(seq: u64, pose: Pose, gripper: f64) -> Observed {
         pose,
         gripper,
     }
+}
+
+/// The server a record's session lived on before the last takeover (or lives on, if none).
+fn record_from(record: &SessionRecord) -> String {
+    record
+        .events
+        .iter()
+        .rev()
+        .find_map(|(_, e)| match e {
+            SessionEvent::ExecutionTakenOver { from, .. } => Some(from.clone()),
+            _ => None,
+        })
+        .unwrap_or_else(|| record.server().to_string())
 }

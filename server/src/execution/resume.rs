@@ -233,19 +233,18 @@ impl Engine {
                 }
                 None => {
                     drop(slots);
-                    return Err(
-                        match self
-                            .session_record(session)?
-                            .and_then(|r| r.finished().map(|(o, _)| o.name()))
-                        {
-                            Some(outcome) => ExecError::SessionFinished {
-                                session: session.to_string(),
-                                outcome,
-                            },
-                            // Started on a server that has since restarted: its state is gone.
-                            None => ExecError::NoSuchSession(session.to_string()),
-                        },
-                    );
+                    // Open in the log but alive on no server: rebuilt here, then resumed.
+                    let Some((s, from)) = self.adopt(session)? else {
+                        return Err(self.not_here(session));
+                    };
+                    if &s.task != task || s.robot != robot {
+                        return Err(ExecError::SessionMismatch {
+                            session: session.to_string(),
+                            why: format!("belongs to '{}' on task '{}'", s.robot, s.task),
+                        });
+                    }
+                    self.park_restored(s, from);
+                    return self.resume(task, session, robot, answers);
                 }
             }
             self.answers.attach(session, answers);
@@ -260,6 +259,7 @@ impl Engine {
             next_seq: s.next_seq,
             t: s.policy.t(),
             part: s.policy.active().clone(),
+            server: self.fleet.server().to_string(),
         };
         if let Err(e) = self.log(&mut s, id, event) {
             s.resumes -= 1;
@@ -268,6 +268,32 @@ impl Engine {
         }
         tracing::info!(session, next_seq = s.next_seq, "session resumed");
         Ok(s)
+    }
+
+    /// Why `session`, not alive here, cannot be resumed here: it has finished, it lives on
+    /// another server, or it never started.
+    fn not_here(&self, session: &str) -> ExecError {
+        let record = match self.session_record(session) {
+            Ok(Some(record)) => record,
+            Ok(None) => return ExecError::NoSuchSession(session.to_string()),
+            Err(e) => return e,
+        };
+        if let Some((outcome, _)) = record.finished() {
+            return ExecError::SessionFinished {
+                session: session.to_string(),
+                outcome: outcome.name(),
+            };
+        }
+        match record.server() {
+            server if server == self.fleet.server() => {
+                ExecError::NoSuchSession(session.to_string())
+            }
+            server => ExecError::LivesElsewhere {
+                session: session.to_string(),
+                server: server.to_string(),
+                address: self.fleet.address(server),
+            },
+        }
     }
 
     /// The parked sessions and their generations (to finish them at shutdown).

@@ -52,8 +52,13 @@ pub(super) fn event_line(e: &SessionEvent) -> String {
         } => {
             format!("{robot} started task {task} at graph version {graph_version} (ε {epsilon} m)")
         }
-        SessionEvent::ExecutionResumed { next_seq, t, part } => {
+        SessionEvent::ExecutionResumed {
+            next_seq, t, part, ..
+        } => {
             format!("resumed at seq {next_seq}, t={t} on {part}")
+        }
+        SessionEvent::ExecutionTakenOver { server, from } => {
+            format!("taken over by server {server} after server {from} died")
         }
         SessionEvent::SwitchDecided {
             t, from, to, ds, ..

@@ -119,14 +119,26 @@ impl Blobs {
         headers: HeaderMap,
         bytes: &[u8],
     ) -> Result<(), StoreError> {
-        let body = bytes.to_vec().into();
-        match crate::publish::request(&self.client, subject, headers, body, BLOB_ANSWER_WITHIN)
-            .await?
-        {
-            Published::Stored { .. } | Published::Duplicate => Ok(()),
-            Published::Stale | Published::Unanswered => Err(StoreError::Backend(
-                "JetStream did not take a blob: retry".into(),
-            )),
+        let body: bytes::Bytes = bytes.to_vec().into();
+        let started = tokio::time::Instant::now();
+        loop {
+            let (s, h, b) = (subject.clone(), headers.clone(), body.clone());
+            match crate::publish::request(&self.client, s, h, b, BLOB_ANSWER_WITHIN).await? {
+                Published::Stored { .. } | Published::Duplicate => return Ok(()),
+                // A leader lost or an election under way: a blob's message may be stored
+                // twice (reads take the last), never half.
+                Published::Unanswered if started.elapsed() < crate::store::APPEND_LIMIT => {
+                    tracing::warn!(
+                        subject,
+                        "JetStream did not answer a blob's message; sending it again"
+                    );
+                }
+                Published::Stale | Published::Unanswered => {
+                    return Err(StoreError::Backend(
+                        "JetStream did not take a blob: retry".into(),
+                    ))
+                }
+            }
         }
     }
 

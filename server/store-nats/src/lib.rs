@@ -39,10 +39,10 @@
 mod blobs;
 pub mod cluster;
 mod import;
-mod lease;
+mod presence;
 mod publish;
 mod replica;
 mod store;
 
-pub use lease::{Lease, LEASE_TTL};
+pub use presence::{check_server_id, Presence, Servers, PRESENCE_TTL};
 pub use store::{NatsOptions, NatsStore};

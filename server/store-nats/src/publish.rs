@@ -34,6 +34,9 @@ pub(crate) enum Published {
 /// a new one, and the request sent to the dead one is lost.
 pub(crate) const ANSWER_WITHIN: std::time::Duration = std::time::Duration::from_secs(2);
 
+/// How long an append waits before it tries again where no stream leader answered.
+const NO_LEADER_PAUSE: std::time::Duration = std::time::Duration::from_millis(200);
+
 /// The subject of a task stream's events: the name hex-encoded, since a stream name may hold
 /// any character but NUL and a subject token may not.
 pub(crate) fn subject(prefix: &str, stream: &str) -> String {
@@ -113,6 +116,12 @@ pub(crate) async fn request(
     match client.send_request(subject, request).await {
         Ok(reply) => answer(&reply.payload),
         Err(e) if e.kind() == async_nats::client::RequestErrorKind::TimedOut => {
+            Ok(Published::Unanswered)
+        }
+        // No stream leader to take it (an election under way): nothing was stored, and the
+        // append tries again once the log is caught up — after a pause, not in a spin.
+        Err(e) if e.kind() == async_nats::client::RequestErrorKind::NoResponders => {
+            tokio::time::sleep(NO_LEADER_PAUSE).await;
             Ok(Published::Unanswered)
         }
         Err(e) => Err(backend("publish", e)),

@@ -30,7 +30,7 @@ const MESSAGE_OVERHEAD: usize = 64 << 10;
 const MAX_ATTEMPTS: u32 = 200;
 /// The longest one append (or catch-up) tries before it fails with `Backend` (UNAVAILABLE
 /// to clients, who retry): a cluster electing leaders takes seconds, not a minute.
-const APPEND_LIMIT: Duration = Duration::from_secs(30);
+pub(crate) const APPEND_LIMIT: Duration = Duration::from_secs(30);
 /// How long a question to JetStream waits for its answer before it is asked again.
 const ANSWER_WITHIN: Duration = Duration::from_secs(2);
 

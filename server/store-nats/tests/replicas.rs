@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use seeswitch_store::conformance::{check_log_invariants, ev, small_limits};
 use seeswitch_store::{EventStore, ExpectedVersion, NewEvent, StoreError};
-use seeswitch_store_nats::NatsStore;
+use seeswitch_store_nats::{NatsStore, PRESENCE_TTL};
 
 fn two_servers() -> (Arc<NatsStore>, Arc<NatsStore>, common::Cleanup) {
     let stream = common::fresh_stream();
@@ -132,24 +132,46 @@ fn writers_on_two_servers_interleave_whole_appends_and_both_replicas_agree() {
 }
 
 #[test]
-fn one_server_at_a_time_holds_the_log_and_a_lease_given_up_is_free_at_once() {
+fn servers_see_each_other_present_and_one_id_is_one_live_server() {
     let (a, b, _cleanup) = two_servers();
-    let held = a.take_lease("server-a", Duration::ZERO).unwrap();
+    let at_a = a.join("server-a", "127.0.0.1:1", Duration::ZERO).unwrap();
     let refused = b
-        .take_lease("server-b", Duration::from_millis(600))
+        .join("server-a", "127.0.0.1:2", Duration::from_millis(600))
         .err()
-        .expect("the log is held");
-    assert!(refused.to_string().contains("server-a"), "{refused}");
-    assert!(!*held.lost().borrow());
-    drop(held);
+        .expect("the id is present");
+    assert!(refused.to_string().contains("127.0.0.1:1"), "{refused}");
+    let at_b = b.join("server-b", "127.0.0.1:2", Duration::ZERO).unwrap();
+    let both = |p: &seeswitch_store_nats::Presence| {
+        let mut servers = p.servers();
+        let start = Instant::now();
+        while servers.borrow_and_update().len() < 2 {
+            assert!(
+                start.elapsed() < 3 * PRESENCE_TTL,
+                "{:?}",
+                *servers.borrow()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let seen = servers.borrow().clone();
+        seen
+    };
+    let seen = both(&at_a);
+    assert_eq!(
+        seen.get("server-b").map(String::as_str),
+        Some("127.0.0.1:2")
+    );
+    assert_eq!(both(&at_b), seen, "every server reads the same servers");
+    assert!(!*at_a.lost().borrow());
+    drop(at_a);
     let start = Instant::now();
-    let taken = loop {
-        match b.take_lease("server-b", Duration::ZERO) {
-            Ok(lease) => break lease,
+    let again = loop {
+        match b.join("server-a", "127.0.0.1:3", Duration::ZERO) {
+            Ok(presence) => break presence,
             Err(e) => assert!(start.elapsed() < Duration::from_secs(3), "{e}"),
         }
     };
-    assert!(!*taken.lost().borrow());
+    assert_eq!(again.id(), "server-a");
+    assert!(!*again.lost().borrow());
 }
 
 #[test]

@@ -1,0 +1,90 @@
+//! The servers over one log, as execution sees them: this server's id, and which servers are
+//! alive now with the address each is reached at. A session lives on the server that opened
+//! it (or last resumed or took it over, as its record says: [`SessionRecord::server`]); when
+//! that server is no longer alive, another takes the session over ([`Engine::take_over`]).
+//!
+//! Transport-free: who is alive is told through a watch channel — by the JetStream log's
+//! presence bucket on a fleet, or fixed to this one server over a log of its own.
+//!
+//! [`SessionRecord::server`]: seeswitch_domain::session::SessionRecord::server
+//! [`Engine::take_over`]: super::Engine::take_over
+
+use std::collections::BTreeMap;
+
+use tokio::sync::watch;
+
+/// The servers alive, by id: each one's address.
+pub type Servers = BTreeMap<String, String>;
+
+/// This server among the servers over its log.
+#[derive(Clone, Debug)]
+pub struct Fleet {
+    server: String,
+    servers: watch::Receiver<Servers>,
+}
+
+impl Fleet {
+    /// This server (`server`) among those `servers` says are alive.
+    pub fn new(server: &str, servers: watch::Receiver<Servers>) -> Self {
+        Fleet {
+            server: server.to_string(),
+            servers,
+        }
+    }
+
+    /// One server alone over its log, reached at `address`.
+    pub fn alone(server: &str, address: &str) -> Self {
+        let servers = Servers::from([(server.to_string(), address.to_string())]);
+        // The sender may go: a receiver keeps the last value.
+        Fleet::new(server, watch::channel(servers).1)
+    }
+
+    /// This server's id (recorded in the sessions it opens, resumes or takes over).
+    pub fn server(&self) -> &str {
+        &self.server
+    }
+
+    /// Where `server` is reached, if it is alive.
+    pub fn address(&self, server: &str) -> Option<String> {
+        self.servers.borrow().get(server).cloned()
+    }
+
+    /// Whether `server` is alive: this one always is.
+    pub fn is_alive(&self, server: &str) -> bool {
+        server == self.server || self.servers.borrow().contains_key(server)
+    }
+
+    /// Changes to the servers alive.
+    pub fn changes(&self) -> watch::Receiver<Servers> {
+        self.servers.clone()
+    }
+}
+
+impl Default for Fleet {
+    /// An unnamed server alone over its log (the id records written before servers had ids
+    /// carry).
+    fn default() -> Self {
+        Fleet::alone("", "")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_server_is_alive_to_itself_and_others_while_present() {
+        let (tx, rx) = watch::channel(Servers::from([("a".into(), "10.0.0.1:50051".into())]));
+        let fleet = Fleet::new("b", rx);
+        assert!(fleet.is_alive("b"), "present or not, this server is alive");
+        assert!(fleet.is_alive("a"));
+        assert_eq!(fleet.address("a").as_deref(), Some("10.0.0.1:50051"));
+        tx.send_replace(Servers::new());
+        assert!(!fleet.is_alive("a"));
+        assert!(
+            !fleet.is_alive(""),
+            "records without a server belong to no live server"
+        );
+        assert!(Fleet::default().is_alive(""));
+    }
+}
