@@ -559,7 +559,10 @@ mod tests {
         assert_eq!(id, "lab-example-org-50051");
         assert!(seeswitch_store_nats::check_server_id(&id).is_ok());
         let long = default_server_id(&"h".repeat(200), 65535);
-        assert!(seeswitch_store_nats::check_server_id(&long).is_ok(), "{long}");
+        assert!(
+            seeswitch_store_nats::check_server_id(&long).is_ok(),
+            "{long}"
+        );
     }
 
     #[test]

@@ -219,6 +219,33 @@ impl Trainer {
         })
     }
 
+    /// Whether the classifier `g` holds for `ds` was trained on what training now would be
+    /// (the same examples at the same times, the same configuration and backbone): then
+    /// training again gives the same classifier, and another server (or an earlier attempt)
+    /// has already done it.
+    pub fn is_current(&self, g: &TaskGraph, ds: &DsId) -> Result<bool, RetrainError> {
+        let Some(recorded) = g.classifier(ds) else {
+            return Ok(false);
+        };
+        let same_recipe = recorded.config == format!("{:?}", self.config)
+            && recorded.backbone == self.embedder.model_digest();
+        if !same_recipe {
+            return Ok(false);
+        }
+        let set = self.training_set(g, ds)?;
+        let same_set = set.len() == recorded.examples.len()
+            && set
+                .iter()
+                .zip(&recorded.examples)
+                .all(|((p, d, _), (rp, rd))| p == rp && d == rd)
+            && (recorded.timesteps.is_empty()
+                || set
+                    .iter()
+                    .map(|(_, _, t)| *t)
+                    .eq(recorded.timesteps.iter().copied()));
+        Ok(same_set)
+    }
+
     /// Rebuilds the classifier a `SwitcherRetrained` record describes by training again on its
     /// inputs with its config, and checks it is bit-identical to the one recorded.
     pub fn rebuild(&self, r: &Retraining) -> Result<TrainedClassifier, RetrainError> {
@@ -418,6 +445,21 @@ mod tests {
         let replayed = tasks.projection().graph("peg", AsOf::Latest).unwrap();
         let logged = replayed.classifier(&ds).unwrap();
         assert_eq!(*logged, record);
+        assert!(!trainer.is_current(&g, &ds).unwrap(), "before the record");
+        assert!(
+            trainer.is_current(&replayed, &ds).unwrap(),
+            "the same set: not again"
+        );
+        let other = Trainer::new(
+            shared_embedder().clone(),
+            cache.clone(),
+            store.clone(),
+            SwitcherConfig::paper(seeswitch_switcher::Method::Mean),
+        );
+        assert!(
+            !other.is_current(&replayed, &ds).unwrap(),
+            "another recipe trains again"
+        );
         let computed = cache.stats().computed;
         assert_eq!(trainer.rebuild(logged).unwrap().digest(), record.classifier);
         assert_eq!(

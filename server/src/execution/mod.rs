@@ -1178,10 +1178,17 @@ impl Engine {
     }
 
     /// Retrains `ds` on the latest graph and appends `SwitcherRetrained`. Meant for a
-    /// background task: execution never waits for it. Idempotent per graph version.
+    /// background task: execution never waits for it. Idempotent per graph version, and
+    /// nothing is trained where the graph's classifier was trained on the same set already
+    /// (a command retried on another server schedules its retraining there again).
     pub fn retrain(&self, task: &TaskId, ds: &DsId) -> Result<Digest, ExecError> {
         let started = Instant::now();
         let g = self.tasks.projection().graph(task.as_str(), AsOf::Latest)?;
+        if self.trainer.is_current(&g, ds)? {
+            let current = g.classifier(ds).expect("a current classifier exists");
+            tracing::info!(task = %task, ds = %ds, classifier = %current.classifier, "switcher already trained on this set; not training again");
+            return Ok(current.classifier);
+        }
         let retrained = self.trainer.retrain(&g, ds)?;
         let (record, blobs) = (retrained.record, retrained.blobs);
         let digest = record.classifier;
