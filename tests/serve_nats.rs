@@ -83,15 +83,10 @@ async fn robot_run(
     then: Endpoint,
     session: String,
 ) -> seeswitch_client::ExecutionReport {
-    let reconnect = seeswitch_client::Reconnect {
-        attempts: 10,
-        backoff: Duration::from_millis(100),
-    };
     let mut exec = common::kinematic::executor(&first)
         .await
         .fallback(&then)
         .unwrap()
-        .reconnect(reconnect)
         .rate(8.0);
     let mut robot = common::kinematic::robot(0);
     exec.run(open(&session), &mut robot, 200)

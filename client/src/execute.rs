@@ -114,14 +114,20 @@ pub struct Executor {
 pub struct Reconnect {
     /// Attempts per drop before giving up.
     pub attempts: u32,
-    /// Wait before the first attempt; doubled after each failed one.
+    /// Wait before the first attempt; doubled after each failed one, up to [`MAX_BACKOFF`].
     pub backoff: std::time::Duration,
 }
 
+/// The longest wait between two attempts to resume: a session whose server died is taken
+/// over by another within seconds, and its robot should not sleep through that.
+pub const MAX_BACKOFF: std::time::Duration = std::time::Duration::from_secs(2);
+
 impl Default for Reconnect {
+    /// 16 attempts from 100 ms, about 25 s in all: longer than a takeover after a server
+    /// dies (its presence lapses in 10 s, the others look every 3.3 s).
     fn default() -> Self {
         Reconnect {
-            attempts: 8,
+            attempts: 16,
             backoff: std::time::Duration::from_millis(100),
         }
     }
@@ -223,7 +229,7 @@ impl Executor {
         let mut last = None;
         for attempt in 1..=self.reconnect.attempts {
             tokio::time::sleep(wait).await;
-            wait *= 2;
+            wait = (wait * 2).min(MAX_BACKOFF.max(self.reconnect.backoff));
             let reopen = ExecuteOpen {
                 resume: true,
                 ..open.clone()

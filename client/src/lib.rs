@@ -11,7 +11,7 @@ pub mod history;
 pub mod supervise;
 pub mod teach;
 
-pub use execute::{Answer, ExecutionReport, Executor, Reconnect, Robot, Sensed};
+pub use execute::{Answer, ExecutionReport, Executor, Reconnect, Robot, Sensed, MAX_BACKOFF};
 pub use history::HistoryClient;
 pub use supervise::{Answered, Supervisor, User};
 pub use teach::{GraphAt, TeachClient};

@@ -30,6 +30,17 @@ use seeswitch_store::StoreError;
 use super::{take_sample, Engine, ExecError, Observed, Session, TeacherAnswer};
 use crate::projection::AsOf;
 
+/// Claims on one session before giving it up: each refused one was behind the log.
+const CLAIM_TRIES: usize = 3;
+
+/// What a claim on a session's record came to.
+enum Claimed {
+    /// Stored: the session is this server's.
+    Yes,
+    /// The record had moved on (another claim, or this server's view was behind).
+    Refused,
+}
+
 /// A session rebuilt and parked at start-up, waiting for its robot and a teacher.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Restored {
@@ -84,7 +95,7 @@ impl Engine {
             if record.finished().is_some() || !dead(record.server()) {
                 continue;
             }
-            let Some(record) = self.claim(record)? else {
+            let Some(record) = self.claim(record, &dead)? else {
                 continue; // another server took it over first
             };
             let from = record_from(&record);
@@ -112,12 +123,12 @@ impl Engine {
         let Some(record) = self.session_record(session)? else {
             return Ok(None);
         };
-        let server = record.server();
-        let alive_elsewhere = server != self.fleet.server() && self.fleet.is_alive(server);
-        if record.finished().is_some() || alive_elsewhere {
+        let me = self.fleet.server();
+        let orphan = |server: &str| server == me || !self.fleet.is_alive(server);
+        if record.finished().is_some() || !orphan(record.server()) {
             return Ok(None);
         }
-        let Some(record) = self.claim(record)? else {
+        let Some(record) = self.claim(record, &orphan)? else {
             return Ok(None);
         };
         if let Some(s) = self.rebuild_open(&record)? {
@@ -127,12 +138,35 @@ impl Engine {
         Ok(None)
     }
 
-    /// Claims `record`'s session for this server: the record read again with the claim, or `None` if another server claimed it (or it moved on) first.
-    fn claim(&self, record: SessionRecord) -> Result<Option<SessionRecord>, ExecError> {
+    /// Claims `record`'s session for this server: the record read again with the claim, or
+    /// `None` if another server claimed it first or it moved on (its server, as the log has
+    /// it, no longer one `dead` says is gone; or it finished). A claim refused because this
+    /// server's view of the record was behind the log is tried again on the record as the
+    /// log has it.
+    fn claim(
+        &self,
+        mut record: SessionRecord,
+        dead: &dyn Fn(&str) -> bool,
+    ) -> Result<Option<SessionRecord>, ExecError> {
+        for _ in 0..CLAIM_TRIES {
+            match self.claim_once(&record)? {
+                Claimed::Yes => return self.session_record(&record.session),
+                Claimed::Refused => {}
+            }
+            record = match self.session_record(&record.session)? {
+                Some(r) if r.finished().is_none() && dead(r.server()) => r,
+                _ => return Ok(None),
+            };
+        }
+        Ok(None)
+    }
+
+    /// One claim on `record` as this server sees it.
+    fn claim_once(&self, record: &SessionRecord) -> Result<Claimed, ExecError> {
         // Claimed even by the server it lived on, restarted: another may be taking it over.
         let (me, from) = (self.fleet.server(), record.server().to_string());
         let Some((_, robot, _, _)) = record.started() else {
-            return Ok(Some(record)); // nothing started: closed as it is
+            return Ok(Claimed::Yes); // nothing started: closed as it is
         };
         let at = super::RecordAt {
             session: &record.session,
@@ -151,11 +185,11 @@ impl Engine {
                     from,
                     "took over a session of a server that died"
                 );
-                self.session_record(&record.session)
+                Ok(Claimed::Yes)
             }
             Err(ExecError::Store(
                 StoreError::WrongExpectedVersion { .. } | StoreError::IdempotencyConflict { .. },
-            )) => Ok(None),
+            )) => Ok(Claimed::Refused),
             Err(e) => Err(e),
         }
     }

@@ -81,10 +81,24 @@ impl Blobs {
         &self,
         subject: &str,
     ) -> Result<Option<jetstream::message::StreamMessage>, StoreError> {
-        match self.stream.get_last_raw_message_by_subject(subject).await {
-            Ok(message) => Ok(Some(message)),
-            Err(e) if e.kind() == LastRawMessageErrorKind::NoMessageFound => Ok(None),
-            Err(e) => Err(backend("blob read", e)),
+        // Asked again every 2 s while the stream elects a leader: a question sent to one that
+        // just died is never answered.
+        let started = tokio::time::Instant::now();
+        loop {
+            let asked = self.stream.get_last_raw_message_by_subject(subject);
+            let why = match tokio::time::timeout(crate::publish::ANSWER_WITHIN, asked).await {
+                Ok(Ok(message)) => return Ok(Some(message)),
+                Ok(Err(e)) if e.kind() == LastRawMessageErrorKind::NoMessageFound => {
+                    return Ok(None)
+                }
+                Ok(Err(e)) => e.to_string(),
+                Err(_) => "no answer".to_string(),
+            };
+            if started.elapsed() >= crate::store::APPEND_LIMIT {
+                return Err(backend("blob read", why));
+            }
+            tracing::warn!(subject, why, "JetStream did not give a blob; asking again");
+            tokio::time::sleep(std::time::Duration::from_millis(100)).await;
         }
     }
 

@@ -171,6 +171,14 @@ async fn read_value(store: &kv::Store, key: &str) -> Option<String> {
     Some(String::from_utf8_lossy(&value).into_owned())
 }
 
+/// Why a renewal did not go through.
+enum Renewal {
+    /// Another server holds the key.
+    Taken(String),
+    /// JetStream did not answer in time, or the key must be created again.
+    Unanswered(String),
+}
+
 /// This server's key, as last written.
 struct Present {
     store: kv::Store,
@@ -181,7 +189,11 @@ struct Present {
 
 impl Present {
     /// Renews the key until withdrawn (then deletes it) or lost (then says so), reading the
-    /// servers present on each beat.
+    /// servers present on each beat. A renewal JetStream does not answer (a leader lost, an
+    /// election under way) is tried again every half second; one that has not gone through
+    /// within [`PRESENCE_TTL`] enters anew — the others may have taken over this server's
+    /// sessions meanwhile, which their records say — and only a key another server holds
+    /// loses the presence.
     async fn renew(
         mut self,
         lost: watch::Sender<bool>,
@@ -199,44 +211,90 @@ impl Present {
                 }
                 _ = tick.tick() => {}
             }
-            match self
-                .store
-                .update(&self.key, self.address.clone().into(), self.revision)
-                .await
-            {
-                Ok(next) => {
-                    self.revision = next;
+            match self.renew_once(renewed.elapsed() >= PRESENCE_TTL).await {
+                Ok(revision) => {
+                    self.revision = revision;
                     renewed = tokio::time::Instant::now();
+                    self.read_servers(&servers).await;
                 }
-                // A cluster electing a leader: try again until the presence would have lapsed.
-                Err(e)
-                    if e.kind() != kv::UpdateErrorKind::WrongLastRevision
-                        && renewed.elapsed() < PRESENCE_TTL =>
-                {
-                    tracing::warn!(error = %e, "could not renew this server's presence; retrying");
-                }
-                Err(e) => {
-                    tracing::error!(error = %e, "this server's presence lapsed: others may have taken over its sessions");
+                Err(Renewal::Taken(why)) => {
+                    tracing::error!(why, "this server's id is held by another server: stopping");
                     lost.send_replace(true);
                     return;
                 }
+                Err(Renewal::Unanswered(why)) => {
+                    tracing::warn!(why, "could not renew this server's presence; retrying");
+                    tick.reset_after(Duration::from_millis(500));
+                }
             }
-            self.read_servers(&servers).await;
         }
     }
 
-    /// Reads the keys present; keeps the last reading where the cluster does not answer.
-    async fn read_servers(&self, servers: &watch::Sender<Servers>) {
-        let Ok(mut keys) = self.store.keys().await else {
-            return;
-        };
+    /// Rewrites the key at its last revision — or, once it may have lapsed (`lapsed`),
+    /// creates it anew; its revision now.
+    async fn renew_once(&self, lapsed: bool) -> Result<u64, Renewal> {
+        let value = bytes::Bytes::from(self.address.clone());
+        let within = crate::publish::ANSWER_WITHIN;
+        if lapsed {
+            let created = tokio::time::timeout(within, self.store.create(&self.key, value)).await;
+            return match created {
+                Ok(Ok(revision)) => {
+                    tracing::warn!("this server's presence lapsed and is back: the others may have taken over some of its sessions");
+                    Ok(revision)
+                }
+                Ok(Err(e)) if e.kind() == kv::CreateErrorKind::AlreadyExists => {
+                    // Still there at our revision: the renewals were lost, not the key.
+                    self.still_ours().await
+                }
+                Ok(Err(e)) => Err(Renewal::Unanswered(e.to_string())),
+                Err(_) => Err(Renewal::Unanswered("no answer".into())),
+            };
+        }
+        let update = self.store.update(&self.key, value, self.revision);
+        match tokio::time::timeout(within, update).await {
+            Ok(Ok(revision)) => Ok(revision),
+            Ok(Err(e)) if e.kind() == kv::UpdateErrorKind::WrongLastRevision => {
+                Err(Renewal::Taken(e.to_string()))
+            }
+            Ok(Err(e)) => Err(Renewal::Unanswered(e.to_string())),
+            Err(_) => Err(Renewal::Unanswered("no answer".into())),
+        }
+    }
+
+    /// The key's revision if it is still the one this server last wrote.
+    async fn still_ours(&self) -> Result<u64, Renewal> {
+        match self.store.entry(&self.key).await {
+            Ok(Some(entry)) if entry.revision == self.revision => Ok(entry.revision),
+            Ok(Some(entry)) => Err(Renewal::Taken(format!(
+                "the key was rewritten ({})",
+                String::from_utf8_lossy(&entry.value)
+            ))),
+            Ok(None) => Err(Renewal::Unanswered(
+                "the key is gone; creating it again".into(),
+            )),
+            Err(e) => Err(Renewal::Unanswered(e.to_string())),
+        }
+    }
+
+    /// The keys of the bucket with their addresses; `None` where JetStream fails.
+    async fn present(&self) -> Option<Servers> {
+        let mut keys = self.store.keys().await.ok()?;
         let mut present = Servers::new();
         while let Some(key) = keys.next().await {
-            let Ok(key) = key else { return };
+            let key = key.ok()?;
             if let Some(address) = read_value(&self.store, &key).await {
                 present.insert(key, address);
             }
         }
+        Some(present)
+    }
+
+    /// Reads the keys present; keeps the last reading where the cluster does not answer.
+    async fn read_servers(&self, servers: &watch::Sender<Servers>) {
+        let read = tokio::time::timeout(crate::publish::ANSWER_WITHIN, self.present());
+        let Ok(Some(mut present)) = read.await else {
+            return;
+        };
         present.insert(self.key.clone(), self.address.clone());
         servers.send_if_modified(|known| {
             let changed = *known != present;

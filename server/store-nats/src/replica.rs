@@ -199,6 +199,34 @@ impl Replica {
     }
 }
 
+/// Watches that the replica keeps up while nothing here waits on it (a server that only
+/// reads): each [`STALL`] in which nothing was applied, it asks where the stream ends, and
+/// if the replica is short of it, has the consumer created again — an ordered consumer on a
+/// node that died would otherwise notice only after missed heartbeats (30 s), and reads
+/// would be that stale.
+pub(crate) async fn watch(stream: Stream, replica: Arc<Replica>) {
+    let mut seen = replica.head();
+    loop {
+        tokio::time::sleep(STALL).await;
+        let head = replica.head();
+        if head != seen {
+            seen = head;
+            continue;
+        }
+        let asked = tokio::time::timeout(STALL, stream.get_info()).await;
+        if let Ok(Ok(info)) = asked {
+            if info.state.last_sequence > replica.head() {
+                tracing::warn!(
+                    applied = replica.head(),
+                    log = info.state.last_sequence,
+                    "the JetStream replica stalled; following the stream anew"
+                );
+                replica.restart.notify_one();
+            }
+        }
+    }
+}
+
 /// Why following stopped.
 enum Stop {
     /// The log holds what is not an event at the next position: the replica fails.

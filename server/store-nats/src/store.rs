@@ -96,6 +96,10 @@ impl NatsStore {
             shared.stream.clone(),
             shared.replica.clone(),
         ));
+        runtime.spawn(replica::watch(
+            shared.stream.clone(),
+            shared.replica.clone(),
+        ));
         let store = NatsStore {
             runtime: Some(runtime),
             shared,

@@ -55,8 +55,10 @@ pub(super) fn percentile(v: &[u64], p: f64) -> u64 {
 
 /// What one robot measured.
 pub(super) struct RobotRun {
-    steps: usize,
-    wall_s: f64,
+    pub(super) steps: usize,
+    pub(super) wall_s: f64,
+    /// Times its connection dropped and it resumed.
+    pub(super) resumed: usize,
     round_trip_us: Vec<u64>,
     pub(super) decision_us: Vec<u64>,
     pub(super) frames: Vec<Vec<u8>>,
@@ -69,6 +71,16 @@ pub(super) fn robot(
     seed: u64,
     hz: f64,
     steps: usize,
+) -> anyhow::Result<RobotRun> {
+    robot_failing_over(endpoint, &[], session, (seed, hz, steps))
+}
+
+/// Like [`robot`], resuming on the servers `then` (in turn) when its server drops.
+pub(super) fn robot_failing_over(
+    endpoint: Endpoint,
+    then: &[Endpoint],
+    session: String,
+    (seed, hz, steps): (u64, f64, usize),
 ) -> anyhow::Result<RobotRun> {
     let board = BoardState {
         door_open: false,
@@ -85,6 +97,9 @@ pub(super) fn robot(
         .build()?;
     rt.block_on(async {
         let mut exec = Executor::connect(&endpoint).await?.rate(hz);
+        for other in then {
+            exec = exec.fallback(other)?;
+        }
         let mut r = SimRobot::new(&mut sim, steps);
         let started = Instant::now();
         let open = ExecuteOpen {
@@ -96,6 +111,7 @@ pub(super) fn robot(
         let report = exec.run(open, &mut r, steps).await?;
         let wall_s = started.elapsed().as_secs_f64();
         Ok(RobotRun {
+            resumed: report.resumed,
             steps: report.steps,
             wall_s,
             round_trip_us: report.round_trip_us,
@@ -231,13 +247,8 @@ impl Tokens {
     }
 }
 
-/// Teaches the task once, a scripted peg pick in the simulator, with a supervisor that
-/// approves every anomaly; the demonstration's frames and the supervisor.
-pub(super) fn teach(
-    rt: &tokio::runtime::Runtime,
-    teacher_at: &Endpoint,
-) -> anyhow::Result<(Vec<Vec<u8>>, Supervisor)> {
-    eprintln!("bench: teaching {TASK}…");
+/// A scripted peg pick in the simulator (board seed 1, peg in slot A), as samples.
+pub(super) fn demonstration() -> anyhow::Result<Vec<seeswitch_proto::v1::Sample>> {
     let board = BoardState {
         door_open: false,
         peg: Some(Slot::A),
@@ -251,7 +262,17 @@ pub(super) fn teach(
     let demo = Demonstrator::new(1, NoiseConfig::default())
         .recording(true)
         .peg_pick(&mut sim, Slot::A)?;
-    let samples = samples(&demo)?;
+    Ok(samples(&demo)?)
+}
+
+/// Teaches the task once, a scripted peg pick in the simulator, with a supervisor that
+/// approves every anomaly; the demonstration's frames and the supervisor.
+pub(super) fn teach(
+    rt: &tokio::runtime::Runtime,
+    teacher_at: &Endpoint,
+) -> anyhow::Result<(Vec<Vec<u8>>, Supervisor)> {
+    eprintln!("bench: teaching {TASK}…");
+    let samples = demonstration()?;
     let demo_frames: Vec<Vec<u8>> = samples.iter().map(|s| s.frame.clone()).collect();
     // The teacher approves every anomaly through Teaching, so a false alarm does not end a
     // robot's run early (the robot holds until the answer comes).

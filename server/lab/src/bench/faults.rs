@@ -1,10 +1,12 @@
 //! `seeswitch bench faults --backend nats --rounds N`: the JetStream log through the loss of
-//! the machine leading it, round after round. Each round, on a 3-node R3 cluster on loopback
-//! (`sync_interval: always`), robots append their sessions' steps and a teacher teaches on a
-//! shared task with compare-and-append, through two stores (as two servers would); the
-//! stream's leader is killed with SIGKILL mid-round and started again a moment later. After
-//! the round every acknowledged append must be in the log once, whole, where it was
-//! acknowledged, both stores' replicas must agree, and `verify` must find no fault.
+//! machines, round after round. By default (`--servers 2`) each round runs two `seeswitch
+//! serve` processes, robots and a teacher through them, and kills the stream's leader and one
+//! server (`fleet.rs`). With `--servers 0` it tests the log alone: on a 3-node R3 cluster on
+//! loopback (`sync_interval: always`), robots append their sessions' steps and a teacher
+//! teaches on a shared task with compare-and-append, through two stores (as two servers
+//! would); the stream's leader is killed with SIGKILL mid-round and started again a moment
+//! later. After the round every acknowledged append must be in the log once, whole, where it
+//! was acknowledged, both stores' replicas must agree, and `verify` must find no fault.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -26,6 +28,16 @@ pub struct FaultsBenchArgs {
     /// Rounds, each with a fresh cluster and one leader killed.
     #[arg(long, default_value_t = 10)]
     pub rounds: u32,
+    /// `seeswitch serve` processes per round (the first is killed): 2; or 0 for the log
+    /// alone, written through two stores.
+    #[arg(long, value_parser = ["0", "2"], default_value = "2")]
+    pub servers: String,
+    /// With servers: the observations per second each robot streams, and at most how many.
+    #[arg(long, default_value_t = 2.0)]
+    pub hz: f64,
+    /// With servers: the most observations per robot.
+    #[arg(long, default_value_t = 40)]
+    pub steps: usize,
     /// Appends per writer per round at least; writers go on until the killed node is back.
     #[arg(long, default_value_t = 60)]
     pub appends: usize,
@@ -52,6 +64,9 @@ struct Round {
 
 /// Runs the rounds and prints what each found.
 pub fn run(args: FaultsBenchArgs) -> anyhow::Result<()> {
+    if args.servers == "2" {
+        return run_fleet(&args);
+    }
     let mut rounds = Vec::new();
     for round in 0..args.rounds {
         let r = one_round(args.appends).with_context(|| format!("round {round}"))?;
@@ -256,4 +271,52 @@ fn check(
     let report: VerifyReport = seeswitch_store::verify(&*servers[0], &*servers[0], &|_| Ok(()));
     round.faults = report.faults.len();
     Ok(round)
+}
+
+/// The rounds through two servers.
+fn run_fleet(args: &FaultsBenchArgs) -> anyhow::Result<()> {
+    let mut rounds = Vec::new();
+    for round in 0..args.rounds {
+        eprintln!(
+            "bench faults: round {round} of {} (two servers, four robots, a teacher)…",
+            args.rounds
+        );
+        let r =
+            super::fleet::round(args.hz, args.steps).with_context(|| format!("round {round}"))?;
+        println!(
+            "round {round}: {}/4 sessions ended, {} with steps not once each, {}/2 resumed on the \
+             other server, {}/{} teaching commands in the log, {} duplicate ids, {} verify faults, \
+             failover {:.1} s",
+            r.finished,
+            r.steps_wrong,
+            r.resumed_elsewhere,
+            r.taught - r.taught_missing,
+            r.taught,
+            r.duplicates,
+            r.verify_faults,
+            r.failover_s
+        );
+        rounds.push(r);
+    }
+    let bad: u64 = rounds.iter().map(super::fleet::FleetRound::faults).sum();
+    let failover: Vec<f64> = rounds.iter().map(|r| r.failover_s).collect();
+    let longest = failover.iter().copied().fold(0.0, f64::max);
+    println!(
+        "{} rounds through two servers: {bad} faults; failover at most {longest:.1} s",
+        rounds.len()
+    );
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "backend": args.backend,
+                "servers": 2,
+                "rounds": rounds,
+                "faults": bad,
+                "longest_failover_s": longest,
+            })
+        );
+    }
+    anyhow::ensure!(bad == 0, "{bad} faults over the rounds");
+    Ok(())
 }

@@ -3,6 +3,7 @@
 
 pub mod exec;
 pub mod faults;
+mod fleet;
 pub mod graph;
 pub mod replay;
 pub mod sim;
@@ -26,8 +27,9 @@ pub enum BenchCommand {
     /// A recorded session decided again: replayed steps/s, embedding cache cold and warm,
     /// against the bare decide on the same frames.
     Replay(replay::ReplayBenchArgs),
-    /// The JetStream log through kill -9 of its stream's leader, round after round: every
-    /// acknowledged append present once, replicas agreeing, verify clean.
+    /// The JetStream log through kill -9 of its stream's leader and of one of two servers,
+    /// round after round: every acknowledged event present once, the killed server's
+    /// sessions resumed on the other, verify clean.
     Faults(faults::FaultsBenchArgs),
     /// The MuJoCo task board: ms per eye-in-hand frame, physics steps/s, a demo episode's wall time.
     Sim(sim::SimBenchArgs),

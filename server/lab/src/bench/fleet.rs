@@ -1,0 +1,326 @@
+//! `seeswitch bench faults --servers 2`: the fault test through servers, round after round.
+//! Each round, on a fresh 3-node R3 cluster on loopback, two `seeswitch serve` processes
+//! (this binary) serve one log; four simulated FR3s execute through them (two each, each
+//! failing over to the other server) while a teacher teaches through the second; the stream's
+//! JetStream leader and then the first server are killed with SIGKILL mid-round. After the
+//! round every session must have ended once, with each observation recorded once; the first
+//! server's sessions must have been taken over by the second and resumed there by their
+//! robots; every acknowledged teaching command must be in the log, every event id once, and
+//! `verify` must find no fault.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use seeswitch_client::{Answer, Endpoint, Supervisor, TeachClient};
+use seeswitch_domain::session::{SessionEvent, SessionRecord};
+use seeswitch_proto::v1::{RecordingHeader, TeachingModality};
+use seeswitch_server::api::AppState;
+use seeswitch_store::EventStore;
+use seeswitch_store_nats::cluster::LocalCluster;
+use seeswitch_store_nats::{NatsOptions, NatsStore};
+
+use super::exec::{demonstration, robot_failing_over, RobotRun, Tokens};
+
+/// Robots per round, half on each server.
+const ROBOTS: usize = 4;
+/// The servers' ids; the first is killed.
+const SERVERS: [&str; 2] = ["fleet-a", "fleet-b"];
+const TASK: &str = "peg-pick";
+const STREAM: &str = "FLEET";
+
+/// What one round showed.
+#[derive(Debug, Default, serde::Serialize)]
+pub(super) struct FleetRound {
+    /// Sessions that ended (a record with `ExecutionFinished`).
+    pub(super) finished: usize,
+    /// Sessions whose observations are not each recorded once, in order.
+    pub(super) steps_wrong: usize,
+    /// Of the killed server's sessions, those the other took over and its robot resumed.
+    pub(super) resumed_elsewhere: usize,
+    /// Teaching commands acknowledged, and those missing from the log.
+    pub(super) taught: usize,
+    pub(super) taught_missing: usize,
+    /// Event ids found more than once.
+    pub(super) duplicates: u64,
+    /// `verify`'s faults.
+    pub(super) verify_faults: usize,
+    /// The longest session of the killed server's robots against the longest of the
+    /// other's: what the failover cost a robot, in seconds.
+    pub(super) failover_s: f64,
+}
+
+impl FleetRound {
+    /// Everything that should not be.
+    pub(super) fn faults(&self) -> u64 {
+        (ROBOTS - self.finished) as u64
+            + self.steps_wrong as u64
+            + (ROBOTS / 2 - self.resumed_elsewhere) as u64
+            + self.taught_missing as u64
+            + self.duplicates
+            + self.verify_faults as u64
+    }
+}
+
+/// One `seeswitch serve` of the round, its log in the round's directory.
+struct Served {
+    child: Child,
+    port: u16,
+}
+
+impl Served {
+    fn start(store: &str, id: &str, dir: &Path) -> anyhow::Result<Served> {
+        let port = free_port()?;
+        let log = std::fs::File::create(dir.join(format!("{id}.log")))?;
+        let mut command = Command::new(std::env::current_exe()?);
+        command
+            .args(["serve", "--store", store, "--server-id", id])
+            .args(["--listen", &format!("127.0.0.1:{port}")])
+            .arg("--embedding-cache")
+            .arg(dir.join(format!("{id}.embeddings")))
+            .args(["--resume-grace", "60", "--switcher-threads", "1"])
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::null())
+            .stderr(log);
+        kill_with_parent(&mut command);
+        let mut served = Served {
+            child: command.spawn().context("starting seeswitch serve")?,
+            port,
+        };
+        served.wait_listening(dir.join(format!("{id}.log")))?;
+        Ok(served)
+    }
+
+    fn wait_listening(&mut self, log: PathBuf) -> anyhow::Result<()> {
+        let started = Instant::now();
+        while std::net::TcpStream::connect(("127.0.0.1", self.port)).is_err() {
+            if let Some(status) = self.child.try_wait()? {
+                let said = std::fs::read_to_string(&log).unwrap_or_default();
+                anyhow::bail!("seeswitch serve exited ({status}): {said}");
+            }
+            anyhow::ensure!(
+                started.elapsed() < Duration::from_secs(120),
+                "seeswitch serve did not listen within 120 s (see {})",
+                log.display()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        Ok(())
+    }
+
+    fn endpoint(&self, token: &str) -> Endpoint {
+        Endpoint::new(format!("http://127.0.0.1:{}", self.port), token)
+    }
+
+    /// SIGTERM, then waits for it to stop.
+    fn stop(mut self) -> anyhow::Result<()> {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+        self.child.wait()?;
+        Ok(())
+    }
+}
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The child dies with this process (SIGKILL), so a failed round leaves no server behind.
+fn kill_with_parent(command: &mut Command) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+    unsafe {
+        command.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+            Ok(())
+        });
+    }
+}
+
+fn free_port() -> anyhow::Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
+/// A round: servers up, robots and teacher at work, the leader and one server killed, the
+/// log checked.
+pub(super) fn round(hz: f64, steps: usize) -> anyhow::Result<FleetRound> {
+    let dir = tempfile::tempdir()?;
+    let mut cluster = LocalCluster::start(&dir.path().join("nats"), 3)?;
+    let store = format!("{}#{STREAM}", cluster.url());
+    let log = Arc::new(NatsStore::open(NatsOptions {
+        stream: STREAM.into(),
+        ..NatsOptions::new(&cluster.url())
+    })?);
+    let tokens = Tokens::ensure(&AppState::new(log.clone()), ROBOTS)?;
+    let a = Served::start(&store, SERVERS[0], dir.path())?;
+    let b = Served::start(&store, SERVERS[1], dir.path())?;
+    let rt = tokio::runtime::Runtime::new()?;
+    let samples = demonstration()?;
+    let teacher = |s: &Served| s.endpoint(&tokens.teacher);
+    let mut taught = Vec::new();
+    rt.block_on(teach(&teacher(&a), TASK, "create", samples.clone()))?;
+    // Anomalies wait on the server that runs their session: a supervisor on each approves.
+    let supervisors = rt.block_on(async {
+        let on_a = Supervisor::start(&teacher(&a), TASK, |_: &_| Answer::Approve).await?;
+        let on_b = Supervisor::start(&teacher(&b), TASK, |_: &_| Answer::Approve).await?;
+        anyhow::Ok([on_a, on_b])
+    })?;
+    let robots = start_robots(&tokens, [&a, &b], (hz, steps));
+    rt.block_on(teach(&teacher(&b), "bolt", "bolt", samples.clone()))?;
+    taught.extend(["bolt-task", "bolt-demo"]);
+    executing(&*log)?;
+    std::thread::sleep(Duration::from_secs(3));
+    if let Some(leader) = cluster.stream_leader(STREAM) {
+        cluster.kill(leader);
+    }
+    drop(a); // SIGKILL
+    rt.block_on(teach(&teacher(&b), "nut", "nut", samples))?;
+    taught.extend(["nut-task", "nut-demo"]);
+    let runs = robots
+        .into_iter()
+        .map(|h| {
+            h.join()
+                .map_err(|_| anyhow::anyhow!("a robot thread panicked"))?
+        })
+        .collect::<anyhow::Result<Vec<RobotRun>>>()?;
+    for s in supervisors {
+        let _ = rt.block_on(s.stop()); // the killed server's ended with it
+    }
+    b.stop()?;
+    drop(log);
+    // Read back through a replica of its own, caught up with the log as it opens.
+    let log = NatsStore::open(NatsOptions {
+        stream: STREAM.into(),
+        ..NatsOptions::new(&cluster.url())
+    })?;
+    let checked = check(&log, &runs, &taught)?;
+    if checked.faults() > 0 {
+        let kept = dir.keep();
+        eprintln!(
+            "bench faults: the round's servers' logs are kept in {}",
+            kept.display()
+        );
+    }
+    Ok(checked)
+}
+
+/// Waits until every robot's session has stepped (its record holds a chunk of steps).
+fn executing(log: &NatsStore) -> anyhow::Result<()> {
+    let started = Instant::now();
+    for i in 0..ROBOTS {
+        let stream = seeswitch_domain::session::session_stream(&format!("fleet-{i}"));
+        while log.stream_version(&stream)?.unwrap_or(0) < 1 {
+            anyhow::ensure!(
+                started.elapsed() < Duration::from_secs(120),
+                "robot {i} did not start executing within 120 s"
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+    Ok(())
+}
+
+/// Creates `task` and records `samples` as its demonstration, through `teacher`, under
+/// command ids `<prefix>-task` and `<prefix>-demo`.
+async fn teach(
+    teacher: &Endpoint,
+    task: &str,
+    prefix: &str,
+    samples: Vec<seeswitch_proto::v1::Sample>,
+) -> anyhow::Result<()> {
+    let mut teach = TeachClient::connect(teacher).await?;
+    teach
+        .create_task(task, task, 10, &format!("{prefix}-task"))
+        .await?;
+    let header = RecordingHeader {
+        task: task.into(),
+        command_id: format!("{prefix}-demo"),
+        recording: format!("{prefix}-recording"),
+        modality: TeachingModality::Scripted as i32,
+        part: "s0".into(),
+        ..Default::default()
+    };
+    teach.record_demonstration(header, samples).await?;
+    Ok(())
+}
+
+/// The robots, each in its own thread: robot `i` on server `i % 2`, failing over to the
+/// other.
+fn start_robots(
+    tokens: &Tokens,
+    servers: [&Served; 2],
+    (hz, steps): (f64, usize),
+) -> Vec<std::thread::JoinHandle<anyhow::Result<RobotRun>>> {
+    (0..ROBOTS)
+        .map(|i| {
+            let token = &tokens.robots[i];
+            let first = servers[i % 2].endpoint(token);
+            let then = servers[(i + 1) % 2].endpoint(token);
+            let session = format!("fleet-{i}");
+            std::thread::spawn(move || {
+                robot_failing_over(first, &[then], session, (20 + i as u64, hz, steps))
+            })
+        })
+        .collect()
+}
+
+/// What the log holds after the round.
+fn check(log: &NatsStore, runs: &[RobotRun], taught: &[&str]) -> anyhow::Result<FleetRound> {
+    let mut ids = Vec::new();
+    loop {
+        let page = log.read_all(ids.len() as u64, 4096)?;
+        if page.is_empty() {
+            break;
+        }
+        ids.extend(page.into_iter().map(|e| e.event.id));
+    }
+    let mut round = FleetRound {
+        taught: taught.len(),
+        ..FleetRound::default()
+    };
+    let mut once = ids.clone();
+    once.sort_unstable();
+    once.dedup();
+    round.duplicates = (ids.len() - once.len()) as u64;
+    round.taught_missing = taught
+        .iter()
+        .filter(|c| !ids.iter().any(|id| id.starts_with(&format!("{c}/"))))
+        .count();
+    let schema = seeswitch_migrations::Schema::seeswitch();
+    for (i, run) in runs.iter().enumerate() {
+        let session = format!("fleet-{i}");
+        let record = seeswitch_server::execution::read_session(log, &schema, &session)?
+            .with_context(|| format!("no record of {session}"))?;
+        round.finished += usize::from(record.finished().is_some());
+        let seqs: Vec<u64> = record.steps().map(|s| s.seq).collect();
+        round.steps_wrong += usize::from(!seqs.iter().copied().eq(0..seqs.len() as u64));
+        round.resumed_elsewhere +=
+            usize::from(i % 2 == 0 && taken_over(&record) && run.resumed > 0);
+    }
+    let longest = |killed: bool| {
+        runs.iter()
+            .enumerate()
+            .filter(|(i, _)| (i % 2 == 0) == killed)
+            .map(|(_, r)| r.wall_s)
+            .fold(0.0, f64::max)
+    };
+    round.failover_s = longest(true) - longest(false);
+    let report = seeswitch_store::verify(log, log, &|_| Ok(()));
+    round.verify_faults = report.faults.len();
+    Ok(round)
+}
+
+/// Whether the first server's session was taken over by the second.
+fn taken_over(record: &SessionRecord) -> bool {
+    record.events.iter().any(|(_, e)| {
+        matches!(e, SessionEvent::ExecutionTakenOver { server, from }
+            if server == SERVERS[1] && from == SERVERS[0])
+    })
+}
