@@ -57,7 +57,9 @@ pub(super) fn exec_status(e: ExecError) -> Status {
         ExecError::MissingFrame { .. } => Status::data_loss(e.to_string()),
         ExecError::SessionBusy(_) => Status::aborted(e.to_string()),
         // Retried by robots: the server it lives on answers, or its successor soon will.
-        ExecError::LivesElsewhere { .. } => Status::unavailable(e.to_string()),
+        ExecError::LivesElsewhere { .. } | ExecError::SessionMoved { .. } => {
+            Status::unavailable(e.to_string())
+        }
         ExecError::SessionMismatch { .. } => Status::permission_denied(e.to_string()),
         ExecError::Retrain(_) | ExecError::Switcher(_) | ExecError::Codec(_) => {
             Status::internal(e.to_string())

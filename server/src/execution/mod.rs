@@ -139,6 +139,15 @@ pub enum ExecError {
         /// How it ended.
         outcome: &'static str,
     },
+    /// A session this server ran was taken over by another (it was seen gone): this server
+    /// lets it go, storing nothing more of it.
+    #[error("session '{session}' was taken over by server '{server}': resume it there")]
+    SessionMoved {
+        /// The session.
+        session: String,
+        /// The server its record now names.
+        server: String,
+    },
     /// Resuming a session that lives on another server.
     #[error("session '{session}' lives on server '{server}'{}", match address {
         Some(address) => format!(" (at {address}): resume it there"),
@@ -506,9 +515,49 @@ impl Engine {
             actor: &s.robot,
             logged: s.logged,
         };
-        self.append_record(&at, &id, &event, blobs)?;
+        match self.append_record(&at, &id, &event, blobs) {
+            Ok(()) => {}
+            // Its record has moved on without this server: another took the session over.
+            Err(ExecError::Store(StoreError::WrongExpectedVersion { .. })) if s.logged > 0 => {
+                return Err(self.moved(&s.id))
+            }
+            Err(e) => return Err(e),
+        }
         s.logged += 1;
         Ok(())
+    }
+
+    /// Fails with [`ExecError::SessionMoved`] unless the record of `s` still ends where this
+    /// server last wrote it (a takeover's claim makes it longer).
+    fn check_held(&self, s: &Session) -> Result<(), ExecError> {
+        if s.replaying {
+            return Ok(());
+        }
+        let recorded = self
+            .store()
+            .stream_version(&session_stream(&s.id))?
+            .map_or(0, |v| v + 1);
+        match recorded == s.logged {
+            true => Ok(()),
+            false => Err(self.moved(&s.id)),
+        }
+    }
+
+    /// The session `session` lives elsewhere now, as its record says.
+    fn moved(&self, session: &str) -> ExecError {
+        let server = match self.session_record(session) {
+            Ok(Some(record)) => record.server().to_string(),
+            _ => String::new(),
+        };
+        tracing::warn!(
+            session,
+            server,
+            "another server took this session over; letting it go"
+        );
+        ExecError::SessionMoved {
+            session: session.to_string(),
+            server,
+        }
     }
 
     /// Appends `event` to a session's record at exactly its next version.
@@ -1089,7 +1138,10 @@ impl Engine {
         outcome: SessionOutcome,
         reason: &str,
     ) -> Result<(Option<RecordingId>, Vec<DsId>), ExecError> {
-        let stored = self.flush(&mut s).and_then(|()| self.store_rollout(&s));
+        let stored = self
+            .flush(&mut s)
+            .and_then(|()| self.check_held(&s))
+            .and_then(|()| self.store_rollout(&s));
         let (rollout, retrain) = match stored {
             Ok(r) => r,
             Err(e) => {

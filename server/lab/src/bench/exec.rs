@@ -35,6 +35,11 @@ pub struct ExecBenchArgs {
     /// Intra-op threads of the server's embedder.
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
+    /// Instead: decisions/s with this many `seeswitch serve` processes on one JetStream log
+    /// (e.g. `1,2,3`; a 3-node cluster started on loopback), the most of `--robots` robots
+    /// streaming unpaced, spread over the servers.
+    #[arg(long, value_delimiter = ',')]
+    pub servers: Vec<usize>,
     /// Print the figures as one JSON object on the last line.
     #[arg(long)]
     pub json: bool,
@@ -203,6 +208,13 @@ impl BenchServer {
 
 /// Runs the benchmark.
 pub fn run(a: ExecBenchArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
+    if !a.servers.is_empty() {
+        anyhow::ensure!(
+            a.servers.iter().all(|&n| n > 0),
+            "--servers: give server counts of at least 1, e.g. 1,2,3"
+        );
+        return super::exec_fleet::run(&a);
+    }
     let most = a.robots.iter().copied().max().unwrap_or(1);
     let served = BenchServer::start(host, a.threads, most, "exec")?;
     let (demo_frames, supervisor) = teach(&served.rt, &served.teacher())?;

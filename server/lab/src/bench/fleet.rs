@@ -8,8 +8,6 @@
 //! robots; every acknowledged teaching command must be in the log, every event id once, and
 //! `verify` must find no fault.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -23,6 +21,7 @@ use seeswitch_store_nats::cluster::LocalCluster;
 use seeswitch_store_nats::{NatsOptions, NatsStore};
 
 use super::exec::{demonstration, robot_failing_over, RobotRun, Tokens};
+use super::served::Served;
 
 /// Robots per round, half on each server.
 const ROBOTS: usize = 4;
@@ -64,90 +63,6 @@ impl FleetRound {
     }
 }
 
-/// One `seeswitch serve` of the round, its log in the round's directory.
-struct Served {
-    child: Child,
-    port: u16,
-}
-
-impl Served {
-    fn start(store: &str, id: &str, dir: &Path) -> anyhow::Result<Served> {
-        let port = free_port()?;
-        let log = std::fs::File::create(dir.join(format!("{id}.log")))?;
-        let mut command = Command::new(std::env::current_exe()?);
-        command
-            .args(["serve", "--store", store, "--server-id", id])
-            .args(["--listen", &format!("127.0.0.1:{port}")])
-            .arg("--embedding-cache")
-            .arg(dir.join(format!("{id}.embeddings")))
-            .args(["--resume-grace", "60", "--switcher-threads", "1"])
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::null())
-            .stderr(log);
-        kill_with_parent(&mut command);
-        let mut served = Served {
-            child: command.spawn().context("starting seeswitch serve")?,
-            port,
-        };
-        served.wait_listening(dir.join(format!("{id}.log")))?;
-        Ok(served)
-    }
-
-    fn wait_listening(&mut self, log: PathBuf) -> anyhow::Result<()> {
-        let started = Instant::now();
-        while std::net::TcpStream::connect(("127.0.0.1", self.port)).is_err() {
-            if let Some(status) = self.child.try_wait()? {
-                let said = std::fs::read_to_string(&log).unwrap_or_default();
-                anyhow::bail!("seeswitch serve exited ({status}): {said}");
-            }
-            anyhow::ensure!(
-                started.elapsed() < Duration::from_secs(120),
-                "seeswitch serve did not listen within 120 s (see {})",
-                log.display()
-            );
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        Ok(())
-    }
-
-    fn endpoint(&self, token: &str) -> Endpoint {
-        Endpoint::new(format!("http://127.0.0.1:{}", self.port), token)
-    }
-
-    /// SIGTERM, then waits for it to stop.
-    fn stop(mut self) -> anyhow::Result<()> {
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        self.child.wait()?;
-        Ok(())
-    }
-}
-
-impl Drop for Served {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// The child dies with this process (SIGKILL), so a failed round leaves no server behind.
-fn kill_with_parent(command: &mut Command) {
-    use std::os::unix::process::CommandExt;
-    // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
-    unsafe {
-        command.pre_exec(|| {
-            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-            Ok(())
-        });
-    }
-}
-
-fn free_port() -> anyhow::Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port())
-}
-
 /// A round: servers up, robots and teacher at work, the leader and one server killed, the
 /// log checked.
 pub(super) fn round(hz: f64, steps: usize) -> anyhow::Result<FleetRound> {
@@ -159,8 +74,8 @@ pub(super) fn round(hz: f64, steps: usize) -> anyhow::Result<FleetRound> {
         ..NatsOptions::new(&cluster.url())
     })?);
     let tokens = Tokens::ensure(&AppState::new(log.clone()), ROBOTS)?;
-    let a = Served::start(&store, SERVERS[0], dir.path())?;
-    let b = Served::start(&store, SERVERS[1], dir.path())?;
+    let a = Served::start(&store, SERVERS[0], dir.path(), 1)?;
+    let b = Served::start(&store, SERVERS[1], dir.path(), 1)?;
     let rt = tokio::runtime::Runtime::new()?;
     let samples = demonstration()?;
     let teacher = |s: &Served| s.endpoint(&tokens.teacher);
@@ -175,7 +90,7 @@ pub(super) fn round(hz: f64, steps: usize) -> anyhow::Result<FleetRound> {
     let robots = start_robots(&tokens, [&a, &b], (hz, steps));
     rt.block_on(teach(&teacher(&b), "bolt", "bolt", samples.clone()))?;
     taught.extend(["bolt-task", "bolt-demo"]);
-    executing(&*log)?;
+    executing(&log)?;
     std::thread::sleep(Duration::from_secs(3));
     if let Some(leader) = cluster.stream_leader(STREAM) {
         cluster.kill(leader);

@@ -2,10 +2,12 @@
 //! `--json`, ends with one line holding a JSON object of all its figures.
 
 pub mod exec;
+mod exec_fleet;
 pub mod faults;
 mod fleet;
 pub mod graph;
 pub mod replay;
+mod served;
 pub mod sim;
 pub mod store;
 pub mod switcher;
