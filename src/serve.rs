@@ -443,6 +443,9 @@ fn serve_on<S: EventStore + BlobStore>(
         if !recovered.closed.is_empty() {
             tracing::warn!(sessions = ?recovered.closed, "closed sessions left open that could not go on (outcome interrupted)");
         }
+        if !recovered.failed.is_empty() {
+            tracing::error!(sessions = ?recovered.failed, "could not take over these sessions now; their robots' resumes will");
+        }
         if !recovered.parked.is_empty() {
             let parked: Vec<&str> = recovered.parked.iter().map(|r| r.session.as_str()).collect();
             tracing::warn!(sessions = ?parked, grace_s = s.resume_grace.as_secs_f64(), "sessions left open by a server that stopped wait here for their robots to resume");

@@ -225,7 +225,8 @@ impl Parked {
                     Abandon::Busy => tokio::time::sleep(std::time::Duration::from_millis(50)).await,
                 }
             };
-            if outcome == SessionOutcome::Shutdown && session.waits_on_teacher() {
+            let others = engine.fleet().has_others();
+            if outcome == SessionOutcome::Shutdown && (session.waits_on_teacher() || others) {
                 // Its record stays open: the next server parks it again.
                 tracing::info!(
                     session = id,
@@ -622,7 +623,12 @@ async fn drive(
                 Ok(()) => Flow::Go,
                 Err(status) => Flow::End(SessionOutcome::Failed, Some(status)),
             },
-            Event::Closing if run.session().waits_on_teacher() => Flow::Leave,
+            // Left open for the next server, or for another server of the log to take over.
+            Event::Closing
+                if run.session().waits_on_teacher() || run.engine.fleet().has_others() =>
+            {
+                Flow::Leave
+            }
             // The server is shutting down: store the rollout so far and end the session.
             Event::Closing => Flow::End(SessionOutcome::Shutdown, None),
         };
@@ -670,8 +676,8 @@ async fn drive(
     end(run, task, &background, outcome, failure).await;
 }
 
-/// Leaves a session waiting on a teacher to the next server (its steps recorded), and tells
-/// the robot to resume it there.
+/// Leaves a session to the next server (its steps recorded) — one waiting on a teacher, or any
+/// where other servers serve the log — and tells the robot to resume it there.
 async fn leave(mut run: Run) {
     if let Err(status) = run
         .with_session(|e, s| e.flush(s).map_err(exec_status))
@@ -681,10 +687,18 @@ async fn leave(mut run: Run) {
     }
     tracing::info!(
         session = run.session().id(),
-        "the server stops; the session waits on its teacher for the next server"
+        "the server stops; the session is left for the next server"
     );
-    let why = "the server is restarting; this session still waits on its teacher: resume it once \
-               the server is back";
+    let why = match run.engine.fleet().has_others() {
+        true => {
+            "this server is stopping; another server of the log takes this session over: \
+                 resume it there"
+        }
+        false => {
+            "the server is restarting; this session still waits on its teacher: resume it \
+                  once the server is back"
+        }
+    };
     let _ = run.tx.send(Err(Status::unavailable(why))).await;
 }
 

@@ -47,6 +47,9 @@ use seeswitch_switcher::{Embedder, EmbeddingCache, SwitcherConfig, SwitcherError
 /// Largest gRPC message accepted or sent: a demonstration chunk with its frames fits.
 pub const MAX_MESSAGE_BYTES: usize = 16 << 20;
 
+/// Attempts at taking over a dead server's sessions, 5 s apart, while some fail.
+const TAKEOVER_TRIES: usize = 12;
+
 /// Snapshot interval of the server's projection, in events.
 pub const SNAPSHOT_EVERY: u64 = 256;
 
@@ -169,17 +172,36 @@ impl AppState {
                     continue;
                 }
                 tracing::warn!(servers = ?gone, "servers over this log are gone; taking over their sessions");
-                let e = engine.clone();
-                match tokio::task::spawn_blocking(move || e.take_over()).await {
-                    Ok(Ok(taken)) => {
-                        tracing::info!(parked = taken.parked.len(), closed = ?taken.closed, "took over the sessions of servers that died");
-                        execution::await_restored(&state, &engine, taken.parked);
-                    }
-                    Ok(Err(e)) => tracing::error!(error = %e, "taking over sessions failed"),
-                    Err(e) => tracing::error!(error = %e, "taking over sessions panicked"),
-                }
+                state.take_over_now(&engine).await;
             }
         });
+    }
+
+    /// Takes over what servers no longer alive left open, trying again while some takeover
+    /// fails (the store not answering), up to a minute.
+    async fn take_over_now(&self, engine: &Arc<Engine>) {
+        for _ in 0..TAKEOVER_TRIES {
+            let e = engine.clone();
+            let failed = match tokio::task::spawn_blocking(move || e.take_over()).await {
+                Ok(Ok(taken)) => {
+                    tracing::info!(parked = taken.parked.len(), closed = ?taken.closed, failed = ?taken.failed, "took over the sessions of servers that died");
+                    execution::await_restored(self, engine, taken.parked);
+                    !taken.failed.is_empty()
+                }
+                Ok(Err(e)) => {
+                    tracing::error!(error = %e, "taking over sessions failed");
+                    true
+                }
+                Err(e) => {
+                    tracing::error!(error = %e, "taking over sessions panicked");
+                    return;
+                }
+            };
+            if !failed {
+                return;
+            }
+            tokio::time::sleep(std::time::Duration::from_secs(5)).await;
+        }
     }
 
     /// Adds the Switcher: the embedder, its cache in `cache_dir` (derived data beside the

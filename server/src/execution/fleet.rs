@@ -54,6 +54,11 @@ impl Fleet {
         server == self.server || self.servers.borrow().contains_key(server)
     }
 
+    /// Whether other servers serve the log now: a session this one lets go is taken over.
+    pub fn has_others(&self) -> bool {
+        self.servers.borrow().keys().any(|s| *s != self.server)
+    }
+
     /// Changes to the servers alive.
     pub fn changes(&self) -> watch::Receiver<Servers> {
         self.servers.clone()
@@ -86,5 +91,9 @@ mod tests {
             "records without a server belong to no live server"
         );
         assert!(Fleet::default().is_alive(""));
+        assert!(!fleet.has_others());
+        tx.send_replace(Servers::from([("a".into(), String::new())]));
+        assert!(fleet.has_others());
+        assert!(!Fleet::alone("a", "").has_others());
     }
 }

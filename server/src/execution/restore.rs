@@ -65,6 +65,8 @@ pub struct Recovered {
     pub parked: Vec<Restored>,
     /// Sessions closed with what their record holds (outcome `interrupted`).
     pub closed: Vec<String>,
+    /// Sessions whose takeover failed (the store did not answer): to try again.
+    pub failed: Vec<String>,
 }
 
 impl Engine {
@@ -89,29 +91,43 @@ impl Engine {
             let Some(session) = stream.strip_prefix(SESSION_STREAM_PREFIX) else {
                 continue;
             };
-            let Some(record) = self.session_record(session)? else {
-                continue;
-            };
-            if record.finished().is_some() || !dead(record.server()) {
-                continue;
-            }
-            let Some(record) = self.claim(record, &dead)? else {
-                continue; // another server took it over first
-            };
-            let from = record_from(&record);
-            let rebuilt = self.rebuild_open(&record).unwrap_or_else(|e| {
-                tracing::warn!(session, error = %e, "an open session could not be rebuilt; closing it");
-                None
-            });
-            match rebuilt {
-                Some(s) => found.parked.push(self.park_restored(s, from)),
-                None => {
-                    self.close_from_record(&record)?;
-                    found.closed.push(session.to_string());
-                }
+            if let Err(e) = self.take_over_one(session, &dead, &mut found) {
+                tracing::error!(session, error = %e, "taking over a session failed");
+                found.failed.push(session.to_string());
             }
         }
         Ok(found)
+    }
+
+    /// Takes over `session` if it is open and its server `dead` says is gone, into `found`.
+    fn take_over_one(
+        &self,
+        session: &str,
+        dead: &dyn Fn(&str) -> bool,
+        found: &mut Recovered,
+    ) -> Result<(), ExecError> {
+        let Some(record) = self.session_record(session)? else {
+            return Ok(());
+        };
+        if record.finished().is_some() || !dead(record.server()) {
+            return Ok(());
+        }
+        let Some(record) = self.claim(record, dead)? else {
+            return Ok(()); // another server took it over first
+        };
+        let from = record_from(&record);
+        let rebuilt = self.rebuild_open(&record).unwrap_or_else(|e| {
+            tracing::warn!(session, error = %e, "an open session could not be rebuilt; closing it");
+            None
+        });
+        match rebuilt {
+            Some(s) => found.parked.push(self.park_restored(s, from)),
+            None => {
+                self.close_from_record(&record)?;
+                found.closed.push(session.to_string());
+            }
+        }
+        Ok(())
     }
 
     /// The session `session` rebuilt from its record and claimed for this server (with the

@@ -122,16 +122,12 @@ fn one_count(
 
 fn report(a: &ExecBenchArgs, robots: usize, rows: &[Row]) {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let one = rows
-        .iter()
-        .find(|r| r.servers == 1)
-        .map(|r| r.decisions as f64 / r.wall_s);
-    if let Some(one) = one {
-        println!(
-            "on {cores} cores every server shares the same CPUs: one server's {one:.1} decisions/s \
-             is what each added machine of this kind would add"
-        );
-    }
+    let rate = |r: &Row| r.decisions as f64 / r.wall_s;
+    let most = rows.iter().map(rate).fold(0.0, f64::max);
+    println!(
+        "on {cores} cores the servers share the same CPUs (one Switcher thread each): this \
+         machine's most, {most:.1} decisions/s, is what each added machine of its kind would add"
+    );
     if a.json {
         let rows: Vec<_> = rows
             .iter()
@@ -148,7 +144,7 @@ fn report(a: &ExecBenchArgs, robots: usize, rows: &[Row]) {
                 "bench": "exec", "nats": {
                     "replicas": 3, "robots": robots, "steps": a.steps, "cores": cores,
                     "switcher_threads_per_server": 1, "servers": rows,
-                    "decisions_per_s_per_added_machine": one,
+                    "decisions_per_s_per_added_machine": most,
                 }
             })
         );

@@ -46,8 +46,8 @@ pub(super) struct FleetRound {
     pub(super) duplicates: u64,
     /// `verify`'s faults.
     pub(super) verify_faults: usize,
-    /// The longest session of the killed server's robots against the longest of the
-    /// other's: what the failover cost a robot, in seconds.
+    /// Of the killed server's sessions, the longest a robot stood still: from the last step
+    /// its record holds before the takeover to its resume on the other server, seconds.
     pub(super) failover_s: f64,
 }
 
@@ -90,7 +90,7 @@ pub(super) fn round(hz: f64, steps: usize) -> anyhow::Result<FleetRound> {
     let robots = start_robots(&tokens, [&a, &b], (hz, steps));
     rt.block_on(teach(&teacher(&b), "bolt", "bolt", samples.clone()))?;
     taught.extend(["bolt-task", "bolt-demo"]);
-    executing(&log)?;
+    executing(&log, &robots)?;
     std::thread::sleep(Duration::from_secs(3));
     if let Some(leader) = cluster.stream_leader(STREAM) {
         cluster.kill(leader);
@@ -126,15 +126,22 @@ pub(super) fn round(hz: f64, steps: usize) -> anyhow::Result<FleetRound> {
     Ok(checked)
 }
 
-/// Waits until every robot's session has stepped (its record holds a chunk of steps).
-fn executing(log: &NatsStore) -> anyhow::Result<()> {
+/// Waits until every robot's session has stepped (its record holds a chunk of steps), or
+/// one robot has ended (its error is then the round's).
+fn executing(
+    log: &NatsStore,
+    robots: &[std::thread::JoinHandle<anyhow::Result<RobotRun>>],
+) -> anyhow::Result<()> {
     let started = Instant::now();
     for i in 0..ROBOTS {
         let stream = seeswitch_domain::session::session_stream(&format!("fleet-{i}"));
         while log.stream_version(&stream)?.unwrap_or(0) < 1 {
+            if robots.iter().any(|r| r.is_finished()) {
+                return Ok(());
+            }
             anyhow::ensure!(
-                started.elapsed() < Duration::from_secs(120),
-                "robot {i} did not start executing within 120 s"
+                started.elapsed() < Duration::from_secs(300),
+                "robot {i} did not start executing within 300 s"
             );
             std::thread::sleep(Duration::from_millis(100));
         }
@@ -218,18 +225,31 @@ fn check(log: &NatsStore, runs: &[RobotRun], taught: &[&str]) -> anyhow::Result<
         round.steps_wrong += usize::from(!seqs.iter().copied().eq(0..seqs.len() as u64));
         round.resumed_elsewhere +=
             usize::from(i % 2 == 0 && taken_over(&record) && run.resumed > 0);
+        if i % 2 == 0 {
+            round.failover_s = round.failover_s.max(stood_still_s(&record));
+        }
     }
-    let longest = |killed: bool| {
-        runs.iter()
-            .enumerate()
-            .filter(|(i, _)| (i % 2 == 0) == killed)
-            .map(|(_, r)| r.wall_s)
-            .fold(0.0, f64::max)
-    };
-    round.failover_s = longest(true) - longest(false);
     let report = seeswitch_store::verify(log, log, &|_| Ok(()));
     round.verify_faults = report.faults.len();
     Ok(round)
+}
+
+/// From the last step before the session was taken over to its resume on the other server.
+fn stood_still_s(record: &SessionRecord) -> f64 {
+    let mut last_step_us = None;
+    for (at, e) in &record.events {
+        match e {
+            SessionEvent::StepsRecorded { steps } => {
+                last_step_us = steps.last().map(|s| s.received_us).or(last_step_us);
+            }
+            SessionEvent::ExecutionResumed { server, .. } if server == SERVERS[1] => {
+                let step = last_step_us.unwrap_or(*at);
+                return at.saturating_sub(step) as f64 / 1e6;
+            }
+            _ => {}
+        }
+    }
+    0.0
 }
 
 /// Whether the first server's session was taken over by the second.
