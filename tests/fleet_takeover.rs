@@ -14,6 +14,14 @@ use seeswitch_server::execution::{Fleet, Servers};
 use seeswitch_server::principals::Role;
 use seeswitch_store::MemoryStore;
 
+/// The record of session "raced" in `store`.
+fn raced(store: &MemoryStore) -> seeswitch_domain::session::SessionRecord {
+    let schema = seeswitch_migrations::Schema::seeswitch();
+    seeswitch_server::execution::read_session(store, &schema, "raced")
+        .unwrap()
+        .expect("its record")
+}
+
 /// A server over `store` as `id` among `servers`, served on loopback; its address.
 async fn server(
     store: &Arc<MemoryStore>,
@@ -81,13 +89,7 @@ async fn of_servers_racing_to_take_over_a_session_one_claim_is_stored() {
     let (tb, tc) = (tb.unwrap(), tc.unwrap());
     assert_eq!(tb.parked.len() + tc.parked.len(), 1, "{tb:?} {tc:?}");
     assert!(tb.closed.is_empty() && tc.closed.is_empty());
-    let record = seeswitch_server::execution::read_session(
-        store.as_ref(),
-        &seeswitch_migrations::Schema::seeswitch(),
-        "raced",
-    )
-    .unwrap()
-    .unwrap();
+    let record = raced(&store);
     let claims = record
         .events
         .iter()
@@ -131,13 +133,7 @@ async fn of_servers_racing_to_take_over_a_session_one_claim_is_stored() {
     )
     .await;
     assert!(after > 0);
-    let record = seeswitch_server::execution::read_session(
-        store.as_ref(),
-        &seeswitch_migrations::Schema::seeswitch(),
-        "raced",
-    )
-    .unwrap()
-    .unwrap();
+    let record = raced(&store);
     assert_eq!(
         record.finished().map(|(o, _)| o),
         Some(seeswitch_domain::session::SessionOutcome::Done),
@@ -145,4 +141,71 @@ async fn of_servers_racing_to_take_over_a_session_one_claim_is_stored() {
     );
     let seqs: Vec<u64> = record.steps().map(|s| s.seq).collect();
     assert_eq!(seqs, (0..20 + after).collect::<Vec<_>>());
+}
+
+/// A teacher answering, on one server, an anomaly that waits on another is told where it
+/// waits; answered there, it goes through.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_anomaly_answered_on_another_server_is_pointed_to_the_one_it_waits_on() {
+    use seeswitch_proto::v1::AnswerKind;
+    let dir = tempfile::tempdir().unwrap();
+    let store = Arc::new(MemoryStore::default());
+    let (servers_tx, servers) = tokio::sync::watch::channel(Servers::new());
+    let (a, at_a) = server(&store, "a", &servers, dir.path()).await;
+    let (_b, at_b) = server(&store, "b", &servers, dir.path()).await;
+    servers_tx.send_replace(Servers::from([
+        ("a".to_string(), at_a.clone()),
+        ("b".to_string(), at_b.clone()),
+    ]));
+    let token = |role: Role, name: &str| {
+        a.principals
+            .ensure(name, &[role], "local:test")
+            .unwrap()
+            .token
+    };
+    let (teacher, robot) = (
+        token(Role::Teacher, "teacher:t"),
+        token(Role::Robot, "robot:r"),
+    );
+    let endpoint =
+        |addr: &str, token: &str| seeswitch_client::Endpoint::new(addr.to_string(), token);
+    common::kinematic::teach_peg(&endpoint(&at_a, &teacher)).await;
+
+    // Scene 1 on a task taught on scene 0: an anomaly once the objects come into view.
+    let (tx, mut directives) =
+        common::kinematic::execute_steps(&endpoint(&at_a, &robot), "seen", 0).await;
+    let mut anomaly = String::new();
+    for seq in 0..40 {
+        tx.send(common::kinematic::observation(1, seq))
+            .await
+            .unwrap();
+        let d = directives.message().await.unwrap().expect("a directive");
+        if !d.anomaly.is_empty() {
+            anomaly = d.anomaly;
+            break;
+        }
+    }
+    assert!(!anomaly.is_empty(), "scene 1 raises an anomaly");
+
+    let mut on_b = seeswitch_client::TeachClient::connect(&endpoint(&at_b, &teacher))
+        .await
+        .unwrap();
+    let refused = on_b
+        .answer_anomaly("peg", &anomaly, AnswerKind::Dismiss)
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        refused.contains("lives on server 'a'") && refused.contains(&at_a),
+        "{refused}"
+    );
+    let mut on_a = seeswitch_client::TeachClient::connect(&endpoint(&at_a, &teacher))
+        .await
+        .unwrap();
+    let answered = on_a
+        .answer_anomaly("peg", &anomaly, AnswerKind::Dismiss)
+        .await
+        .unwrap();
+    assert_eq!(answered.session, "seen");
+    drop(tx);
 }

@@ -173,7 +173,22 @@ async fn two_servers_serve_one_log_and_a_killed_ones_sessions_resume_on_the_othe
         reports[0].resumed > 0 && reports[2].resumed > 0,
         "the killed server's robots resumed elsewhere"
     );
+    // The killed server comes back; a clean stop of the other hands its open session over.
+    let port_a = free_port();
+    let mut a = lab.serve("lab-a", port_a);
+    let left = common::kinematic::execute_steps(&at(port_b, &lab.robot), "handover", 10).await;
+    tokio::time::sleep(Duration::from_millis(1500)).await;
     assert!(b.terminate().success());
+    drop(left);
+    let after = common::kinematic::resume_to_end(
+        &at(port_a, &lab.robot),
+        "handover",
+        10,
+        Duration::from_secs(30),
+    )
+    .await;
+    assert!(after > 0, "the robot went on on the other server");
+    assert!(a.terminate().success());
 
     let verify = run_ok(Command::new(bin()).args(["store", "verify", "--store", &lab.store]));
     assert!(verify.contains("OK: no faults"), "{verify}");
@@ -223,6 +238,15 @@ async fn two_servers_serve_one_log_and_a_killed_ones_sessions_resume_on_the_othe
             "{session}: taken over from lab-a by lab-b"
         );
     }
+    let handed = seeswitch_server::execution::read_session(&log, &Schema::seeswitch(), "handover")
+        .unwrap()
+        .expect("a record");
+    assert_eq!(handed.finished().map(|f| f.0), Some(SessionOutcome::Done));
+    assert_eq!(
+        handed.server(),
+        "lab-a",
+        "handed over by the server that stopped"
+    );
 }
 
 #[test]

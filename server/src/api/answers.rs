@@ -74,7 +74,13 @@ pub async fn answer(
         engine
             .answer(&task, &anomaly, kind, &teacher)
             .map_err(|e| match e {
-                AnswerError::NotWaiting { .. } => Status::failed_precondition(e.to_string()),
+                AnswerError::NotWaiting { .. } => match engine.waits_elsewhere(&task, &anomaly) {
+                    Some((session, server, address)) => Status::failed_precondition(format!(
+                        "anomaly '{anomaly}' waits on session '{session}', which lives on \
+                         server '{server}' (at {address}): answer it there"
+                    )),
+                    None => Status::failed_precondition(e.to_string()),
+                },
                 AnswerError::NotRecorded { .. } => Status::unavailable(e.to_string()),
             })
     })

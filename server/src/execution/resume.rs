@@ -296,6 +296,41 @@ impl Engine {
         }
     }
 
+    /// Where `anomaly` of `task` waits when not on this server: the session that raised it
+    /// (the correlation of its `AnomalyRaised`) and the live server that session lives on,
+    /// with its address. `None` when it is not waiting on another live server.
+    pub fn waits_elsewhere(
+        &self,
+        task: &TaskId,
+        anomaly: &AnomalyId,
+    ) -> Option<(String, String, String)> {
+        let mut session = None;
+        let found = seeswitch_store::try_visit_stream(
+            self.store().as_ref(),
+            task.as_str(),
+            0,
+            u64::MAX,
+            |e| -> Result<(), ExecError> {
+                if e.event_type == "AnomalyRaised" {
+                    let raised = crate::codec::decode(e.event_type, e.payload)?;
+                    if matches!(raised, seeswitch_domain::graph::TaskEvent::AnomalyRaised { anomaly: ref a, .. } if a == anomaly)
+                    {
+                        session = Some(e.correlation_id.to_string());
+                    }
+                }
+                Ok(())
+            },
+        );
+        let session = found.ok().and(session).filter(|s| !s.is_empty())?;
+        let record = self.session_record(&session).ok()??;
+        let server = record.server().to_string();
+        if record.finished().is_some() || server == self.fleet.server() {
+            return None;
+        }
+        let address = self.fleet.address(&server)?;
+        Some((session, server, address))
+    }
+
     /// The parked sessions and their generations (to finish them at shutdown).
     pub fn parked(&self) -> Vec<(String, u32)> {
         self.slots()
