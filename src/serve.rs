@@ -384,10 +384,23 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
             let presence = store
                 .join(&s.server_id, &s.listen.to_string(), wait)
                 .context("joining the servers of the JetStream log")?;
-            let fleet = Fleet::new(presence.id(), presence.servers());
+            let claims = Arc::new(FleetClaims(store.claims()?));
+            let fleet = Fleet::new(presence.id(), presence.servers()).with_claims(claims);
             tracing::info!(server = presence.id(), servers = ?*presence.servers().borrow(), "joined the servers of the JetStream log");
             serve_on(store, s, Box::new(|| None), (fleet, Some(presence)))
         }
+    }
+}
+
+/// The JetStream log's claims, as execution asks for them (one server retrains a DS).
+struct FleetClaims(seeswitch_store_nats::NatsClaims);
+
+impl seeswitch_server::execution::Claims for FleetClaims {
+    fn claim(&self, key: &str) -> bool {
+        self.0.claim(key)
+    }
+    fn release(&self, key: &str) {
+        self.0.release(key)
     }
 }
 

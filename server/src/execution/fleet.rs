@@ -10,17 +10,40 @@
 //! [`Engine::take_over`]: super::Engine::take_over
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
 use tokio::sync::watch;
 
 /// The servers alive, by id: each one's address.
 pub type Servers = BTreeMap<String, String>;
 
+/// Work that one server of the fleet does for all (retraining a DS after a change): the
+/// first to claim a key does it. Claims are named by what they cover, so retrying work that
+/// was claimed finds the claim.
+pub trait Claims: Send + Sync {
+    /// Whether this server won `key` (a name of `[A-Za-z0-9_-]`); `false`: another did.
+    fn claim(&self, key: &str) -> bool;
+    /// Gives `key` up: the work failed, and may be claimed again.
+    fn release(&self, key: &str);
+}
+
 /// This server among the servers over its log.
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub struct Fleet {
     server: String,
     servers: watch::Receiver<Servers>,
+    /// `None`: one server alone, which does all the work.
+    claims: Option<Arc<dyn Claims>>,
+}
+
+impl std::fmt::Debug for Fleet {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Fleet")
+            .field("server", &self.server)
+            .field("servers", &*self.servers.borrow())
+            .field("claims", &self.claims.is_some())
+            .finish()
+    }
 }
 
 impl Fleet {
@@ -29,6 +52,29 @@ impl Fleet {
         Fleet {
             server: server.to_string(),
             servers,
+            claims: None,
+        }
+    }
+
+    /// The same, claiming shared work through `claims`.
+    pub fn with_claims(mut self, claims: Arc<dyn Claims>) -> Self {
+        self.claims = Some(claims);
+        self
+    }
+
+    /// Whether this server is the one to do the work `what` names (any text: it is digested
+    /// into a key): always, alone.
+    pub fn claim(&self, what: &str) -> bool {
+        match &self.claims {
+            None => true,
+            Some(claims) => claims.claim(&claim_key(what)),
+        }
+    }
+
+    /// Gives up the claim on `what` (its work failed).
+    pub fn release(&self, what: &str) {
+        if let Some(claims) = &self.claims {
+            claims.release(&claim_key(what));
         }
     }
 
@@ -65,6 +111,11 @@ impl Fleet {
     }
 }
 
+/// The key of a claim on `what`: its digest, as a key may not hold every character.
+fn claim_key(what: &str) -> String {
+    blake3::hash(what.as_bytes()).to_hex().to_string()
+}
+
 impl Default for Fleet {
     /// An unnamed server alone over its log (the id records written before servers had ids
     /// carry).
@@ -95,5 +146,30 @@ mod tests {
         tx.send_replace(Servers::from([("a".into(), String::new())]));
         assert!(fleet.has_others());
         assert!(!Fleet::alone("a", "").has_others());
+    }
+
+    /// Claims kept in this process: what one process's servers share.
+    struct Local(std::sync::Mutex<std::collections::BTreeSet<String>>);
+
+    impl Claims for Local {
+        fn claim(&self, key: &str) -> bool {
+            self.0.lock().unwrap().insert(key.to_string())
+        }
+        fn release(&self, key: &str) {
+            self.0.lock().unwrap().remove(key);
+        }
+    }
+
+    #[test]
+    fn of_servers_claiming_the_same_work_one_does_it_and_alone_a_server_does_all() {
+        let claims: Arc<dyn Claims> = Arc::new(Local(Default::default()));
+        let a = Fleet::alone("a", "").with_claims(claims.clone());
+        let b = Fleet::alone("b", "").with_claims(claims);
+        assert!(a.claim("retrain peg d1 v7"));
+        assert!(!b.claim("retrain peg d1 v7"), "claimed once");
+        assert!(b.claim("retrain peg d1 v8"));
+        b.release("retrain peg d1 v8");
+        assert!(a.claim("retrain peg d1 v8"), "a released claim is free");
+        assert!(Fleet::alone("c", "").claim("retrain peg d1 v7"));
     }
 }

@@ -23,7 +23,7 @@ mod resume;
 mod sessions;
 
 pub use answers::{AnswerError, AnswerKind, Answers, NearestFrame, TeacherAnswer, WaitingAnomaly};
-pub use fleet::{Fleet, Servers};
+pub use fleet::{Claims, Fleet, Servers};
 pub use persistence::PERSISTENCE;
 pub use replay::{ReplaySummary, ReplayedStep};
 pub use restore::{Recovered, Restored};
@@ -1232,16 +1232,37 @@ impl Engine {
     /// Retrains `ds` on the latest graph and appends `SwitcherRetrained`. Meant for a
     /// background task: execution never waits for it. Idempotent per graph version, and
     /// nothing is trained where the graph's classifier was trained on the same set already
-    /// (a command retried on another server schedules its retraining there again).
-    pub fn retrain(&self, task: &TaskId, ds: &DsId) -> Result<Digest, ExecError> {
-        let started = Instant::now();
+    /// (a command retried on another server schedules its retraining there again), or where
+    /// another server of the fleet claimed this retraining. The classifier trained, if this
+    /// server trained it or the graph has it current.
+    pub fn retrain(&self, task: &TaskId, ds: &DsId) -> Result<Option<Digest>, ExecError> {
         let g = self.tasks.projection().graph(task.as_str(), AsOf::Latest)?;
         if self.trainer.is_current(&g, ds)? {
             let current = g.classifier(ds).expect("a current classifier exists");
             tracing::info!(task = %task, ds = %ds, classifier = %current.classifier, "switcher already trained on this set; not training again");
-            return Ok(current.classifier);
+            return Ok(Some(current.classifier));
         }
-        let retrained = self.trainer.retrain(&g, ds)?;
+        let work = format!("retrain {task} {ds} v{}", g.version());
+        if !self.fleet.claim(&work) {
+            tracing::info!(task = %task, ds = %ds, version = g.version(), "another server retrains this classifier");
+            return Ok(None);
+        }
+        let trained = self.train_and_record(task, ds, &g);
+        if trained.is_err() {
+            self.fleet.release(&work); // for a retry, here or elsewhere
+        }
+        trained.map(Some)
+    }
+
+    /// Trains the classifier of `ds` on `g` and appends its `SwitcherRetrained`.
+    fn train_and_record(
+        &self,
+        task: &TaskId,
+        ds: &DsId,
+        g: &TaskGraph,
+    ) -> Result<Digest, ExecError> {
+        let started = Instant::now();
+        let retrained = self.trainer.retrain(g, ds)?;
         let (record, blobs) = (retrained.record, retrained.blobs);
         let digest = record.classifier;
         // Event ids are global: the task is part of the id, as two tasks may both have a `ds1`.

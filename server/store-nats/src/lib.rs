@@ -37,6 +37,7 @@
 //! does, against the replica.
 
 mod blobs;
+mod claims;
 pub mod cluster;
 mod import;
 mod presence;
@@ -44,5 +45,6 @@ mod publish;
 mod replica;
 mod store;
 
+pub use claims::{NatsClaims, CLAIM_TTL};
 pub use presence::{check_server_id, Presence, Servers, PRESENCE_TTL};
 pub use store::{NatsOptions, NatsStore};

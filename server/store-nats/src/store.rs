@@ -109,6 +109,15 @@ impl NatsStore {
         Ok(store)
     }
 
+    /// The store's runtime, for work that outlives one call.
+    pub(crate) fn handle(&self) -> tokio::runtime::Handle {
+        self.runtime
+            .as_ref()
+            .expect("present until drop")
+            .handle()
+            .clone()
+    }
+
     /// Runs `work` on the store's runtime and waits for it; callable from any thread,
     /// including a runtime's worker.
     pub(crate) fn call<T: Send + 'static>(

@@ -175,6 +175,28 @@ fn servers_see_each_other_present_and_one_id_is_one_live_server() {
 }
 
 #[test]
+fn of_two_servers_claiming_the_same_work_one_wins_and_a_claim_holds_for_a_retry() {
+    let (a, b, _cleanup) = two_servers();
+    let (on_a, on_b) = (a.claims().unwrap(), b.claims().unwrap());
+    let won = [
+        on_a.claim("retrain-peg-d1-v7"),
+        on_b.claim("retrain-peg-d1-v7"),
+    ];
+    assert_eq!(won.iter().filter(|w| **w).count(), 1, "{won:?}");
+    assert!(!on_a.claim("retrain-peg-d1-v7") && !on_b.claim("retrain-peg-d1-v7"));
+    assert!(on_b.claim("retrain-peg-d1-v8"), "other work is free");
+    on_b.release("retrain-peg-d1-v8");
+    let start = Instant::now();
+    while !on_a.claim("retrain-peg-d1-v8") {
+        assert!(
+            start.elapsed() < Duration::from_secs(5),
+            "a released claim is free"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
 fn a_blob_larger_than_a_message_is_stored_in_chunks_and_read_whole_through_another_server() {
     use seeswitch_store::BlobStore;
     let stream = common::fresh_stream();
