@@ -14,6 +14,26 @@ use seeswitch_server::execution::{Fleet, Servers};
 use seeswitch_server::principals::Role;
 use seeswitch_store::MemoryStore;
 
+/// Where `addr` serves, as the principal of `token`.
+fn endpoint(addr: &str, token: &str) -> seeswitch_client::Endpoint {
+    seeswitch_client::Endpoint::new(addr.to_string(), token)
+}
+
+/// A teacher and a robot in `state`'s directory (their tokens), and task "peg" taught
+/// through `addr`.
+async fn teach_peg_on(state: &AppState, addr: &str) -> (String, String) {
+    let token = |role: Role, name: &str| {
+        let issued = state.principals.ensure(name, &[role], "local:test");
+        issued.unwrap().token
+    };
+    let (teacher, robot) = (
+        token(Role::Teacher, "teacher:t"),
+        token(Role::Robot, "robot:r"),
+    );
+    common::kinematic::teach_peg(&endpoint(addr, &teacher)).await;
+    (teacher, robot)
+}
+
 /// The record of session "raced" in `store`.
 fn raced(store: &MemoryStore) -> seeswitch_domain::session::SessionRecord {
     let schema = seeswitch_migrations::Schema::seeswitch();
@@ -58,19 +78,7 @@ async fn of_servers_racing_to_take_over_a_session_one_claim_is_stored() {
     let (a, at_a) = server(&store, "a", &servers, dir.path()).await;
     let (b, at_b) = server(&store, "b", &servers, dir.path()).await;
     let (c, at_c) = server(&store, "c", &servers, dir.path()).await;
-    let token = |role: Role, name: &str| {
-        a.principals
-            .ensure(name, &[role], "local:test")
-            .unwrap()
-            .token
-    };
-    let (teacher, robot) = (
-        token(Role::Teacher, "teacher:t"),
-        token(Role::Robot, "robot:r"),
-    );
-    let endpoint =
-        |addr: &str, token: &str| seeswitch_client::Endpoint::new(addr.to_string(), token);
-    common::kinematic::teach_peg(&endpoint(&at_a, &teacher)).await;
+    let (_, robot) = teach_peg_on(&a, &at_a).await;
     let (tx, mut directives) =
         common::kinematic::execute_steps(&endpoint(&at_a, &robot), "raced", 20).await;
     // Past the chunk window: the 20 steps are in the record.
@@ -157,19 +165,7 @@ async fn an_anomaly_answered_on_another_server_is_pointed_to_the_one_it_waits_on
         ("a".to_string(), at_a.clone()),
         ("b".to_string(), at_b.clone()),
     ]));
-    let token = |role: Role, name: &str| {
-        a.principals
-            .ensure(name, &[role], "local:test")
-            .unwrap()
-            .token
-    };
-    let (teacher, robot) = (
-        token(Role::Teacher, "teacher:t"),
-        token(Role::Robot, "robot:r"),
-    );
-    let endpoint =
-        |addr: &str, token: &str| seeswitch_client::Endpoint::new(addr.to_string(), token);
-    common::kinematic::teach_peg(&endpoint(&at_a, &teacher)).await;
+    let (teacher, robot) = teach_peg_on(&a, &at_a).await;
 
     // Scene 1 on a task taught on scene 0: an anomaly once the objects come into view.
     let (tx, mut directives) =
