@@ -24,6 +24,7 @@ forbid seeswitch-switcher seeswitch-domain seeswitch-store tonic sled
 forbid seeswitch-store seeswitch-domain seeswitch-switcher ort image
 # A backend of the store is a store: nothing of the domain, the Switcher or another backend.
 forbid seeswitch-store-nats seeswitch-domain seeswitch-switcher ort image
+forbid seeswitch-store-log seeswitch-domain seeswitch-switcher ort image seeswitch-store-nats
 # The service never links the research code.
 forbid seeswitch-server seeswitch-lab plotters rusqlite
 # The console is a front end of the service, never of the research code.

@@ -20,6 +20,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use crate::store_location::OpenStore;
 use anyhow::{bail, Context};
 use seeswitch_client::{Answer, Endpoint, ExecutionReport, Executor, Supervisor, TeachClient};
 use seeswitch_proto::v1::{AnomalyRequest, ExecuteOpen, RecordingHeader, TeachingModality};
@@ -28,7 +29,6 @@ use seeswitch_sim::{
     BoardState, Demonstrator, NoiseConfig, SceneConfig, Sim, SimError, SimSample, Slot, Task,
     VariationConfig,
 };
-use seeswitch_store::{SledStore, StoreOptions};
 
 use seeswitch_sim::robot::{peg_board, probe_board, samples, SimRobot};
 
@@ -555,7 +555,7 @@ fn export_sessions(
     out: &std::path::Path,
     outcomes: &[Outcome],
 ) -> anyhow::Result<Vec<String>> {
-    let store = Arc::new(SledStore::open(store_dir, StoreOptions::default())?);
+    let store = crate::store_cmd::open_existing(store_dir)?;
     let mut exported = Vec::new();
     for r in outcomes.iter().flat_map(|o| &o.runs) {
         let path = out.join("sessions").join(format!("{}.mcap", r.name));
@@ -580,10 +580,8 @@ struct DemoTokens {
 /// One principal per part the demo plays, added to the store before its server starts; the
 /// server records each as its events' actor.
 fn demo_principals(store_dir: &std::path::Path) -> anyhow::Result<DemoTokens> {
-    let store = Arc::new(
-        SledStore::open(store_dir, StoreOptions::default())
-            .with_context(|| format!("opening the store in {}", store_dir.display()))?,
-    );
+    let store = OpenStore::open_dir(store_dir)
+        .with_context(|| format!("opening the store in {}", store_dir.display()))?;
     let principals = Principals::new(store);
     let token = |name: &str, role: Role| {
         principals

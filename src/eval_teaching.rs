@@ -7,13 +7,11 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
-use std::sync::Arc;
 
 use anyhow::Context;
 use seeswitch_domain::graph::{RecordingId, TeachingMetrics};
 use seeswitch_server::projection::{AsOf, Projection};
 use seeswitch_server::recording_blobs::read_samples;
-use seeswitch_store::EventStore;
 
 /// `seeswitch eval teaching`.
 #[derive(Clone, Debug, clap::Args)]
@@ -83,7 +81,7 @@ impl Tally {
 
 /// Runs `seeswitch eval teaching`.
 pub fn run(a: TeachingArgs) -> anyhow::Result<()> {
-    let store = Arc::new(crate::store_cmd::open_existing(&a.store)?);
+    let store = crate::store_cmd::open_existing(&a.store)?;
     let projection = Projection::new(store.clone(), 0);
     // (task, modality) and (modality) tallies.
     let mut per_task: BTreeMap<(String, String), Tally> = BTreeMap::new();

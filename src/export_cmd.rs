@@ -89,7 +89,7 @@ pub fn run(c: ExportCommand) -> anyhow::Result<()> {
 /// `export lerobot --store`.
 fn lerobot(store: &Path, task: &str, out: &Path) -> anyhow::Result<()> {
     let store = crate::store_cmd::open_existing(store)?;
-    let n = task_to_lerobot(&store, &store, task, out)?;
+    let n = task_to_lerobot(&*store, &*store, task, out)?;
     println!(
         "task {task}: {} episodes, {} frames, {} data files → {}",
         n.episodes,
@@ -114,9 +114,12 @@ fn mcap(
     let (what, n) = match (session, task) {
         (Some(s), _) => (
             format!("session {s}"),
-            session_to_mcap(&store, &store, &s, file)?,
+            session_to_mcap(&*store, &*store, &s, file)?,
         ),
-        (None, Some(t)) => (format!("task {t}"), task_to_mcap(&store, &store, &t, file)?),
+        (None, Some(t)) => (
+            format!("task {t}"),
+            task_to_mcap(&*store, &*store, &t, file)?,
+        ),
         (None, None) => unreachable!("clap requires --session or --task"),
     };
     println!(

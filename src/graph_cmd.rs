@@ -103,7 +103,7 @@ fn versions(a: &GraphArgs, latest: u64) -> anyhow::Result<(u64, Option<u64>)> {
 }
 
 fn read_store(dir: &Path, a: &GraphArgs) -> anyhow::Result<Read> {
-    let store: Arc<dyn EventStore> = Arc::new(crate::store_cmd::open_existing(dir)?);
+    let store: Arc<dyn EventStore> = crate::store_cmd::open_existing(dir)?;
     let projection = Projection::new(store, 0);
     let latest = projection.graph(&a.task, AsOf::Latest)?.version();
     let (shown, older) = versions(a, latest)?;

@@ -10,7 +10,6 @@ use seeswitch_domain::graph::TeachingMetrics;
 use seeswitch_migrations::Schema;
 use seeswitch_proto::v1 as pb;
 use seeswitch_server::audit::{line_of, AuditFilter, AuditLine};
-use seeswitch_store::EventStore;
 use time::format_description::well_known::Rfc3339;
 use time::OffsetDateTime;
 
@@ -190,7 +189,7 @@ fn read_store(dir: &Path, filter: &AuditFilter, print: &mut Printer) -> anyhow::
         let Some(last) = page.last() else { break };
         from = last.position + 1;
         for e in &page {
-            let line = line_of(&schema, &store, filter, e)
+            let line = line_of(&schema, &*store, filter, e)
                 .with_context(|| format!("decoding the event at position {}", e.position))?;
             if let Some(l) = line {
                 print.line(&l);

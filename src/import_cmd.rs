@@ -6,12 +6,13 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
+use crate::store_location::OpenStore;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use seeswitch_server::import::folder::{import_folder, ImportProgress, ImportStage};
 use seeswitch_server::projection::Projection;
 use seeswitch_server::tasks::Tasks;
-use seeswitch_store::{EventStore, SledStore, StoreOptions};
+use seeswitch_store::EventStore;
 
 /// Import subcommands.
 #[derive(clap::Subcommand)]
@@ -47,14 +48,8 @@ pub fn run(c: ImportCommand) -> anyhow::Result<()> {
 
 fn import_npz(dir: &Path, store_dir: &Path) -> anyhow::Result<()> {
     let started = Instant::now();
-    let store = Arc::new(
-        SledStore::open(store_dir, StoreOptions::default()).with_context(|| {
-            format!(
-                "opening the store in {} (if a server is running on it, stop it first)",
-                store_dir.display()
-            )
-        })?,
-    );
+    let store = OpenStore::open_dir(store_dir)
+        .with_context(|| format!("opening the store in {}", store_dir.display()))?;
     let events: Arc<dyn EventStore> = store.clone();
     let tasks = Tasks::new(
         events.clone(),

@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use crate::store_location::OpenStore;
 use anyhow::Context;
 use seeswitch_client::{ClientError, GraphAt, TeachClient};
 use seeswitch_domain::graph::{Modality, PartId, RecordingId, TaskId};
@@ -16,7 +17,7 @@ use seeswitch_server::import::bag::write::{store_demonstration, Target};
 use seeswitch_server::import::bag::{read_demonstration, BagOptions, Clock, Demonstration};
 use seeswitch_server::projection::Projection;
 use seeswitch_server::tasks::Tasks;
-use seeswitch_store::{EventStore, SledStore, StoreOptions};
+use seeswitch_store::EventStore;
 
 use crate::source::Source;
 
@@ -157,14 +158,12 @@ fn target(args: &McapArgs) -> anyhow::Result<Target> {
 
 /// Writes into the stopped server's store in `dir`; the task's version after.
 fn write_store(dir: &Path, demo: &Demonstration, target: &Target) -> anyhow::Result<u64> {
-    let store = Arc::new(
-        SledStore::open(dir, StoreOptions::default()).with_context(|| {
-            format!(
-                "opening the store in {} (if a server is running on it, import with --server)",
-                dir.display()
-            )
-        })?,
-    );
+    let store = OpenStore::open_dir(dir).with_context(|| {
+        format!(
+            "opening the store in {} (if a server is running on it, import with --server)",
+            dir.display()
+        )
+    })?;
     let events: Arc<dyn EventStore> = store.clone();
     let tasks = Tasks::new(events.clone(), Arc::new(Projection::new(events, 64)));
     let out = store_demonstration(&tasks, &*store, demo, target)

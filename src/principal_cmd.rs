@@ -13,7 +13,7 @@ use crate::store_location::{OpenStore, StoreLocation};
 pub enum PrincipalCommandArgs {
     /// Add a principal and print its first token (shown once; only its hash is stored).
     Add {
-        /// The store: a sled directory (its server stopped) or `nats://…` (servers may run).
+        /// The store: a directory (its server stopped) or `nats://…` (servers may run).
         #[arg(long)]
         store: String,
         /// e.g. `admin:root`, `robot:fr3-1`, `teacher:alice`.
@@ -28,7 +28,7 @@ pub enum PrincipalCommandArgs {
     },
     /// Issue another token for a principal.
     Issue {
-        /// The store: a sled directory (its server stopped) or `nats://…` (servers may run).
+        /// The store: a directory (its server stopped) or `nats://…` (servers may run).
         #[arg(long)]
         store: String,
         /// The principal.
@@ -40,7 +40,7 @@ pub enum PrincipalCommandArgs {
     },
     /// Revoke a token by its id (see `list`).
     RevokeToken {
-        /// The store: a sled directory (its server stopped) or `nats://…` (servers may run).
+        /// The store: a directory (its server stopped) or `nats://…` (servers may run).
         #[arg(long)]
         store: String,
         /// The token's id.
@@ -49,7 +49,7 @@ pub enum PrincipalCommandArgs {
     },
     /// Revoke a principal: none of its tokens or client certificates authenticates any more.
     Revoke {
-        /// The store: a sled directory (its server stopped) or `nats://…` (servers may run).
+        /// The store: a directory (its server stopped) or `nats://…` (servers may run).
         #[arg(long)]
         store: String,
         /// The principal.
@@ -58,7 +58,7 @@ pub enum PrincipalCommandArgs {
     },
     /// List principals, roles and token ids.
     List {
-        /// The store: a sled directory (its server stopped) or `nats://…` (servers may run).
+        /// The store: a directory (its server stopped) or `nats://…` (servers may run).
         #[arg(long)]
         store: String,
     },

@@ -86,11 +86,11 @@ pub fn run(a: ReplayArgs) -> anyhow::Result<()> {
 /// The state over a stopped server's store, with the Switcher `serve` would load (and its
 /// embedding cache, beside the store unless `cache` names another).
 fn offline_state(dir: &Path, cache: Option<&Path>) -> anyhow::Result<AppState> {
-    let store = Arc::new(crate::store_cmd::open_existing(dir)?);
+    let store = crate::store_cmd::open_existing(dir)?;
     let files = SwitcherFiles::resolve(Named::default(), Named::default());
     let embedder = files.load(default_threads())?;
     let cache = cache.map_or_else(|| dir.with_extension("embeddings"), Path::to_path_buf);
-    AppState::new(store)
+    AppState::over(store)
         .with_switcher(Arc::new(embedder), &cache, SwitcherConfig::default())
         .with_context(|| format!("opening the embedding cache in {}", cache.display()))
 }

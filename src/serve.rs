@@ -24,8 +24,8 @@ pub struct ServeArgs {
     /// TOML file of settings (the flags and SEESWITCH_* variables override it).
     #[arg(long, env = "SEESWITCH_CONFIG")]
     pub config: Option<PathBuf>,
-    /// The store: a directory (`sled:DIR` or DIR, created if missing) or a JetStream
-    /// cluster (`nats://HOST:PORT[,nats://…]`).
+    /// The store: a directory (DIR, created as a log store if missing; `log:DIR`, `sled:DIR`
+    /// to name the backend) or a JetStream cluster (`nats://HOST:PORT[,nats://…]`).
     #[arg(long, env = "SEESWITCH_STORE")]
     pub store: Option<String>,
     /// The JetStream stream of a `nats://` store [default: SEESWITCH].
@@ -372,11 +372,18 @@ fn app_state<S: EventStore + BlobStore>(
 /// among the log's servers lapses).
 pub fn run(a: ServeArgs) -> anyhow::Result<()> {
     let s = a.settings()?;
+    let alone = |s: &Settings| Fleet::alone(&s.server_id, &s.listen.to_string());
     match OpenStore::open(&s.store)? {
+        OpenStore::Log(store) => {
+            let sized = store.clone();
+            let size = Box::new(move || sized.size_on_disk().ok());
+            let fleet = alone(&s);
+            serve_on(store, s, size, (fleet, None))
+        }
         OpenStore::Sled(store) => {
             let sized = store.clone();
-            let fleet = Fleet::alone(&s.server_id, &s.listen.to_string());
             let size = Box::new(move || sized.size_on_disk().ok());
+            let fleet = alone(&s);
             serve_on(store, s, size, (fleet, None))
         }
         OpenStore::Nats(store) => {

@@ -4,7 +4,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -19,8 +19,9 @@ use seeswitch_store::backup;
 
 use crate::store_location::{OpenStore, StoreLocation};
 use seeswitch_store::{
-    verify, BlobStore, EventStore, ExpectedVersion, RecordedEvent, SledStore, StoreOptions,
+    verify, EventStore, ExpectedVersion, RecordedEvent, SledStore, Store, StoreOptions,
 };
+use seeswitch_store_log::{LogOptions, LogStore};
 
 /// Store subcommands.
 #[derive(clap::Subcommand)]
@@ -67,13 +68,14 @@ pub enum StoreCommand {
         /// The backup directory.
         #[arg(long)]
         from: PathBuf,
-        /// The new store's directory (must not exist or be empty).
+        /// The new store's directory (must not exist or be empty): `log:DIR` (the default
+        /// for a bare directory) or `sled:DIR`.
         #[arg(long)]
-        to: PathBuf,
+        to: String,
     },
-    /// Copy a log with every position, event id, time and blob into a new store of either
+    /// Copy a log with every position, event id, time and blob into a new store of any
     /// backend (`--to` must hold no events), then verify the copy: e.g. `--from sled:DIR
-    /// --to nats://HOST:4222#STREAM`. Stop the servers of both first.
+    /// --to log:NEWDIR`, or `--to nats://HOST:4222#STREAM`. Stop the servers of both first.
     Migrate {
         /// The store to copy: a directory or `nats://…[#STREAM]`.
         #[arg(long)]
@@ -87,9 +89,9 @@ pub enum StoreCommand {
     /// digest>` for each durable append: the child process the crash test kills.
     #[command(hide = true)]
     AppendLoop {
-        /// Directory of the store.
+        /// The store: a directory (`log:DIR`, `sled:DIR`).
         #[arg(long)]
-        store: PathBuf,
+        store: String,
         /// Stop after this many appends.
         #[arg(long, default_value_t = u64::MAX)]
         count: u64,
@@ -188,15 +190,27 @@ fn live_backup(
     Ok(())
 }
 
-fn restore(from: &Path, to: &Path) -> anyhow::Result<()> {
-    let m = backup::restore(from, to, StoreOptions::default())?;
+fn restore(from: &Path, to: &str) -> anyhow::Result<()> {
+    let to = location(to);
+    let m = match &to {
+        StoreLocation::Sled(dir) => backup::restore(from, dir, StoreOptions::default())?,
+        StoreLocation::Log(dir) => {
+            let b = backup::read_backup(from)?;
+            backup::check_empty(dir)?;
+            let (blobs, events) = (b.blobs.into_iter().map(Ok), b.events.into_iter().map(Ok));
+            LogStore::restore_log(dir, LogOptions::default(), blobs, events)?;
+            b.manifest
+        }
+        StoreLocation::Nats { .. } => anyhow::bail!(
+            "restore into a directory; to put a backup on a JetStream log, restore it into a \
+             directory, then `store migrate --from DIR --to {to}`"
+        ),
+    };
     println!(
-        "restored {} events and {} blobs into {}",
-        m.position,
-        m.blobs,
-        to.display()
+        "restored {} events and {} blobs into {to}",
+        m.position, m.blobs
     );
-    run_verify(&StoreLocation::Sled(to.to_path_buf()))
+    run_verify(&to)
 }
 
 /// Events read from the source per page while migrating.
@@ -221,22 +235,28 @@ fn migrate(from: &StoreLocation, to: &StoreLocation) -> anyhow::Result<()> {
                 reason: "referenced by the log but not stored".into(),
             })
     });
-    let copied = match to {
-        StoreLocation::Sled(dir) => {
-            if dir.exists() {
-                anyhow::ensure!(
-                    std::fs::read_dir(dir)?.next().is_none(),
-                    "{} is not empty: migrate into a new directory",
-                    dir.display()
-                );
-            }
-            SledStore::restore_log(
-                dir,
-                StoreOptions::default(),
-                blob_bytes,
-                source_events(&*events, head),
-            )?
+    if let Some(dir) = to.dir() {
+        if dir.exists() {
+            anyhow::ensure!(
+                std::fs::read_dir(dir)?.next().is_none(),
+                "{} is not empty: migrate into a new directory",
+                dir.display()
+            );
         }
+    }
+    let copied = match to {
+        StoreLocation::Log(dir) => LogStore::restore_log(
+            dir,
+            LogOptions::default(),
+            blob_bytes,
+            source_events(&*events, head),
+        )?,
+        StoreLocation::Sled(dir) => SledStore::restore_log(
+            dir,
+            StoreOptions::default(),
+            blob_bytes,
+            source_events(&*events, head),
+        )?,
         StoreLocation::Nats { .. } => {
             let OpenStore::Nats(dest) = OpenStore::open(to)? else {
                 unreachable!("a nats:// location opens as JetStream")
@@ -280,19 +300,10 @@ fn source_events(
     })
 }
 
-/// Opens an existing store, saying what to do when it is missing or in use.
-pub fn open_existing(dir: &Path) -> anyhow::Result<SledStore> {
-    anyhow::ensure!(
-        dir.is_dir(),
-        "no store at {}: pass the directory given to `seeswitch serve --store`",
-        dir.display()
-    );
-    SledStore::open(dir, StoreOptions::default()).with_context(|| {
-        format!(
-            "opening the store in {} (if a server is running on it, stop it first)",
-            dir.display()
-        )
-    })
+/// Opens the existing store in `dir` (either embedded backend), saying what to do when it is
+/// missing or in use.
+pub fn open_existing(dir: &Path) -> anyhow::Result<Arc<dyn Store>> {
+    Ok(OpenStore::open_existing(&StoreLocation::directory(dir))?.into_store())
 }
 
 /// Decodes an event through the upcasters and the codec of its stream (principal events in
@@ -378,8 +389,9 @@ fn probe_recording(id: &str, trajectory: Digest) -> anyhow::Result<Recording> {
     })
 }
 
-fn append_loop(dir: &Path, count: u64) -> anyhow::Result<()> {
-    let store = SledStore::open(dir, StoreOptions::default())?;
+fn append_loop(store: &str, count: u64) -> anyhow::Result<()> {
+    let opened = OpenStore::open(&location(store))?;
+    let (store, blobs) = (opened.events(), opened.blobs());
     let mut rng = rand::rngs::StdRng::from_entropy();
     let run: u64 = rng.gen();
     let schema = Schema::seeswitch();
@@ -387,7 +399,7 @@ fn append_loop(dir: &Path, count: u64) -> anyhow::Result<()> {
     let part = PartId::new("s0")?;
     if store.stream_version(CRASH_STREAM)?.is_none() {
         // The task and its root part, once: every later event is a rollout on that part.
-        let digest = store.put_blob(b"crash probe demonstration")?;
+        let digest = blobs.put_blob(b"crash probe demonstration")?;
         let events = [
             TaskEvent::TaskCreated {
                 name: "crash probe".into(),
@@ -423,7 +435,7 @@ fn append_loop(dir: &Path, count: u64) -> anyhow::Result<()> {
         };
         let mut frame = vec![0u8; len];
         rng.fill(&mut frame[..]);
-        let digest = store.put_blob(&frame)?;
+        let digest = blobs.put_blob(&frame)?;
         // Every third append is of three rollouts (`ID.0`..`ID.2`), all or none of which a
         // crash may keep.
         let ids: Vec<String> = match i % 3 {

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use anyhow::Context;
 use seeswitch_digest::Digest;
-use seeswitch_store::{BlobStore, EventStore, SledStore, StoreOptions};
+use seeswitch_store::BlobStore;
 
 /// What Switcher retrainings added to a store, per retraining on average.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -40,7 +40,7 @@ impl Growth {
 /// retrainings.
 pub fn retrain_growth(store_dir: &Path) -> anyhow::Result<Option<Growth>> {
     use prost::Message;
-    let store = SledStore::open(store_dir, StoreOptions::default())?;
+    let store = crate::store_cmd::open_existing(store_dir)?;
     let (mut n, mut own, mut new) = (0u64, 0u64, 0u64);
     let mut seen = HashSet::new();
     let mut from = 0;
@@ -54,10 +54,10 @@ pub fn retrain_growth(store_dir: &Path) -> anyhow::Result<Option<Growth>> {
                 let digest = Digest::from_slice(&record.classifier)
                     .context("a retraining names its classifier by a 32-byte digest")?;
                 n += 1;
-                own += (blob_len(&store, &digest)? + e.event.payload.len()) as u64;
+                own += (blob_len(&*store, &digest)? + e.event.payload.len()) as u64;
                 for d in e.event.blob_refs.iter().filter(|d| **d != digest) {
                     if !seen.contains(d) {
-                        new += blob_len(&store, d)? as u64;
+                        new += blob_len(&*store, d)? as u64;
                     }
                 }
             }
@@ -71,7 +71,7 @@ pub fn retrain_growth(store_dir: &Path) -> anyhow::Result<Option<Growth>> {
     }))
 }
 
-fn blob_len(store: &SledStore, digest: &Digest) -> anyhow::Result<usize> {
+fn blob_len(store: &dyn BlobStore, digest: &Digest) -> anyhow::Result<usize> {
     Ok(store
         .get_blob(digest)?
         .with_context(|| format!("blob {digest} of a retraining is missing"))?

@@ -14,7 +14,8 @@ use seeswitch_proto::v1 as pb;
 use seeswitch_server::api::{graph_to_pb, ServeOptions};
 use seeswitch_server::principals::Role;
 use seeswitch_server::projection::{AsOf, Projection};
-use seeswitch_store::{Direction, EventStore, SledStore, StoreOptions};
+use seeswitch_store::{Direction, EventStore};
+use seeswitch_store_log::{LogOptions, LogStore};
 
 const WRITERS: usize = 4;
 
@@ -113,7 +114,7 @@ async fn a_live_backup_restores_verifies_and_replays_to_the_same_graphs() {
     assert!(out.contains("OK: no faults"), "{out}");
 
     let restored: Arc<dyn EventStore> =
-        Arc::new(SledStore::open(&restored_dir, StoreOptions::default()).unwrap());
+        Arc::new(LogStore::open(&restored_dir, LogOptions::default()).unwrap());
     assert_eq!(restored.head(), r.position);
     let source: Arc<dyn EventStore> = server.store.clone();
     assert_eq!(

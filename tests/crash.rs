@@ -1,7 +1,8 @@
 //! Durability under kill -9: a child appends in a loop and prints each acknowledged append;
 //! we SIGKILL it at random moments, reopen the store, and every acknowledged event must be
-//! there, intact, with its blob, and `store verify` must pass. The child appends to one task
-//! stream, run after run, so the store's replay packs are written (and cut) under SIGKILL too.
+//! there, intact, with its blob, and `store verify` must pass; on the log store (the default)
+//! and on the sled store. The child appends to one task stream, run after run, so the sled
+//! store's replay packs are written (and cut) under SIGKILL too.
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
@@ -9,7 +10,8 @@ use std::time::Duration;
 
 use rand::{Rng, SeedableRng};
 use seeswitch_digest::Digest;
-use seeswitch_store::{verify, BlobStore, EventStore, SledStore, StoreOptions};
+use seeswitch_store::{verify, EventStore as _, SledStore, Store, StoreOptions};
+use seeswitch_store_log::{LogOptions, LogStore};
 
 const CYCLES: usize = 20;
 
@@ -20,7 +22,7 @@ struct Ack {
 }
 
 /// Runs one child until killed after `after`, returning the acks it printed in full.
-fn run_and_kill(store: &std::path::Path, after: Duration) -> Vec<Ack> {
+fn run_and_kill(store: &str, after: Duration) -> Vec<Ack> {
     let mut child = Command::new(env!("CARGO_BIN_EXE_seeswitch"))
         .args(["store", "append-loop", "--store"])
         .arg(store)
@@ -57,7 +59,7 @@ fn run_and_kill(store: &std::path::Path, after: Duration) -> Vec<Ack> {
 
 /// Every append of three rollouts (ids `ID.0`..`ID.2`) is in the log whole or not at all,
 /// acknowledged or not.
-fn assert_appends_whole(store: &SledStore, cycle: usize) {
+fn assert_appends_whole(store: &dyn Store, cycle: usize) {
     let mut parts: std::collections::HashMap<String, Vec<u64>> = Default::default();
     let mut from = 0;
     while from < store.head() {
@@ -82,18 +84,17 @@ fn assert_appends_whole(store: &SledStore, cycle: usize) {
     }
 }
 
-#[test]
-fn acknowledged_appends_survive_sigkill() {
-    let dir = tempfile::tempdir().unwrap();
+/// Kills a child appending to the store at `location` (`log:DIR` or `sled:DIR`) `CYCLES`
+/// times; after each kill, `reopen` opens it, and every acknowledged event must be there,
+/// intact, with its blob, every append whole, every stream read equal to the log. Returns
+/// the acknowledgements.
+fn kill_cycles(location: &str, reopen: &dyn Fn() -> Box<dyn Store>) -> Vec<Ack> {
     let mut rng = rand::rngs::StdRng::seed_from_u64(0x5eed);
     let mut all_acks: Vec<Ack> = Vec::new();
-    let mut from_journal = 0;
     for cycle in 0..CYCLES {
-        let acks = run_and_kill(dir.path(), Duration::from_millis(rng.gen_range(60..400)));
+        let acks = run_and_kill(location, Duration::from_millis(rng.gen_range(60..400)));
         all_acks.extend(acks);
-        let store =
-            SledStore::open(dir.path(), StoreOptions::default()).expect("reopen after kill");
-        from_journal += store.journal_applied();
+        let store = reopen();
         assert!(store.head() >= all_acks.len() as u64);
         for ack in &all_acks {
             let e = store.read_all(ack.position, 1).unwrap();
@@ -115,21 +116,58 @@ fn acknowledged_appends_survive_sigkill() {
                 .expect("blob of an acknowledged event");
             assert_eq!(Digest::of(&blob), ack.blob);
         }
-        assert_appends_whole(&store, cycle);
-        // Stream reads (through packs) agree with the log after every kill.
-        let report = verify(&store, &store, &|_| Ok(()));
+        assert_appends_whole(&*store, cycle);
+        let report = verify(&*store, &*store, &|_| Ok(()));
         assert!(report.ok(), "cycle {cycle}: {:?}", report.faults);
     }
-    // sled is flushed at checkpoints and every half second; a kill before either leaves the
-    // acknowledged appends in the journal alone.
-    assert!(
-        from_journal > 0,
-        "no kill left an acknowledged append that sled had not flushed"
-    );
     assert!(
         all_acks.len() > CYCLES,
         "the child acknowledged only {} appends",
         all_acks.len()
+    );
+    let verify = Command::new(env!("CARGO_BIN_EXE_seeswitch"))
+        .args(["store", "verify", "--store", location])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&verify.stdout);
+    assert!(verify.status.success(), "store verify failed:\n{out}");
+    assert!(out.contains("OK: no faults"), "{out}");
+    all_acks
+}
+
+#[test]
+fn acknowledged_appends_survive_sigkill_on_the_log_store() {
+    let dir = tempfile::tempdir().unwrap();
+    let location = format!("log:{}", dir.path().display());
+    let cleared = std::cell::Cell::new(0);
+    let acks = kill_cycles(&location, &|| {
+        let store = LogStore::open(dir.path(), LogOptions::default()).expect("reopen after kill");
+        cleared.set(cleared.get() + store.cleared_on_open());
+        Box::new(store)
+    });
+    eprintln!(
+        "{} acknowledged appends over {CYCLES} kills; {} bytes of unfinished appends cleared",
+        acks.len(),
+        cleared.get()
+    );
+}
+
+#[test]
+fn acknowledged_appends_survive_sigkill_on_the_sled_store() {
+    let dir = tempfile::tempdir().unwrap();
+    let location = format!("sled:{}", dir.path().display());
+    let from_journal = std::cell::Cell::new(0);
+    let acks = kill_cycles(&location, &|| {
+        let store =
+            SledStore::open(dir.path(), StoreOptions::default()).expect("reopen after kill");
+        from_journal.set(from_journal.get() + store.journal_applied());
+        Box::new(store)
+    });
+    // sled is flushed at checkpoints and every half second; a kill before either leaves the
+    // acknowledged appends in the journal alone.
+    assert!(
+        from_journal.get() > 0,
+        "no kill left an acknowledged append that sled had not flushed"
     );
     let store = SledStore::open(dir.path(), StoreOptions::default()).unwrap();
     let longest = store.streams().unwrap().iter().map(|(_, v)| v + 1).max();
@@ -138,16 +176,7 @@ fn acknowledged_appends_survive_sigkill() {
         "the stream holds {longest:?} events: no pack was written"
     );
     eprintln!(
-        "{} acknowledged appends over {CYCLES} kills, {from_journal} recovered from the journal; the stream holds {longest:?} events",
-        all_acks.len()
+        "{} acknowledged appends over {CYCLES} kills; the stream holds {longest:?} events",
+        acks.len()
     );
-    drop(store);
-    let verify = Command::new(env!("CARGO_BIN_EXE_seeswitch"))
-        .args(["store", "verify", "--store"])
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    let out = String::from_utf8_lossy(&verify.stdout);
-    assert!(verify.status.success(), "store verify failed:\n{out}");
-    assert!(out.contains("OK: no faults"), "{out}");
 }

@@ -173,7 +173,7 @@ async fn anomaly_branch_retrain_and_the_right_branch_for_each_scene() {
     // One more Refine, and the server stops at once: a stopping server waits for the
     // retraining it started, so its classifier is in the log when `stop` returns (without
     // `Background::drain` in `serve_with`, this count is one short).
-    let retrainings = |store: &seeswitch_store::SledStore| {
+    let retrainings = |store: &seeswitch_store_log::LogStore| {
         use seeswitch_store::{Direction, EventStore};
         let all = store
             .read_stream("peg", 0, Direction::Forward, usize::MAX)
@@ -454,7 +454,7 @@ async fn only_a_teacher_answers_an_anomaly_and_the_answer_reaches_the_robot() {
     let refused = got.last().unwrap().as_ref().unwrap_err();
     assert_eq!(refused.code(), tonic::Code::PermissionDenied, "{refused:?}");
     assert!(refused.message().contains("AnswerAnomaly"), "{refused:?}");
-    let events = |store: &seeswitch_store::SledStore| {
+    let events = |store: &seeswitch_store_log::LogStore| {
         store
             .read_stream("peg", 0, Direction::Forward, usize::MAX)
             .unwrap()

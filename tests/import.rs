@@ -12,7 +12,8 @@ use seeswitch_server::import::name::RecordingName;
 use seeswitch_server::import::npz::{encode_npz, Compression, GrayFrame, NpzWriter, Recording};
 use seeswitch_server::import::study::group_recordings;
 use seeswitch_server::projection::{AsOf, Projection};
-use seeswitch_store::{EventStore, SledStore, StoreOptions};
+use seeswitch_store::EventStore;
+use seeswitch_store_log::{LogOptions, LogStore};
 
 /// `shared/` lies beside the repository (also in CI, where the repo is cloned elsewhere).
 const INDEX: &str = concat!(
@@ -135,7 +136,7 @@ fn importing_the_study_index_gives_72_graphs_and_86_ds_window_datasets() {
     );
 
     // A second import of the same folder writes nothing, and says so.
-    let head = |p: &Path| SledStore::open(p, StoreOptions::default()).unwrap().head();
+    let head = |p: &Path| LogStore::open(p, LogOptions::default()).unwrap().head();
     let before = head(store.path());
     let again = import(files.path(), store.path());
     assert!(again.status.success(), "{}", text(&again.stderr));
@@ -145,7 +146,7 @@ fn importing_the_study_index_gives_72_graphs_and_86_ds_window_datasets() {
 
     // Through the library: 72 study graphs (8 users × 3 modalities × 3 tasks), 86 datasets.
     let events: Arc<dyn EventStore> =
-        Arc::new(SledStore::open(store.path(), StoreOptions::default()).unwrap());
+        Arc::new(LogStore::open(store.path(), LogOptions::default()).unwrap());
     let projection = Projection::new(events.clone(), 0);
     let mut study_graphs = 0;
     let mut datasets = 0;
@@ -195,7 +196,7 @@ fn bad_files_are_named_and_nothing_of_their_group_is_stored() {
         err.contains("ann_foo_wrap.npz") && err.contains("unknown modality 'foo'"),
         "{err}"
     );
-    let s = SledStore::open(store.path(), StoreOptions::default()).unwrap();
+    let s = LogStore::open(store.path(), LogOptions::default()).unwrap();
     assert_eq!(s.head(), 0, "nothing stored");
     drop(s);
 
@@ -223,7 +224,7 @@ fn bad_files_are_named_and_nothing_of_their_group_is_stored() {
             && err.contains("'traj' has shape [2, 4]"),
         "{err}"
     );
-    let s = SledStore::open(store.path(), StoreOptions::default()).unwrap();
+    let s = LogStore::open(store.path(), LogOptions::default()).unwrap();
     assert_eq!(s.stream_version("bob_joy_probe").unwrap(), None);
     assert_eq!(
         s.head(),

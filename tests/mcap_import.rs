@@ -14,7 +14,8 @@ use common::process::{add_principal, bin, free_port, run_ok, serve};
 use seeswitch_domain::graph::{Modality, Sample, TaskGraph};
 use seeswitch_server::projection::{AsOf, Projection};
 use seeswitch_server::recording_blobs::read_samples;
-use seeswitch_store::{BlobStore, EventStore, SledStore, StoreOptions};
+use seeswitch_store::{BlobStore, EventStore};
+use seeswitch_store_log::{LogOptions, LogStore};
 
 /// Writes `make_bag.py`'s `variant` into `dir`.
 fn bag(dir: &Path, variant: &str) -> PathBuf {
@@ -66,8 +67,8 @@ fn refused(out: std::process::Output) -> String {
 }
 
 /// The graph of `task` and its root part's samples, from the stopped store in `dir`.
-fn demonstration(dir: &Path, task: &str) -> (Arc<TaskGraph>, Vec<Sample>, Arc<SledStore>) {
-    let store = Arc::new(SledStore::open(dir, StoreOptions::default()).unwrap());
+fn demonstration(dir: &Path, task: &str) -> (Arc<TaskGraph>, Vec<Sample>, Arc<LogStore>) {
+    let store = Arc::new(LogStore::open(dir, LogOptions::default()).unwrap());
     let events: Arc<dyn EventStore> = store.clone();
     let graph = Projection::new(events, 64)
         .graph(task, AsOf::Latest)

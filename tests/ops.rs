@@ -175,28 +175,51 @@ fn serve_from_config_with_tls_reflection_health_metrics_and_a_clean_stop() {
     assert!(verify.contains("PrincipalAdded"), "{verify}");
 }
 
-/// A flipped byte in sled's config: `store verify` and `serve` say the store is
-/// corrupt, where, and to restore it from a backup; exit non-zero; and do not panic.
+/// A damaged store: `store verify` and `serve` say the store is corrupt, where, and to
+/// restore it from a backup; exit non-zero; and do not panic. On the log store (the default),
+/// a flipped byte in the first of several appends (the tail's own cases are the store's unit
+/// tests); on a sled store, its config made not UTF-8 ("created using a sled version earlier
+/// than 0.29") and given a value that does not parse (the log's own flips are the store's
+/// unit test).
 #[test]
 fn a_store_with_a_flipped_byte_is_reported_corrupt_without_a_panic() {
     let dir = tempfile::tempdir().unwrap();
-    let store = dir.path().join("store");
-    run_ok(Command::new(bin()).args([
-        "principal",
-        "add",
-        "--store",
-        store.to_str().unwrap(),
-        "--name",
-        "admin:root",
-        "--role",
-        "admin",
-    ]));
-    // sled's config, made not UTF-8 ("created using a sled version earlier than 0.29"), and
-    // with a value that does not parse (the log's own flips are the store's unit test).
-    for (file, offset, mask) in [("conf", 3, 0xff), ("conf", 15, 0x5a)] {
+    let log = dir.path().join("log");
+    let sled = dir.path().join("sled");
+    for (store, names) in [
+        (
+            format!("log:{}", log.display()),
+            &["admin:root", "teacher:a", "teacher:b"][..],
+        ),
+        (format!("sled:{}", sled.display()), &["admin:root"][..]),
+    ] {
+        for name in names {
+            let role = if name.starts_with("admin") {
+                "admin"
+            } else {
+                "teacher"
+            };
+            run_ok(Command::new(bin()).args([
+                "principal",
+                "add",
+                "--store",
+                &store,
+                "--name",
+                name,
+                "--role",
+                role,
+            ]));
+        }
+    }
+    let cases = [
+        (&log, "00000000.log", 24 + 12, 0x01),
+        (&sled, "conf", 3, 0xff),
+        (&sled, "conf", 15, 0x5a),
+    ];
+    for (store, file, offset, mask) in cases {
         let damaged = dir.path().join(format!("damaged-{file}-{offset}"));
         std::fs::create_dir(&damaged).unwrap();
-        for entry in std::fs::read_dir(&store).unwrap() {
+        for entry in std::fs::read_dir(store).unwrap() {
             let entry = entry.unwrap();
             if entry.file_type().unwrap().is_file() {
                 std::fs::copy(entry.path(), damaged.join(entry.file_name())).unwrap();
@@ -205,23 +228,27 @@ fn a_store_with_a_flipped_byte_is_reported_corrupt_without_a_panic() {
         let mut bytes = std::fs::read(damaged.join(file)).unwrap();
         bytes[offset] ^= mask;
         std::fs::write(damaged.join(file), bytes).unwrap();
-        let at = damaged.to_str().unwrap();
-        let port = free_port().to_string();
-        let listen = format!("127.0.0.1:{port}");
-        let serve = ["serve", "--store", at, "--listen", &listen];
-        for args in [&["store", "verify", "--store", at][..], &serve[..]] {
-            let out = Command::new(bin()).args(args).output().unwrap();
-            let stderr = String::from_utf8_lossy(&out.stderr);
-            assert!(
-                !out.status.success(),
-                "{args:?} on damaged {file}: {stderr}"
-            );
-            assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
-            assert!(
-                stderr.contains(at) && stderr.contains("restore the store from a backup"),
-                "{args:?} on damaged {file}: {stderr}"
-            );
-        }
+        assert_reported_corrupt(damaged.to_str().unwrap(), file);
+    }
+}
+
+/// `store verify` and `serve` on the damaged store at `at` fail, naming it and what to do.
+fn assert_reported_corrupt(at: &str, file: &str) {
+    let port = free_port().to_string();
+    let listen = format!("127.0.0.1:{port}");
+    let serve = ["serve", "--store", at, "--listen", &listen];
+    for args in [&["store", "verify", "--store", at][..], &serve[..]] {
+        let out = Command::new(bin()).args(args).output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success(),
+            "{args:?} on damaged {file}: {stderr}"
+        );
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+        assert!(
+            stderr.contains(at) && stderr.contains("restore the store from a backup"),
+            "{args:?} on damaged {file}: {stderr}"
+        );
     }
 }
 

@@ -144,13 +144,14 @@ fn rss(pid: u32) -> (u64, u64) {
 /// bytes, not in events, so it stays near its idle size.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn idle_subscribers_and_large_reads_of_large_events_stay_within_a_memory_bound() {
-    use seeswitch_store::{EventStore, ExpectedVersion, NewEvent, SledStore};
+    use seeswitch_store::{EventStore, ExpectedVersion, NewEvent};
+    use seeswitch_store_log::LogStore;
     const EVENTS: usize = 160;
     const EVENT_BYTES: usize = 512 << 10;
     let dir = tempfile::tempdir().unwrap();
     let store_dir = dir.path().join("store");
     {
-        let store = SledStore::open(&store_dir, Default::default()).unwrap();
+        let store = LogStore::open(&store_dir, Default::default()).unwrap();
         for i in 0..EVENTS {
             let e = NewEvent {
                 id: format!("bulk-{i}"),
@@ -242,7 +243,7 @@ async fn a_session_survives_kill_9_of_the_server_and_its_robot_resumes_it_on_the
     use seeswitch_domain::session::SessionOutcome;
     use seeswitch_migrations::Schema;
     use seeswitch_proto::v1::{execute_request::Msg, ExecuteRequest};
-    use seeswitch_store::SledStore;
+    use seeswitch_store_log::LogStore;
 
     let dir = tempfile::tempdir().unwrap();
     let store = dir.path().join("store");
@@ -316,7 +317,7 @@ async fn a_session_survives_kill_9_of_the_server_and_its_robot_resumes_it_on_the
             .arg(&store),
     );
     assert!(verify.contains("OK: no faults"), "{verify}");
-    let store = SledStore::open(&store, Default::default()).unwrap();
+    let store = LogStore::open(&store, Default::default()).unwrap();
     let record = seeswitch_server::execution::read_session(&store, &Schema::seeswitch(), "crashy")
         .unwrap()
         .expect("the session's record");
@@ -790,7 +791,7 @@ async fn a_session_waiting_on_a_teacher_survives_kill_9_and_restarts_and_the_ans
     use seeswitch_domain::session::{AnswerKind, SessionEvent, SessionOutcome};
     use seeswitch_migrations::Schema;
     use seeswitch_proto::v1::AnswerKind as Kind;
-    use seeswitch_store::SledStore;
+    use seeswitch_store_log::LogStore;
 
     let dir = tempfile::tempdir().unwrap();
     let store = dir.path().join("store");
@@ -956,7 +957,7 @@ async fn a_session_waiting_on_a_teacher_survives_kill_9_and_restarts_and_the_ans
     drop(b);
     assert!(server.terminate().success());
 
-    let store = SledStore::open(&store, Default::default()).unwrap();
+    let store = LogStore::open(&store, Default::default()).unwrap();
     for (session, kind) in [
         ("waits-a", AnswerKind::Approve),
         ("waits-b", AnswerKind::Dismiss),

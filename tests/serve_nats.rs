@@ -15,6 +15,7 @@ use common::kinematic::open;
 use common::process::{add_principal, bin, free_port, run_ok, Running};
 use seeswitch_client::Endpoint;
 use seeswitch_store::{EventStore, SledStore, StoreOptions};
+use seeswitch_store_log::{LogOptions, LogStore};
 use seeswitch_store_nats::cluster::LocalCluster;
 use seeswitch_store_nats::{NatsOptions, NatsStore};
 
@@ -258,7 +259,7 @@ fn a_sled_store_migrates_to_jetstream_and_back_and_the_jetstream_log_backs_up_wi
     run_ok(
         Command::new(bin())
             .args(["store", "append-loop", "--count", "40", "--store"])
-            .arg(&sled),
+            .arg(format!("sled:{}", sled.display())),
     );
     let nats = format!("{}#MOVED", cluster.url());
     let out = run_ok(
@@ -309,9 +310,10 @@ fn a_sled_store_migrates_to_jetstream_and_back_and_the_jetstream_log_backs_up_wi
         log,
         "positions, ids, times"
     );
-    let returned = SledStore::open(&back, StoreOptions::default()).unwrap();
+    // A bare directory is a new log store: sled -> JetStream -> the log store.
+    let returned = LogStore::open(&back, LogOptions::default()).unwrap();
     assert_eq!(returned.read_all(0, usize::MAX).unwrap(), log);
-    let restored = SledStore::open(&restored, StoreOptions::default()).unwrap();
+    let restored = LogStore::open(&restored, LogOptions::default()).unwrap();
     assert_eq!(
         restored.read_all(0, usize::MAX).unwrap(),
         log,

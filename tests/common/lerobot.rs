@@ -8,7 +8,8 @@ use std::process::Command;
 use std::sync::Arc;
 
 use seeswitch_server::projection::{AsOf, Projection};
-use seeswitch_store::{EventStore, SledStore, StoreOptions};
+use seeswitch_store::EventStore;
+use seeswitch_store_log::{LogOptions, LogStore};
 
 /// Exports `task` of the stopped `store` to `out` with the binary, and what the checker
 /// read from it (its JSON summary).
@@ -49,7 +50,7 @@ pub fn check(dataset: &Path) -> serde_json::Value {
 /// Every recording of `task` in `store` (the graph folded from its log) and its length.
 pub fn recordings(store: &Path, task: &str) -> BTreeMap<String, u64> {
     let events: Arc<dyn EventStore> =
-        Arc::new(SledStore::open(store, StoreOptions::default()).unwrap());
+        Arc::new(LogStore::open(store, LogOptions::default()).unwrap());
     let graph = Projection::new(events, 0)
         .graph(task, AsOf::Latest)
         .unwrap();

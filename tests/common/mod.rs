@@ -15,7 +15,7 @@ use std::sync::Arc;
 use seeswitch_client::Endpoint;
 use seeswitch_server::api::{serve_with, AppState, ServeError, ServeOptions};
 use seeswitch_server::principals::{Principals, Role};
-use seeswitch_store::{SledStore, StoreOptions};
+use seeswitch_store_log::{LogOptions, LogStore};
 
 /// Actor recorded for the principals the harness sets up.
 const HARNESS: &str = "local:test-harness";
@@ -23,7 +23,7 @@ const HARNESS: &str = "local:test-harness";
 /// A running server; stops when dropped.
 pub struct Server {
     pub addr: String,
-    pub store: Arc<SledStore>,
+    pub store: Arc<LogStore>,
     pub state: AppState,
     /// TLS of the clients, when the server speaks TLS.
     pub client_tls: Option<seeswitch_client::ClientTls>,
@@ -64,7 +64,7 @@ impl Server {
             .try_init();
         let dir = tempfile::tempdir().unwrap();
         let store =
-            Arc::new(SledStore::open(dir.path().join("store"), StoreOptions::default()).unwrap());
+            Arc::new(LogStore::open(dir.path().join("store"), LogOptions::default()).unwrap());
         let mut state = AppState::new(store.clone());
         if let Some(config) = switcher {
             let embedder = seeswitch_switcher::Embedder::from_env(2)

@@ -51,7 +51,7 @@ pub fn run(a: DsWindowsArgs, host: &crate::Host<'_>) -> anyhow::Result<()> {
         a.context_window != Some(0),
         "--context-window must be at least 1 (the paper uses 10)"
     );
-    let store: Arc<dyn EventStore> = Arc::new((host.open_store)(&a.store)?);
+    let store: Arc<dyn EventStore> = (host.open_store)(&a.store)?;
     // Each task is read once, at its latest version: snapshots would not be reused.
     let projection = Projection::new(store.clone(), 0);
     let streams: Vec<_> = store

@@ -2,8 +2,9 @@
 //! an existing store, so that the lab resolves files exactly as `serve` and `doctor` do.
 
 use std::path::Path;
+use std::sync::Arc;
 
-use seeswitch_store::SledStore;
+use seeswitch_store::Store;
 use seeswitch_switcher::Embedder;
 
 /// The binary's ways of finding what an experiment needs.
@@ -12,5 +13,5 @@ pub struct Host<'a> {
     /// config or the build's defaults, as `seeswitch doctor` reports them).
     pub load_embedder: &'a dyn Fn(usize) -> anyhow::Result<Embedder>,
     /// Opens the store in a directory that must already hold one (its server stopped).
-    pub open_store: &'a dyn Fn(&Path) -> anyhow::Result<SledStore>,
+    pub open_store: &'a dyn Fn(&Path) -> anyhow::Result<Arc<dyn Store>>,
 }

@@ -86,6 +86,11 @@ impl AppState {
     /// State over one store that holds both events and blobs.
     /// Every append goes through a [`MeteredStore`], so the metrics count all writers.
     pub fn new<S: EventStore + BlobStore>(store: Arc<S>) -> Self {
+        Self::over(store)
+    }
+
+    /// [`AppState::new`] over a store of any backend.
+    pub fn over(store: Arc<dyn seeswitch_store::Store>) -> Self {
         let metrics = Arc::new(Metrics::default());
         let events: Arc<dyn EventStore> =
             Arc::new(MeteredStore::new(store.clone(), metrics.clone()));

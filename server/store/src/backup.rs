@@ -6,7 +6,8 @@
 //! `events.bin` (each record as the sled store keeps it: length, crc32, prost envelope),
 //! `blobs/<digest>`, and `MANIFEST`, written last, so a directory without one is an
 //! unfinished backup. Restoring writes the same events — positions, versions, timestamps,
-//! ids — into an empty sled store, so it replays to the same graphs, as of any version or time.
+//! ids — into an empty store ([`restore`] for sled; [`read_backup`] hands them to another
+//! backend's copy), so it replays to the same graphs, as of any version or time.
 
 use std::collections::HashSet;
 use std::io::{BufReader, BufWriter, Read, Write};
@@ -188,13 +189,18 @@ fn read_events(path: &Path) -> Result<Vec<RecordedEvent>, BackupError> {
     Ok(events)
 }
 
-/// Restores the backup in `dir` into a new sled store in `dest` (missing or empty): checks
-/// the events file against the manifest and every blob against its name first.
-pub fn restore(
-    dir: &Path,
-    dest: &Path,
-    options: StoreOptions,
-) -> Result<BackupManifest, BackupError> {
+/// What a backup holds, read back and checked: its manifest, its blobs, its events.
+pub struct BackupContents {
+    /// The manifest.
+    pub manifest: BackupManifest,
+    /// Every blob, each checked against its name.
+    pub blobs: Vec<Vec<u8>>,
+    /// The events, in order.
+    pub events: Vec<RecordedEvent>,
+}
+
+/// Reads the backup in `dir`, checking it against its manifest.
+pub fn read_backup(dir: &Path) -> Result<BackupContents, BackupError> {
     let manifest = read_manifest(dir)?;
     let events_path = dir.join("events.bin");
     let bytes = std::fs::read(&events_path).map_err(io(&events_path))?;
@@ -228,19 +234,39 @@ pub fn restore(
         }
         blobs.push(bytes);
     }
+    Ok(BackupContents {
+        manifest,
+        blobs,
+        events,
+    })
+}
+
+/// Refuses a restore into `dest` unless it is missing or empty.
+pub fn check_empty(dest: &Path) -> Result<(), BackupError> {
     if dest.exists() && std::fs::read_dir(dest).map_err(io(dest))?.next().is_some() {
         return Err(BackupError::Damaged(format!(
             "{} is not empty: restore into a new directory",
             dest.display()
         )));
     }
+    Ok(())
+}
+
+/// Restores the backup in `dir` into a new sled store at `dest` (missing or empty).
+pub fn restore(
+    dir: &Path,
+    dest: &Path,
+    options: StoreOptions,
+) -> Result<BackupManifest, BackupError> {
+    let backup = read_backup(dir)?;
+    check_empty(dest)?;
     SledStore::restore_log(
         dest,
         options,
-        blobs.into_iter().map(Ok),
-        events.into_iter().map(Ok),
+        backup.blobs.into_iter().map(Ok),
+        backup.events.into_iter().map(Ok),
     )?;
-    Ok(manifest)
+    Ok(backup.manifest)
 }
 
 #[cfg(test)]

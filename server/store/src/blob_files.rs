@@ -21,7 +21,7 @@ use seeswitch_digest::Digest;
 
 /// The folder of large blobs of one store.
 #[derive(Debug)]
-pub(super) struct BlobFiles {
+pub struct BlobFiles {
     dir: PathBuf,
     /// Distinguishes the temporary names of concurrent puts.
     next_temp: AtomicU64,
@@ -29,7 +29,7 @@ pub(super) struct BlobFiles {
 
 impl BlobFiles {
     /// The folder `dir`, created if missing.
-    pub(super) fn open(dir: PathBuf) -> Result<Self, StoreError> {
+    pub fn open(dir: PathBuf) -> Result<Self, StoreError> {
         std::fs::create_dir_all(&dir).map_err(io(&dir))?;
         Ok(BlobFiles {
             dir,
@@ -43,7 +43,7 @@ impl BlobFiles {
 
     /// Stores `bytes` under `digest` durably (see the module invariant); a blob already
     /// stored is left as it is.
-    pub(super) fn put(&self, digest: &Digest, bytes: &[u8]) -> Result<(), StoreError> {
+    pub fn put(&self, digest: &Digest, bytes: &[u8]) -> Result<(), StoreError> {
         let path = self.path(digest);
         if path.exists() {
             return Ok(());
@@ -66,7 +66,7 @@ impl BlobFiles {
     }
 
     /// The bytes of `digest`, if stored, checked against it.
-    pub(super) fn get(&self, digest: &Digest) -> Result<Option<Vec<u8>>, StoreError> {
+    pub fn get(&self, digest: &Digest) -> Result<Option<Vec<u8>>, StoreError> {
         let path = self.path(digest);
         match std::fs::read(&path) {
             Ok(bytes) => blob::check_blob(digest, bytes).map(Some),
@@ -76,12 +76,12 @@ impl BlobFiles {
     }
 
     /// Whether `digest` is stored.
-    pub(super) fn has(&self, digest: &Digest) -> bool {
+    pub fn has(&self, digest: &Digest) -> bool {
         self.path(digest).exists()
     }
 
     /// Bytes the folder's files occupy.
-    pub(super) fn bytes(&self) -> Result<u64, StoreError> {
+    pub fn bytes(&self) -> Result<u64, StoreError> {
         let mut total = 0;
         for entry in std::fs::read_dir(&self.dir).map_err(io(&self.dir))? {
             let meta = entry.and_then(|e| e.metadata()).map_err(io(&self.dir))?;

@@ -29,6 +29,7 @@ mod verify;
 pub mod wire;
 
 pub use blob::{check_blob, check_blob_size, BlobStore};
+pub use blob_files::BlobFiles;
 pub use copy_order::CopyOrder;
 pub use memory::MemoryStore;
 pub use memory_log::{MemoryLog, MemoryLogView};
@@ -271,6 +272,12 @@ pub enum StoreError {
     #[error("storage backend failed: {0}")]
     Backend(String),
 }
+
+/// A store of both events and blobs, as every backend is: one handle for a command that needs
+/// both (`Arc<dyn Store>` coerces to either trait).
+pub trait Store: EventStore + BlobStore {}
+
+impl<T: EventStore + BlobStore> Store for T {}
 
 /// An append-only, multi-stream event log with a global order.
 ///

@@ -14,7 +14,7 @@ use seeswitch_server::api::{serve, AppState};
 use seeswitch_server::execution::Engine;
 use seeswitch_server::principals::Role;
 use seeswitch_sim::{BoardState, Demonstrator, NoiseConfig, SceneConfig, Sim, Slot};
-use seeswitch_store::{SledStore, StoreOptions};
+use seeswitch_store_log::{LogOptions, LogStore};
 use seeswitch_switcher::{Embedder, Monitor, SwitcherConfig};
 use serde_json::json;
 
@@ -126,7 +126,7 @@ pub(super) fn robot_failing_over(
     })
 }
 
-/// A bench's server: a sled store in a temporary directory with the Switcher, its
+/// A bench's server: a log store in a temporary directory with the Switcher, its
 /// principals (one teacher, `robots` robots), served on loopback.
 pub(super) struct BenchServer {
     pub(super) embedder: Arc<Embedder>,
@@ -155,9 +155,9 @@ impl BenchServer {
             (host.load_embedder)(threads)
                 .with_context(|| format!("bench {bench} needs the model: run .ci/setup.sh"))?,
         );
-        let store = Arc::new(SledStore::open(
+        let store = Arc::new(LogStore::open(
             dir.path().join("store"),
-            StoreOptions::default(),
+            LogOptions::default(),
         )?);
         let state = AppState::new(store).with_switcher(
             embedder.clone(),

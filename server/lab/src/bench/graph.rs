@@ -1,5 +1,5 @@
-//! `seeswitch bench graph`: rebuilding task graphs from a sled log by replay, and time travel
-//! to random versions with and without snapshots.
+//! `seeswitch bench graph`: rebuilding task graphs from a log (the log store, or `--backend
+//! sled`) by replay, and time travel to random versions with and without snapshots.
 //!
 //! The log: `--events` events over task streams of `--stream-events` each. Every stream is
 //! the same teaching session, decided by the domain (`TaskGraph::handle`): an initial
@@ -8,7 +8,7 @@
 //! are kept to thousands of events because projection snapshots are whole in-memory graphs:
 //! one stream of a million such events would hold ~1000 snapshots of a graph of ~10^5
 //! recordings (tens of GB). Events are written in big batches (`--append-events`), not one
-//! command per append; the store packs them alike either way (`--pack-events`).
+//! command per append; the sled store packs them alike either way (`--pack-events`).
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -24,8 +24,10 @@ use seeswitch_migrations::Schema;
 use seeswitch_server::codec::{self, Envelope};
 use seeswitch_server::projection::{every_core, AsOf, Projection};
 use seeswitch_store::{
-    try_visit_stream, BlobStore, EventStore, ExpectedVersion, NewEvent, SledStore, StoreOptions,
+    try_visit_stream, EventStore, ExpectedVersion, NewEvent, SledStore, Store, StoreError,
+    StoreOptions,
 };
+use seeswitch_store_log::{LogOptions, LogStore};
 
 /// Options of `bench graph`.
 #[derive(clap::Args)]
@@ -52,9 +54,36 @@ pub struct GraphBenchArgs {
     /// carry 1–4; each append waits for its own flush, so small ones write slowly.
     #[arg(long, default_value_t = BATCH)]
     pub append_events: usize,
-    /// Versions of a stream per replay pack of the store (0: no packs; default: the store's).
+    /// Versions of a stream per replay pack of the sled store (0: no packs; default: the
+    /// store's).
     #[arg(long, default_value_t = StoreOptions::default().pack_events)]
     pub pack_events: u64,
+    /// The store under test: `log` (the default store) or `sled`.
+    #[arg(long, value_parser = ["log", "sled"], default_value = "log")]
+    pub backend: String,
+}
+
+/// The store under test and how to read its size on disk.
+type Opened = (Arc<dyn Store>, Box<dyn Fn() -> Result<u64, StoreError>>);
+
+/// Opens the `--backend` store in `dir`.
+fn open_store(a: &GraphBenchArgs, dir: &std::path::Path) -> anyhow::Result<Opened> {
+    Ok(match a.backend.as_str() {
+        "sled" => {
+            let options = StoreOptions {
+                pack_events: a.pack_events,
+                ..StoreOptions::default()
+            };
+            let store = Arc::new(SledStore::open(dir, options)?);
+            let sized = store.clone();
+            (store, Box::new(move || sized.size_on_disk()))
+        }
+        _ => {
+            let store = Arc::new(LogStore::open(dir, LogOptions::default())?);
+            let sized = store.clone();
+            (store, Box::new(move || sized.size_on_disk()))
+        }
+    })
 }
 
 /// Largest append the store takes, and the benchmark's default.
@@ -76,30 +105,44 @@ pub fn run(a: GraphBenchArgs) -> anyhow::Result<()> {
         "--append-events must be in 1..={BATCH}"
     );
     let dir = tempfile::tempdir().context("creating a temporary store directory")?;
-    let options = StoreOptions {
-        pack_events: a.pack_events,
-        ..StoreOptions::default()
-    };
-    let store = Arc::new(SledStore::open(dir.path(), options)?);
+    let (store, size_on_disk) = open_store(&a, dir.path())?;
     let events: Arc<dyn EventStore> = store.clone();
 
-    let log = Log::write(&store, &a, total)?;
+    let log = Log::write(&*store, &*size_on_disk, &a, total)?;
     let plain = Projection::new(events.clone(), 0);
     let replay = Replay::measure(&plain, &*events, &log)?;
     let travel = TimeTravel::measure(&plain, &events, &log.tasks, versions, a.snapshot_every)?;
     let size = Size {
         logical: log.logical_bytes,
         after_write: log.disk_bytes,
-        at_end: store.size_on_disk()?,
+        at_end: size_on_disk()?,
     };
+    drop((plain, events, store, size_on_disk));
+    let reopen_s = reopen(&a, dir.path(), log.written)?;
     print_figures(&a, &log, &replay, &travel);
     println!("{}", size.line());
+    println!("  reopen (the store opened again on its files) {reopen_s:>8.3} s");
     if a.json {
         let mut figures = figures_json(&a, &log, &replay, &travel);
         size.add_to(&mut figures);
+        figures["reopen_s"] = reopen_s.into();
         println!("{figures}");
     }
     Ok(())
+}
+
+/// Seconds the store in `dir` takes to open again (the log store rebuilds its index from
+/// every frame); it must hold the `written` events.
+fn reopen(a: &GraphBenchArgs, dir: &std::path::Path, written: u64) -> anyhow::Result<f64> {
+    let t = Instant::now();
+    let (store, _) = open_store(a, dir)?;
+    let secs = t.elapsed().as_secs_f64();
+    anyhow::ensure!(
+        store.head() == written,
+        "the store opened again with {} events, not {written}",
+        store.head()
+    );
+    Ok(secs)
 }
 
 /// Bytes on disk against the logical bytes of what was stored: every event's id, type,
@@ -162,13 +205,18 @@ struct Log {
 
 impl Log {
     /// Writes `total` events of teaching sessions, `a.stream_events` per stream.
-    fn write(store: &SledStore, a: &GraphBenchArgs, total: u64) -> anyhow::Result<Self> {
+    fn write(
+        store: &dyn Store,
+        size_on_disk: &dyn Fn() -> Result<u64, StoreError>,
+        a: &GraphBenchArgs,
+        total: u64,
+    ) -> anyhow::Result<Self> {
         let session = teaching_session(a.stream_events as usize)?;
         let streams = total.div_ceil(a.stream_events) as usize;
         let t = Instant::now();
         let (written, logical_bytes) = write_log(store, &session, streams, total, a.append_events)?;
         let write_s = t.elapsed().as_secs_f64();
-        let disk_bytes = store.size_on_disk()?;
+        let disk_bytes = size_on_disk()?;
         let tasks: Vec<(String, u64)> = store.streams()?;
         eprintln!(
             "wrote {written} events in {streams} streams in {write_s:.1} s ({:.0} events/s)",
@@ -220,7 +268,7 @@ impl Replay {
         let parallel_s = replay(threads)?;
         let split = replay_breakdown(events, &log.tasks)?;
         eprintln!(
-            "  of which: sled read + envelope {:.2} s, payload decode {:.2} s, apply {:.2} s",
+            "  of which: store read + envelope {:.2} s, payload decode {:.2} s, apply {:.2} s",
             split.read_s, split.decode_s, split.apply_s
         );
         Ok(Self {
@@ -285,8 +333,8 @@ impl TimeTravel {
 fn print_figures(a: &GraphBenchArgs, log: &Log, replay: &Replay, travel: &TimeTravel) {
     let (written, threads, split) = (log.written, replay.threads, &replay.split);
     println!(
-        "bench graph: {written} events, {} streams of ≤{} events",
-        log.streams, a.stream_events
+        "bench graph: {written} events, {} streams of ≤{} events, {} store",
+        log.streams, a.stream_events, a.backend
     );
     println!(
         "  write (appends of {:<5}, packs of {:<3}) {:>7.0} events/s",
@@ -303,7 +351,7 @@ fn print_figures(a: &GraphBenchArgs, log: &Log, replay: &Replay, travel: &TimeTr
         replay.parallel_rate
     );
     println!(
-        "    sled read + envelope {:.3} s, payload decode {:.3} s, apply {:.3} s",
+        "    read + envelope {:.3} s, payload decode {:.3} s, apply {:.3} s",
         split.read_s, split.decode_s, split.apply_s
     );
     println!(
@@ -331,6 +379,7 @@ fn figures_json(
     travel: &TimeTravel,
 ) -> serde_json::Value {
     serde_json::json!({
+        "backend": a.backend,
         "events": log.written,
         "streams": log.streams,
         "stream_events": a.stream_events,
@@ -497,7 +546,7 @@ impl Session {
 /// Appends the session to `streams` task streams (the last one cut so the log holds `total`
 /// events) in appends of `append_events`; returns the number of events written.
 fn write_log(
-    store: &SledStore,
+    store: &dyn Store,
     session: &[TaskEvent],
     streams: usize,
     total: u64,

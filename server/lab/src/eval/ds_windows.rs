@@ -374,7 +374,7 @@ fn session_successor(
 
 /// Reads, labels and embeds DS-window datasets.
 struct Loader<'a> {
-    store: &'a Arc<seeswitch_store::SledStore>,
+    store: &'a Arc<dyn seeswitch_store::Store>,
     trainer: &'a Trainer,
     projection: &'a Projection,
     sessions: &'a BTreeMap<RecordingId, SessionRecord>,
@@ -827,14 +827,14 @@ struct Sources {
     projection: Projection,
     trainer: Trainer,
     cache: Arc<EmbeddingCache>,
-    store: Arc<seeswitch_store::SledStore>,
+    store: Arc<dyn seeswitch_store::Store>,
 }
 
 impl Sources {
     /// Opens the store, the backbone and the embedding cache named by `a`, and reads the
     /// store's sessions and tasks.
     fn open(a: &DsWindowsArgs, host: &crate::Host<'_>) -> anyhow::Result<Self> {
-        let store = Arc::new((host.open_store)(&a.store)?);
+        let store = (host.open_store)(&a.store)?;
         let embedder =
             Arc::new((host.load_embedder)(a.threads).context("loading the DINOv2 backbone")?);
         let cache_dir = a

@@ -1,4 +1,4 @@
-//! Kill -9 cycles against the sled store: a child `seeswitch store append-loop --store DIR`
+//! Kill -9 cycles against the log store: a child `seeswitch store append-loop --store log:DIR`
 //! appends in a loop and prints `ACK <position> <event id> <blob digest hex>` after each
 //! acknowledged append; it is SIGKILLed after a random 50–400 ms, the store is reopened, and
 //! every event ever acknowledged must be at its position, with its id, its blob readable.
@@ -12,7 +12,8 @@ use std::time::Duration;
 use anyhow::Context as _;
 use rand::Rng as _;
 use seeswitch_digest::Digest;
-use seeswitch_store::{BlobStore as _, EventStore as _, SledStore, StoreOptions};
+use seeswitch_store::{BlobStore as _, EventStore as _};
+use seeswitch_store_log::{LogOptions, LogStore};
 
 use super::{fresh_dir, progress, CrashReport};
 
@@ -51,7 +52,7 @@ fn parse_acks(out: &[u8]) -> anyhow::Result<Vec<Ack>> {
 }
 
 /// Whether `ack` survived in `store`: at its position, with its id and its blob readable.
-fn present(store: &SledStore, ack: &Ack) -> bool {
+fn present(store: &LogStore, ack: &Ack) -> bool {
     let Ok(events) = store.read_all(ack.position, 1) else {
         return false;
     };
@@ -72,13 +73,13 @@ pub(super) fn run(dir: &Path, cycles: u32) -> anyhow::Result<CrashReport> {
     let mut acks: Vec<Ack> = Vec::new();
     // Positions found missing at any reopen: an event lost once counts once.
     let mut lost = BTreeSet::new();
-    let bar = progress(cycles as u64, "sled: kill -9 cycles".into());
+    let bar = progress(cycles as u64, "log: kill -9 cycles".into());
     for cycle in 0..cycles {
         let stderr_path = dir.join(format!("child-{cycle}.stderr"));
         let stderr = std::fs::File::create(&stderr_path)?;
         let mut child = Command::new(&exe)
             .args(["store", "append-loop", "--store"])
-            .arg(&store_dir)
+            .arg(format!("log:{}", store_dir.display()))
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(stderr)
@@ -112,7 +113,7 @@ pub(super) fn run(dir: &Path, cycles: u32) -> anyhow::Result<CrashReport> {
         tracing::debug!(cycle, acked = new.len(), "killed the appender");
         acks.extend(new);
 
-        let store = SledStore::open(&store_dir, StoreOptions::default())
+        let store = LogStore::open(&store_dir, LogOptions::default())
             .with_context(|| format!("cannot reopen the store after kill {cycle}"))?;
         for a in &acks {
             if !present(&store, a) && lost.insert(a.position) {

@@ -1,11 +1,12 @@
-//! `seeswitch bench store`: durable appends, read-all and blobs on the sled store, each figure
-//! measured in the same run, on the same workload, against SQLite (WAL, `synchronous=FULL`)
-//! implementing the same semantics; optionally kill -9 cycles against the sled store, and
-//! (`--backend nats`) the JetStream store beside sled (`nats.rs`).
+//! `seeswitch bench store`: durable appends, read-all and blobs on the log store (the default
+//! store), each figure measured in the same run, on the same workload, beside the sled store
+//! and SQLite (WAL, `synchronous=FULL`) implementing the same semantics; optionally kill -9
+//! cycles against the log store, and (`--backend nats`) the JetStream store beside them
+//! (`nats.rs`).
 //!
-//! The workload is written once against the small [`Backend`]/[`Conn`] pair below, so that both
-//! stores run exactly the same loops. The two backends are opened side by side and alternate
-//! figure by figure, so that drift on a shared machine hits both alike.
+//! The workload is written once against the small [`Backend`]/[`Conn`] pair below, so that
+//! every store runs exactly the same loops. The stores are opened side by side and alternate
+//! figure by figure, so that drift on a shared machine hits them alike.
 
 mod crash;
 mod disk;
@@ -27,6 +28,7 @@ use seeswitch_store::{
     AppendResult, BlobStore, EventStore, ExpectedVersion, NewEvent, RecordedEvent, SledStore,
     StoreOptions,
 };
+use seeswitch_store_log::{LogOptions, LogStore};
 
 /// Options of `bench store`.
 #[derive(clap::Args)]
@@ -37,10 +39,10 @@ pub struct StoreBenchArgs {
     /// Scale every count down about 10× (a smoke run for CI).
     #[arg(long)]
     pub quick: bool,
-    /// Also run this many kill -9 cycles against the sled store and count lost events.
+    /// Also run this many kill -9 cycles against the log store and count lost events.
     #[arg(long, default_value_t = 0)]
     pub crash_cycles: u32,
-    /// `nats`: also measure the JetStream store beside sled (the JSON's `nats` object).
+    /// `nats`: also measure the JetStream store beside the others (the JSON's `nats` object).
     #[arg(long, value_parser = ["sled", "nats"], default_value = "sled")]
     pub backend: String,
     /// The JetStream cluster for `--backend nats` (comma-separated URLs); without it the
@@ -71,11 +73,12 @@ trait Conn {
 
 /// A store under test, shared by the writer threads; each thread connects on its own.
 trait Backend: Sync {
-    /// A connection for the calling thread (SQLite: its own connection; sled: the shared store).
+    /// A connection for the calling thread (SQLite: its own connection; the others: the
+    /// shared store).
     fn connect(&self) -> anyhow::Result<Box<dyn Conn + '_>>;
 }
 
-/// A connection to a store of this crate's traits (sled, JetStream): the store itself.
+/// A connection to a store of this crate's traits (log, sled, JetStream): the store itself.
 struct StoreConn<'a, S>(&'a S);
 
 impl<S: EventStore + BlobStore> Conn for StoreConn<'_, S> {
@@ -99,6 +102,12 @@ impl<S: EventStore + BlobStore> Conn for StoreConn<'_, S> {
 }
 
 impl Backend for SledStore {
+    fn connect(&self) -> anyhow::Result<Box<dyn Conn + '_>> {
+        Ok(Box::new(StoreConn(self)))
+    }
+}
+
+impl Backend for LogStore {
     fn connect(&self) -> anyhow::Result<Box<dyn Conn + '_>> {
         Ok(Box::new(StoreConn(self)))
     }
@@ -130,24 +139,32 @@ impl Plan {
     }
 }
 
-/// One measured quantity on both stores.
+/// The stores measured, in the order of [`Figure::rates`]: the log store (the default), the
+/// sled store, SQLite.
+const STORES: [&str; 3] = ["log", "sled", "sqlite"];
+const LOG: usize = 0;
+const SLED: usize = 1;
+const SQLITE: usize = 2;
+
+/// One measured quantity on every store.
 struct Figure {
     key: String,
     what: String,
     unit: &'static str,
-    sled: f64,
-    sqlite: f64,
+    /// By [`STORES`].
+    rates: [f64; 3],
 }
 
 impl Figure {
+    /// The log store's over SQLite's.
     fn ratio(&self) -> f64 {
-        self.sled / self.sqlite
+        self.rates[LOG] / self.rates[SQLITE]
     }
 
-    /// For an append rate, sled's rate over the disk's `fdatasync` rate `anchor`: 1 is one
-    /// synchronous writer's limit, above it group commit shares syncs.
-    fn disk_ratio(&self, anchor: f64) -> Option<f64> {
-        (self.unit == "appends/s").then(|| self.sled / anchor)
+    /// For an append rate, store `store`'s rate over the disk's `fdatasync` rate `anchor`:
+    /// 1 is one synchronous writer's limit, above it group commit shares syncs.
+    fn disk_ratio(&self, store: usize, anchor: f64) -> Option<f64> {
+        (self.unit == "appends/s").then(|| self.rates[store] / anchor)
     }
 }
 
@@ -302,11 +319,17 @@ fn blob_phase(
 pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
     let plan = Plan::new(args.quick);
     let dir = tempfile::tempdir().context("cannot create a temporary directory")?;
+    let log = LogStore::open(dir.path().join("log"), LogOptions::default())
+        .context("cannot open the log store")?;
     let sled = SledStore::open(dir.path().join("sled"), StoreOptions::default())
         .context("cannot open the sled store")?;
     let sqlite = sqlite::SqliteStore::create(&dir.path().join("sqlite.db"))?;
     let disk_before = DiskRates::measure(dir.path())?;
-    let backends: Backends<'_> = [("sled", &sled), ("sqlite", &sqlite)];
+    let backends: Backends<'_> = [
+        (STORES[LOG], &log),
+        (STORES[SLED], &sled),
+        (STORES[SQLITE], &sqlite),
+    ];
     let mut figures = Vec::new();
     let written = append_figures(&plan, &backends, &mut figures)?;
     figures.push(read_figure(&backends, written)?);
@@ -316,9 +339,9 @@ pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
         checkpoints: sled.checkpoints(),
         events: written,
     };
-    drop(sled);
+    drop((log, sled));
 
-    // 5. Kill -9 cycles (sled only: it is the store whose claim is tested).
+    // 5. Kill -9 cycles (the log store only: the default store, whose claim is tested).
     let crash = if args.crash_cycles > 0 {
         Some(crash::run(&dir.path().join("crash"), args.crash_cycles)?)
     } else {
@@ -351,9 +374,9 @@ pub fn run(args: StoreBenchArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The JetStream store's figures, each beside sled's of the same key from this run.
+/// The JetStream store's figures, each beside the log store's of the same key from this run.
 struct NatsFigures {
-    /// (key, unit, nats, sled).
+    /// (key, unit, nats, log).
     rows: Vec<(String, &'static str, f64, f64)>,
     /// Sequential JetStream publish + ack per second: one writer's floor.
     publish_ack: f64,
@@ -374,11 +397,11 @@ impl NatsFigures {
             self.publish_ack,
             self.rows.first().map_or(f64::NAN, |r| r.2) / self.publish_ack
         );
-        for (key, unit, nats, sled) in &self.rows {
+        for (key, unit, nats, log) in &self.rows {
             let _ = writeln!(
                 out,
-                "  {key:24}  {nats:>12.1}  sled {sled:>12.1}  {:>7.3}×  {unit}",
-                nats / sled
+                "  {key:24}  {nats:>12.1}  log {log:>12.1}  {:>7.3}×  {unit}",
+                nats / log
             );
         }
         let _ = writeln!(
@@ -391,10 +414,10 @@ impl NatsFigures {
 
     fn json(&self) -> serde_json::Value {
         let mut obj = serde_json::Map::new();
-        for (key, unit, nats, sled) in &self.rows {
+        for (key, unit, nats, log) in &self.rows {
             obj.insert(
                 key.clone(),
-                serde_json::json!({ "nats": nats, "sled": sled, "ratio": nats / sled, "unit": unit }),
+                serde_json::json!({ "nats": nats, "log": log, "ratio": nats / log, "unit": unit }),
             );
         }
         obj.insert(
@@ -419,14 +442,15 @@ fn nats_figures(
     plan: &Plan,
     url: Option<String>,
     dir: &Path,
-    sled: &[Figure],
+    figures: &[Figure],
 ) -> anyhow::Result<NatsFigures> {
     let nats = nats::Nats::start(url, dir)?;
     let store = std::sync::Arc::new(nats.open()?);
-    let sled_rate = |key: &str| {
-        sled.iter()
+    let log_rate = |key: &str| {
+        figures
+            .iter()
             .find(|f| f.key == key)
-            .map_or(f64::NAN, |f| f.sled)
+            .map_or(f64::NAN, |f| f.rates[LOG])
     };
     let mut rows = Vec::new();
     let mut written = 0u64;
@@ -443,7 +467,7 @@ fn nats_figures(
         written += (writers * appends * batch) as u64;
         let key = format!("append_{writers}w_{batch}e");
         let rate = (writers * appends) as f64 / t.as_secs_f64();
-        rows.push((key.clone(), "appends/s", rate, sled_rate(&key)));
+        rows.push((key.clone(), "appends/s", rate, log_rate(&key)));
     }
     let bar = progress(written, "nats: read all".into());
     let (n, t) = read_phase(&*store, &bar)?;
@@ -452,7 +476,7 @@ fn nats_figures(
         "read_all".into(),
         "events/s",
         n as f64 / t.as_secs_f64(),
-        sled_rate("read_all"),
+        log_rate("read_all"),
     ));
     let blobs: Vec<Vec<u8>> = (0..plan.blob_count / 4)
         .map(|_| {
@@ -469,13 +493,13 @@ fn nats_figures(
         "blob_put".into(),
         "MiB/s",
         mib / put.as_secs_f64(),
-        sled_rate("blob_put"),
+        log_rate("blob_put"),
     ));
     rows.push((
         "blob_get".into(),
         "MiB/s",
         mib / get.as_secs_f64(),
-        sled_rate("blob_get"),
+        log_rate("blob_get"),
     ));
     let other_server = std::sync::Arc::new(nats.open()?);
     let lag_ms = nats::subscription_lag(&store, other_server)?;
@@ -489,8 +513,8 @@ fn nats_figures(
     })
 }
 
-/// The two stores under test, by name, sled first.
-type Backends<'a> = [(&'a str, &'a dyn Backend); 2];
+/// The stores under test, by name, in the order of [`STORES`].
+type Backends<'a> = [(&'a str, &'a dyn Backend); 3];
 
 /// Durable appends (figure group 1): each case of writers × events per append on both
 /// stores, two figures per case (appends/s and events/s) added to `figures`; the events
@@ -516,15 +540,13 @@ fn append_figures(
             key: format!("append_{writers}w_{batch}e"),
             what: what.clone(),
             unit: "appends/s",
-            sled: appends_total / secs[0],
-            sqlite: appends_total / secs[1],
+            rates: secs.map(|s| appends_total / s),
         });
         figures.push(Figure {
             key: format!("append_{writers}w_{batch}e_events"),
             what,
             unit: "events/s",
-            sled: events_total / secs[0],
-            sqlite: events_total / secs[1],
+            rates: secs.map(|s| events_total / s),
         });
     }
     Ok(written)
@@ -536,9 +558,9 @@ fn time_appends(
     writers: usize,
     batch: usize,
     appends: usize,
-) -> anyhow::Result<[f64; 2]> {
+) -> anyhow::Result<[f64; 3]> {
     let tag = format!("{writers}w{batch}e");
-    let mut secs = [0f64; 2];
+    let mut secs = [0f64; 3];
     for (i, (name, backend)) in backends.iter().enumerate() {
         let total = (writers * appends) as u64;
         let bar = progress(total, format!("{name}: append {writers}w × {batch}e"));
@@ -553,7 +575,7 @@ fn time_appends(
 
 /// Read-all (figure group 2) over everything written (`written` events) on both stores.
 fn read_figure(backends: &Backends<'_>, written: u64) -> anyhow::Result<Figure> {
-    let mut rate = [0f64; 2];
+    let mut rate = [0f64; 3];
     for (i, (name, backend)) in backends.iter().enumerate() {
         let bar = progress(written, format!("{name}: read all"));
         let (n, t) = read_phase(*backend, &bar).with_context(|| format!("{name}: read all"))?;
@@ -565,8 +587,7 @@ fn read_figure(backends: &Backends<'_>, written: u64) -> anyhow::Result<Figure> 
         key: "read_all".into(),
         what: format!("read-all, pages of {READ_PAGE}"),
         unit: "events/s",
-        sled: rate[0],
-        sqlite: rate[1],
+        rates: rate,
     })
 }
 
@@ -581,8 +602,8 @@ fn blob_figures(plan: &Plan, backends: &Backends<'_>) -> anyhow::Result<[Figure;
         })
         .collect();
     let mib = (plan.blob_count * BLOB_BYTES) as f64 / (1 << 20) as f64;
-    let mut put = [0f64; 2];
-    let mut get = [0f64; 2];
+    let mut put = [0f64; 3];
+    let mut get = [0f64; 3];
     for (i, (name, backend)) in backends.iter().enumerate() {
         let bar = progress(2 * plan.blob_count as u64, format!("{name}: blobs put/get"));
         let (p, g) =
@@ -607,15 +628,13 @@ fn blob_figures(plan: &Plan, backends: &Backends<'_>) -> anyhow::Result<[Figure;
                 plan.blob_count
             ),
             unit: "MiB/s",
-            sled: put[0],
-            sqlite: put[1],
+            rates: put,
         },
         Figure {
             key: "blob_get".into(),
             what: format!("blob get, {} KiB, digest checked", BLOB_BYTES >> 10),
             unit: "MiB/s",
-            sled: get[0],
-            sqlite: get[1],
+            rates: get,
         },
     ])
 }
@@ -632,21 +651,24 @@ fn table(
     let w = figures.iter().map(|f| f.key.len()).max().unwrap_or(0);
     let _ = writeln!(
         out,
-        "{:w$}  {:>12}  {:>12}  {:>11}  {:>9}  {:<10}  what",
-        "figure", "sled", "sqlite", "sled/sqlite", "sled/disk", "unit"
+        "{:w$}  {:>12}  {:>12}  {:>12}  {:>10}  {:>8}  {:>9}  {:<10}  what",
+        "figure", "log", "sled", "sqlite", "log/sqlite", "log/disk", "sled/disk", "unit"
     );
     for f in figures {
-        let to_disk = f
-            .disk_ratio(anchor)
-            .map_or_else(|| "".to_string(), |r| format!("{r:.2}×"));
+        let to_disk = |store| {
+            f.disk_ratio(store, anchor)
+                .map_or_else(|| "".to_string(), |r| format!("{r:.2}×"))
+        };
         let _ = writeln!(
             out,
-            "{:w$}  {:>12.1}  {:>12.1}  {:>10.2}×  {:>9}  {:<10}  {}",
+            "{:w$}  {:>12.1}  {:>12.1}  {:>12.1}  {:>9.2}×  {:>8}  {:>9}  {:<10}  {}",
             f.key,
-            f.sled,
-            f.sqlite,
+            f.rates[LOG],
+            f.rates[SLED],
+            f.rates[SQLITE],
             f.ratio(),
-            to_disk,
+            to_disk(LOG),
+            to_disk(SLED),
             f.unit,
             f.what
         );
@@ -661,13 +683,13 @@ fn table(
     if let Some(c) = crash {
         let _ = writeln!(
             out,
-            "crash (sled, kill -9): {} cycles, {} events acknowledged, {} lost",
+            "crash (log store, kill -9): {} cycles, {} events acknowledged, {} lost",
             c.cycles, c.acked, c.lost
         );
     }
     let _ = writeln!(
         out,
-        "disk, durable 4 KiB writes/s before the run and after (sled/disk is to the lower \
+        "disk, durable 4 KiB writes/s before the run and after (log/disk is to the lower \
          fdatasync rate): overwrite + fdatasync {:.0} / {:.0}; append + fdatasync (the file \
          grows: its size is committed too) {:.0} / {:.0}; one sled flush (two appends each \
          waited by sync_file_range, then fdatasync: sled's floor) {:.0} / {:.0}",
@@ -680,11 +702,12 @@ fn table(
     );
     let _ = writeln!(
         out,
-        "notes: every append is acknowledged only after its store's sync (sled: after the \
+        "notes: every append is acknowledged only after its store's sync (log: after the \
+         group commit's fdatasync of the last segment, once per group; sled: after the \
          group commit's fdatasync of the store's journal, once per group, or the checkpoint \
          that flushed sled when the journal was full; SQLite: WAL, synchronous=FULL, i.e. \
          fsync per commit, BEGIN IMMEDIATE, one connection per writer, busy timeout).\n\
-         Blob puts are durable only with the next durable event (sled's BlobStore contract), so \
+         Blob puts are durable only with the next durable event (the BlobStore contract), so \
          blob_put times the puts plus one final durable append referencing them; SQLite puts \
          commit with synchronous=NORMAL, which the following FULL commit of that append makes \
          durable (the WAL is one file, synced up to its end), i.e. the same guarantee."
@@ -709,13 +732,17 @@ fn json(
     let mut obj = serde_json::Map::new();
     for f in figures {
         let mut figure = serde_json::json!({
-            "sled": finite(f.sled),
-            "sqlite": finite(f.sqlite),
+            "log": finite(f.rates[LOG]),
+            "sled": finite(f.rates[SLED]),
+            "sqlite": finite(f.rates[SQLITE]),
             "ratio": finite(f.ratio()),
             "unit": f.unit,
         });
-        if let Some(r) = f.disk_ratio(anchor.fdatasync) {
+        if let Some(r) = f.disk_ratio(LOG, anchor.fdatasync) {
             figure["disk_ratio"] = finite(r);
+        }
+        if let Some(r) = f.disk_ratio(SLED, anchor.fdatasync) {
+            figure["sled_disk_ratio"] = finite(r);
         }
         obj.insert(f.key.clone(), figure);
     }
