@@ -208,6 +208,32 @@ impl LogView for WriterView<'_> {
     }
 }
 
+/// How long an open waits for the lock of a store closed a moment ago (its last handle may
+/// still be dropping on another thread).
+const LOCK_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// Takes the lock of the store in `dir`: one process (and one open store) at a time.
+fn lock_dir(dir: &Path) -> Result<std::fs::File, StoreError> {
+    let io = |e: std::io::Error| StoreError::Backend(format!("{}: {e}", dir.display()));
+    let file = std::fs::File::create(dir.join("LOCK")).map_err(io)?;
+    let start = std::time::Instant::now();
+    loop {
+        match file.try_lock() {
+            Ok(()) => return Ok(file),
+            Err(std::fs::TryLockError::WouldBlock) if start.elapsed() < LOCK_WAIT => {
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            Err(std::fs::TryLockError::WouldBlock) => {
+                return Err(StoreError::Backend(format!(
+                    "{} is open in another process (its LOCK is held): stop that server first",
+                    dir.display()
+                )))
+            }
+            Err(std::fs::TryLockError::Error(e)) => return Err(io(e)),
+        }
+    }
+}
+
 impl LogStore {
     /// Opens (creating if missing) the log store in `dir`: recovers the log (see
     /// `recover.rs`), then serves it.
@@ -215,13 +241,7 @@ impl LogStore {
         let dir = dir.as_ref().to_path_buf();
         let io = |e: std::io::Error| StoreError::Backend(format!("{}: {e}", dir.display()));
         std::fs::create_dir_all(&dir).map_err(io)?;
-        let lock_file = std::fs::File::create(dir.join("LOCK")).map_err(io)?;
-        lock_file.try_lock().map_err(|_| {
-            StoreError::Backend(format!(
-                "{} is open in another process (its LOCK is held): stop that server first",
-                dir.display()
-            ))
-        })?;
+        let lock_file = lock_dir(&dir)?;
         let files = BlobFiles::open(dir.join("large-blobs"))?;
         let found = recover::recover(&dir, options.segment_bytes)?;
         let head = found.index.len();
