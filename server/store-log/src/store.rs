@@ -3,11 +3,12 @@
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{mpsc, Arc, Mutex, RwLock};
+use std::sync::{Arc, Mutex, RwLock};
 
 use memmap2::Mmap;
 use seeswitch_digest::Digest;
 use seeswitch_store::append::{self, LogView, Plan};
+use seeswitch_store::group_commit::GroupCommit;
 use seeswitch_store::{
     check_blob, check_blob_size, AppendResult, BlobFiles, BlobStore, Direction, EventStore,
     EventView, ExpectedVersion, Limits, NewEvent, RecordedEvent, StoreError,
@@ -48,7 +49,6 @@ impl Default for LogOptions {
 pub struct LogStore {
     dir: PathBuf,
     limits: Limits,
-    max_group: usize,
     large_blob_bytes: usize,
     /// Held for as long as the store is open: one process per directory.
     _lock: std::fs::File,
@@ -59,31 +59,10 @@ pub struct LogStore {
     /// One past the last durable position: what readers see.
     durable: AtomicU64,
     head: watch::Sender<u64>,
-    queue: Mutex<Queue>,
+    commit: GroupCommit,
     /// Why writing stopped, once it has.
     failed: Mutex<Option<String>>,
     cleared: u64,
-}
-
-/// An append waiting for a leader.
-struct Request {
-    stream: String,
-    expected: ExpectedVersion,
-    events: Vec<NewEvent>,
-    reply: mpsc::SyncSender<Reply>,
-}
-
-enum Reply {
-    /// The append's outcome, after the `fdatasync` that made it durable.
-    Done(Result<AppendResult, StoreError>),
-    /// Lead: this request is first in the queue and no one else is writing.
-    Lead,
-}
-
-#[derive(Default)]
-struct Queue {
-    waiting: std::collections::VecDeque<Request>,
-    leading: bool,
 }
 
 fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -248,7 +227,6 @@ impl LogStore {
         tracing::info!(dir = %dir.display(), events = head, segments = found.maps.len(), "opened the log store");
         Ok(LogStore {
             limits: options.limits,
-            max_group: options.max_group.max(1),
             large_blob_bytes: options.large_blob_bytes,
             _lock: lock_file,
             tail: Mutex::new(found.tail),
@@ -257,7 +235,7 @@ impl LogStore {
             files,
             durable: AtomicU64::new(head),
             head: watch::Sender::new(head),
-            queue: Mutex::new(Queue::default()),
+            commit: GroupCommit::new(options.max_group),
             failed: Mutex::new(None),
             cleared: found.cleared,
             dir,
@@ -344,16 +322,9 @@ impl EventStore for LogStore {
         max: usize,
     ) -> Result<Vec<RecordedEvent>, StoreError> {
         let (name, locs) = self.durable_stream(stream)?;
-        let from = usize::try_from(from).unwrap_or(usize::MAX);
-        let picked: Vec<&(u64, Loc)> = match direction {
-            Direction::Forward => locs.iter().skip(from).take(max).collect(),
-            Direction::Backward => {
-                let end = from.saturating_add(1).min(locs.len());
-                locs[..end].iter().rev().take(max).collect()
-            }
-        };
         let maps = self.maps();
-        picked
+        direction
+            .pick(&locs, from, max)
             .into_iter()
             .map(|(position, at)| Ok(recorded(*position, &name, &event_at(&maps, None, *at)?)))
             .collect()

@@ -19,6 +19,7 @@ mod blob_files;
 #[cfg(any(test, feature = "conformance"))]
 pub mod conformance;
 mod copy_order;
+pub mod group_commit;
 mod journal;
 mod memory;
 mod memory_log;
@@ -187,6 +188,21 @@ pub enum Direction {
     Forward,
     /// From the given version towards version 0.
     Backward,
+}
+
+impl Direction {
+    /// The versions a stream read returns, of a stream whose versions are `versions`: up to
+    /// `max` from version `from` in this direction (the one place this rule is written).
+    pub fn pick<T>(self, versions: &[T], from: u64, max: usize) -> Vec<&T> {
+        let from = usize::try_from(from).unwrap_or(usize::MAX);
+        match self {
+            Direction::Forward => versions.iter().skip(from).take(max).collect(),
+            Direction::Backward => {
+                let end = from.saturating_add(1).min(versions.len());
+                versions[..end].iter().rev().take(max).collect()
+            }
+        }
+    }
 }
 
 /// Size limits enforced at append, so that one oversize request cannot degrade the log.

@@ -102,15 +102,11 @@ impl MemoryLog {
             .streams
             .get(stream)
             .ok_or_else(|| StoreError::StreamNotFound(stream.to_string()))?;
-        let pick = |p: &u64| self.events[*p as usize].clone();
-        let from = usize::try_from(from).unwrap_or(usize::MAX);
-        Ok(match direction {
-            Direction::Forward => positions.iter().skip(from).take(max).map(pick).collect(),
-            Direction::Backward => {
-                let end = from.saturating_add(1).min(positions.len());
-                positions[..end].iter().rev().take(max).map(pick).collect()
-            }
-        })
+        Ok(direction
+            .pick(positions, from, max)
+            .into_iter()
+            .map(|p| self.events[*p as usize].clone())
+            .collect())
     }
 
     /// This log as the append rules see it, with `has_blob` telling which blobs are stored.

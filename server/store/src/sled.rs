@@ -24,12 +24,9 @@
 //! and blobs in the tree `blobs`, keyed by digest; blobs over
 //! [`StoreOptions::large_blob_bytes`] are files instead (`blob_files`, which says why).
 //!
-//! Writes are group commits without a writer thread: an appender that finds no other
-//! writing becomes the **leader**, takes every append waiting (its own first), applies them
-//! one by one to sled and makes the whole group durable at once, then answers the others
-//! and hands the lead to the first appender that queued meanwhile. N concurrent appenders
-//! share one `fdatasync` instead of paying N, and a lone appender pays no hand-off between
-//! threads. Durable means written to
+//! Writes are group commits without a writer thread (`group_commit.rs`): the leader applies
+//! its group's appends one by one to sled, hands the lead on, and makes the whole group
+//! durable at once, so the next group is applied while this one syncs. Durable means written to
 //! the **journal** (`journal.rs`) and `fdatasync`ed: one overwrite of a pre-written file, the
 //! disk's own rate. sled itself is flushed only at checkpoints (when the journal is full, and
 //! on close); on open, what the journal holds past what sled recovered is applied again.
@@ -50,7 +47,6 @@
 
 use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 
 use prost::Message;
@@ -59,6 +55,7 @@ use tokio::sync::watch;
 
 use super::append::{self, LogView, Plan};
 use super::blob_files::BlobFiles;
+use super::group_commit::{GroupCommit, Leading, Request};
 use super::journal::{self, Journal};
 use super::{
     blob, AppendResult, BlobStore, Direction, EventStore, EventView, ExpectedVersion, Limits,
@@ -117,28 +114,6 @@ impl Default for StoreOptions {
     }
 }
 
-struct Request {
-    stream: String,
-    expected: ExpectedVersion,
-    events: Vec<NewEvent>,
-    reply: mpsc::SyncSender<Reply>,
-}
-
-/// What an appender waiting in the queue is told, once.
-enum Reply {
-    /// A leader wrote its append (or failed to).
-    Done(Result<AppendResult, StoreError>),
-    /// It leads now: its request is first in the queue.
-    Lead,
-}
-
-/// The appends waiting, and whether a leader is writing.
-#[derive(Default)]
-struct Queue {
-    waiting: std::collections::VecDeque<Request>,
-    leading: bool,
-}
-
 /// Where the next append goes; only the leader touches it.
 struct Cursor {
     next: u64,
@@ -178,10 +153,8 @@ struct Shared {
     checkpoints: AtomicU64,
     /// One past the last position the writer has applied to sled (durable or not).
     applied: AtomicU64,
-    queue: Mutex<Queue>,
+    commit: GroupCommit,
     cursor: Mutex<Cursor>,
-    /// Most appends that share one `fdatasync`.
-    max_group: usize,
     blobs: Blobs,
     limits: Limits,
     pack_events: u64,
@@ -960,49 +933,16 @@ impl Shared {
 }
 
 impl Shared {
-    /// Appends as one of a group commit (see the module doc): queued, then either answered
-    /// by a leader or made the leader.
-    fn append(
+    /// Writes a group as its leader (see the module doc): hands the lead on before waiting
+    /// for the group's `fdatasync`, so the next group is applied to sled while the disk syncs
+    /// this one.
+    fn lead(
         &self,
-        request: Request,
-        reply: mpsc::Receiver<Reply>,
-    ) -> Result<AppendResult, StoreError> {
-        let lead = {
-            let mut queue = lock(&self.queue);
-            queue.waiting.push_back(request);
-            !std::mem::replace(&mut queue.leading, true)
-        };
-        if !lead {
-            let gone = || StoreError::Backend("the store's writer stopped".into());
-            match reply.recv().map_err(|_| gone())? {
-                Reply::Done(result) => return result,
-                Reply::Lead => {}
-            }
-        }
-        self.lead()
-    }
-
-    /// Writes the group at the head of the queue, whose first request is the caller's; hands
-    /// the lead on before waiting for the group's `fdatasync`, so the next group is applied
-    /// to sled while the disk syncs this one; returns the caller's result.
-    fn lead(&self) -> Result<AppendResult, StoreError> {
-        let mut unwinding = Abdicate(Some(self));
-        let mut group: Vec<Request> = {
-            let mut queue = lock(&self.queue);
-            let n = queue.waiting.len().min(self.max_group);
-            queue.waiting.drain(..n).collect()
-        };
-        let mut written = self.write_group(&mut group);
-        {
-            let mut queue = lock(&self.queue);
-            match queue.waiting.front() {
-                Some(next) => {
-                    let _ = next.reply.send(Reply::Lead);
-                }
-                None => queue.leading = false,
-            }
-        }
-        unwinding.0 = None;
+        group: &mut [Request],
+        leading: &mut Leading<'_>,
+    ) -> Vec<Result<AppendResult, StoreError>> {
+        let mut written = self.write_group(group);
+        leading.hand_on();
         if let Some(end) = written.sync {
             // A sync covers every byte written to the journal before it started, so the
             // durable head only grows, whichever leader's sync ends first.
@@ -1011,15 +951,7 @@ impl Shared {
                 Err(e) => written.fail(self, e),
             }
         }
-        let mut results = written.results.into_iter();
-        let own = results
-            .next()
-            .expect("the leader's request is in its group");
-        for (request, result) in group.iter().skip(1).zip(results) {
-            // The appender may have given up waiting; its events are durable regardless.
-            let _ = request.reply.send(Reply::Done(result));
-        }
-        own
+        written.results
     }
 
     /// Plans and applies each request of `group` in turn, then writes the group to the
@@ -1095,26 +1027,6 @@ impl Written {
             *r = Err(StoreError::Backend(format!("flush failed: {why}")));
         }
         self.sync = None;
-    }
-}
-
-/// Held by the leader until it hands the lead on: if it panics, the store refuses further
-/// writes and the appenders waiting are answered, rather than left waiting for a lead that
-/// never comes.
-struct Abdicate<'a>(Option<&'a Shared>);
-
-impl Drop for Abdicate<'_> {
-    fn drop(&mut self) {
-        let Some(shared) = self.0.filter(|_| std::thread::panicking()) else {
-            return;
-        };
-        shared.fail("an appender panicked while writing its group");
-        let mut queue = lock(&shared.queue);
-        queue.leading = false;
-        for request in queue.waiting.drain(..) {
-            let failed = StoreError::Backend("an appender panicked while writing".into());
-            let _ = request.reply.send(Reply::Done(Err(failed)));
-        }
     }
 }
 
@@ -1264,13 +1176,12 @@ impl SledStore {
             durable: AtomicU64::new(head),
             head: watch::channel(head).0,
             failed: Mutex::new(None),
-            queue: Mutex::new(Queue::default()),
+            commit: GroupCommit::new(options.max_group),
             cursor: Mutex::new(Cursor {
                 next: head,
                 last_us: 0,
                 versions: LastVersions::new(),
             }),
-            max_group: options.max_group.max(1),
         });
         if let Some(last) = head.checked_sub(1) {
             lock(&shared.cursor).last_us = shared.event_at(last)?.recorded_at_us;
@@ -1411,14 +1322,12 @@ impl EventStore for SledStore {
         expected: ExpectedVersion,
         events: Vec<NewEvent>,
     ) -> Result<AppendResult, StoreError> {
-        let (reply, rx) = mpsc::sync_channel(1);
-        let request = Request {
-            stream: stream.to_string(),
-            expected,
-            events,
-            reply,
-        };
-        self.shared.append(request, rx)
+        let shared = &self.shared;
+        shared
+            .commit
+            .append(stream, expected, events, |group, leading| {
+                shared.lead(group, leading)
+            })
     }
 
     fn read_stream(

@@ -1,41 +1,19 @@
-//! Group commit without a writer thread: an appender that finds no one writing becomes the
-//! **leader**, takes the appends waiting (its own first), plans and places each against the
-//! index with the ones before it, writes them to the last segment and makes them all durable
-//! with one `fdatasync`; then it answers them and hands the lead to the first appender that
-//! queued meanwhile. A lone appender pays no hand-off between threads; N concurrent ones
-//! share one `fdatasync`.
+//! The group commit ([`seeswitch_store::group_commit`]): a leader plans and places each
+//! waiting append against the index with the ones before it, writes them to the last
+//! segment and makes them all durable with one `fdatasync`; then it answers them and hands
+//! the lead on.
 //!
-//! Why not write the next group while this one syncs: measured (`bench store`, two binaries
-//! alternating, two runs each), handing the lead on before the `fdatasync` made sixteen
-//! writers' groups smaller and slower: 29.8 k and 22.3 k appends/s against 40.6 k and 33.7 k.
-//! On two cores the next leader only takes the CPU the syncing one waits with.
+//! Why not hand the lead on before the `fdatasync` (as the sled store does, so that the next
+//! group is written while this one syncs): measured (`bench store`, two binaries alternating,
+//! two runs each), it made sixteen writers' groups smaller and slower: 29.8 k and 22.3 k
+//! appends/s against 40.6 k and 33.7 k. On two cores the next leader only takes the CPU the
+//! syncing one waits with.
 //!
 //! Invariant: an append is answered only after the `fdatasync` that made it durable, and
 //! `durable` (what readers see) moves only then.
 
 use super::*;
-
-/// Hands the lead on when the leader is done (or panicked: then the store stops writing,
-/// and the group's appenders are told their append was lost).
-struct Abdicate<'a> {
-    store: &'a LogStore,
-}
-
-impl Drop for Abdicate<'_> {
-    fn drop(&mut self) {
-        if std::thread::panicking() {
-            self.store
-                .fail("a writer panicked while writing a group of appends");
-        }
-        let mut queue = lock(&self.store.queue);
-        match queue.waiting.front() {
-            Some(next) => {
-                let _ = next.reply.send(Reply::Lead);
-            }
-            None => queue.leading = false,
-        }
-    }
-}
+use seeswitch_store::group_commit::Request;
 
 /// A group written to the last segment, not yet durable.
 struct Written {
@@ -45,10 +23,6 @@ struct Written {
     file: Arc<std::fs::File>,
     /// Why it cannot be made durable, if it cannot.
     failure: Option<String>,
-}
-
-fn lost() -> StoreError {
-    StoreError::Backend("the writer failed before this append was durable: retry it".into())
 }
 
 impl LogStore {
@@ -61,44 +35,10 @@ impl LogStore {
     ) -> Result<AppendResult, StoreError> {
         self.check_writable()?;
         append::check_append(&self.limits, stream, &events)?;
-        let (reply, answer) = mpsc::sync_channel(1);
-        let leads = {
-            let mut queue = lock(&self.queue);
-            queue.waiting.push_back(Request {
-                stream: stream.to_string(),
-                expected,
-                events,
-                reply,
-            });
-            !std::mem::replace(&mut queue.leading, true)
-        };
-        if !leads {
-            match answer.recv() {
-                Ok(Reply::Done(result)) => return result,
-                Ok(Reply::Lead) => {}
-                Err(_) => return Err(lost()),
-            }
-        }
-        self.lead();
-        match answer.recv() {
-            Ok(Reply::Done(result)) => result,
-            _ => Err(lost()),
-        }
-    }
-
-    /// Writes and syncs one group as leader, answers it, and hands the lead on.
-    fn lead(&self) {
-        let _abdicate = Abdicate { store: self };
-        let mut group: Vec<Request> = {
-            let mut queue = lock(&self.queue);
-            let n = queue.waiting.len().min(self.max_group);
-            queue.waiting.drain(..n).collect()
-        };
-        let written = self.write_group(&mut group);
-        let results = self.sync_group(written);
-        for (request, result) in group.into_iter().zip(results) {
-            let _ = request.reply.send(Reply::Done(result));
-        }
+        self.commit.append(stream, expected, events, |group, _| {
+            let written = self.write_group(group);
+            self.sync_group(written)
+        })
     }
 
     /// Plans, places and writes every append of `group` (not yet durable).
