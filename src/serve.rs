@@ -372,19 +372,14 @@ fn app_state<S: EventStore + BlobStore>(
 /// among the log's servers lapses).
 pub fn run(a: ServeArgs) -> anyhow::Result<()> {
     let s = a.settings()?;
-    let alone = |s: &Settings| Fleet::alone(&s.server_id, &s.listen.to_string());
     match OpenStore::open(&s.store)? {
         OpenStore::Log(store) => {
             let sized = store.clone();
-            let size = Box::new(move || sized.size_on_disk().ok());
-            let fleet = alone(&s);
-            serve_on(store, s, size, (fleet, None))
+            serve_alone(store, s, move || sized.size_on_disk().ok())
         }
         OpenStore::Sled(store) => {
             let sized = store.clone();
-            let size = Box::new(move || sized.size_on_disk().ok());
-            let fleet = alone(&s);
-            serve_on(store, s, size, (fleet, None))
+            serve_alone(store, s, move || sized.size_on_disk().ok())
         }
         OpenStore::Nats(store) => {
             let wait = seeswitch_store_nats::PRESENCE_TTL + std::time::Duration::from_secs(2);
@@ -397,6 +392,16 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
             serve_on(store, s, Box::new(|| None), (fleet, Some(presence)))
         }
     }
+}
+
+/// Serves an embedded store, the one server on it; `size_on_disk` reads its size.
+fn serve_alone<S: EventStore + BlobStore>(
+    store: Arc<S>,
+    s: Settings,
+    size_on_disk: impl Fn() -> Option<u64> + Send + Sync + 'static,
+) -> anyhow::Result<()> {
+    let fleet = Fleet::alone(&s.server_id, &s.listen.to_string());
+    serve_on(store, s, Box::new(size_on_disk), (fleet, None))
 }
 
 /// The JetStream log's claims, as execution asks for them (one server retrains a DS).

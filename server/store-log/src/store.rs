@@ -84,7 +84,7 @@ fn body_at<'a>(
     at: Loc,
 ) -> Result<&'a [u8], StoreError> {
     let (number, offset) = split(at);
-    let bad = |why: String| record::corrupt(format!("log segment {number} at byte {offset}"), why);
+    let bad = |why: String| corrupt_at(at, &why);
     let header = |bytes: &[u8]| -> usize {
         u32::from_le_bytes(bytes[..4].try_into().expect("4 bytes")) as usize
     };
@@ -119,12 +119,13 @@ fn event_at<'a>(
 ) -> Result<EventBody<'a>, StoreError> {
     match record::decode(body_at(maps, tail, at)?) {
         Ok(Body::Event(e)) => Ok(e),
-        Ok(Body::Blob(..)) => Err(not_event(at, "a blob where the index has an event")),
-        Err(why) => Err(not_event(at, &why)),
+        Ok(Body::Blob(..)) => Err(corrupt_at(at, "a blob where the index has an event")),
+        Err(why) => Err(corrupt_at(at, &why)),
     }
 }
 
-fn not_event(at: Loc, why: &str) -> StoreError {
+/// Damage found in the frame at `at`.
+fn corrupt_at(at: Loc, why: &str) -> StoreError {
     let (number, offset) = split(at);
     record::corrupt(format!("log segment {number} at byte {offset}"), why)
 }
@@ -282,12 +283,17 @@ impl LogStore {
 mod commit;
 mod copy;
 
-/// A stream's name and its durable events' positions and frames, by version.
-type DurableStream = (Arc<str>, Vec<(u64, Loc)>);
+/// A stream's name and the positions and frames of the versions a read picked.
+type PickedVersions = (Arc<str>, Vec<(u64, Loc)>);
 
 impl LogStore {
-    /// `stream`'s name and its durable events' positions and frames.
-    fn durable_stream(&self, stream: &str) -> Result<DurableStream, StoreError> {
+    /// `stream`'s name and the positions and frames of the versions `pick` chooses among
+    /// its durable events' positions (only those are copied out of the index).
+    fn pick_versions(
+        &self,
+        stream: &str,
+        pick: impl FnOnce(&[u64]) -> Vec<&u64>,
+    ) -> Result<PickedVersions, StoreError> {
         append::check_stream(stream)?;
         let durable = self.durable.load(Ordering::Acquire);
         let index = read(&self.index);
@@ -295,9 +301,8 @@ impl LogStore {
             .stream_named(stream)
             .filter(|s| !s.durable(durable).is_empty())
             .ok_or_else(|| StoreError::StreamNotFound(stream.to_string()))?;
-        let locs = found
-            .durable(durable)
-            .iter()
+        let locs = pick(found.durable(durable))
+            .into_iter()
             .map(|p| (*p, index.loc(*p).expect("an indexed position")))
             .collect();
         Ok((found.name.clone(), locs))
@@ -321,11 +326,10 @@ impl EventStore for LogStore {
         direction: Direction,
         max: usize,
     ) -> Result<Vec<RecordedEvent>, StoreError> {
-        let (name, locs) = self.durable_stream(stream)?;
+        let (name, locs) =
+            self.pick_versions(stream, |positions| direction.pick(positions, from, max))?;
         let maps = self.maps();
-        direction
-            .pick(&locs, from, max)
-            .into_iter()
+        locs.iter()
             .map(|(position, at)| Ok(recorded(*position, &name, &event_at(&maps, None, *at)?)))
             .collect()
     }
@@ -337,14 +341,13 @@ impl EventStore for LogStore {
         to: u64,
         visit: &mut dyn FnMut(&EventView<'_>) -> ControlFlow<()>,
     ) -> Result<(), StoreError> {
-        let (name, locs) = self.durable_stream(stream)?;
+        let count = usize::try_from(to.saturating_sub(from)).unwrap_or(usize::MAX);
+        let (name, locs) = self.pick_versions(stream, |positions| {
+            Direction::Forward.pick(positions, from, count)
+        })?;
         let maps = self.maps();
-        let from = usize::try_from(from).unwrap_or(usize::MAX).min(locs.len());
-        let to = usize::try_from(to)
-            .unwrap_or(usize::MAX)
-            .clamp(from, locs.len());
         let mut digests = Vec::new();
-        for (position, at) in &locs[from..to] {
+        for (position, at) in &locs {
             let e = event_at(&maps, None, *at)?;
             digests.clear();
             digests.extend(e.digests());
@@ -456,11 +459,11 @@ impl BlobStore for LogStore {
             Ok(Body::Blob(stored, bytes)) if stored == *digest => {
                 check_blob(digest, bytes.to_vec()).map(Some)
             }
-            Ok(_) => Err(not_event(
+            Ok(_) => Err(corrupt_at(
                 at,
                 "another record where the index has this blob",
             )),
-            Err(why) => Err(not_event(at, &why)),
+            Err(why) => Err(corrupt_at(at, &why)),
         }
     }
 
